@@ -1,0 +1,55 @@
+"""vlmfit: Virtual Light Meshes in JAX.
+
+The core model: scenes, VLMs, real lights, the exact clipped polygon form factor,
+two-phase shading, the candidate grid, views, G-buffers, references and images.
+Conventions: right-handed, Y up, metres, radians, linear RGB float32; a triangle
+`(a, b, c)` emits on the side of `(b - a) x (c - a)`.
+"""
+
+from importlib.metadata import PackageNotFoundError, version
+
+from ._camera import Camera as Camera
+from ._cornell import cornell_box as cornell_box
+from ._errors import VlmfitError as VlmfitError
+from ._form_factor import form_factor as form_factor
+from ._form_factor import form_factor_pairs as form_factor_pairs
+from ._gbuffer import GBuffer as GBuffer
+from ._gbuffer import render_gbuffer as render_gbuffer
+from ._images import read_image as read_image
+from ._images import tonemap as tonemap
+from ._images import write_exr as write_exr
+from ._images import write_png as write_png
+from ._lights import DirectionalLight as DirectionalLight
+from ._lights import PointLight as PointLight
+from ._lights import SpotLight as SpotLight
+from ._lights import light_irradiance as light_irradiance
+from ._lights import lights_irradiance as lights_irradiance
+from ._loader import load_scene as load_scene
+from ._raycast import RayCaster as RayCaster
+from ._render import RenderResult as RenderResult
+from ._render import render_view as render_view
+from ._render import vlm_face_radiance as vlm_face_radiance
+from ._scene import Scene as Scene
+from ._shading import shade_direct as shade_direct
+from ._shading import shade_indirect as shade_indirect
+from ._shading import vlm_radiance as vlm_radiance
+from ._visibility import light_visibility as light_visibility
+from ._visibility import vlm_light_visibility as vlm_light_visibility
+from ._vlm import VLM as VLM
+from ._vlm_build import concat_vlms as concat_vlms
+from ._vlm_build import cornell_vlm as cornell_vlm
+from ._vlm_build import subdivide_triangles as subdivide_triangles
+from ._vlm_build import vlm_from_scene as vlm_from_scene
+from ._vlm_io import load_vlm as load_vlm
+from ._vlm_io import save_vlm as save_vlm
+
+try:
+    __version__ = version("vlmfit")
+except PackageNotFoundError:  # running from a source tree
+    __version__ = "0.0.0"
+
+from ._views import View as View  # noqa: E402
+from ._views import load_views as load_views  # noqa: E402
+from ._views import parse_view as parse_view  # noqa: E402
+from ._views import save_views as save_views  # noqa: E402
+from ._views import scene_view as scene_view  # noqa: E402

@@ -1,0 +1,5 @@
+import sys
+
+from vlmfit.cli import main
+
+sys.exit(main())

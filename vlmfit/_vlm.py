@@ -1,0 +1,115 @@
+"""The Virtual Light Mesh: a triangle mesh whose faces are one-sided diffuse lights.
+
+A :class:`VLM` is an equinox Module (a JAX pytree): `vertices` and `colors` are the
+differentiable leaves; `faces` and `ids` are integer leaves. Differentiate with
+`eqx.filter_grad` (which skips integer leaves), or close over faces and ids and
+`jax.grad` a function of `vertices`/`colors`.
+
+Face `(a, b, c)` emits on the side of `(b - a) x (c - a)`. `colors` is the seed's
+*light colour*: HDR linear RGB that plays the reflectance of the virtual light (phase 1
+gives it radiance `colors * E / pi`); it may exceed 1. `ids[t]` is the object id of the
+real geometry face `t` stands for: receivers with the same id ignore it (seed 3.4).
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+
+from ._errors import VlmfitError
+
+
+class VLM(eqx.Module):
+    """A Virtual Light Mesh.
+
+    **Arguments:**
+
+    - `vertices`: `(V, 3)` float positions, metres.
+    - `faces`: `(T, 3)` int vertex indices.
+    - `colors`: `(T, 3)` float HDR linear RGB light colour per face.
+    - `ids`: `(T,)` int object id per face.
+    """
+
+    vertices: jnp.ndarray
+    faces: jnp.ndarray
+    colors: jnp.ndarray
+    ids: jnp.ndarray
+
+    def __init__(self, vertices, faces, colors, ids):
+        self.vertices = jnp.asarray(vertices, jnp.float32)
+        self.faces = jnp.asarray(faces, jnp.int32)
+        self.colors = jnp.asarray(colors, jnp.float32)
+        self.ids = jnp.asarray(ids, jnp.int32)
+
+    def __check_init__(self):
+        if self.vertices.ndim != 2 or self.vertices.shape[1] != 3:
+            raise VlmfitError(f"VLM vertices must be (V, 3), got {self.vertices.shape}")
+        if self.faces.ndim != 2 or self.faces.shape[1] != 3:
+            raise VlmfitError(f"VLM faces must be (T, 3), got {self.faces.shape}")
+        t = self.faces.shape[0]
+        if self.colors.shape != (t, 3):
+            raise VlmfitError(f"VLM colors must be ({t}, 3), got {self.colors.shape}")
+        if self.ids.shape != (t,):
+            raise VlmfitError(f"VLM ids must be ({t},), got {self.ids.shape}")
+
+    @property
+    def num_faces(self) -> int:
+        return int(self.faces.shape[0])
+
+    @property
+    def triangles(self):
+        """`(T, 3, 3)` vertex positions per face."""
+        return self.vertices[self.faces]
+
+    @property
+    def centroids(self):
+        """`(T, 3)` face centroids."""
+        return jnp.mean(self.triangles, axis=1)
+
+    @property
+    def scaled_normals(self):
+        """`(T, 3)` `(b - a) x (c - a)`: twice the area times the unit normal."""
+        t = self.triangles
+        return jnp.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])
+
+    @property
+    def normals(self):
+        """`(T, 3)` unit emitting-side normals; zero for degenerate faces (finite grads)."""
+        n = self.scaled_normals
+        n2 = jnp.sum(n * n, axis=-1, keepdims=True)
+        ok = n2 > 1e-30
+        return jnp.where(ok, n / jnp.sqrt(jnp.where(ok, n2, 1.0)), 0.0)
+
+    @property
+    def areas(self):
+        """`(T,)` face areas, m^2."""
+        n = self.scaled_normals
+        n2 = jnp.sum(n * n, axis=-1)
+        ok = n2 > 1e-30
+        return jnp.where(ok, 0.5 * jnp.sqrt(jnp.where(ok, n2, 1.0)), 0.0)
+
+    def validate(self, source: str = "VLM", num_objects: int | None = None) -> VLM:
+        """Check values (outside jit): finite vertices and colours, faces in range, at
+        least one face, non-negative colours, ids in `[0, num_objects)` if given.
+        Raises :class:`VlmfitError` with one line naming `source`; returns `self`."""
+        v = np.asarray(self.vertices)
+        f = np.asarray(self.faces)
+        c = np.asarray(self.colors)
+        i = np.asarray(self.ids)
+        if f.shape[0] == 0:
+            raise VlmfitError(f"{source}: the VLM has no faces")
+        if not np.all(np.isfinite(v)):
+            bad = int(np.argwhere(~np.isfinite(v).all(1))[0, 0])
+            raise VlmfitError(f"{source}: vertex {bad} is not finite ({v[bad].tolist()})")
+        if f.min() < 0 or f.max() >= v.shape[0]:
+            raise VlmfitError(f"{source}: face indices must lie in [0, {v.shape[0]}), got "
+                              f"[{f.min()}, {f.max()}]")
+        if not np.all(np.isfinite(c)):
+            raise VlmfitError(f"{source}: face colours are not finite")
+        if np.any(c < 0):
+            raise VlmfitError(f"{source}: face colours must be non-negative")
+        if i.min() < 0 or (num_objects is not None and i.max() >= num_objects):
+            hi = "" if num_objects is None else f", the scene has {num_objects} objects"
+            raise VlmfitError(f"{source}: object ids out of range [{i.min()}, {i.max()}]{hi}")
+        return self

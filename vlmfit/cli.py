@@ -1,0 +1,56 @@
+"""The `vlmfit` command line: `vlmfit <command> --help` for each command.
+
+Each command lives in `vlmfit/commands/<name>.py` with a `register(subparsers)`
+function that adds its parser and sets `func(args) -> int`. Heavy imports (JAX,
+moderngl, optim) happen inside `func`, so `vlmfit --help` stays fast and core-only
+use never loads moderngl.
+
+Errors: a :class:`VlmfitError` (bad input) prints `error: <one line>` and exits 2;
+Ctrl-C exits 130.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+COMMANDS = ("demo", "render")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="vlmfit",
+        description="Fit Virtual Light Meshes (VLMs) to indirect lighting and preview them.")
+    parser.add_argument("--version", action="store_true", help="print the version and exit")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name in COMMANDS:
+        importlib.import_module(f"vlmfit.commands.{name}").register(sub)
+    return parser
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.version:
+        from importlib.metadata import version
+
+        print(version("vlmfit"))
+        return 0
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 2
+    from vlmfit._errors import VlmfitError
+
+    try:
+        return int(args.func(args) or 0)
+    except VlmfitError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,41 @@
+"""Helpers shared by the subcommands: scene and view arguments, output folders."""
+
+from __future__ import annotations
+
+import os
+
+
+def add_scene_argument(p, default="cornell"):
+    p.add_argument("--scene", default=default,
+                   help="'cornell' (embedded), 'cornell-empty', or an OBJ/PLY/glTF path "
+                        f"(default: {default})")
+    p.add_argument("--scale", type=float, default=1.0,
+                   help="scale applied to a scene file's positions (e.g. 0.003 for conference)")
+
+
+def load_scene_arg(args, width=256, height=256):
+    from vlmfit import load_scene
+
+    if args.scene in ("cornell", "cornell-box", "cornell-empty"):
+        return load_scene(args.scene, width=width, height=height)
+    return load_scene(args.scene, scale=args.scale, width=width, height=height)
+
+
+def load_views_arg(path, scene):
+    """Views from a file, or the scene's default view when `path` is None."""
+    from vlmfit import load_views, scene_view
+
+    return [scene_view(scene)] if path is None else load_views(path)
+
+
+def ensure_dir(path):
+    os.makedirs(path, exist_ok=True)
+    return path
+
+
+def check_positive(name, value):
+    from vlmfit import VlmfitError
+
+    if value is None or value < 1:
+        raise VlmfitError(f"{name} must be at least 1, got {value}")
+    return value

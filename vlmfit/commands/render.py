@@ -1,0 +1,70 @@
+"""`vlmfit render`: render a view of a scene lit by a VLM (JAX or GL backend)."""
+
+from __future__ import annotations
+
+import os
+
+from ._common import add_scene_argument, load_scene_arg, load_views_arg
+
+
+def register(sub):
+    p = sub.add_parser("render", help="render a scene with a VLM for one view",
+                       description="Render direct + indirect light (or indirect only) for a "
+                                   "view and write a linear EXR (and a tonemapped PNG beside it).")
+    add_scene_argument(p)
+    p.add_argument("--vlm", help="VLM PLY file (default: the hand-made Cornell VLM)")
+    p.add_argument("--view", help="view JSON (default: the scene's camera and lights); "
+                                  "a views file renders its first view")
+    p.add_argument("--out", required=True, help="output EXR path")
+    p.add_argument("--indirect-only", action="store_true", help="write only the VLM's light")
+    p.add_argument("--backend", choices=("jax", "gl"), default="jax")
+    p.add_argument("--no-shadows", action="store_true", help="skip shadow rays")
+    p.add_argument("--supersample", type=int, default=1, help="k for k x k samples per pixel")
+    p.add_argument("--grid", type=int, nargs=3, metavar=("NX", "NY", "NZ"),
+                   help="use a candidate grid of this resolution")
+    p.add_argument("--capacity", type=int, default=32, help="grid candidates per cell")
+    p.add_argument("--range", type=float, default=4.0, help="grid active-hemisphere range")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    import time
+
+    from vlmfit import VlmfitError, cornell_vlm, load_vlm, write_exr, write_png
+
+    scene = load_scene_arg(args)
+    view = load_views_arg(args.view, scene)[0]
+    if args.vlm:
+        vlm = load_vlm(args.vlm).validate(args.vlm, len(scene.names))
+    elif scene.source.startswith("cornell"):
+        vlm = cornell_vlm(scene)
+    else:
+        raise VlmfitError("--vlm is required for scenes other than the Cornell box")
+    if not args.out.lower().endswith(".exr"):
+        raise VlmfitError(f"--out must be an .exr path, got {args.out}")
+    grid = None
+    if args.grid:
+        from vlmfit import build_grid
+
+        grid = build_grid(vlm, resolution=tuple(args.grid), capacity=args.capacity,
+                          range=args.range, bounds=scene.bounds)
+    t0 = time.perf_counter()
+    if args.backend == "gl":
+        from render import render_frame
+
+        img = render_frame(scene, vlm, view.camera, view.lights, grid=grid,
+                           indirect_only=args.indirect_only, shadows=not args.no_shadows)
+    else:
+        from vlmfit import render_view
+
+        res = render_view(scene, vlm, view.camera, view.lights, grid=grid,
+                          shadows=not args.no_shadows, supersample=args.supersample,
+                          indirect_only=args.indirect_only)
+        img = res.indirect if args.indirect_only else res.combined
+    dt = time.perf_counter() - t0
+    write_exr(args.out, img)
+    png = os.path.splitext(args.out)[0] + ".png"
+    write_png(png, img)
+    print(f"rendered {img.shape[1]}x{img.shape[0]} ({args.backend}, {vlm.num_faces} VLM faces) "
+          f"in {dt:.2f} s -> {args.out}, {png}")
+    return 0
