@@ -17,6 +17,7 @@ from __future__ import annotations
 import io
 import os
 import re
+import warnings
 
 import numpy as np
 
@@ -32,6 +33,8 @@ def absolutize_obj_indices(text: str) -> str:
     """Rewrite negative OBJ indices in `f`/`l` lines as absolute, 1-based ones.
 
     A negative index counts back from the last vertex (`v`, `vt` or `vn`) read *so far*.
+    Whitespace in `v`/`vt`/`vn`/`f`/`l` lines is normalised to single spaces (trimesh
+    does not recognise a tab after `v`; the McGuire Cornell files have such lines).
     """
     out = []
     counts = {"v": 0, "vt": 0, "vn": 0}
@@ -41,7 +44,8 @@ def absolutize_obj_indices(text: str) -> str:
         head = s.split(maxsplit=1)[0] if s else ""
         if head in counts:
             counts[head] += 1
-        elif head in ("f", "l") and "-" in s:
+            line = " ".join(s.split())  # trimesh misses `v<TAB>` lines
+        elif head in ("f", "l"):
             items = []
             for item in s.split()[1:]:
                 fields = item.split("/")
@@ -94,6 +98,21 @@ def _default_view(tris: np.ndarray, width: int, height: int):
     return camera, (light,)
 
 
+def _trimesh_load(path: str, ext: str):
+    import trimesh
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # trimesh warns on benign mesh quirks
+        if ext == ".obj":
+            with open(path, encoding="utf-8", errors="replace") as fh:
+                text = absolutize_obj_indices(fh.read())
+            resolver = trimesh.resolvers.FilePathResolver(os.path.dirname(os.path.abspath(path)))
+            return trimesh.load(io.StringIO(text), file_type="obj", resolver=resolver,
+                                force="scene", process=False, split_object=True,
+                                group_material=False, maintain_order=True)
+        return trimesh.load(path, force="scene", process=False)
+
+
 def load_scene_file(path: str, scale: float = 1.0, width: int = 256, height: int = 256,
                     keep_emissive: bool = False) -> Scene:
     """Load an OBJ/PLY/glTF/GLB scene.
@@ -108,23 +127,13 @@ def load_scene_file(path: str, scale: float = 1.0, width: int = 256, height: int
     **Returns:** a :class:`Scene`; its default camera looks at the bounds' centre from
     -Z and its default point light sits above the centre.
     """
-    import trimesh
-
     if not os.path.isfile(path):
         raise VlmfitError(f"scene file not found: {path}")
     ext = os.path.splitext(path)[1].lower()
     if ext not in (".obj", ".ply", ".gltf", ".glb", ".off", ".stl"):
         raise VlmfitError(f"unsupported scene format {ext!r} ({path}); use OBJ, PLY or glTF")
     try:
-        if ext == ".obj":
-            with open(path, encoding="utf-8", errors="replace") as fh:
-                text = absolutize_obj_indices(fh.read())
-            resolver = trimesh.resolvers.FilePathResolver(os.path.dirname(os.path.abspath(path)))
-            loaded = trimesh.load(io.StringIO(text), file_type="obj", resolver=resolver,
-                                  force="scene", process=False, split_object=True,
-                                  group_material=False, maintain_order=True)
-        else:
-            loaded = trimesh.load(path, force="scene", process=False)
+        loaded = _trimesh_load(path, ext)
     except Exception as exc:  # trimesh raises many types
         raise VlmfitError(f"cannot read scene {path}: {type(exc).__name__}: {exc}") from exc
 
@@ -141,9 +150,11 @@ def load_scene_file(path: str, scale: float = 1.0, width: int = 256, height: int
         v = np.asarray(mesh.vertices, np.float64)
         v = v @ transform[:3, :3].T + transform[:3, 3]
         t = v[np.asarray(mesh.faces)] * scale
-        name = str(node if node != geom_name else geom_name)
-        if _GENERIC.match(name) and material is not None and getattr(material, "name", None):
-            name = str(material.name)
+        name = str(geom_name)
+        if _GENERIC.match(name) or name.startswith(os.path.basename(os.path.dirname(
+                os.path.abspath(path)))):
+            # trimesh names OBJ chunks generically: the material names the object
+            name = str(getattr(material, "name", None) or node)
         base, k = name, 1
         while name in names:
             k += 1
@@ -155,6 +166,8 @@ def load_scene_file(path: str, scale: float = 1.0, width: int = 256, height: int
     if not tris:
         raise VlmfitError(f"scene {path} has no triangles")
     tris = np.concatenate(tris)
+    if not np.all(np.isfinite(tris)):
+        raise VlmfitError(f"scene {path} has non-finite vertex positions")
     camera, lights = _default_view(tris, width, height)
     return Scene(tris, np.concatenate(albedo), np.concatenate(ids), tuple(names), camera,
                  lights, source=str(path))

@@ -1,0 +1,39 @@
+"""Shared fixtures. Slow cases are marked `slow` and skipped by default; run them with
+`pytest -m slow` (or everything with `pytest -m ""`)."""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+import pytest
+
+SHARED = os.path.abspath(os.path.join(os.path.dirname(__file__), "..", "..", "shared"))
+SCENES = os.path.join(SHARED, "scenes")
+
+
+def scene_path(*parts: str) -> str:
+    """Path of a test scene in ../shared/scenes (read in place, never copied)."""
+    return os.path.join(SCENES, *parts)
+
+
+@pytest.fixture
+def rng():
+    return np.random.default_rng(12345)
+
+
+@pytest.fixture(scope="session")
+def cornell():
+    import vlmfit
+
+    return vlmfit.load_scene("cornell", width=48, height=48)
+
+
+def pytest_configure(config):
+    try:
+        from hypothesis import settings
+
+        settings.register_profile("vlmfit", derandomize=True, deadline=None, max_examples=60)
+        settings.load_profile("vlmfit")
+    except ImportError:  # pragma: no cover
+        pass
