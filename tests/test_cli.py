@@ -1,0 +1,84 @@
+"""The console script as a user meets it: help, the demo, one-line errors."""
+
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import vlmfit
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def run_cli(*args, timeout=300):
+    return subprocess.run([sys.executable, "-m", "vlmfit", *args], capture_output=True,
+                          text=True, cwd=ROOT, timeout=timeout)
+
+
+def test_help_lists_commands_without_loading_the_wings():
+    code = ("import sys; from vlmfit.cli import build_parser; build_parser().format_help(); "
+            "print(*[m in sys.modules for m in ('moderngl', 'render', 'optim')])")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)
+    assert r.stdout.split() == ["False", "False", "False"], r.stderr
+    from vlmfit.cli import COMMANDS
+
+    r = run_cli("--help")
+    assert r.returncode == 0
+    for name in COMMANDS:
+        assert name in r.stdout
+
+
+def test_every_command_has_help():
+    from vlmfit.cli import COMMANDS
+
+    for name in COMMANDS:
+        r = run_cli(name, "--help", timeout=60)
+        assert r.returncode == 0, (name, r.stderr)
+        assert "usage: vlmfit " + name in r.stdout
+
+
+def _one_line_error(r):
+    assert r.returncode == 2, (r.returncode, r.stdout, r.stderr)
+    lines = [line for line in r.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error: "), r.stderr
+    return lines[0]
+
+
+def test_render_bad_inputs(tmp_path):
+    out = str(tmp_path / "x.exr")
+    assert "not found" in _one_line_error(run_cli("render", "--vlm", "nope.ply", "--out", out))
+    assert "not found" in _one_line_error(run_cli("render", "--scene", "nope.obj", "--out", out))
+    bad = tmp_path / "bad.json"
+    bad.write_text("{not json")
+    assert "malformed JSON" in _one_line_error(run_cli("render", "--view", str(bad),
+                                                       "--out", out))
+    ply = tmp_path / "ids.ply"
+    vlm = vlmfit.VLM(vertices=[[0, 0, 0], [1, 0, 0], [0, 1, 0]], faces=[[0, 1, 2]],
+                     colors=[[1, 1, 1]], ids=[42])
+    vlmfit.save_vlm(vlm, str(ply))
+    assert "out of range" in _one_line_error(run_cli("render", "--vlm", str(ply), "--out", out))
+    assert not os.path.exists(out)
+
+
+def test_render_writes_exr_and_png(tmp_path):
+    view = tmp_path / "view.json"
+    scene = vlmfit.load_scene("cornell", width=24, height=16)
+    vlmfit.save_views([vlmfit.scene_view(scene)], str(view))
+    out = str(tmp_path / "frame.exr")
+    r = run_cli("render", "--view", str(view), "--out", out, "--indirect-only")
+    assert r.returncode == 0, r.stderr
+    img = vlmfit.read_image(out)
+    assert img.shape == (16, 24, 3) and img.max() > 0
+    assert os.path.exists(out[:-4] + ".png")
+    ref = vlmfit.render_view(scene, vlmfit.cornell_vlm(scene), scene.camera,
+                             indirect_only=True).indirect
+    np.testing.assert_allclose(img, ref, rtol=1e-5, atol=1e-7)
+
+
+@pytest.mark.slow
+def test_demo_runs(tmp_path):
+    r = run_cli("demo", "--out", str(tmp_path), timeout=1200)
+    assert r.returncode == 0, r.stderr
+    assert os.path.exists(tmp_path / "vlm.ply")
