@@ -71,9 +71,9 @@ def vlm_from_scene(scene, subdivisions: int = 0, offset: float = 0.01, mask=None
 
 
 def cornell_vlm(scene=None, offset: float = 0.01) -> VLM:
-    """The hand-made Cornell-box VLM: each wall as 8 triangles (its quad split 2 x 2),
-    each visible block face as 2; 1 cm behind the real surfaces; colours = albedo.
-    60 triangles in all (block bottoms, which face the floor, get none)."""
+    """The hand-made Cornell-box VLM: each wall as 8 triangles (its two triangles split
+    at the edge midpoints), each visible block face as 2; 1 cm behind the real surfaces;
+    colours = albedo. 60 triangles in all (block bottoms, which face the floor, get none)."""
     from ._cornell import cornell_box
 
     scene = cornell_box() if scene is None else scene
