@@ -1,0 +1,16 @@
+"""render: the real-time moderngl renderer for Virtual Light Meshes.
+
+Deferred shading with OpenGL 4.3 (headless EGL by default): a G-buffer pass, shadow maps
+for the real lights, phase 1 (VLM face radiance, uploaded or on the GPU) and a lighting
+pass with direct light and the VLM's indirect light (exact clipped form factor, id
+exclusion, optional candidate grid). Shaders are `.glsl` files in `render/shaders/`.
+
+- :func:`render_frame`: one frame, `(H, W, 3)` float32.
+- :class:`Renderer`: GL resources for repeated frames (benchmark, viewer).
+- :func:`create_context`: a headless context, or one clear error saying what to install.
+"""
+
+from ._context import check_context as check_context
+from ._context import create_context as create_context
+from ._renderer import Renderer as Renderer
+from ._renderer import render_frame as render_frame
