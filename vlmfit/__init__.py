@@ -53,3 +53,5 @@ from ._views import load_views as load_views  # noqa: E402
 from ._views import parse_view as parse_view  # noqa: E402
 from ._views import save_views as save_views  # noqa: E402
 from ._views import scene_view as scene_view  # noqa: E402
+from ._reference import ReferenceResult as ReferenceResult  # noqa: E402
+from ._reference import render_reference as render_reference  # noqa: E402

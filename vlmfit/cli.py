@@ -15,7 +15,7 @@ import argparse
 import importlib
 import sys
 
-COMMANDS = ("demo", "render")
+COMMANDS = ("demo", "render", "reference")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,0 +1,133 @@
+"""`vlmfit reference`: a one-bounce diffuse path-traced reference (a fitting target)."""
+
+from __future__ import annotations
+
+import os
+
+from ._common import add_scene_argument, load_scene_arg, load_views_arg
+
+
+def register(sub):
+    p = sub.add_parser(
+        "reference", help="path-trace one bounce of diffuse indirect light for a view",
+        description="Monte Carlo reference of the light that bounced once off a scene "
+                    "surface (cosine-weighted hemisphere rays, shadow rays at the hits, full "
+                    "visibility). Writes a linear EXR and a tonemapped PNG beside it.")
+    add_scene_argument(p)
+    p.add_argument("--view", help="view JSON (default: the scene's camera and lights)")
+    p.add_argument("--view-index", type=int, default=0,
+                   help="which view of a views file (default: 0)")
+    p.add_argument("--size", type=int, nargs=2, metavar=("W", "H"),
+                   help="image size when no --view is given (default: 256 256)")
+    p.add_argument("--spp", type=int, default=256,
+                   help="hemisphere samples per pixel (default: 256)")
+    p.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
+    p.add_argument("--supersample", type=int, default=1,
+                   help="k for k x k jittered G-buffer samples per pixel (default: 1, centres)")
+    p.add_argument("--sampler", choices=("lattice", "random"), default="lattice")
+    p.add_argument("--replicates", type=int, default=4,
+                   help="independently shifted lattices per sample, for the error estimate")
+    p.add_argument("--threads", type=int, help="worker threads (default: all CPUs)")
+    p.add_argument("--out", required=True, help="output EXR path of the indirect image")
+    p.add_argument("--direct-out", help="also write the direct image (EXR + PNG)")
+    p.add_argument("--stderr-out", help="also write the per-pixel standard error (EXR)")
+    p.add_argument("--gbuffer-out", metavar="DIR",
+                   help="also write the G-buffer (position, normal, albedo, ids, coverage EXRs)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=run)
+
+
+def _exr_path(flag, path):
+    from vlmfit import VlmfitError
+
+    if not path.lower().endswith(".exr"):
+        raise VlmfitError(f"{flag} must be an .exr path, got {path}")
+    return path
+
+
+def run(args) -> int:
+    import numpy as np
+
+    from vlmfit import VlmfitError, render_reference, write_exr, write_png
+
+    from ._common import check_positive
+
+    if args.spp is None or args.spp < 1:
+        raise VlmfitError(f"--spp must be at least 1, got {args.spp}")
+    check_positive("--supersample", args.supersample)
+    check_positive("--replicates", args.replicates)
+    if args.threads is not None:
+        check_positive("--threads", args.threads)
+    _exr_path("--out", args.out)
+    if args.direct_out:
+        _exr_path("--direct-out", args.direct_out)
+    if args.stderr_out:
+        _exr_path("--stderr-out", args.stderr_out)
+    width, height = args.size if args.size else (256, 256)
+    check_positive("--size", min(width, height))
+    scene = load_scene_arg(args, width=width, height=height)
+    views = load_views_arg(args.view, scene)
+    if not 0 <= args.view_index < len(views):
+        raise VlmfitError(f"--view-index {args.view_index} is out of range: "
+                          f"{args.view} has {len(views)} view(s)")
+    view = views[args.view_index]
+
+    bar = None
+    progress = None
+    if not args.quiet:
+        from tqdm import tqdm
+
+        def progress(done, total):
+            nonlocal bar
+            if bar is None:
+                bar = tqdm(total=total, unit="ray", unit_scale=True, desc="reference",
+                           leave=False)
+            bar.update(done - bar.n)
+
+    try:
+        res = render_reference(scene, view.camera, view.lights, spp=args.spp, seed=args.seed,
+                               progress=progress, supersample=args.supersample,
+                               sampler=args.sampler, replicates=args.replicates,
+                               threads=args.threads)
+    finally:
+        if bar is not None:
+            bar.close()
+
+    def both(path, img):
+        write_exr(path, img)
+        png = os.path.splitext(path)[0] + ".png"
+        write_png(png, img)
+        return png
+
+    written = [args.out, both(args.out, res.indirect)]
+    if args.direct_out:
+        written += [args.direct_out, both(args.direct_out, res.direct)]
+    if args.stderr_out:
+        write_exr(args.stderr_out, np.nan_to_num(res.stderr, nan=0.0))
+        written.append(args.stderr_out)
+    if args.gbuffer_out:
+        gb = res.gbuffer
+        folder = args.gbuffer_out
+        ids = gb.ids.reshape(gb.height, gb.width, gb.spp)[:, :, 0].astype(np.float32)
+        for name, img in (("position", gb.resolve(gb.position)),
+                          ("normal", gb.resolve(gb.normal)),
+                          ("albedo", gb.resolve(gb.albedo)),
+                          ("ids", ids),
+                          ("coverage", gb.pixel_coverage.astype(np.float32))):
+            path = os.path.join(folder, f"{name}.exr")
+            write_exr(path, img)
+            written.append(path)
+    h, w = res.indirect.shape[:2]
+    print(f"reference {w}x{h}, {res.spp} spp, seed {args.seed}: {res.rays / 1e6:.1f} M rays "
+          f"in {res.seconds:.2f} s ({res.rays_per_second / 1e6:.2f} M rays/s); mean indirect "
+          f"{res.indirect.mean():.4g}, direct {res.direct.mean():.4g} W/m^2/sr; "
+          f"relative MC error {_rel_err(res):.2%} -> {', '.join(written)}")
+    return 0
+
+
+def _rel_err(res) -> float:
+    import numpy as np
+
+    s = np.nan_to_num(res.stderr, nan=0.0)
+    norm = float(np.linalg.norm(res.indirect))
+    return float(np.linalg.norm(s)) / norm if norm > 0 else 0.0
