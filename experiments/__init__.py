@@ -1,0 +1,1 @@
+"""Experiments: benchmarks and the report (`python -m experiments.report`)."""

@@ -1,0 +1,166 @@
+"""The report's Cornell-box workload: held-out and training views, their path-traced
+references (the project's :func:`vlmfit._reference.render_reference`), the VLM family
+(scene faces subdivided: 34, 136, 544, 2,176 ... triangles, and the hand-made 60-face
+VLM), and the error / frame-time measurements every section shares.
+
+Held-out views use a camera and light positions that no training view uses.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from ._report_common import NotRun, relative_l2, time_call
+
+# Light positions inside the box (metres). Training and held-out sets are disjoint.
+TRAIN_LIGHTS = ((0.278, 0.50, 0.2795), (0.15, 0.45, 0.15), (0.42, 0.40, 0.40))
+HELDOUT_LIGHTS = ((0.20, 0.47, 0.36), (0.38, 0.44, 0.18))
+INTENSITY = (0.5, 0.5, 0.5)
+TRAIN_EYES = (((0.278, 0.273, -0.8), (0.278, 0.273, 0.0)),
+              ((0.10, 0.35, -0.70), (0.30, 0.25, 0.28)))
+HELDOUT_EYES = (((0.42, 0.22, -0.72), (0.26, 0.28, 0.28)),
+                ((0.20, 0.40, -0.75), (0.30, 0.20, 0.30)))
+
+
+def make_views(eyes, lights, width, height, count):
+    """`count` views pairing cameras and single point lights round-robin."""
+    import vlmfit
+
+    views = []
+    for k in range(count):
+        eye, target = eyes[k % len(eyes)]
+        cam = vlmfit.Camera(eye, target, (0.0, 1.0, 0.0), np.radians(39.3077), width, height)
+        light = vlmfit.PointLight(lights[k % len(lights)], INTENSITY)
+        views.append(vlmfit.View(cam, (light,)))
+    return views
+
+
+@dataclasses.dataclass
+class Reference:
+    view: object
+    indirect: np.ndarray  # (H, W, 3)
+    gbuffer: object
+    noise: float  # relative L2 of the reference's own standard error
+    seconds: float
+
+
+class Cornell:
+    """Scene, views and references, computed once per report run and shared."""
+
+    def __init__(self, width=48, height=48, spp=256, heldout=2, train=3, seed=7):
+        import vlmfit
+
+        self.scene = vlmfit.load_scene("cornell", width=width, height=height)
+        self.width, self.height, self.spp, self.seed = width, height, spp, seed
+        self.heldout_views = make_views(HELDOUT_EYES, HELDOUT_LIGHTS, width, height, heldout)
+        self.train_views = make_views(TRAIN_EYES, TRAIN_LIGHTS, width, height, train)
+        self._refs = {}
+
+    def reference(self, view, key) -> Reference:
+        from vlmfit._reference import render_reference
+
+        if key not in self._refs:
+            offset = (100 if key[0] == "train" else 0) + int(key[1])
+            r = render_reference(self.scene, view.camera, view.lights, spp=self.spp,
+                                 seed=self.seed * 1000 + offset)
+            noise = float(np.linalg.norm(np.nan_to_num(r.stderr)) /
+                          max(np.linalg.norm(r.indirect), 1e-30))
+            self._refs[key] = Reference(view, r.indirect, r.gbuffer, noise, r.seconds)
+        return self._refs[key]
+
+    def heldout_refs(self):
+        return [self.reference(v, ("heldout", k)) for k, v in enumerate(self.heldout_views)]
+
+    def train_refs(self):
+        return [self.reference(v, ("train", k)) for k, v in enumerate(self.train_views)]
+
+    # -- VLMs -------------------------------------------------------------------------
+    def unfitted_vlm(self, size_label):
+        """`"hand60"`: the hand-made 60-face VLM; an int `k`: the scene's faces
+        subdivided `k` times (34 * 4**k faces), colours = albedo, 1 cm behind."""
+        import vlmfit
+
+        if size_label == "hand60":
+            return vlmfit.cornell_vlm(self.scene)
+        return vlmfit.vlm_from_scene(self.scene, subdivisions=int(size_label))
+
+    # -- measurements -------------------------------------------------------------------
+    def heldout_error(self, vlm, grid=None):
+        """Relative L2 of the VLM's indirect image (JAX renderer, the reference's own
+        G-buffer samples) against the path-traced reference, over all held-out views
+        together; also per view."""
+        num = den = 0.0
+        per = []
+        images = []
+        for ref in self.heldout_refs():
+            img = render_indirect(self.scene, vlm, ref.view, ref.gbuffer, grid)
+            d = np.asarray(img, np.float64) - ref.indirect
+            num += float(np.sum(d * d))
+            den += float(np.sum(np.asarray(ref.indirect, np.float64) ** 2))
+            per.append(relative_l2(img, ref.indirect))
+            images.append(img)
+        return float(np.sqrt(num / den)), per, images
+
+    def reference_noise(self):
+        refs = self.heldout_refs()
+        return float(np.sqrt(np.mean([r.noise ** 2 for r in refs])))
+
+
+def render_indirect(scene, vlm, view, gbuffer, grid=None):
+    import vlmfit
+
+    res = vlmfit.render_view(scene, vlm, view.camera, view.lights, grid=grid,
+                             gbuffer=gbuffer, indirect_only=True)
+    return np.asarray(res.indirect)
+
+
+def jax_frame_time(scene, vlm, view, gbuffer, grid, repeats):
+    """Median wall time of the VLM part of a JAX frame (phase 1 with shadow rays and
+    phase 2 over the given G-buffer), after one warm-up (compilation) call."""
+    import vlmfit
+
+    def once():
+        r = vlmfit.render_view(scene, vlm, view.camera, view.lights, grid=grid,
+                               gbuffer=gbuffer, indirect_only=True)
+        return np.asarray(r.indirect)
+
+    timing, _ = time_call(once, repeats, warmup=1)
+    return timing
+
+
+class GLTimer:
+    """The GL renderer (render.Renderer) kept open for a run; `NotRun` when it or an
+    OpenGL 4.3 context is unavailable."""
+
+    def __init__(self, scene, camera):
+        try:
+            from render import Renderer
+        except ImportError as exc:
+            raise NotRun(f"GL renderer not importable ({exc})") from exc
+        try:
+            self.r = Renderer(scene, camera)
+        except Exception as exc:  # noqa: BLE001 - VlmfitError or a driver error
+            raise NotRun(f"GL renderer unavailable: {exc}") from exc
+
+    def frame_time(self, vlm, view, grid, repeats, radiance=None):
+        """Median wall time of an indirect-only frame (phase 1 on the GPU with shadow
+        maps unless `radiance` is given), `ctx.finish()` inside the timing."""
+        r = self.r
+        r.set_camera(view.camera)
+        r.set_lights(view.lights)
+        r.set_vlm(vlm, grid=grid, radiance=radiance)
+
+        def once():
+            r.render(indirect_only=True)
+            r.ctx.finish()
+
+        timing, _ = time_call(once, repeats, warmup=1)
+        return timing
+
+    def indirect(self):
+        return self.r.read("indirect")
+
+    def close(self):
+        self.r.release()

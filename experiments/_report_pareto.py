@@ -1,0 +1,192 @@
+"""Report section 1: error against frame time, the Pareto front (Cornell box).
+
+Each point is a configuration: a VLM (size; unfitted or fitted when section 3 left
+fitted VLMs in the shared context) x an optional grid (resolution x capacity x range).
+Error: relative L2 of the indirect image against the project's path-traced reference
+over the held-out views (camera and lights not used for fitting). Time: median frame
+time of the JAX renderer (the VLM part: phase 1 + phase 2 over a fixed G-buffer) and of
+the GL renderer when an OpenGL 4.3 context exists.
+"""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+
+from ._report_common import NotRun, SectionResult, new_figure, save_figure
+from ._report_cornell import GLTimer, jax_frame_time
+
+
+def pareto_front(points):
+    """Indices of the non-dominated points `(time, error)` (both minimised), sorted by
+    time."""
+    order = sorted(range(len(points)), key=lambda i: (points[i][0], points[i][1]))
+    front, best = [], float("inf")
+    for i in order:
+        t, e = points[i]
+        if np.isfinite(e) and np.isfinite(t) and e < best:
+            front.append(i)
+            best = e
+    return front
+
+
+def tolerance_pick(rows, tol, time_key):
+    """The configuration `--tolerance tol` picks: the fastest whose held-out error is at
+    most `tol` (None if none qualifies)."""
+    ok = [r for r in rows if r["error"] <= tol and np.isfinite(r.get(time_key, np.nan))]
+    return min(ok, key=lambda r: r[time_key]) if ok else None
+
+
+def grid_configs(mode):
+    if mode == "smoke":
+        return [((4, 4, 4), 8, 2.0)]
+    if mode == "quick":
+        return [((4, 4, 4), 8, 1.5), ((4, 4, 4), 16, 4.0), ((8, 8, 8), 16, 2.0)]
+    return [(res, cap, rng) for res in ((4, 4, 4), (8, 8, 8), (16, 16, 16))
+            for cap in (8, 16, 32, 64) for rng in (1.0, 2.0, 4.0)]
+
+
+def grid_stats(grid):
+    """Whatever overflow statistics the grid exposes (names as the grid defines them)."""
+    out = {}
+    for name in ("overflow_cells", "overflowed_cells", "num_overflow", "max_count",
+                 "worst_count", "memory_bytes"):
+        v = getattr(grid, name, None)
+        if v is not None and np.ndim(v) == 0:
+            out[name] = float(v) if not isinstance(v, (int, np.integer)) else int(v)
+    stats = getattr(grid, "stats", None)
+    if isinstance(stats, dict):
+        for k, v in stats.items():
+            if np.ndim(v) == 0:
+                out[k] = v
+    return out
+
+
+def run(ctx, out_dir, mode, repeats, tolerance) -> SectionResult:
+    res = SectionResult("1. Error against frame time (Pareto front), Cornell box")
+    cb = ctx["cornell"]
+    scene = cb.scene
+    refs = cb.heldout_refs()
+    view0, gb0 = refs[0].view, refs[0].gbuffer
+    vlms = dict(ctx.get("vlms", {}))
+    if not vlms:
+        raise NotRun("no VLMs in the shared context")
+    try:
+        from vlmfit import build_grid
+    except ImportError:
+        build_grid = None
+        res.notes.append("grid configurations: not run: vlmfit.build_grid is missing")
+    gl = None
+    try:
+        gl = GLTimer(scene, view0.camera)
+    except NotRun as exc:
+        res.notes.append(f"GL frame times: not run: {exc}")
+    rows = []
+    try:
+        for label, vlm in vlms.items():
+            configs = [None]
+            if build_grid is not None:
+                configs += [c for c in grid_configs(mode) if c[1] < vlm.num_faces]
+            for cfg in configs:
+                grid = None
+                row = {"vlm": label, "faces": int(vlm.num_faces),
+                       "fitted": label.startswith("fit"),
+                       "grid": "none" if cfg is None else "x".join(map(str, cfg[0])),
+                       "capacity": "" if cfg is None else cfg[1],
+                       "range": "" if cfg is None else cfg[2]}
+                if cfg is not None:
+                    grid = build_grid(vlm, resolution=cfg[0], capacity=cfg[1], range=cfg[2],
+                                      method="fast", bounds=scene.bounds)
+                    row.update(grid_stats(grid))
+                err, per, _ = cb.heldout_error(vlm, grid)
+                row["error"] = err
+                row["error_views"] = " ".join(f"{e:.3f}" for e in per)
+                t = jax_frame_time(scene, vlm, view0, gb0, grid, repeats)
+                row["jax_ms"] = 1e3 * t.median
+                row["jax_ms_spread"] = 1e3 * t.spread
+                if gl is not None:
+                    tg = gl.frame_time(vlm, view0, grid, repeats)
+                    row["gl_ms"] = 1e3 * tg.median
+                    row["gl_ms_spread"] = 1e3 * tg.spread
+                    img = gl.indirect()
+                    row["gl_error_view0"] = float(
+                        np.linalg.norm(img - refs[0].indirect) / np.linalg.norm(refs[0].indirect))
+                rows.append(row)
+    finally:
+        if gl is not None:
+            gl.close()
+    keys = ["jax_ms"] + (["gl_ms"] if gl is not None else [])
+    for key in keys:
+        front = pareto_front([(r[key], r["error"]) for r in rows])
+        for i, r in enumerate(rows):
+            r[f"front_{key[:-3]}"] = i in front
+    picks = {k: tolerance_pick(rows, tolerance, k) for k in keys}
+    res.tables["pareto_cornell"] = rows
+    # chart
+    fig, axes = new_figure(len(keys))
+    for ax, key in zip(axes, keys):
+        pts = [(r[key], r["error"]) for r in rows]
+        front = pareto_front(pts)
+        for fitted, marker in ((False, "o"), (True, "s")):
+            sel = [r for r in rows if r["fitted"] == fitted]
+            if not sel:
+                continue
+            gridded = np.array([r["grid"] != "none" for r in sel])
+            x = np.array([r[key] for r in sel])
+            y = np.array([r["error"] for r in sel])
+            xe = np.array([r[key + "_spread"] for r in sel])
+            lab = "fitted" if fitted else "unfitted"
+            ax.errorbar(x[~gridded], y[~gridded], xerr=xe[~gridded], fmt=marker, color="C0",
+                        label=f"{lab}, no grid", ms=5, capsize=2)
+            if gridded.any():
+                ax.errorbar(x[gridded], y[gridded], xerr=xe[gridded], fmt=marker, color="C1",
+                            label=f"{lab}, grid", ms=5, capsize=2, mfc="none")
+        fx = [pts[i][0] for i in front]
+        fy = [pts[i][1] for i in front]
+        ax.step(fx, fy, where="post", color="k", lw=1, label="Pareto front")
+        ax.axhline(tolerance, color="r", ls=":", lw=1, label=f"tolerance {tolerance}")
+        pick = picks[key]
+        if pick is not None:
+            ax.plot([pick[key]], [pick["error"]], "*", color="r", ms=14,
+                    label=f"tolerance pick: {pick['vlm']} grid {pick['grid']}")
+        for r in rows:
+            if r["grid"] == "none":
+                ax.annotate(str(r["faces"]), (r[key], r["error"]), fontsize=7,
+                            xytext=(3, 3), textcoords="offset points")
+        ax.set_xscale("log")
+        ax.set_xlabel(f"{'JAX' if key == 'jax_ms' else 'GL'} frame time (ms, median)")
+        ax.set_ylabel("held-out relative L2 (indirect)")
+        ax.set_title(f"Cornell box, {cb.width}x{cb.height}, {len(refs)} held-out views")
+        ax.legend(fontsize=7)
+    png = "pareto_cornell.png"
+    save_figure(fig, os.path.join(out_dir, png), ctx["machine_line"],
+                f"median of {repeats} repeats, bars = half IQR; reference noise "
+                f"{cb.reference_noise():.3f} rel. L2")
+    res.figures.append(png)
+    for key, pick in picks.items():
+        name = "JAX" if key == "jax_ms" else "GL"
+        if pick is None:
+            res.text.append(f"{name}: no configuration reaches the tolerance {tolerance}; "
+                            f"best error {min(r['error'] for r in rows):.4f}.")
+        else:
+            res.text.append(f"{name}: `--tolerance {tolerance}` picks {pick['vlm']} "
+                            f"({pick['faces']} faces), grid {pick['grid']} "
+                            f"{pick['capacity']}/{pick['range']}: error {pick['error']:.4f}, "
+                            f"{pick[key]:.2f} ms.")
+    res.text.append(f"Reference: {cb.spp} spp; its own noise is {cb.reference_noise():.4f} "
+                    "relative L2 (an error floor). Frame times at "
+                    f"{cb.width}x{cb.height} over the held-out view's G-buffer.")
+    # grid speedup: the largest VLM, dense vs its fastest grid configuration
+    big = max(vlms.items(), key=lambda kv: kv[1].num_faces)[0]
+    dense = [r for r in rows if r["vlm"] == big and r["grid"] == "none"]
+    grids = [r for r in rows if r["vlm"] == big and r["grid"] != "none"]
+    if dense and grids:
+        for key in keys:
+            g = min(grids, key=lambda r: r[key])
+            res.headline[f"grid_speedup_{key[:-3]}"] = dense[0][key] / g[key]
+            res.headline[f"grid_speedup_{key[:-3]}_config"] = (
+                f"{big} ({dense[0]['faces']} faces): {dense[0][key]:.2f} ms dense vs "
+                f"{g[key]:.2f} ms with grid {g['grid']} cap {g['capacity']} range "
+                f"{g['range']} (error {dense[0]['error']:.4f} -> {g['error']:.4f})")
+    return res

@@ -1,0 +1,106 @@
+"""Report section 3: error against VLM size, unfitted (geometry only, albedo colours)
+against fitted (the fitting contributor's `optim` fit), on the Cornell held-out views.
+
+Fitted VLMs are left in the shared context (`ctx["vlms"]`) so the Pareto section can
+place them on the front.
+"""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+
+from ._report_common import SectionResult, new_figure, save_figure
+
+TARGET = 0.12
+
+
+def sizes(mode):
+    if mode == "smoke":
+        return [0, "hand60"]
+    if mode == "quick":
+        return [0, "hand60", 1, 2]
+    return [0, "hand60", 1, 2, 3]
+
+
+def label_of(size):
+    return "hand60" if size == "hand60" else f"sub{size}"
+
+
+def run(ctx, out_dir, mode, repeats) -> SectionResult:
+    from . import _report_fit
+
+    res = SectionResult("3. Error against VLM size: unfitted against fitted")
+    cb = ctx["cornell"]
+    rows = []
+    vlms = ctx.setdefault("vlms", {})
+    fitter = None
+    try:
+        fitter = _report_fit.Fitter(ctx)
+    except _report_fit.NotRun as exc:
+        res.notes.append(f"fitted VLMs: not run: {exc}")
+    for size in sizes(mode):
+        vlm = cb.unfitted_vlm(size)
+        label = label_of(size)
+        vlms[label] = vlm
+        err, per, _ = cb.heldout_error(vlm)
+        row = {"vlm": label, "faces": int(vlm.num_faces), "unfitted_error": err}
+        if fitter is not None and vlm.num_faces <= fitter.max_faces(mode):
+            try:
+                fit = fitter.fit_cornell(vlm, mode)
+            except Exception as exc:  # noqa: BLE001 - report the failure, keep going
+                row["fit_status"] = f"failed: {type(exc).__name__}: {exc}"[:120]
+            else:
+                ferr, _, _ = cb.heldout_error(fit.vlm)
+                vlms["fit-" + label] = fit.vlm
+                row.update({"fitted_error": ferr, "fit_seconds": fit.seconds,
+                            "fit_solver": fit.solver, "fit_steps": fit.steps,
+                            "fit_status": fit.status})
+        rows.append(row)
+    res.tables["size_cornell"] = rows
+    fig, (ax,) = new_figure()
+    x = np.array([r["faces"] for r in rows])
+    order = np.argsort(x)
+    ax.plot(x[order], np.array([r["unfitted_error"] for r in rows])[order], "o-",
+            label="unfitted (albedo colours)")
+    fr = [r for r in rows if "fitted_error" in r]
+    if fr:
+        fx = np.array([r["faces"] for r in fr])
+        o = np.argsort(fx)
+        ax.plot(fx[o], np.array([r["fitted_error"] for r in fr])[o], "s-", label="fitted")
+    ax.axhline(TARGET, color="r", ls=":", lw=1, label=f"goal {TARGET}")
+    ax.axhline(cb.reference_noise(), color="0.5", ls="--", lw=1, label="reference noise")
+    ax.set_xscale("log")
+    ax.set_xlabel("VLM faces")
+    ax.set_ylabel("held-out relative L2 (indirect)")
+    ax.set_title("Cornell box: error against VLM size")
+    ax.legend(fontsize=8)
+    png = "size_cornell.png"
+    save_figure(fig, os.path.join(out_dir, png), ctx["machine_line"],
+                f"{len(cb.heldout_refs())} held-out views, {cb.spp} spp reference")
+    res.figures.append(png)
+    # headline: the smallest VLM reaching the goal, else the best reached
+    cands = []
+    for r in rows:
+        for kind in ("unfitted", "fitted"):
+            e = r.get(f"{kind}_error")
+            if e is not None and np.isfinite(e):
+                cands.append((r["faces"], e, kind, r["vlm"]))
+    hit = sorted([c for c in cands if c[1] <= TARGET])
+    if hit:
+        f, e, kind, lab = hit[0]
+        res.headline["smallest_vlm"] = f"{kind} {lab}: {f} faces, error {e:.4f} (<= {TARGET})"
+        res.headline["smallest_vlm_label"] = ("fit-" + lab) if kind == "fitted" else lab
+    elif cands:
+        f, e, kind, lab = min(cands, key=lambda c: (c[1], c[0]))
+        res.headline["smallest_vlm"] = (f"none reaches {TARGET}; best: {kind} {lab}, "
+                                        f"{f} faces, error {e:.4f}")
+        res.headline["smallest_vlm_label"] = ("fit-" + lab) if kind == "fitted" else lab
+    # where adding triangles stops paying: relative gain per doubling of faces
+    for kind in ("unfitted", "fitted"):
+        seq = sorted((r["faces"], r[f"{kind}_error"]) for r in rows if f"{kind}_error" in r)
+        gains = [f"{a[0]}->{b[0]}: {a[1] - b[1]:+.3f}" for a, b in zip(seq, seq[1:])]
+        if gains:
+            res.text.append(f"{kind}: error change with size " + ", ".join(gains) + ".")
+    return res

@@ -1,0 +1,234 @@
+"""The speed-against-accuracy report (issue 7): one command that runs the experiments
+and writes `DIR/report.md` with PNG charts and CSV tables beside it.
+
+    python -m experiments.report --out out/report [--quick | --smoke]
+    vlmfit report --out out/report [--quick]
+
+Sections (each a function returning its tables and writing its PNG; a section whose
+dependency is missing is reported as "not run: <reason>"):
+
+1. error against frame time, the Pareto front (Cornell box; JAX and GL renderers);
+2. error against fitting wall time per solver (the fitting contributor's experiment);
+3. error against VLM size, unfitted against fitted;
+4. the seed's Tables 5.1-5.3 on this machine beside the seed's GTX 950 numbers;
+5. the stability map: per solver and failure-prone situation, the fraction of seeds
+   that converge, the final error and an image of a failure.
+
+Sizes: the default (full) mode is meant to finish in under 30 minutes on 2 CPU cores,
+`--quick` in under 5, `--smoke` (tests) in well under a minute. Every number in the
+report is measured by the run that wrote it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import os
+import sys
+import time
+
+MODES = {
+    # width/height of the held-out views, reference spp, held-out / training views,
+    # timing repeats
+    "smoke": {"size": 24, "spp": 64, "heldout": 1, "train": 2, "repeats": 2},
+    "quick": {"size": 48, "spp": 256, "heldout": 2, "train": 3, "repeats": 5},
+    "full": {"size": 96, "spp": 1024, "heldout": 2, "train": 3, "repeats": 7},
+}
+SECTION_ORDER = ("pareto", "solvers", "size", "seed", "stability")
+# execution order: fits (size) first, so the Pareto front can include fitted VLMs
+RUN_ORDER = ("size", "pareto", "solvers", "seed", "stability")
+
+
+def _sections():
+    from . import (_report_pareto, _report_seed, _report_size, _report_solvers,
+                   _report_stability)
+
+    return {
+        "size": lambda ctx, a: _report_size.run(ctx, a.out, a.mode, a.repeats),
+        "pareto": lambda ctx, a: _report_pareto.run(ctx, a.out, a.mode, a.repeats,
+                                                    a.tolerance),
+        "solvers": lambda ctx, a: _report_solvers.run(ctx, a.out, a.mode),
+        "seed": lambda ctx, a: _report_seed.run(ctx, a.out, a.mode, a.repeats),
+        "stability": lambda ctx, a: _report_stability.run(ctx, a.out, a.mode),
+    }
+
+
+TITLES = {
+    "pareto": "1. Error against frame time (Pareto front), Cornell box",
+    "solvers": "2. Error against fitting wall time, per solver",
+    "size": "3. Error against VLM size: unfitted against fitted",
+    "seed": "4. The seed's tables on this machine",
+    "stability": "5. Stability map",
+}
+
+
+def run_report(out: str, mode: str = "quick", tolerance: float = 0.12, only=None,
+               repeats: int | None = None, log=print) -> dict:
+    """Run the report into folder `out`; returns a dict with `path` (report.md),
+    `seconds`, `headline` and `sections` (name -> SectionResult).
+
+    `mode`: "smoke", "quick" or "full"; `only`: optional subset of section names
+    (the others are reported as "not run: not selected")."""
+    from ._report_common import (SectionResult, machine, machine_line, run_section,
+                                 write_csv)
+    from ._report_cornell import Cornell
+
+    if mode not in MODES:
+        raise ValueError(f"mode must be one of {tuple(MODES)}, got {mode!r}")
+    cfg = dict(MODES[mode])
+    if repeats is not None:
+        cfg["repeats"] = int(repeats)
+    os.makedirs(out, exist_ok=True)
+    t0 = time.perf_counter()
+    m = machine()
+    ctx = {"machine": m, "machine_line": machine_line(m), "mode": mode, "cfg": cfg,
+           "vlms": {}}
+    log(f"report ({mode}) on {ctx['machine_line']} -> {out}")
+    ctx["cornell"] = Cornell(cfg["size"], cfg["size"], cfg["spp"], cfg["heldout"],
+                             cfg["train"])
+    args = argparse.Namespace(out=out, mode=mode, repeats=cfg["repeats"],
+                              tolerance=tolerance)
+    funcs = _sections()
+    results = {}
+    for name in RUN_ORDER:
+        if only and name not in only:
+            results[name] = SectionResult(TITLES[name], not_run="not selected (--only)")
+            continue
+        log(f"[{time.perf_counter() - t0:7.1f} s] section {name} ...")
+        r = run_section(TITLES[name], funcs[name], ctx, args, log=log)
+        r.title = TITLES[name]
+        results[name] = r
+        state = f"not run: {r.not_run}" if r.not_run else "done"
+        log(f"[{time.perf_counter() - t0:7.1f} s] section {name}: {state} "
+            f"({r.seconds:.1f} s)")
+        for tname, rows in r.tables.items():
+            write_csv(os.path.join(out, f"{tname}.csv"), rows)
+    seconds = time.perf_counter() - t0
+    headline = _headline(results, ctx)
+    path = _write_markdown(out, results, ctx, headline, seconds, tolerance)
+    with open(os.path.join(out, "report.json"), "w") as f:
+        json.dump({"machine": m, "mode": mode, "config": cfg, "seconds": seconds,
+                   "headline": headline,
+                   "sections": {k: {"not_run": v.not_run, "seconds": v.seconds,
+                                    "tables": sorted(v.tables), "figures": v.figures,
+                                    "notes": v.notes} for k, v in results.items()}},
+                  f, indent=1, default=str)
+    log(f"report written: {path} ({seconds:.1f} s)")
+    return {"path": path, "seconds": seconds, "headline": headline, "sections": results}
+
+
+def _headline(results, ctx) -> dict:
+    h = {}
+    for r in results.values():
+        h.update(r.headline)
+    # frame time of the smallest VLM that reached the goal (or the best one)
+    label = h.get("smallest_vlm_label")
+    pareto = results.get("pareto")
+    if label and pareto and "pareto_cornell" in pareto.tables:
+        rows = [r for r in pareto.tables["pareto_cornell"]
+                if r["vlm"] == label and r["grid"] == "none"]
+        if rows:
+            txt = f"JAX {rows[0]['jax_ms']:.2f} ms"
+            if "gl_ms" in rows[0]:
+                txt += f", GL {rows[0]['gl_ms']:.2f} ms"
+            h["smallest_vlm_frame_time"] = txt + f" ({ctx['cornell'].width}x" \
+                                                 f"{ctx['cornell'].height}, no grid)"
+    return h
+
+
+def _write_markdown(out, results, ctx, headline, seconds, tolerance) -> str:
+    from vlmfit._atomic import atomic_write_text
+
+    from ._report_common import markdown_table
+
+    m = ctx["machine"]
+    cfg = ctx["cfg"]
+    cb = ctx["cornell"]
+    lines = ["# vlmfit speed against accuracy report", "",
+             f"Generated {datetime.datetime.now().isoformat(timespec='seconds')} by "
+             f"`python -m experiments.report --mode {ctx['mode']}` in {seconds:.1f} s.", "",
+             "## Machine", "",
+             f"- platform: {m['platform']}",
+             f"- CPU count: {m['cpu_count']} ({m['cpus_usable']} usable), "
+             f"processor: {m['processor']}",
+             f"- Python {m['python']}, JAX {m.get('jax')} on {m.get('jax_devices', '?')}", "",
+             f"Mode `{ctx['mode']}`: Cornell held-out views {cb.width}x{cb.height}, "
+             f"{len(cb.heldout_views)} held-out view(s) (cameras and point lights not used "
+             f"for fitting), references {cb.spp} spp "
+             "(the project's one-bounce path tracer), timings = median of "
+             f"{cfg['repeats']} repeats after a warm-up, spread = half the interquartile "
+             "range. Errors are relative L2 of the indirect image.", "",
+             "## Headline figures", ""]
+    names = {"smallest_vlm": "Smallest VLM reaching 0.12 relative L2 (Cornell held-out)",
+             "smallest_vlm_frame_time": "Its frame time",
+             "grid_speedup_jax": "Grid speedup (JAX frame)",
+             "grid_speedup_jax_config": "  measured on",
+             "grid_speedup_gl": "Grid speedup (GL frame)",
+             "grid_speedup_gl_config": "  measured on",
+             "fast_builder_speedup": "Fast builder speedup over the seed's builder",
+             "fast_builder_speedup_config": "  measured on"}
+    shown = False
+    for key, title in names.items():
+        if key in headline:
+            v = headline[key]
+            v = f"{v:.2f}x" if isinstance(v, float) else v
+            lines.append(f"- {title}: {v}")
+            shown = True
+    for key, v in headline.items():
+        if key not in names and not key.endswith("_label"):
+            lines.append(f"- {key}: {v:.4g}" if isinstance(v, float) else f"- {key}: {v}")
+            shown = True
+    if not shown:
+        lines.append("_No headline figure could be measured in this run._")
+    lines.append("")
+    for name in SECTION_ORDER:
+        r = results[name]
+        lines += [f"## {r.title}", ""]
+        if r.not_run:
+            lines += [f"**not run: {r.not_run}**", ""]
+            continue
+        lines.append(f"_Section wall time {r.seconds:.1f} s._")
+        lines.append("")
+        for png in r.figures:
+            lines += [f"![{png}]({png})", ""]
+        for t in r.text:
+            lines += [t, ""]
+        for note in r.notes:
+            lines += [f"- {note}"]
+        if r.notes:
+            lines.append("")
+        for tname, rows in r.tables.items():
+            lines += [f"Table `{tname}` ([{tname}.csv]({tname}.csv)):", "",
+                      markdown_table(rows), ""]
+    path = os.path.join(out, "report.md")
+    atomic_write_text(path, "\n".join(lines))
+    return path
+
+
+def build_parser(p=None):
+    p = p or argparse.ArgumentParser(prog="python -m experiments.report",
+                                     description=__doc__.split("\n\n")[0])
+    p.add_argument("--out", default="out/report", help="output folder (default out/report)")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--quick", action="store_true", help="the CI size: under 5 minutes")
+    g.add_argument("--smoke", action="store_true", help="the test size: seconds")
+    p.add_argument("--tolerance", type=float, default=0.12,
+                   help="held-out error the Pareto pick must reach (default 0.12)")
+    p.add_argument("--only", nargs="+", choices=SECTION_ORDER, help="run these sections only")
+    p.add_argument("--repeats", type=int, help="timing repeats (default per mode)")
+    return p
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    mode = "smoke" if args.smoke else "quick" if args.quick else "full"
+    r = run_report(args.out, mode, args.tolerance, args.only, args.repeats)
+    for k, v in r["headline"].items():
+        if not k.endswith("_label"):
+            print(f"{k}: {v}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
