@@ -1,9 +1,11 @@
 """The candidate grid's layout for the GPU: flat candidate lists and the cell query.
 
-The shader's `vlm_grid_cell` (shaders/irradiance.glsl) mirrors `vlmfit.Grid.query`:
-cell `floor((p - lo) / cell_size)` clamped to the resolution, flattened x-major
-(`(ix * ny + iy) * nz + iz`); each cell has `capacity` slots, a slot `>= num_faces`
-(the sentinel) is empty.
+The shader's `vlm_grid_cell` (shaders/irradiance.glsl) mirrors `vlmfit.Grid.cell_index`:
+points outside `bounds` get no candidates; inside, cell `floor((p - lo) / cell_size)`
+(float32, `cell_size = (hi - lo) / resolution`) clamped to the resolution, rows
+x-major (`(ix * ny + iy) * nz + iz`). Each row has `capacity` slots; a slot `>=
+num_faces` (the sentinel) is empty. A :class:`vlmfit.CombinedGrid` whose parts share
+bounds and resolution is flattened into one list per cell (indices offset per part).
 """
 
 from __future__ import annotations
@@ -13,16 +15,36 @@ import numpy as np
 from vlmfit import VlmfitError
 
 
+def _rows(grid):
+    """`(cells, K)` int32 rows, `(2, 3)` float32 bounds, resolution of a grid."""
+    if hasattr(grid, "parts"):  # CombinedGrid
+        rows, ref = [], None
+        for g, off in zip(grid.parts, grid.offsets):
+            cells, bounds, res = _rows(g)
+            if ref is None:
+                ref = (bounds, res)
+            elif res != ref[1] or not np.array_equal(bounds, ref[0]):
+                raise VlmfitError("renderer: a combined grid's parts must share bounds and "
+                                  "resolution on the GPU")
+            rows.append(np.where(cells == g.sentinel, grid.sentinel, cells + off))
+        return np.concatenate(rows, 1).astype(np.int32), ref[0], ref[1]
+    return (np.asarray(grid.cells, np.int32), np.asarray(grid.bounds, np.float32),
+            tuple(int(x) for x in grid.resolution))
+
+
 def grid_layout(grid, num_faces: int) -> dict:
-    """`{"candidates": (cells * K,) int32, "resolution": (3,), "lo": (3,), "cell_size": (3,),
-    "capacity": K}` for a :class:`vlmfit.Grid` built for a VLM of `num_faces` faces."""
-    cells = np.asarray(grid.cells, np.int32)
-    res = np.asarray(grid.resolution, np.int64).reshape(3)
-    lo, hi = (np.asarray(b, np.float64) for b in np.asarray(grid.bounds, np.float64))
-    if cells.ndim != 2 or cells.shape[0] != int(np.prod(res)):
-        raise VlmfitError(f"grid: cells must be ({int(np.prod(res))}, K), got {cells.shape}")
+    """`{"candidates": (cells * K,) int32, "resolution": (3,), "lo", "hi", "cell_size":
+    (3,) float32, "capacity": K}` for a :class:`vlmfit.Grid` (or a
+    :class:`vlmfit.CombinedGrid`) built for a VLM of `num_faces` faces."""
     if int(grid.sentinel) != num_faces:
-        raise VlmfitError(f"grid: sentinel {int(grid.sentinel)} does not match the VLM's "
-                          f"{num_faces} faces (built for another VLM?)")
-    return {"candidates": np.ascontiguousarray(cells.reshape(-1)), "resolution": res,
-            "lo": lo, "cell_size": (hi - lo) / res, "capacity": int(cells.shape[1])}
+        raise VlmfitError(f"renderer: grid sentinel {int(grid.sentinel)} does not match the "
+                          f"VLM's {num_faces} faces (built for another VLM?)")
+    cells, bounds, res = _rows(grid)
+    if cells.ndim != 2 or cells.shape[0] != int(np.prod(res)):
+        raise VlmfitError(f"renderer: grid cells must be ({int(np.prod(res))}, K), got "
+                          f"{cells.shape}")
+    lo, hi = bounds[0], bounds[1]
+    cell_size = ((hi - lo) / np.asarray(res, np.float32)).astype(np.float32)
+    return {"candidates": np.ascontiguousarray(cells.reshape(-1)),
+            "resolution": np.asarray(res), "lo": lo, "hi": hi, "cell_size": cell_size,
+            "capacity": int(cells.shape[1])}

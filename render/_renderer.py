@@ -165,6 +165,7 @@ class Renderer:
         for prog in (self.prog_lighting, self.prog_phase1):
             _set(prog, "shadow_atlas", 3)
         self._empty_vao = ctx.vertex_array(self.prog_lighting, [])
+        self._default_fbo = ctx.detect_framebuffer(0)  # a wrapper of name 0; not released
         self._objects.append(self._empty_vao)
 
     def _upload_scene(self, scene):
@@ -383,6 +384,7 @@ class Renderer:
             info = self._grid_info
             _set(prog, "grid_resolution", tuple(int(x) for x in info["resolution"]))
             _set(prog, "grid_lo", tuple(float(x) for x in info["lo"]))
+            _set(prog, "grid_hi", tuple(float(x) for x in info["hi"]))
             _set(prog, "grid_cell_size", tuple(float(x) for x in info["cell_size"]))
             _set(prog, "grid_capacity", int(info["capacity"]))
 
@@ -453,6 +455,9 @@ class Renderer:
                 self.timings[name] = 1e3 * (now - marks[0])
                 marks[0] = now
 
+        # bound again at the end: our targets may be released while moderngl still
+        # remembers them as bound (it re-binds that name when it creates a framebuffer)
+        previous_fbo = ctx.fbo if ctx.fbo is not None else self._default_fbo
         ctx.disable(ctx.CULL_FACE | ctx.BLEND)
         ctx.enable(ctx.DEPTH_TEST)
         ctx.wireframe = False
@@ -481,6 +486,7 @@ class Renderer:
         self.fbo_lighting.use()
         self._empty_vao.render(ctx.TRIANGLES, vertices=3)
         mark("lighting")
+        previous_fbo.use()
 
     def _read_texture(self, tex):
         w, h = tex.size
@@ -520,8 +526,15 @@ class Renderer:
         """The last G-buffer pass's world-to-clip `(4, 4)` matrix."""
         return self._view_proj
 
+    def radiance(self) -> np.ndarray:
+        """The phase-1 VLM radiance used by the last frame: `(T, 3)` float32."""
+        r = np.frombuffer(self._rad.read(), np.float32)[: 4 * self.num_faces]
+        return r.reshape(self.num_faces, 4)[:, :3].copy()
+
     def release(self):
         """Free every GL object (and the context if the renderer made it)."""
+        if self.ctx is not None and self.ctx.fbo in self._targets + self._objects:
+            self._default_fbo.use()
         self._release_targets()
         for obj in reversed(self._objects):
             obj.release()

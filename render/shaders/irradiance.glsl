@@ -50,6 +50,7 @@ uniform sampler2D shadow_atlas;  // r = distance to the light (or depth along a 
 uniform int grid_enabled;
 uniform ivec3 grid_resolution;
 uniform vec3 grid_lo;
+uniform vec3 grid_hi;
 uniform vec3 grid_cell_size;
 uniform int grid_capacity;
 
@@ -124,8 +125,10 @@ vec3 vlm_direct_irradiance(vec3 p, vec3 n) {
     return e;
 }
 
-// The grid cell of p (mirrors vlmfit.Grid.query: floor((p - lo) / cell), clamped).
+// The grid row of p, -1 outside the bounds (mirrors vlmfit.Grid.cell_index:
+// floor((p - lo) / cell_size) clamped to the resolution, rows x-major).
 int vlm_grid_cell(vec3 p) {
+    if (any(lessThan(p, grid_lo)) || any(greaterThan(p, grid_hi))) return -1;
     ivec3 c = ivec3(floor((p - grid_lo) / grid_cell_size));
     c = clamp(c, ivec3(0), grid_resolution - 1);
     return (c.x * grid_resolution.y + c.y) * grid_resolution.z + c.z;
@@ -143,7 +146,9 @@ vec3 vlm_face_contribution(int t, vec3 p, vec3 n) {
 vec3 vlm_indirect_irradiance_over_pi(vec3 p, vec3 n, int id) {
     vec3 sum = vec3(0.0);
     if (grid_enabled != 0) {
-        int base = vlm_grid_cell(p) * grid_capacity;
+        int cell = vlm_grid_cell(p);
+        if (cell < 0) return sum;  // outside the grid: only sentinels
+        int base = cell * grid_capacity;
         for (int k = 0; k < grid_capacity; ++k) {
             int t = grid_cand[base + k];
             if (t < 0 || t >= num_faces) continue;  // sentinel slot

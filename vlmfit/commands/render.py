@@ -19,6 +19,9 @@ def register(sub):
     p.add_argument("--indirect-only", action="store_true", help="write only the VLM's light")
     p.add_argument("--backend", choices=("jax", "gl"), default="jax")
     p.add_argument("--no-shadows", action="store_true", help="skip shadow rays")
+    p.add_argument("--gl-phase1", action="store_true",
+                   help="gl backend: compute phase 1 on the GPU with shadow maps (default: "
+                        "upload the JAX model's, as the jax backend computes it)")
     p.add_argument("--supersample", type=int, default=1, help="k for k x k samples per pixel")
     p.add_argument("--grid", type=int, nargs=3, metavar=("NX", "NY", "NZ"),
                    help="use a candidate grid of this resolution")
@@ -46,14 +49,24 @@ def run(args) -> int:
     if args.grid:
         from vlmfit import build_grid
 
+        # pad the scene's bounds: receivers on the outermost walls land a rounding error
+        # outside them, and points outside a grid get no candidates
+        lo, hi = scene.bounds
+        pad = 1e-3 * float((hi - lo).max()) + 1e-6
         grid = build_grid(vlm, resolution=tuple(args.grid), capacity=args.capacity,
-                          range=args.range, bounds=scene.bounds)
+                          range=args.range, bounds=(lo - pad, hi + pad))
     t0 = time.perf_counter()
     if args.backend == "gl":
         from render import render_frame
+        from vlmfit import vlm_face_radiance
 
+        # Phase 1 from the JAX model (shadow rays), like the jax backend; --gl-phase1
+        # computes it on the GPU with shadow maps instead (the viewer's fast path).
+        radiance = None if args.gl_phase1 else vlm_face_radiance(
+            scene, vlm, tuple(view.lights), shadows=not args.no_shadows)
         img = render_frame(scene, vlm, view.camera, view.lights, grid=grid,
-                           indirect_only=args.indirect_only, shadows=not args.no_shadows)
+                           indirect_only=args.indirect_only, shadows=not args.no_shadows,
+                           radiance=radiance)
     else:
         from vlmfit import render_view
 
