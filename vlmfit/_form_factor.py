@@ -18,6 +18,18 @@ leaves the hemisphere to the point where it re-enters. The kernel therefore has 
 shape (3 edge terms + 1 horizon term) and vectorises over any broadcast of receivers
 and triangles: all-pairs `(N, T)` for dense shading, gathered `(N, K)` for the grid.
 
+How the kernel is made cheap (it is evaluated ~1e9 times per image):
+
+- A clipped edge `s = r_i + sigma (r_j - r_i)`, `e = r_i + tau (r_j - r_i)` has
+  `s x e = (tau - sigma) (r_i x r_j)`: the unit vector of the edge term is that of the
+  unclipped edge, and only the angle changes. `s . e` is a blend of the dot products
+  `r_i . r_i`, `r_i . r_j`, `r_j . r_j`. So one cross product, one `rsqrt` and one
+  angle per edge, whether or not it is clipped.
+- The closing segment lies in the horizon plane, so its cross product is parallel to
+  `n` and its term is `|n| atan2(n . (X x Y), |n| X . Y)`: no square root.
+- `atan2` is a float32 minimax polynomial (|error| < 2e-7 rad) with a `custom_jvp`:
+  XLA's CPU backend calls scalar `atan2f` from libm, which dominated the run time.
+
 Every division and square root is guarded by the double-where idiom, so values and
 gradients stay finite for points on the triangle's plane, on an edge or a vertex,
 edge-on and zero-area triangles, and triangles crossing or below the horizon.
@@ -31,10 +43,23 @@ import jax
 import jax.numpy as jnp
 
 _INV_2PI = 1.0 / (2.0 * math.pi)
+_HALF_PI = 0.5 * math.pi
 # Below these (metres^2 x metres^2 and metres), the sine of an edge's angle and the
 # horizon crossing are treated as degenerate; the term they guard vanishes there.
 _TINY_CROSS = 1e-24
 _TINY_HEIGHT = 1e-12
+
+# atan(t) = t * P(t^2) on [0, 1]: minimax-weighted fit, max error 4e-8 (1.3e-7 in f32).
+_ATAN_COEF = (
+    0.9999993354510336,
+    -0.33329860288074475,
+    0.19946560107609826,
+    -0.13908602414790047,
+    0.0964212944376376,
+    -0.05591142016988283,
+    0.021862342748786734,
+    -0.004054400575642328,
+)
 
 
 def _dot(u, v):
@@ -53,14 +78,140 @@ def _select(cond, u, v):
     return tuple(jnp.where(cond, ui, vi) for ui, vi in zip(u, v))
 
 
-def _edge_term(s, e, n):
-    """`n . (s x e) * angle(s, e) / |s x e|`, finite (and 0) when `s x e` vanishes."""
-    c = _cross(s, e)
-    q = _dot(c, c)
-    ok = q > _TINY_CROSS * _dot(s, s) * _dot(e, e) + 1e-38
-    length = jnp.sqrt(jnp.where(ok, q, 1.0))
-    angle = jnp.arctan2(length, _dot(s, e))
-    return jnp.where(ok, _dot(n, c) * angle / length, 0.0)
+@jax.custom_jvp
+def _recip(x):
+    """`1 / x` for normal floats `x != 0` (float32: 2.5 ulp, from mul/add/bit ops).
+
+    XLA's CPU fusion pass will not duplicate a division into several consumers and
+    splits the kernel at every one; a Newton iteration from a bit-trick guess is plain
+    arithmetic and fuses. Three steps from the guess reach float32 precision."""
+    if x.dtype != jnp.float32:
+        return 1.0 / x
+    i = jax.lax.bitcast_convert_type(x, jnp.int32)
+    r = jax.lax.bitcast_convert_type(jnp.int32(0x7EF311C3) - i, x.dtype)
+    for _ in range(3):
+        r = r * (2.0 - x * r)
+    return r
+
+
+@_recip.defjvp
+def _recip_jvp(primals, tangents):
+    r = _recip(primals[0])
+    return r, -r * r * tangents[0]
+
+
+@jax.custom_jvp
+def _rsqrt(x):
+    """`1 / sqrt(x)` for normal floats `x > 0` (float32: 2.5 ulp, mul/add/bit ops)."""
+    if x.dtype != jnp.float32:
+        return jax.lax.rsqrt(x)
+    i = jax.lax.bitcast_convert_type(x, jnp.int32)
+    y = jax.lax.bitcast_convert_type(jnp.int32(0x5F375A86) - (i >> 1), x.dtype)
+    for _ in range(3):
+        y = y * (1.5 - 0.5 * x * y * y)
+    return y
+
+
+@_rsqrt.defjvp
+def _rsqrt_jvp(primals, tangents):
+    y = _rsqrt(primals[0])
+    return y, -0.5 * y * y * y * tangents[0]
+
+
+def _atan_poly(y, x):
+    """`atan2(y, x)` in `[0, pi]` for `y >= 0`."""
+    ax = jnp.abs(x)
+    hi = jnp.maximum(y, ax)
+    lo = jnp.minimum(y, ax)
+    t = lo * _recip(jnp.where(hi > 1e-30, hi, 1.0))
+    z = t * t
+    p = jnp.asarray(_ATAN_COEF[-1], t.dtype)
+    for coef in _ATAN_COEF[-2::-1]:
+        p = p * z + coef
+    r = t * p
+    r = jnp.where(y > ax, _HALF_PI - r, r)
+    return jnp.where(x < 0.0, math.pi - r, r)
+
+
+def _atan2_tangent(y, x, dy, dx):
+    r2 = x * x + y * y
+    ok = r2 > 1e-30
+    return jnp.where(ok, (x * dy - y * dx) * _recip(jnp.where(ok, r2, 1.0)), 0.0)
+
+
+@jax.custom_jvp
+def _atan2_nonneg(y, x):
+    """`atan2(y, x)` for `y >= 0` (float32 polynomial, finite derivative at 0, 0)."""
+    return _atan_poly(y, x)
+
+
+@jax.custom_jvp
+def _atan2(y, x):
+    """`atan2(y, x)` (float32 polynomial, finite derivative at the origin)."""
+    r = _atan_poly(jnp.abs(y), x)
+    return jnp.where(y < 0.0, -r, r)
+
+
+@_atan2_nonneg.defjvp
+def _atan2_nonneg_jvp(primals, tangents):
+    (y, x), (dy, dx) = primals, tangents
+    return _atan2_nonneg(y, x), _atan2_tangent(y, x, dy, dx)
+
+
+@_atan2.defjvp
+def _atan2_jvp(primals, tangents):
+    (y, x), (dy, dx) = primals, tangents
+    return _atan2(y, x), _atan2_tangent(y, x, dy, dx)
+
+
+def _kernel(p, n, n_len, a, b, c, tri_n):
+    """Form factor from SoA tuples; `n_len = |n|`, `tri_n = (b - a) x (c - a)`."""
+    r = (_sub(a, p), _sub(b, p), _sub(c, p))
+    front = _dot(r[0], tri_n) < 0.0  # x lies on the emitting side of the plane
+    h = tuple(_dot(n, ri) for ri in r)
+    above = tuple(hi > 0.0 for hi in h)
+    sq = tuple(_dot(ri, ri) for ri in r)
+
+    total = 0.0
+    exit_pt = (0.0, 0.0, 0.0)
+    entry_pt = (0.0, 0.0, 0.0)
+    clipped = False
+    for i, j in ((0, 1), (1, 2), (2, 0)):
+        cr = _cross(r[i], r[j])
+        q = _dot(cr, cr)
+        m = _dot(n, cr)
+        dij = _dot(r[i], r[j])
+        ok = q > _TINY_CROSS * sq[i] * sq[j] + 1e-38
+        inv = _rsqrt(jnp.where(ok, q, 1.0))
+        # Clip: s = r_i + sigma (r_j - r_i), e = r_i + tau (r_j - r_i).
+        crosses = above[i] != above[j]
+        den = h[i] - h[j]
+        ok_t = crosses & (jnp.abs(den) > _TINY_HEIGHT)
+        t = jnp.where(ok_t, h[i] * _recip(jnp.where(ok_t, den, 1.0)), 0.5)
+        s = 1.0 - t
+        lam = jnp.where(above[i], jnp.where(above[j], 1.0, t), s)
+        se = jnp.where(above[i], jnp.where(above[j], dij, s * sq[i] + t * dij),
+                       s * dij + t * sq[j])
+        angle = _atan2_nonneg(lam * (q * inv), se)
+        live = ok & (above[i] | above[j])
+        total = total + jnp.where(live, m * inv * angle, 0.0)
+        leaves = above[i] & ~above[j]
+        enters = ~above[i] & above[j]
+        x_ij = tuple(r[i][k] + t * (r[j][k] - r[i][k]) for k in range(3))
+        exit_pt = _select(leaves, x_ij, exit_pt)
+        entry_pt = _select(enters, x_ij, entry_pt)
+        clipped = clipped | leaves
+    # The closing segment lies in the horizon plane: its cross product is parallel to n.
+    m_h = _dot(n, _cross(exit_pt, entry_pt))
+    d_h = _dot(exit_pt, entry_pt)
+    total = total + jnp.where(clipped, n_len * _atan2(m_h, n_len * d_h), 0.0)
+    return jnp.where(front, jnp.maximum(-total, 0.0) * _INV_2PI, 0.0)
+
+
+def _norm(n):
+    q = _dot(n, n)
+    ok = q > 0.0
+    return jnp.where(ok, jnp.sqrt(jnp.where(ok, q, 1.0)), 0.0)
 
 
 def form_factor_components(p, n, a, b, c):
@@ -72,32 +223,8 @@ def form_factor_components(p, n, a, b, c):
 
     **Returns:** the form factor, an array of the broadcast shape, `>= 0`.
     """
-    r = (_sub(a, p), _sub(b, p), _sub(c, p))
     tri_n = _cross(_sub(b, a), _sub(c, a))
-    front = _dot(r[0], tri_n) < 0.0  # x lies on the emitting side of the plane
-    h = tuple(_dot(n, ri) for ri in r)
-    above = tuple(hi > 0.0 for hi in h)
-
-    total = 0.0
-    exit_pt = (0.0, 0.0, 0.0)
-    entry_pt = (0.0, 0.0, 0.0)
-    clipped = False
-    for i, j in ((0, 1), (1, 2), (2, 0)):
-        crosses = above[i] != above[j]
-        den = h[i] - h[j]
-        ok = crosses & (jnp.abs(den) > _TINY_HEIGHT)
-        t = jnp.where(ok, h[i] / jnp.where(ok, den, 1.0), 0.5)
-        x_ij = tuple(r[i][k] + t * (r[j][k] - r[i][k]) for k in range(3))
-        start = _select(above[i], r[i], x_ij)
-        end = _select(above[j], r[j], x_ij)
-        total = total + jnp.where(above[i] | above[j], _edge_term(start, end, n), 0.0)
-        leaves = above[i] & ~above[j]
-        enters = ~above[i] & above[j]
-        exit_pt = _select(leaves, x_ij, exit_pt)
-        entry_pt = _select(enters, x_ij, entry_pt)
-        clipped = clipped | leaves
-    total = total + jnp.where(clipped, _edge_term(exit_pt, entry_pt, n), 0.0)
-    return jnp.where(front, jnp.maximum(-total, 0.0) * _INV_2PI, 0.0)
+    return _kernel(p, n, _norm(n), a, b, c, tri_n)
 
 
 def _split(x, axis_shape):
