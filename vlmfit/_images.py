@@ -30,24 +30,50 @@ def _as_hwc(img) -> np.ndarray:
     return np.ascontiguousarray(a)
 
 
+def _oiio_error(obj=None) -> str:
+    """The pending OpenImageIO error message (object's, else global), or a fallback."""
+    msg = ""
+    try:
+        msg = obj.geterror() if obj is not None else ""
+        msg = msg or _oiio().geterror()
+    except Exception:  # noqa: BLE001 - error reporting must not fail
+        pass
+    return " ".join(str(msg).split()) or "unknown OpenImageIO error"
+
+
 def _write(path: str, data: np.ndarray, fmt, extra=None):
+    """Write `data (H, W, C)` to `path` through a temporary file beside it.
+
+    Every OpenImageIO call is checked; any failure (also an OS error creating the folder
+    or the temporary file, or renaming it) raises :class:`VlmfitError`, removes the
+    temporary file and leaves an existing `path` as it was."""
     oiio = _oiio()
     h, w, c = data.shape
     spec = oiio.ImageSpec(w, h, c, fmt)
     for key, value in (extra or {}).items():
         spec.attribute(key, value)
-    with atomic_path(path) as tmp:
-        out = oiio.ImageOutput.create(tmp)
-        if out is None:
-            raise VlmfitError(f"cannot write {path}: {oiio.geterror()}")
-        try:
-            if not out.open(tmp, spec):
-                raise VlmfitError(f"cannot write {path}: {out.geterror()}")
-            if not out.write_image(data):
-                raise VlmfitError(f"cannot write {path}: {out.geterror()}")
-        finally:
+    if os.path.isdir(path):
+        raise VlmfitError(f"cannot write {path}: it is a directory")
+    try:
+        with atomic_path(path) as tmp:
+            out = oiio.ImageOutput.create(tmp)
+            if out is None:
+                raise VlmfitError(f"cannot write {path}: {_oiio_error()}")
+            opened = False
+            try:
+                if not out.open(tmp, spec):
+                    raise VlmfitError(f"cannot write {path}: {_oiio_error(out)}")
+                opened = True
+                if not out.write_image(data):
+                    raise VlmfitError(f"cannot write {path}: {_oiio_error(out)}")
+            except BaseException:
+                if opened:
+                    out.close()
+                raise
             if not out.close():
-                raise VlmfitError(f"cannot write {path}: {out.geterror()}")
+                raise VlmfitError(f"cannot write {path}: {_oiio_error(out)}")
+    except OSError as exc:
+        raise VlmfitError(f"cannot write {path}: {exc.strerror or exc}") from exc
 
 
 def write_exr(path: str, img) -> str:
@@ -88,31 +114,50 @@ def write_png(path: str, img, exposure: float | None = None, linear: bool = True
     return path
 
 
-def read_image(path: str, channels: int | None = 3) -> np.ndarray:
-    """Read an image as linear float32 `(H, W, C)`.
+def read_image(path: str, channels: int | None = 3, linear: bool | None = None) -> np.ndarray:
+    """Read an image as float32 `(H, W, C)`.
 
-    EXR/HDR are taken as linear; 8/16-bit formats (PNG, JPEG, TIFF) are taken as sRGB
-    and linearised. `channels=3` keeps RGB (a one-channel image is broadcast); `None`
-    keeps what the file has. Missing files, unreadable data, missing channels and
-    non-finite pixels raise :class:`VlmfitError`.
+    **Arguments:**
+
+    - `path`: the image file.
+    - `channels`: `3` keeps RGB (a one-channel image is broadcast; fewer than 3 channels
+      otherwise is an error); `None` keeps what the file has.
+    - `linear`: `None` (default) takes float formats (EXR, HDR, float TIFF) as linear and
+      8/16-bit formats (PNG, JPEG, TIFF) as sRGB, which it linearises; `True` takes the
+      stored values as they are (in [0, 1] for integer formats: masks and weights);
+      `False` always sRGB-decodes.
+
+    Missing files, unreadable or truncated data, missing channels and non-finite pixels
+    raise :class:`VlmfitError`.
     """
     oiio = _oiio()
+    path = os.fspath(path)
     if not os.path.isfile(path):
         raise VlmfitError(f"image not found: {path}")
     inp = oiio.ImageInput.open(path)
     if inp is None:
-        raise VlmfitError(f"cannot read {path}: {oiio.geterror()}")
+        raise VlmfitError(f"cannot read {path}: {_oiio_error()}")
     try:
         spec = inp.spec()
-        data = inp.read_image(0, 0, 0, spec.nchannels, oiio.FLOAT)
+        if spec.width < 1 or spec.height < 1 or spec.nchannels < 1:
+            raise VlmfitError(f"cannot read {path}: empty image "
+                              f"({spec.width}x{spec.height}, {spec.nchannels} channels)")
+        try:
+            data = inp.read_image(0, 0, 0, spec.nchannels, oiio.FLOAT)
+        except Exception as exc:  # noqa: BLE001 - some readers raise instead of returning
+            raise VlmfitError(f"cannot read {path}: {exc}") from exc
         if data is None:
-            raise VlmfitError(f"cannot read {path}: {inp.geterror()}")
+            raise VlmfitError(f"cannot read {path}: {_oiio_error(inp)}")
         fmt = str(spec.format)
     finally:
         inp.close()
-    data = np.asarray(data, np.float32).reshape(spec.height, spec.width, spec.nchannels)
+    data = np.asarray(data, np.float32)
+    if data.size != spec.height * spec.width * spec.nchannels:
+        raise VlmfitError(f"cannot read {path}: got {data.size} values for a "
+                          f"{spec.width}x{spec.height}x{spec.nchannels} image")
+    data = data.reshape(spec.height, spec.width, spec.nchannels)
     is_float = fmt in ("float", "half", "double")
-    if not is_float:
+    if linear is False or (linear is None and not is_float):
         data = srgb_to_linear(data)
     if channels is not None:
         if data.shape[2] == 1:
@@ -123,4 +168,4 @@ def read_image(path: str, channels: int | None = 3) -> np.ndarray:
     if not np.all(np.isfinite(data)):
         n = int((~np.isfinite(data)).any(axis=2).sum())
         raise VlmfitError(f"{path} has {n} pixels with NaN or infinite values")
-    return np.ascontiguousarray(data)
+    return np.ascontiguousarray(data, np.float32)
