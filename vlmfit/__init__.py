@@ -55,3 +55,5 @@ from ._views import save_views as save_views  # noqa: E402
 from ._views import scene_view as scene_view  # noqa: E402
 from ._reference import ReferenceResult as ReferenceResult  # noqa: E402
 from ._reference import render_reference as render_reference  # noqa: E402
+from ._targets import load_target as load_target  # noqa: E402
+from ._targets import load_weight as load_weight  # noqa: E402
