@@ -464,8 +464,11 @@ class Renderer:
         self._bind_storage()
         if need_shadows:
             self._render_shadows()
+            # the atlas is read by texelFetch in the compute and lighting passes
+            ctx.memory_barrier(ctx.TEXTURE_FETCH_BARRIER_BIT | ctx.FRAMEBUFFER_BARRIER_BIT)
         mark("shadows")
         self._render_gbuffer()
+        ctx.memory_barrier(ctx.TEXTURE_FETCH_BARRIER_BIT | ctx.FRAMEBUFFER_BARRIER_BIT)
         mark("gbuffer")
         self._atlas.use(3)
         if indirect and self._uploaded_radiance is None:

@@ -84,35 +84,40 @@ float vlm_shadow(int l, vec3 p, vec3 n) {
     Light L = lights[l];
     if (use_shadows == 0 || L.shadow.y == 0) return 1.0;
     int type = int(L.position.w);
+    bool ortho = type == VLM_DIRECTIONAL;
+    // texel footprint at p (every tile of a light has the same texel scale)
+    ShadowView S = shadow_views[L.shadow.x];
+    float texel = ortho ? S.params.x : S.params.x * length(p - L.position.xyz);
+    // normal offset (larger at grazing incidence) and a constant bias against acne
+    vec3 to_light = ortho ? -L.direction.xyz : normalize(L.position.xyz - p);
+    float c = clamp(abs(dot(n, to_light)), 0.05, 1.0);
+    float slope = min(sqrt(1.0 - c * c) / c, 4.0);
+    vec3 q = p + n * (texel * (1.0 + slope));
     int view = L.shadow.x;
-    float dist;
-    if (type == VLM_DIRECTIONAL) {
-        dist = dot(p, L.direction.xyz);
+    float dq;
+    if (ortho) {
+        dq = dot(q, L.direction.xyz);
     } else {
-        vec3 v = p - L.position.xyz;
-        dist = length(v);
-        if (L.shadow.y == 6) {  // cube faces +x -x +y -y +z -z
+        vec3 v = q - L.position.xyz;
+        dq = length(v);
+        if (L.shadow.y == 6) {  // cube faces +x -x +y -y +z -z, chosen for q itself
             vec3 a = abs(v);
             if (a.x >= a.y && a.x >= a.z) view += v.x >= 0.0 ? 0 : 1;
             else if (a.y >= a.z) view += v.y >= 0.0 ? 2 : 3;
             else view += v.z >= 0.0 ? 4 : 5;
         }
+        S = shadow_views[view];
     }
-    ShadowView S = shadow_views[view];
-    bool ortho = S.params.y > 0.5;
-    float texel = ortho ? S.params.x : S.params.x * dist;
-    // normal offset and constant bias of a couple of texels against acne
-    vec3 q = p + n * (1.5 * texel);
     vec4 clip = S.world_to_clip * vec4(q, 1.0);
     if (clip.w <= 0.0) return 0.0;
     vec2 ndc = clip.xy / clip.w;
+    // outside a spot's tile the falloff is 0 anyway; outside the directional tile: lit
     if (any(greaterThan(abs(ndc), vec2(1.0)))) return ortho ? 1.0 : 0.0;
-    float dq = ortho ? dot(q, L.direction.xyz) : length(q - L.position.xyz);
     vec2 uv = S.rect.xy + (ndc * 0.5 + 0.5) * S.rect.zw;
     ivec2 size = textureSize(shadow_atlas, 0);
     ivec2 texel_idx = clamp(ivec2(uv * vec2(size)), ivec2(0), size - 1);
     float stored = texelFetch(shadow_atlas, texel_idx, 0).r;
-    return dq - 2.0 * texel <= stored ? 1.0 : 0.0;
+    return dq - 1.5 * texel <= stored ? 1.0 : 0.0;
 }
 
 // Direct irradiance from all real lights, shadowed (rgb W/m^2).

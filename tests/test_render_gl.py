@@ -1,0 +1,335 @@
+"""The moderngl renderer against the JAX model (independent truth: ray-cast G-buffer,
+jnp form factors, embree shadow rays).
+
+Parity is measured as relative L2 `|gl - jax| / |jax|` over pixels away from object
+edges (`GBuffer.edge_mask`: both renderers sample pixel centres, but rasterisation and
+ray casting may pick different faces right at an edge). Direct light uses shadow maps
+in GL and shadow rays in JAX: they agree only away from shadow boundaries, so that test
+masks pixels within 2 pixels of a change of ray-traced visibility and uses a looser
+tolerance.
+"""
+
+from __future__ import annotations
+
+import os
+import resource
+
+import numpy as np
+import pytest
+
+import vlmfit
+
+pytestmark = pytest.mark.gl
+
+SIZE = 64
+
+
+@pytest.fixture(scope="module")
+def gl_context():
+    from render import create_context
+
+    try:
+        ctx = create_context()
+    except vlmfit.VlmfitError as exc:
+        pytest.skip(f"no OpenGL 4.3 context: {exc}")
+    yield ctx
+    ctx.release()
+
+
+@pytest.fixture
+def ctx(gl_context):
+    """The shared context, checked for GL errors before and after each test."""
+    assert gl_context.error == "GL_NO_ERROR"
+    yield gl_context
+    assert gl_context.error == "GL_NO_ERROR"
+
+
+def rel_l2(a, b, mask):
+    return float(np.linalg.norm((a - b)[mask]) / np.linalg.norm(b[mask]))
+
+
+@pytest.fixture(scope="module")
+def cornell_setup():
+    scene = vlmfit.load_scene("cornell", width=SIZE, height=SIZE)
+    vlm = vlmfit.cornell_vlm(scene)
+    view = vlmfit.scene_view(scene)
+    res = vlmfit.render_view(scene, vlm, view.camera, view.lights)
+    return scene, vlm, view, res
+
+
+def _padded_bounds(scene):
+    lo, hi = scene.bounds
+    pad = 1e-3 * float((hi - lo).max()) + 1e-6
+    return np.stack([lo - pad, hi + pad])
+
+
+def test_context_error_names_what_to_install():
+    from render import create_context
+
+    with pytest.raises(vlmfit.VlmfitError, match="apt-get install"):
+        create_context(backend="no-such-backend")
+
+
+def test_include_preprocessor_expands_once():
+    from render import _shaders
+
+    src = _shaders.source("lighting.glsl", "FRAGMENT_SHADER")
+    assert src.count("float vlm_form_factor(") == 1
+    assert "#include" not in src
+    assert src.startswith("#version 430")
+
+
+def test_form_factor_kernel_matches_jax(ctx, rng):
+    """form_factor.glsl in a compute shader vs vlmfit.form_factor_pairs."""
+    from render import _shaders
+
+    n = 4096
+    p = rng.normal(size=(n, 3)).astype(np.float32)
+    nrm = rng.normal(size=(n, 3))
+    nrm = (nrm / np.linalg.norm(nrm, axis=1, keepdims=True)).astype(np.float32)
+    tri = rng.normal(size=(n, 3, 3)).astype(np.float32)
+    tri[:64, 2] = tri[:64, 1]  # zero-area faces
+    p[64:128] = tri[64:128, 0]  # receivers on a vertex
+    p[128:192] = tri[128:192].mean(1) + 1e-3 * rng.normal(size=(64, 3))  # near the plane
+    data = np.zeros((n, 5, 4), np.float32)
+    data[:, 0, :3], data[:, 1, :3], data[:, 2:, :3] = p, nrm, tri
+    src = """#version 430
+layout(local_size_x = 64) in;
+#include "form_factor.glsl"
+layout(std430, binding = 0) readonly buffer In { vec4 d[]; };
+layout(std430, binding = 1) writeonly buffer Out { float o[]; };
+void main() {
+    uint i = gl_GlobalInvocationID.x;
+    o[i] = vlm_form_factor(d[5 * i].xyz, d[5 * i + 1].xyz, d[5 * i + 2].xyz,
+                           d[5 * i + 3].xyz, d[5 * i + 4].xyz);
+}"""
+    src = src.replace('#include "form_factor.glsl"', _shaders.preprocess("form_factor.glsl"))
+    prog = ctx.compute_shader(src)
+    b_in, b_out = ctx.buffer(data.tobytes()), ctx.buffer(reserve=4 * n)
+    try:
+        b_in.bind_to_storage_buffer(0)
+        b_out.bind_to_storage_buffer(1)
+        prog.run(n // 64)
+        got = np.frombuffer(b_out.read(), np.float32)
+    finally:
+        for obj in (prog, b_in, b_out):
+            obj.release()
+    want = np.asarray(vlmfit.form_factor_pairs(p, nrm, tri))
+    assert np.all(np.isfinite(got))
+    np.testing.assert_allclose(got, want, atol=2e-6)
+    assert np.all(got[:64] == 0.0)
+
+
+def test_gbuffer_matches_ray_cast(ctx, cornell_setup):
+    from render import Renderer
+
+    scene, vlm, view, res = cornell_setup
+    gb = res.gbuffer
+    keep = ~gb.edge_mask()
+    with Renderer(scene, view.camera, view.lights, ctx=ctx) as r:
+        r.set_vlm(vlm, radiance=res.radiance)
+        r.render(indirect_only=True)
+        g = r.read_gbuffer()
+    shape = (SIZE, SIZE, 3)
+    np.testing.assert_array_equal(g["ids"][keep], gb.ids.reshape(SIZE, SIZE)[keep])
+    np.testing.assert_allclose(g["position"][keep], gb.position.reshape(shape)[keep],
+                               atol=2e-6)
+    np.testing.assert_allclose(g["normal"][keep], gb.normal.reshape(shape)[keep], atol=1e-6)
+    np.testing.assert_allclose(g["albedo"][keep], gb.albedo.reshape(shape)[keep], atol=1e-7)
+
+
+def test_indirect_parity_dense(ctx, cornell_setup):
+    from render import render_frame
+
+    scene, vlm, view, res = cornell_setup
+    keep = ~res.gbuffer.edge_mask()
+    img = render_frame(scene, vlm, view.camera, view.lights, indirect_only=True,
+                       radiance=res.radiance, ctx=ctx)
+    assert img.shape == (SIZE, SIZE, 3) and img.dtype == np.float32
+    assert rel_l2(img, res.indirect, keep) <= 1e-4
+
+
+def test_indirect_parity_grid(ctx, cornell_setup):
+    from render import render_frame
+    from vlmfit._grid import build_grid
+
+    scene, vlm, view, res = cornell_setup
+    grid = build_grid(vlm, resolution=(6, 6, 6), capacity=48, range=4.0,
+                      bounds=_padded_bounds(scene))
+    ref = vlmfit.render_view(scene, vlm, view.camera, view.lights, grid=grid,
+                             gbuffer=res.gbuffer, indirect_only=True)
+    keep = ~res.gbuffer.edge_mask()
+    img = render_frame(scene, vlm, view.camera, view.lights, grid=grid, indirect_only=True,
+                       radiance=ref.radiance, ctx=ctx)
+    assert rel_l2(img, ref.indirect, keep) <= 1e-4
+    # and the grid really restricts the sum: a 1-slot grid gives a different image
+    small = render_frame(scene, vlm, view.camera, view.lights, grid=grid.truncate(1),
+                         indirect_only=True, radiance=ref.radiance, ctx=ctx)
+    assert rel_l2(small, ref.indirect, keep) > 1e-2
+
+
+def test_gpu_phase1_matches_jax(ctx, cornell_setup):
+    from render import Renderer
+
+    scene, vlm, view, res = cornell_setup
+    with Renderer(scene, view.camera, view.lights, ctx=ctx) as r:
+        r.set_vlm(vlm)  # phase 1 on the GPU
+        r.render(indirect_only=True, shadows=False)
+        unshadowed = r.radiance()
+        r.render(indirect_only=True, shadows=True)
+        shadowed = r.radiance()
+    want = np.asarray(vlmfit.vlm_face_radiance(scene, vlm, view.lights, shadows=False))
+    np.testing.assert_allclose(unshadowed, want, rtol=1e-5, atol=1e-7)
+    want = res.radiance
+    # shadow maps vs shadow rays: the same faces are lit except near shadow boundaries
+    agree = np.all(np.isclose(shadowed, want, rtol=1e-4, atol=1e-6), axis=1)
+    assert agree.mean() >= 0.9
+    assert rel_l2(shadowed, want, np.ones(len(want), bool)) <= 0.05
+
+
+def _shadow_boundary(scene, gb, lights, radius=2):
+    """`(H, W)` bool: pixels within `radius` of a change of any light's visibility."""
+    vis = np.ones((len(gb.coverage), len(lights)), np.float32)
+    p, n, _, _ = gb.covered()
+    vis[gb.coverage] = vlmfit.light_visibility(scene, p, n, lights)
+    vis = vis.reshape(gb.height, gb.width, -1)
+    out = np.zeros((gb.height, gb.width), bool)
+    for dy in range(-radius, radius + 1):
+        for dx in range(-radius, radius + 1):
+            sh = np.roll(np.roll(vis, dy, 0), dx, 1)
+            out |= np.any(sh != vis, axis=-1)
+    return out
+
+
+def test_direct_parity_all_light_types(ctx, cornell_setup):
+    """Point, spot and directional lights: exact without shadows; with shadow maps,
+    relative L2 <= 2e-3 away from shadow boundaries (shadow rays vs shadow maps)."""
+    from render import Renderer
+
+    scene, vlm, view, _ = cornell_setup
+    # the box spans [0, 0.556] x [0, 0.549] x [0, 0.559] m, open towards -z
+    lights = (
+        vlmfit.PointLight((0.15, 0.45, 0.2), (0.06, 0.05, 0.04)),
+        vlmfit.SpotLight((0.4, 0.5, 0.1), (-0.3, -1.0, 0.4), (0.2, 0.2, 0.15),
+                         np.radians(15), np.radians(35)),
+        vlmfit.DirectionalLight((0.3, -0.4, 1.0), (0.5, 0.6, 0.7)),
+    )
+    gb = vlmfit.render_gbuffer(scene, view.camera)
+    keep = ~gb.edge_mask()
+    with Renderer(scene, view.camera, lights, ctx=ctx) as r:
+        r.set_vlm(vlm)
+        r.render(shadows=False)
+        free = r.read("direct")
+        r.render(shadows=True)
+        shadowed = r.read("direct")
+    ref_free = vlmfit.render_view(scene, vlm, view.camera, lights, shadows=False, gbuffer=gb)
+    assert rel_l2(free, ref_free.direct, keep) <= 1e-5
+    ref = vlmfit.render_view(scene, vlm, view.camera, lights, shadows=True, gbuffer=gb)
+    for k in range(len(lights)):  # every light lights something
+        e = vlmfit.light_irradiance(lights[k], gb.position, gb.normal)
+        assert float(np.asarray(e).max()) > 0
+    interior = keep & ~_shadow_boundary(scene, gb, lights)
+    assert interior.mean() > 0.3
+    err = rel_l2(shadowed, ref.direct, interior)
+    print(f"direct with shadow maps: rel L2 {err:.2e} on {interior.mean():.0%} of pixels")
+    assert err <= 2e-3
+
+
+def test_cli_backends_agree(tmp_path, cornell_setup):
+    """`vlmfit render --backend gl` vs `--backend jax`, indirect only, dense and grid."""
+    from vlmfit.cli import main
+
+    scene, _, view, _ = cornell_setup
+    cam = vlmfit.Camera(view.camera.eye, view.camera.target, view.camera.up,
+                        view.camera.fov_y, 48, 40)
+    view_path = str(tmp_path / "view.json")
+    vlmfit.save_views([vlmfit.View(cam, view.lights)], view_path)
+    keep = ~vlmfit.render_gbuffer(scene, cam).edge_mask()
+    for extra in ([], ["--grid", "4", "4", "4", "--capacity", "40"]):
+        imgs = {}
+        for backend in ("gl", "jax"):
+            out = str(tmp_path / f"{backend}.exr")
+            assert main(["render", "--view", view_path, "--out", out, "--indirect-only",
+                         "--backend", backend] + extra) == 0
+            imgs[backend] = vlmfit.read_image(out)
+        assert rel_l2(imgs["gl"], imgs["jax"], keep) <= 1e-4
+
+
+def _count_objects(ctx):
+    """Wrap the context's factories so that every GL object made is recorded."""
+    made = []
+    names = ("buffer", "texture", "depth_texture", "renderbuffer", "depth_renderbuffer",
+             "framebuffer", "program", "compute_shader", "vertex_array", "sampler", "query")
+
+    def wrap(name):
+        orig = getattr(type(ctx), name)
+
+        def factory(*args, **kwargs):
+            obj = orig(ctx, *args, **kwargs)
+            made.append(obj)
+            return obj
+
+        return factory
+
+    for name in names:
+        setattr(ctx, name, wrap(name))
+    return made, names
+
+
+def _released(obj):
+    return type(obj.mglo).__name__ == "InvalidObject"
+
+
+def test_no_leaks_over_100_renders(ctx, cornell_setup):
+    from render import Renderer, render_frame
+
+    scene, vlm, view, res = cornell_setup
+    made, names = _count_objects(ctx)
+    try:
+        rss = []
+        r = Renderer(scene, view.camera, view.lights, ctx=ctx, shadow_size=128)
+        r.set_vlm(vlm)
+        small = vlmfit.concat_vlms([vlm, vlm])
+        for k in range(100):
+            cam = vlmfit.Camera(view.camera.eye, view.camera.target, view.camera.up,
+                                view.camera.fov_y, 8 + k % 3, 8)
+            r.set_camera(cam)  # re-allocates the targets when the size changes
+            if k % 10 == 0:
+                r.set_vlm(small if k % 20 else vlm)  # grows / reuses the SSBOs
+                r.set_lights(view.lights[: 1 + k % 2] if view.lights else ())
+            r.render()
+            r.read("combined")
+            if k in (10, 99):
+                rss.append(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)
+        r.release()
+        for _ in range(3):
+            render_frame(scene, vlm, view.camera, view.lights, radiance=res.radiance, ctx=ctx)
+        live = [o for o in made if not _released(o)]
+        assert not live, f"{len(live)} GL objects not released: {live[:5]}"
+        assert rss[1] - rss[0] < 64 * 1024, f"max RSS grew by {(rss[1] - rss[0]) / 1024} MB"
+    finally:
+        for name in names:
+            delattr(ctx, name)
+
+
+@pytest.mark.skipif(not os.path.isdir(os.path.join(os.path.dirname(__file__), "..", "..",
+                                                   "shared", "scenes", "sponza-dabrovic")),
+                    reason="../shared/scenes/sponza-dabrovic not present")
+@pytest.mark.slow
+def test_large_scene_renders(ctx):
+    """Sponza with a decimated VLM and a grid renders without GL errors, finite values."""
+    from experiments.bench_render import make_sponza_vlm
+    from render import Renderer
+    from vlmfit._grid import build_grid
+
+    scene = vlmfit.load_scene(os.path.join(os.path.dirname(__file__), "..", "..", "shared",
+                                           "scenes", "sponza-dabrovic", "sponza.obj"),
+                              width=96, height=54)
+    vlm = make_sponza_vlm(scene, 200)
+    grid = build_grid(vlm, resolution=(10, 10, 10), capacity=16, range=2.5,
+                      bounds=_padded_bounds(scene))
+    with Renderer(scene, scene.camera, scene.lights, ctx=ctx) as r:
+        r.set_vlm(vlm, grid=grid)
+        r.render()
+        img = r.read()
+    assert np.all(np.isfinite(img)) and img.max() > 0
