@@ -55,5 +55,13 @@ from ._views import save_views as save_views  # noqa: E402
 from ._views import scene_view as scene_view  # noqa: E402
 from ._reference import ReferenceResult as ReferenceResult  # noqa: E402
 from ._reference import render_reference as render_reference  # noqa: E402
+from ._grid import CombinedGrid as CombinedGrid  # noqa: E402
+from ._grid import Grid as Grid  # noqa: E402
+from ._grid import GridLoss as GridLoss  # noqa: E402
+from ._grid import GridSuggestion as GridSuggestion  # noqa: E402
+from ._grid import build_grid as build_grid  # noqa: E402
+from ._grid import combine_grids as combine_grids  # noqa: E402
+from ._grid import grid_energy_loss as grid_energy_loss  # noqa: E402
+from ._grid import suggest_grid as suggest_grid  # noqa: E402
 from ._targets import load_target as load_target  # noqa: E402
 from ._targets import load_weight as load_weight  # noqa: E402

@@ -1,0 +1,217 @@
+"""Benchmark of the candidate grid builders (seed Table 5.2 shape).
+
+Build time of `vlmfit.build_grid` versus grid size (10^3 ... 100^3 cells) and number of
+lights (10,000 ... 100,000 VLM faces made from the Sponza scene's real triangles,
+decimated with fast-simplification, or split along their longest edges to reach the
+count exactly), for the fast builder and the seed's brute-force builder, in one run.
+Each entry is the median of `--repeats` builds after one untimed warm-up build (which
+compiles). Where the seed builder would take too long it is timed on a subset of the
+cells (`--seed-max-pairs`): its cost is linear in cells x lights by construction, so the
+whole-grid time is extrapolated from the subset and labelled `extrapolated`.
+
+    python -m experiments.bench_grid [--quick] [--out out/bench_grid]
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import os
+import platform
+import statistics
+import time
+
+import numpy as np
+
+SPONZA = "/work/shared/scenes/sponza-dabrovic/sponza.obj"
+
+
+def split_longest(tri: np.ndarray, count: int) -> np.ndarray:
+    """Split the largest triangles at the midpoint of their longest edge until there are
+    `count` (orientation kept)."""
+    tri = np.asarray(tri, np.float64)
+    while tri.shape[0] < count:
+        area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+        m = min(count - tri.shape[0], tri.shape[0])
+        big = np.argpartition(-area, m - 1)[:m]
+        t = tri[big]
+        e = np.stack([np.linalg.norm(t[:, 1] - t[:, 0], axis=1),
+                      np.linalg.norm(t[:, 2] - t[:, 1], axis=1),
+                      np.linalg.norm(t[:, 0] - t[:, 2], axis=1)], 1)
+        k = e.argmax(1)
+        # rotate so that the longest edge is (a, b)
+        idx = np.stack([k, (k + 1) % 3, (k + 2) % 3], 1)
+        t = np.take_along_axis(t, idx[:, :, None], axis=1)
+        a, b, c = t[:, 0], t[:, 1], t[:, 2]
+        mid = 0.5 * (a + b)
+        keep = np.ones(tri.shape[0], bool)
+        keep[big] = False
+        tri = np.concatenate([tri[keep], np.stack([a, mid, c], 1), np.stack([mid, b, c], 1)])
+    return tri
+
+
+def make_vlm(scene, count: int):
+    """A VLM of exactly `count` faces from the scene's triangles (decimated or split);
+    colours from the albedo of the nearest scene face centroid, ids 0."""
+    import fast_simplification
+    from scipy.spatial import cKDTree
+
+    import vlmfit
+    from vlmfit._vlm_build import weld
+
+    tri = scene.triangles.astype(np.float64)
+    if count < tri.shape[0]:
+        verts, faces = weld(tri, np.zeros(tri.shape[0], np.int32), decimals=5)
+        target = 1.0 - 0.97 * count / tri.shape[0]
+        v2, f2 = fast_simplification.simplify(verts, faces, target_reduction=target)
+        tri = v2[f2].astype(np.float64)
+        area = np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+        tri = tri[area > 0]
+        if tri.shape[0] > count:  # drop the smallest
+            area = np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+            tri = tri[np.sort(np.argsort(-area)[:count])]
+    tri = split_longest(tri, count)
+    cent = scene.triangles.mean(1)
+    _, near = cKDTree(cent).query(tri.mean(1))
+    colors = scene.albedo[near]
+    return vlmfit.VLM(vertices=tri.reshape(-1, 3), faces=np.arange(3 * count).reshape(-1, 3),
+                      colors=colors, ids=np.zeros(count, np.int32))
+
+
+def time_build(fn, repeats: int):
+    fn()  # warm-up (compiles)
+    times = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t)
+    return statistics.median(times)
+
+
+def time_seed(vlm, res, capacity, rng, bounds, repeats, max_pairs):
+    """Seed builder time; on a sub-grid of cells when cells x lights > max_pairs."""
+    import vlmfit
+    from vlmfit import _grid_build as gb
+
+    cells = int(np.prod(res))
+    t = vlm.num_faces
+    if cells * t <= max_pairs:
+        return time_build(lambda: vlmfit.build_grid(vlm, res, capacity, rng, "seed", bounds),
+                          repeats), False
+    # time the seed kernel on the first `sub` cells (whole cell chunks) and scale
+    params = gb.light_params(vlm, rng)
+    lo = np.asarray(bounds[0], np.float32)
+    h = ((np.asarray(bounds[1]) - lo) / np.asarray(res, np.float32)).astype(np.float32)
+    chunk = int(max(8, min(4096, (1 << 21) // t)))
+    n_chunks = max(1, int(max_pairs // (chunk * t)))
+    import jax
+    import jax.numpy as jnp
+
+    jp = {k: jnp.asarray(v) for k, v in params.items()}
+    args = (jp, jnp.asarray(lo), jnp.asarray(h), tuple(res), min(capacity, t), chunk, n_chunks)
+
+    def run():
+        jax.block_until_ready(gb._seed_jit(*args))
+
+    sub = time_build(run, repeats)
+    return sub * cells / (chunk * n_chunks), True
+
+
+def bench(sizes, counts, capacity=32, rng=2.5, repeats=3, seed_max_pairs=2e9,
+          scene_path=SPONZA, log=print):
+    import vlmfit
+
+    scene = vlmfit.load_scene(scene_path)
+    bounds = scene.bounds
+    rows = []
+    for count in counts:
+        t = time.perf_counter()
+        vlm = make_vlm(scene, count)
+        log(f"VLM with {vlm.num_faces} faces from {scene.num_triangles} triangles "
+            f"({time.perf_counter() - t:.1f} s)")
+        for n in sizes:
+            res = (n, n, n)
+            tf = time_build(lambda: vlmfit.build_grid(vlm, res, capacity, rng, "fast", bounds),
+                            repeats)
+            g = vlmfit.build_grid(vlm, res, capacity, rng, "fast", bounds)
+            ts, extrap = time_seed(vlm, res, capacity, rng, bounds, repeats, seed_max_pairs)
+            row = dict(grid=n, lights=count, fast_s=tf, seed_s=ts,
+                       seed_extrapolated=extrap, speedup=ts / tf,
+                       overflow_cells=g.num_overflow, max_count=g.max_count,
+                       total_candidates=g.total_candidates, memory_mb=g.memory_bytes / 2**20)
+            rows.append(row)
+            log(f"{n:4d}^3 x {count:7d}: fast {tf * 1e3:10.1f} ms  seed {ts * 1e3:12.1f} ms"
+                f"{' (extrapolated)' if extrap else ''}  speedup {ts / tf:7.1f}x  "
+                f"overflow {g.num_overflow}/{n ** 3} (worst {g.max_count})  "
+                f"mem {g.memory_bytes / 2**20:.1f} MiB")
+    return rows
+
+
+def write_outputs(rows, out):
+    os.makedirs(out, exist_ok=True)
+    path = os.path.join(out, "bench_grid.csv")
+    with open(path, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(1, 2, figsize=(11, 4.2))
+    counts = sorted({r["lights"] for r in rows})
+    sizes = sorted({r["grid"] for r in rows})
+    for count in counts:
+        rr = [r for r in rows if r["lights"] == count]
+        x = [r["grid"] ** 3 for r in rr]
+        ax[0].plot(x, [r["fast_s"] for r in rr], "o-", label=f"fast, {count:,} lights")
+        ax[0].plot(x, [r["seed_s"] for r in rr], "x--", label=f"seed, {count:,} lights")
+    ax[0].set(xscale="log", yscale="log", xlabel="cells", ylabel="build time (s)",
+              title="Grid build time (median)")
+    ax[0].legend(fontsize=7)
+    for n in sizes:
+        rr = [r for r in rows if r["grid"] == n]
+        ax[1].plot([r["lights"] for r in rr], [r["speedup"] for r in rr], "o-", label=f"{n}^3")
+    ax[1].set(yscale="log", xlabel="lights", ylabel="seed / fast", title="Speed-up")
+    ax[1].legend(fontsize=7)
+    fig.suptitle(f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs; "
+                 "x = seed timed on a subset where marked in the CSV", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(os.path.join(out, "bench_grid.png"), dpi=120)
+    plt.close(fig)
+    return path
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--quick", action="store_true", help="small sizes, one repeat")
+    p.add_argument("--out", default="out/bench_grid")
+    p.add_argument("--sizes", type=int, nargs="*")
+    p.add_argument("--lights", type=int, nargs="*")
+    p.add_argument("--capacity", type=int, default=32)
+    p.add_argument("--range", type=float, default=2.5)
+    p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--seed-max-pairs", type=float, default=2e9,
+                   help="time the seed builder on a subset of cells beyond this many "
+                        "cell-light tests and extrapolate")
+    p.add_argument("--scene", default=SPONZA)
+    a = p.parse_args(argv)
+    if a.quick:
+        sizes, counts, repeats, maxp = [10, 20, 30], [10000, 20000], 1, 2e8
+    else:
+        sizes = [10, 20, 30, 40, 50, 60, 70, 80, 90, 100]
+        counts = [10000, 20000, 30000, 40000, 50000, 60000, 70000, 80000, 90000, 100000]
+        repeats, maxp = a.repeats, a.seed_max_pairs
+    sizes = a.sizes or sizes
+    counts = a.lights or counts
+    print(f"machine: {platform.platform()}, {platform.processor() or platform.machine()}, "
+          f"os.cpu_count()={os.cpu_count()}; capacity {a.capacity}, range {a.range}, "
+          f"median of {repeats} after a warm-up build")
+    rows = bench(sizes, counts, a.capacity, a.range, repeats, maxp, a.scene)
+    path = write_outputs(rows, a.out)
+    print(f"wrote {path} and bench_grid.png")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,290 @@
+"""Tests of the candidate grid (issue 4): exact half-ball/box test, both builders, query,
+static + dynamic grids, shading with a grid and the energy-loss measure."""
+
+from __future__ import annotations
+
+import logging
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import vlmfit
+from vlmfit import _grid_build as gb
+
+
+@pytest.fixture(scope="module")
+def cornell():
+    scene = vlmfit.load_scene("cornell")
+    return scene, vlmfit.cornell_vlm(scene)
+
+
+def _receivers(scene, n_per=3, seed=0):
+    """Points on the scene's surfaces (random barycentric), lifted 1 mm off them."""
+    rng = np.random.default_rng(seed)
+    tri = scene.triangles
+    u = rng.random((tri.shape[0], n_per, 2))
+    u = np.where(u.sum(-1, keepdims=True) > 1, 1 - u, u)
+    p = (tri[:, None, 0] + u[..., :1] * (tri[:, None, 1] - tri[:, None, 0])
+         + u[..., 1:] * (tri[:, None, 2] - tri[:, None, 0]))
+    nrm = np.repeat(scene.normals[:, None], n_per, 1)
+    ids = np.repeat(scene.ids[:, None], n_per, 1)
+    p = (p + 1e-3 * nrm).reshape(-1, 3).astype(np.float32)
+    lo, hi = scene.bounds
+    keep = np.all((p >= lo) & (p <= hi), axis=1)  # block bottoms lie below the floor
+    return (p[keep], nrm.reshape(-1, 3)[keep].astype(np.float32),
+            ids.reshape(-1)[keep].astype(np.int32), keep)
+
+
+# ---------------------------------------------------------------------- exact test
+
+
+def _qp_dist2(c, n, lo, hi):
+    """Independent truth: min |x - c|^2 over the box and the half space (scipy SLSQP);
+    None when the box lies behind the plane."""
+    from scipy.optimize import minimize
+
+    corners = np.array([[hi[a] if (k >> a) & 1 else lo[a] for a in range(3)] for k in range(8)])
+    if ((corners - c) @ n).max() < 0:
+        return None
+    best = None
+    for x0 in [np.clip(c, lo, hi), 0.5 * (lo + hi), corners[np.argmax((corners - c) @ n)]]:
+        res = minimize(lambda x: np.sum((x - c) ** 2), x0, jac=lambda x: 2 * (x - c),
+                       bounds=list(zip(lo, hi)), method="SLSQP",
+                       constraints=[{"type": "ineq", "fun": lambda x: (x - c) @ n,
+                                     "jac": lambda x: n}], options={"ftol": 1e-14,
+                                                                     "maxiter": 200})
+        if res.success and (res.x - c) @ n >= -1e-9:
+            best = res.fun if best is None else min(best, res.fun)
+    return best
+
+
+def test_halfball_box_matches_qp_and_sampling():
+    rng = np.random.default_rng(1)
+    m = 300
+    c = rng.normal(size=(m, 3))
+    n = rng.normal(size=(m, 3))
+    n[: m // 6, 1:] = 0.0  # axis-aligned normals too
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    lo = rng.normal(size=(m, 3)) * 1.2
+    hi = lo + rng.uniform(0.05, 1.5, size=(m, 3))
+    big_r = rng.uniform(0.2, 2.5, size=m)
+    f32 = lambda x: tuple(jnp.asarray(x[:, a], jnp.float32) for a in range(3))  # noqa: E731
+    hit, _ = gb.halfball_box(f32(c), f32(n), jnp.asarray(big_r, jnp.float32), f32(lo), f32(hi))
+    hit = np.asarray(hit)
+    # Monte Carlo: a sampled point of the box inside the half ball proves a hit
+    s = rng.random((m, 4000, 3))
+    x = lo[:, None] + s * (hi - lo)[:, None]
+    u = x - c[:, None]
+    inside = ((u ** 2).sum(-1) <= big_r[:, None] ** 2) & ((u * n[:, None]).sum(-1) >= 0)
+    mc_hit = inside.any(1)
+    assert not np.any(mc_hit & ~hit), "sampling found a point the exact test missed"
+    checked = 0
+    for i in range(m):
+        d2 = _qp_dist2(c[i], n[i], lo[i], hi[i])
+        if d2 is None:
+            assert not hit[i]
+            checked += 1
+            continue
+        d = np.sqrt(d2)
+        if abs(d - big_r[i]) < 1e-3 * big_r[i]:
+            continue  # too close to call in float32
+        assert hit[i] == (d < big_r[i]), (i, d, big_r[i])
+        checked += 1
+    assert checked > 280 and 50 < hit.sum() < m - 50
+    # the pairwise AND of sphere-box and halfspace-box tests is not exact: some cases
+    # pass both but miss the half ball, and the exact test rejects them
+    p = np.clip(c, lo, hi)
+    sphere_box = ((p - c) ** 2).sum(1) <= big_r ** 2
+    corners = np.stack([np.where([(k >> a) & 1 for a in range(3)], hi, lo) for k in range(8)], 1)
+    half_box = (((corners - c[:, None]) * n[:, None]).sum(-1) >= 0).any(1)
+    assert np.any(sphere_box & half_box & ~hit)
+
+
+# ---------------------------------------------------------------------- builders
+
+
+@pytest.mark.parametrize("res,cap,rng_", [((6, 7, 5), 64, 2.5), ((7, 5, 6), 5, 1.5)])
+def test_builders_identical(cornell, res, cap, rng_, caplog):
+    scene, vlm = cornell
+    with caplog.at_level(logging.WARNING, logger="vlmfit._grid"):
+        gs = vlmfit.build_grid(vlm, res, cap, rng_, method="seed", bounds=scene.bounds)
+        gf = vlmfit.build_grid(vlm, res, cap, rng_, method="fast", bounds=scene.bounds, tile=2)
+    a, b = np.asarray(gs.cells), np.asarray(gf.cells)
+    assert a.shape == (np.prod(res), cap)
+    # set equality per cell, and (stronger) same priority order
+    for i in range(a.shape[0]):
+        assert set(a[i]) == set(b[i])
+    np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(np.asarray(gs.counts), np.asarray(gf.counts))
+    assert gs.num_overflow == gf.num_overflow and gs.max_count == gf.max_count
+    assert gs.total_candidates == gf.total_candidates > 0
+    assert gs.memory_bytes == np.prod(res) * cap * 4
+    counts = np.asarray(gs.counts)
+    filled = (a != vlm.num_faces).sum(1)
+    np.testing.assert_array_equal(filled, np.minimum(counts, cap))
+    if cap >= counts.max():
+        assert gs.num_overflow == 0
+    else:
+        assert gs.num_overflow == int((counts > cap).sum()) > 0
+        assert "more than" in caplog.text  # never dropped silently
+    # each row: distinct faces
+    for row in a:
+        real = row[row != vlm.num_faces]
+        assert len(set(real)) == len(real)
+
+
+def test_candidates_match_independent_sampling(cornell):
+    """Candidate sets against an independent numpy test: a dense sample of each cell's
+    points inside a face's half ball proves candidacy; a QP distance proves absence."""
+    scene, vlm = cornell
+    res = (4, 4, 4)
+    g = vlmfit.build_grid(vlm, res, 64, 2.0, method="fast", bounds=scene.bounds, tile=2)
+    pr = gb.light_params(vlm, 2.0)
+    lo = scene.bounds[0].astype(np.float64)
+    h = (scene.bounds[1] - scene.bounds[0]) / np.asarray(res)
+    cells = np.asarray(g.cells)
+    rng = np.random.default_rng(3)
+    for cell in rng.choice(np.prod(res), 12, replace=False):
+        ijk = np.array([cell // 16, (cell // 4) % 4, cell % 4])
+        blo, bhi = lo + ijk * h, lo + (ijk + 1) * h
+        got = set(cells[cell]) - {vlm.num_faces}
+        for t in range(vlm.num_faces):
+            d2 = _qp_dist2(pr["c"][t].astype(np.float64), pr["n"][t].astype(np.float64),
+                           blo, bhi)
+            if d2 is None:
+                assert t not in got
+                continue
+            d, big_r = np.sqrt(d2), pr["R"][t]
+            if abs(d - big_r) > 1e-3 * big_r:
+                assert (t in got) == (d < big_r), (cell, t)
+
+
+def test_truncate_equals_smaller_build(cornell):
+    scene, vlm = cornell
+    big = vlmfit.build_grid(vlm, (5, 5, 5), 32, 2.5, bounds=scene.bounds)
+    small = vlmfit.build_grid(vlm, (5, 5, 5), 6, 2.5, bounds=scene.bounds)
+    t = big.truncate(6)
+    np.testing.assert_array_equal(np.asarray(t.cells), np.asarray(small.cells))
+    assert t.num_overflow == small.num_overflow
+
+
+def test_bad_arguments(cornell):
+    _, vlm = cornell
+    with pytest.raises(vlmfit.VlmfitError):
+        vlmfit.build_grid(vlm, (4, 4), 8)
+    with pytest.raises(vlmfit.VlmfitError):
+        vlmfit.build_grid(vlm, 4, 8, method="octree")
+    with pytest.raises(vlmfit.VlmfitError):
+        vlmfit.build_grid(vlm, 4, 0)
+
+
+# ---------------------------------------------------------------------- query
+
+
+def test_query_inside_outside_and_jit(cornell):
+    scene, vlm = cornell
+    g = vlmfit.build_grid(vlm, (4, 5, 6), 16, 2.5, bounds=scene.bounds)
+    lo, hi = scene.bounds
+    rng = np.random.default_rng(0)
+    inside = (lo + rng.random((50, 3)) * (hi - lo)).astype(np.float32)
+    outside = np.concatenate([inside[:10] + np.array([1.0, 0, 0], np.float32),
+                              inside[:10] - np.array([0, 0, 2.0], np.float32),
+                              np.full((1, 3), np.nan, np.float32)])
+    q = jax.jit(lambda grid, p: grid.query(p))(g, jnp.asarray(np.concatenate([inside, outside])))
+    q = np.asarray(q)
+    assert q.shape == (71, 16) and q.dtype == np.int32
+    assert np.all(q[50:] == vlm.num_faces)
+    ijk = np.floor((inside - lo) / ((hi - lo) / np.array([4, 5, 6]))).astype(int)
+    lin = (ijk[:, 0] * 5 + ijk[:, 1]) * 6 + ijk[:, 2]
+    np.testing.assert_array_equal(q[:50], np.asarray(g.cells)[lin])
+    assert g.sentinel == vlm.num_faces
+
+
+# ---------------------------------------------------------------------- shading
+
+
+def test_grid_shading_equals_dense(cornell):
+    scene, vlm = cornell
+    p, nrm, ids, keep = _receivers(scene, 2)
+    albedo = scene.albedo[np.repeat(np.arange(scene.num_triangles), 2)][keep]
+    radiance = vlmfit.vlm_radiance(vlm, scene.lights)
+    g = vlmfit.build_grid(vlm, (5, 5, 5), 64, 50.0, bounds=scene.bounds)
+    assert g.num_overflow == 0
+    dense = np.asarray(vlmfit.shade_indirect(p, nrm, albedo, ids, vlm, radiance))
+    grid = np.asarray(vlmfit.shade_indirect(p, nrm, albedo, ids, vlm, radiance, grid=g))
+    assert dense.max() > 0
+    np.testing.assert_allclose(grid, dense, rtol=1e-5, atol=1e-7 * dense.max())
+
+
+def test_static_dynamic_combined(cornell):
+    scene, _ = cornell
+    walls = np.isin(np.array(scene.names)[scene.ids],
+                    ["floor", "ceiling", "back_wall", "red_wall", "green_wall"])
+    static = vlmfit.vlm_from_scene(scene, 1, mask=walls)
+    dyn0 = vlmfit.vlm_from_scene(scene, 0, mask=~walls)
+    p, nrm, ids, keep = _receivers(scene, 1, seed=5)
+    albedo = scene.albedo[keep]
+    kw = dict(capacity=64, range=50.0, bounds=scene.bounds)
+    g_static = vlmfit.build_grid(static, (4, 4, 4), **kw)
+    combined = None
+    for shift in (0.0, 0.05):
+        dyn = vlmfit.VLM(np.asarray(dyn0.vertices) + np.array([shift, 0, -shift], np.float32),
+                         dyn0.faces, dyn0.colors, dyn0.ids)
+        g_dyn = vlmfit.build_grid(dyn, (4, 4, 4), **kw)  # only this one is rebuilt
+        if combined is None:
+            combined = vlmfit.combine_grids(g_static, g_dyn)
+        else:
+            combined = combined.replace_part(1, g_dyn)
+        both = vlmfit.concat_vlms([static, dyn])
+        assert combined.sentinel == both.num_faces
+        assert combined.capacity == 128
+        q = np.asarray(combined.query(jnp.asarray(p)))
+        assert q.max() <= both.num_faces
+        # the dynamic part indexes the combined VLM
+        assert np.all((q[:, 64:] >= static.num_faces) | (q[:, 64:] == both.num_faces))
+        rad = vlmfit.vlm_radiance(both, scene.lights)
+        dense = np.asarray(vlmfit.shade_indirect(p, nrm, albedo, ids, both, rad))
+        grid = np.asarray(vlmfit.shade_indirect(p, nrm, albedo, ids, both, rad, grid=combined))
+        np.testing.assert_allclose(grid, dense, rtol=1e-5, atol=1e-7 * dense.max())
+    assert combined.parts[0] is g_static
+
+
+# ---------------------------------------------------------------------- accuracy
+
+
+def test_loss_falls_with_range_and_suggest(cornell):
+    scene, vlm = cornell
+    p, nrm, _, _ = _receivers(scene, 1, seed=2)
+    losses = []
+    for r in (0.5, 1.0, 2.0, 4.0, 50.0):
+        g = vlmfit.build_grid(vlm, (6, 6, 6), 64, r, bounds=scene.bounds)
+        losses.append(vlmfit.grid_energy_loss(vlm, g, p, nrm).relative)
+    assert all(b <= a + 1e-6 for a, b in zip(losses, losses[1:])), losses
+    assert losses[0] > 0.05 and losses[-1] < 1e-5
+    s = vlmfit.suggest_grid(vlm, p, nrm, tolerance=0.05, resolution=(6, 6, 6),
+                            ranges=(1.0, 2.0, 4.0), capacities=(4, 16, 64),
+                            bounds=scene.bounds)
+    assert s.capacity is not None and s.loss <= 0.05
+    assert len(s.curve) == 9
+    under = [c for c in s.curve if c["loss"] <= 0.05]
+    assert min((c["capacity"], c["range"]) for c in under) == (s.capacity, s.range)
+    # the returned grid reproduces the loss
+    again = vlmfit.grid_energy_loss(vlm, s.grid, p, nrm).relative
+    assert abs(again - s.loss) < 1e-6
+
+
+@pytest.mark.slow
+def test_builders_identical_real_geometry():
+    """Sponza decimated to 3,000 faces: both builders agree under heavy overflow."""
+    from experiments.bench_grid import make_vlm
+
+    scene = vlmfit.load_scene("/work/shared/scenes/sponza-dabrovic/sponza.obj")
+    vlm = make_vlm(scene, 3000)
+    kw = dict(capacity=16, range=2.5, bounds=scene.bounds)
+    gs = vlmfit.build_grid(vlm, (12, 10, 9), method="seed", **kw)
+    gf = vlmfit.build_grid(vlm, (12, 10, 9), method="fast", **kw)
+    np.testing.assert_array_equal(np.asarray(gs.cells), np.asarray(gf.cells))
+    np.testing.assert_array_equal(np.asarray(gs.counts), np.asarray(gf.counts))
+    assert gs.num_overflow > 0

@@ -1,0 +1,489 @@
+"""Builders of the candidate grid (seed 4.2): the exact candidate test, the priority
+used when a cell overflows, the seed's brute-force builder and a fast tiled builder.
+
+**The candidate test.** Light `l` (a VLM face with centroid `c`, unit emitting normal
+`n`, farthest-vertex distance `r`) has the *active hemisphere*
+`H_l = {x : |x - c| <= R, n . (x - c) >= 0}` with `R = range * r`. It is a candidate of
+the cell with box `X` iff `H_l` and `X` intersect. The test is exact: with
+`p = clamp(c, X)` the closest point of the box to `c`,
+
+1. `|p - c| > R`: the ball misses the box, no candidate;
+2. else `n . (p - c) >= 0`: `p` itself lies in `H_l`, candidate;
+3. else the closest point of `X ∩ {n . (x - c) >= 0}` to `c` lies on the plane. By the
+   KKT conditions of `min |x - c|^2` over the box and the half space it is
+   `x(t*) = clamp(c + t* n, X)` with `t* >= 0` the root of the monotone, piecewise
+   linear `g(t) = n . (clamp(c + t n, X) - c)` (each component of the clamp is monotone
+   in `t` with the sign of `n_i`). `g` bends only at the 6 values of `t` where a
+   coordinate of `c + t n` meets a face of the box, so `t*` is found exactly by
+   evaluating `g` there and interpolating linearly between the last breakpoint with
+   `g < 0` and the first with `g >= 0`; none with `g >= 0` means the box lies behind
+   the plane. Candidate iff `|x(t*) - c| <= R`.
+
+Faces of zero area or zero radius are never candidates (they emit nothing).
+
+**Priority** (used only when a cell has more than `capacity` candidates): an upper
+bound of the light's contribution to any point of the cell,
+
+    P(l, cell) = w_l * min(1, A_l / (pi * max(d - r_l, 0)^2)),
+
+with `d` the distance from the centroid to the closest point of the cell's box, `A_l`
+the area and `w_l` the largest channel of the face's radiance (or of its colour when no
+radiance is given). `A / (pi * dist^2)` bounds the form factor of an area `A` all of
+whose points are at least `dist` away, and `d - r` bounds the distance from the cell to
+the triangle from below; `F <= 1` always. A cell keeps its `capacity` candidates of
+largest `P`, ties broken by the lower face index; lists are stored in that order, so
+the first `k` slots of a list are the list a capacity-`k` grid would keep.
+
+**Seed builder** (`method="seed"`): every cell tests every light, in chunks of cells;
+then a per-cell `top_k`. **Fast builder** (`method="fast"`): lights are scattered to
+tiles of `S^3` cells that their active hemisphere's bounding box covers; a tile test
+(the exact test on the tile's box with a slightly inflated hemisphere) drops tiles the
+light cannot reach, and classifies tiles wholly inside a slightly shrunk hemisphere as
+*full*. In each tile, a full light whose best priority over the tile is below the
+`capacity`-th largest worst-case priority of the tile's full lights cannot enter any
+cell's list there: it is only counted. The remaining lights of each tile are tested
+per cell with the same exact test and priority as the seed builder and the same
+`top_k`, so both builders give the same lists (when lists overflow, too).
+"""
+
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+# relative safety factors for the conservative tile tests and priority bounds
+_MARGIN_REL = 1e-4
+_PRIO_REL = 1e-5
+
+
+# ----------------------------------------------------------------------------------
+# light parameters
+
+
+def light_params(vlm, range_: float, radiance=None):
+    """Per-face arrays used by the builders, as float32 numpy.
+
+    Returns a dict with `c (T,3)`, `n (T,3)`, `R (T,)` (active radius, -1 for faces that
+    are never candidates), `r (T,)`, `A (T,)`, `w (T,)` (priority weight)."""
+    tri = np.asarray(vlm.triangles, np.float32)
+    c = tri.mean(axis=1)
+    r = np.sqrt(((tri - c[:, None, :]) ** 2).sum(-1)).max(axis=1).astype(np.float32)
+    n = np.asarray(vlm.normals, np.float32)
+    area = np.asarray(vlm.areas, np.float32)
+    weight = np.asarray(vlm.colors if radiance is None else radiance, np.float32)
+    if weight.shape != (tri.shape[0], 3):
+        from ._errors import VlmfitError
+
+        raise VlmfitError(f"build_grid: radiance must be ({tri.shape[0]}, 3), got "
+                          f"{weight.shape}")
+    w = np.maximum(weight.max(axis=1), 0.0).astype(np.float32)
+    valid = (area > 0) & (r > 0) & np.isfinite(c).all(1)
+    big_r = np.where(valid, np.float32(range_) * r, np.float32(-1.0)).astype(np.float32)
+    return dict(c=c, n=n, R=big_r, r=r, A=area, w=w)
+
+
+# ----------------------------------------------------------------------------------
+# elementwise kernels (structure of arrays: each vector is a 3-tuple of arrays that
+# broadcast together). Both builders call exactly these, so keys are bit-identical.
+
+
+def _clip(x, lo, hi):
+    return jnp.minimum(jnp.maximum(x, lo), hi)
+
+
+def halfball_box(c, n, big_r, lo, hi):
+    """Exact test: does the half ball `|x - c| <= R, n . (x - c) >= 0` meet the box
+    `[lo, hi]`? Returns `(hit, d2)` with `d2` the squared distance from `c` to the box.
+    `c, n, lo, hi`: 3-tuples of broadcastable arrays; `big_r`: array (negative: never)."""
+    d = [_clip(c[i], lo[i], hi[i]) - c[i] for i in range(3)]
+    d2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2]
+    ball = d2 <= big_r * big_r
+    ball = ball & (big_r >= 0)
+    s0 = n[0] * d[0] + n[1] * d[1] + n[2] * d[2]
+    front = s0 >= 0
+
+    def g(t):
+        e = [_clip(c[i] + t * n[i], lo[i], hi[i]) - c[i] for i in range(3)]
+        return n[0] * e[0] + n[1] * e[1] + n[2] * e[2]
+
+    zero = jnp.zeros_like(s0)
+    ta, ga = zero, s0  # last breakpoint with g < 0 (t = 0 has g = s0 < 0 in case 3)
+    tb = jnp.full_like(s0, jnp.inf)
+    gb = zero
+    for i in range(3):
+        nz = n[i] != 0
+        inv = 1.0 / jnp.where(nz, n[i], 1.0)
+        for bound in (lo[i], hi[i]):
+            t = jnp.maximum(jnp.where(nz, (bound - c[i]) * inv, 0.0), 0.0)
+            gt = g(t)
+            neg = gt < 0
+            upd_a = neg & (t > ta)
+            ta = jnp.where(upd_a, t, ta)
+            ga = jnp.where(upd_a, gt, ga)
+            upd_b = (~neg) & (t < tb)
+            tb = jnp.where(upd_b, t, tb)
+            gb = jnp.where(upd_b, gt, gb)
+    feasible = jnp.isfinite(tb)
+    den = jnp.where(feasible, gb - ga, 1.0)
+    den = jnp.where(den > 0, den, 1.0)
+    ts = ta + (-ga) * (jnp.where(feasible, tb, ta) - ta) / den
+    e = [_clip(c[i] + ts * n[i], lo[i], hi[i]) - c[i] for i in range(3)]
+    d2p = e[0] * e[0] + e[1] * e[1] + e[2] * e[2]
+    plane_hit = feasible & (d2p <= big_r * big_r)
+    return ball & (front | plane_hit), d2
+
+
+def priority_from_d2(w, area, r, d2):
+    """`w * min(1, A / (pi * max(sqrt(d2) - r, 0)^2))` (see the module docstring)."""
+    gap = jnp.maximum(jnp.sqrt(d2) - r, 0.0)
+    den = jnp.float32(math.pi) * gap * gap
+    ff = jnp.where(den > area, area / jnp.where(den > area, den, 1.0), 1.0)
+    return w * ff
+
+
+def cell_keys(c, n, big_r, w, area, r, lo, hi):
+    """Count key per (cell, light): the priority where the light is a candidate, else
+    -1. Arguments broadcast (3-tuples for vectors)."""
+    hit, d2 = halfball_box(c, n, big_r, lo, hi)
+    return jnp.where(hit, priority_from_d2(w, area, r, d2), -1.0)
+
+
+def _cell_boxes(ijk, lo, h):
+    """Boxes of integer cells: `ijk` 3-tuple of int arrays -> (lo 3-tuple, hi 3-tuple)."""
+    blo = tuple(lo[a] + ijk[a].astype(jnp.float32) * h[a] for a in range(3))
+    bhi = tuple(lo[a] + (ijk[a] + 1).astype(jnp.float32) * h[a] for a in range(3))
+    return blo, bhi
+
+
+def _split3(x):
+    return tuple(x[..., a] for a in range(3))
+
+
+# ----------------------------------------------------------------------------------
+# seed builder
+
+
+def _cell_ijk(cell, res):
+    nx, ny, nz = res
+    return (cell // (ny * nz), (cell // nz) % ny, cell % nz)
+
+
+def build_seed(params, lo, h, res, capacity, cell_chunk=None):
+    """Brute force: every cell against every light. Returns `(cells (C,K) i32 with -1
+    for empty, counts (C,) i32)` as numpy."""
+    num_cells = int(np.prod(res))
+    t = params["c"].shape[0]
+    k = int(min(capacity, t))
+    if cell_chunk is None:
+        cell_chunk = int(max(8, min(4096, (1 << 21) // max(t, 1))))
+    n_chunks = -(-num_cells // cell_chunk)
+    out_cells, out_counts = _seed_jit(
+        {key: jnp.asarray(v) for key, v in params.items()}, jnp.asarray(lo, jnp.float32),
+        jnp.asarray(h, jnp.float32), tuple(int(v) for v in res), k, int(cell_chunk),
+        int(n_chunks))
+    cells = np.asarray(out_cells)[:num_cells]
+    counts = np.asarray(out_counts)[:num_cells]
+    if k < capacity:
+        cells = np.concatenate([cells, np.full((num_cells, capacity - k), -1, np.int32)], 1)
+    return cells, counts
+
+
+def _seed_impl(p, lo, h, res, k, chunk, n_chunks):
+    c = tuple(p["c"][None, :, a] for a in range(3))
+    n = tuple(p["n"][None, :, a] for a in range(3))
+    big_r, w, area, r = (p[key][None, :] for key in ("R", "w", "A", "r"))
+    lo3 = _split3(lo)
+    h3 = _split3(h)
+    num_cells = int(np.prod(res))
+
+    def one(start):
+        cell = start + jnp.arange(chunk, dtype=jnp.int32)
+        ijk = tuple(x[:, None] for x in _cell_ijk(cell, res))
+        blo, bhi = _cell_boxes(ijk, lo3, h3)
+        key = cell_keys(c, n, big_r, w, area, r, blo, bhi)  # (chunk, T)
+        count = jnp.sum(key >= 0, axis=1, dtype=jnp.int32)
+        val, idx = jax.lax.top_k(key, k)
+        idx = jnp.where(val >= 0, idx.astype(jnp.int32), -1)
+        count = jnp.where(cell < num_cells, count, 0)
+        return idx, count
+
+    starts = jnp.arange(n_chunks, dtype=jnp.int32) * chunk
+    idx, count = jax.lax.map(one, starts)
+    return idx.reshape(-1, k), count.reshape(-1)
+
+
+_seed_jit = jax.jit(_seed_impl, static_argnums=(3, 4, 5, 6))
+
+
+# ----------------------------------------------------------------------------------
+# fast builder
+
+
+def _halfball_bbox(c, n, big_r):
+    """`(T, 3)` lo and hi of the half ball's bounding box (numpy)."""
+    # support of {|u| <= R, n.u >= 0} in direction +e_i: R if n_i >= 0 else
+    # R sqrt(1 - n_i^2); in -e_i: R if n_i <= 0 else R sqrt(1 - n_i^2)
+    side = np.sqrt(np.maximum(1.0 - n * n, 0.0))
+    up = np.where(n >= 0, 1.0, side) * big_r[:, None]
+    down = np.where(n <= 0, 1.0, side) * big_r[:, None]
+    return c - down, c + up
+
+
+def _tile_plan(params, lo, h, res, tile, margin):
+    """Per light: tile index ranges of its half ball's (inflated) bounding box."""
+    c, n, big_r = params["c"].astype(np.float64), params["n"].astype(np.float64), params["R"]
+    valid = big_r >= 0
+    rr = np.where(valid, big_r.astype(np.float64) + 2 * margin, 0.0)
+    blo, bhi = _halfball_bbox(c - margin * n, n, rr)
+    res = np.asarray(res)
+    lo = np.asarray(lo, np.float64)
+    h = np.asarray(h, np.float64)
+    c0 = np.floor((blo - lo) / h).astype(np.int64)
+    c1 = np.floor((bhi - lo) / h).astype(np.int64)
+    c0 = np.clip(c0, 0, res - 1)
+    c1 = np.clip(c1, 0, res - 1)
+    inside = (bhi >= lo).all(1) & (blo <= lo + h * res).all(1) & valid
+    t0 = c0 // tile
+    t1 = c1 // tile
+    ext = np.where(inside[:, None], t1 - t0 + 1, 0)
+    return t0, ext
+
+
+def _tile_pairs_impl(p, t0, ext, start, base, lo, h, res, tile, margin, total):
+    """Enumerate (light, tile) pairs; classify 0 miss / 1 partial / 2 full; return
+    per pair light index, tile linear index, class, lb, ub priorities."""
+    ntx, nty, ntz = (-(-res[a] // tile) for a in range(3))
+    pid = base + jnp.arange(total, dtype=jnp.int32)
+    light = jnp.searchsorted(start, pid, side="right").astype(jnp.int32) - 1
+    light = jnp.clip(light, 0, start.shape[0] - 2)
+    local = pid - start[light]
+    ex = ext[light]
+    valid = local < ex[:, 0] * ex[:, 1] * ex[:, 2]
+    tz = local % jnp.maximum(ex[:, 2], 1)
+    rest = local // jnp.maximum(ex[:, 2], 1)
+    ty = rest % jnp.maximum(ex[:, 1], 1)
+    tx = rest // jnp.maximum(ex[:, 1], 1)
+    tijk = (t0[light, 0] + tx, t0[light, 1] + ty, t0[light, 2] + tz)
+    cmin = tuple(tijk[a] * tile for a in range(3))
+    cmax = tuple(jnp.minimum((tijk[a] + 1) * tile, res[a]) - 1 for a in range(3))
+    lo3, h3 = _split3(lo), _split3(h)
+    blo, _ = _cell_boxes(cmin, lo3, h3)
+    _, bhi = _cell_boxes(cmax, lo3, h3)
+    c = _split3(p["c"][light])
+    n = _split3(p["n"][light])
+    big_r = p["R"][light]
+    # inflated half ball (contains the true one): centre c - m n, radius R + m
+    c_in = tuple(c[a] - margin * n[a] for a in range(3))
+    hit, d2 = halfball_box(c_in, n, big_r + 2 * margin, blo, bhi)
+    # shrunk half ball (contained in the true one): centre c + m n, radius R - 2m
+    c_out = tuple(c[a] + margin * n[a] for a in range(3))
+    rs = big_r - 3 * margin
+    full = rs > 0
+    far2 = 0.0
+    for corner in range(8):
+        x = tuple(bhi[a] if (corner >> a) & 1 else blo[a] for a in range(3))
+        u = tuple(x[a] - c_out[a] for a in range(3))
+        dd = u[0] * u[0] + u[1] * u[1] + u[2] * u[2]
+        full = full & (dd <= rs * rs) & (n[0] * u[0] + n[1] * u[1] + n[2] * u[2] >= 0)
+    for a in range(3):
+        far2 = far2 + jnp.maximum(c[a] - blo[a], bhi[a] - c[a]) ** 2
+    w, area, r = p["w"][light], p["A"][light], p["r"][light]
+    # bounds on the priority of any cell of the tile, with a relative safety factor
+    _, d2_true = halfball_box(c, n, big_r, blo, bhi)
+    ub = priority_from_d2(w, area, r, d2_true) * (1 + _PRIO_REL) + 1e-30
+    lb = priority_from_d2(w, area, r, far2) * (1 - _PRIO_REL)
+    cls = jnp.where(valid & hit, jnp.where(full, 2, 1), 0).astype(jnp.int8)
+    tile_lin = (tijk[0] * nty + tijk[1]) * ntz + tijk[2]
+    return light, tile_lin.astype(jnp.int32), cls, lb, ub
+
+
+_tile_pairs_jit = jax.jit(_tile_pairs_impl, static_argnums=(7, 8, 10))
+
+
+def _pow2(x, lo=1):
+    return int(max(lo, 1 << int(math.ceil(math.log2(max(int(x), 1))))))
+
+
+def _tile_dense_impl(p, lights, tiles, lo, h, res, tile, k, group):
+    """Dense stage for a bucket of tiles. `lights (B, M)` padded with index T (a null
+    light), `tiles (B,)` linear tile index. Returns per tile `(S^3, k)` indices (-1
+    empty) and `(S^3,)` counts and `(S^3,)` linear cell indices (-1 outside)."""
+    ntx, nty, ntz = (-(-res[a] // tile) for a in range(3))
+    s = tile
+    loc = jnp.arange(s * s * s, dtype=jnp.int32)
+    lx, ly, lz = loc // (s * s), (loc // s) % s, loc % s
+    lo3, h3 = _split3(lo), _split3(h)
+    ext = {key: jnp.concatenate([v, jnp.zeros((1,) + v.shape[1:], v.dtype)])
+           for key, v in p.items()}
+    ext["R"] = ext["R"].at[-1].set(-1.0)
+
+    def one(args):
+        lid, t = args
+        tx, ty, tz = t // (nty * ntz), (t // ntz) % nty, t % ntz
+        ijk = (tx * s + lx, ty * s + ly, tz * s + lz)
+        inside = (ijk[0] < res[0]) & (ijk[1] < res[1]) & (ijk[2] < res[2])
+        blo, bhi = _cell_boxes(tuple(x[:, None] for x in ijk), lo3, h3)
+        c = tuple(ext["c"][lid, a][None, :] for a in range(3))
+        n = tuple(ext["n"][lid, a][None, :] for a in range(3))
+        big_r, w, area, r = (ext[key][lid][None, :] for key in ("R", "w", "A", "r"))
+        key = cell_keys(c, n, big_r, w, area, r, blo, bhi)  # (S^3, M)
+        count = jnp.sum(key >= 0, axis=1, dtype=jnp.int32)
+        kk = min(k, key.shape[1])
+        val, pos = jax.lax.top_k(key, kk)
+        idx = jnp.where(val >= 0, lid[pos], -1).astype(jnp.int32)
+        if kk < k:
+            idx = jnp.concatenate([idx, jnp.full((idx.shape[0], k - kk), -1, jnp.int32)], 1)
+        cell = jnp.where(inside, (ijk[0] * res[1] + ijk[1]) * res[2] + ijk[2], -1)
+        return idx, count, cell.astype(jnp.int32)
+
+    g = group
+    nb = lights.shape[0] // g
+    out = jax.lax.map(jax.vmap(one), (lights.reshape(nb, g, -1), tiles.reshape(nb, g)))
+    return tuple(o.reshape((nb * g,) + o.shape[2:]) for o in out)
+
+
+_tile_dense_jit = jax.jit(_tile_dense_impl, static_argnums=(5, 6, 7, 8))
+
+
+def default_tile(res) -> int:
+    """Tile edge (cells) for the fast builder: about 12 tiles per axis, in [2, 8]."""
+    m = float(np.cbrt(np.prod(res)))
+    return int(min(8, max(2, round(m / 12))))
+
+
+_T = [0.0]
+
+
+def _tick(what, *info):
+    import logging
+    import time
+
+    now = time.perf_counter()
+    logging.getLogger(__name__).debug("%s %.3f s %s", what, now - _T[0], info)
+    _T[0] = now
+
+
+def build_fast(params, lo, h, res, capacity, tile=None, pair_chunk=1 << 22):
+    """Tiled builder; same output as :func:`build_seed`. Returns `(cells, counts)`."""
+    _tick("start")
+    res = tuple(int(v) for v in res)
+    tile = default_tile(res) if tile is None else int(tile)
+    num_cells = int(np.prod(res))
+    ntiles = tuple(-(-res[a] // tile) for a in range(3))
+    num_tiles = int(np.prod(ntiles))
+    k = int(capacity)
+    t = params["c"].shape[0]
+    margin = float(_MARGIN_REL * np.max(h))
+    jp = {key: jnp.asarray(v) for key, v in params.items()}
+    lo_j, h_j = jnp.asarray(lo, jnp.float32), jnp.asarray(h, jnp.float32)
+
+    # 1. (light, tile) pairs, enumerated in light order, in chunks of whole lights
+    t0, ext = _tile_plan(params, lo, h, res, tile, margin)
+    per_light = ext.prod(axis=1)
+    lights_l, tiles_l, cls_l, lb_l, ub_l = [], [], [], [], []
+    starts = np.concatenate([[0], np.cumsum(per_light)]).astype(np.int64)
+    if starts[-1] >= 2**31 - 2 * pair_chunk:
+        raise ValueError("build_grid: too many light-tile pairs; use a larger tile")
+    t0_j, ext_j = jnp.asarray(t0, jnp.int32), jnp.asarray(ext, jnp.int32)
+    st_j = jnp.asarray(starts, jnp.int32)
+    total_pairs = int(starts[-1])
+    chunk = min(_pow2(total_pairs, 1024), int(pair_chunk))
+    for base in range(0, total_pairs, chunk):
+        out = _tile_pairs_jit(jp, t0_j, ext_j, st_j, jnp.int32(base), lo_j, h_j, res, tile,
+                              margin, chunk)
+        light, tl, cls, lb, ub = (np.asarray(x) for x in out)
+        keep = (cls > 0) & (np.arange(chunk) + base < total_pairs)
+        lights_l.append(light[keep])
+        tiles_l.append(tl[keep])
+        cls_l.append(cls[keep])
+        lb_l.append(lb[keep])
+        ub_l.append(ub[keep])
+    if lights_l:
+        light = np.concatenate(lights_l)
+        tl = np.concatenate(tiles_l)
+        cls = np.concatenate(cls_l)
+        lb = np.concatenate(lb_l)
+        ub = np.concatenate(ub_l)
+    else:
+        light = tl = cls = np.zeros(0, np.int32)
+        lb = ub = np.zeros(0, np.float32)
+
+    _tick("pairs", light.size)
+    # 2. per tile: threshold tau = k-th largest lb among full lights; prune full lights
+    # whose ub < tau (they cannot enter any cell's list of that tile; counted only)
+    full = cls == 2
+    tau = np.full(num_tiles, -np.inf, np.float32)
+    if full.any():
+        ft, flb = tl[full], lb[full]
+        order = np.lexsort((-flb, ft))
+        ft, flb = ft[order], flb[order]
+        first = np.searchsorted(ft, ft, side="left")
+        rank = np.arange(ft.size) - first
+        sel = rank == k - 1
+        tau[ft[sel]] = flb[sel]
+    pruned = full & (ub < tau[tl])
+    pruned_count = np.bincount(tl[pruned], minlength=num_tiles).astype(np.int32)
+    light, tl = light[~pruned], tl[~pruned]
+    order = np.lexsort((light, tl))  # tile-major, light ascending inside a tile
+    light, tl = light[order].astype(np.int32), tl[order]
+    tile_start = np.searchsorted(tl, np.arange(num_tiles + 1), side="left")
+    m_t = np.diff(tile_start)
+
+    _tick("prune", int(pruned.sum()), int(m_t.sum()))
+    # 3. dense stage by buckets of padded list length
+    cells = np.full((num_cells, k), -1, np.int32)
+    counts = np.zeros(num_cells, np.int32)
+    s3 = tile ** 3
+    loc = np.arange(s3)
+    lx, ly, lz = loc // (tile * tile), (loc // tile) % tile, loc % tile
+    # cells of tiles with no light: counts from pruned lights only
+    empty = np.nonzero(m_t == 0)[0]
+    if empty.size:
+        _fill_counts(counts, empty, pruned_count, ntiles, tile, res, lx, ly, lz)
+    busy = np.nonzero(m_t > 0)[0]
+    if busy.size:
+        widths = np.array([_pow2(m, 32) for m in m_t[busy]])
+        for width in np.unique(widths):
+            tsel = busy[widths == width]
+            nb = tsel.size
+            group = _pow2(max(1, (1 << 15) // (s3 * width)), 1)
+            group = min(group, _pow2(nb, 1))
+            batch = int(max(group, min(nb, (1 << 22) // (s3 * width))))
+            batch = -(-batch // group) * group
+            nb_pad = -(-nb // batch) * batch
+            lid = np.full((nb_pad, width), t, np.int32)
+            seg_len = m_t[tsel]
+            rows = np.repeat(np.arange(nb), seg_len)
+            cols = np.arange(rows.size) - np.repeat(np.cumsum(seg_len) - seg_len, seg_len)
+            src = np.concatenate([np.arange(tile_start[tt], tile_start[tt + 1]) for tt in tsel])
+            lid[rows, cols] = light[src]
+            tl_pad = np.zeros(nb_pad, np.int32)
+            tl_pad[:nb] = tsel
+            outs = [_tile_dense_jit(jp, jnp.asarray(lid[i:i + batch]),
+                                    jnp.asarray(tl_pad[i:i + batch]), lo_j, h_j, res, tile, k,
+                                    group)
+                    for i in range(0, nb_pad, batch)]
+            idx, cnt, cell = (np.concatenate([np.asarray(o[j]) for o in outs])
+                              for j in range(3))
+            idx, cnt, cell = (np.asarray(x)[:nb] for x in (idx, cnt, cell))
+            cnt = cnt + pruned_count[tsel][:, None]
+            ok = cell >= 0
+            cells[cell[ok]] = idx[ok]
+            counts[cell[ok]] = cnt[ok]
+            _tick("dense", int(width), int(nb), int(nb_pad))
+    return cells, counts
+
+
+def _fill_counts(counts, tiles_idx, pruned_count, ntiles, tile, res, lx, ly, lz):
+    _, nty, ntz = ntiles
+    tx, ty, tz = tiles_idx // (nty * ntz), (tiles_idx // ntz) % nty, tiles_idx % ntz
+    ix = tx[:, None] * tile + lx[None]
+    iy = ty[:, None] * tile + ly[None]
+    iz = tz[:, None] * tile + lz[None]
+    ok = (ix < res[0]) & (iy < res[1]) & (iz < res[2])
+    lin = (ix * res[1] + iy) * res[2] + iz
+    val = np.broadcast_to(pruned_count[tiles_idx][:, None], lin.shape)
+    counts[lin[ok]] = val[ok]
