@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._lights import DirectionalLight, light_position
+from ._lights import DirectionalLight
 
 SHADOW_EPS = 1e-4  # metres
 
@@ -51,7 +51,7 @@ def vlm_surface_points(scene, vlm, max_offset: float = 0.05, eps: float = SHADOW
     t, prim = scene.ray_caster.intersect(c - 1e-6 * n, n)
     own = (prim >= 0) & (t <= max_offset)
     own &= scene.ids[np.maximum(prim, 0)] == np.asarray(vlm.ids)
-    start = np.where(own[:, None], c + t[:, None] * n, c)
+    start = np.where(own[:, None], c + (t[:, None] - 1e-6) * n, c)
     return start + eps * n
 
 
