@@ -8,9 +8,11 @@ exclusion, optional candidate grid). Shaders are `.glsl` files in `render/shader
 - :func:`render_frame`: one frame, `(H, W, 3)` float32.
 - :class:`Renderer`: GL resources for repeated frames (benchmark, viewer).
 - :func:`create_context`: a headless context, or one clear error saying what to install.
+- :class:`Display`: tone-mapped output and the VLM wireframe for a window (the viewer).
 """
 
 from ._context import check_context as check_context
 from ._context import create_context as create_context
+from ._display import Display as Display
 from ._renderer import Renderer as Renderer
 from ._renderer import render_frame as render_frame

@@ -20,7 +20,7 @@ GLSL_VERSION = "#version 430 core"
 _INCLUDE = re.compile(r'^[ \t]*#include[ \t]+"([^"]+)"[ \t]*$', re.MULTILINE)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _read(name: str) -> str:
     path = os.path.join(SHADER_DIR, name)
     try:

@@ -319,6 +319,7 @@ def test_no_leaks_over_100_renders(ctx, cornell_setup):
 def test_large_scene_renders(ctx):
     """Sponza with a decimated VLM and a grid renders without GL errors, finite values."""
     from experiments.bench_render import make_sponza_vlm
+
     from render import Renderer
     from vlmfit._grid import build_grid
 

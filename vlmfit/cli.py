@@ -15,7 +15,7 @@ import argparse
 import importlib
 import sys
 
-COMMANDS = ("demo", "render", "reference")
+COMMANDS = ("demo", "render", "reference", "view")
 
 
 def build_parser() -> argparse.ArgumentParser:

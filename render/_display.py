@@ -1,0 +1,72 @@
+"""Drawing a :class:`Renderer`'s frame to a window: exposure + sRGB, and the VLM as a
+wireframe overlay (used by `vlmfit view`)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from . import _shaders
+
+
+class Display:
+    """GL programs that put a renderer's linear images on a framebuffer (the window).
+
+    **Arguments:** `ctx`, the renderer's moderngl context. Call :meth:`release` when done.
+    """
+
+    def __init__(self, ctx):
+        self.ctx = ctx
+        self.prog = _shaders.program(ctx, "display.glsl")
+        self.prog_wire = _shaders.program(ctx, "wireframe.glsl")
+        self.prog["direct_image"].value = 0
+        self.prog["indirect_image"].value = 1
+        self._vao = ctx.vertex_array(self.prog, [])
+        self._wire_vbo = None
+        self._wire_vao = None
+        self._wire_key = None
+
+    def draw(self, renderer, fbo, direct: bool = True, indirect: bool = True,
+             exposure: float = 1.0):
+        """Tone-map the renderer's last frame (`direct`/`indirect` terms) into `fbo`."""
+        ctx = self.ctx
+        fbo.use()
+        ctx.disable(ctx.DEPTH_TEST | ctx.BLEND)
+        self.prog["direct_weight"].value = float(direct)
+        self.prog["indirect_weight"].value = float(indirect)
+        self.prog["exposure"].value = float(exposure)
+        renderer.out_direct.use(0)
+        renderer.out_indirect.use(1)
+        self._vao.render(ctx.TRIANGLES, vertices=3)
+
+    def draw_wireframe(self, renderer, fbo, color=(1.0, 0.75, 0.1, 1.0)):
+        """Draw the renderer's VLM edges over `fbo` (no depth test: an overlay)."""
+        ctx = self.ctx
+        tri = renderer._vlm_tri
+        key = (id(renderer.vlm), tri.shape)
+        if key != self._wire_key:
+            self._release_wire()
+            self._wire_vbo = ctx.buffer(np.ascontiguousarray(tri, np.float32).tobytes())
+            self._wire_vao = ctx.vertex_array(self.prog_wire,
+                                              [(self._wire_vbo, "3f", "in_position")])
+            self._wire_key = key
+        fbo.use()
+        ctx.disable(ctx.DEPTH_TEST)
+        self.prog_wire["view_proj"].write(np.ascontiguousarray(renderer.view_proj.T,
+                                                               np.float32).tobytes())
+        self.prog_wire["color"].value = tuple(float(c) for c in color)
+        ctx.wireframe = True
+        try:
+            self._wire_vao.render(ctx.TRIANGLES)
+        finally:
+            ctx.wireframe = False
+
+    def _release_wire(self):
+        for obj in (self._wire_vao, self._wire_vbo):
+            if obj is not None:
+                obj.release()
+        self._wire_vao = self._wire_vbo = self._wire_key = None
+
+    def release(self):
+        self._release_wire()
+        for obj in (self._vao, self.prog, self.prog_wire):
+            obj.release()

@@ -1,0 +1,101 @@
+"""`vlmfit view`: the VLM file watcher, the orbit camera, and a screenshot under Xvfb."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+import vlmfit
+from vlmfit.commands.view import OrbitCamera, VlmWatcher
+
+
+def test_watcher_reloads_when_the_file_changes(tmp_path, cornell):
+    path = str(tmp_path / "fit.ply")
+    vlm = vlmfit.cornell_vlm(cornell)
+    vlmfit.save_vlm(vlm, path)
+    w = VlmWatcher(path, len(cornell.names))
+    assert w.load().num_faces == vlm.num_faces
+    assert w.poll() is None  # unchanged
+    brighter = vlmfit.VLM(vlm.vertices, vlm.faces, 2.0 * vlm.colors, vlm.ids)
+    vlmfit.save_vlm(brighter, path)
+    st = os.stat(path)
+    os.utime(path, ns=(st.st_atime_ns, st.st_mtime_ns + 10**9))
+    new = w.poll()
+    assert new is not None
+    np.testing.assert_allclose(np.asarray(new.colors), 2.0 * np.asarray(vlm.colors))
+    assert w.poll() is None
+    with open(path, "wb") as f:  # a half-written file is skipped, not fatal
+        f.write(b"ply\nformat ascii 1.0\n")
+    assert w.poll() is None
+
+
+def test_orbit_camera_starts_at_the_view(cornell):
+    cam = cornell.camera
+    orbit = OrbitCamera(cam)
+    again = orbit.camera(cam.width, cam.height)
+    np.testing.assert_allclose(again.eye, cam.eye, atol=1e-9)
+    np.testing.assert_allclose(again.target, cam.target, atol=1e-12)
+    orbit.orbit(50, 20)
+    orbit.zoom(2)
+    moved = orbit.camera(64, 48)
+    assert np.linalg.norm(moved.target - moved.eye) < np.linalg.norm(cam.target - cam.eye)
+
+
+@pytest.fixture
+def xvfb_display():
+    exe = shutil.which("Xvfb")
+    if exe is None:
+        pytest.skip("Xvfb is not installed (apt-get install -y xvfb)")
+    for num in range(93, 120):
+        if not os.path.exists(f"/tmp/.X{num}-lock") and not os.path.exists(
+                f"/tmp/.X11-unix/X{num}"):
+            break
+    else:
+        pytest.skip("no free X display number for Xvfb")
+    proc = subprocess.Popen([exe, f":{num}", "-screen", "0", "640x480x24", "-nolisten", "tcp"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        for _ in range(100):
+            if os.path.exists(f"/tmp/.X11-unix/X{num}"):
+                break
+            if proc.poll() is not None:
+                pytest.skip(f"Xvfb exited with status {proc.returncode}")
+            time.sleep(0.05)
+        yield f":{num}"
+    finally:
+        proc.terminate()
+        proc.wait(timeout=10)
+
+
+@pytest.mark.gl
+def test_view_screenshot_under_xvfb(tmp_path, xvfb_display, cornell):
+    pytest.importorskip("glfw")
+    path = str(tmp_path / "fit.ply")
+    vlmfit.save_vlm(vlmfit.cornell_vlm(cornell), path)
+    shots = {}
+    for name, extra in (("plain", []), ("wire_grid", ["--wireframe", "--grid", "4", "4", "4",
+                                                      "--mode", "indirect"])):
+        out = str(tmp_path / f"{name}.png")
+        env = dict(os.environ, DISPLAY=xvfb_display)
+        proc = subprocess.run([sys.executable, "-m", "vlmfit", "view", "--vlm", path,
+                               "--width", "96", "--height", "72", "--frames", "2",
+                               "--screenshot", out] + extra,
+                              env=env, capture_output=True, text=True, timeout=300)
+        assert proc.returncode == 0, proc.stderr
+        assert "saved" in proc.stdout
+        shots[name] = vlmfit.read_image(out)
+    plain, wire = shots["plain"], shots["wire_grid"]
+    assert plain.shape == (72, 96, 3)
+    assert plain.max() > 0.2  # lit, not a black window
+    # the red and green walls show up on the left and right
+    assert plain[36, :20, 0].mean() > plain[36, :20, 1].mean()
+    assert plain[36, -20:, 1].mean() > plain[36, -20:, 0].mean()
+    # the wireframe overlay adds orange edges that the plain view does not have
+    orange = (wire[..., 0] > 0.8) & (wire[..., 1] > 0.3) & (wire[..., 2] < 0.1)
+    assert orange.sum() > 50
