@@ -1,0 +1,31 @@
+"""optim: fit Virtual Light Meshes to target images.
+
+- :class:`Parameterisation`: which VLM quantities move (positions free / along normals /
+  frozen, colours through a softplus, frozen objects).
+- :class:`FitProblem`, :class:`TrainingView`, :class:`Priors`: residuals of the VLM's
+  indirect light against targets in several views, plus priors.
+- :func:`fit`: optimistix Levenberg-Marquardt, Gauss-Newton, BFGS or Adam (optax),
+  driven step by step (per-step loss, checkpoints, resume, fallback, Ctrl-C safe).
+- :func:`fit_colors_linear`: the exact bounded linear colours-only stage.
+- :func:`generate_vlm`, :func:`render_references`, :func:`generate`: semi-automatic
+  VLM generation from a scene; :func:`evaluate_vlm`: held-out relative L2 and PSNR.
+"""
+
+from ._checkpoint import load_checkpoint as load_checkpoint
+from ._checkpoint import save_checkpoint as save_checkpoint
+from ._colors import fit_colors_linear as fit_colors_linear
+from ._cornell import cornell_views as cornell_views
+from ._evaluate import evaluate_vlm as evaluate_vlm
+from ._evaluate import psnr as psnr
+from ._evaluate import relative_l2 as relative_l2
+from ._fit import FitProgress as FitProgress
+from ._fit import FitResult as FitResult
+from ._fit import fit as fit
+from ._params import Parameterisation as Parameterisation
+from ._params import inverse_softplus as inverse_softplus
+from ._params import softplus as softplus
+from ._priors import Priors as Priors
+from ._problem import FitProblem as FitProblem
+from ._problem import TrainingView as TrainingView
+from ._solvers import SOLVERS as SOLVERS
+from ._solvers import make_solver as make_solver

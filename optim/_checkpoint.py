@@ -1,0 +1,37 @@
+"""Checkpoints of a fit: the parameter arrays plus a little JSON metadata in one `.npz`,
+written atomically (`vlmfit._atomic`): a crash or Ctrl-C during the write leaves the
+previous checkpoint intact."""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+
+import numpy as np
+
+from vlmfit import VlmfitError
+from vlmfit._atomic import atomic_write_bytes
+
+
+def save_checkpoint(path: str, params: dict, meta: dict) -> str:
+    """Write `params` (dict of arrays) and `meta` (JSON-able dict) to `path`."""
+    buf = io.BytesIO()
+    arrays = {f"param__{k}": np.asarray(v) for k, v in params.items()}
+    np.savez(buf, __meta__=np.frombuffer(json.dumps(meta).encode(), np.uint8), **arrays)
+    atomic_write_bytes(path, buf.getvalue())
+    return path
+
+
+def load_checkpoint(path: str) -> tuple[dict, dict]:
+    """Read `(params, meta)` from :func:`save_checkpoint`'s file."""
+    if not os.path.isfile(path):
+        raise VlmfitError(f"checkpoint not found: {path}")
+    try:
+        with np.load(path) as z:
+            meta = json.loads(bytes(z["__meta__"]).decode())
+            params = {k[len("param__"):]: np.array(z[k]) for k in z.files
+                      if k.startswith("param__")}
+    except (OSError, ValueError, KeyError) as exc:
+        raise VlmfitError(f"{path}: not a readable checkpoint ({exc})") from exc
+    return params, meta

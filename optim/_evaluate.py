@@ -1,0 +1,42 @@
+"""Held-out evaluation: relative L2 and PSNR of a VLM's indirect image against a
+reference, per view."""
+
+from __future__ import annotations
+
+import numpy as np
+
+import vlmfit
+
+
+def relative_l2(image, reference) -> float:
+    """`|image - reference|_2 / |reference|_2` over all pixels and channels."""
+    r = np.asarray(reference, np.float64)
+    return float(np.linalg.norm(np.asarray(image, np.float64) - r) / max(np.linalg.norm(r),
+                                                                         1e-30))
+
+
+def psnr(image, reference) -> float:
+    """`10 log10(peak^2 / MSE)` with `peak` = the reference's maximum, dB."""
+    r = np.asarray(reference, np.float64)
+    mse = float(np.mean((np.asarray(image, np.float64) - r) ** 2))
+    peak = float(r.max())
+    return float("inf") if mse == 0 else 10.0 * np.log10(max(peak, 1e-30) ** 2 / mse)
+
+
+def evaluate_vlm(scene, vlm, views, references, stderrs=None):
+    """Render `vlm` for each view (vlmfit.render_view, indirect only, pixel centres) and
+    compare with `references` (list of `(H, W, 3)`). Returns `(rows, images)`: one dict
+    per view with `rel_l2`, `psnr` and `noise_floor` (the relative L2 a perfect model
+    would have from the reference's own Monte Carlo error, if `stderrs` are given), and
+    the rendered images."""
+    rows, images = [], []
+    for k, (view, ref) in enumerate(zip(views, references)):
+        img = vlmfit.render_view(scene, vlm, view.camera, view.lights,
+                                 indirect_only=True).indirect
+        row = {"view": k, "rel_l2": relative_l2(img, ref), "psnr": psnr(img, ref)}
+        if stderrs is not None:
+            row["noise_floor"] = float(np.linalg.norm(stderrs[k])
+                                       / max(np.linalg.norm(ref), 1e-30))
+        rows.append(row)
+        images.append(img)
+    return rows, images

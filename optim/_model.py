@@ -1,0 +1,141 @@
+"""The differentiable VLM image at receiver samples, with a structured Jacobian.
+
+The indirect light at receiver `x` (albedo `rho`, object id `i`) is
+`I(x) = rho * sum_t F(x, t) * colors_t * E_t / pi` (vlmfit phase 1 at the face centroid
+with fixed shadow visibility, then phase 2 with id exclusion): the same model as
+:func:`vlmfit.vlm_radiance` + :func:`vlmfit.shade_indirect`.
+
+`F(x, t)` and `E_t` depend only on the 9 vertex coordinates of face `t`. So instead of
+letting JAX push one tangent per parameter through the form-factor kernel (hundreds of
+passes when a solver materialises the Jacobian), :func:`vlm_indirect` has a
+`jax.custom_jvp` that evaluates `dF/d(triangle)` and `dE/d(triangle)` once, with 9
+coordinate tangents shared by all faces, and contracts them with any tangent of the
+vertices and colours. Forward-mode, reverse-mode (JAX transposes the linear tangent
+map), `jax.linearize` and vmapped materialisation all use it. Tangents of the receiver
+data and the lights are ignored (they are constants of the fit).
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+
+from vlmfit._form_factor import form_factor_components
+from vlmfit._lights import lights_irradiance
+
+
+class Receivers(eqx.Module):
+    """Receiver samples of one view: `points (N, 3)`, `normals (N, 3)`, `albedo (N, 3)`,
+    `ids (N,)` int32."""
+
+    points: jax.Array
+    normals: jax.Array
+    albedo: jax.Array
+    ids: jax.Array
+
+
+def _face_frame(tri):
+    a, b, c = tri[:, 0], tri[:, 1], tri[:, 2]
+    cen = (a + b + c) / 3.0
+    n = jnp.cross(b - a, c - a)
+    n2 = jnp.sum(n * n, -1, keepdims=True)
+    ok = n2 > 1e-30
+    n = jnp.where(ok, n / jnp.sqrt(jnp.where(ok, n2, 1.0)), 0.0)
+    return cen, n
+
+
+def face_irradiance(tri, lights, visibility):
+    """Phase-1 irradiance `(T, 3)` at the face centroids (`tri (T, 3, 3)`)."""
+    cen, n = _face_frame(tri)
+    return lights_irradiance(lights, cen, n, visibility)
+
+
+def _form_factors(tri, rec: Receivers, vlm_ids):
+    p = tuple(rec.points[:, k : k + 1] for k in range(3))
+    n = tuple(rec.normals[:, k : k + 1] for k in range(3))
+    a, b, c = (tuple(tri[None, :, v, k] for k in range(3)) for v in range(3))
+    f = form_factor_components(p, n, a, b, c)
+    return jnp.where(rec.ids[:, None] != vlm_ids[None, :], f, 0.0)
+
+
+_BASIS = jnp.eye(9, dtype=jnp.float32).reshape(9, 3, 3)
+
+
+def _coordinate_jvp(fn, tri):
+    """`fn(tri)` and its derivative with respect to each of the 9 coordinates of every
+    triangle at once (valid because output column `t` depends on `tri[t]` only):
+    returns `(value, d)` with `d` stacked on a new leading axis of size 9."""
+    def one(e):
+        return jax.jvp(fn, (tri,), (jnp.broadcast_to(e, tri.shape),))
+
+    val, d = jax.vmap(one, out_axes=(None, 0))(_BASIS.astype(tri.dtype))
+    return val, d
+
+
+def _segments_apply(f, rads, segments):
+    """`(N, 3)`: rows of each view's segment times that view's radiance `(T, 3)`."""
+    return jnp.concatenate([f[a:b] @ r for (a, b), r in zip(segments, rads)])
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(7,))
+def vlm_indirect(vertices, colors, faces, vlm_ids, rec: Receivers, lights, visibility,
+                 segments):
+    """Indirect light `(N, 3)` at the receivers of several views from a VLM.
+
+    **Arguments:**
+
+    - `vertices (V, 3)`, `colors (T, 3)`, `faces (T, 3)` int, `vlm_ids (T,)` int.
+    - `rec`: :class:`Receivers` of all views, concatenated.
+    - `lights`: per view, a tuple of real lights; `visibility`: per view a `(T, L)`
+      fixed shadow visibility (or `None`).
+    - `segments`: static tuple of `(start, end)` receiver rows per view.
+
+    **Returns:** `(N, 3)` outgoing radiance, W/m^2/sr. Differentiable in `vertices` and
+    `colors` (structured JVP, see the module docstring).
+    """
+    tri = vertices[faces]
+    f = _form_factors(tri, rec, vlm_ids)
+    rads = [colors * face_irradiance(tri, lt, v) / math.pi for lt, v in zip(lights, visibility)]
+    return rec.albedo * _segments_apply(f, rads, segments)
+
+
+@vlm_indirect.defjvp
+def _vlm_indirect_jvp(segments, primals, tangents):
+    vertices, colors, faces, vlm_ids, rec, lights, visibility = primals
+    dv, dc = tangents[0], tangents[1]
+    tri = vertices[faces]
+    f, df = _coordinate_jvp(lambda t: _form_factors(t, rec, vlm_ids), tri)
+    dtri = dv[faces].reshape(-1, 9)  # (T, 9)
+    df_t = jnp.einsum("knt,tk->nt", df, dtri)
+    rads, drads = [], []
+    for lt, v in zip(lights, visibility):
+        e, de = _coordinate_jvp(lambda t, lt=lt, v=v: face_irradiance(t, lt, v), tri)
+        de_t = jnp.einsum("ktc,tk->tc", de, dtri)
+        rads.append(colors * e / math.pi)
+        drads.append((dc * e + colors * de_t) / math.pi)
+    out = rec.albedo * _segments_apply(f, rads, segments)
+    dout = rec.albedo * (_segments_apply(df_t, rads, segments)
+                         + _segments_apply(f, drads, segments))
+    return out, dout
+
+
+def vlm_indirect_plain(vertices, colors, faces, vlm_ids, rec: Receivers, lights, visibility,
+                       segments):
+    """:func:`vlm_indirect` without the custom JVP (plain autodiff), for tests."""
+    tri = vertices[faces]
+    f = _form_factors(tri, rec, vlm_ids)
+    rads = [colors * face_irradiance(tri, lt, v) / math.pi for lt, v in zip(lights, visibility)]
+    return rec.albedo * _segments_apply(f, rads, segments)
+
+
+def color_design(vertices, faces, vlm_ids, rec: Receivers, lights, visibility):
+    """The linear map from colours to the image for fixed geometry:
+    `A (N, 3, T)` with `I[n, c] = sum_t A[n, c, t] * colors[t, c]`."""
+    tri = vertices[faces]
+    e = face_irradiance(tri, lights, visibility)
+    f = _form_factors(tri, rec, vlm_ids)
+    return rec.albedo[:, :, None] * f[:, None, :] * (e.T / math.pi)[None, :, :]

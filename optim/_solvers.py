@@ -1,0 +1,58 @@
+"""The solvers a fit can use, by name.
+
+| name    | optimistix solver                                     | problem         |
+|---------|-------------------------------------------------------|-----------------|
+| `lm`    | `LevenbergMarquardt` (dense QR on the Jacobian)       | least squares   |
+| `gn`    | `GaussNewton`, dense QR or matrix-free normal CG      | least squares   |
+| `gn-cg` | `GaussNewton` with `lineax.Normal(lineax.CG)`         | least squares   |
+| `bfgs`  | `BFGS` (backtracking line search)                     | minimise        |
+| `adam`  | `OptaxMinimiser(optax.adam)`                          | minimise        |
+
+`gn` switches to the matrix-free linear solve when the Jacobian would exceed
+`dense_limit` entries (residuals x parameters).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import lineax as lx
+import optax
+import optimistix as optx
+
+from vlmfit import VlmfitError
+
+SOLVERS = ("lm", "gn", "gn-cg", "bfgs", "adam")
+DENSE_JACOBIAN_LIMIT = 20_000_000
+
+
+@dataclasses.dataclass(frozen=True)
+class SolverChoice:
+    """A constructed solver: `solver` (optimistix), `kind` ("least_squares" or
+    "minimise"), `name`, and `matrix_free` (whether the linear solve is CG)."""
+
+    name: str
+    solver: object
+    kind: str
+    matrix_free: bool = False
+
+
+def make_solver(name: str, rtol: float = 1e-5, atol: float = 1e-7,
+                learning_rate: float = 0.01, jacobian_entries: int = 0,
+                dense_limit: int = DENSE_JACOBIAN_LIMIT, cg_steps: int = 50) -> SolverChoice:
+    """Build the solver called `name` (see the module table)."""
+    if name == "lm":
+        return SolverChoice(name, optx.LevenbergMarquardt(rtol=rtol, atol=atol),
+                            "least_squares")
+    if name in ("gn", "gn-cg"):
+        cg = name == "gn-cg" or jacobian_entries > dense_limit
+        ls = (lx.Normal(lx.CG(rtol=1e-5, atol=1e-9, max_steps=cg_steps)) if cg
+              else lx.AutoLinearSolver(well_posed=None))
+        return SolverChoice(name, optx.GaussNewton(rtol=rtol, atol=atol, linear_solver=ls),
+                            "least_squares", matrix_free=cg)
+    if name == "bfgs":
+        return SolverChoice(name, optx.BFGS(rtol=rtol, atol=atol), "minimise")
+    if name == "adam":
+        return SolverChoice(name, optx.OptaxMinimiser(optax.adam(learning_rate), rtol=rtol,
+                                                      atol=atol), "minimise")
+    raise VlmfitError(f"unknown solver {name!r}; choose one of {', '.join(SOLVERS)}")
