@@ -14,6 +14,7 @@ import dataclasses
 import numpy as np
 
 from ._camera import Camera
+from ._errors import VlmfitError
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -82,6 +83,9 @@ def render_gbuffer(scene, camera: Camera, supersample: int = 1, seed: int = 0) -
       pixel centres.
     - `seed`: jitter seed.
     """
+    if isinstance(supersample, bool) or not isinstance(supersample, (int, np.integer)) \
+            or supersample < 1:
+        raise VlmfitError(f"supersample must be a positive integer, got {supersample!r}")
     k = int(supersample)
     h, w = camera.height, camera.width
     if k == 1:
