@@ -38,6 +38,7 @@ edge-on and zero-area triangles, and triangles crossing or below the horizon.
 from __future__ import annotations
 
 import math
+import os
 
 import jax
 import jax.numpy as jnp
@@ -209,9 +210,11 @@ def _kernel(p, n, n_len, a, b, c, tri_n):
 
 
 def _norm(n):
+    """`|n|` (0 for a zero vector, finite gradient); fusible (no `sqrt`)."""
     q = _dot(n, n)
-    ok = q > 0.0
-    return jnp.where(ok, jnp.sqrt(jnp.where(ok, q, 1.0)), 0.0)
+    ok = q > 1e-30
+    qs = jnp.where(ok, q, 1.0)
+    return jnp.where(ok, qs * _rsqrt(qs), 0.0)
 
 
 def form_factor_components(p, n, a, b, c):
@@ -232,6 +235,89 @@ def _split(x, axis_shape):
     return tuple(x[..., k].reshape(axis_shape) for k in range(3))
 
 
+def _dense_inputs(points, normals, triangles):
+    n_pts, n_tri = points.shape[0], triangles.shape[0]
+    p = _split(points, (n_pts, 1))
+    n = _split(normals, (n_pts, 1))
+    tri = tuple(_split(triangles[:, v], (1, n_tri)) for v in range(3))
+    return p, n, tri
+
+
+def _dense_forward(points, normals, triangles):
+    p, n, (a, b, c) = _dense_inputs(points, normals, triangles)
+    n_len = _norm(n)  # per point, outside the pair loop
+    return _kernel(p, n, n_len, a, b, c, _cross(_sub(b, a), _sub(c, a)))
+
+
+def _sum_tuple(x, y):
+    return tuple(xi + yi for xi, yi in zip(x, y))
+
+
+@jax.custom_vjp
+def _dense_fused(points, normals, triangles):
+    return _dense_forward(points, normals, triangles)
+
+
+def _dense_fused_fwd(points, normals, triangles):
+    return _dense_forward(points, normals, triangles), (points, normals, triangles)
+
+
+def _dense_fused_bwd(res, g):
+    """Recompute each pair and contract its partials with `g` in two variadic reductions
+    (over triangles for the receivers, over receivers for the triangles): every pair's
+    partials are computed inside one fused loop and never stored."""
+    points, normals, triangles = res
+    shape = g.shape
+    p, n, tri = _dense_inputs(points, normals, triangles)
+    n_len = _norm(n)
+    grid = lambda u: tuple(jnp.broadcast_to(ui, shape) for ui in u)  # noqa: E731
+    p, n = grid(p), grid(n)
+    n_len = jnp.broadcast_to(n_len, shape)
+    a, b, c = (grid(v) for v in tri)
+
+    def pair(n, n_len, a, b, c):
+        return _kernel(p, n, n_len, a, b, c, _cross(_sub(b, a), _sub(c, a)))
+
+    _, vjp = jax.vjp(pair, n, n_len, a, b, c)
+    gn, gl, ga, gb, gc = vjp(g)
+    gp = tuple(-(ga[k] + gb[k] + gc[k]) for k in range(3))  # F depends on p via v - p
+    zero = jnp.zeros((), g.dtype)
+    g_tri = jax.lax.reduce(ga + gb + gc, (zero,) * 9, _sum_tuple, (0,))
+    g_pt = jax.lax.reduce(gp + gn + (gl,), (zero,) * 7, _sum_tuple, (1,))
+    g_points = jnp.stack(g_pt[0:3], axis=-1)
+    _, norm_vjp = jax.vjp(lambda nn: _norm(_split(nn, (nn.shape[0],))), normals)
+    g_normals = jnp.stack(g_pt[3:6], axis=-1) + norm_vjp(g_pt[6])[0]
+    g_triangles = jnp.stack(g_tri, axis=-1).reshape(triangles.shape)
+    return g_points, g_normals, g_triangles
+
+
+_dense_fused.defvjp(_dense_fused_fwd, _dense_fused_bwd)
+
+
+
+def _default_grad_mode() -> str:
+    """How `form_factor` is differentiated (environment `VLMFIT_FF_GRAD` overrides).
+
+    - `"autodiff"`: JAX reverse mode of the fused kernel. XLA CPU splits the backward
+      into one loop per output (9 vertex coordinates), each recomputing the pair.
+    - `"fused"`: the custom VJP above: the pair's partials are computed once per pair
+      inside two variadic reductions. XLA CPU's default (MLIR) fusion emitters emit
+      reduction fusions as scalar loops, so this is faster only with the legacy
+      emitters (`XLA_FLAGS=--xla_cpu_use_fusion_emitters=false`): ~2.5x there, ~0.5x
+      otherwise; it is picked automatically when that flag is set.
+    """
+    mode = os.environ.get("VLMFIT_FF_GRAD", "")
+    if mode in ("autodiff", "fused"):
+        return mode
+    flags = os.environ.get("XLA_FLAGS", "").replace(" ", "").lower()
+    legacy = ("--xla_cpu_use_fusion_emitters=false" in flags
+              or "--xla_cpu_use_fusion_emitters=0" in flags)
+    return "fused" if legacy else "autodiff"
+
+
+_GRAD_MODE = _default_grad_mode()
+
+
 @jax.jit
 def form_factor(points, normals, triangles):
     """Point-to-triangle form factors for all pairs.
@@ -247,14 +333,11 @@ def form_factor(points, normals, triangles):
     triangle of radiance `L`. Differentiable, with finite gradients everywhere.
     """
     points = jnp.asarray(points)
-    triangles = jnp.asarray(triangles)
-    n_pts, n_tri = points.shape[0], triangles.shape[0]
-    p = _split(points, (n_pts, 1))
-    n = _split(normals, (n_pts, 1))
-    a = _split(triangles[:, 0], (1, n_tri))
-    b = _split(triangles[:, 1], (1, n_tri))
-    c = _split(triangles[:, 2], (1, n_tri))
-    return form_factor_components(p, n, a, b, c)
+    normals = jnp.asarray(normals, points.dtype)
+    triangles = jnp.asarray(triangles, points.dtype)
+    if _GRAD_MODE == "fused":
+        return _dense_fused(points, normals, triangles)
+    return _dense_forward(points, normals, triangles)
 
 
 @jax.jit
