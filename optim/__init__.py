@@ -29,3 +29,10 @@ from ._problem import FitProblem as FitProblem
 from ._problem import TrainingView as TrainingView
 from ._solvers import SOLVERS as SOLVERS
 from ._solvers import make_solver as make_solver
+from ._generate import GenerateResult as GenerateResult  # noqa: E402
+from ._generate import default_problem as default_problem  # noqa: E402
+from ._generate import generate as generate  # noqa: E402
+from ._generate import generate_vlm as generate_vlm  # noqa: E402
+from ._generate import render_references as render_references  # noqa: E402
+from ._generate import search_budget as search_budget  # noqa: E402
+from ._generate import visible_faces as visible_faces  # noqa: E402

@@ -15,7 +15,7 @@ import argparse
 import importlib
 import sys
 
-COMMANDS = ("demo", "render", "reference", "view")
+COMMANDS = ("demo", "render", "reference", "view", "report", "fit", "generate", "evaluate")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,0 +1,273 @@
+"""Semi-automatic VLM generation (subtractive creation, seed 3.7) and the budget search.
+
+:func:`generate_vlm`: from a scene, keep the faces that any training camera sees or any
+training light reaches (ray-cast at a few points per face), then per object reach the
+triangle budget: quadric decimation (fast-simplification; it drops materials, so ids
+and albedo are carried per object here) when there are too many faces, conforming
+longest-edge bisection of the highest-priority faces when there are too few (the
+Cornell box has 30 such faces: 'simplifying' it to 64 means refining it). Priority is
+`area * (irradiance at the centroid / mean) ** energy_power`, summed over the lights,
+so faces in a light's hot spot are refined first. The mesh is then moved `offset`
+metres behind the surface along the face normals, welded per object, with the albedo
+as colours.
+
+:func:`render_references` renders the targets with the project's reference renderer
+(:func:`vlmfit.render_reference`). :func:`generate` = references, start VLM, colours by
+bounded linear least squares, then a nonlinear fit of positions and colours.
+:func:`search_budget` walks budgets upwards until the held-out error is `<= tolerance`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import time
+
+import numpy as np
+
+import vlmfit
+from vlmfit import VLM, VlmfitError
+from vlmfit._vlm_build import weld
+
+from ._evaluate import evaluate_vlm
+from ._fit import fit
+from ._params import Parameterisation
+from ._priors import Priors
+from ._problem import FitProblem, TrainingView
+
+log = logging.getLogger(__name__)
+
+_BARY = np.array([[1 / 3, 1 / 3], [0.1, 0.1], [0.8, 0.1], [0.1, 0.8], [0.45, 0.1],
+                  [0.1, 0.45], [0.45, 0.45], [0.25, 0.6], [0.6, 0.25], [0.2, 0.2]])
+
+
+def visible_faces(scene, views, eps: float = 1e-4) -> np.ndarray:
+    """`(T_scene,)` bool: faces that some view's camera sees or some view's light reaches
+    (front side, unoccluded) at one of a few points on the face."""
+    tri = scene.triangles.astype(np.float64)
+    n = scene.normals.astype(np.float64)
+    u, v = _BARY[:, 0], _BARY[:, 1]
+    pts = (tri[:, None, 0] * (1 - u - v)[None, :, None] + tri[:, None, 1] * u[None, :, None]
+           + tri[:, None, 2] * v[None, :, None])  # (T, S, 3)
+    p = (pts + eps * n[:, None, :]).reshape(-1, 3)
+    nn = np.repeat(n, len(u), axis=0)
+    seen = np.zeros(len(p), bool)
+    targets = []
+    for view in views:
+        targets.append(np.asarray(view.camera.eye, np.float64))
+        for light in view.lights:
+            targets.append(np.asarray(vlmfit._lights.light_position(light), np.float64))
+    for q in targets:
+        d = q[None] - p
+        dist = np.linalg.norm(d, axis=1)
+        d /= np.maximum(dist, 1e-30)[:, None]
+        front = np.sum(d * nn, 1) > 0
+        todo = front & ~seen
+        if todo.any():
+            occ = scene.ray_caster.occluded(p[todo], d[todo], np.maximum(dist[todo] - eps, 0))
+            seen[np.flatnonzero(todo)[~occ]] = True
+    return seen.reshape(len(tri), len(u)).any(1)
+
+
+def _irradiance_priority(tri, lights, power):
+    if power == 0 or not lights:
+        return np.ones(len(tri))
+    c = tri.mean(1)
+    nrm = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-30)
+    e = np.asarray(vlmfit.lights_irradiance(lights, c.astype(np.float32),
+                                            nrm.astype(np.float32))).mean(1)
+    return (np.maximum(e, 0) / max(float(e.mean()), 1e-30)) ** power + 1e-3
+
+
+def refine(tri, ids, albedo, budget, lights=(), energy_power: float = 0.5):
+    """Longest-edge bisection until `budget` faces: the highest `area * priority` face is
+    split at its longest edge's midpoint, together with the face of the same object
+    that shares that edge (so the mesh stays conforming), if the budget allows."""
+    tri = [t for t in np.asarray(tri, np.float64)]
+    ids = list(ids)
+    albedo = list(albedo)
+
+    def key(t):
+        return tuple(np.round(t, 7))
+
+    while len(tri) < budget:
+        arr = np.array(tri)
+        area = 0.5 * np.linalg.norm(np.cross(arr[:, 1] - arr[:, 0], arr[:, 2] - arr[:, 0]), axis=1)
+        pr = area * _irradiance_priority(arr, lights, energy_power)
+        k = int(np.argmax(pr))
+        t = tri[k]
+        lens = [np.linalg.norm(t[(i + 1) % 3] - t[i]) for i in range(3)]
+        i = int(np.argmax(lens))
+        a, b = key(t[i]), key(t[(i + 1) % 3])
+        m = 0.5 * (t[i] + t[(i + 1) % 3])
+        partner = None
+        if len(tri) + 2 <= budget:
+            for j, s in enumerate(tri):
+                if j == k or ids[j] != ids[k]:
+                    continue
+                keys = [key(s[q]) for q in range(3)]
+                for q in range(3):
+                    if keys[q] == b and keys[(q + 1) % 3] == a:
+                        partner = (j, q)
+                        break
+                if partner:
+                    break
+        new = []
+        for idx, e in [(k, i)] + ([partner] if partner else []):
+            s = tri[idx]
+            p0, p1, p2 = s[e], s[(e + 1) % 3], s[(e + 2) % 3]
+            new.append((idx, np.stack([p0, m, p2]), np.stack([m, p1, p2])))
+        for idx, t1, t2 in new:
+            tri[idx] = t1
+            tri.append(t2)
+            ids.append(ids[idx])
+            albedo.append(albedo[idx])
+    return np.array(tri), np.array(ids, np.int32), np.array(albedo, np.float32)
+
+
+def decimate(tri, ids, albedo, budget):
+    """Per object quadric decimation (fast-simplification) to about `budget` faces in all,
+    shared by area (at least 2 per object). Albedo: the object's area-weighted mean."""
+    import fast_simplification
+
+    tri = np.asarray(tri, np.float64)
+    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    objs = np.unique(ids)
+    share = np.array([area[ids == o].sum() for o in objs])
+    want = np.maximum(2, np.floor(budget * share / share.sum())).astype(int)
+    out_t, out_i, out_a = [], [], []
+    for o, w in zip(objs, want):
+        sel = ids == o
+        verts, faces = weld(tri[sel], ids[sel])
+        alb = np.average(albedo[sel], axis=0, weights=area[sel] + 1e-12)
+        if sel.sum() > w:
+            red = 1.0 - w / sel.sum()
+            v2, f2 = fast_simplification.simplify(verts.astype(np.float32), faces, red)
+            t = np.asarray(v2, np.float64)[np.asarray(f2)]
+        else:
+            t = tri[sel]
+        out_t.append(t)
+        out_i.append(np.full(len(t), o, np.int32))
+        out_a.append(np.tile(alb, (len(t), 1)))
+    return np.concatenate(out_t), np.concatenate(out_i), np.concatenate(out_a).astype(np.float32)
+
+
+def generate_vlm(scene, views, budget: int, offset: float = 0.01,
+                 energy_power: float = 0.5) -> VLM:
+    """A start VLM of about `budget` faces (exactly `budget` when refining) from the
+    faces of `scene` that the `views` see or light (see the module docstring)."""
+    if budget < 1:
+        raise VlmfitError(f"budget must be at least 1, got {budget}")
+    keep = visible_faces(scene, views)
+    if not keep.any():
+        raise VlmfitError("no scene face is seen by a training camera or lit by a light")
+    tri = scene.triangles[keep].astype(np.float64)
+    ids = scene.ids[keep]
+    alb = scene.albedo[keep]
+    lights = tuple(light for v in views for light in v.lights)
+    if len(tri) > budget:
+        tri, ids, alb = decimate(tri, ids, alb, budget)
+    elif len(tri) < budget:
+        tri, ids, alb = refine(tri, ids, alb, budget, lights, energy_power)
+    nrm = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-30)
+    tri = tri - offset * nrm[:, None, :]
+    verts, faces = weld(tri, ids)
+    return VLM(verts, faces, alb, ids).validate("generated VLM", len(scene.names))
+
+
+def render_references(scene, views, spp: int = 256, seed: int = 0, progress=None):
+    """Reference indirect images of `views` with :func:`vlmfit.render_reference`:
+    `(images, stderrs)`, lists of `(H, W, 3)`. View `k` uses seed `seed + k`."""
+    images, errs = [], []
+    for k, v in enumerate(views):
+        r = vlmfit.render_reference(scene, v.camera, v.lights, spp=spp, seed=seed + k)
+        images.append(np.asarray(r.indirect, np.float32))
+        errs.append(np.asarray(r.stderr, np.float32))
+        if progress is not None:
+            progress(k + 1, len(views))
+    return images, errs
+
+
+@dataclasses.dataclass
+class GenerateResult:
+    """`start` and fitted `vlm`, the `fit` result, held-out rows for both (if held-out
+    views were given) and timings in seconds."""
+
+    start: VLM
+    vlm: VLM
+    fit: object
+    heldout_start: list
+    heldout_fit: list
+    times: dict
+
+
+def default_problem(scene, start, train_views, targets, positions="free",
+                    pixels_per_view=256, priors=None, relative=False, seed=0):
+    """The problem :func:`generate` fits (also used by the experiments)."""
+    param = Parameterisation(start, positions=positions)
+    tv = [TrainingView(v.camera, v.lights, t) for v, t in zip(train_views, targets)]
+    return FitProblem(scene, param, tv, priors=priors or Priors(),
+                      pixels_per_view=pixels_per_view, relative=relative, seed=seed)
+
+
+def generate(scene, train_views, budget: int, targets=None, heldout_views=(),
+             heldout_refs=None, spp: int = 256, solver: str = "lm", max_steps: int = 30,
+             positions: str = "free", pixels_per_view: int = 256, priors=None,
+             colors_linear: bool = True, callback=None, offset: float = 0.01,
+             energy_power: float = 0.5, seed: int = 0, **fit_kwargs) -> GenerateResult:
+    """Generate and fit a VLM of `budget` faces (see the module docstring).
+
+    `targets`: training reference images (rendered with `spp` if `None`);
+    `heldout_refs`: reference images for `heldout_views` (rendered if `None`)."""
+    times = {}
+    t0 = time.perf_counter()
+    if targets is None:
+        targets, _ = render_references(scene, train_views, spp=spp, seed=seed)
+    if heldout_views and heldout_refs is None:
+        heldout_refs, _ = render_references(scene, heldout_views, spp=spp, seed=seed + 1000)
+    times["references_s"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    start = generate_vlm(scene, train_views, budget, offset=offset, energy_power=energy_power)
+    prob = default_problem(scene, start, train_views, targets, positions, pixels_per_view,
+                           priors, seed=seed)
+    res = fit(prob, solver=solver, max_steps=max_steps, callback=callback,
+              colors_linear=colors_linear, **fit_kwargs)
+    times["fit_s"] = time.perf_counter() - t0
+    hs, hf = [], []
+    if heldout_views:
+        hs, _ = evaluate_vlm(scene, start, heldout_views, heldout_refs)
+        hf, _ = evaluate_vlm(scene, res.vlm, heldout_views, heldout_refs)
+    return GenerateResult(start, res.vlm, res, hs, hf, times)
+
+
+def search_budget(scene, train_views, heldout_views, tolerance: float,
+                  budgets=(16, 24, 32, 48, 64, 96, 128, 192, 256), targets=None,
+                  heldout_refs=None, spp: int = 256, callback=None, **kwargs):
+    """Smallest budget whose fitted VLM has worst held-out relative L2 `<= tolerance`.
+
+    Returns `(best GenerateResult or None, curve)` where `curve` lists
+    `{"budget", "faces", "heldout_rel_l2" (worst view), "start_rel_l2", "fit_s"}` for
+    every budget walked. (For VLMs small enough to shade densely no grid is used, so no
+    grid range/capacity is searched.)"""
+    if not heldout_views:
+        raise VlmfitError("--tolerance needs held-out views")
+    if targets is None:
+        targets, _ = render_references(scene, train_views, spp=spp)
+    if heldout_refs is None:
+        heldout_refs, _ = render_references(scene, heldout_views, spp=spp, seed=1000)
+    curve = []
+    for b in budgets:
+        r = generate(scene, train_views, b, targets=targets, heldout_views=heldout_views,
+                     heldout_refs=heldout_refs, **kwargs)
+        row = {"budget": int(b), "faces": r.vlm.num_faces,
+               "heldout_rel_l2": max(x["rel_l2"] for x in r.heldout_fit),
+               "start_rel_l2": max(x["rel_l2"] for x in r.heldout_start),
+               "fit_s": r.times["fit_s"]}
+        curve.append(row)
+        if callback is not None:
+            callback(row)
+        if row["heldout_rel_l2"] <= tolerance:
+            return r, curve
+    return None, curve
