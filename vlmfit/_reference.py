@@ -125,7 +125,7 @@ def _keys(seed: int, sample: np.ndarray, index: np.ndarray, dim: int) -> np.ndar
 
 def hemisphere_uniforms(seed: int, samples: np.ndarray, n: int, sampler: str = "lattice",
                         replicates: int = 1):
-    """`(u1, u2)`, each `(len(samples), n)` float64 in [0, 1): the 2-D points of the
+    """`(u1, u2)`, each `(len(samples), n)` float in [0, 1): the 2-D points of the
     hemisphere directions of G-buffer samples `samples (B,)` (int), `n` per sample.
 
     `"lattice"`: `replicates` independently shifted lattices of `n // replicates` points
@@ -140,10 +140,15 @@ def hemisphere_uniforms(seed: int, samples: np.ndarray, n: int, sampler: str = "
             m = n // replicates
             rep, j = i // m, i % m
             reps = np.arange(replicates, dtype=np.int64)[None, :]
-            s1 = _uniform(_keys(seed, samples[:, None], reps, 0))[:, rep]
-            s2 = _uniform(_keys(seed, samples[:, None], reps, 1))[:, rep]
-            u1 = (j[None, :] / m + s1) % 1.0
-            u2 = (np.mod(j * _GOLDEN, 1.0)[None, :] + s2) % 1.0
+            s1 = _uniform(_keys(seed, samples[:, None], reps, 0)).astype(np.float32)[:, rep]
+            s2 = _uniform(_keys(seed, samples[:, None], reps, 1)).astype(np.float32)[:, rep]
+            u1 = s1 + (j / m).astype(np.float32)[None, :]
+            u1 -= np.floor(u1)
+            u2 = s2 + np.mod(j * _GOLDEN, 1.0).astype(np.float32)[None, :]
+            u2 -= np.floor(u2)
+            # float32 rounding may give exactly 1.0: keep [0, 1)
+            np.minimum(u1, np.float32(1.0 - 2.0**-24), out=u1)
+            np.minimum(u2, np.float32(1.0 - 2.0**-24), out=u2)
         elif sampler == "random":
             s = samples[:, None]
             u1 = _uniform(_keys(seed, s, i[None, :], 2))
@@ -241,13 +246,17 @@ class _Bounce:
         vis = _shadow_visibility(self.caster, hp, hn, self.lights, self.eps)
         e = self.irradiance(hp, hn, vis)
         radiance = self.albedo[safe[idx]] * e / np.float32(np.pi)
-        term = np.zeros((b * self.n, 3), np.float32)
-        term[idx] = radiance
         rays = len(o) + len(idx) * len(self.lights)
-        rep = term.reshape(b, self.replicates, -1, 3).sum(2, dtype=np.float64)
+        # sums over the rays of each (G-buffer sample, replicate); missed rays add 0
+        groups = b * self.replicates
+        group = idx // (self.n // self.replicates)
+        rep = np.stack([np.bincount(group, radiance[:, c], groups) for c in range(3)], -1)
+        rep = rep.reshape(b, self.replicates, 3)
         sq = None
         if self.sampler == "random":
-            sq = np.square(term).reshape(b, self.n, 3).sum(1, dtype=np.float64)
+            owner = idx // self.n
+            sq = np.stack([np.bincount(owner, np.square(radiance[:, c], dtype=np.float64), b)
+                           for c in range(3)], -1)
         return rep.sum(1), sq, rep, rays
 
 
@@ -275,7 +284,8 @@ def render_reference(scene, camera, lights=None, spp: int = 256, seed: int = 0,
       most the samples per G-buffer sample); their spread gives `stderr`.
     - `gbuffer`: reuse a G-buffer from :func:`render_gbuffer` (then `supersample` is
       ignored).
-    - `batch_rays`: hemisphere rays per embree call (memory: about 150 bytes each).
+    - `batch_rays`: hemisphere rays per embree call (memory: about 150 bytes each,
+      per thread).
     - `threads`: worker threads (default: the CPUs this process may use).
     - `eps`: metres to lift ray origins off surfaces.
 
