@@ -282,6 +282,7 @@ class Renderer:
             ibuf[k, 12], ibuf[k, 13] = first, count
         self._write("_lights_buf", lbuf)
         self._view_mats = self._shadow_matrices()
+        self._shadows_valid = False
 
     def _shadow_matrices(self):
         """`[(world_to_clip (4,4), rect (4,), params (4,), light_pos, light_dir, ortho)]`."""
@@ -335,7 +336,8 @@ class Renderer:
         p1 = np.zeros((t, 4, 4), np.float32)
         p1[:, 0, :3] = np.asarray(vlm.centroids)
         p1[:, 1, :3] = np.asarray(vlm.normals)
-        p1[:, 2, :3] = vlm_surface_points(self.scene, vlm)
+        with np.errstate(invalid="ignore"):  # faces with no surface in front: inf * 0
+            p1[:, 2, :3] = vlm_surface_points(self.scene, vlm)
         p1[:, 3, :3] = np.asarray(vlm.colors)
         self._write("_phase1_buf", p1)
         self.vlm = vlm
@@ -431,14 +433,17 @@ class Renderer:
         self._view_proj = vp
 
     def render(self, indirect_only: bool = False, shadows: bool = True, use_grid: bool = True,
-               direct: bool = True, indirect: bool = True, timings: bool = False):
+               direct: bool = True, indirect: bool = True, timings: bool = False,
+               update_shadows: bool | None = None):
         """Render one frame into the renderer's targets (read them with :meth:`read`).
 
         **Arguments:** `indirect_only` (skip direct light), `shadows` (shadow maps for
         direct light and GPU phase 1), `use_grid` (use the grid set with the VLM),
         `direct` / `indirect` (which lighting terms to evaluate), `timings` (record the
         wall-clock time of each pass in `self.timings`, in ms, with `ctx.finish()`
-        between passes: slower; for benchmarks).
+        between passes: slower; for benchmarks), `update_shadows` (`True`: render the
+        shadow maps this frame, as for moving lights; `None`: only after
+        :meth:`set_lights`, since the scene is static).
         """
         if self.vlm is None:
             raise VlmfitError("renderer: no VLM set (call set_vlm first)")
@@ -462,8 +467,9 @@ class Renderer:
         ctx.enable(ctx.DEPTH_TEST)
         ctx.wireframe = False
         self._bind_storage()
-        if need_shadows:
+        if need_shadows and (update_shadows or not self._shadows_valid):
             self._render_shadows()
+            self._shadows_valid = True
             # the atlas is read by texelFetch in the compute and lighting passes
             ctx.memory_barrier(ctx.TEXTURE_FETCH_BARRIER_BIT | ctx.FRAMEBUFFER_BARRIER_BIT)
         mark("shadows")

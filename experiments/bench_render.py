@@ -1,0 +1,368 @@
+"""Frame times of the real-time renderer: the seed's Tables 5.1 and 5.3 on this machine.
+
+- **Table 5.1**: frame time at 1280x720 versus VLM size (20 ... 240 virtual lights),
+  no grid (phase 2 sums every face).
+- **Table 5.3**: frame time versus the candidate list size (10 ... 120 slots per cell)
+  of a 50^3 grid, for a large VLM.
+
+Scene: Sponza (`../shared/scenes/sponza-dabrovic/sponza.obj`, read in place) seen from
+inside the atrium, its point light (6 shadow-map tiles); VLMs made by decimating the
+scene with fast-simplification (largest faces kept to reach the count exactly), 5 cm
+behind the real surfaces, colours and ids from the nearest scene face.
+
+A GL frame is the whole pipeline: shadow maps, G-buffer, phase 1 on the GPU (shadow-map
+lookups), lighting (direct + indirect). Each time is the median of `--repeats` frames
+after one warm-up frame, wall clock around `render()` + `ctx.finish()`; GL timer
+queries are reported where the driver implements them (Mesa llvmpipe does not: its
+results are discarded when implausible). The JAX renderer (`vlmfit.render_view` with a
+reused G-buffer: phase 1 with shadow rays, phase 2, direct light with shadow rays) runs
+at a smaller resolution (default 320x180, labelled) because 1280x720 takes minutes per
+frame on a CPU; the GL renderer is timed at that resolution too, for a like-for-like
+ratio.
+
+    python -m experiments.bench_render [--quick] [--out out/bench_render]
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import math
+import os
+import platform
+import statistics
+import time
+
+import numpy as np
+
+SPONZA = os.path.abspath(os.path.join(os.path.dirname(__file__), "..", "..", "shared",
+                                      "scenes", "sponza-dabrovic", "sponza.obj"))
+SIZES_5_1 = tuple(range(20, 241, 20))
+LISTS_5_3 = tuple(range(10, 121, 10))
+# the seed's GTX 950 figures (ms)
+SEED_5_1 = dict(zip(SIZES_5_1, (2.40, 6.25, 11.07, 12.88, 17.15, 21.03, 24.41, 26.63, 30.85,
+                                33.14, 38.22, 41.37)))
+SEED_5_3 = dict(zip(LISTS_5_3, (12.96, 15.77, 16.54, 27.03, 29.77, 33.57, 51.60, 79.55, 86.09,
+                                89.86, 96.75, 115.26)))
+
+
+def make_sponza_vlm(scene, count: int, offset: float = 0.05):
+    """A VLM of exactly `count` faces (if the decimation gets there) from the scene:
+    decimated with fast-simplification, the `count` largest faces kept, moved `offset`
+    metres behind the surface; colours and ids from the nearest scene face centroid."""
+    import fast_simplification
+    from scipy.spatial import cKDTree
+
+    import vlmfit
+    from vlmfit._vlm_build import weld
+
+    tri = scene.triangles.astype(np.float64)
+    verts, faces = weld(tri, np.zeros(tri.shape[0], np.int32), decimals=4)
+    target = 1.0 - min(1.0, 1.5 * count / faces.shape[0])
+    if target > 0:
+        verts, faces = fast_simplification.simplify(verts, faces, target_reduction=target)
+    tri = verts[faces]
+    cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    area = 0.5 * np.linalg.norm(cross, axis=1)
+    keep = np.sort(np.argsort(-area)[:count])
+    tri, cross, area = tri[keep], cross[keep], area[keep]
+    normal = cross / np.maximum(2 * area, 1e-30)[:, None]
+    tri = tri - offset * normal[:, None, :]
+    _, near = cKDTree(scene.triangles.mean(1)).query(tri.mean(1))
+    n = tri.shape[0]
+    return vlmfit.VLM(vertices=tri.reshape(-1, 3), faces=np.arange(3 * n).reshape(n, 3),
+                      colors=scene.albedo[near], ids=scene.ids[near])
+
+
+def bench_camera(width: int, height: int):
+    """Inside Sponza's atrium, looking along it."""
+    import vlmfit
+
+    return vlmfit.Camera((-11.0, 2.5, 0.5), (6.0, 5.0, -0.5), (0.0, 1.0, 0.0),
+                         math.radians(60.0), width, height)
+
+
+def padded_bounds(scene):
+    lo, hi = scene.bounds
+    pad = 1e-3 * float((hi - lo).max()) + 1e-6
+    return np.stack([lo - pad, hi + pad])
+
+
+def _median_spread(xs):
+    xs = sorted(xs)
+    med = statistics.median(xs)
+    if len(xs) < 4:
+        return med, 0.5 * (xs[-1] - xs[0])
+    q = statistics.quantiles(xs, n=4)
+    return med, 0.5 * (q[2] - q[0])
+
+
+def time_gl(renderer, repeats: int) -> dict:
+    """Median frame time (ms) of `renderer.render()` + `ctx.finish()`, its spread (half
+    the interquartile range, or half the range for < 4 repeats), GL timer-query time
+    where plausible, and a per-pass breakdown from one extra frame."""
+    ctx = renderer.ctx
+    renderer.render(update_shadows=True)
+    ctx.finish()  # warm-up: shader specialisation, first uploads
+    walls, gpus = [], []
+    query = getattr(renderer, "_bench_query", None)
+    if query is None:  # moderngl queries have no release(): one per renderer
+        query = renderer._bench_query = ctx.query(time=True)
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        with query:
+            renderer.render(update_shadows=True)  # lights may move: every pass, every frame
+        ctx.finish()
+        walls.append(1e3 * (time.perf_counter() - t0))
+        gpus.append(query.elapsed * 1e-6)
+    med, spread = _median_spread(walls)
+    gpu = statistics.median(gpus)
+    if gpu < 1e-3 * med:  # llvmpipe answers ~1 ns: no timer queries
+        gpu = float("nan")
+    renderer.render(timings=True, update_shadows=True)
+    passes = {f"{k}_ms": v for k, v in renderer.timings.items()}
+    return {"ms": med, "spread": spread, "timer_query_ms": gpu, **passes}
+
+
+def time_jax(scene, vlm, camera, lights, grid, gbuffer, repeats: int) -> tuple[float, float]:
+    """Median and spread (ms) of `vlmfit.render_view` with a reused G-buffer (after one
+    warm-up call that compiles)."""
+    import vlmfit
+
+    def once():
+        r = vlmfit.render_view(scene, vlm, camera, lights, grid=grid, gbuffer=gbuffer)
+        np.asarray(r.combined)
+
+    once()
+    ts = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        once()
+        ts.append(1e3 * (time.perf_counter() - t0))
+    return _median_spread(ts)
+
+
+def filled_slots(grid, points) -> float:
+    """Mean number of non-sentinel candidates over the cells of `points (N, 3)`."""
+    idx = np.asarray(grid.query(points))
+    return float((idx != grid.sentinel).sum(1).mean()) if len(idx) else 0.0
+
+
+def table_5_1(scene, renderer, sizes=SIZES_5_1, width=1280, height=720, jax_size=(320, 180),
+              repeats=5, jax_repeats=3, progress=print) -> list[dict]:
+    """Frame time vs VLM size without a grid. Rows: `lights`, `gl_ms`, `gl_ms_spread`,
+    `gl_small_ms` (GL at the JAX resolution), `jax_ms`, `jax_ms_spread` (NaN when
+    `jax_size` is None), pass breakdown, `seed_gtx950_ms`."""
+    import vlmfit
+
+    lights = scene.lights
+    cam = bench_camera(width, height)
+    rows = []
+    small_cam = gb = None
+    if jax_size:
+        small_cam = bench_camera(*jax_size)
+        gb = vlmfit.render_gbuffer(scene, small_cam)
+    for n in sizes:
+        vlm = make_sponza_vlm(scene, n)
+        renderer.set_lights(lights)
+        renderer.set_vlm(vlm)
+        renderer.set_camera(cam)
+        gl = time_gl(renderer, repeats)
+        row = {"lights": vlm.num_faces, "width": width, "height": height,
+               "gl_ms": gl.pop("ms"), "gl_ms_spread": gl.pop("spread"), **gl}
+        row["gl_fps"] = 1e3 / row["gl_ms"]
+        row["gl_small_ms"] = row["jax_ms"] = row["jax_ms_spread"] = float("nan")
+        if jax_size:
+            renderer.set_camera(small_cam)
+            row["gl_small_ms"] = time_gl(renderer, repeats)["ms"]
+            row["jax_ms"], row["jax_ms_spread"] = time_jax(scene, vlm, small_cam, lights, None,
+                                                           gb, jax_repeats)
+        row["small_size"] = f"{jax_size[0]}x{jax_size[1]}" if jax_size else ""
+        row["seed_gtx950_ms"] = SEED_5_1.get(n, float("nan"))
+        rows.append(row)
+        progress(f"  5.1  {row['lights']:4d} lights: GL {row['gl_ms']:9.1f} ms   "
+                 f"GL@small {row['gl_small_ms']:8.1f} ms   JAX@small {row['jax_ms']:9.1f} ms")
+    return rows
+
+
+def table_5_3(scene, renderer, lists=LISTS_5_3, resolution=50, vlm_faces=10000,
+              range_=8.0, width=1280, height=720, jax_size=(320, 180), repeats=5,
+              jax_repeats=3, progress=print) -> list[dict]:
+    """Frame time vs candidate list size on a `resolution`^3 grid. One grid is built with
+    the largest capacity; smaller ones are its truncations (lists are priority-sorted, so
+    a truncation equals a build with that capacity). Rows: `list_size`, `filled` (mean
+    non-empty slots at visible points), `gl_ms`, `gl_ms_spread`, `gl_small_ms`, `jax_ms`,
+    `jax_ms_spread`, pass breakdown, `seed_gtx950_ms`; the grid build time is in
+    `build_s`."""
+    import vlmfit
+    from vlmfit._grid import build_grid
+
+    lights = scene.lights
+    vlm = make_sponza_vlm(scene, vlm_faces)
+    t0 = time.perf_counter()
+    full = build_grid(vlm, resolution=(resolution,) * 3, capacity=max(lists), range=range_,
+                      bounds=padded_bounds(scene))
+    build_s = time.perf_counter() - t0
+    progress(f"  5.3  grid {resolution}^3 for {vlm.num_faces} faces, capacity {max(lists)}, "
+             f"range {range_}: built in {build_s:.1f} s")
+    cam = bench_camera(width, height)
+    small_cam = bench_camera(*jax_size) if jax_size else None
+    gb = vlmfit.render_gbuffer(scene, small_cam or bench_camera(320, 180))
+    pts = gb.covered()[0]
+    rows = []
+    renderer.set_lights(lights)
+    for k in lists:
+        grid = full.truncate(k)
+        renderer.set_vlm(vlm, grid=grid)
+        renderer.set_camera(cam)
+        gl = time_gl(renderer, repeats)
+        row = {"list_size": k, "filled": filled_slots(grid, pts), "faces": vlm.num_faces,
+               "resolution": resolution, "width": width, "height": height,
+               "gl_ms": gl.pop("ms"), "gl_ms_spread": gl.pop("spread"), **gl}
+        row["gl_fps"] = 1e3 / row["gl_ms"]
+        row["gl_small_ms"] = row["jax_ms"] = row["jax_ms_spread"] = float("nan")
+        if jax_size:
+            renderer.set_camera(small_cam)
+            row["gl_small_ms"] = time_gl(renderer, repeats)["ms"]
+            row["jax_ms"], row["jax_ms_spread"] = time_jax(scene, vlm, small_cam, lights, grid,
+                                                           gb, jax_repeats)
+        row["small_size"] = f"{jax_size[0]}x{jax_size[1]}" if jax_size else ""
+        row["build_s"] = build_s
+        row["seed_gtx950_ms"] = SEED_5_3.get(k, float("nan"))
+        rows.append(row)
+        progress(f"  5.3  list {k:3d} (filled {row['filled']:5.1f}): GL {row['gl_ms']:9.1f} ms"
+                 f"   GL@small {row['gl_small_ms']:8.1f} ms   JAX@small {row['jax_ms']:9.1f} ms")
+    return rows
+
+
+def _write_csv(path, rows):
+    keys = []
+    for r in rows:
+        keys += [k for k in r if k not in keys]
+    with open(path, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=keys)
+        w.writeheader()
+        w.writerows(rows)
+
+
+def _print_table(title, key, rows, small):
+    print(f"\n{title}")
+    print(f"{key:>10s} {'GL ms':>10s} {'+-':>7s} {'FPS':>7s} {'GL@' + small:>12s} "
+          f"{'JAX@' + small:>12s} {'JAX/GL':>7s} {'seed GTX950':>12s}")
+    for r in rows:
+        ratio = r["jax_ms"] / r["gl_small_ms"] if r["gl_small_ms"] > 0 else float("nan")
+        print(f"{r[key]:>10d} {r['gl_ms']:10.1f} {r['gl_ms_spread']:7.1f} {r['gl_fps']:7.2f} "
+              f"{r['gl_small_ms']:12.1f} {r['jax_ms']:12.1f} {ratio:7.1f} "
+              f"{r['seed_gtx950_ms']:12.2f}")
+
+
+def _plot(path, t51, t53, machine, size, small):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
+    for ax, rows, key, seed, title, xlabel in (
+            (axes[0], t51, "lights", SEED_5_1, "Table 5.1: no grid", "virtual lights in VLM"),
+            (axes[1], t53, "list_size", SEED_5_3, "Table 5.3: 50^3 grid",
+             "cell list size")):
+        if not rows:
+            ax.set_title(title + " (not run)")
+            continue
+        x = [r[key] for r in rows]
+        ax.errorbar(x, [r["gl_ms"] for r in rows], yerr=[r["gl_ms_spread"] for r in rows],
+                    fmt="o-", capsize=2, label=f"GL {size} (this machine)")
+        if any(np.isfinite(r["gl_small_ms"]) for r in rows):
+            ax.plot(x, [r["gl_small_ms"] for r in rows], "s-", label=f"GL {small}")
+            ax.errorbar(x, [r["jax_ms"] for r in rows],
+                        yerr=[r["jax_ms_spread"] for r in rows], fmt="^-", capsize=2,
+                        label=f"JAX {small}")
+        ax.plot(list(seed), list(seed.values()), "k--", label="seed, GTX 950, 1280x720")
+        ax.set(yscale="log", xlabel=xlabel, ylabel="frame time (ms)", title=title)
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.suptitle(f"vlmfit real-time renderer frame times - {machine}", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def bench_render(out_dir: str = "out/bench_render", quick: bool = False, repeats: int = 5,
+                 jax_repeats: int = 3, width: int = 1280, height: int = 720,
+                 jax_size=(320, 180), grid_faces: int = 10000, grid_range: float = 8.0,
+                 tables=("5.1", "5.3"), scene_path: str = SPONZA) -> dict:
+    """Run the benchmark; writes `table_5_1.csv`, `table_5_3.csv`, `bench_render.png` and
+    `machine.txt` into `out_dir`. `quick`: 3 sizes / list sizes, 320x180 GL, 160x90 JAX,
+    2 repeats, a 2,000-face VLM for the grid. Returns `{"5.1": rows, "5.3": rows,
+    "machine": str}`."""
+    import vlmfit
+    from render import Renderer
+
+    sizes, lists = SIZES_5_1, LISTS_5_3
+    if quick:
+        sizes, lists = (20, 120, 240), (10, 60, 120)
+        width, height, jax_size = 320, 180, (160, 90)
+        repeats, jax_repeats, grid_faces = 2, 1, 2000
+    os.makedirs(out_dir, exist_ok=True)
+    scene = vlmfit.load_scene(scene_path, width=width, height=height)
+    renderer = Renderer(scene, bench_camera(width, height), scene.lights)
+    try:
+        info = renderer.ctx.info
+        machine = (f"{platform.platform()}, {platform.processor() or platform.machine()}, "
+                   f"{os.cpu_count()} CPUs; GL: {info.get('GL_RENDERER')} "
+                   f"({info.get('GL_VERSION')})")
+        print(f"machine: {machine}")
+        small = f", JAX and GL@small at {jax_size[0]}x{jax_size[1]}" if jax_size else ""
+        print(f"scene: {scene_path} ({scene.num_triangles} triangles); GL at "
+              f"{width}x{height}{small}")
+        out = {"machine": machine, "5.1": [], "5.3": []}
+        if "5.1" in tables:
+            out["5.1"] = table_5_1(scene, renderer, sizes, width, height, jax_size, repeats,
+                                   jax_repeats)
+        if "5.3" in tables:
+            out["5.3"] = table_5_3(scene, renderer, lists, 50, grid_faces, grid_range, width,
+                                   height, jax_size, repeats, jax_repeats)
+    finally:
+        renderer.release()
+    size = f"{width}x{height}"
+    small = f"{jax_size[0]}x{jax_size[1]}" if jax_size else "-"
+    if out["5.1"]:
+        _write_csv(os.path.join(out_dir, "table_5_1.csv"), out["5.1"])
+        _print_table(f"Table 5.1: frame time vs VLM size, no grid (GL at {size})", "lights",
+                     out["5.1"], small)
+    if out["5.3"]:
+        _write_csv(os.path.join(out_dir, "table_5_3.csv"), out["5.3"])
+        _print_table(f"Table 5.3: frame time vs list size, 50^3 grid, "
+                     f"{out['5.3'][0]['faces']} faces (GL at {size})", "list_size",
+                     out["5.3"], small)
+    _plot(os.path.join(out_dir, "bench_render.png"), out["5.1"], out["5.3"], machine, size,
+          small)
+    with open(os.path.join(out_dir, "machine.txt"), "w") as f:
+        f.write(machine + "\n")
+    print(f"\nwrote {out_dir}/table_5_1.csv, table_5_3.csv, bench_render.png")
+    return out
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--out", default="out/bench_render")
+    p.add_argument("--quick", action="store_true", help="3 points per table, small images")
+    p.add_argument("--repeats", type=int, default=5)
+    p.add_argument("--jax-repeats", type=int, default=3)
+    p.add_argument("--width", type=int, default=1280)
+    p.add_argument("--height", type=int, default=720)
+    p.add_argument("--jax-size", type=int, nargs=2, default=(320, 180), metavar=("W", "H"))
+    p.add_argument("--no-jax", action="store_true", help="GL only")
+    p.add_argument("--grid-faces", type=int, default=10000, help="VLM faces for Table 5.3")
+    p.add_argument("--grid-range", type=float, default=8.0)
+    p.add_argument("--tables", nargs="+", default=["5.1", "5.3"], choices=["5.1", "5.3"])
+    p.add_argument("--scene", default=SPONZA)
+    a = p.parse_args(argv)
+    bench_render(a.out, a.quick, a.repeats, a.jax_repeats, a.width, a.height,
+                 None if a.no_jax else tuple(a.jax_size), a.grid_faces, a.grid_range,
+                 tuple(a.tables), a.scene)
+
+
+if __name__ == "__main__":
+    main()
