@@ -45,7 +45,7 @@ def test_wall_and_floor_agree_with_vlm_within_mc_error():
     ref = render_reference(scene, scene.camera, spp=512, seed=1)
     assert ref.indirect.max() > 0
     rel, mc, chi = _compare(scene, ref, subdivisions=4)
-    # measured: rel 0.012, mc 0.012, chi 1.03 (VLM exact up to the centroid rule)
+    # measured: rel 0.015, mc 0.016, chi 0.94 (VLM exact up to the centroid rule)
     assert chi < 1.6, (rel, mc, chi)
     assert rel < 1.3 * mc + 0.002
 
@@ -55,6 +55,7 @@ def test_empty_cornell_agrees_with_vlm():
     ref = render_reference(scene, scene.camera, spp=1024, seed=2)
     rel, mc, chi = _compare(scene, ref, subdivisions=4)
     # 2,560 VLM faces: the centroid rule's error is far below the MC error here
+    # (measured: rel 0.025, mc 0.026, chi 0.93; with 160 faces chi 41)
     assert chi < 1.6, (rel, mc, chi)
     assert rel < 1.3 * mc + 0.005 and mc < 0.05
     # too coarse a VLM is visibly off (the phase-1 centroid rule, NOTES.md)
@@ -208,3 +209,13 @@ def test_empty_cornell_64px_high_spp():
     ref = render_reference(scene, scene.camera, spp=4096, seed=5)
     rel, mc, chi = _compare(scene, ref, subdivisions=4)
     assert chi < 1.5 and rel < 0.01, (rel, mc, chi)
+
+
+def test_no_lights_and_nothing_in_view():
+    scene = vlmfit.load_scene("cornell-empty", width=6, height=6)
+    dark = render_reference(scene, scene.camera, lights=(), spp=8)
+    assert np.all(dark.indirect == 0) and np.all(dark.direct == 0)
+    away = Camera((0.278, 0.273, -0.8), (0.278, 0.273, -2.0), (0, 1, 0), np.radians(30), 6, 6)
+    empty = render_reference(scene, away, spp=8)
+    assert not empty.gbuffer.coverage.any()
+    assert np.all(empty.indirect == 0) and np.all(empty.stderr == 0) and empty.rays == 0
