@@ -7,6 +7,7 @@ Every number a section returns comes from the run; nothing here invents data.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import dataclasses
 import math
@@ -161,14 +162,33 @@ def new_figure(ncols: int = 1, width: float = 6.4, height: float = 4.4):
 def save_figure(fig, path: str, machine_text: str, note: str = "") -> str:
     """Save with the machine (and a note such as "median of 5, bars = half IQR") in the
     figure's footer."""
+    import textwrap
+
     import matplotlib.pyplot as plt
 
     foot = machine_text + (f"; {note}" if note else "")
+    width = int(fig.get_figwidth() * 17)
+    foot = "\n".join(textwrap.wrap(foot, width))
+    lines = foot.count("\n") + 1
     fig.text(0.01, 0.005, foot, fontsize=7, ha="left", va="bottom", color="0.3")
-    fig.tight_layout(rect=(0, 0.04, 1, 1))
+    fig.tight_layout(rect=(0, min(0.3, 0.12 * lines / fig.get_figheight()), 1, 1))
     fig.savefig(path, dpi=90)
     plt.close(fig)
     return path
+
+
+@contextlib.contextmanager
+def quiet_grid_log():
+    """Silence the grid's overflow warnings (the report records overflow in its tables)."""
+    import logging
+
+    log = logging.getLogger("vlmfit._grid")
+    level = log.level
+    log.setLevel(logging.ERROR)
+    try:
+        yield
+    finally:
+        log.setLevel(level)
 
 
 @dataclasses.dataclass
@@ -183,6 +203,7 @@ class SectionResult:
     headline: dict = dataclasses.field(default_factory=dict)
     not_run: str | None = None
     seconds: float = 0.0
+    cpu_seconds: float = 0.0
     notes: list = dataclasses.field(default_factory=list)  # parts that did not run
 
 
@@ -192,6 +213,7 @@ def run_section(title: str, fn, *args, log=print, **kwargs) -> SectionResult:
     with its type and message (and logged with its traceback), so one failing section
     does not lose the others."""
     t0 = time.perf_counter()
+    c0 = time.process_time()
     try:
         res = fn(*args, **kwargs)
     except NotRun as exc:
@@ -202,4 +224,5 @@ def run_section(title: str, fn, *args, log=print, **kwargs) -> SectionResult:
         log(traceback.format_exc())
         res = SectionResult(title, not_run=f"failed: {type(exc).__name__}: {exc}")
     res.seconds = time.perf_counter() - t0
+    res.cpu_seconds = time.process_time() - c0
     return res

@@ -12,7 +12,7 @@ import dataclasses
 
 import numpy as np
 
-from ._report_common import NotRun, relative_l2, time_call
+from ._report_common import NotRun, Timing, relative_l2, time_call
 
 # Light positions inside the box (metres). Training and held-out sets are disjoint.
 TRAIN_LIGHTS = ((0.278, 0.50, 0.2795), (0.15, 0.45, 0.15), (0.42, 0.40, 0.40))
@@ -145,19 +145,23 @@ class GLTimer:
             raise NotRun(f"GL renderer unavailable: {exc}") from exc
 
     def frame_time(self, vlm, view, grid, repeats, radiance=None):
-        """Median wall time of an indirect-only frame (phase 1 on the GPU with shadow
-        maps unless `radiance` is given), `ctx.finish()` inside the timing."""
+        """`(frame, lighting)` :class:`Timing` of an indirect-only frame (shadow maps,
+        G-buffer, phase 1 on the GPU unless `radiance` is given, lighting), with
+        `ctx.finish()` after each pass (the renderer's `timings=True`); `lighting` is
+        the phase-2 pass alone."""
         r = self.r
         r.set_camera(view.camera)
         r.set_lights(view.lights)
         r.set_vlm(vlm, grid=grid, radiance=radiance)
+        light = []
 
         def once():
-            r.render(indirect_only=True)
+            r.render(indirect_only=True, timings=True)
             r.ctx.finish()
+            light.append(r.timings.get("lighting", float("nan")) / 1e3)
 
-        timing, _ = time_call(once, repeats, warmup=1)
-        return timing
+        timing, _ = time_call(once, repeats, warmup=2)
+        return timing, Timing(tuple(light[2:]))
 
     def indirect(self):
         return self.r.read("indirect")

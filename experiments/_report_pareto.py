@@ -14,7 +14,7 @@ import os
 
 import numpy as np
 
-from ._report_common import NotRun, SectionResult, new_figure, save_figure
+from ._report_common import NotRun, SectionResult, new_figure, quiet_grid_log, save_figure
 from ._report_cornell import GLTimer, jax_frame_time
 
 
@@ -42,25 +42,29 @@ def grid_configs(mode):
     if mode == "smoke":
         return [((4, 4, 4), 8, 2.0)]
     if mode == "quick":
-        return [((4, 4, 4), 8, 1.5), ((4, 4, 4), 16, 4.0), ((8, 8, 8), 16, 2.0)]
+        return [((4, 4, 4), 16, 1.5), ((8, 8, 8), 16, 4.0)]
     return [(res, cap, rng) for res in ((4, 4, 4), (8, 8, 8), (16, 16, 16))
             for cap in (8, 16, 32, 64) for rng in (1.0, 2.0, 4.0)]
 
 
 def grid_stats(grid):
-    """Whatever overflow statistics the grid exposes (names as the grid defines them)."""
-    out = {}
-    for name in ("overflow_cells", "overflowed_cells", "num_overflow", "max_count",
-                 "worst_count", "memory_bytes"):
-        v = getattr(grid, name, None)
-        if v is not None and np.ndim(v) == 0:
-            out[name] = float(v) if not isinstance(v, (int, np.integer)) else int(v)
-    stats = getattr(grid, "stats", None)
-    if isinstance(stats, dict):
-        for k, v in stats.items():
-            if np.ndim(v) == 0:
-                out[k] = v
-    return out
+    """The grid's overflow statistics, memory and build time (vlmfit.Grid fields)."""
+    return {"overflow_cells": int(grid.num_overflow), "max_count": int(grid.max_count),
+            "memory_kb": grid.memory_bytes / 1024.0,
+            "build_ms": 1e3 * float(grid.build_seconds)}
+
+
+def _build_grid():
+    """`vlmfit.build_grid` (adapter: `vlmfit._grid.build_grid` while the package does not
+    re-export it yet); None if neither exists."""
+    try:
+        from vlmfit import build_grid
+    except ImportError:
+        try:
+            from vlmfit._grid import build_grid
+        except ImportError:
+            return None
+    return build_grid
 
 
 def run(ctx, out_dir, mode, repeats, tolerance) -> SectionResult:
@@ -72,10 +76,8 @@ def run(ctx, out_dir, mode, repeats, tolerance) -> SectionResult:
     vlms = dict(ctx.get("vlms", {}))
     if not vlms:
         raise NotRun("no VLMs in the shared context")
-    try:
-        from vlmfit import build_grid
-    except ImportError:
-        build_grid = None
+    build_grid = _build_grid()
+    if build_grid is None:
         res.notes.append("grid configurations: not run: vlmfit.build_grid is missing")
     gl = None
     try:
@@ -96,8 +98,9 @@ def run(ctx, out_dir, mode, repeats, tolerance) -> SectionResult:
                        "capacity": "" if cfg is None else cfg[1],
                        "range": "" if cfg is None else cfg[2]}
                 if cfg is not None:
-                    grid = build_grid(vlm, resolution=cfg[0], capacity=cfg[1], range=cfg[2],
-                                      method="fast", bounds=scene.bounds)
+                    with quiet_grid_log():  # overflow goes into the table instead
+                        grid = build_grid(vlm, resolution=cfg[0], capacity=cfg[1],
+                                          range=cfg[2], method="fast", bounds=scene.bounds)
                     row.update(grid_stats(grid))
                 err, per, _ = cb.heldout_error(vlm, grid)
                 row["error"] = err
@@ -106,9 +109,10 @@ def run(ctx, out_dir, mode, repeats, tolerance) -> SectionResult:
                 row["jax_ms"] = 1e3 * t.median
                 row["jax_ms_spread"] = 1e3 * t.spread
                 if gl is not None:
-                    tg = gl.frame_time(vlm, view0, grid, repeats)
+                    tg, tl = gl.frame_time(vlm, view0, grid, repeats)
                     row["gl_ms"] = 1e3 * tg.median
                     row["gl_ms_spread"] = 1e3 * tg.spread
+                    row["gl_lighting_ms"] = 1e3 * tl.median
                     img = gl.indirect()
                     row["gl_error_view0"] = float(
                         np.linalg.norm(img - refs[0].indirect) / np.linalg.norm(refs[0].indirect))
@@ -176,17 +180,30 @@ def run(ctx, out_dir, mode, repeats, tolerance) -> SectionResult:
                             f"{pick[key]:.2f} ms.")
     res.text.append(f"Reference: {cb.spp} spp; its own noise is {cb.reference_noise():.4f} "
                     "relative L2 (an error floor). Frame times at "
-                    f"{cb.width}x{cb.height} over the held-out view's G-buffer.")
-    # grid speedup: the largest VLM, dense vs its fastest grid configuration
+                    f"{cb.width}x{cb.height}, held-out view 0: JAX = the VLM part of a frame "
+                    "(phase 1 with shadow rays + phase 2) over a fixed G-buffer; GL = a "
+                    "whole indirect-only frame (shadow maps, G-buffer, phase 1 on the GPU, "
+                    "lighting), `gl_lighting_ms` = its phase-2 pass alone.")
+    # grid speedup: the largest VLM, dense against the fastest grid configuration that
+    # keeps its error (at most 10% above dense, plus 0.01)
     big = max(vlms.items(), key=lambda kv: kv[1].num_faces)[0]
     dense = [r for r in rows if r["vlm"] == big and r["grid"] == "none"]
     grids = [r for r in rows if r["vlm"] == big and r["grid"] != "none"]
     if dense and grids:
+        d = dense[0]
+        keep = [r for r in grids if r["error"] <= 1.1 * d["error"] + 0.01]
         for key in keys:
-            g = min(grids, key=lambda r: r[key])
-            res.headline[f"grid_speedup_{key[:-3]}"] = dense[0][key] / g[key]
-            res.headline[f"grid_speedup_{key[:-3]}_config"] = (
-                f"{big} ({dense[0]['faces']} faces): {dense[0][key]:.2f} ms dense vs "
-                f"{g[key]:.2f} ms with grid {g['grid']} cap {g['capacity']} range "
-                f"{g['range']} (error {dense[0]['error']:.4f} -> {g['error']:.4f})")
+            name = key[:-3]
+            if not keep:
+                res.headline[f"grid_speedup_{name}_config"] = (
+                    f"no grid configuration of {big} ({d['faces']} faces) keeps the dense "
+                    f"error {d['error']:.4f} within 10% (best grid error "
+                    f"{min(r['error'] for r in grids):.4f})")
+                continue
+            g = min(keep, key=lambda r: r[key])
+            res.headline[f"grid_speedup_{name}"] = d[key] / g[key]
+            res.headline[f"grid_speedup_{name}_config"] = (
+                f"{big} ({d['faces']} faces): {d[key]:.2f} ms dense vs {g[key]:.2f} ms "
+                f"with grid {g['grid']} capacity {g['capacity']} range {g['range']} "
+                f"(error {d['error']:.4f} -> {g['error']:.4f})")
     return res

@@ -48,7 +48,7 @@ def run(ctx, out_dir, mode, repeats) -> SectionResult:
         row = {"vlm": label, "faces": int(vlm.num_faces), "unfitted_error": err}
         if fitter is not None and vlm.num_faces <= fitter.max_faces(mode):
             try:
-                fit = fitter.fit_cornell(vlm, mode)
+                fit, _, _ = fitter.fit_cornell(label, vlm, mode)
             except Exception as exc:  # noqa: BLE001 - report the failure, keep going
                 row["fit_status"] = f"failed: {type(exc).__name__}: {exc}"[:120]
             else:

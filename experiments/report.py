@@ -41,8 +41,7 @@ RUN_ORDER = ("size", "pareto", "solvers", "seed", "stability")
 
 
 def _sections():
-    from . import (_report_pareto, _report_seed, _report_size, _report_solvers,
-                   _report_stability)
+    from . import _report_pareto, _report_seed, _report_size, _report_solvers, _report_stability
 
     return {
         "size": lambda ctx, a: _report_size.run(ctx, a.out, a.mode, a.repeats),
@@ -70,8 +69,7 @@ def run_report(out: str, mode: str = "quick", tolerance: float = 0.12, only=None
 
     `mode`: "smoke", "quick" or "full"; `only`: optional subset of section names
     (the others are reported as "not run: not selected")."""
-    from ._report_common import (SectionResult, machine, machine_line, run_section,
-                                 write_csv)
+    from ._report_common import SectionResult, machine, machine_line, run_section, write_csv
     from ._report_cornell import Cornell
 
     if mode not in MODES:
@@ -81,6 +79,7 @@ def run_report(out: str, mode: str = "quick", tolerance: float = 0.12, only=None
         cfg["repeats"] = int(repeats)
     os.makedirs(out, exist_ok=True)
     t0 = time.perf_counter()
+    c0 = time.process_time()
     m = machine()
     ctx = {"machine": m, "machine_line": machine_line(m), "mode": mode, "cfg": cfg,
            "vlms": {}}
@@ -101,16 +100,19 @@ def run_report(out: str, mode: str = "quick", tolerance: float = 0.12, only=None
         results[name] = r
         state = f"not run: {r.not_run}" if r.not_run else "done"
         log(f"[{time.perf_counter() - t0:7.1f} s] section {name}: {state} "
-            f"({r.seconds:.1f} s)")
+            f"({r.seconds:.1f} s, {r.cpu_seconds:.1f} s CPU)")
         for tname, rows in r.tables.items():
             write_csv(os.path.join(out, f"{tname}.csv"), rows)
     seconds = time.perf_counter() - t0
+    ctx["cpu_seconds"] = time.process_time() - c0
     headline = _headline(results, ctx)
     path = _write_markdown(out, results, ctx, headline, seconds, tolerance)
     with open(os.path.join(out, "report.json"), "w") as f:
         json.dump({"machine": m, "mode": mode, "config": cfg, "seconds": seconds,
                    "headline": headline,
+                   "cpu_seconds": ctx["cpu_seconds"],
                    "sections": {k: {"not_run": v.not_run, "seconds": v.seconds,
+                                    "cpu_seconds": v.cpu_seconds,
                                     "tables": sorted(v.tables), "figures": v.figures,
                                     "notes": v.notes} for k, v in results.items()}},
                   f, indent=1, default=str)
@@ -145,9 +147,13 @@ def _write_markdown(out, results, ctx, headline, seconds, tolerance) -> str:
     m = ctx["machine"]
     cfg = ctx["cfg"]
     cb = ctx["cornell"]
+    flag = {"smoke": " --smoke", "quick": " --quick", "full": ""}[ctx["mode"]]
     lines = ["# vlmfit speed against accuracy report", "",
              f"Generated {datetime.datetime.now().isoformat(timespec='seconds')} by "
-             f"`python -m experiments.report --mode {ctx['mode']}` in {seconds:.1f} s.", "",
+             f"`vlmfit report --out DIR{flag}` (= `python -m experiments.report`) in "
+             f"{seconds:.1f} s wall, {ctx['cpu_seconds']:.1f} s CPU of this process "
+             f"(load average at the end: {_loadavg()}; other work on the machine slows "
+             "the wall clock).", "",
              "## Machine", "",
              f"- platform: {m['platform']}",
              f"- CPU count: {m['cpu_count']} ({m['cpus_usable']} usable), "
@@ -188,7 +194,7 @@ def _write_markdown(out, results, ctx, headline, seconds, tolerance) -> str:
         if r.not_run:
             lines += [f"**not run: {r.not_run}**", ""]
             continue
-        lines.append(f"_Section wall time {r.seconds:.1f} s._")
+        lines.append(f"_Section wall time {r.seconds:.1f} s ({r.cpu_seconds:.1f} s CPU)._")
         lines.append("")
         for png in r.figures:
             lines += [f"![{png}]({png})", ""]
@@ -204,6 +210,13 @@ def _write_markdown(out, results, ctx, headline, seconds, tolerance) -> str:
     path = os.path.join(out, "report.md")
     atomic_write_text(path, "\n".join(lines))
     return path
+
+
+def _loadavg() -> str:
+    try:
+        return " ".join(f"{x:.2f}" for x in os.getloadavg())
+    except OSError:
+        return "unknown"
 
 
 def build_parser(p=None):

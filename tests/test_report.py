@@ -1,0 +1,151 @@
+"""The speed/accuracy report (experiments/report.py): a smoke-size run writes report.md
+naming the machine, its PNG and CSV files exist, and the CSV numbers are the numbers in
+the markdown tables; plus the pieces (Pareto front, tolerance pick, section runner)
+against hand-made truth."""
+
+from __future__ import annotations
+
+import csv
+import os
+import platform
+import re
+
+import pytest
+
+from experiments import _report_common as rc
+from experiments._report_pareto import pareto_front, tolerance_pick
+
+
+@pytest.fixture(scope="module")
+def smoke_report(tmp_path_factory):
+    from experiments.report import run_report
+
+    out = str(tmp_path_factory.mktemp("report"))
+    logs = []
+    result = run_report(out, mode="smoke", log=logs.append)
+    return out, result, logs
+
+
+def _read(path):
+    with open(path) as f:
+        return f.read()
+
+
+def _markdown_tables(text):
+    """{table name: (header, rows)} for every "Table `name`" block."""
+    tables = {}
+    lines = text.splitlines()
+    for i, line in enumerate(lines):
+        m = re.match(r"Table `([^`]+)`", line)
+        if not m:
+            continue
+        j = i + 1
+        while not lines[j].startswith("|"):
+            j += 1
+        header = [c.strip() for c in lines[j].strip("|").split("|")]
+        rows = []
+        j += 2
+        while j < len(lines) and lines[j].startswith("|"):
+            rows.append([c.strip() for c in lines[j].strip().strip("|").split("|")])
+            j += 1
+        tables[m.group(1)] = (header, rows)
+    return tables
+
+
+def test_report_names_machine_and_files_exist(smoke_report):
+    out, result, _ = smoke_report
+    path = os.path.join(out, "report.md")
+    assert result["path"] == path and os.path.isfile(path)
+    text = _read(path)
+    assert platform.platform() in text
+    assert f"CPU count: {os.cpu_count()}" in text
+    assert "## Headline figures" in text
+    for title in ("1. Error against frame time", "2. Error against fitting wall time",
+                  "3. Error against VLM size", "4. The seed's tables", "5. Stability map"):
+        assert f"## {title}" in text
+    pngs = re.findall(r"!\[[^\]]*\]\(([^)]+\.png)\)", text)
+    csvs = re.findall(r"\]\(([^)]+\.csv)\)", text)
+    assert pngs and csvs
+    for f in pngs + csvs:
+        assert os.path.isfile(os.path.join(out, f)), f
+        assert os.path.getsize(os.path.join(out, f)) > 0
+    # the sections that only need the core always run
+    assert result["sections"]["size"].not_run is None
+    assert result["sections"]["pareto"].not_run is None
+    # every section either ran or says why not
+    for name, sec in result["sections"].items():
+        assert sec.not_run is None or f"not run: {sec.not_run}" in text, name
+
+
+def test_csv_numbers_match_markdown(smoke_report):
+    out, result, _ = smoke_report
+    text = _read(os.path.join(out, "report.md"))
+    tables = _markdown_tables(text)
+    assert "pareto_cornell" in tables and "size_cornell" in tables
+    for name, (header, rows) in tables.items():
+        with open(os.path.join(out, f"{name}.csv"), newline="") as f:
+            data = list(csv.reader(f))
+        assert data[0] == header, name
+        assert len(data) - 1 == len(rows), name
+        for got, want in zip(rows, data[1:]):
+            want = [c.replace("|", "/") for c in want]
+            assert got == want, name
+        # and they are the section's own rows
+        sec_rows = next(r.tables[name] for r in result["sections"].values() if name in r.tables)
+        for row, csv_row in zip(sec_rows, data[1:]):
+            for col, cell in zip(header, csv_row):
+                v = row.get(col)
+                if isinstance(v, float) and cell not in ("nan", "inf", "-inf"):
+                    assert float(cell) == pytest.approx(v, rel=1e-3, abs=1e-12), (name, col)
+
+
+def test_headline_comes_from_tables(smoke_report):
+    out, result, _ = smoke_report
+    h = result["headline"]
+    assert "smallest_vlm" in h
+    size_rows = result["sections"]["size"].tables["size_cornell"]
+    best = min(r["unfitted_error"] for r in size_rows)
+    if "fitted_error" not in str(size_rows):
+        assert f"{best:.4f}" in h["smallest_vlm"]
+    text = _read(os.path.join(out, "report.md"))
+    assert h["smallest_vlm"] in text
+
+
+def test_pareto_front_and_pick():
+    pts = [(1.0, 0.5), (2.0, 0.4), (1.5, 0.6), (3.0, 0.4), (4.0, 0.1), (0.5, 0.9)]
+    assert pareto_front(pts) == [5, 0, 1, 4]
+    rows = [{"error": e, "t": t} for t, e in pts]
+    assert tolerance_pick(rows, 0.45, "t") == {"error": 0.4, "t": 2.0}
+    assert tolerance_pick(rows, 0.05, "t") is None
+
+
+def test_section_runner_reports_instead_of_crashing():
+    def missing():
+        raise rc.NotRun("needs X")
+
+    def imp():
+        import not_a_module_xyz  # noqa: F401
+
+    def broken():
+        raise ValueError("bad")
+
+    assert rc.run_section("a", missing, log=lambda *a: None).not_run == "needs X"
+    assert "not_a_module_xyz" in rc.run_section("b", imp, log=lambda *a: None).not_run
+    r = rc.run_section("c", broken, log=lambda *a: None)
+    assert r.not_run == "failed: ValueError: bad"
+
+
+def test_timing_median_and_spread():
+    t = rc.Timing((1.0, 2.0, 3.0, 4.0, 100.0))
+    assert t.median == 3.0
+    assert t.spread == pytest.approx((4.0 - 2.0) / 2)
+    assert rc.Timing((5.0,)).spread == 0.0
+    assert rc.fmt(0.000123456) == "0.0001235" and rc.fmt(3) == "3" and rc.fmt(True) == "True"
+
+
+def test_cli_lists_report():
+    from vlmfit.cli import COMMANDS, build_parser
+
+    assert "report" in COMMANDS
+    args = build_parser().parse_args(["report", "--out", "x", "--quick"])
+    assert args.quick and args.out == "x"
