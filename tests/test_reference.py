@@ -219,3 +219,13 @@ def test_no_lights_and_nothing_in_view():
     empty = render_reference(scene, away, spp=8)
     assert not empty.gbuffer.coverage.any()
     assert np.all(empty.indirect == 0) and np.all(empty.stderr == 0) and empty.rays == 0
+
+
+def test_single_lattice_uses_the_iid_error_estimate():
+    scene = vlmfit.load_scene("cornell-empty", width=8, height=8)
+    one = render_reference(scene, scene.camera, spp=64, replicates=1)
+    four = render_reference(scene, scene.camera, spp=64)
+    assert np.all(np.isfinite(one.stderr)) and one.stderr.mean() > 0
+    assert one.stderr.mean() > four.stderr.mean()  # conservative for a lattice
+    single = render_reference(scene, scene.camera, spp=1)
+    assert single.spp == 1 and np.all(np.isnan(single.stderr[single.gbuffer.pixel_coverage > 0]))

@@ -253,7 +253,7 @@ class _Bounce:
         rep = np.stack([np.bincount(group, radiance[:, c], groups) for c in range(3)], -1)
         rep = rep.reshape(b, self.replicates, 3)
         sq = None
-        if self.sampler == "random":
+        if self.replicates == 1:  # the i.i.d. estimate (conservative for a lattice)
             owner = idx // self.n
             sq = np.stack([np.bincount(owner, np.square(radiance[:, c], dtype=np.float64), b)
                            for c in range(3)], -1)
@@ -281,7 +281,8 @@ def render_reference(scene, camera, lights=None, spp: int = 256, seed: int = 0,
     - `supersample`: `k` for `k x k` jittered G-buffer samples per pixel (1 = centres).
     - `sampler`: `"lattice"` (shifted rank-1 lattices, default) or `"random"`.
     - `replicates`: independently shifted lattices per G-buffer sample (lattice only; at
-      most the samples per G-buffer sample); their spread gives `stderr`.
+      most the samples per G-buffer sample); their spread gives `stderr` (with 1, the
+      i.i.d. formula, which overstates a lattice's error).
     - `gbuffer`: reuse a G-buffer from :func:`render_gbuffer` (then `supersample` is
       ignored).
     - `batch_rays`: hemisphere rays per embree call (memory: about 150 bytes each,
