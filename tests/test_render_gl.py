@@ -213,6 +213,9 @@ def test_direct_parity_all_light_types(ctx, cornell_setup):
         vlmfit.SpotLight((0.4, 0.5, 0.1), (-0.3, -1.0, 0.4), (0.2, 0.2, 0.15),
                          np.radians(15), np.radians(35)),
         vlmfit.DirectionalLight((0.3, -0.4, 1.0), (0.5, 0.6, 0.7)),
+        # wider than 75 degrees: a cube of 6 shadow tiles, like a point light
+        vlmfit.SpotLight((0.45, 0.3, 0.45), (-1.0, -0.2, -0.6), (0.05, 0.06, 0.08),
+                         np.radians(60), np.radians(85)),
     )
     gb = vlmfit.render_gbuffer(scene, view.camera)
     keep = ~gb.edge_mask()
@@ -233,6 +236,22 @@ def test_direct_parity_all_light_types(ctx, cornell_setup):
     err = rel_l2(shadowed, ref.direct, interior)
     print(f"direct with shadow maps: rel L2 {err:.2e} on {interior.mean():.0%} of pixels")
     assert err <= 2e-3
+
+
+def test_no_lights_and_light_updates(ctx, cornell_setup):
+    """No real lights: black; then lights set on the same renderer match a fresh one."""
+    from render import Renderer, render_frame
+
+    scene, vlm, view, res = cornell_setup
+    with Renderer(scene, view.camera, (), ctx=ctx) as r:
+        r.set_vlm(vlm)
+        r.render()
+        assert np.all(r.read() == 0.0)
+        r.set_lights(view.lights)
+        r.render()
+        again = r.read()
+    fresh = render_frame(scene, vlm, view.camera, view.lights, ctx=ctx)
+    np.testing.assert_array_equal(again, fresh)
 
 
 def test_cli_backends_agree(tmp_path, cornell_setup):
@@ -319,7 +338,6 @@ def test_no_leaks_over_100_renders(ctx, cornell_setup):
 def test_large_scene_renders(ctx):
     """Sponza with a decimated VLM and a grid renders without GL errors, finite values."""
     from experiments.bench_render import make_sponza_vlm
-
     from render import Renderer
     from vlmfit._grid import build_grid
 
