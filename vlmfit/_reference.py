@@ -194,6 +194,10 @@ def _shadow_visibility(caster, points, normals, lights, eps):
     return vis
 
 
+_IRRADIANCE_CHUNK = 1 << 17  # hit points per irradiance call (fixed: compiles once)
+_irradiance_jit = jax.jit(lights_irradiance)
+
+
 class _Bounce:
     """The per-batch work: hemisphere rays, closest hits, shadow rays, hit radiance."""
 
@@ -209,21 +213,20 @@ class _Bounce:
         self.pad_to = pad_to
         self.normals = scene.normals.astype(np.float32)
         self.albedo = scene.albedo.astype(np.float32)
-        lights_t = self.lights
-        self._irradiance = jax.jit(
-            lambda p, nrm, vis: lights_irradiance(lights_t, p, nrm, vis))
 
     def irradiance(self, p, nrm, vis):
+        """:func:`lights_irradiance` in fixed-size padded chunks (one compilation per
+        process and kind of light set)."""
         m = len(p)
         if m == 0 or not self.lights:
             return np.zeros((m, 3), np.float32)
-        size = max(self.pad_to, 1)
+        size = self.pad_to
         out = np.empty((m, 3), np.float32)
         for s in range(0, m, size):
             e = min(s + size, m)
             pad = size - (e - s)
             args = [np.pad(a[s:e], ((0, pad), (0, 0))) for a in (p, nrm, vis)]
-            out[s:e] = np.asarray(self._irradiance(*args))[: e - s]
+            out[s:e] = np.asarray(_irradiance_jit(self.lights, *args))[: e - s]
         return out
 
     def __call__(self, samples, points, normals):
@@ -310,7 +313,7 @@ def render_reference(scene, camera, lights=None, spp: int = 256, seed: int = 0,
     threads = threads or (len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity")
                           else os.cpu_count() or 1)
     bounce = _Bounce(scene, lights, n, int(seed), sampler, float(eps),
-                     pad_to=min(per_batch * n, 1 << 20), replicates=reps)
+                     pad_to=_IRRADIANCE_CHUNK, replicates=reps)
     total = len(cov) * n
     starts = list(range(0, len(cov), per_batch))
 
