@@ -78,8 +78,13 @@ def make_vlm(scene, count: int):
                       colors=colors, ids=np.zeros(count, np.int32))
 
 
-def time_build(fn, repeats: int):
-    fn()  # warm-up (compiles)
+def time_build(fn, repeats: int, long_s: float = 20.0):
+    """Median of `repeats` timed calls after one untimed warm-up call (which compiles);
+    a single timed call when the warm-up took longer than `long_s`."""
+    t = time.perf_counter()
+    fn()
+    if time.perf_counter() - t > long_s:
+        repeats = 1
     times = []
     for _ in range(repeats):
         t = time.perf_counter()
@@ -88,13 +93,18 @@ def time_build(fn, repeats: int):
     return statistics.median(times)
 
 
-def time_seed(vlm, res, capacity, rng, bounds, repeats, max_pairs):
-    """Seed builder time; on a sub-grid of cells when cells x lights > max_pairs."""
+def time_seed(vlm, res, capacity, rng, bounds, repeats, max_pairs, full=False):
+    """Seed builder time; on a subset of the cells when cells x lights > max_pairs
+    (unless `full`), extrapolated linearly. Returns `(seconds, extrapolated)`."""
     import vlmfit
     from vlmfit import _grid_build as gb
 
     cells = int(np.prod(res))
     t = vlm.num_faces
+    if full:
+        t0 = time.perf_counter()
+        vlmfit.build_grid(vlm, res, capacity, rng, "seed", bounds)  # one run, compile incl.
+        return time.perf_counter() - t0, False
     if cells * t <= max_pairs:
         return time_build(lambda: vlmfit.build_grid(vlm, res, capacity, rng, "seed", bounds),
                           repeats), False
@@ -117,8 +127,8 @@ def time_seed(vlm, res, capacity, rng, bounds, repeats, max_pairs):
     return sub * cells / (chunk * n_chunks), True
 
 
-def bench(sizes, counts, capacity=32, rng=2.5, repeats=3, seed_max_pairs=2e9,
-          scene_path=SPONZA, log=print):
+def bench(sizes, counts, capacity=32, rng=2.5, repeats=3, seed_max_pairs=1e8,
+          scene_path=SPONZA, log=print, seed_full=()):
     import vlmfit
 
     scene = vlmfit.load_scene(scene_path)
@@ -134,7 +144,8 @@ def bench(sizes, counts, capacity=32, rng=2.5, repeats=3, seed_max_pairs=2e9,
             tf = time_build(lambda: vlmfit.build_grid(vlm, res, capacity, rng, "fast", bounds),
                             repeats)
             g = vlmfit.build_grid(vlm, res, capacity, rng, "fast", bounds)
-            ts, extrap = time_seed(vlm, res, capacity, rng, bounds, repeats, seed_max_pairs)
+            ts, extrap = time_seed(vlm, res, capacity, rng, bounds, repeats, seed_max_pairs,
+                                   full=(n, count) in seed_full)
             row = dict(grid=n, lights=count, fast_s=tf, seed_s=ts,
                        seed_extrapolated=extrap, speedup=ts / tf,
                        overflow_cells=g.num_overflow, max_count=g.max_count,
@@ -183,6 +194,29 @@ def write_outputs(rows, out):
     return path
 
 
+def print_table(rows):
+    """The seed's Table 5.2 layout: grid sizes down, light counts across (ms)."""
+    counts = sorted({r["lights"] for r in rows})
+    sizes = sorted({r["grid"] for r in rows})
+    by = {(r["grid"], r["lights"]): r for r in rows}
+    for name, key in (("fast builder", "fast_s"), ("seed builder (* = extrapolated)", "seed_s"),
+                      ("speed-up seed / fast", "speedup")):
+        print(f"\n{name}" + ("" if key == "speedup" else ", ms"))
+        print(f"{'grid':>10}" + "".join(f"{c:>14,}" for c in counts))
+        for n in sizes:
+            cells = []
+            for c in counts:
+                r = by.get((n, c))
+                if r is None:
+                    cells.append(f"{'':>14}")
+                elif key == "speedup":
+                    cells.append(f"{r[key]:>14.1f}")
+                else:
+                    mark = "*" if key == "seed_s" and r["seed_extrapolated"] else " "
+                    cells.append(f"{r[key] * 1e3:>13.1f}{mark}")
+            print(f"{f'{n}^3':>10}" + "".join(cells))
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--quick", action="store_true", help="small sizes, one repeat")
@@ -192,24 +226,29 @@ def main(argv=None):
     p.add_argument("--capacity", type=int, default=32)
     p.add_argument("--range", type=float, default=2.5)
     p.add_argument("--repeats", type=int, default=3)
-    p.add_argument("--seed-max-pairs", type=float, default=2e9,
+    p.add_argument("--seed-full", nargs="*", default=["50x50000"],
+                   help="GRIDxLIGHTS entries where the seed builder runs on all cells")
+    p.add_argument("--seed-max-pairs", type=float, default=1e8,
                    help="time the seed builder on a subset of cells beyond this many "
                         "cell-light tests and extrapolate")
     p.add_argument("--scene", default=SPONZA)
     a = p.parse_args(argv)
     if a.quick:
-        sizes, counts, repeats, maxp = [10, 20, 30], [10000, 20000], 1, 2e8
+        sizes, counts, repeats, maxp = [10, 20, 30], [10000, 20000], 1, 2e7
+        a.seed_full = []
     else:
-        sizes = [10, 20, 30, 40, 50, 60, 70, 80, 90, 100]
-        counts = [10000, 20000, 30000, 40000, 50000, 60000, 70000, 80000, 90000, 100000]
+        sizes = [10, 25, 50, 75, 100]
+        counts = [10000, 25000, 50000, 75000, 100000]
         repeats, maxp = a.repeats, a.seed_max_pairs
     sizes = a.sizes or sizes
     counts = a.lights or counts
     print(f"machine: {platform.platform()}, {platform.processor() or platform.machine()}, "
           f"os.cpu_count()={os.cpu_count()}; capacity {a.capacity}, range {a.range}, "
           f"median of {repeats} after a warm-up build")
-    rows = bench(sizes, counts, a.capacity, a.range, repeats, maxp, a.scene)
+    full = {tuple(int(v) for v in s.split("x")) for s in a.seed_full}
+    rows = bench(sizes, counts, a.capacity, a.range, repeats, maxp, a.scene, seed_full=full)
     path = write_outputs(rows, a.out)
+    print_table(rows)
     print(f"wrote {path} and bench_grid.png")
 
 

@@ -34,6 +34,10 @@ from ._errors import VlmfitError
 
 logger = logging.getLogger(__name__)
 
+# Below this many cell x face tests the fast method runs the brute-force kernel: same
+# lists, less compilation.
+SMALL_PAIRS = 1 << 22
+
 
 class Grid(eqx.Module):
     """A uniform candidate grid over `bounds`.
@@ -203,12 +207,13 @@ def build_grid(vlm, resolution=(32, 32, 32), capacity: int = 32, range: float = 
     - `range`: the active hemisphere's radius in units of each face's farthest-vertex
       distance from its centroid.
     - `method`: `"fast"` (tiled scatter, pruning) or `"seed"` (every cell tests every
-      face). Same lists either way.
+      face). Same lists either way; `"fast"` runs the brute-force kernel on small
+      problems (cells x faces <= `SMALL_PAIRS`) unless `tile` is given.
     - `bounds`: `(2, 3)` min/max corners (e.g. `scene.bounds`); default the VLM's bounds,
       slightly padded.
     - `radiance`: optional `(T, 3)` face radiance; its largest channel weights the
       overflow priority (default: the face colours).
-    - `tile`: the fast builder's tile edge in cells (default about 12 tiles per axis).
+    - `tile`: the fast builder's tile edge in cells (default about 16 tiles per axis).
 
     **Returns:** a :class:`Grid`. A cell with more candidates than `capacity` keeps the
     highest-priority ones (an upper bound of their contribution, ties to the lower
@@ -233,7 +238,8 @@ def build_grid(vlm, resolution=(32, 32, 32), capacity: int = 32, range: float = 
     params = gb.light_params(vlm, float(range), radiance)
     lo = bounds[0]
     h = ((bounds[1] - bounds[0]) / np.asarray(resolution, np.float32)).astype(np.float32)
-    if method == "seed":
+    small = np.prod(resolution) * vlm.num_faces <= SMALL_PAIRS and tile is None
+    if method == "seed" or small:
         cells, counts = gb.build_seed(params, lo, h, resolution, capacity)
     else:
         cells, counts = gb.build_fast(params, lo, h, resolution, capacity, tile=tile)

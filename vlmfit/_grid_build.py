@@ -94,10 +94,11 @@ def _clip(x, lo, hi):
     return jnp.minimum(jnp.maximum(x, lo), hi)
 
 
-def halfball_box(c, n, big_r, lo, hi):
+def halfball_box(c, n, big_r, lo, hi, inv_n=None):
     """Exact test: does the half ball `|x - c| <= R, n . (x - c) >= 0` meet the box
     `[lo, hi]`? Returns `(hit, d2)` with `d2` the squared distance from `c` to the box.
-    `c, n, lo, hi`: 3-tuples of broadcastable arrays; `big_r`: array (negative: never)."""
+    `c, n, lo, hi`: 3-tuples of broadcastable arrays; `big_r`: array (negative: never);
+    `inv_n`: optional precomputed `1 / n_i` (0 where `n_i == 0`)."""
     d = [_clip(c[i], lo[i], hi[i]) - c[i] for i in range(3)]
     d2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2]
     ball = d2 <= big_r * big_r
@@ -113,11 +114,11 @@ def halfball_box(c, n, big_r, lo, hi):
     ta, ga = zero, s0  # last breakpoint with g < 0 (t = 0 has g = s0 < 0 in case 3)
     tb = jnp.full_like(s0, jnp.inf)
     gb = zero
+    if inv_n is None:
+        inv_n = inverse_normal(n)
     for i in range(3):
-        nz = n[i] != 0
-        inv = 1.0 / jnp.where(nz, n[i], 1.0)
         for bound in (lo[i], hi[i]):
-            t = jnp.maximum(jnp.where(nz, (bound - c[i]) * inv, 0.0), 0.0)
+            t = jnp.maximum((bound - c[i]) * inv_n[i], 0.0)
             gt = g(t)
             neg = gt < 0
             upd_a = neg & (t > ta)
@@ -134,6 +135,11 @@ def halfball_box(c, n, big_r, lo, hi):
     d2p = e[0] * e[0] + e[1] * e[1] + e[2] * e[2]
     plane_hit = feasible & (d2p <= big_r * big_r)
     return ball & (front | plane_hit), d2
+
+
+def inverse_normal(n):
+    """`1 / n_i`, 0 where `n_i == 0` (a 3-tuple)."""
+    return tuple(jnp.where(x != 0, 1.0 / jnp.where(x != 0, x, 1.0), 0.0) for x in n)
 
 
 def priority_from_d2(w, area, r, d2):
@@ -289,10 +295,16 @@ def _tile_pairs_impl(p, t0, ext, start, base, lo, h, res, tile, margin, total):
         dd = u[0] * u[0] + u[1] * u[1] + u[2] * u[2]
         full = full & (dd <= rs * rs) & (n[0] * u[0] + n[1] * u[1] + n[2] * u[2] >= 0)
     for a in range(3):
-        far2 = far2 + jnp.maximum(c[a] - blo[a], bhi[a] - c[a]) ** 2
+        # the largest, over the tile's cells, of the distance to the cell's closest
+        # point: per axis the extreme cell's near face (cells form a product)
+        far_a = jnp.maximum(jnp.maximum(c[a] - (blo[a] + h3[a]), (bhi[a] - h3[a]) - c[a]), 0.0)
+        far2 = far2 + far_a * far_a
     w, area, r = p["w"][light], p["A"][light], p["r"][light]
     # bounds on the priority of any cell of the tile, with a relative safety factor
-    _, d2_true = halfball_box(c, n, big_r, blo, bhi)
+    d2_true = 0.0
+    for a in range(3):
+        da = _clip(c[a], blo[a], bhi[a]) - c[a]
+        d2_true = d2_true + da * da
     ub = priority_from_d2(w, area, r, d2_true) * (1 + _PRIO_REL) + 1e-30
     lb = priority_from_d2(w, area, r, far2) * (1 - _PRIO_REL)
     cls = jnp.where(valid & hit, jnp.where(full, 2, 1), 0).astype(jnp.int8)
@@ -307,7 +319,7 @@ def _pow2(x, lo=1):
     return int(max(lo, 1 << int(math.ceil(math.log2(max(int(x), 1))))))
 
 
-def _tile_dense_impl(p, lights, tiles, lo, h, res, tile, k, group):
+def _tile_dense_impl(p, lights, tiles, lo, h, res, tile, k, group, select):
     """Dense stage for a bucket of tiles. `lights (B, M)` padded with index T (a null
     light), `tiles (B,)` linear tile index. Returns per tile `(S^3, k)` indices (-1
     empty) and `(S^3,)` counts and `(S^3,)` linear cell indices (-1 outside)."""
@@ -329,6 +341,10 @@ def _tile_dense_impl(p, lights, tiles, lo, h, res, tile, k, group):
         c = tuple(ext["c"][lid, a][None, :] for a in range(3))
         n = tuple(ext["n"][lid, a][None, :] for a in range(3))
         big_r, w, area, r = (ext[key][lid][None, :] for key in ("R", "w", "A", "r"))
+        cell = jnp.where(inside, (ijk[0] * res[1] + ijk[1]) * res[2] + ijk[2], -1)
+        if not select:  # count only
+            hit, _ = halfball_box(c, n, big_r, blo, bhi)
+            return jnp.sum(hit, axis=1, dtype=jnp.int32), cell.astype(jnp.int32)
         key = cell_keys(c, n, big_r, w, area, r, blo, bhi)  # (S^3, M)
         count = jnp.sum(key >= 0, axis=1, dtype=jnp.int32)
         kk = min(k, key.shape[1])
@@ -336,7 +352,6 @@ def _tile_dense_impl(p, lights, tiles, lo, h, res, tile, k, group):
         idx = jnp.where(val >= 0, lid[pos], -1).astype(jnp.int32)
         if kk < k:
             idx = jnp.concatenate([idx, jnp.full((idx.shape[0], k - kk), -1, jnp.int32)], 1)
-        cell = jnp.where(inside, (ijk[0] * res[1] + ijk[1]) * res[2] + ijk[2], -1)
         return idx, count, cell.astype(jnp.int32)
 
     g = group
@@ -345,13 +360,14 @@ def _tile_dense_impl(p, lights, tiles, lo, h, res, tile, k, group):
     return tuple(o.reshape((nb * g,) + o.shape[2:]) for o in out)
 
 
-_tile_dense_jit = jax.jit(_tile_dense_impl, static_argnums=(5, 6, 7, 8))
+_tile_dense_jit = jax.jit(_tile_dense_impl, static_argnums=(5, 6, 7, 8, 9))
 
 
 def default_tile(res) -> int:
-    """Tile edge (cells) for the fast builder: about 12 tiles per axis, in [2, 8]."""
+    """Tile edge (cells) for the fast builder: about 16 tiles per axis, in [2, 8]
+    (measured on Sponza: smaller tiles prune better, larger ones enumerate fewer pairs)."""
     m = float(np.cbrt(np.prod(res)))
-    return int(min(8, max(2, round(m / 12))))
+    return int(min(8, max(2, round(m / 16))))
 
 
 _T = [0.0]
@@ -424,61 +440,73 @@ def build_fast(params, lo, h, res, capacity, tile=None, pair_chunk=1 << 22):
         rank = np.arange(ft.size) - first
         sel = rank == k - 1
         tau[ft[sel]] = flb[sel]
-    pruned = full & (ub < tau[tl])
+    # a light whose best priority over the tile is below tau cannot enter any list of
+    # the tile: full ones are only counted (per tile), partial ones only tested
+    low = ub < tau[tl]
+    pruned = full & low
     pruned_count = np.bincount(tl[pruned], minlength=num_tiles).astype(np.int32)
-    light, tl = light[~pruned], tl[~pruned]
+    count_only = ~full & low
+    sel = ~low
+    _tick("prune", int(pruned.sum()), int(count_only.sum()), int(sel.sum()))
+
+    cells = np.full((num_cells, k), -1, np.int32)
+    counts = np.zeros(num_cells, np.int32)
+    # every cell gets its tile's count of pruned full lights
+    _fill_counts(counts, np.arange(num_tiles), pruned_count, ntiles, tile, res)
+    dense = dict(jp=jp, lo=lo_j, h=h_j, res=res, tile=tile, k=k, t=t, num_tiles=num_tiles)
+    _dense_stage(light[count_only], tl[count_only], False, cells, counts, **dense)
+    _tick("count-only")
+    _dense_stage(light[sel], tl[sel], True, cells, counts, **dense)
+    _tick("select")
+    return cells, counts
+
+
+def _dense_stage(light, tl, select, cells, counts, jp, lo, h, res, tile, k, t, num_tiles):
+    """Run the per-cell stage on (light, tile) pairs; adds counts, writes lists."""
+    if light.size == 0:
+        return
     order = np.lexsort((light, tl))  # tile-major, light ascending inside a tile
     light, tl = light[order].astype(np.int32), tl[order]
     tile_start = np.searchsorted(tl, np.arange(num_tiles + 1), side="left")
     m_t = np.diff(tile_start)
-
-    _tick("prune", int(pruned.sum()), int(m_t.sum()))
-    # 3. dense stage by buckets of padded list length
-    cells = np.full((num_cells, k), -1, np.int32)
-    counts = np.zeros(num_cells, np.int32)
     s3 = tile ** 3
-    loc = np.arange(s3)
-    lx, ly, lz = loc // (tile * tile), (loc // tile) % tile, loc % tile
-    # cells of tiles with no light: counts from pruned lights only
-    empty = np.nonzero(m_t == 0)[0]
-    if empty.size:
-        _fill_counts(counts, empty, pruned_count, ntiles, tile, res, lx, ly, lz)
     busy = np.nonzero(m_t > 0)[0]
-    if busy.size:
-        widths = np.array([_pow2(m, 32) for m in m_t[busy]])
-        for width in np.unique(widths):
-            tsel = busy[widths == width]
-            nb = tsel.size
-            group = _pow2(max(1, (1 << 15) // (s3 * width)), 1)
-            group = min(group, _pow2(nb, 1))
-            batch = int(max(group, min(nb, (1 << 22) // (s3 * width))))
-            batch = -(-batch // group) * group
-            nb_pad = -(-nb // batch) * batch
-            lid = np.full((nb_pad, width), t, np.int32)
-            seg_len = m_t[tsel]
-            rows = np.repeat(np.arange(nb), seg_len)
-            cols = np.arange(rows.size) - np.repeat(np.cumsum(seg_len) - seg_len, seg_len)
-            src = np.concatenate([np.arange(tile_start[tt], tile_start[tt + 1]) for tt in tsel])
-            lid[rows, cols] = light[src]
-            tl_pad = np.zeros(nb_pad, np.int32)
-            tl_pad[:nb] = tsel
-            outs = [_tile_dense_jit(jp, jnp.asarray(lid[i:i + batch]),
-                                    jnp.asarray(tl_pad[i:i + batch]), lo_j, h_j, res, tile, k,
-                                    group)
-                    for i in range(0, nb_pad, batch)]
-            idx, cnt, cell = (np.concatenate([np.asarray(o[j]) for o in outs])
-                              for j in range(3))
-            idx, cnt, cell = (np.asarray(x)[:nb] for x in (idx, cnt, cell))
-            cnt = cnt + pruned_count[tsel][:, None]
-            ok = cell >= 0
-            cells[cell[ok]] = idx[ok]
-            counts[cell[ok]] = cnt[ok]
-            _tick("dense", int(width), int(nb), int(nb_pad))
-    return cells, counts
+    widths = 1 << np.ceil(np.log2(np.maximum(m_t[busy], 32))).astype(np.int64)
+    for width in np.unique(widths):
+        width = int(width)
+        tsel = busy[widths == width]
+        nb = tsel.size
+        group = _pow2(max(1, (1 << 15) // (s3 * width)), 1)
+        group = min(group, _pow2(nb, 1))
+        batch = int(max(group, min(nb, (1 << 22) // (s3 * width))))
+        batch = -(-batch // group) * group
+        nb_pad = -(-nb // batch) * batch
+        lid = np.full((nb_pad, width), t, np.int32)
+        seg_len = m_t[tsel]
+        rows = np.repeat(np.arange(nb), seg_len)
+        first = np.repeat(np.cumsum(seg_len) - seg_len, seg_len)
+        cols = np.arange(rows.size) - first
+        src = np.repeat(tile_start[tsel], seg_len) + cols
+        lid[rows, cols] = light[src]
+        tl_pad = np.zeros(nb_pad, np.int32)
+        tl_pad[:nb] = tsel
+        outs = [_tile_dense_jit(jp, jnp.asarray(lid[i:i + batch]),
+                                jnp.asarray(tl_pad[i:i + batch]), lo, h, res, tile, k, group,
+                                select)
+                for i in range(0, nb_pad, batch)]
+        outs = [np.concatenate([np.asarray(o[j]) for o in outs])[:nb]
+                for j in range(len(outs[0]))]
+        cell = outs[-1]
+        ok = cell >= 0
+        counts[cell[ok]] += outs[-2][ok]
+        if select:
+            cells[cell[ok]] = outs[0][ok]
 
 
-def _fill_counts(counts, tiles_idx, pruned_count, ntiles, tile, res, lx, ly, lz):
+def _fill_counts(counts, tiles_idx, pruned_count, ntiles, tile, res):
     _, nty, ntz = ntiles
+    loc = np.arange(tile ** 3)
+    lx, ly, lz = loc // (tile * tile), (loc // tile) % tile, loc % tile
     tx, ty, tz = tiles_idx // (nty * ntz), (tiles_idx // ntz) % nty, tiles_idx % ntz
     ix = tx[:, None] * tile + lx[None]
     iy = ty[:, None] * tile + ly[None]
