@@ -120,7 +120,9 @@ def _rsqrt_jvp(primals, tangents):
 
 
 def _atan_poly(y, x):
-    """`atan2(y, x)` in `[0, pi]` for `y >= 0`."""
+    """`atan2(y, x)` in `[0, pi]` for `y >= 0` (exact `arctan2` beyond float32)."""
+    if y.dtype != jnp.float32:
+        return jnp.arctan2(y, x)
     ax = jnp.abs(x)
     hi = jnp.maximum(y, ax)
     lo = jnp.minimum(y, ax)
