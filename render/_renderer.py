@@ -416,7 +416,7 @@ class Renderer:
                             for z in (lo[2], hi[2])])
         depth = (corners - cam.eye) @ fwd
         far = max(float(depth.max()) * 1.01, 1e-3)
-        near = max(float(depth.min()) * 0.99, far * 1e-5)
+        near = max(float(depth.min()) * 0.99, far * 1e-4)  # 24-bit depth: keep it coarse
         vp = cam.projection_matrix(near, far) @ cam.view_matrix()
         prog = self.prog_gbuffer
         prog["view_proj"].write(_f4(vp.T).tobytes())

@@ -57,6 +57,8 @@ def run(args) -> int:
                           range=args.range, bounds=(lo - pad, hi + pad))
     t0 = time.perf_counter()
     if args.backend == "gl":
+        if args.supersample != 1:
+            raise VlmfitError("--supersample needs --backend jax (gl samples pixel centres)")
         from render import render_frame
         from vlmfit import vlm_face_radiance
 
