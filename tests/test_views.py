@@ -213,3 +213,18 @@ def test_cli_malformed_json(tmp_path, capsys):
     rc = main(["reference", "--view", path, "--spp", "4", "--out", str(tmp_path / "o.exr")])
     err = capsys.readouterr().err
     assert rc == 2 and err.count("\n") == 1 and "malformed JSON" in err and path in err
+
+
+def test_readme_view_example_parses(tmp_path):
+    import re
+
+    readme = os.path.join(os.path.dirname(__file__), "..", "README.md")
+    if not os.path.isfile(readme):
+        pytest.skip("no README.md")
+    with open(readme, encoding="utf-8") as fh:
+        blocks = re.findall(r"```json\n(.*?)```", fh.read(), re.S)
+    views = [b for b in blocks if '"camera"' in b]
+    if not views:
+        pytest.skip("README.md shows no view")
+    for k, text in enumerate(views):
+        assert load_views(write(tmp_path, text, f"readme{k}.json"))
