@@ -337,7 +337,7 @@ def test_no_leaks_over_100_renders(ctx, cornell_setup):
 @pytest.mark.slow
 def test_large_scene_renders(ctx):
     """Sponza with a decimated VLM and a grid renders without GL errors, finite values."""
-    from experiments.bench_render import make_sponza_vlm
+    from experiments.bench_render import bench_camera, make_sponza_vlm
     from render import Renderer
     from vlmfit._grid import build_grid
 
@@ -347,8 +347,15 @@ def test_large_scene_renders(ctx):
     vlm = make_sponza_vlm(scene, 200)
     grid = build_grid(vlm, resolution=(10, 10, 10), capacity=16, range=2.5,
                       bounds=_padded_bounds(scene))
-    with Renderer(scene, scene.camera, scene.lights, ctx=ctx) as r:
+    cam = bench_camera(96, 54)  # inside the atrium
+    with Renderer(scene, cam, scene.lights, ctx=ctx) as r:
         r.set_vlm(vlm, grid=grid)
         r.render()
-        img = r.read()
-    assert np.all(np.isfinite(img)) and img.max() > 0
+        img = r.read("indirect")
+        assert np.all(np.isfinite(img)) and img.max() > 0
+        gb = r.read_gbuffer()
+    ref = vlmfit.render_gbuffer(scene, cam)
+    keep = ~ref.edge_mask()
+    # rasterised visibility agrees with ray casting away from object edges
+    agree = gb["ids"][keep] == ref.ids.reshape(54, 96)[keep]
+    assert agree.mean() > 0.99
