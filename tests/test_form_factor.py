@@ -145,7 +145,8 @@ def test_dense_matches_reference_and_pairs():
     assert dense.shape == (60, 40)
     assert np.abs(dense - truth).max() <= 1e-6
     pairs = np.asarray(vlmfit.form_factor_pairs(
-        np.broadcast_to(points[:, None], (60, 40, 3)), np.broadcast_to(normals[:, None], (60, 40, 3)),
+        np.broadcast_to(points[:, None], (60, 40, 3)),
+        np.broadcast_to(normals[:, None], (60, 40, 3)),
         np.broadcast_to(tri[None], (60, 40, 3, 3))))
     assert np.abs(pairs - dense).max() <= 1e-6
     comp = np.asarray(ff.form_factor_components(
