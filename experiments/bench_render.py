@@ -247,13 +247,31 @@ def _write_csv(path, rows):
 
 def _print_table(title, key, rows, small):
     print(f"\n{title}")
-    print(f"{key:>10s} {'GL ms':>10s} {'+-':>7s} {'FPS':>7s} {'GL@' + small:>12s} "
-          f"{'JAX@' + small:>12s} {'JAX/GL':>7s} {'seed GTX950':>12s}")
+    print(f"{key:>10s} {'GL ms':>9s} {'+-':>7s} {'FPS':>6s} {'timerq':>8s} {'shadow':>7s} "
+          f"{'gbuf':>6s} {'light':>8s} {'GL@' + small:>11s} {'JAX@' + small:>11s} "
+          f"{'JAX/GL':>6s} {'GTX950':>7s}")
     for r in rows:
         ratio = r["jax_ms"] / r["gl_small_ms"] if r["gl_small_ms"] > 0 else float("nan")
-        print(f"{r[key]:>10d} {r['gl_ms']:10.1f} {r['gl_ms_spread']:7.1f} {r['gl_fps']:7.2f} "
-              f"{r['gl_small_ms']:12.1f} {r['jax_ms']:12.1f} {ratio:7.1f} "
-              f"{r['seed_gtx950_ms']:12.2f}")
+        print(f"{int(r[key]):>10d} {r['gl_ms']:9.1f} {r['gl_ms_spread']:7.1f} "
+              f"{r['gl_fps']:6.2f} {r['timer_query_ms']:8.1f} {r.get('shadows_ms', 0):7.1f} "
+              f"{r.get('gbuffer_ms', 0):6.1f} {r.get('lighting_ms', 0):8.1f} "
+              f"{r['gl_small_ms']:11.1f} {r['jax_ms']:11.1f} {ratio:6.2f} "
+              f"{r['seed_gtx950_ms']:7.2f}")
+
+
+def load_csv(path) -> list[dict]:
+    """Rows of a table written by this script (numbers as float, text kept)."""
+    rows = []
+    with open(path, newline="") as f:
+        for r in csv.DictReader(f):
+            out = {}
+            for k, v in r.items():
+                try:
+                    out[k] = float(v)
+                except (TypeError, ValueError):
+                    out[k] = v
+            rows.append(out)
+    return rows
 
 
 def _plot(path, t51, t53, machine, size, small):
@@ -278,6 +296,9 @@ def _plot(path, t51, t53, machine, size, small):
             ax.errorbar(x, [r["jax_ms"] for r in rows],
                         yerr=[r["jax_ms_spread"] for r in rows], fmt="^-", capsize=2,
                         label=f"JAX {small}")
+        if all("lighting_ms" in r for r in rows):
+            ax.plot(x, [r["lighting_ms"] for r in rows], "o:",
+                    label=f"GL {size}, lighting pass only")
         ax.plot(list(seed), list(seed.values()), "k--", label="seed, GTX 950, 1280x720")
         ax.set(yscale="log", xlabel=xlabel, ylabel="frame time (ms)", title=title)
         ax.grid(True, which="both", alpha=0.3)
@@ -291,9 +312,10 @@ def _plot(path, t51, t53, machine, size, small):
 def bench_render(out_dir: str = "out/bench_render", quick: bool = False, repeats: int = 5,
                  jax_repeats: int = 3, width: int = 1280, height: int = 720,
                  jax_size=(320, 180), grid_faces: int = 10000, grid_range: float = 8.0,
-                 tables=("5.1", "5.3"), scene_path: str = SPONZA) -> dict:
+                 tables=("5.1", "5.3"), scene_path: str = SPONZA,
+                 shadow_size: int = 1024) -> dict:
     """Run the benchmark; writes `table_5_1.csv`, `table_5_3.csv`, `bench_render.png` and
-    `machine.txt` into `out_dir`. `quick`: 3 sizes / list sizes, 320x180 GL, 160x90 JAX,
+    `machine.txt` into `out_dir` (`shadow_size`: shadow-map tile texels). `quick`: 3 sizes / list sizes, 320x180 GL, 160x90 JAX,
     2 repeats, a 2,000-face VLM for the grid. Returns `{"5.1": rows, "5.3": rows,
     "machine": str}`."""
     import vlmfit
@@ -306,7 +328,8 @@ def bench_render(out_dir: str = "out/bench_render", quick: bool = False, repeats
         repeats, jax_repeats, grid_faces = 2, 1, 2000
     os.makedirs(out_dir, exist_ok=True)
     scene = vlmfit.load_scene(scene_path, width=width, height=height)
-    renderer = Renderer(scene, bench_camera(width, height), scene.lights)
+    renderer = Renderer(scene, bench_camera(width, height), scene.lights,
+                        shadow_size=shadow_size)
     try:
         info = renderer.ctx.info
         machine = (f"{platform.platform()}, {platform.processor() or platform.machine()}, "
@@ -344,6 +367,31 @@ def bench_render(out_dir: str = "out/bench_render", quick: bool = False, repeats
     return out
 
 
+def replot(out_dir: str = "out/bench_render"):
+    """Print the tables and redraw the chart from the CSVs of an earlier run."""
+    t51 = t53 = []
+    p51, p53 = (os.path.join(out_dir, f"table_5_{k}.csv") for k in (1, 3))
+    if os.path.exists(p51):
+        t51 = load_csv(p51)
+    if os.path.exists(p53):
+        t53 = load_csv(p53)
+    rows = t51 or t53
+    if not rows:
+        raise SystemExit(f"no table_5_*.csv in {out_dir}")
+    r0 = rows[0]
+    size = f"{int(r0['width'])}x{int(r0['height'])}"
+    small = r0.get("small_size") or "-"
+    machine_path = os.path.join(out_dir, "machine.txt")
+    machine = open(machine_path).read().strip() if os.path.exists(machine_path) else ""
+    if t51:
+        _print_table(f"Table 5.1: frame time vs VLM size, no grid (GL at {size})", "lights",
+                     t51, small)
+    if t53:
+        _print_table(f"Table 5.3: frame time vs list size, 50^3 grid, "
+                     f"{int(t53[0]['faces'])} faces (GL at {size})", "list_size", t53, small)
+    _plot(os.path.join(out_dir, "bench_render.png"), t51, t53, machine, size, small)
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--out", default="out/bench_render")
@@ -358,10 +406,16 @@ def main(argv=None):
     p.add_argument("--grid-range", type=float, default=8.0)
     p.add_argument("--tables", nargs="+", default=["5.1", "5.3"], choices=["5.1", "5.3"])
     p.add_argument("--scene", default=SPONZA)
+    p.add_argument("--shadow-size", type=int, default=1024, help="shadow-map tile size")
+    p.add_argument("--replot", action="store_true",
+                   help="only print the tables and redraw the chart from --out's CSVs")
     a = p.parse_args(argv)
+    if a.replot:
+        replot(a.out)
+        return
     bench_render(a.out, a.quick, a.repeats, a.jax_repeats, a.width, a.height,
                  None if a.no_jax else tuple(a.jax_size), a.grid_faces, a.grid_range,
-                 tuple(a.tables), a.scene)
+                 tuple(a.tables), a.scene, a.shadow_size)
 
 
 if __name__ == "__main__":
