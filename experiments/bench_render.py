@@ -315,9 +315,9 @@ def bench_render(out_dir: str = "out/bench_render", quick: bool = False, repeats
                  tables=("5.1", "5.3"), scene_path: str = SPONZA,
                  shadow_size: int = 1024) -> dict:
     """Run the benchmark; writes `table_5_1.csv`, `table_5_3.csv`, `bench_render.png` and
-    `machine.txt` into `out_dir` (`shadow_size`: shadow-map tile texels). `quick`: 3 sizes / list sizes, 320x180 GL, 160x90 JAX,
-    2 repeats, a 2,000-face VLM for the grid. Returns `{"5.1": rows, "5.3": rows,
-    "machine": str}`."""
+    `machine.txt` into `out_dir` (`shadow_size`: shadow-map tile texels). `quick`: 3
+    sizes / list sizes, 320x180 GL, 160x90 JAX, 2 repeats, a 2,000-face VLM for the grid.
+    Returns `{"5.1": rows, "5.3": rows, "machine": str}`."""
     import vlmfit
     from render import Renderer
 
