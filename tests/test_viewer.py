@@ -79,8 +79,10 @@ def test_view_screenshot_under_xvfb(tmp_path, xvfb_display, cornell):
     path = str(tmp_path / "fit.ply")
     vlmfit.save_vlm(vlmfit.cornell_vlm(cornell), path)
     shots = {}
-    for name, extra in (("plain", []), ("wire_grid", ["--wireframe", "--grid", "4", "4", "4",
-                                                      "--mode", "indirect"])):
+    runs = (("plain", []),
+            ("wire_grid", ["--wireframe", "--grid", "4", "4", "4", "--mode", "indirect"]),
+            ("keys", ["--keys", "W1"]))  # the key callbacks: wireframe on, direct only
+    for name, extra in runs:
         out = str(tmp_path / f"{name}.png")
         env = dict(os.environ, DISPLAY=xvfb_display)
         proc = subprocess.run([sys.executable, "-m", "vlmfit", "view", "--vlm", path,
@@ -97,5 +99,11 @@ def test_view_screenshot_under_xvfb(tmp_path, xvfb_display, cornell):
     assert plain[36, :20, 0].mean() > plain[36, :20, 1].mean()
     assert plain[36, -20:, 1].mean() > plain[36, -20:, 0].mean()
     # the wireframe overlay adds orange edges that the plain view does not have
-    orange = (wire[..., 0] > 0.8) & (wire[..., 1] > 0.3) & (wire[..., 2] < 0.1)
-    assert orange.sum() > 50
+    def orange(img):
+        return (img[..., 0] > 0.8) & (img[..., 1] > 0.3) & (img[..., 2] < 0.1)
+
+    assert orange(wire).sum() > 50
+    assert orange(shots["keys"]).sum() > 50
+    # direct only (key 1) is darker than direct + indirect away from the overlay
+    keys = shots["keys"]
+    assert keys[~orange(keys)].mean() < plain[~orange(keys)].mean()

@@ -45,6 +45,9 @@ def register(sub):
     p.add_argument("--mode", choices=("both", "direct", "indirect"), default="both",
                    help="what to show first")
     p.add_argument("--wireframe", action="store_true", help="start with the VLM wireframe on")
+    p.add_argument("--keys", default="",
+                   help="keys to press before the first frame, e.g. 'W2' (for scripts and "
+                        "tests): 1 2 3 W G S + - R")
     p.add_argument("--screenshot", help="save the window as this PNG after --frames frames, "
                                         "then exit")
     p.add_argument("--frames", type=int, default=1, help="frames to render before "
@@ -246,6 +249,15 @@ def run(args) -> int:
         def on_scroll(win, dx, dy):
             orbit.zoom(dy)
 
+        keymap = {"1": glfw.KEY_1, "2": glfw.KEY_2, "3": glfw.KEY_3, "W": glfw.KEY_W,
+                  "G": glfw.KEY_G, "S": glfw.KEY_S, "R": glfw.KEY_R, "+": glfw.KEY_EQUAL,
+                  "-": glfw.KEY_MINUS}
+        for ch in args.keys.upper():
+            if ch.isspace():
+                continue
+            if ch not in keymap:
+                raise VlmfitError(f"--keys: unknown key {ch!r} (use {' '.join(keymap)})")
+            on_key(window, keymap[ch], 0, glfw.PRESS, 0)
         glfw.set_key_callback(window, on_key)
         glfw.set_mouse_button_callback(window, on_button)
         glfw.set_cursor_pos_callback(window, on_cursor)
