@@ -284,7 +284,7 @@ def test_builders_identical_real_geometry():
     vlm = make_vlm(scene, 3000)
     kw = dict(capacity=16, range=2.5, bounds=scene.bounds)
     gs = vlmfit.build_grid(vlm, (12, 10, 9), method="seed", **kw)
-    gf = vlmfit.build_grid(vlm, (12, 10, 9), method="fast", **kw)
+    gf = vlmfit.build_grid(vlm, (12, 10, 9), method="fast", tile=3, **kw)
     np.testing.assert_array_equal(np.asarray(gs.cells), np.asarray(gf.cells))
     np.testing.assert_array_equal(np.asarray(gs.counts), np.asarray(gf.counts))
     assert gs.num_overflow > 0

@@ -213,7 +213,8 @@ def build_grid(vlm, resolution=(32, 32, 32), capacity: int = 32, range: float = 
       slightly padded.
     - `radiance`: optional `(T, 3)` face radiance; its largest channel weights the
       overflow priority (default: the face colours).
-    - `tile`: the fast builder's tile edge in cells (default about 16 tiles per axis).
+    - `tile`: the fast builder's tile edge in cells (default `2 + cbrt(cells) / 25`,
+      in [2, 8]).
 
     **Returns:** a :class:`Grid`. A cell with more candidates than `capacity` keeps the
     highest-priority ones (an upper bound of their contribution, ties to the lower

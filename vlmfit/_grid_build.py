@@ -258,16 +258,14 @@ def _tile_plan(params, lo, h, res, tile, margin):
     return t0, ext
 
 
-def _tile_pairs_impl(p, t0, ext, start, base, lo, h, res, tile, margin, total):
-    """Enumerate (light, tile) pairs; classify 0 miss / 1 partial / 2 full; return
-    per pair light index, tile linear index, class, lb, ub priorities."""
+def _tile_pairs_impl(p, t0, ext, light, local, lo, h, res, tile, margin):
+    """Classify (light, tile) pairs (`light`, `local` = index of the tile in the light's
+    tile box, -1 for padding): 0 miss / 1 partial / 2 full; return per pair the tile's
+    linear index, the class and lb, ub priority bounds over the tile's cells."""
     ntx, nty, ntz = (-(-res[a] // tile) for a in range(3))
-    pid = base + jnp.arange(total, dtype=jnp.int32)
-    light = jnp.searchsorted(start, pid, side="right").astype(jnp.int32) - 1
-    light = jnp.clip(light, 0, start.shape[0] - 2)
-    local = pid - start[light]
     ex = ext[light]
-    valid = local < ex[:, 0] * ex[:, 1] * ex[:, 2]
+    valid = local >= 0
+    local = jnp.maximum(local, 0)
     tz = local % jnp.maximum(ex[:, 2], 1)
     rest = local // jnp.maximum(ex[:, 2], 1)
     ty = rest % jnp.maximum(ex[:, 1], 1)
@@ -309,10 +307,10 @@ def _tile_pairs_impl(p, t0, ext, start, base, lo, h, res, tile, margin, total):
     lb = priority_from_d2(w, area, r, far2) * (1 - _PRIO_REL)
     cls = jnp.where(valid & hit, jnp.where(full, 2, 1), 0).astype(jnp.int8)
     tile_lin = (tijk[0] * nty + tijk[1]) * ntz + tijk[2]
-    return light, tile_lin.astype(jnp.int32), cls, lb, ub
+    return tile_lin.astype(jnp.int32), cls, lb, ub
 
 
-_tile_pairs_jit = jax.jit(_tile_pairs_impl, static_argnums=(7, 8, 10))
+_tile_pairs_jit = jax.jit(_tile_pairs_impl, static_argnums=(7, 8))
 
 
 def _pow2(x, lo=1):
@@ -364,10 +362,10 @@ _tile_dense_jit = jax.jit(_tile_dense_impl, static_argnums=(5, 6, 7, 8, 9))
 
 
 def default_tile(res) -> int:
-    """Tile edge (cells) for the fast builder: about 16 tiles per axis, in [2, 8]
+    """Tile edge (cells) for the fast builder: `2 + m / 25` for `m^3` cells, in [2, 8]
     (measured on Sponza: smaller tiles prune better, larger ones enumerate fewer pairs)."""
     m = float(np.cbrt(np.prod(res)))
-    return int(min(8, max(2, round(m / 16))))
+    return int(min(8, max(2, round(2 + m / 25))))
 
 
 _T = [0.0]
@@ -404,15 +402,22 @@ def build_fast(params, lo, h, res, capacity, tile=None, pair_chunk=1 << 22):
     if starts[-1] >= 2**31 - 2 * pair_chunk:
         raise ValueError("build_grid: too many light-tile pairs; use a larger tile")
     t0_j, ext_j = jnp.asarray(t0, jnp.int32), jnp.asarray(ext, jnp.int32)
-    st_j = jnp.asarray(starts, jnp.int32)
     total_pairs = int(starts[-1])
     chunk = min(_pow2(total_pairs, 1024), int(pair_chunk))
+    pair_light = np.repeat(np.arange(t, dtype=np.int32), per_light)
+    pair_local = (np.arange(total_pairs, dtype=np.int64)
+                  - np.repeat(starts[:-1], per_light)).astype(np.int32)
     for base in range(0, total_pairs, chunk):
-        out = _tile_pairs_jit(jp, t0_j, ext_j, st_j, jnp.int32(base), lo_j, h_j, res, tile,
-                              margin, chunk)
-        light, tl, cls, lb, ub = (np.asarray(x) for x in out)
-        keep = (cls > 0) & (np.arange(chunk) + base < total_pairs)
-        lights_l.append(light[keep])
+        pl = np.zeros(chunk, np.int32)
+        pc = np.full(chunk, -1, np.int32)
+        m = min(chunk, total_pairs - base)
+        pl[:m] = pair_light[base:base + m]
+        pc[:m] = pair_local[base:base + m]
+        out = _tile_pairs_jit(jp, t0_j, ext_j, jnp.asarray(pl), jnp.asarray(pc), lo_j, h_j,
+                              res, tile, margin)
+        tl, cls, lb, ub = (np.asarray(x) for x in out)
+        keep = cls > 0
+        lights_l.append(pl[keep])
         tiles_l.append(tl[keep])
         cls_l.append(cls[keep])
         lb_l.append(lb[keep])
