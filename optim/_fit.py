@@ -243,8 +243,8 @@ def fit(problem, solver: str = "lm", max_steps: int = 50, tol: float = 1e-5, cal
                 if checkpoint_path and step % max(checkpoint_every, 1) == 0:
                     save(step)
                 if result != optx.RESULTS.successful:
-                    failed = ("failed", f"{stage}: solver failed at step {step}: "
-                                        f"{optx.RESULTS[result]}")
+                    cause = str(optx.RESULTS[result]).strip().split("\n")[0]
+                    failed = ("failed", f"{stage}: solver failed at step {step}: {cause}")
                     break
                 if bool(done):
                     status, message = "converged", (f"{stage}: converged at step {step} "

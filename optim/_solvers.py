@@ -3,7 +3,7 @@
 | name    | optimistix solver                                     | problem         |
 |---------|-------------------------------------------------------|-----------------|
 | `lm`    | `LevenbergMarquardt` (dense QR on the Jacobian)       | least squares   |
-| `gn`    | `GaussNewton`, dense QR or matrix-free normal CG      | least squares   |
+| `gn`    | `GaussNewton`, dense SVD or matrix-free normal CG     | least squares   |
 | `gn-cg` | `GaussNewton` with `lineax.Normal(lineax.CG)`         | least squares   |
 | `bfgs`  | `BFGS` (backtracking line search)                     | minimise        |
 | `adam`  | `OptaxMinimiser(optax.adam)`                          | minimise        |
@@ -47,7 +47,7 @@ def make_solver(name: str, rtol: float = 1e-5, atol: float = 1e-7,
     if name in ("gn", "gn-cg"):
         cg = name == "gn-cg" or jacobian_entries > dense_limit
         ls = (lx.Normal(lx.CG(rtol=1e-5, atol=1e-9, max_steps=cg_steps)) if cg
-              else lx.AutoLinearSolver(well_posed=None))
+              else lx.AutoLinearSolver(well_posed=False))  # SVD: rank-deficient J is fine
         return SolverChoice(name, optx.GaussNewton(rtol=rtol, atol=atol, linear_solver=ls),
                             "least_squares", matrix_free=cg)
     if name == "bfgs":

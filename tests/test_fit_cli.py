@@ -1,0 +1,87 @@
+"""The `vlmfit fit`, `generate` and `evaluate` commands on a tiny Cornell setup."""
+
+from __future__ import annotations
+
+import json
+import os
+
+import numpy as np
+import pytest
+
+import optim
+import vlmfit
+from vlmfit.cli import main
+
+SIZE = 12
+
+
+@pytest.fixture(scope="module")
+def files(tmp_path_factory):
+    d = tmp_path_factory.mktemp("fitcli")
+    train, held = optim.cornell_views(SIZE)
+    vlmfit.save_views(train[:2], str(d / "views.json"))
+    vlmfit.save_views(held[1:2], str(d / "held.json"))
+    scene = vlmfit.load_scene("cornell", width=SIZE, height=SIZE)
+    mask = np.isin(np.array(scene.names)[scene.ids], ("floor", "ceiling", "back_wall",
+                                                      "red_wall", "green_wall"))
+    vlmfit.save_vlm(vlmfit.vlm_from_scene(scene, 0, mask=mask), str(d / "start.ply"))
+    # an artist target: the start VLM's own image, 20 % brighter
+    img = vlmfit.render_view(scene, vlmfit.load_vlm(str(d / "start.ply")), train[0].camera,
+                             train[0].lights, indirect_only=True).indirect
+    vlmfit.write_exr(str(d / "t0.exr"), 1.2 * img)
+    vlmfit.write_exr(str(d / "t1.exr"), 1.2 * img)
+    return d
+
+
+def test_fit_with_targets_colours_only(files, capsys):
+    out = files / "fit"
+    rc = main(["fit", "--vlm", str(files / "start.ply"), "--views", str(files / "views.json"),
+               "--targets", str(files / "t0.exr"), str(files / "t1.exr"), "--colors-only",
+               "--steps", "3", "--pixels", "64", "--out", str(out)])
+    assert rc == 0
+    for name in ("vlm.ply", "start.ply", "loss.png", "summary.json", "target_0.png",
+                 "start_0.png", "fit_0.png", "error_0.png", "fit_1.exr", "checkpoint.npz"):
+        assert (out / name).is_file(), name
+    s = json.loads((out / "summary.json").read_text())
+    assert s["positions"] == "frozen" and s["fit"]["status"] in ("converged", "max_steps")
+    v0, v1 = vlmfit.load_vlm(str(files / "start.ply")), vlmfit.load_vlm(str(out / "vlm.ply"))
+    np.testing.assert_array_equal(np.asarray(v0.vertices), np.asarray(v1.vertices))
+    assert "fit:" in capsys.readouterr().out
+
+
+def test_fit_rejects_nan_target(files, capsys):
+    img = vlmfit.read_image(str(files / "t0.exr"))
+    img[2, 3] = np.nan
+    import OpenImageIO as oiio  # vlmfit.write_exr refuses NaN, so write it raw
+
+    path = str(files / "bad.exr")
+    o = oiio.ImageOutput.create(path)
+    o.open(path, oiio.ImageSpec(img.shape[1], img.shape[0], 3, "float"))
+    o.write_image(np.ascontiguousarray(img, np.float32))
+    o.close()
+    rc = main(["fit", "--vlm", str(files / "start.ply"), "--views", str(files / "views.json"),
+               "--targets", str(files / "bad.exr"), str(files / "t1.exr"),
+               "--out", str(files / "bad")])
+    assert rc == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("error:") and "\n" not in err
+    assert not os.path.exists(files / "bad" / "vlm.ply")
+
+
+def test_generate_and_evaluate(files, capsys):
+    out = files / "gen"
+    rc = main(["generate", "--views", str(files / "views.json"), "--budget", "30",
+               "--heldout", str(files / "held.json"), "--spp", "16", "--steps", "2",
+               "--pixels", "48", "--out", str(out)])
+    assert rc == 0
+    vlm = vlmfit.load_vlm(str(out / "vlm.ply")).validate()
+    assert vlm.num_faces == 30
+    s = json.loads((out / "summary.json").read_text())
+    assert len(s["heldout"]) == 1 and np.isfinite(s["heldout"][0]["fit_rel_l2"])
+    capsys.readouterr()
+    rc = main(["evaluate", "--vlm", str(out / "vlm.ply"), "--views", str(files / "held.json"),
+               "--spp", "16", "--json", str(out / "eval.json")])
+    assert rc == 0
+    rows = json.loads((out / "eval.json").read_text())["views"]
+    assert len(rows) == 1 and rows[0]["rel_l2"] > 0 and np.isfinite(rows[0]["psnr"])
+    assert "rel_L2" in capsys.readouterr().out
