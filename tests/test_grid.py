@@ -288,3 +288,12 @@ def test_builders_identical_real_geometry():
     np.testing.assert_array_equal(np.asarray(gs.cells), np.asarray(gf.cells))
     np.testing.assert_array_equal(np.asarray(gs.counts), np.asarray(gf.counts))
     assert gs.num_overflow > 0
+
+
+def test_rebuilt_grids_share_structure(cornell):
+    """A dynamic grid rebuilt per frame keeps the pytree structure (no recompiles)."""
+    scene, vlm = cornell
+    a = vlmfit.build_grid(vlm, (4, 4, 4), 8, 1.5, bounds=scene.bounds)
+    moved = vlmfit.VLM(np.asarray(vlm.vertices) + 0.01, vlm.faces, vlm.colors, vlm.ids)
+    b = vlmfit.build_grid(moved, (4, 4, 4), 8, 1.5, bounds=scene.bounds)
+    assert jax.tree_util.tree_structure(a) == jax.tree_util.tree_structure(b)

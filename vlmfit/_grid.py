@@ -52,7 +52,8 @@ class Grid(eqx.Module):
     - `resolution`, `capacity`, `sentinel` (= the VLM's `num_faces`), `range`, `method`:
       static.
     - `num_overflow` (cells with more candidates than `capacity`), `max_count` (worst
-      candidate count), `total_candidates` (sum of counts), `build_seconds`: static.
+      candidate count), `total_candidates` (sum of counts), `build_seconds`: Python
+      numbers (pytree leaves, so same-shaped grids share one structure).
     """
 
     cells: jnp.ndarray
@@ -63,10 +64,12 @@ class Grid(eqx.Module):
     sentinel: int = eqx.field(static=True)
     range: float = eqx.field(static=True, default=2.5)
     method: str = eqx.field(static=True, default="fast")
-    num_overflow: int = eqx.field(static=True, default=0)
-    max_count: int = eqx.field(static=True, default=0)
-    total_candidates: int = eqx.field(static=True, default=0)
-    build_seconds: float = eqx.field(static=True, default=0.0)
+    # statistics: plain Python numbers, not static, so that grids rebuilt per frame
+    # share one pytree structure (no recompilation of jitted code that takes a grid)
+    num_overflow: int = 0
+    max_count: int = 0
+    total_candidates: int = 0
+    build_seconds: float = 0.0
 
     @property
     def num_cells(self) -> int:
