@@ -46,16 +46,41 @@ class Reference:
     seconds: float
 
 
+# which of optim.cornell_views' 9 training (3 cameras x 3 lights) and 3 held-out views
+# each report size uses: a spread of cameras and lights; the fully held-out view first
+TRAIN_PICK = {1: (0,), 2: (0, 4), 3: (0, 4, 8), 9: tuple(range(9))}
+# held-out: 0 = a held-out camera with a training light, 1 = a training camera with the
+# held-out light, 2 = both held out
+HELDOUT_PICK = {1: (2,), 2: (2, 1), 3: (0, 1, 2)}
+
+
+def views_for(width, train, heldout):
+    """`(train, heldout, source)`: the fitting contributor's default Cornell views
+    (`optim.cornell_views`) when optim is importable, else the report's own."""
+    try:
+        from optim import cornell_views
+    except ImportError:
+        return (make_views(TRAIN_EYES, TRAIN_LIGHTS, width, width, train),
+                make_views(HELDOUT_EYES, HELDOUT_LIGHTS, width, width, heldout),
+                "experiments._report_cornell")
+    tr, ho = cornell_views(width)
+    tp = TRAIN_PICK.get(train, tuple(range(min(train, len(tr)))))
+    hp = HELDOUT_PICK.get(heldout, tuple(range(min(heldout, len(ho)))))
+    return [tr[i] for i in tp], [ho[i] for i in hp], "optim.cornell_views"
+
+
 class Cornell:
     """Scene, views and references, computed once per report run and shared."""
 
-    def __init__(self, width=48, height=48, spp=256, heldout=2, train=3, seed=7):
+    def __init__(self, width=48, height=48, spp=256, heldout=2, train=3, seed=7,
+                 heldout_spp=None):
         import vlmfit
 
         self.scene = vlmfit.load_scene("cornell", width=width, height=height)
         self.width, self.height, self.spp, self.seed = width, height, spp, seed
-        self.heldout_views = make_views(HELDOUT_EYES, HELDOUT_LIGHTS, width, height, heldout)
-        self.train_views = make_views(TRAIN_EYES, TRAIN_LIGHTS, width, height, train)
+        self.heldout_spp = spp if heldout_spp is None else int(heldout_spp)
+        self.train_views, self.heldout_views, self.views_source = views_for(
+            width, train, heldout)
         self._refs = {}
 
     def reference(self, view, key) -> Reference:
@@ -63,7 +88,8 @@ class Cornell:
 
         if key not in self._refs:
             offset = (100 if key[0] == "train" else 0) + int(key[1])
-            r = render_reference(self.scene, view.camera, view.lights, spp=self.spp,
+            spp = self.heldout_spp if key[0] == "heldout" else self.spp
+            r = render_reference(self.scene, view.camera, view.lights, spp=spp,
                                  seed=self.seed * 1000 + offset)
             noise = float(np.linalg.norm(np.nan_to_num(r.stderr)) /
                           max(np.linalg.norm(r.indirect), 1e-30))
@@ -78,12 +104,18 @@ class Cornell:
 
     # -- VLMs -------------------------------------------------------------------------
     def unfitted_vlm(self, size_label):
-        """`"hand60"`: the hand-made 60-face VLM; an int `k`: the scene's faces
-        subdivided `k` times (34 * 4**k faces), colours = albedo, 1 cm behind."""
+        """`"hand60"`: the hand-made 60-face VLM; `"genN"`: optim's generated start VLM
+        of budget N for the training views (simplification / refinement only, albedo
+        colours); an int `k`: the scene's faces subdivided `k` times (34 * 4**k faces),
+        colours = albedo, 1 cm behind."""
         import vlmfit
 
         if size_label == "hand60":
             return vlmfit.cornell_vlm(self.scene)
+        if isinstance(size_label, str) and size_label.startswith("gen"):
+            from optim import generate_vlm
+
+            return generate_vlm(self.scene, self.train_views, int(size_label[3:]))
         return vlmfit.vlm_from_scene(self.scene, subdivisions=int(size_label))
 
     # -- measurements -------------------------------------------------------------------

@@ -21,7 +21,8 @@ __all__ = ["Fitter", "FitOutcome", "NotRun", "optim_name"]
 
 _WHERE = {"fit": "_fit", "FitProblem": "_problem", "TrainingView": "_problem",
           "Parameterisation": "_params", "Priors": "_priors", "cornell_views": "_cornell",
-          "SOLVERS": "_solvers"}
+          "SOLVERS": "_solvers", "fit_colors_linear": "_colors",
+          "default_problem": "_generate"}
 
 
 def optim_name(name):
@@ -72,7 +73,7 @@ def outcome(res) -> FitOutcome:
 
 # fit budgets per report mode: steps, sampled pixels per training view
 BUDGET = {"smoke": {"steps": 2, "pixels": 96, "max_faces": 0},
-          "quick": {"steps": 10, "pixels": 256, "max_faces": 60},
+          "quick": {"steps": 10, "pixels": 256, "max_faces": 64},
           "full": {"steps": 30, "pixels": 768, "max_faces": 544}}
 
 
@@ -108,6 +109,31 @@ class Fitter:
         kw.setdefault("pixels_per_view", BUDGET[mode]["pixels"])
         return self.FitProblem(cb.scene, self.Parameterisation(start_vlm), views, **kw)
 
+    def colours_only(self, label, vlm, mode):
+        """The VLM with the exact non-negative colours for its geometry
+        (`optim.fit_colors_linear` on the default problem)."""
+        fit_colors_linear = optim_name("fit_colors_linear")
+        prob = self._problem_for(label, vlm, mode)
+        y0, _ = fit_colors_linear(prob, prob.param.init())
+        return prob.param.numpy_vlm(y0)
+
+    def _problem_for(self, label, vlm, mode):
+        cache = self.ctx.setdefault("problem_cache", {})
+        if label not in cache:
+            cache[label] = self.default_problem(vlm, mode)
+        return cache[label]
+
+    def default_problem(self, vlm, mode):
+        cb = self.ctx["cornell"]
+        try:
+            default_problem = optim_name("default_problem")
+        except NotRun:
+            return self.problem(vlm, mode)
+        refs = cb.train_refs()
+        return default_problem(cb.scene, vlm, [r.view for r in refs],
+                               [np.asarray(r.indirect, np.float32) for r in refs],
+                               pixels_per_view=BUDGET[mode]["pixels"])
+
     def run(self, problem, solver, mode, steps=None, params=None, **kw) -> FitOutcome:
         steps = BUDGET[mode]["steps"] if steps is None else steps
         kw.setdefault("fallback", None)
@@ -115,7 +141,10 @@ class Fitter:
         return outcome(res)
 
     def fit_cornell(self, label, vlm, mode, solver="lm", steps=None):
-        """Fit `vlm` (positions and colours) to the path-traced training references.
+        """Fit `vlm` (positions and colours) to the path-traced training references with
+        the fitting contributor's default problem (`optim.default_problem`: positions
+        free, their priors) and `optim.fit(colors_linear=True)` (the exact colour stage
+        first, then `solver`).
 
         Returns `(FitOutcome, problem, snapshots)`, snapshots = `(step, seconds, params,
         loss)` after every step. Cached per `(label, solver, steps)` in the shared
@@ -125,14 +154,14 @@ class Fitter:
         key = (label, solver, steps)
         if key not in cache:
             t0 = time.perf_counter()
-            prob = self.problem(vlm, mode)
+            prob = self._problem_for(label, vlm, mode)
             snaps = []
 
             def callback(p):
                 snaps.append((p.step, p.elapsed,
                               {k: np.asarray(v) for k, v in p.params.items()}, p.loss))
 
-            out = self.run(prob, solver, mode, steps, callback=callback)
+            out = self.run(prob, solver, mode, steps, callback=callback, colors_linear=True)
             out.setup_seconds = time.perf_counter() - t0 - out.seconds
             cache[key] = (out, prob, snaps)
         return cache[key]

@@ -39,12 +39,13 @@ def tolerance_pick(rows, tol, time_key):
 
 
 def grid_configs(mode):
+    """(resolution, capacity, range) grid configurations per report size."""
     if mode == "smoke":
         return [((4, 4, 4), 8, 2.0)]
     if mode == "quick":
-        return [((4, 4, 4), 16, 1.5), ((8, 8, 8), 16, 4.0)]
-    return [(res, cap, rng) for res in ((4, 4, 4), (8, 8, 8), (16, 16, 16))
-            for cap in (8, 16, 32, 64) for rng in (1.0, 2.0, 4.0)]
+        return [((4, 4, 4), 16, 1.5), ((8, 8, 8), 16, 4.0), ((4, 4, 4), 128, 4.0)]
+    return [(res, cap, rng) for res in ((4, 4, 4), (8, 8, 8)) for cap in (16, 128)
+            for rng in (1.5, 4.0)]
 
 
 def grid_stats(grid):
@@ -85,10 +86,14 @@ def run(ctx, out_dir, mode, repeats, tolerance) -> SectionResult:
     except NotRun as exc:
         res.notes.append(f"GL frame times: not run: {exc}")
     rows = []
+    largest = max(v.num_faces for v in vlms.values())
     try:
         for label, vlm in vlms.items():
             configs = [None]
-            if build_grid is not None:
+            # grids only where they can pay: VLMs of at least 60 faces (smoke: the
+            # largest VLM only), capacities below the face count
+            if build_grid is not None and vlm.num_faces >= min(60, largest) and (
+                    mode != "smoke" or vlm.num_faces == largest):
                 configs += [c for c in grid_configs(mode) if c[1] < vlm.num_faces]
             for cfg in configs:
                 grid = None
@@ -178,8 +183,8 @@ def run(ctx, out_dir, mode, repeats, tolerance) -> SectionResult:
                             f"({pick['faces']} faces), grid {pick['grid']} "
                             f"{pick['capacity']}/{pick['range']}: error {pick['error']:.4f}, "
                             f"{pick[key]:.2f} ms.")
-    res.text.append(f"Reference: {cb.spp} spp; its own noise is {cb.reference_noise():.4f} "
-                    "relative L2 (an error floor). Frame times at "
+    res.text.append(f"Held-out references: {cb.heldout_spp} spp; their own noise is "
+                    f"{cb.reference_noise():.4f} relative L2 (an error floor). Frame times at "
                     f"{cb.width}x{cb.height}, held-out view 0: JAX = the VLM part of a frame "
                     "(phase 1 with shadow rays + phase 2) over a fixed G-buffer; GL = a "
                     "whole indirect-only frame (shadow maps, G-buffer, phase 1 on the GPU, "

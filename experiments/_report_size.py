@@ -1,5 +1,6 @@
 """Report section 3: error against VLM size, unfitted (geometry only, albedo colours)
-against fitted (the fitting contributor's `optim` fit), on the Cornell held-out views.
+against fitted (the fitting contributor's pipeline: `optim.default_problem` + `optim.fit`
+with the exact colour stage, LM), on the Cornell held-out views.
 
 Fitted VLMs are left in the shared context (`ctx["vlms"]`) so the Pareto section can
 place them on the front.
@@ -16,16 +17,32 @@ from ._report_common import SectionResult, new_figure, save_figure
 TARGET = 0.12
 
 
+BUDGETS = {"smoke": (16, 34), "quick": (16, 32, 64, 128),
+           "full": (16, 32, 64, 128, 256, 512)}
+# which VLMs are fitted (the rest are reported unfitted only)
+FIT = {"smoke": (), "quick": ("gen32", "gen64"),
+       "full": ("gen16", "gen32", "gen64", "gen128", "gen256", "hand60")}
+SUBDIV = {"smoke": (), "quick": (2,), "full": (2, 3)}
+
+
 def sizes(mode):
-    if mode == "smoke":
-        return [0, "hand60"]
-    if mode == "quick":
-        return [0, "hand60", 1, 2]
-    return [0, "hand60", 1, 2, 3]
+    """The VLM family: optim's generated VLMs of several budgets (simplification or
+    refinement of the visible scene faces) when optim is there, the hand-made 60-face
+    VLM, and the scene subdivided (544, 2,176 faces: where more triangles stop
+    paying); without optim, the scene's own faces subdivided 0, 1, 2 times."""
+    try:
+        import optim
+
+        optim.generate_vlm  # noqa: B018 - presence check
+    except (ImportError, AttributeError):
+        return [0, "hand60", 1] + ([2] if mode != "smoke" else [])
+    return [f"gen{b}" for b in BUDGETS[mode]] + ["hand60"] + list(SUBDIV[mode])
 
 
 def label_of(size):
-    return "hand60" if size == "hand60" else f"sub{size}"
+    if size == "hand60" or (isinstance(size, str) and size.startswith("gen")):
+        return size
+    return f"sub{size}"
 
 
 def run(ctx, out_dir, mode, repeats) -> SectionResult:
@@ -46,17 +63,19 @@ def run(ctx, out_dir, mode, repeats) -> SectionResult:
         vlms[label] = vlm
         err, per, _ = cb.heldout_error(vlm)
         row = {"vlm": label, "faces": int(vlm.num_faces), "unfitted_error": err}
-        if fitter is not None and vlm.num_faces <= fitter.max_faces(mode):
+        if fitter is not None and label in FIT[mode]:
             try:
+                colours = fitter.colours_only(label, vlm, mode)
                 fit, _, _ = fitter.fit_cornell(label, vlm, mode)
             except Exception as exc:  # noqa: BLE001 - report the failure, keep going
                 row["fit_status"] = f"failed: {type(exc).__name__}: {exc}"[:120]
             else:
+                cerr, _, _ = cb.heldout_error(colours)
                 ferr, _, _ = cb.heldout_error(fit.vlm)
                 vlms["fit-" + label] = fit.vlm
-                row.update({"fitted_error": ferr, "fit_seconds": fit.seconds,
-                            "fit_solver": fit.solver, "fit_steps": fit.steps,
-                            "fit_status": fit.status})
+                row.update({"colours_only_error": cerr, "fitted_error": ferr,
+                            "fit_seconds": fit.seconds, "fit_solver": fit.solver,
+                            "fit_steps": fit.steps, "fit_status": fit.status})
         rows.append(row)
     res.tables["size_cornell"] = rows
     fig, (ax,) = new_figure()
@@ -64,11 +83,13 @@ def run(ctx, out_dir, mode, repeats) -> SectionResult:
     order = np.argsort(x)
     ax.plot(x[order], np.array([r["unfitted_error"] for r in rows])[order], "o-",
             label="unfitted (albedo colours)")
-    fr = [r for r in rows if "fitted_error" in r]
-    if fr:
-        fx = np.array([r["faces"] for r in fr])
-        o = np.argsort(fx)
-        ax.plot(fx[o], np.array([r["fitted_error"] for r in fr])[o], "s-", label="fitted")
+    for key, lab, mk in (("colours_only_error", "colours only (exact linear stage)", "^--"),
+                         ("fitted_error", "fitted (colours + positions)", "s-")):
+        fr = [r for r in rows if key in r]
+        if fr:
+            fx = np.array([r["faces"] for r in fr])
+            o = np.argsort(fx)
+            ax.plot(fx[o], np.array([r[key] for r in fr])[o], mk, label=lab)
     ax.axhline(TARGET, color="r", ls=":", lw=1, label=f"goal {TARGET}")
     ax.axhline(cb.reference_noise(), color="0.5", ls="--", lw=1, label="reference noise")
     ax.set_xscale("log")
@@ -78,12 +99,13 @@ def run(ctx, out_dir, mode, repeats) -> SectionResult:
     ax.legend(fontsize=8)
     png = "size_cornell.png"
     save_figure(fig, os.path.join(out_dir, png), ctx["machine_line"],
-                f"{len(cb.heldout_refs())} held-out views, {cb.spp} spp reference")
+                f"{len(cb.heldout_refs())} held-out views, {cb.heldout_spp} spp references; "
+                f"fits: {len(cb.train_views)} training views, LM")
     res.figures.append(png)
     # headline: the smallest VLM reaching the goal, else the best reached
     cands = []
     for r in rows:
-        for kind in ("unfitted", "fitted"):
+        for kind in ("unfitted", "colours_only", "fitted"):
             e = r.get(f"{kind}_error")
             if e is not None and np.isfinite(e):
                 cands.append((r["faces"], e, kind, r["vlm"]))
@@ -92,13 +114,15 @@ def run(ctx, out_dir, mode, repeats) -> SectionResult:
         f, e, kind, lab = hit[0]
         res.headline["smallest_vlm"] = f"{kind} {lab}: {f} faces, error {e:.4f} (<= {TARGET})"
         res.headline["smallest_vlm_label"] = ("fit-" + lab) if kind == "fitted" else lab
+        res.headline["smallest_vlm_kind"] = kind
     elif cands:
         f, e, kind, lab = min(cands, key=lambda c: (c[1], c[0]))
         res.headline["smallest_vlm"] = (f"none reaches {TARGET}; best: {kind} {lab}, "
                                         f"{f} faces, error {e:.4f}")
         res.headline["smallest_vlm_label"] = ("fit-" + lab) if kind == "fitted" else lab
+        res.headline["smallest_vlm_kind"] = kind
     # where adding triangles stops paying: relative gain per doubling of faces
-    for kind in ("unfitted", "fitted"):
+    for kind in ("unfitted", "colours_only", "fitted"):
         seq = sorted((r["faces"], r[f"{kind}_error"]) for r in rows if f"{kind}_error" in r)
         gains = [f"{a[0]}->{b[0]}: {a[1] - b[1]:+.3f}" for a, b in zip(seq, seq[1:])]
         if gains:

@@ -1,8 +1,9 @@
 """Report section 2: error against fitting wall time, per solver (same start, same step
 budget), on the Cornell box.
 
-Each solver fits the same start VLM (positions and colours) to the path-traced training
-references with optim's `fit`; the callback keeps the parameters after every step and
+Each solver fits the same start VLM (positions and colours; optim's generated VLM) to the
+path-traced training references with optim's default problem and `fit` (exact colour
+stage first, then the solver); the callback keeps the parameters after every step and
 the held-out error (path-traced references of views and lights not used for training)
 is evaluated afterwards at a few of those snapshots, against the fit's own wall clock.
 """
@@ -19,12 +20,84 @@ SOLVERS = ("lm", "gn", "bfgs", "adam")
 
 
 def config(mode):
-    return {"smoke": {"solvers": ("adam",), "start": 0, "snapshots": 2},
-            "quick": {"solvers": SOLVERS, "start": 0, "snapshots": 4},
-            "full": {"solvers": SOLVERS, "start": "hand60", "snapshots": 8}}[mode]
+    gen = _has_generate()
+    return {"smoke": {"solvers": ("adam",), "start": "gen16" if gen else 0, "snapshots": 2},
+            "quick": {"solvers": SOLVERS, "start": "gen32" if gen else 0, "snapshots": 4},
+            "full": {"solvers": SOLVERS, "start": "gen64" if gen else "hand60",
+                     "snapshots": 8}}[mode]
+
+
+def _has_generate():
+    try:
+        from optim import generate_vlm  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+FIT_SOLVERS = {"smoke": {"budget": 16, "steps": 2, "pixels": 96, "solvers": ("adam",)},
+               "quick": {"budget": 32, "steps": 8, "pixels": 128, "solvers": SOLVERS},
+               "full": {"budget": 64, "steps": 20, "pixels": 256, "solvers": SOLVERS}}
 
 
 def run(ctx, out_dir, mode) -> SectionResult:
+    """The fitting contributor's `experiments.fit_solvers.solver_comparison` on the
+    report's references when it exists, else the report's own per-solver fits."""
+    import importlib
+
+    try:
+        fs = importlib.import_module("experiments.fit_solvers")
+        fs.solver_comparison  # noqa: B018 - presence check
+    except (ImportError, AttributeError):
+        return run_own(ctx, out_dir, mode)
+    return run_fit_solvers(ctx, out_dir, mode, fs)
+
+
+def run_fit_solvers(ctx, out_dir, mode, fs) -> SectionResult:
+    res = SectionResult("2. Error against fitting wall time, per solver")
+    cb = ctx["cornell"]
+    cfg = FIT_SOLVERS[mode]
+    # fit_solvers' `setup` dict, filled with the report's own scene, views and references
+    train, held = cb.train_refs(), cb.heldout_refs()
+    setup = {"scene": cb.scene, "train": [r.view for r in train],
+             "held": [r.view for r in held], "refs": [r.indirect for r in train],
+             "hrefs": [r.indirect for r in held]}
+    sub = os.path.join(out_dir, "fit_solvers")
+    curve, summary = fs.solver_comparison(setup, budget=cfg["budget"], steps=cfg["steps"],
+                                          pixels=cfg["pixels"], solvers=cfg["solvers"],
+                                          out_dir=sub)
+    res.tables["solvers"] = [dict(r) for r in summary]
+    res.tables["solvers_curve"] = [dict(r) for r in curve]
+    fig, axes = new_figure(2)
+    ax = axes[0]
+    for r in summary:
+        ax.plot([r["seconds"]], [r["heldout_rel_l2_mean"]], "o", ms=8,
+                label=f"{r['solver']} ({r['status']}, {r['steps']} steps)")
+        ax.plot([r["seconds"]], [r["heldout_rel_l2_worst"]], "x", color="0.4")
+    ax.axhline(0.12, color="r", ls=":", lw=1, label="goal 0.12")
+    ax.set(xlabel="fit wall time (s, incl. compilation)",
+           ylabel="held-out relative L2 (o mean, x worst view)",
+           title=f"Cornell, {summary[0]['faces'] if summary else '?'} faces, same start")
+    ax.legend(fontsize=7)
+    ax = axes[1]
+    for name in dict.fromkeys(r["solver"] for r in curve):
+        pts = [(r["seconds"], r["loss"]) for r in curve if r["solver"] == name]
+        ax.semilogy(*zip(*pts), "-o", ms=3, label=name)
+    ax.set(xlabel="fit wall time (s)", ylabel="training loss 0.5 |r|^2",
+           title="training loss per step")
+    ax.legend(fontsize=7)
+    save_figure(fig, os.path.join(out_dir, "solvers_cornell.png"), ctx["machine_line"],
+                "one fit per solver (no repeats; wall time includes compiling the first "
+                "step); start = optim's generated VLM with exact colours")
+    res.figures.append("solvers_cornell.png")
+    res.text.append(f"`experiments.fit_solvers.solver_comparison` (budget {cfg['budget']}, "
+                    f"{cfg['steps']} steps, {cfg['pixels']} pixels per training view, "
+                    f"{len(train)} training views) on this report's references; its own "
+                    "CSV and PNG are in `fit_solvers/`.")
+    return res
+
+
+def run_own(ctx, out_dir, mode) -> SectionResult:
     from ._report_fit import Fitter
 
     res = SectionResult("2. Error against fitting wall time, per solver")

@@ -29,11 +29,15 @@ import sys
 import time
 
 MODES = {
-    # width/height of the held-out views, reference spp, held-out / training views,
+    # Cornell views: width = height, training-reference spp, held-out-reference spp,
+    # held-out / training views (optim.cornell_views' 3 held-out and 9 training views),
     # timing repeats
-    "smoke": {"size": 24, "spp": 64, "heldout": 1, "train": 2, "repeats": 2},
-    "quick": {"size": 48, "spp": 256, "heldout": 2, "train": 3, "repeats": 5},
-    "full": {"size": 96, "spp": 1024, "heldout": 2, "train": 3, "repeats": 7},
+    "smoke": {"size": 24, "spp": 64, "heldout_spp": 64, "heldout": 1, "train": 2,
+              "repeats": 2},
+    "quick": {"size": 32, "spp": 128, "heldout_spp": 512, "heldout": 3, "train": 9,
+              "repeats": 5},
+    "full": {"size": 48, "spp": 256, "heldout_spp": 1024, "heldout": 3, "train": 9,
+             "repeats": 7},
 }
 SECTION_ORDER = ("pareto", "solvers", "size", "seed", "stability")
 # execution order: fits (size) first, so the Pareto front can include fitted VLMs
@@ -85,7 +89,7 @@ def run_report(out: str, mode: str = "quick", tolerance: float = 0.12, only=None
            "vlms": {}}
     log(f"report ({mode}) on {ctx['machine_line']} -> {out}")
     ctx["cornell"] = Cornell(cfg["size"], cfg["size"], cfg["spp"], cfg["heldout"],
-                             cfg["train"])
+                             cfg["train"], heldout_spp=cfg["heldout_spp"])
     args = argparse.Namespace(out=out, mode=mode, repeats=cfg["repeats"],
                               tolerance=tolerance)
     funcs = _sections()
@@ -161,8 +165,9 @@ def _write_markdown(out, results, ctx, headline, seconds, tolerance) -> str:
              f"- Python {m['python']}, JAX {m.get('jax')} on {m.get('jax_devices', '?')}", "",
              f"Mode `{ctx['mode']}`: Cornell held-out views {cb.width}x{cb.height}, "
              f"{len(cb.heldout_views)} held-out view(s) (cameras and point lights not used "
-             f"for fitting), references {cb.spp} spp "
-             "(the project's one-bounce path tracer), timings = median of "
+             f"for fitting; views from `{cb.views_source}`), {len(cb.train_views)} training "
+             f"views, references {cb.spp} spp (training) and {cb.heldout_spp} spp "
+             "(held-out) from the project's one-bounce path tracer, timings = median of "
              f"{cfg['repeats']} repeats after a warm-up, spread = half the interquartile "
              "range. Errors are relative L2 of the indirect image.", "",
              "## Headline figures", ""]
@@ -182,7 +187,7 @@ def _write_markdown(out, results, ctx, headline, seconds, tolerance) -> str:
             lines.append(f"- {title}: {v}")
             shown = True
     for key, v in headline.items():
-        if key not in names and not key.endswith("_label"):
+        if key not in names and not key.endswith(("_label", "_kind")):
             lines.append(f"- {key}: {v:.4g}" if isinstance(v, float) else f"- {key}: {v}")
             shown = True
     if not shown:
@@ -238,7 +243,7 @@ def main(argv=None) -> int:
     mode = "smoke" if args.smoke else "quick" if args.quick else "full"
     r = run_report(args.out, mode, args.tolerance, args.only, args.repeats)
     for k, v in r["headline"].items():
-        if not k.endswith("_label"):
+        if not k.endswith(("_label", "_kind")):
             print(f"{k}: {v}")
     return 0
 
