@@ -244,7 +244,8 @@ def main(argv=None):
     counts = a.lights or counts
     print(f"machine: {platform.platform()}, {platform.processor() or platform.machine()}, "
           f"os.cpu_count()={os.cpu_count()}; capacity {a.capacity}, range {a.range}, "
-          f"median of {repeats} after a warm-up build")
+          f"median of {repeats} after a warm-up build; load average "
+          f"{os.getloadavg()[0]:.1f} at start")
     full = {tuple(int(v) for v in s.split("x")) for s in a.seed_full}
     rows = bench(sizes, counts, a.capacity, a.range, repeats, maxp, a.scene, seed_full=full)
     path = write_outputs(rows, a.out)

@@ -24,13 +24,16 @@ Faces of zero area or zero radius are never candidates (they emit nothing).
 **Priority** (used only when a cell has more than `capacity` candidates): an upper
 bound of the light's contribution to any point of the cell,
 
-    P(l, cell) = w_l * min(1, A_l / (pi * max(d - r_l, 0)^2)),
+    P(l, cell) = w_l * min(1, A_l / (pi s^2) * min(1, z_max / s)),
+    s = max(d - r_l, z_min, 0),
 
-with `d` the distance from the centroid to the closest point of the cell's box, `A_l`
-the area and `w_l` the largest channel of the face's radiance (or of its colour when no
-radiance is given). `A / (pi * dist^2)` bounds the form factor of an area `A` all of
-whose points are at least `dist` away, and `d - r` bounds the distance from the cell to
-the triangle from below; `F <= 1` always. A cell keeps its `capacity` candidates of
+with `d` the distance from the centroid to the closest point of the cell's box,
+`z_min`, `z_max` the smallest and largest height `n . (x - c)` of the box over the
+face's plane, `A_l` the area and `w_l` the largest channel of the face's radiance (or
+of its colour when no radiance is given). `s` bounds the distance from the cell to the
+triangle from below, and with `dF = cos_r cos_l dA / (pi |x - y|^2)`,
+`cos_l = z / |x - y| <= z_max / s`, `cos_r <= 1`, the form factor of the triangle from
+any point of the cell is at most `A / (pi s^2) * min(1, z_max / s)`; `F <= 1` always. A cell keeps its `capacity` candidates of
 largest `P`, ties broken by the lower face index; lists are stored in that order, so
 the first `k` slots of a list are the list a capacity-`k` grid would keep.
 
@@ -142,11 +145,27 @@ def inverse_normal(n):
     return tuple(jnp.where(x != 0, 1.0 / jnp.where(x != 0, x, 1.0), 0.0) for x in n)
 
 
-def priority_from_d2(w, area, r, d2):
-    """`w * min(1, A / (pi * max(sqrt(d2) - r, 0)^2))` (see the module docstring)."""
-    gap = jnp.maximum(jnp.sqrt(d2) - r, 0.0)
-    den = jnp.float32(math.pi) * gap * gap
-    ff = jnp.where(den > area, area / jnp.where(den > area, den, 1.0), 1.0)
+def plane_heights(c, n, lo, hi):
+    """`(z_min, z_max)`: the smallest and largest `n . (x - c)` over the box."""
+    zmin, zmax = 0.0, 0.0
+    for i in range(3):
+        u, v = n[i] * (lo[i] - c[i]), n[i] * (hi[i] - c[i])
+        zmin = zmin + jnp.minimum(u, v)
+        zmax = zmax + jnp.maximum(u, v)
+    return zmin, zmax
+
+
+def priority(w, area, r, d2, zmin, zmax):
+    """Upper bound of the contribution `L F` of a face to any point of a box (see the
+    module docstring): with `s = max(sqrt(d2) - r, z_min, 0)` a lower bound of the
+    distance from the box to the triangle, `F <= min(1, A / (pi s^2) * min(1, z_max / s))`
+    (`dF = cos_r cos_l dA / (pi |x - y|^2)` with `cos_l = z / |x - y|`, `z <= z_max`)."""
+    s = jnp.maximum(jnp.maximum(jnp.sqrt(d2) - r, zmin), 0.0)
+    ok = s > 0
+    s_safe = jnp.where(ok, s, 1.0)
+    bound = area / (jnp.float32(math.pi) * s_safe * s_safe)
+    bound = bound * jnp.clip(zmax / s_safe, 0.0, 1.0)
+    ff = jnp.where(ok, jnp.minimum(bound, 1.0), 1.0)
     return w * ff
 
 
@@ -154,7 +173,8 @@ def cell_keys(c, n, big_r, w, area, r, lo, hi):
     """Count key per (cell, light): the priority where the light is a candidate, else
     -1. Arguments broadcast (3-tuples for vectors)."""
     hit, d2 = halfball_box(c, n, big_r, lo, hi)
-    return jnp.where(hit, priority_from_d2(w, area, r, d2), -1.0)
+    zmin, zmax = plane_heights(c, n, lo, hi)
+    return jnp.where(hit, priority(w, area, r, d2, zmin, zmax), -1.0)
 
 
 def _cell_boxes(ijk, lo, h):
@@ -303,8 +323,19 @@ def _tile_pairs_impl(p, t0, ext, light, local, lo, h, res, tile, margin):
     for a in range(3):
         da = _clip(c[a], blo[a], bhi[a]) - c[a]
         d2_true = d2_true + da * da
-    ub = priority_from_d2(w, area, r, d2_true) * (1 + _PRIO_REL) + 1e-30
-    lb = priority_from_d2(w, area, r, far2) * (1 - _PRIO_REL)
+    zmin_t, zmax_t = plane_heights(c, n, blo, bhi)
+    ub = priority(w, area, r, d2_true, zmin_t, zmax_t) * (1 + _PRIO_REL) + 1e-30
+    # for the lower bound: the largest cell z_min and the smallest cell z_max over the
+    # tile (per axis at the extreme cells; the cells form a product)
+    zmin_far, zmax_near = 0.0, 0.0
+    for a in range(3):
+        first_hi, last_lo = blo[a] + h3[a], bhi[a] - h3[a]
+        pos = n[a] >= 0
+        zmin_far = zmin_far + n[a] * (jnp.where(pos, last_lo, first_hi) - c[a])
+        zmax_near = zmax_near + n[a] * (jnp.where(pos, first_hi, last_lo) - c[a])
+    s_far = jnp.maximum(jnp.sqrt(far2) - r, zmin_far)
+    lb = priority(w, area, r, jnp.square(jnp.maximum(s_far + r, 0.0)), s_far,
+                  zmax_near) * (1 - _PRIO_REL)
     cls = jnp.where(valid & hit, jnp.where(full, 2, 1), 0).astype(jnp.int8)
     tile_lin = (tijk[0] * nty + tijk[1]) * ntz + tijk[2]
     return tile_lin.astype(jnp.int32), cls, lb, ub
