@@ -78,7 +78,7 @@ def make_vlm(scene, count: int):
                       colors=colors, ids=np.zeros(count, np.int32))
 
 
-def time_build(fn, repeats: int, long_s: float = 20.0):
+def time_build(fn, repeats: int, long_s: float = 10.0):
     """Median of `repeats` timed calls after one untimed warm-up call (which compiles);
     a single timed call when the warm-up took longer than `long_s`."""
     t = time.perf_counter()

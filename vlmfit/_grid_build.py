@@ -33,9 +33,10 @@ face's plane, `A_l` the area and `w_l` the largest channel of the face's radianc
 of its colour when no radiance is given). `s` bounds the distance from the cell to the
 triangle from below, and with `dF = cos_r cos_l dA / (pi |x - y|^2)`,
 `cos_l = z / |x - y| <= z_max / s`, `cos_r <= 1`, the form factor of the triangle from
-any point of the cell is at most `A / (pi s^2) * min(1, z_max / s)`; `F <= 1` always. A cell keeps its `capacity` candidates of
-largest `P`, ties broken by the lower face index; lists are stored in that order, so
-the first `k` slots of a list are the list a capacity-`k` grid would keep.
+any point of the cell is at most `A / (pi s^2) * min(1, z_max / s)`; `F <= 1` always.
+A cell keeps its `capacity` candidates of largest `P`, ties broken by the lower face
+index; lists are stored in that order, so the first `k` slots of a list are the list a
+capacity-`k` grid would keep.
 
 **Seed builder** (`method="seed"`): every cell tests every light, in chunks of cells;
 then a per-cell `top_k`. **Fast builder** (`method="fast"`): lights are scattered to
