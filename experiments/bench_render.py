@@ -13,9 +13,10 @@ behind the real surfaces, colours and ids from the nearest scene face.
 A GL frame is the whole pipeline: shadow maps, G-buffer, phase 1 on the GPU (shadow-map
 lookups), lighting (direct + indirect). Each time is the median of `--repeats` frames
 after one warm-up frame, wall clock around `render()` + `ctx.finish()`; GL timer
-queries are reported where the driver implements them (Mesa llvmpipe does not: its
-results are discarded when implausible). The JAX renderer (`vlmfit.render_view` with a
-reused G-buffer: phase 1 with shadow rays, phase 2, direct light with shadow rays) runs
+queries (`timer_query_ms`) are reported where plausible: NaN where the driver answers ~0,
+or at moderngl's 32-bit nanosecond wrap (frames over 4.295 s). The JAX renderer
+(`vlmfit.render_view` with a reused G-buffer: phase 1 with shadow rays, phase 2, direct
+light with shadow rays) runs
 at a smaller resolution (default 320x180, labelled) because 1280x720 takes minutes per
 frame on a CPU; the GL renderer is timed at that resolution too, for a like-for-like
 ratio.
@@ -97,6 +98,17 @@ def _median_spread(xs):
     return med, 0.5 * (q[2] - q[0])
 
 
+_TIMER_WRAP_MS = 2.0**32 * 1e-6  # moderngl reads the query result as 32-bit nanoseconds
+
+
+def _timer_ms(gpu_ms: float, wall_ms: float) -> float:
+    """A timer-query result in ms, or NaN where it cannot be right: implausibly small
+    (a driver without timer queries answers ~0) or at the 32-bit wrap (4.295 s)."""
+    if not (gpu_ms >= 1e-3 * wall_ms) or gpu_ms >= 0.999 * _TIMER_WRAP_MS:
+        return float("nan")
+    return gpu_ms
+
+
 def time_gl(renderer, repeats: int) -> dict:
     """Median frame time (ms) of `renderer.render()` + `ctx.finish()`, its spread (half
     the interquartile range, or half the range for < 4 repeats), GL timer-query time
@@ -116,9 +128,7 @@ def time_gl(renderer, repeats: int) -> dict:
         walls.append(1e3 * (time.perf_counter() - t0))
         gpus.append(query.elapsed * 1e-6)
     med, spread = _median_spread(walls)
-    gpu = statistics.median(gpus)
-    if gpu < 1e-3 * med:  # llvmpipe answers ~1 ns: no timer queries
-        gpu = float("nan")
+    gpu = _timer_ms(statistics.median(gpus), med)
     renderer.render(timings=True, update_shadows=True)
     passes = {f"{k}_ms": v for k, v in renderer.timings.items()}
     return {"ms": med, "spread": spread, "timer_query_ms": gpu, **passes}
@@ -375,6 +385,8 @@ def replot(out_dir: str = "out/bench_render"):
         t51 = load_csv(p51)
     if os.path.exists(p53):
         t53 = load_csv(p53)
+    for r in t51 + t53:
+        r["timer_query_ms"] = _timer_ms(r["timer_query_ms"], r["gl_ms"])
     rows = t51 or t53
     if not rows:
         raise SystemExit(f"no table_5_*.csv in {out_dir}")
