@@ -16,10 +16,9 @@ after one warm-up frame, wall clock around `render()` + `ctx.finish()`; GL timer
 queries (`timer_query_ms`) are reported where plausible: NaN where the driver answers ~0,
 or at moderngl's 32-bit nanosecond wrap (frames over 4.295 s). The JAX renderer
 (`vlmfit.render_view` with a reused G-buffer: phase 1 with shadow rays, phase 2, direct
-light with shadow rays) runs
-at a smaller resolution (default 320x180, labelled) because 1280x720 takes minutes per
-frame on a CPU; the GL renderer is timed at that resolution too, for a like-for-like
-ratio.
+light with shadow rays) runs at a smaller resolution (default 320x180, labelled) because
+1280x720 takes minutes per frame on a CPU; the GL renderer is timed at that resolution
+too, for a like-for-like ratio.
 
     python -m experiments.bench_render [--quick] [--out out/bench_render]
 """
