@@ -80,7 +80,7 @@ def _irradiance_priority(tri, lights, power):
     return (np.maximum(e, 0) / max(float(e.mean()), 1e-30)) ** power + 1e-3
 
 
-def refine(tri, ids, albedo, budget, lights=(), energy_power: float = 0.5):
+def refine(tri, ids, albedo, budget, lights=(), energy_power: float = 0.0):
     """Longest-edge bisection until `budget` faces: the highest `area * priority` face is
     split at its longest edge's midpoint, together with the face of the same object
     that shares that edge (so the mesh stays conforming), if the budget allows."""
@@ -154,7 +154,7 @@ def decimate(tri, ids, albedo, budget):
 
 
 def generate_vlm(scene, views, budget: int, offset: float = 0.01,
-                 energy_power: float = 0.5) -> VLM:
+                 energy_power: float = 0.0) -> VLM:
     """A start VLM of about `budget` faces (exactly `budget` when refining) from the
     faces of `scene` that the `views` see or light (see the module docstring)."""
     if budget < 1:
@@ -216,7 +216,7 @@ def generate(scene, train_views, budget: int, targets=None, heldout_views=(),
              heldout_refs=None, spp: int = 256, solver: str = "lm", max_steps: int = 30,
              positions: str = "free", pixels_per_view: int = 256, priors=None,
              colors_linear: bool = True, callback=None, offset: float = 0.01,
-             energy_power: float = 0.5, seed: int = 0, **fit_kwargs) -> GenerateResult:
+             energy_power: float = 0.0, seed: int = 0, **fit_kwargs) -> GenerateResult:
     """Generate and fit a VLM of `budget` faces (see the module docstring).
 
     `targets`: training reference images (rendered with `spp` if `None`);

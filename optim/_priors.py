@@ -31,7 +31,7 @@ class Priors:
     area: float = 0.05
     normal: float = 0.05
     smooth: float = 0.0
-    ridge: float = 1e-3
+    ridge: float = 1e-2
     margin: float = 0.0
 
 

@@ -2,7 +2,7 @@
 
 | name    | optimistix solver                                     | problem         |
 |---------|-------------------------------------------------------|-----------------|
-| `lm`    | `LevenbergMarquardt` (dense QR on the Jacobian)       | least squares   |
+| `lm`    | `LevenbergMarquardt`, Cholesky on the normal equations| least squares   |
 | `gn`    | `GaussNewton`, dense SVD or matrix-free normal CG     | least squares   |
 | `gn-cg` | `GaussNewton` with `lineax.Normal(lineax.CG)`         | least squares   |
 | `bfgs`  | `BFGS` (backtracking line search)                     | minimise        |
@@ -42,8 +42,11 @@ def make_solver(name: str, rtol: float = 1e-5, atol: float = 1e-7,
                 dense_limit: int = DENSE_JACOBIAN_LIMIT, cg_steps: int = 50) -> SolverChoice:
     """Build the solver called `name` (see the module table)."""
     if name == "lm":
-        return SolverChoice(name, optx.LevenbergMarquardt(rtol=rtol, atol=atol),
-                            "least_squares")
+        # Cholesky on the damped normal equations: ~10x faster per step than optimistix's
+        # default QR here (measured: 1 s against 12 s for 4k residuals x 444 parameters),
+        # and the damping keeps J^T J + lambda I positive definite.
+        return SolverChoice(name, optx.LevenbergMarquardt(
+            rtol=rtol, atol=atol, linear_solver=lx.Normal(lx.Cholesky())), "least_squares")
     if name in ("gn", "gn-cg"):
         cg = name == "gn-cg" or jacobian_entries > dense_limit
         ls = (lx.Normal(lx.CG(rtol=1e-5, atol=1e-9, max_steps=cg_steps)) if cg

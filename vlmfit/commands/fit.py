@@ -20,7 +20,7 @@ def add_fit_options(p):
                    help="relative weighting: divide residuals by target + eps")
     p.add_argument("--no-linear", action="store_true",
                    help="skip the exact bounded linear colour stage before the solver")
-    p.add_argument("--ridge", type=float, default=1e-3, help="pull towards start colours")
+    p.add_argument("--ridge", type=float, default=1e-2, help="pull towards start colours")
     p.add_argument("--smooth", type=float, default=0.0, help="neighbour colour smoothness")
     p.add_argument("--behind", type=float, default=1.0, help="stay-behind-surface weight")
     p.add_argument("--spp", type=int, default=256, help="reference samples per pixel")
