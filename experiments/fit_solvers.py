@@ -221,7 +221,7 @@ def main(argv=None):
     cfg = (dict(size=32, spp=128, hspp=512, budget=40, steps=6, pixels=128, budgets=(24, 48),
                 starts=2) if a.quick else
            dict(size=48, spp=256, hspp=1024, budget=64, steps=20, pixels=256,
-                budgets=(32, 64, 128), starts=4))
+                budgets=(32, 64, 128), starts=3))
     print(f"machine: {machine()}")
     setup = cornell_setup(cfg["size"], cfg["spp"], cfg["hspp"], cache_dir=a.out)
     only = a.only or ("solvers", "sizes", "stability")

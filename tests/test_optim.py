@@ -411,3 +411,45 @@ def test_decimate_reduces_per_object():
     alb = np.full((len(tri), 3), 0.5, np.float32)
     t2, i2, a2 = optim._generate.decimate(tri, ids, alb, 16)
     assert 2 <= len(t2) <= 20 and np.all(i2 == 0) and np.allclose(a2, 0.5)
+
+
+# -- grid and budget search -----------------------------------------------------------------
+def test_fit_with_grid_rebuilds_outside_the_gradient(scene, start, views):
+    builds = []
+
+    def builder(vlm):
+        builds.append(vlm.num_faces)
+        return vlmfit.build_grid(vlm, resolution=4, capacity=start.num_faces, range=4.0,
+                                 bounds=scene.bounds)
+
+    truth = vlmfit.VLM(start.vertices, start.faces, perturbed_colors(start), start.ids)
+    targets = model_images(scene, truth, views)
+    prob = make_problem(scene, start, views, targets, grid_builder=builder, grid_every=2)
+    y = prob.param.init()
+    # the residual uses the grid: it matches vlmfit.render_view with the same grid
+    imgs = np.asarray(prob.images(y, prob.args))
+    for k, v in enumerate(views):
+        ref = vlmfit.render_view(scene, start, v.camera, v.lights, grid=prob.grid,
+                                 indirect_only=True).indirect.reshape(-1, 3)
+        a, b = prob.segments[k]
+        np.testing.assert_allclose(imgs[a:b], ref[prob.pixel_index[k]], rtol=1e-4,
+                                   atol=1e-7)
+    n0 = len(builds)
+    res = optim.fit(prob, "adam", max_steps=4, learning_rate=0.05, tol=1e-12)
+    assert res.ok and len(builds) >= n0 + 2  # rebuilt every 2 steps
+
+
+def test_search_budget_walks_until_tolerance(scene, views):
+    targets = [np.asarray(t) for t in model_images(scene, optim.generate_vlm(scene, views, 30),
+                                                    views)]
+    best, curve = optim.search_budget(scene, views, views[:1], tolerance=10.0,
+                                      budgets=(30, 40), targets=targets,
+                                      heldout_refs=targets[:1], max_steps=1,
+                                      pixels_per_view=32)
+    assert best is not None and [r["budget"] for r in curve] == [30]
+    best, curve = optim.search_budget(scene, views, views[:1], tolerance=0.0,
+                                      budgets=(30, 40), targets=targets,
+                                      heldout_refs=targets[:1], max_steps=1,
+                                      pixels_per_view=32)
+    assert best is None and [r["budget"] for r in curve] == [30, 40]
+    assert all(np.isfinite(r["heldout_rel_l2"]) for r in curve)
