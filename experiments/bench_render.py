@@ -372,7 +372,8 @@ def bench_render(out_dir: str = "out/bench_render", quick: bool = False, repeats
           small)
     with open(os.path.join(out_dir, "machine.txt"), "w") as f:
         f.write(machine + "\n")
-    print(f"\nwrote {out_dir}/table_5_1.csv, table_5_3.csv, bench_render.png")
+    written = [f"table_5_{k[-1]}.csv" for k in ("5.1", "5.3") if out[k]] + ["bench_render.png"]
+    print(f"\nwrote {', '.join(os.path.join(out_dir, w) for w in written)}")
     return out
 
 
