@@ -21,6 +21,13 @@ from ._evaluate import relative_l2 as relative_l2
 from ._fit import FitProgress as FitProgress
 from ._fit import FitResult as FitResult
 from ._fit import fit as fit
+from ._generate import GenerateResult as GenerateResult  # noqa: E402
+from ._generate import default_problem as default_problem  # noqa: E402
+from ._generate import generate as generate  # noqa: E402
+from ._generate import generate_vlm as generate_vlm  # noqa: E402
+from ._generate import render_references as render_references  # noqa: E402
+from ._generate import search_budget as search_budget  # noqa: E402
+from ._generate import visible_faces as visible_faces  # noqa: E402
 from ._params import Parameterisation as Parameterisation
 from ._params import inverse_softplus as inverse_softplus
 from ._params import softplus as softplus
@@ -29,10 +36,3 @@ from ._problem import FitProblem as FitProblem
 from ._problem import TrainingView as TrainingView
 from ._solvers import SOLVERS as SOLVERS
 from ._solvers import make_solver as make_solver
-from ._generate import GenerateResult as GenerateResult  # noqa: E402
-from ._generate import default_problem as default_problem  # noqa: E402
-from ._generate import generate as generate  # noqa: E402
-from ._generate import generate_vlm as generate_vlm  # noqa: E402
-from ._generate import render_references as render_references  # noqa: E402
-from ._generate import search_budget as search_budget  # noqa: E402
-from ._generate import visible_faces as visible_faces  # noqa: E402

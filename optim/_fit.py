@@ -12,7 +12,9 @@ Failures are never hidden: a non-finite loss or iterate, or a solver result othe
 success, stops the stage with `status` and a `message` naming the cause; the best finite
 parameters are kept. With `fallback="adam"`, a failed `lm`/`gn`/`bfgs` stage continues
 from the best parameters with Adam. Checkpoints (the best parameters so far) are written
-atomically every `checkpoint_every` steps; `resume=True` continues from one. A
+atomically every `checkpoint_every` steps; `resume=True` continues from one (the
+parameters, step count and loss history; the solver's own state, e.g. LM damping or
+Adam moments, starts afresh). A
 `KeyboardInterrupt` (Ctrl-C, or raised by the callback) writes the checkpoint and the
 best VLM (if `vlm_path`) and is re-raised.
 """

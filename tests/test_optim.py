@@ -5,11 +5,10 @@ small Cornell-box setup (16 x 16 pixels, walls-only VLM) to keep compilation sho
 
 from __future__ import annotations
 
-import numpy as np
-import pytest
-
 import jax
 import jax.numpy as jnp
+import numpy as np
+import pytest
 
 import optim
 import vlmfit

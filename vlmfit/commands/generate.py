@@ -89,7 +89,8 @@ def run(args) -> int:
     save_vlm(res.vlm, os.path.join(out, "vlm.ply"))
     msg = ""
     if held:
-        msg = (f"; held-out worst relative L2 {max(r['start_rel_l2'] for r in summary['heldout']):.3f}"
-               f" -> {max(r['fit_rel_l2'] for r in summary['heldout']):.3f}")
+        h = summary["heldout"]
+        msg = (f"; held-out worst relative L2 {max(r['start_rel_l2'] for r in h):.3f}"
+               f" -> {max(r['fit_rel_l2'] for r in h):.3f}")
     print(f"generate: {res.vlm.num_faces} faces, {res.status}{msg} -> {out}/vlm.ply")
     return 0 if res.ok else 1
