@@ -268,6 +268,7 @@ def _loss(fn):
 GRAD_FNS = {
     "dense_autodiff": lambda p, n, t: ff._dense_forward(p, n, t),
     "dense_fused_vjp": lambda p, n, t: ff._dense_fused(p, n, t),
+    "dense_recompute_vjp": lambda p, n, t: ff._dense_recompute(p, n, t),
     "pairs": lambda p, n, t: vlmfit.form_factor_pairs(
         jnp.broadcast_to(p[:, None], (p.shape[0], t.shape[0], 3)),
         jnp.broadcast_to(n[:, None], (p.shape[0], t.shape[0], 3)),
@@ -322,7 +323,8 @@ def central_difference(args, eps):
     return [g[0:3].reshape(1, 3), g[3:6].reshape(1, 3), g[6:15].reshape(1, 3, 3)]
 
 
-def check_gradient_matches(p, n, t, fns=("dense_autodiff", "dense_fused_vjp")):
+def check_gradient_matches(p, n, t, fns=("dense_autodiff", "dense_fused_vjp",
+                                          "dense_recompute_vjp")):
     """Where the function is smooth at (p, n, t), analytic gradients (float64 and
     float32) match float64 central differences. Returns False if not smooth there."""
     with jax.enable_x64(True):
@@ -374,7 +376,7 @@ vec = st.tuples(coord, coord, coord)
 def test_hypothesis_grid_configurations_finite(p, n, a, b, c):
     """Lattice points: coplanar, collinear, coincident and on-horizon cases abound."""
     args = (np.array([p]), np.array([n]), np.array([[a, b, c]]))
-    for fn in ("dense_autodiff", "dense_fused_vjp", "pairs"):
+    for fn in ("dense_autodiff", "dense_fused_vjp", "dense_recompute_vjp", "pairs"):
         f = np.asarray(_VALUE_JIT[fn](*(np.asarray(x, np.float32) for x in args)))
         assert np.all(np.isfinite(f)) and np.all(f >= 0) and np.all(f <= 1)
         for g in _grads(fn, *args):
@@ -404,3 +406,21 @@ def test_hypothesis_continuous_configurations(v):
                                          *t[0].astype(np.float32))) <= 1e-6
     if got > 1e-4:
         check_gradient_matches(p, n, t, fns=("dense_autodiff",))
+
+
+def test_public_gradient_modes_agree():
+    """`form_factor`'s custom VJP (whatever the mode) equals plain reverse mode, also when
+    only the triangles (or only the normals) need a gradient."""
+    rng = np.random.default_rng(13)
+    p = rng.uniform(-1, 1, (30, 3)).astype(np.float32)
+    n = rng.normal(size=(30, 3))
+    n = (n / np.linalg.norm(n, axis=1, keepdims=True)).astype(np.float32)
+    t = rng.uniform(-1, 1, (12, 3, 3)).astype(np.float32)
+    w = rng.uniform(0, 1, (30, 12)).astype(np.float32)
+    for argnums in ((2,), (1,), (0, 2), (0, 1, 2)):
+        want = jax.grad(_loss(GRAD_FNS["dense_autodiff"]), argnums=argnums)(p, n, t, w)
+        for fn in (vlmfit.form_factor, ff._dense_fused, ff._dense_recompute):
+            got = jax.jit(jax.grad(_loss(fn), argnums=argnums))(p, n, t, w)
+            for a, b in zip(got, want):
+                np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-4,
+                                           atol=1e-5 * float(np.abs(np.asarray(b)).max()))

@@ -208,7 +208,8 @@ def _kernel(p, n, n_len, a, b, c, tri_n):
     m_h = _dot(n, _cross(exit_pt, entry_pt))
     d_h = _dot(exit_pt, entry_pt)
     total = total + jnp.where(clipped, n_len * _atan2(m_h, n_len * d_h), 0.0)
-    return jnp.where(front, jnp.maximum(-total, 0.0) * _INV_2PI, 0.0)
+    # where, not maximum: the JVP of maximum divides (its tie rule), which XLA will not fuse
+    return jnp.where(front & (total < 0.0), -total * _INV_2PI, 0.0)
 
 
 def _norm(n):
@@ -297,24 +298,55 @@ _dense_fused.defvjp(_dense_fused_fwd, _dense_fused_bwd)
 
 
 
+@jax.custom_vjp
+def _dense_recompute(points, normals, triangles):
+    return _dense_forward(points, normals, triangles)
+
+
+def _dense_recompute_fwd(points, normals, triangles):
+    return _dense_forward(points, normals, triangles), (points, normals, triangles)
+
+
+def _dense_recompute_bwd(res, g):
+    """JAX's reverse mode of the recomputed kernel w.r.t. all three inputs.
+
+    Saving only the inputs costs one more forward evaluation, and asking for every
+    cotangent keeps XLA's fusion of the backward intact: when only the triangles need a
+    gradient, XLA CPU otherwise splits the backward into ~100 unfused loops (3x slower).
+    """
+    _, vjp = jax.vjp(_dense_forward, *res)
+    g_points, g_normals, g_triangles = vjp(g)
+    # Keep the receivers' cotangent alive (XLA does not fold a float `0 * x`).
+    keep = jnp.zeros((), g.dtype) * jnp.sum(g_points)
+    return g_points, g_normals, g_triangles + keep
+
+
+_dense_recompute.defvjp(_dense_recompute_fwd, _dense_recompute_bwd)
+
+
 def _default_grad_mode() -> str:
     """How `form_factor` is differentiated (environment `VLMFIT_FF_GRAD` overrides).
 
-    - `"autodiff"`: JAX reverse mode of the fused kernel. XLA CPU splits the backward
-      into one loop per output (9 vertex coordinates), each recomputing the pair.
-    - `"fused"`: the custom VJP above: the pair's partials are computed once per pair
-      inside two variadic reductions. XLA CPU's default (MLIR) fusion emitters emit
+    - `"recompute"` (default): a custom VJP that saves only the inputs and runs JAX's
+      reverse mode of the kernel w.r.t. all of them (the receivers' cotangent kept
+      alive). XLA CPU splits the backward into one loop per output (9 vertex
+      coordinates), each recomputing the pair; without the receivers' cotangent it
+      splits it much further (~100 unfused loops, 2-3x slower), which is what a fit
+      that differentiates only the VLM would otherwise get.
+    - `"autodiff"`: plain JAX reverse mode of the fused kernel.
+    - `"fused"`: the pair's partials are computed once per pair inside two variadic
+      reductions (`_dense_fused`). XLA CPU's default (MLIR) fusion emitters emit
       reduction fusions as scalar loops, so this is faster only with the legacy
       emitters (`XLA_FLAGS=--xla_cpu_use_fusion_emitters=false`): ~2.5x there, ~0.5x
       otherwise; it is picked automatically when that flag is set.
     """
     mode = os.environ.get("VLMFIT_FF_GRAD", "")
-    if mode in ("autodiff", "fused"):
+    if mode in ("autodiff", "fused", "recompute"):
         return mode
     flags = os.environ.get("XLA_FLAGS", "").replace(" ", "").lower()
     legacy = ("--xla_cpu_use_fusion_emitters=false" in flags
               or "--xla_cpu_use_fusion_emitters=0" in flags)
-    return "fused" if legacy else "autodiff"
+    return "fused" if legacy else "recompute"
 
 
 _GRAD_MODE = _default_grad_mode()
@@ -339,6 +371,8 @@ def form_factor(points, normals, triangles):
     triangles = jnp.asarray(triangles, points.dtype)
     if _GRAD_MODE == "fused":
         return _dense_fused(points, normals, triangles)
+    if _GRAD_MODE == "recompute":
+        return _dense_recompute(points, normals, triangles)
     return _dense_forward(points, normals, triangles)
 
 
