@@ -51,7 +51,8 @@ def vlm_surface_points(scene, vlm, max_offset: float = 0.05, eps: float = SHADOW
     t, prim = scene.ray_caster.intersect(c - 1e-6 * n, n)
     own = (prim >= 0) & (t <= max_offset)
     own &= scene.ids[np.maximum(prim, 0)] == np.asarray(vlm.ids)
-    start = np.where(own[:, None], c + (t[:, None] - 1e-6) * n, c)
+    t_own = np.where(own, t, 1e-6)  # t is inf for misses: keep inf * 0 out
+    start = np.where(own[:, None], c + (t_own[:, None] - 1e-6) * n, c)
     return start + eps * n
 
 
