@@ -16,6 +16,12 @@ if ! ldconfig -p 2>/dev/null | grep -q 'libEGL_mesa\|libEGL.so.1'; then
     echo "setup: no EGL library found; install Mesa EGL (libegl1 libgl1-mesa-dri) for the GL renderer" >&2
   fi
 fi
+# Xvfb lets the interactive viewer's test open a real window without a display.
+if ! command -v Xvfb >/dev/null 2>&1 && [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then
+  echo "setup: installing Xvfb (virtual display for the viewer test)" >&2
+  (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq xvfb >/dev/null) \
+    || echo "setup: could not install Xvfb; the viewer test will be skipped" >&2
+fi
 if [ ! -x .venv/bin/python ]; then
   "$PY" -m venv .venv
 fi
