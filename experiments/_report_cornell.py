@@ -177,8 +177,8 @@ class GLTimer:
             raise NotRun(f"GL renderer unavailable: {exc}") from exc
 
     def frame_time(self, vlm, view, grid, repeats, radiance=None):
-        """`(frame, lighting)` :class:`Timing` of an indirect-only frame (shadow maps,
-        G-buffer, phase 1 on the GPU unless `radiance` is given, lighting), with
+        """`(frame, lighting)` :class:`Timing` of an indirect-only frame (shadow maps
+        re-rendered, G-buffer, phase 1 on the GPU unless `radiance` is given, lighting), with
         `ctx.finish()` after each pass (the renderer's `timings=True`); `lighting` is
         the phase-2 pass alone."""
         r = self.r
@@ -188,7 +188,7 @@ class GLTimer:
         light = []
 
         def once():
-            r.render(indirect_only=True, timings=True)
+            r.render(indirect_only=True, timings=True, update_shadows=True)
             r.ctx.finish()
             light.append(r.timings.get("lighting", float("nan")) / 1e3)
 

@@ -43,8 +43,8 @@ def grid_configs(mode):
     if mode == "smoke":
         return [((4, 4, 4), 8, 2.0)]
     if mode == "quick":
-        return [((4, 4, 4), 16, 1.5), ((8, 8, 8), 16, 4.0), ((4, 4, 4), 128, 4.0)]
-    return [(res, cap, rng) for res in ((4, 4, 4), (8, 8, 8)) for cap in (16, 128)
+        return [((4, 4, 4), 16, 1.5), ((4, 4, 4), 128, 4.0), ((8, 8, 8), 384, 2.0)]
+    return [(res, cap, rng) for res in ((4, 4, 4), (8, 8, 8)) for cap in (16, 128, 384)
             for rng in (1.5, 4.0)]
 
 
@@ -53,6 +53,14 @@ def grid_stats(grid):
     return {"overflow_cells": int(grid.num_overflow), "max_count": int(grid.max_count),
             "memory_kb": grid.memory_bytes / 1024.0,
             "build_ms": 1e3 * float(grid.build_seconds)}
+
+
+def grid_bounds(scene):
+    """The scene's bounds padded as `vlmfit render` pads them (receivers on the outer
+    walls land a rounding error outside the bounds, and points outside get nothing)."""
+    lo, hi = (np.asarray(b, np.float64) for b in scene.bounds)
+    pad = 1e-3 * float((hi - lo).max()) + 1e-6
+    return np.stack([lo - pad, hi + pad]).astype(np.float32)
 
 
 def _build_grid():
@@ -105,7 +113,8 @@ def run(ctx, out_dir, mode, repeats, tolerance) -> SectionResult:
                 if cfg is not None:
                     with quiet_grid_log():  # overflow goes into the table instead
                         grid = build_grid(vlm, resolution=cfg[0], capacity=cfg[1],
-                                          range=cfg[2], method="fast", bounds=scene.bounds)
+                                          range=cfg[2], method="fast",
+                                          bounds=grid_bounds(scene))
                     row.update(grid_stats(grid))
                 err, per, _ = cb.heldout_error(vlm, grid)
                 row["error"] = err
@@ -132,6 +141,10 @@ def run(ctx, out_dir, mode, repeats, tolerance) -> SectionResult:
             r[f"front_{key[:-3]}"] = i in front
     picks = {k: tolerance_pick(rows, tolerance, k) for k in keys}
     res.tables["pareto_cornell"] = rows
+    res.notes.append("large scene (Sponza / conference) Pareto front: not run: not "
+                     "implemented in this report (its path-traced held-out references and "
+                     "a generated VLM's fit do not fit the time budget on 2 CPU cores); "
+                     "Sponza frame times are in section 4")
     # chart
     fig, axes = new_figure(len(keys))
     for ax, key in zip(axes, keys):

@@ -127,9 +127,28 @@ def render_tables(ctx, mode):
                                cfg["grid_faces"], width=cfg["width"], height=cfg["height"],
                                jax_size=cfg["jax_size"], repeats=cfg["repeats"],
                                jax_repeats=cfg["jax_repeats"], **quiet)
+        speed = grid_speedup(br, scene, renderer, cfg, t53)
     finally:
         renderer.release()
-    return t51, t53
+    return t51, t53, speed
+
+
+def grid_speedup(br, scene, renderer, cfg, t53):
+    """The grid's speedup on the large scene: the GL frame of Table 5.3's VLM without a
+    grid against the same VLM with the grid at the list size nearest the seed's 30,
+    both at the smaller (JAX) size where the dense frame stays affordable."""
+    k = min((r["list_size"] for r in t53), key=lambda v: abs(v - 30))
+    row = next(r for r in t53 if r["list_size"] == k)
+    w, h = cfg["jax_size"]
+    vlm = br.make_sponza_vlm(scene, cfg["grid_faces"])
+    renderer.set_lights(scene.lights)
+    renderer.set_vlm(vlm)
+    renderer.set_camera(br.bench_camera(w, h))
+    dense = br.time_gl(renderer, cfg["repeats"])
+    return {"faces": int(vlm.num_faces), "list_size": int(k), "size": f"{w}x{h}",
+            "dense_ms": float(dense["ms"]), "dense_ms_spread": float(dense["spread"]),
+            "grid_ms": float(row["gl_small_ms"]), "speedup": float(dense["ms"]) /
+            float(row["gl_small_ms"]), "resolution": int(cfg["resolution"])}
 
 
 def _frame_lines(ax, rows, xkey):
@@ -154,9 +173,16 @@ def run(ctx, out_dir, mode, repeats) -> SectionResult:
     except NotRun as exc:
         res.notes.append(f"Table 5.2 (grid build): not run: {exc}")
     try:
-        t51, t53 = render_tables(ctx, mode)
+        t51, t53, speed = render_tables(ctx, mode)
         res.tables["seed_table_5_1_frame_vs_size"] = t51
         res.tables["seed_table_5_3_frame_vs_list"] = t53
+        res.tables["grid_speedup_sponza"] = [speed]
+        res.headline["grid_speedup_sponza_gl"] = speed["speedup"]
+        res.headline["grid_speedup_sponza_gl_config"] = (
+            f"Sponza, {speed['faces']:,} VLM faces, GL at {speed['size']}: "
+            f"{speed['dense_ms']:.1f} ms without a grid vs {speed['grid_ms']:.1f} ms with "
+            f"the {speed['resolution']}^3 grid, list size {speed['list_size']} (its energy "
+            "loss against dense shading is not measured here)")
     except NotRun as exc:
         res.notes.append(f"Tables 5.1 and 5.3 (frame times): not run: {exc}")
     if t52 is None and t51 is None:

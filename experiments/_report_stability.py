@@ -41,8 +41,10 @@ def config(mode):
         return {"solvers": ("adam",), "seeds": 1, "perturb": (0.003, 0.01),
                 "situations": ("perturb",), "steps": 2}
     if mode == "quick":
-        return {"solvers": ("lm", "adam"), "seeds": 2, "perturb": (0.005, 0.03),
-                "situations": ("perturb", "grid-overflow", "bright"), "steps": 8}
+        # the grid situations (plain autodiff through the grid query: minutes per fit
+        # here) and the rest run in the full size
+        return {"solvers": ("lm", "adam"), "seeds": 2, "perturb": (0.01,),
+                "situations": ("perturb", "horizon", "bright"), "steps": 8}
     return {"solvers": ("lm", "gn", "bfgs", "adam"), "seeds": 4,
             "perturb": (0.003, 0.01, 0.03, 0.1),
             "situations": ("perturb", "horizon", "grid-range", "grid-overflow",
@@ -139,7 +141,7 @@ def situations(ctx, cfg, truth):
                    _Start(_horizon_start(scene, truth), 0.003, 0.05), None, None, "tol",
                    "horizon")
         elif name in ("grid-range", "grid-overflow"):
-            from ._report_pareto import _build_grid
+            from ._report_pareto import _build_grid, grid_bounds
 
             build_grid = _build_grid()
             if build_grid is None:
@@ -147,11 +149,11 @@ def situations(ctx, cfg, truth):
             if name == "grid-range":
                 gbuild = functools.partial(build_grid, resolution=(4, 4, 4),
                                            capacity=truth.num_faces, range=0.3,
-                                           bounds=scene.bounds)
+                                           bounds=grid_bounds(scene))
                 desc = "grid 4^3, range 0.3 (too small), target from dense shading"
             else:
                 gbuild = functools.partial(build_grid, resolution=(4, 4, 4), capacity=2,
-                                           range=4.0, bounds=scene.bounds)
+                                           range=4.0, bounds=grid_bounds(scene))
                 desc = "grid 4^3, capacity 2 (lists overflow), target from dense shading"
             yield (name, desc, _Start(truth, 0.005), None, gbuild, "tol", name)
         elif name == "impossible":
@@ -175,7 +177,8 @@ def run(ctx, out_dir, mode) -> SectionResult:
     cb = ctx["cornell"]
     scene = cb.scene
     truth = cb.unfitted_vlm(0 if mode != "full" else "hand60")
-    views = cb.train_views
+    # synthetic targets at 3 of the training views (one per camera) keep each fit small
+    views = cb.train_views[::4][:3] if len(cb.train_views) > 3 else cb.train_views
     base = _images(scene, truth, views)
     rows, worst = [], {}
     problems = {}  # one problem per target and grid: its compiled steps are reused
@@ -204,6 +207,8 @@ def run(ctx, out_dir, mode) -> SectionResult:
                     continue
                 imgs = _images(scene, out.vlm, views, gbuild)
                 err = _error(imgs, targets)
+                ctx.get("log", print)(f"    stability {name} {solver} seed {seed}: "
+                                      f"{out.status}, error {err:.4g}, {out.seconds:.1f} s")
                 ok = out.ok and np.isfinite(err) and (
                     err <= TOL if crit == "tol" else err < start_err)
                 errs.append(err)
@@ -232,8 +237,8 @@ def run(ctx, out_dir, mode) -> SectionResult:
     for r in rows:
         i, j = solvers.index(r["solver"]), sits.index(r["situation"])
         frac[i, j], err[i, j] = r["converged"], r["median_error"]
-    fig, (ax,) = new_figure(1, width=max(6.0, 1.1 * len(sits) + 2), height=1.0 + 0.7 *
-                            len(solvers) + 1.5)
+    fig, (ax,) = new_figure(1, width=max(7.5, 1.2 * len(sits) + 2.5),
+                            height=2.8 + 0.6 * len(solvers))
     im = ax.imshow(frac, vmin=0, vmax=1, cmap="RdYlGn", aspect="auto")
     for i in range(len(solvers)):
         for j in range(len(sits)):
@@ -241,8 +246,9 @@ def run(ctx, out_dir, mode) -> SectionResult:
                     fontsize=7)
     ax.set_xticks(range(len(sits)), sits, rotation=30, ha="right", fontsize=8)
     ax.set_yticks(range(len(solvers)), solvers)
-    ax.set_title(f"fraction of {cfg['seeds']} seeds converged (median final error), "
-                 f"{cfg['steps']} steps, truth {truth.num_faces} faces")
+    ax.set_title(f"fraction of {cfg['seeds']} seed(s) converged (median final error)\n"
+                 f"{cfg['steps']} steps per fit, truth VLM {truth.num_faces} faces",
+                 fontsize=9)
     fig.colorbar(im, ax=ax, fraction=0.03)
     save_figure(fig, os.path.join(out_dir, "stability_map.png"), ctx["machine_line"],
                 f"synthetic targets at {len(views)} training views; converged = {TOL} "

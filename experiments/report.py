@@ -86,7 +86,7 @@ def run_report(out: str, mode: str = "quick", tolerance: float = 0.12, only=None
     c0 = time.process_time()
     m = machine()
     ctx = {"machine": m, "machine_line": machine_line(m), "mode": mode, "cfg": cfg,
-           "vlms": {}}
+           "vlms": {}, "log": log}
     log(f"report ({mode}) on {ctx['machine_line']} -> {out}")
     ctx["cornell"] = Cornell(cfg["size"], cfg["size"], cfg["spp"], cfg["heldout"],
                              cfg["train"], heldout_spp=cfg["heldout_spp"])
@@ -173,10 +173,12 @@ def _write_markdown(out, results, ctx, headline, seconds, tolerance) -> str:
              "## Headline figures", ""]
     names = {"smallest_vlm": "Smallest VLM reaching 0.12 relative L2 (Cornell held-out)",
              "smallest_vlm_frame_time": "Its frame time",
-             "grid_speedup_jax": "Grid speedup (JAX frame)",
-             "grid_speedup_jax_config": "  measured on",
-             "grid_speedup_gl": "Grid speedup (GL frame)",
-             "grid_speedup_gl_config": "  measured on",
+             "grid_speedup_jax": "Grid speedup, Cornell (JAX frame)",
+             "grid_speedup_jax_config": "  Cornell grid, JAX",
+             "grid_speedup_gl": "Grid speedup, Cornell (GL frame)",
+             "grid_speedup_gl_config": "  Cornell grid, GL",
+             "grid_speedup_sponza_gl": "Grid speedup on the large scene (GL frame)",
+             "grid_speedup_sponza_gl_config": "  measured on",
              "fast_builder_speedup": "Fast builder speedup over the seed's builder",
              "fast_builder_speedup_config": "  measured on"}
     shown = False
