@@ -202,6 +202,41 @@ def test_query_inside_outside_and_jit(cornell):
     assert g.sentinel == vlm.num_faces
 
 
+def test_query_on_bounds_faces(cornell):
+    """Points exactly on the bounds' faces (min and max), or a rounding error outside,
+    get the edge cells' lists; points clearly outside get only sentinels."""
+    scene, vlm = cornell
+    res = (3, 4, 5)
+    g = vlmfit.build_grid(vlm, res, 16, 2.5, bounds=scene.bounds)
+    lo, hi = scene.bounds.astype(np.float32)
+    rng = np.random.default_rng(4)
+    pts, want = [], []
+    for axis in range(3):
+        for side, face in ((0, lo[axis]), (1, hi[axis])):
+            p = (lo + rng.random((20, 3)) * (hi - lo)).astype(np.float32)
+            p[:, axis] = face
+            out = np.float32(np.inf if side else -np.inf)
+            p[10:, axis] = np.nextafter(np.nextafter(face, out), out)  # 2 ulps outside
+            pts.append(p)
+            ijk = np.floor((p.astype(np.float64) - lo) / ((hi - lo) / np.array(res)))
+            ijk = np.clip(ijk, 0, np.array(res) - 1).astype(int)
+            ijk[:, axis] = (res[axis] - 1) if side else 0  # the edge cells
+            want.append((ijk[:, 0] * res[1] + ijk[:, 1]) * res[2] + ijk[:, 2])
+    corners = np.array([[hi[a] if (k >> a) & 1 else lo[a] for a in range(3)]
+                        for k in range(8)], np.float32)
+    pts.append(corners)
+    want.append(np.array([(((k & 1) * (res[0] - 1)) * res[1] + ((k >> 1) & 1) * (res[1] - 1))
+                          * res[2] + ((k >> 2) & 1) * (res[2] - 1) for k in range(8)]))
+    pts, want = np.concatenate(pts), np.concatenate(want)
+    np.testing.assert_array_equal(np.asarray(g.cell_index(jnp.asarray(pts))), want)
+    q = np.asarray(jax.jit(lambda grid, p: grid.query(p))(g, jnp.asarray(pts)))
+    np.testing.assert_array_equal(q, np.asarray(g.cells)[want])
+    assert np.all(q[:, 0] != vlm.num_faces)  # the edge cells light them
+    # beyond the tolerance: sentinels only
+    far = corners + np.sign(corners - 0.5 * (lo + hi)) * 3e-4 * (hi - lo).max()
+    assert np.all(np.asarray(g.query(jnp.asarray(far.astype(np.float32)))) == vlm.num_faces)
+
+
 # ---------------------------------------------------------------------- shading
 
 

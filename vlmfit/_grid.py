@@ -5,7 +5,8 @@ A :class:`Grid` holds `cells (nx*ny*nz, capacity) int32`: cell `(ix, iy, iz)` is
 `(ix * ny + iy) * nz + iz`; each row lists face indices in decreasing priority (see
 :mod:`vlmfit._grid_build`), padded with the sentinel `num_faces` (a face that emits
 nothing in :func:`vlmfit.shade_indirect`). :meth:`Grid.query` maps points to their
-cell's row (points outside the bounds get only sentinels) and is pure JAX, so it runs
+cell's row (points outside the bounds, beyond a tolerance of `BOUNDS_TOL` x the
+largest extent, get only sentinels) and is pure JAX, so it runs
 inside `jit`. Memory is `cells x capacity x 4` bytes (:attr:`Grid.memory_bytes`).
 
 Static and dynamic parts (seed 4.3): :func:`combine_grids` joins grids built for the
@@ -37,6 +38,11 @@ logger = logging.getLogger(__name__)
 # Below this many cell x face tests the fast method runs the brute-force kernel: same
 # lists, less compilation.
 SMALL_PAIRS = 1 << 22
+
+# Points at most this fraction of the grid's largest extent outside its bounds are
+# clamped into the edge cells by `Grid.cell_index` (float32 rounding of points on the
+# bounds' faces, e.g. the outermost walls of a scene with `bounds=scene.bounds`).
+BOUNDS_TOL = 1e-4
 
 
 class Grid(eqx.Module):
@@ -85,19 +91,25 @@ class Grid(eqx.Module):
         return (self.bounds[1] - self.bounds[0]) / jnp.asarray(self.resolution, jnp.float32)
 
     def cell_index(self, points):
-        """`(N,)` int32 row of each point's cell, `-1` outside the bounds (or non-finite)."""
+        """`(N,)` int32 row of each point's cell, `-1` outside the bounds (or non-finite).
+
+        Points within `BOUNDS_TOL` x the largest extent outside the bounds (e.g. receivers
+        on a scene's outermost walls with `bounds=scene.bounds`, a rounding error out)
+        belong to the edge cells."""
         p = jnp.asarray(points, jnp.float32)
         lo, hi = self.bounds[0], self.bounds[1]
         res = jnp.asarray(self.resolution, jnp.int32)
         f = jnp.floor((p - lo) / self.cell_size)
-        inside = jnp.all((p >= lo) & (p <= hi), axis=-1)
+        tol = jnp.float32(BOUNDS_TOL) * jnp.max(hi - lo)
+        inside = jnp.all((p >= lo - tol) & (p <= hi + tol), axis=-1)
         ijk = jnp.clip(jnp.where(inside[:, None], f, 0.0).astype(jnp.int32), 0, res - 1)
         lin = (ijk[:, 0] * self.resolution[1] + ijk[:, 1]) * self.resolution[2] + ijk[:, 2]
         return jnp.where(inside, lin, -1)
 
     def query(self, points):
         """`(N, 3)` points -> `(N, capacity)` int32 candidate face indices (sentinel in
-        empty slots; only sentinels for points outside the bounds). Pure JAX."""
+        empty slots; only sentinels for points outside the bounds beyond `BOUNDS_TOL`,
+        see :meth:`cell_index`). Pure JAX."""
         lin = self.cell_index(points)
         rows = self.cells[jnp.maximum(lin, 0)]
         return jnp.where((lin >= 0)[:, None], rows, jnp.int32(self.sentinel))
@@ -213,7 +225,8 @@ def build_grid(vlm, resolution=(32, 32, 32), capacity: int = 32, range: float = 
       face). Same lists either way; `"fast"` runs the brute-force kernel on small
       problems (cells x faces <= `SMALL_PAIRS`) unless `tile` is given.
     - `bounds`: `(2, 3)` min/max corners (e.g. `scene.bounds`); default the VLM's bounds,
-      slightly padded.
+      slightly padded. Queries of points on the bounds' faces (or a rounding error
+      outside, up to `BOUNDS_TOL` x the largest extent) get the edge cells' lists.
     - `radiance`: optional `(T, 3)` face radiance; its largest channel weights the
       overflow priority (default: the face colours).
     - `tile`: the fast builder's tile edge in cells (default `2 + cbrt(cells) / 25`,
