@@ -29,6 +29,12 @@ How the kernel is made cheap (it is evaluated ~1e9 times per image):
   `n` and its term is `|n| atan2(n . (X x Y), |n| X . Y)`: no square root.
 - `atan2` is a float32 minimax polynomial (|error| < 2e-7 rad) with a `custom_jvp`:
   XLA's CPU backend calls scalar `atan2f` from libm, which dominated the run time.
+- Reciprocals and `rsqrt` are Newton iterations from a bit-trick guess (float32): XLA
+  will not duplicate a `divide`/`sqrt`/`rsqrt` into several consumers, and split the
+  kernel into ~15 loops that stored and re-read `(N, T)` intermediates; with plain
+  arithmetic the forward is one loop fusion.
+- The gradient: see :func:`_default_grad_mode` (XLA CPU emits one backward loop per
+  output coordinate, each recomputing the pair: ~13x the forward's work).
 
 Every division and square root is guarded by the double-where idiom, so values and
 gradients stay finite for points on the triangle's plane, on an edge or a vertex,
