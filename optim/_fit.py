@@ -146,7 +146,7 @@ def _to_jax(params):
     return {k: jnp.asarray(v, jnp.float32) for k, v in params.items()}
 
 
-def fit(problem, solver: str = "lm", max_steps: int = 50, tol: float = 1e-5, callback=None,
+def fit(problem, solver: str = "bfgs", max_steps: int = 100, tol: float = 1e-5, callback=None,
         checkpoint_path: str | None = None, checkpoint_every: int = 10, resume: bool = False,
         fallback: str | None = "adam", learning_rate: float = 0.01, params: dict | None = None,
         vlm_path: str | None = None, colors_linear: bool = False) -> FitResult:
@@ -156,6 +156,8 @@ def fit(problem, solver: str = "lm", max_steps: int = 50, tol: float = 1e-5, cal
 
     - `problem`: the :class:`FitProblem`.
     - `solver`: `"lm"`, `"gn"`, `"gn-cg"`, `"bfgs"` or `"adam"` (see `optim._solvers`).
+      Default BFGS: on the Cornell fit it reached the lowest loss and held-out error, and
+      its steps cost ~0.1 s against ~2 s for LM (experiments/fit_solvers.py).
     - `max_steps`: solver steps in all (fallback included).
     - `tol`: relative tolerance on loss and parameter change (`atol = tol / 100`).
     - `callback`: `callback(FitProgress)` after every step; may raise

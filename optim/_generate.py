@@ -213,7 +213,7 @@ def default_problem(scene, start, train_views, targets, positions="free",
 
 
 def generate(scene, train_views, budget: int, targets=None, heldout_views=(),
-             heldout_refs=None, spp: int = 256, solver: str = "lm", max_steps: int = 30,
+             heldout_refs=None, spp: int = 256, solver: str = "bfgs", max_steps: int = 100,
              positions: str = "free", pixels_per_view: int = 256, priors=None,
              colors_linear: bool = True, callback=None, offset: float = 0.01,
              energy_power: float = 0.0, seed: int = 0, **fit_kwargs) -> GenerateResult:

@@ -68,6 +68,7 @@ def test_fit_rejects_nan_target(files, capsys):
     assert not os.path.exists(files / "bad" / "vlm.ply")
 
 
+@pytest.mark.slow
 def test_generate_and_evaluate(files, capsys):
     out = files / "gen"
     rc = main(["generate", "--views", str(files / "views.json"), "--budget", "30",

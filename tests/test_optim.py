@@ -207,6 +207,7 @@ def test_lm_recovers_colours(scene, start, views):
     np.testing.assert_array_equal(np.asarray(res.vlm.vertices), np.asarray(start.vertices))
 
 
+@pytest.mark.slow
 def test_lm_recovers_positions(scene, start, views):
     param = optim.Parameterisation(start, positions="normal")
     rng = np.random.default_rng(3)
@@ -266,8 +267,16 @@ def test_too_large_step_reports_nonfinite_and_keeps_best(scene, start, views, tm
     assert "non-finite" in res.message and "adam" in res.message
     assert np.isfinite(res.best_loss) and res.best_loss <= res.start_loss
     vlmfit.load_vlm(path).validate(path)
-    # Gauss-Newton (full steps, no line search) jumps into the NaN region too; the fit
-    # falls back to Adam, and both failures are reported
+
+
+@pytest.mark.slow
+def test_failed_solver_falls_back_to_adam(scene, start, views):
+    targets = [2.0 * t for t in model_images(scene, start, views)]
+    base = make_problem(scene, start, views, targets)
+    limit = float(np.max(np.asarray(base.param.init()["colors"]))) + 0.5
+    prob = _NaNAfter(base, limit)
+    # Gauss-Newton (full steps, no line search) jumps into the NaN region; the fit falls
+    # back to Adam (which fails the same way at this step size): both are reported
     res = optim.fit(prob, "gn", max_steps=20, fallback="adam", learning_rate=5.0)
     assert res.fell_back and res.solvers == ["gn", "adam"]
     assert "gn:" in res.message and "adam:" in res.message
@@ -438,6 +447,7 @@ def test_fit_with_grid_rebuilds_outside_the_gradient(scene, start, views):
     assert res.ok and len(builds) >= n0 + 2  # rebuilt every 2 steps
 
 
+@pytest.mark.slow
 def test_search_budget_walks_until_tolerance(scene, views):
     targets = [np.asarray(t) for t in model_images(scene, optim.generate_vlm(scene, views, 30),
                                                     views)]

@@ -2,7 +2,7 @@
 
 References for the training views (3 cameras x 3 light positions inside the box) with
 the project's reference renderer -> a generated VLM of `--budget` faces -> exact
-colours by bounded linear least squares -> Levenberg-Marquardt on positions and colours
+colours by bounded linear least squares -> BFGS on positions and colours
 -> held-out evaluation (a held-out camera, a held-out light position, and both) against
 references, next to the unfitted 34-triangle scene VLM and the generated start. Writes
 images of target, start, fit and error, the loss curve, views JSON, VLMs and a JSON
@@ -21,8 +21,8 @@ def register(sub):
     p.add_argument("--out", default="out/demo", help="output folder (default: out/demo)")
     p.add_argument("--size", type=int, default=64, help="image width and height (default 64)")
     p.add_argument("--budget", type=int, default=64, help="VLM triangles (default 64)")
-    p.add_argument("--steps", type=int, default=25, help="solver steps (default 25)")
-    p.add_argument("--solver", default="lm", choices=("lm", "gn", "gn-cg", "bfgs", "adam"))
+    p.add_argument("--steps", type=int, default=100, help="solver steps (default 100)")
+    p.add_argument("--solver", default="bfgs", choices=("lm", "gn", "gn-cg", "bfgs", "adam"))
     p.add_argument("--positions", default="free", choices=("free", "normal", "frozen"))
     p.add_argument("--pixels", type=int, default=256, help="fit pixels per training view")
     p.add_argument("--spp", type=int, default=256, help="training reference spp")

@@ -8,9 +8,9 @@ from ._common import add_scene_argument, ensure_dir, load_scene_arg
 
 
 def add_fit_options(p):
-    p.add_argument("--solver", default="lm", choices=("lm", "gn", "gn-cg", "bfgs", "adam"),
-                   help="optimiser (default lm: Levenberg-Marquardt)")
-    p.add_argument("--steps", type=int, default=30, help="solver steps (default 30)")
+    p.add_argument("--solver", default="bfgs", choices=("lm", "gn", "gn-cg", "bfgs", "adam"),
+                   help="optimiser (default bfgs; lm = Levenberg-Marquardt)")
+    p.add_argument("--steps", type=int, default=100, help="solver steps (default 100)")
     p.add_argument("--tol", type=float, default=1e-5, help="relative tolerance")
     p.add_argument("--positions", default="free", choices=("free", "normal", "frozen"),
                    help="how vertices may move (default free)")
