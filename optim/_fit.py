@@ -149,7 +149,8 @@ def _to_jax(params):
 def fit(problem, solver: str = "bfgs", max_steps: int = 100, tol: float = 1e-5, callback=None,
         checkpoint_path: str | None = None, checkpoint_every: int = 10, resume: bool = False,
         fallback: str | None = "adam", learning_rate: float = 0.01, params: dict | None = None,
-        vlm_path: str | None = None, colors_linear: bool = False) -> FitResult:
+        vlm_path: str | None = None, colors_linear: bool = False,
+        divergence: float = 10.0) -> FitResult:
     """Fit the problem's parameters.
 
     **Arguments:**
@@ -170,6 +171,8 @@ def fit(problem, solver: str = "bfgs", max_steps: int = 100, tol: float = 1e-5, 
     - `vlm_path`: write the best VLM here (PLY) at the end or on interrupt.
     - `colors_linear`: first solve the colours exactly (bounded linear least squares)
       for the start geometry.
+    - `divergence`: a loss above `divergence` x the best so far is a failure
+      ("diverged"), e.g. a Gauss-Newton step far too large.
 
     **Returns:** a :class:`FitResult`.
     """
@@ -236,6 +239,11 @@ def fit(problem, solver: str = "bfgs", max_steps: int = 100, tol: float = 1e-5, 
                     failed = ("nonfinite", f"{stage}: non-finite {what} at step {step} "
                                            "(step too large or a degenerate VLM); kept the "
                                            "best finite parameters")
+                    break
+                if loss > divergence * best_loss:
+                    failed = ("failed", f"{stage}: diverged at step {step} (loss {loss:.4g} "
+                                        f"is {loss / best_loss:.0f} x the best, "
+                                        f"{best_loss:.4g}); kept the best parameters")
                     break
                 y = y_new
                 losses.append(loss)

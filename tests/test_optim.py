@@ -462,3 +462,15 @@ def test_search_budget_walks_until_tolerance(scene, views):
                                       pixels_per_view=32)
     assert best is None and [r["budget"] for r in curve] == [30, 40]
     assert all(np.isfinite(r["heldout_rel_l2"]) for r in curve)
+
+
+def test_too_large_step_diverges_with_clear_report(scene, start, views, tmp_path):
+    targets = [1.5 * t for t in model_images(scene, start, views)]
+    prob = make_problem(scene, start, views, targets, positions="free")
+    path = str(tmp_path / "vlm.ply")
+    res = optim.fit(prob, "adam", max_steps=10, learning_rate=50.0, fallback=None,
+                    vlm_path=path)
+    assert res.status == "failed" and "diverged at step" in res.message
+    assert res.best_loss == res.start_loss  # the start was the best: it is kept
+    v = vlmfit.load_vlm(path).validate(path)
+    np.testing.assert_allclose(np.asarray(v.vertices), np.asarray(start.vertices), atol=1e-6)
