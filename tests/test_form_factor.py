@@ -417,9 +417,9 @@ def test_public_gradient_modes_agree():
     n = (n / np.linalg.norm(n, axis=1, keepdims=True)).astype(np.float32)
     t = rng.uniform(-1, 1, (12, 3, 3)).astype(np.float32)
     w = rng.uniform(0, 1, (30, 12)).astype(np.float32)
-    for argnums in ((2,), (1,), (0, 2), (0, 1, 2)):
-        want = jax.grad(_loss(GRAD_FNS["dense_autodiff"]), argnums=argnums)(p, n, t, w)
-        for fn in (vlmfit.form_factor, ff._dense_fused, ff._dense_recompute):
+    for argnums in ((2,),):  # all three: check_gradient_matches (central differences)
+        want = jax.jit(jax.grad(_loss(GRAD_FNS["dense_autodiff"]), argnums=argnums))(p, n, t, w)
+        for fn in (vlmfit.form_factor, ff._dense_fused):  # the public one: recompute VJP
             got = jax.jit(jax.grad(_loss(fn), argnums=argnums))(p, n, t, w)
             for a, b in zip(got, want):
                 np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-4,
