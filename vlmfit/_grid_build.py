@@ -45,7 +45,10 @@ tiles of `S^3` cells that their active hemisphere's bounding box covers; a tile 
 light cannot reach, and classifies tiles wholly inside a slightly shrunk hemisphere as
 *full*. In each tile, a full light whose best priority over the tile is below the
 `capacity`-th largest worst-case priority of the tile's full lights cannot enter any
-cell's list there: it is only counted. The remaining lights of each tile are tested
+cell's list there: it is only counted. A partial light whose best priority is below
+that threshold is only counted too: its exact per-cell tests run on flat (light, tile)
+pairs (no padding to the tile's light count) and are summed per tile cell. The
+remaining lights of each tile are tested
 per cell with the same exact test and priority as the seed builder and the same
 `top_k`, so both builders give the same lists (when lists overflow, too).
 """
@@ -393,6 +396,77 @@ def _tile_dense_impl(p, lights, tiles, lo, h, res, tile, k, group, select):
 _tile_dense_jit = jax.jit(_tile_dense_impl, static_argnums=(5, 6, 7, 8, 9))
 
 
+def _pair_cells(tl, res, tile):
+    """Cells of tiles `tl (P,)`: 3-tuple of `(P, S^3)` int arrays and the `inside`
+    mask (cells past the grid's far faces are outside)."""
+    _, nty, ntz = (-(-res[a] // tile) for a in range(3))
+    s = tile
+    loc = jnp.arange(s * s * s, dtype=jnp.int32)
+    lx, ly, lz = loc // (s * s), (loc // s) % s, loc % s
+    tx, ty, tz = tl // (nty * ntz), (tl // ntz) % nty, tl % ntz
+    ijk = (tx[:, None] * s + lx[None], ty[:, None] * s + ly[None], tz[:, None] * s + lz[None])
+    inside = (ijk[0] < res[0]) & (ijk[1] < res[1]) & (ijk[2] < res[2])
+    return ijk, inside
+
+
+def _pair_eval_impl(p, light, tl, lo, h, res, tile, select, num_tiles):
+    """Per-cell stage on flat (light, tile) pairs, no padding to the tile's light count.
+    `p`: light params with a null light (index T, `R = -1`) for padding pairs.
+    `select`: return keys `(P, S^3)` (-1: not a candidate or outside the grid); else
+    the candidate counts per tile cell `(num_tiles, S^3)` int32."""
+    ijk, inside = _pair_cells(tl, res, tile)
+    blo, bhi = _cell_boxes(ijk, _split3(lo), _split3(h))
+    c = tuple(p["c"][light, a][:, None] for a in range(3))
+    n = tuple(p["n"][light, a][:, None] for a in range(3))
+    big_r, w, area, r = (p[key][light][:, None] for key in ("R", "w", "A", "r"))
+    if select:
+        key = cell_keys(c, n, big_r, w, area, r, blo, bhi)
+        return jnp.where(inside, key, -1.0)
+    hit, _ = halfball_box(c, n, big_r, blo, bhi)
+    return jax.ops.segment_sum((hit & inside).astype(jnp.int32), tl,
+                               num_segments=num_tiles)
+
+
+_pair_eval_jit = jax.jit(_pair_eval_impl, static_argnums=(5, 6, 7, 8))
+
+
+def _tile_cell_index(tiles, ntiles, tile, res):
+    """`(n, S^3)` linear cell index of each tile's cells, -1 outside the grid."""
+    _, nty, ntz = ntiles
+    loc = np.arange(tile ** 3)
+    lx, ly, lz = loc // (tile * tile), (loc // tile) % tile, loc % tile
+    tx, ty, tz = tiles // (nty * ntz), (tiles // ntz) % nty, tiles % ntz
+    ix = tx[:, None] * tile + lx[None]
+    iy = ty[:, None] * tile + ly[None]
+    iz = tz[:, None] * tile + lz[None]
+    ok = (ix < res[0]) & (iy < res[1]) & (iz < res[2])
+    return np.where(ok, (ix * res[1] + iy) * res[2] + iz, -1)
+
+
+def _flat_chunks(light, tl, null, chunk):
+    """Yield fixed-size `(light, tile)` chunks (padded with the null light) and the
+    number of real pairs in each."""
+    for base in range(0, light.size, chunk):
+        m = min(chunk, light.size - base)
+        pl = np.full(chunk, null, np.int32)
+        pt = np.zeros(chunk, np.int32)
+        pl[:m] = light[base:base + m]
+        pt[:m] = tl[base:base + m]
+        yield jnp.asarray(pl), jnp.asarray(pt), m
+
+
+def _count_stage(light, tl, counts, jp, lo, h, res, tile, t, num_tiles, ntiles, chunk):
+    """Candidate counts of (light, tile) pairs, added to `counts`."""
+    if light.size == 0:
+        return
+    acc = np.zeros((num_tiles, tile ** 3), np.int64)
+    for pl, pt, _ in _flat_chunks(light, tl, t, chunk):
+        acc += np.asarray(_pair_eval_jit(jp, pl, pt, lo, h, res, tile, False, num_tiles))
+    cell = _tile_cell_index(np.arange(num_tiles), ntiles, tile, res)
+    ok = cell >= 0
+    counts[cell[ok]] += acc[ok].astype(np.int32)
+
+
 def default_tile(res) -> int:
     """Tile edge (cells) for the fast builder: `2 + m / 25` for `m^3` cells, in [2, 8]
     (measured on Sponza: smaller tiles prune better, larger ones enumerate fewer pairs)."""
@@ -484,16 +558,23 @@ def build_fast(params, lo, h, res, capacity, tile=None, pair_chunk=1 << 22):
     pruned_count = np.bincount(tl[pruned], minlength=num_tiles).astype(np.int32)
     count_only = ~full & low
     sel = ~low
-    _tick("prune", int(pruned.sum()), int(count_only.sum()), int(sel.sum()))
+    _tick("prune", int(pruned.sum()), int(count_only.sum()), int(sel.sum()), int((sel & full).sum()))
 
     cells = np.full((num_cells, k), -1, np.int32)
     counts = np.zeros(num_cells, np.int32)
     # every cell gets its tile's count of pruned full lights
     _fill_counts(counts, np.arange(num_tiles), pruned_count, ntiles, tile, res)
-    dense = dict(jp=jp, lo=lo_j, h=h_j, res=res, tile=tile, k=k, t=t, num_tiles=num_tiles)
-    _dense_stage(light[count_only], tl[count_only], False, cells, counts, **dense)
+    # null light (index t) for padding pairs
+    jpn = {key: jnp.concatenate([v, jnp.zeros((1,) + v.shape[1:], v.dtype)])
+           for key, v in jp.items()}
+    jpn["R"] = jpn["R"].at[-1].set(-1.0)
+    flat_chunk = _pow2(max(1024, (1 << 21) // tile ** 3))
+    dense = dict(jp=jpn, lo=lo_j, h=h_j, res=res, tile=tile, t=t, num_tiles=num_tiles,
+                 ntiles=ntiles, chunk=flat_chunk)
+    _count_stage(light[count_only], tl[count_only], counts, **dense)
     _tick("count-only")
-    _dense_stage(light[sel], tl[sel], True, cells, counts, **dense)
+    _dense_stage(light[sel], tl[sel], True, cells, counts, jp=jp, lo=lo_j, h=h_j, res=res,
+                 tile=tile, k=k, t=t, num_tiles=num_tiles)
     _tick("select")
     return cells, counts
 
