@@ -30,13 +30,14 @@ def test_help_lists_commands_without_loading_the_wings():
         assert name in r.stdout
 
 
-def test_every_command_has_help():
-    from vlmfit.cli import COMMANDS
+def test_every_command_has_help(capsys):
+    from vlmfit.cli import COMMANDS, main
 
     for name in COMMANDS:
-        r = run_cli(name, "--help", timeout=60)
-        assert r.returncode == 0, (name, r.stderr)
-        assert "usage: vlmfit " + name in r.stdout
+        with pytest.raises(SystemExit) as exc:
+            main([name, "--help"])
+        assert exc.value.code == 0, name
+        assert "usage: vlmfit " + name in capsys.readouterr().out
 
 
 def _one_line_error(r):
