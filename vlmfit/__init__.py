@@ -15,6 +15,14 @@ from ._form_factor import form_factor as form_factor
 from ._form_factor import form_factor_pairs as form_factor_pairs
 from ._gbuffer import GBuffer as GBuffer
 from ._gbuffer import render_gbuffer as render_gbuffer
+from ._grid import CombinedGrid as CombinedGrid
+from ._grid import Grid as Grid
+from ._grid import GridLoss as GridLoss
+from ._grid import GridSuggestion as GridSuggestion
+from ._grid import build_grid as build_grid
+from ._grid import combine_grids as combine_grids
+from ._grid import grid_energy_loss as grid_energy_loss
+from ._grid import suggest_grid as suggest_grid
 from ._images import read_image as read_image
 from ._images import tonemap as tonemap
 from ._images import write_exr as write_exr
@@ -26,6 +34,8 @@ from ._lights import light_irradiance as light_irradiance
 from ._lights import lights_irradiance as lights_irradiance
 from ._loader import load_scene as load_scene
 from ._raycast import RayCaster as RayCaster
+from ._reference import ReferenceResult as ReferenceResult
+from ._reference import render_reference as render_reference
 from ._render import RenderResult as RenderResult
 from ._render import render_view as render_view
 from ._render import vlm_face_radiance as vlm_face_radiance
@@ -33,6 +43,13 @@ from ._scene import Scene as Scene
 from ._shading import shade_direct as shade_direct
 from ._shading import shade_indirect as shade_indirect
 from ._shading import vlm_radiance as vlm_radiance
+from ._targets import load_target as load_target
+from ._targets import load_weight as load_weight
+from ._views import View as View
+from ._views import load_views as load_views
+from ._views import parse_view as parse_view
+from ._views import save_views as save_views
+from ._views import scene_view as scene_view
 from ._visibility import light_visibility as light_visibility
 from ._visibility import vlm_light_visibility as vlm_light_visibility
 from ._vlm import VLM as VLM
@@ -47,21 +64,3 @@ try:
     __version__ = version("vlmfit")
 except PackageNotFoundError:  # running from a source tree
     __version__ = "0.0.0"
-
-from ._views import View as View  # noqa: E402
-from ._views import load_views as load_views  # noqa: E402
-from ._views import parse_view as parse_view  # noqa: E402
-from ._views import save_views as save_views  # noqa: E402
-from ._views import scene_view as scene_view  # noqa: E402
-from ._reference import ReferenceResult as ReferenceResult  # noqa: E402
-from ._reference import render_reference as render_reference  # noqa: E402
-from ._grid import CombinedGrid as CombinedGrid  # noqa: E402
-from ._grid import Grid as Grid  # noqa: E402
-from ._grid import GridLoss as GridLoss  # noqa: E402
-from ._grid import GridSuggestion as GridSuggestion  # noqa: E402
-from ._grid import build_grid as build_grid  # noqa: E402
-from ._grid import combine_grids as combine_grids  # noqa: E402
-from ._grid import grid_energy_loss as grid_energy_loss  # noqa: E402
-from ._grid import suggest_grid as suggest_grid  # noqa: E402
-from ._targets import load_target as load_target  # noqa: E402
-from ._targets import load_weight as load_weight  # noqa: E402
