@@ -332,3 +332,16 @@ def test_rebuilt_grids_share_structure(cornell):
     moved = vlmfit.VLM(np.asarray(vlm.vertices) + 0.01, vlm.faces, vlm.colors, vlm.ids)
     b = vlmfit.build_grid(moved, (4, 4, 4), 8, 1.5, bounds=scene.bounds)
     assert jax.tree_util.tree_structure(a) == jax.tree_util.tree_structure(b)
+
+
+def test_grid_for_another_vlm_is_rejected():
+    scene = vlmfit.load_scene("cornell", width=8, height=8)
+    vlm = vlmfit.cornell_vlm(scene)
+    other = vlmfit.vlm_from_scene(scene)
+    grid = vlmfit.build_grid(other, resolution=(4, 4, 4), capacity=8, range=4.0,
+                             bounds=scene.bounds)
+    p = np.full((2, 3), 0.3, np.float32)
+    n = np.tile(np.float32([0, 1, 0]), (2, 1))
+    rad = vlmfit.vlm_radiance(vlm, scene.lights)
+    with pytest.raises(vlmfit.VlmfitError, match="rebuild"):
+        vlmfit.shade_indirect(p, n, np.ones((2, 3)), np.zeros(2, np.int32), vlm, rad, grid=grid)

@@ -19,6 +19,7 @@ import math
 import jax
 import jax.numpy as jnp
 
+from ._errors import VlmfitError
 from ._form_factor import form_factor, form_factor_pairs
 from ._lights import lights_irradiance
 
@@ -126,6 +127,9 @@ def shade_indirect(points, normals, albedo, ids, vlm, radiance, grid=None, chunk
         width = triangles.shape[0]
         fn = _dense_chunk(triangles, radiance, vlm.ids)
     else:
+        if grid.sentinel != triangles.shape[0]:
+            raise VlmfitError(f"the grid was built for a VLM of {grid.sentinel} faces, this VLM "
+                              f"has {triangles.shape[0]}: rebuild it (or combine_grids)")
         width = grid.capacity
         fn = _grid_chunk(grid, triangles, radiance, vlm.ids)
     if chunk_size is None:
