@@ -230,7 +230,7 @@ def build_grid(vlm, resolution=(32, 32, 32), capacity: int = 32, range: float = 
     - `radiance`: optional `(T, 3)` face radiance; its largest channel weights the
       overflow priority (default: the face colours).
     - `tile`: the fast builder's tile edge in cells (default `2 + cbrt(cells) / 25`,
-      in [2, 8]).
+      in [2, 4]).
 
     **Returns:** a :class:`Grid`. A cell with more candidates than `capacity` keeps the
     highest-priority ones (an upper bound of their contribution, ties to the lower

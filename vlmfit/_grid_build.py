@@ -468,10 +468,12 @@ def _count_stage(light, tl, counts, jp, lo, h, res, tile, t, num_tiles, ntiles, 
 
 
 def default_tile(res) -> int:
-    """Tile edge (cells) for the fast builder: `2 + m / 25` for `m^3` cells, in [2, 8]
-    (measured on Sponza: smaller tiles prune better, larger ones enumerate fewer pairs)."""
+    """Tile edge (cells) for the fast builder: `2 + m / 25` for `m^3` cells, in [2, 4]
+    (measured on Sponza: smaller tiles prune better, larger ones enumerate fewer pairs;
+    at 100^3 x 100k tile 4 builds in 13.0 s, tile 3 in 16.9 s, tile 6 in 16.6 s; at
+    50^3 x 50k tile 4 in 2.75 s, tile 3 in 3.0 s)."""
     m = float(np.cbrt(np.prod(res)))
-    return int(min(8, max(2, round(2 + m / 25))))
+    return int(min(4, max(2, round(2 + m / 25))))
 
 
 _T = [0.0]
