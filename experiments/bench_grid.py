@@ -23,7 +23,9 @@ import time
 
 import numpy as np
 
-SPONZA = "/work/shared/scenes/sponza-dabrovic/sponza.obj"
+# ../shared beside the checkout, read in place
+SPONZA = os.path.abspath(os.path.join(os.path.dirname(__file__), "..", "..", "shared", "scenes",
+                                      "sponza-dabrovic", "sponza.obj"))
 
 
 def split_longest(tri: np.ndarray, count: int) -> np.ndarray:

@@ -13,6 +13,8 @@ import pytest
 import vlmfit
 from vlmfit import _grid_build as gb
 
+from .conftest import scene_path
+
 
 @pytest.fixture(scope="module")
 def cornell():
@@ -315,7 +317,7 @@ def test_builders_identical_real_geometry():
     """Sponza decimated to 3,000 faces: both builders agree under heavy overflow."""
     from experiments.bench_grid import make_vlm
 
-    scene = vlmfit.load_scene("/work/shared/scenes/sponza-dabrovic/sponza.obj")
+    scene = vlmfit.load_scene(scene_path("sponza-dabrovic", "sponza.obj"))
     vlm = make_vlm(scene, 3000)
     kw = dict(capacity=16, range=2.5, bounds=scene.bounds)
     gs = vlmfit.build_grid(vlm, (12, 10, 9), method="seed", **kw)
