@@ -560,7 +560,8 @@ def build_fast(params, lo, h, res, capacity, tile=None, pair_chunk=1 << 22):
     pruned_count = np.bincount(tl[pruned], minlength=num_tiles).astype(np.int32)
     count_only = ~full & low
     sel = ~low
-    _tick("prune", int(pruned.sum()), int(count_only.sum()), int(sel.sum()), int((sel & full).sum()))
+    _tick("prune", int(pruned.sum()), int(count_only.sum()), int(sel.sum()),
+          int((sel & full).sum()))
 
     cells = np.full((num_cells, k), -1, np.int32)
     counts = np.zeros(num_cells, np.int32)

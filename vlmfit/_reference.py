@@ -54,9 +54,9 @@ import numpy as np
 
 from ._errors import VlmfitError
 from ._gbuffer import GBuffer, render_gbuffer
-from ._lights import DirectionalLight, lights_irradiance
+from ._lights import lights_irradiance
 from ._shading import shade_direct
-from ._visibility import SHADOW_EPS, light_visibility
+from ._visibility import SHADOW_EPS, light_visibility, shadow_ray_visibility
 
 SAMPLERS = ("lattice", "random")
 _GOLDEN = (math.sqrt(5.0) - 1.0) / 2.0
@@ -179,19 +179,7 @@ def cosine_directions(normals: np.ndarray, u1: np.ndarray, u2: np.ndarray) -> np
 
 def _shadow_visibility(caster, points, normals, lights, eps):
     """`(N, L)` float32 visibility from `points` lifted by `eps` along `normals`."""
-    p = points + eps * normals
-    vis = np.ones((len(p), len(lights)), np.float32)
-    for k, light in enumerate(lights):
-        if isinstance(light, DirectionalLight):
-            d = np.broadcast_to(-np.asarray(light.direction, np.float32), p.shape)
-            tmax = np.full(len(p), 1e30, np.float32)
-        else:
-            d = np.asarray(light.position, np.float32)[None] - p
-            dist = np.linalg.norm(d, axis=1)
-            d = d / np.maximum(dist, 1e-30)[:, None]
-            tmax = np.maximum(dist - eps, 0.0)
-        vis[:, k] = ~caster.occluded(p, d, tmax)
-    return vis
+    return shadow_ray_visibility(caster, points + eps * normals, lights, eps, np.float32)
 
 
 _IRRADIANCE_CHUNK = 1 << 17  # hit points per irradiance call (fixed: compiles once)

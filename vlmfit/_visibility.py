@@ -16,14 +16,20 @@ from ._lights import DirectionalLight
 SHADOW_EPS = 1e-4  # metres
 
 
-def _lit(caster, origins, lights, eps):
+def shadow_ray_visibility(caster, origins, lights, eps: float = SHADOW_EPS, dtype=np.float64):
+    """`(N, L)` float32 in {0, 1}: is light `l` unoccluded from `origins (N, 3)`?
+
+    One occlusion ray per origin and light, stopped `eps` short of a positional light
+    (directional lights: unbounded). `dtype` is the precision of the ray set-up (the
+    reference renderer uses float32 for speed; embree itself is float32)."""
+    origins = np.asarray(origins, dtype)
     out = np.ones((len(origins), len(lights)), np.float32)
     for k, light in enumerate(lights):
         if isinstance(light, DirectionalLight):
-            d = np.broadcast_to(-np.asarray(light.direction, np.float64), origins.shape)
-            tmax = np.full(len(origins), 1e30)
+            d = np.broadcast_to(-np.asarray(light.direction, dtype), origins.shape)
+            tmax = np.full(len(origins), 1e30, dtype)
         else:
-            d = np.asarray(light.position, np.float64)[None] - origins
+            d = np.asarray(light.position, dtype)[None] - origins
             dist = np.linalg.norm(d, axis=1)
             d = d / np.maximum(dist, 1e-30)[:, None]
             tmax = np.maximum(dist - eps, 0.0)
@@ -37,7 +43,7 @@ def light_visibility(scene, points, normals, lights, eps: float = SHADOW_EPS):
     `points (N, 3)` and `normals (N, 3)` (facing the side being shaded): each shadow
     ray starts `eps` metres off the surface."""
     p = np.asarray(points, np.float64) + eps * np.asarray(normals, np.float64)
-    return _lit(scene.ray_caster, p, lights, eps)
+    return shadow_ray_visibility(scene.ray_caster, p, lights, eps)
 
 
 def vlm_surface_points(scene, vlm, max_offset: float = 0.05, eps: float = SHADOW_EPS):
@@ -60,4 +66,5 @@ def vlm_light_visibility(scene, vlm, lights, max_offset: float = 0.05,
                          eps: float = SHADOW_EPS):
     """`(T, L)` float32 in {0, 1}: does real light `l` reach VLM face `t`? Feed it to
     :func:`vlmfit.vlm_radiance` as `visibility`."""
-    return _lit(scene.ray_caster, vlm_surface_points(scene, vlm, max_offset, eps), lights, eps)
+    starts = vlm_surface_points(scene, vlm, max_offset, eps)
+    return shadow_ray_visibility(scene.ray_caster, starts, lights, eps)
