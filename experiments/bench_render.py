@@ -157,6 +157,23 @@ def filled_slots(grid, points) -> float:
     return float((idx != grid.sentinel).sum(1).mean()) if len(idx) else 0.0
 
 
+def _timed_row(renderer, scene, vlm, lights, grid, small_cam, gb, jax_size, repeats,
+               jax_repeats):
+    """GL frame timings at the renderer's camera, then (if `jax_size`) GL and JAX at the
+    small camera: the shared columns of Tables 5.1 and 5.3."""
+    gl = time_gl(renderer, repeats)
+    row = {"gl_ms": gl.pop("ms"), "gl_ms_spread": gl.pop("spread"), **gl}
+    row["gl_fps"] = 1e3 / row["gl_ms"]
+    row["gl_small_ms"] = row["jax_ms"] = row["jax_ms_spread"] = float("nan")
+    if jax_size:
+        renderer.set_camera(small_cam)
+        row["gl_small_ms"] = time_gl(renderer, repeats)["ms"]
+        row["jax_ms"], row["jax_ms_spread"] = time_jax(scene, vlm, small_cam, lights, grid,
+                                                       gb, jax_repeats)
+    row["small_size"] = f"{jax_size[0]}x{jax_size[1]}" if jax_size else ""
+    return row
+
+
 def table_5_1(scene, renderer, sizes=SIZES_5_1, width=1280, height=720, jax_size=(320, 180),
               repeats=5, jax_repeats=3, progress=print) -> list[dict]:
     """Frame time vs VLM size without a grid. Rows: `lights`, `gl_ms`, `gl_ms_spread`,
@@ -176,17 +193,9 @@ def table_5_1(scene, renderer, sizes=SIZES_5_1, width=1280, height=720, jax_size
         renderer.set_lights(lights)
         renderer.set_vlm(vlm)
         renderer.set_camera(cam)
-        gl = time_gl(renderer, repeats)
-        row = {"lights": vlm.num_faces, "width": width, "height": height,
-               "gl_ms": gl.pop("ms"), "gl_ms_spread": gl.pop("spread"), **gl}
-        row["gl_fps"] = 1e3 / row["gl_ms"]
-        row["gl_small_ms"] = row["jax_ms"] = row["jax_ms_spread"] = float("nan")
-        if jax_size:
-            renderer.set_camera(small_cam)
-            row["gl_small_ms"] = time_gl(renderer, repeats)["ms"]
-            row["jax_ms"], row["jax_ms_spread"] = time_jax(scene, vlm, small_cam, lights, None,
-                                                           gb, jax_repeats)
-        row["small_size"] = f"{jax_size[0]}x{jax_size[1]}" if jax_size else ""
+        row = {"lights": vlm.num_faces, "width": width, "height": height}
+        row.update(_timed_row(renderer, scene, vlm, lights, None, small_cam, gb, jax_size,
+                              repeats, jax_repeats))
         row["seed_gtx950_ms"] = SEED_5_1.get(n, float("nan"))
         rows.append(row)
         progress(f"  5.1  {row['lights']:4d} lights: GL {row['gl_ms']:9.1f} ms   "
@@ -224,18 +233,10 @@ def table_5_3(scene, renderer, lists=LISTS_5_3, resolution=50, vlm_faces=10000,
         grid = full.truncate(k)
         renderer.set_vlm(vlm, grid=grid)
         renderer.set_camera(cam)
-        gl = time_gl(renderer, repeats)
         row = {"list_size": k, "filled": filled_slots(grid, pts), "faces": vlm.num_faces,
-               "resolution": resolution, "width": width, "height": height,
-               "gl_ms": gl.pop("ms"), "gl_ms_spread": gl.pop("spread"), **gl}
-        row["gl_fps"] = 1e3 / row["gl_ms"]
-        row["gl_small_ms"] = row["jax_ms"] = row["jax_ms_spread"] = float("nan")
-        if jax_size:
-            renderer.set_camera(small_cam)
-            row["gl_small_ms"] = time_gl(renderer, repeats)["ms"]
-            row["jax_ms"], row["jax_ms_spread"] = time_jax(scene, vlm, small_cam, lights, grid,
-                                                           gb, jax_repeats)
-        row["small_size"] = f"{jax_size[0]}x{jax_size[1]}" if jax_size else ""
+               "resolution": resolution, "width": width, "height": height}
+        row.update(_timed_row(renderer, scene, vlm, lights, grid, small_cam, gb, jax_size,
+                              repeats, jax_repeats))
         row["build_s"] = build_s
         row["seed_gtx950_ms"] = SEED_5_3.get(k, float("nan"))
         rows.append(row)
