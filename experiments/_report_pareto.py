@@ -56,11 +56,9 @@ def grid_stats(grid):
 
 
 def grid_bounds(scene):
-    """The scene's bounds padded as `vlmfit render` pads them (receivers on the outer
-    walls land a rounding error outside the bounds, and points outside get nothing)."""
-    lo, hi = (np.asarray(b, np.float64) for b in scene.bounds)
-    pad = 1e-3 * float((hi - lo).max()) + 1e-6
-    return np.stack([lo - pad, hi + pad]).astype(np.float32)
+    """The bounds the report's grids use: the scene's (receivers on the outer walls, a
+    rounding error outside, get the edge cells through `Grid.cell_index`'s tolerance)."""
+    return np.asarray(scene.bounds, np.float32)
 
 
 def _build_grid():

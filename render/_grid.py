@@ -1,7 +1,8 @@
 """The candidate grid's layout for the GPU: flat candidate lists and the cell query.
 
 The shader's `vlm_grid_cell` (shaders/irradiance.glsl) mirrors `vlmfit.Grid.cell_index`:
-points outside `bounds` get no candidates; inside, cell `floor((p - lo) / cell_size)`
+points outside `bounds` (beyond `BOUNDS_TOL` x the largest extent) get no
+candidates; inside, cell `floor((p - lo) / cell_size)`
 (float32, `cell_size = (hi - lo) / resolution`) clamped to the resolution, rows
 x-major (`(ix * ny + iy) * nz + iz`). Each row has `capacity` slots; a slot `>=
 num_faces` (the sentinel) is empty. A :class:`vlmfit.CombinedGrid` whose parts share
@@ -13,6 +14,7 @@ from __future__ import annotations
 import numpy as np
 
 from vlmfit import VlmfitError
+from vlmfit._grid import BOUNDS_TOL
 
 
 def _rows(grid):
@@ -34,7 +36,7 @@ def _rows(grid):
 
 def grid_layout(grid, num_faces: int) -> dict:
     """`{"candidates": (cells * K,) int32, "resolution": (3,), "lo", "hi", "cell_size":
-    (3,) float32, "capacity": K}` for a :class:`vlmfit.Grid` (or a
+    (3,) float32, "tol": float, "capacity": K}` for a :class:`vlmfit.Grid` (or a
     :class:`vlmfit.CombinedGrid`) built for a VLM of `num_faces` faces."""
     if int(grid.sentinel) != num_faces:
         raise VlmfitError(f"renderer: grid sentinel {int(grid.sentinel)} does not match the "
@@ -45,6 +47,7 @@ def grid_layout(grid, num_faces: int) -> dict:
                           f"{cells.shape}")
     lo, hi = bounds[0], bounds[1]
     cell_size = ((hi - lo) / np.asarray(res, np.float32)).astype(np.float32)
+    tol = np.float32(BOUNDS_TOL) * np.float32((hi - lo).max())
     return {"candidates": np.ascontiguousarray(cells.reshape(-1)),
             "resolution": np.asarray(res), "lo": lo, "hi": hi, "cell_size": cell_size,
-            "capacity": int(cells.shape[1])}
+            "tol": float(tol), "capacity": int(cells.shape[1])}

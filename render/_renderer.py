@@ -388,6 +388,7 @@ class Renderer:
             _set(prog, "grid_lo", tuple(float(x) for x in info["lo"]))
             _set(prog, "grid_hi", tuple(float(x) for x in info["hi"]))
             _set(prog, "grid_cell_size", tuple(float(x) for x in info["cell_size"]))
+            _set(prog, "grid_tol", info["tol"])
             _set(prog, "grid_capacity", int(info["capacity"]))
 
     def _render_shadows(self):

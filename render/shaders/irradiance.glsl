@@ -52,6 +52,7 @@ uniform ivec3 grid_resolution;
 uniform vec3 grid_lo;
 uniform vec3 grid_hi;
 uniform vec3 grid_cell_size;
+uniform float grid_tol;        // BOUNDS_TOL x the largest extent (vlmfit._grid)
 uniform int grid_capacity;
 
 // Unshadowed irradiance from light l at p with unit normal n (rgb W/m^2); mirrors
@@ -130,10 +131,12 @@ vec3 vlm_direct_irradiance(vec3 p, vec3 n) {
     return e;
 }
 
-// The grid row of p, -1 outside the bounds (mirrors vlmfit.Grid.cell_index:
-// floor((p - lo) / cell_size) clamped to the resolution, rows x-major).
+// The grid row of p, -1 outside the bounds widened by grid_tol (mirrors
+// vlmfit.Grid.cell_index: floor((p - lo) / cell_size) clamped to the resolution, rows
+// x-major).
 int vlm_grid_cell(vec3 p) {
-    if (any(lessThan(p, grid_lo)) || any(greaterThan(p, grid_hi))) return -1;
+    if (any(lessThan(p, grid_lo - grid_tol)) || any(greaterThan(p, grid_hi + grid_tol)))
+        return -1;
     ivec3 c = ivec3(floor((p - grid_lo) / grid_cell_size));
     c = clamp(c, ivec3(0), grid_resolution - 1);
     return (c.x * grid_resolution.y + c.y) * grid_resolution.z + c.z;

@@ -49,12 +49,10 @@ def run(args) -> int:
     if args.grid:
         from vlmfit import build_grid
 
-        # pad the scene's bounds: receivers on the outermost walls land a rounding error
-        # outside them, and points outside a grid get no candidates
-        lo, hi = scene.bounds
-        pad = 1e-3 * float((hi - lo).max()) + 1e-6
+        # receivers on the outermost walls, a rounding error outside scene.bounds, still
+        # get the edge cells (Grid.cell_index's BOUNDS_TOL)
         grid = build_grid(vlm, resolution=tuple(args.grid), capacity=args.capacity,
-                          range=args.range, bounds=(lo - pad, hi + pad))
+                          range=args.range, bounds=scene.bounds)
     t0 = time.perf_counter()
     if args.backend == "gl":
         if args.supersample != 1:

@@ -188,10 +188,8 @@ def run(args) -> int:
             return None
         from vlmfit._grid import build_grid
 
-        lo, hi = scene.bounds
-        pad = 1e-3 * float((hi - lo).max()) + 1e-6
         return build_grid(vlm, resolution=tuple(args.grid), capacity=args.capacity,
-                          range=args.range, bounds=(lo - pad, hi + pad))
+                          range=args.range, bounds=scene.bounds)
 
     glfw, window = _open_window(args.width, args.height)
     state = {"direct": args.mode != "indirect", "indirect": args.mode != "direct",
