@@ -87,16 +87,6 @@ def time_call(fn, repeats: int, warmup: int = 1) -> tuple:
     return Timing(tuple(samples)), out
 
 
-def relative_l2(img, ref, mask=None) -> float:
-    """`||img - ref|| / ||ref||` over all pixels (or `mask`), float64."""
-    a = np.asarray(img, np.float64)
-    b = np.asarray(ref, np.float64)
-    if mask is not None:
-        a, b = a[mask], b[mask]
-    den = np.linalg.norm(b)
-    return float(np.linalg.norm(a - b) / den) if den > 0 else float("nan")
-
-
 def fmt(x) -> str:
     """A table cell: numbers with 4 significant digits, the rest as text."""
     if isinstance(x, bool) or x is None:

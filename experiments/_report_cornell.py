@@ -12,7 +12,9 @@ import dataclasses
 
 import numpy as np
 
-from ._report_common import NotRun, Timing, relative_l2, time_call
+from optim import relative_l2
+
+from ._report_common import NotRun, Timing, time_call
 
 # Light positions inside the box (metres). Training and held-out sets are disjoint.
 TRAIN_LIGHTS = ((0.278, 0.50, 0.2795), (0.15, 0.45, 0.15), (0.42, 0.40, 0.40))
