@@ -15,6 +15,7 @@ from ._checkpoint import load_checkpoint as load_checkpoint
 from ._checkpoint import save_checkpoint as save_checkpoint
 from ._colors import fit_colors_linear as fit_colors_linear
 from ._cornell import cornell_views as cornell_views
+from ._evaluate import DEFAULT_MODEL as DEFAULT_MODEL
 from ._evaluate import evaluate_vlm as evaluate_vlm
 from ._evaluate import psnr as psnr
 from ._evaluate import relative_l2 as relative_l2

@@ -7,6 +7,10 @@ import numpy as np
 
 import vlmfit
 
+# the fitting pipeline's shading model: phase-1 quadrature 2 and indirect shadows
+# (measured on the Cornell held-out views: see vlmfit._shading_model)
+DEFAULT_MODEL = vlmfit.SHADOWED_MODEL
+
 
 def relative_l2(image, reference) -> float:
     """`|image - reference|_2 / |reference|_2` over all pixels and channels."""
@@ -23,8 +27,9 @@ def psnr(image, reference) -> float:
     return float("inf") if mse == 0 else 10.0 * np.log10(max(peak, 1e-30) ** 2 / mse)
 
 
-def evaluate_vlm(scene, vlm, views, references, stderrs=None):
-    """Render `vlm` for each view (vlmfit.render_view, indirect only, pixel centres) and
+def evaluate_vlm(scene, vlm, views, references, stderrs=None, model=DEFAULT_MODEL):
+    """Render `vlm` for each view (vlmfit.render_view with the shading `model`, indirect
+    only, pixel centres) and
     compare with `references` (list of `(H, W, 3)`). Returns `(rows, images)`: one dict
     per view with `rel_l2`, `psnr` and `noise_floor` (the relative L2 a perfect model
     would have from the reference's own Monte Carlo error, if `stderrs` are given), and
@@ -32,7 +37,7 @@ def evaluate_vlm(scene, vlm, views, references, stderrs=None):
     rows, images = [], []
     for k, (view, ref) in enumerate(zip(views, references)):
         img = vlmfit.render_view(scene, vlm, view.camera, view.lights,
-                                 indirect_only=True).indirect
+                                 indirect_only=True, model=model).indirect
         row = {"view": k, "rel_l2": relative_l2(img, ref), "psnr": psnr(img, ref)}
         if stderrs is not None:
             row["noise_floor"] = float(np.linalg.norm(stderrs[k])

@@ -29,7 +29,7 @@ import vlmfit
 from vlmfit import VLM, VlmfitError
 from vlmfit._vlm_build import weld
 
-from ._evaluate import evaluate_vlm
+from ._evaluate import DEFAULT_MODEL, evaluate_vlm
 from ._fit import fit
 from ._params import Parameterisation
 from ._priors import Priors
@@ -204,19 +204,23 @@ class GenerateResult:
 
 
 def default_problem(scene, start, train_views, targets, positions="free",
-                    pixels_per_view=256, priors=None, relative=False, seed=0):
-    """The problem :func:`generate` fits (also used by the experiments)."""
+                    pixels_per_view=256, priors=None, relative=False, seed=0,
+                    model=DEFAULT_MODEL):
+    """The problem :func:`generate` fits (also used by the experiments); `model`: the
+    :class:`vlmfit.ShadingModel` (default: the shadowed one)."""
     param = Parameterisation(start, positions=positions)
     tv = [TrainingView(v.camera, v.lights, t) for v, t in zip(train_views, targets)]
     return FitProblem(scene, param, tv, priors=priors or Priors(),
-                      pixels_per_view=pixels_per_view, relative=relative, seed=seed)
+                      pixels_per_view=pixels_per_view, relative=relative, seed=seed,
+                      model=model)
 
 
 def generate(scene, train_views, budget: int, targets=None, heldout_views=(),
              heldout_refs=None, spp: int = 256, solver: str = "bfgs", max_steps: int = 100,
              positions: str = "free", pixels_per_view: int = 256, priors=None,
              colors_linear: bool = True, callback=None, offset: float = 0.01,
-             energy_power: float = 0.0, seed: int = 0, **fit_kwargs) -> GenerateResult:
+             energy_power: float = 0.0, seed: int = 0, model=DEFAULT_MODEL,
+             **fit_kwargs) -> GenerateResult:
     """Generate and fit a VLM of `budget` faces (see the module docstring).
 
     `targets`: training reference images (rendered with `spp` if `None`);
@@ -231,14 +235,14 @@ def generate(scene, train_views, budget: int, targets=None, heldout_views=(),
     t0 = time.perf_counter()
     start = generate_vlm(scene, train_views, budget, offset=offset, energy_power=energy_power)
     prob = default_problem(scene, start, train_views, targets, positions, pixels_per_view,
-                           priors, seed=seed)
+                           priors, seed=seed, model=model)
     res = fit(prob, solver=solver, max_steps=max_steps, callback=callback,
               colors_linear=colors_linear, **fit_kwargs)
     times["fit_s"] = time.perf_counter() - t0
     hs, hf = [], []
     if heldout_views:
-        hs, _ = evaluate_vlm(scene, start, heldout_views, heldout_refs)
-        hf, _ = evaluate_vlm(scene, res.vlm, heldout_views, heldout_refs)
+        hs, _ = evaluate_vlm(scene, start, heldout_views, heldout_refs, model=model)
+        hf, _ = evaluate_vlm(scene, res.vlm, heldout_views, heldout_refs, model=model)
     return GenerateResult(start, res.vlm, res, hs, hf, times)
 
 

@@ -26,6 +26,7 @@ import jax.numpy as jnp
 
 from vlmfit._form_factor import form_factor_components
 from vlmfit._lights import lights_irradiance
+from vlmfit._shading import face_irradiance as vlmfit_face_irradiance
 
 
 class Receivers(eqx.Module):
@@ -48,18 +49,24 @@ def _face_frame(tri):
     return cen, n
 
 
-def face_irradiance(tri, lights, visibility):
-    """Phase-1 irradiance `(T, 3)` at the face centroids (`tri (T, 3, 3)`)."""
-    cen, n = _face_frame(tri)
-    return lights_irradiance(lights, cen, n, visibility)
+def face_irradiance(tri, lights, visibility, quadrature: int = 1):
+    """Phase-1 irradiance `(T, 3)` of faces `tri (T, 3, 3)`: the mean over `quadrature^2`
+    lattice samples per face (1 = the centroid), as :func:`vlmfit.face_irradiance`.
+    `visibility`: `None`, `(T, L)` or `(T, S, L)`."""
+    if quadrature == 1 and (visibility is None or visibility.ndim == 2):
+        cen, n = _face_frame(tri)
+        return lights_irradiance(lights, cen, n, visibility)
+    _, n = _face_frame(tri)
+    return vlmfit_face_irradiance(tri, n, lights, visibility, quadrature)
 
 
-def _form_factors(tri, rec: Receivers, vlm_ids):
+def _form_factors(tri, rec: Receivers, vlm_ids, occlusion=None):
     p = tuple(rec.points[:, k : k + 1] for k in range(3))
     n = tuple(rec.normals[:, k : k + 1] for k in range(3))
     a, b, c = (tuple(tri[None, :, v, k] for k in range(3)) for v in range(3))
     f = form_factor_components(p, n, a, b, c)
-    return jnp.where(rec.ids[:, None] != vlm_ids[None, :], f, 0.0)
+    f = jnp.where(rec.ids[:, None] != vlm_ids[None, :], f, 0.0)
+    return f if occlusion is None else f * occlusion
 
 
 _BASIS = jnp.eye(9, dtype=jnp.float32).reshape(9, 3, 3)
@@ -81,9 +88,9 @@ def _segments_apply(f, rads, segments):
     return jnp.concatenate([f[a:b] @ r for (a, b), r in zip(segments, rads)])
 
 
-@functools.partial(jax.custom_jvp, nondiff_argnums=(7,))
+@functools.partial(jax.custom_jvp, nondiff_argnums=(8, 9))
 def vlm_indirect(vertices, colors, faces, vlm_ids, rec: Receivers, lights, visibility,
-                 segments):
+                 occlusion, segments, quadrature=1):
     """Indirect light `(N, 3)` at the receivers of several views from a VLM.
 
     **Arguments:**
@@ -92,28 +99,33 @@ def vlm_indirect(vertices, colors, faces, vlm_ids, rec: Receivers, lights, visib
     - `rec`: :class:`Receivers` of all views, concatenated.
     - `lights`: per view, a tuple of real lights; `visibility`: per view a `(T, L)`
       fixed shadow visibility (or `None`).
+    - `occlusion`: `None` or `(N, T)` indirect-shadow factors of all views' receivers
+      (fixed: its tangent is ignored).
     - `segments`: static tuple of `(start, end)` receiver rows per view.
+    - `quadrature`: static phase-1 lattice order (`visibility` then `(T, S, L)`).
 
     **Returns:** `(N, 3)` outgoing radiance, W/m^2/sr. Differentiable in `vertices` and
     `colors` (structured JVP, see the module docstring).
     """
     tri = vertices[faces]
-    f = _form_factors(tri, rec, vlm_ids)
-    rads = [colors * face_irradiance(tri, lt, v) / math.pi for lt, v in zip(lights, visibility)]
+    f = _form_factors(tri, rec, vlm_ids, occlusion)
+    rads = [colors * face_irradiance(tri, lt, v, quadrature) / math.pi
+            for lt, v in zip(lights, visibility)]
     return rec.albedo * _segments_apply(f, rads, segments)
 
 
 @vlm_indirect.defjvp
-def _vlm_indirect_jvp(segments, primals, tangents):
-    vertices, colors, faces, vlm_ids, rec, lights, visibility = primals
+def _vlm_indirect_jvp(segments, quadrature, primals, tangents):
+    vertices, colors, faces, vlm_ids, rec, lights, visibility, occlusion = primals
     dv, dc = tangents[0], tangents[1]
     tri = vertices[faces]
-    f, df = _coordinate_jvp(lambda t: _form_factors(t, rec, vlm_ids), tri)
+    f, df = _coordinate_jvp(lambda t: _form_factors(t, rec, vlm_ids, occlusion), tri)
     dtri = dv[faces].reshape(-1, 9)  # (T, 9)
     df_t = jnp.einsum("knt,tk->nt", df, dtri)
     rads, drads = [], []
     for lt, v in zip(lights, visibility):
-        e, de = _coordinate_jvp(lambda t, lt=lt, v=v: face_irradiance(t, lt, v), tri)
+        e, de = _coordinate_jvp(
+            lambda t, lt=lt, v=v: face_irradiance(t, lt, v, quadrature), tri)
         de_t = jnp.einsum("ktc,tk->tc", de, dtri)
         rads.append(colors * e / math.pi)
         drads.append((dc * e + colors * de_t) / math.pi)
@@ -124,18 +136,20 @@ def _vlm_indirect_jvp(segments, primals, tangents):
 
 
 def vlm_indirect_plain(vertices, colors, faces, vlm_ids, rec: Receivers, lights, visibility,
-                       segments):
+                       occlusion, segments, quadrature=1):
     """:func:`vlm_indirect` without the custom JVP (plain autodiff), for tests."""
     tri = vertices[faces]
-    f = _form_factors(tri, rec, vlm_ids)
-    rads = [colors * face_irradiance(tri, lt, v) / math.pi for lt, v in zip(lights, visibility)]
+    f = _form_factors(tri, rec, vlm_ids, occlusion)
+    rads = [colors * face_irradiance(tri, lt, v, quadrature) / math.pi
+            for lt, v in zip(lights, visibility)]
     return rec.albedo * _segments_apply(f, rads, segments)
 
 
-def color_design(vertices, faces, vlm_ids, rec: Receivers, lights, visibility):
-    """The linear map from colours to the image for fixed geometry:
+def color_design(vertices, faces, vlm_ids, rec: Receivers, lights, visibility,
+                 occlusion=None, quadrature: int = 1):
+    """The linear map from colours to the image for fixed geometry (one view):
     `A (N, 3, T)` with `I[n, c] = sum_t A[n, c, t] * colors[t, c]`."""
     tri = vertices[faces]
-    e = face_irradiance(tri, lights, visibility)
-    f = _form_factors(tri, rec, vlm_ids)
+    e = face_irradiance(tri, lights, visibility, quadrature)
+    f = _form_factors(tri, rec, vlm_ids, occlusion)
     return rec.albedo[:, :, None] * f[:, None, :] * (e.T / math.pi)[None, :, :]

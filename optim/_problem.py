@@ -108,6 +108,9 @@ class FitProblem:
     - `exclude_edges`: drop pixels at object edges (pixel-centre G-buffer vs filtered
       targets differ there).
     - `shadows`: shadow rays in phase 1.
+    - `model`: the :class:`vlmfit.ShadingModel` (or its name): phase-1 quadrature and
+      indirect shadows; `None` = the seed's model. Its shadow rays (phase 1 per face
+      sample, receivers to face samples) are fixed inputs, recomputed by :meth:`refresh`.
     - `refresh_tolerance`: metres a vertex may move before visibility is recomputed.
     - `grid_builder`: optional `vlm -> Grid` (e.g. `functools.partial(vlmfit.build_grid,
       resolution=..., capacity=..., range=..., bounds=...)`); then phase 2 uses the grid
@@ -120,13 +123,14 @@ class FitProblem:
                  pixels_per_view: int = 1024, relative: bool = False, eps: float = 0.05,
                  exclude_edges: bool = True, shadows: bool = True,
                  refresh_tolerance: float = 0.01, grid_builder=None, grid_every: int = 10,
-                 seed: int = 0):
+                 seed: int = 0, model=None):
         if not views:
             raise VlmfitError("a fit needs at least one training view")
         self.scene = scene
         self.param = param
         self.priors = priors
         self.shadows = shadows
+        self.model = vlmfit.shading_model(model)
         self.refresh_tolerance = float(refresh_tolerance)
         self.grid_builder = grid_builder
         self.grid_every = int(grid_every)
@@ -199,13 +203,20 @@ class FitProblem:
             if moved <= self.refresh_tolerance:
                 return False
         vlm = self.param.numpy_vlm(params)
+        q = self.model.quadrature
         vis = []
         for v in self.views:
             if self.shadows and v.lights:
-                vis.append(jnp.asarray(vlmfit.vlm_light_visibility(self.scene, vlm, v.lights)))
+                vis.append(jnp.asarray(vlmfit.vlm_light_visibility(self.scene, vlm, v.lights,
+                                                                   quadrature=q)))
             else:
                 vis.append(None)
         self.visibility = tuple(vis)
+        self.occlusion = None
+        if self.model.indirect_shadows:
+            rec = self.data.receivers
+            self.occlusion = jnp.asarray(vlmfit.vlm_occlusion(
+                self.scene, vlm, np.asarray(rec.points), np.asarray(rec.normals), q))
         self.grid = None if self.grid_builder is None else self.grid_builder(vlm)
         self.steps_since_grid = 0
         self._vis_vertices = verts
@@ -225,24 +236,26 @@ class FitProblem:
 
     @property
     def args(self):
-        """The dynamic inputs of :meth:`residuals`: `(data, visibility, grid)`."""
-        return (self.data, self.visibility, self.grid)
+        """The dynamic inputs of :meth:`residuals`: `(data, visibility, grid, occlusion)`."""
+        return (self.data, self.visibility, self.grid, self.occlusion)
 
     # -- residuals ------------------------------------------------------------------------
     def images(self, params, args):
         """VLM indirect light `(N, 3)` at all views' samples (rows by `segments`)."""
-        data, vis, grid = args
+        data, vis, grid, occ = args
         vlm = self.param.vlm(params)
         rec = data.receivers
+        q = self.model.quadrature
         if grid is None:
             return vlm_indirect(vlm.vertices, vlm.colors, vlm.faces, vlm.ids, rec,
-                                data.lights, vis, self.segments)
+                                data.lights, vis, occ, self.segments, q)
         out = []
         for (a, b), lt, v in zip(self.segments, data.lights, vis):
-            rad = vlmfit.vlm_radiance(vlm, lt, v)
+            rad = vlmfit.vlm_radiance(vlm, lt, v, q)
             out.append(vlmfit.shade_indirect(rec.points[a:b], rec.normals[a:b],
                                              rec.albedo[a:b], rec.ids[a:b], vlm, rad,
-                                             grid=grid))
+                                             grid=grid,
+                                             occlusion=None if occ is None else occ[a:b]))
         return jnp.concatenate(out)
 
     def data_residuals(self, params, args):
@@ -298,8 +311,10 @@ class FitProblem:
         rows_a = []
         for (a, b), lt, v in zip(self.segments, d.lights, self.visibility):
             rec = jax.tree_util.tree_map(lambda x, a=a, b=b: x[a:b], d.receivers)
+            occ = None if self.occlusion is None else self.occlusion[a:b]
             rows_a.append(np.asarray(_color_design(jnp.asarray(vlm.vertices),
                                                    jnp.asarray(vlm.faces),
-                                                   jnp.asarray(vlm.ids), rec, lt, v)))
+                                                   jnp.asarray(vlm.ids), rec, lt, v, occ,
+                                                   self.model.quadrature)))
         w = np.asarray(d.sqrt_weight)
         return np.concatenate(rows_a) * w[:, :, None], w * np.asarray(d.target)

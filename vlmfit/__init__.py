@@ -11,6 +11,9 @@ from importlib.metadata import PackageNotFoundError, version
 from ._camera import Camera as Camera
 from ._cornell import cornell_box as cornell_box
 from ._errors import VlmfitError as VlmfitError
+from ._face_samples import sample_barycentrics as sample_barycentrics
+from ._face_samples import sample_points as sample_points
+from ._face_samples import surface_points as surface_points
 from ._form_factor import form_factor as form_factor
 from ._form_factor import form_factor_pairs as form_factor_pairs
 from ._gbuffer import GBuffer as GBuffer
@@ -40,9 +43,14 @@ from ._render import RenderResult as RenderResult
 from ._render import render_view as render_view
 from ._render import vlm_face_radiance as vlm_face_radiance
 from ._scene import Scene as Scene
+from ._shading import face_irradiance as face_irradiance
 from ._shading import shade_direct as shade_direct
 from ._shading import shade_indirect as shade_indirect
 from ._shading import vlm_radiance as vlm_radiance
+from ._shading_model import SEED_MODEL as SEED_MODEL
+from ._shading_model import SHADOWED_MODEL as SHADOWED_MODEL
+from ._shading_model import ShadingModel as ShadingModel
+from ._shading_model import shading_model as shading_model
 from ._targets import load_target as load_target
 from ._targets import load_weight as load_weight
 from ._views import View as View
@@ -52,6 +60,7 @@ from ._views import save_views as save_views
 from ._views import scene_view as scene_view
 from ._visibility import light_visibility as light_visibility
 from ._visibility import vlm_light_visibility as vlm_light_visibility
+from ._visibility import vlm_occlusion as vlm_occlusion
 from ._vlm import VLM as VLM
 from ._vlm_build import concat_vlms as concat_vlms
 from ._vlm_build import cornell_vlm as cornell_vlm

@@ -14,7 +14,8 @@ import numpy as np
 
 from ._gbuffer import GBuffer, render_gbuffer
 from ._shading import shade_direct, shade_indirect, vlm_radiance
-from ._visibility import light_visibility, vlm_light_visibility
+from ._shading_model import shading_model
+from ._visibility import light_visibility, vlm_light_visibility, vlm_occlusion
 
 
 @dataclasses.dataclass(frozen=True)
@@ -29,10 +30,12 @@ class RenderResult:
     radiance: np.ndarray
 
 
-def vlm_face_radiance(scene, vlm, lights, shadows: bool = True):
-    """Phase 1 with shadow rays from the real surface points: `(T, 3)` radiance."""
-    vis = vlm_light_visibility(scene, vlm, lights) if shadows and lights else None
-    return vlm_radiance(vlm, lights, vis)
+def vlm_face_radiance(scene, vlm, lights, shadows: bool = True, quadrature: int = 1):
+    """Phase 1 with shadow rays from the real surface points: `(T, 3)` radiance
+    (`quadrature = m`: averaged over `m^2` samples per face)."""
+    vis = (vlm_light_visibility(scene, vlm, lights, quadrature=quadrature)
+           if shadows and lights else None)
+    return vlm_radiance(vlm, lights, vis, quadrature)
 
 
 _shade_indirect_jit = jax.jit(shade_indirect, static_argnames=("chunk_size",))
@@ -40,7 +43,7 @@ _shade_indirect_jit = jax.jit(shade_indirect, static_argnames=("chunk_size",))
 
 def render_view(scene, vlm, camera, lights=None, grid=None, shadows: bool = True,
                 supersample: int = 1, gbuffer: GBuffer | None = None,
-                indirect_only: bool = False) -> RenderResult:
+                indirect_only: bool = False, model=None) -> RenderResult:
     """Render a view with the JAX model.
 
     **Arguments:**
@@ -52,12 +55,18 @@ def render_view(scene, vlm, camera, lights=None, grid=None, shadows: bool = True
     - `supersample`: `k` for `k x k` jittered samples per pixel (1 = pixel centres).
     - `gbuffer`: reuse a G-buffer made by :func:`render_gbuffer`.
     - `indirect_only`: skip the direct light (`direct` is then zeros).
+    - `model`: the :class:`ShadingModel` (or its name, "seed" / "shadowed"); `None`
+      = the seed's (centroid phase 1, no indirect shadows).
     """
+    model = shading_model(model)
     lights = tuple(scene.lights if lights is None else lights)
     gb = render_gbuffer(scene, camera, supersample) if gbuffer is None else gbuffer
     p, n, a, i = gb.covered()
-    radiance = vlm_face_radiance(scene, vlm, lights, shadows)
-    ind = np.asarray(_shade_indirect_jit(p, n, a, i, vlm, radiance, grid=grid))
+    radiance = vlm_face_radiance(scene, vlm, lights, shadows, model.quadrature)
+    occ = vlm_occlusion(scene, vlm, p, n, model.quadrature) if model.indirect_shadows \
+        else None
+    ind = np.asarray(_shade_indirect_jit(p, n, a, i, vlm, radiance, grid=grid,
+                                         occlusion=occ))
     if indirect_only or not lights:
         d = np.zeros_like(ind)
     else:

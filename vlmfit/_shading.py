@@ -1,13 +1,16 @@
 """Two-phase VLM shading (seed 3.3).
 
 Phase 1 (:func:`vlm_radiance`): the real lights' irradiance `E_v` at each VLM face's
-centroid, with the face's normal, optionally shadowed; the face re-emits
-`L_v = colors_v * E_v / pi` (W/m^2/sr, RGB).
+centroid (or its mean over `m^2` lattice samples of the face, `quadrature = m`), with
+the face's normal, optionally shadowed; the face re-emits `L_v = colors_v * E_v / pi`
+(W/m^2/sr, RGB).
 
 Phase 2 (:func:`shade_indirect`): a receiver `x` with albedo `rho` gets outgoing diffuse
 radiance `rho * sum_v L_v F_v(x)` from every VLM face whose object id differs from its
 own (seed 3.4), where `F_v` is the exact clipped form factor. With a grid, only the
-candidates of the receiver's cell are summed.
+candidates of the receiver's cell are summed. Optionally each `F_v(x)` is multiplied by
+an indirect-shadow factor `V_v(x)` in `[0, 1]` (:func:`vlmfit.vlm_occlusion`); the
+seed's model has none.
 
 Direct light (:func:`shade_direct`): `rho / pi * E(x)` from the real lights.
 """
@@ -20,6 +23,7 @@ import jax
 import jax.numpy as jnp
 
 from ._errors import VlmfitError
+from ._face_samples import sample_points
 from ._form_factor import form_factor, form_factor_pairs
 from ._lights import lights_irradiance
 
@@ -27,19 +31,44 @@ from ._lights import lights_irradiance
 DEFAULT_PAIR_BUDGET = 1 << 21
 
 
-def vlm_radiance(vlm, lights, visibility=None):
+def face_irradiance(triangles, normals, lights, visibility=None, quadrature: int = 1):
+    """Phase-1 irradiance `(T, 3)` of faces `triangles (T, 3, 3)` with unit `normals
+    (T, 3)`: the mean over the face's `quadrature^2` lattice samples
+    (:mod:`vlmfit._face_samples`; order 1 = the centroid) of the shadowed irradiance.
+    `visibility`: `None`, `(T, L)` (one value per face and light, used for every
+    sample) or `(T, S, L)` (per sample). Differentiable in the vertices."""
+    q = sample_points(triangles, quadrature)  # (T, S, 3)
+    t, s = q.shape[:2]
+    n = jnp.broadcast_to(jnp.asarray(normals)[:, None, :], q.shape).reshape(-1, 3)
+    vis = None
+    if visibility is not None:
+        vis = jnp.asarray(visibility, q.dtype)
+        if vis.ndim == 2:
+            vis = jnp.broadcast_to(vis[:, None, :], (t, s, vis.shape[-1]))
+        if vis.shape[:2] != (t, s):
+            raise VlmfitError(f"phase-1 visibility has shape {tuple(vis.shape)}; expected "
+                              f"({t}, L) or ({t}, {s}, L) for quadrature {quadrature}")
+        vis = vis.reshape(t * s, -1)
+    e = lights_irradiance(lights, q.reshape(-1, 3), n, vis)
+    return jnp.mean(e.reshape(t, s, 3), axis=1)
+
+
+def vlm_radiance(vlm, lights, visibility=None, quadrature: int = 1):
     """Phase 1: emitted radiance of each VLM face.
 
     **Arguments:**
 
     - `vlm`: the :class:`VLM`.
     - `lights`: sequence of real lights.
-    - `visibility`: optional `(T, L)` in `[0, 1]`: whether light `l` reaches face `t`
-      (shadow rays, :func:`vlmfit.vlm_light_visibility`). `None` = unshadowed.
+    - `visibility`: optional `(T, L)` or `(T, quadrature^2, L)` in `[0, 1]`: whether
+      light `l` reaches face `t` (or its samples), from shadow rays,
+      :func:`vlmfit.vlm_light_visibility`. `None` = unshadowed.
+    - `quadrature`: lattice order `m`; the irradiance is averaged over `m^2` samples of
+      each face (1 = the centroid, the seed's phase 1).
 
     **Returns:** `(T, 3)` radiance `colors * E / pi`, W/m^2/sr.
     """
-    e = lights_irradiance(lights, vlm.centroids, vlm.normals, visibility)
+    e = face_irradiance(vlm.triangles, vlm.normals, lights, visibility, quadrature)
     return vlm.colors * e / math.pi
 
 
@@ -72,9 +101,11 @@ def _map_chunks(fn, chunk: int, *arrays):
 
 
 def _dense_chunk(triangles, radiance, vlm_ids):
-    def fn(p, n, a, i):
+    def fn(p, n, a, i, occ=None):
         f = form_factor(p, n, triangles)  # (c, T)
         f = jnp.where(i[:, None] != vlm_ids[None, :], f, 0.0)
+        if occ is not None:
+            f = f * occ
         return a * (f @ radiance)
 
     return fn
@@ -86,7 +117,7 @@ def _grid_chunk(grid, triangles, radiance, vlm_ids):
     rad_ext = jnp.concatenate([radiance, jnp.zeros((1, 3), radiance.dtype)])
     ids_ext = jnp.concatenate([vlm_ids, jnp.full((1,), -1, vlm_ids.dtype)])
 
-    def fn(p, n, a, i):
+    def fn(p, n, a, i, occ=None):
         idx = grid.query(p)  # (c, K); grid.sentinel == T marks empty slots
         k = idx.shape[1]
         f = form_factor_pairs(
@@ -95,12 +126,16 @@ def _grid_chunk(grid, triangles, radiance, vlm_ids):
             tri_ext[idx],
         )
         f = jnp.where(ids_ext[idx] != i[:, None], f, 0.0)
+        if occ is not None:
+            occ_ext = jnp.concatenate([occ, jnp.zeros((occ.shape[0], 1), occ.dtype)], 1)
+            f = f * jnp.take_along_axis(occ_ext, idx, axis=1)
         return a * jnp.einsum("ck,ckj->cj", f, rad_ext[idx])
 
     return fn
 
 
-def shade_indirect(points, normals, albedo, ids, vlm, radiance, grid=None, chunk_size=None):
+def shade_indirect(points, normals, albedo, ids, vlm, radiance, grid=None, chunk_size=None,
+                   occlusion=None):
     """Phase 2: indirect diffuse light from the VLM at receivers.
 
     **Arguments:**
@@ -114,6 +149,9 @@ def shade_indirect(points, normals, albedo, ids, vlm, radiance, grid=None, chunk
     - `grid`: optional :class:`vlmfit.Grid`; then only each receiver cell's candidates
       are evaluated (sentinel slots emit nothing).
     - `chunk_size`: receivers per chunk (default: about 2M receiver-light pairs).
+    - `occlusion`: optional `(N, T)` in `[0, 1]` multiplying each form factor: the
+      indirect shadows of :func:`vlmfit.vlm_occlusion` (`None`: the seed's model, VLM
+      light is not occluded).
 
     **Returns:** `(N, 3)` outgoing radiance `albedo * sum_v L_v F_v(x)`, W/m^2/sr.
     """
@@ -134,4 +172,11 @@ def shade_indirect(points, normals, albedo, ids, vlm, radiance, grid=None, chunk
         fn = _grid_chunk(grid, triangles, radiance, vlm.ids)
     if chunk_size is None:
         chunk_size = max(256, DEFAULT_PAIR_BUDGET // max(width, 1))
-    return _map_chunks(fn, int(chunk_size), points, normals, albedo, ids)
+    arrays = (points, normals, albedo, ids)
+    if occlusion is not None:
+        occlusion = jnp.asarray(occlusion, jnp.float32)
+        if occlusion.shape != (points.shape[0], triangles.shape[0]):
+            raise VlmfitError(f"occlusion has shape {tuple(occlusion.shape)}; expected "
+                              f"({points.shape[0]}, {triangles.shape[0]}) (receivers, faces)")
+        arrays = arrays + (occlusion,)
+    return _map_chunks(fn, int(chunk_size), *arrays)

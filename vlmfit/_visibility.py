@@ -3,14 +3,20 @@
 A VLM face sits slightly *behind* the real surface it stands for (seed 3.4), so a
 shadow ray from its centroid would hit that very surface. :func:`vlm_light_visibility`
 therefore shoots from the corresponding real surface point: it casts a ray from the
-centroid along the face normal and, if it meets a scene face of the same object id
-within `max_offset`, starts the shadow ray there (lifted by `eps`).
+centroid (or from each quadrature sample, :mod:`vlmfit._face_samples`) along the face
+normal and, if it meets a scene face of the same object id within `max_offset`, starts
+the shadow ray there (lifted by `eps`).
+
+:func:`vlm_occlusion` is the optional *indirect shadow* term (not in the seed, whose
+VLM light passes through walls): the fraction of a face's surface points that a
+receiver sees, which phase 2 multiplies into the form factor.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from ._face_samples import surface_points
 from ._lights import DirectionalLight
 
 SHADOW_EPS = 1e-4  # metres
@@ -51,20 +57,58 @@ def vlm_surface_points(scene, vlm, max_offset: float = 0.05, eps: float = SHADOW
 
     The real surface point in front of the face's centroid (a scene face of the same
     object id, hit within `max_offset` metres along the face normal) lifted by `eps`;
-    the centroid lifted by `eps` where no such surface is found."""
-    c = np.asarray(vlm.centroids, np.float64)
-    n = np.asarray(vlm.normals, np.float64)
-    t, prim = scene.ray_caster.intersect(c - 1e-6 * n, n)
-    own = (prim >= 0) & (t <= max_offset)
-    own &= scene.ids[np.maximum(prim, 0)] == np.asarray(vlm.ids)
-    t_own = np.where(own, t, 1e-6)  # t is inf for misses: keep inf * 0 out
-    start = np.where(own[:, None], c + (t_own[:, None] - 1e-6) * n, c)
-    return start + eps * n
+    the centroid lifted by `eps` where no such surface is found. (Order 1 of
+    :func:`vlmfit._face_samples.surface_points`.)"""
+    return surface_points(scene, vlm, 1, max_offset, eps)[:, 0]
 
 
 def vlm_light_visibility(scene, vlm, lights, max_offset: float = 0.05,
-                         eps: float = SHADOW_EPS):
-    """`(T, L)` float32 in {0, 1}: does real light `l` reach VLM face `t`? Feed it to
-    :func:`vlmfit.vlm_radiance` as `visibility`."""
-    starts = vlm_surface_points(scene, vlm, max_offset, eps)
-    return shadow_ray_visibility(scene.ray_caster, starts, lights, eps)
+                         eps: float = SHADOW_EPS, quadrature: int = 1):
+    """Real-light visibility of VLM faces, from the real surface points in front of them.
+
+    `quadrature = 1`: `(T, L)` float32 in {0, 1}, does light `l` reach face `t` (at its
+    centroid)? `quadrature = m > 1`: `(T, m^2, L)`, one shadow ray per lattice sample
+    of the face (:mod:`vlmfit._face_samples`). Feed either to
+    :func:`vlmfit.vlm_radiance` as `visibility` (with the same `quadrature`)."""
+    starts = surface_points(scene, vlm, quadrature, max_offset, eps)
+    t, s = starts.shape[:2]
+    vis = shadow_ray_visibility(scene.ray_caster, starts.reshape(-1, 3), lights, eps)
+    vis = vis.reshape(t, s, len(lights))
+    return vis[:, 0] if quadrature == 1 else vis
+
+
+def vlm_occlusion(scene, vlm, points, normals, quadrature: int = 1,
+                  max_offset: float = 0.05, eps: float = SHADOW_EPS,
+                  ray_budget: int = 1 << 22) -> np.ndarray:
+    """Indirect shadows: `(N, T)` float32 in `[0, 1]`, the fraction of face `t`'s
+    `quadrature^2` surface points (:func:`vlmfit._face_samples.surface_points`) that
+    receiver `n` sees unoccluded.
+
+    One ray per (receiver, face sample) from `points + eps * normals` towards the sample,
+    stopped `eps` short of it. A receiver behind a face's plane gets 1 without a ray (the
+    form factor that shading multiplies in is zero there). `points, normals (N, 3)`;
+    memory is bounded by `ray_budget` rays at a time."""
+    p = np.asarray(points, np.float64) + eps * np.asarray(normals, np.float64)
+    q = surface_points(scene, vlm, quadrature, max_offset, eps)  # (T, S, 3)
+    t_faces, s = q.shape[:2]
+    n_faces = np.asarray(vlm.normals, np.float64)
+    out = np.ones((p.shape[0], t_faces), np.float32)
+    if p.shape[0] == 0 or t_faces == 0:
+        return out
+    qf = q.reshape(-1, 3)
+    nf = np.repeat(n_faces, s, axis=0)
+    rows = max(1, ray_budget // qf.shape[0])
+    for base in range(0, p.shape[0], rows):
+        pc = p[base:base + rows]
+        d = qf[None, :, :] - pc[:, None, :]  # (c, T*S, 3)
+        front = np.einsum("csk,sk->cs", d, nf) < 0  # receiver on the emitting side
+        o = np.broadcast_to(pc[:, None, :], d.shape)[front]
+        dd = d[front]
+        dist = np.linalg.norm(dd, axis=1)
+        vis = np.ones(front.shape, np.float32)
+        if dd.shape[0]:
+            occ = scene.ray_caster.occluded(o, dd / np.maximum(dist, 1e-30)[:, None],
+                                            np.maximum(dist - eps, 0.0))
+            vis[front] = ~occ
+        out[base:base + rows] = vis.reshape(pc.shape[0], t_faces, s).mean(axis=2)
+    return out

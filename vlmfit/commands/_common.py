@@ -39,3 +39,12 @@ def check_positive(name, value):
     if value is None or value < 1:
         raise VlmfitError(f"{name} must be at least 1, got {value}")
     return value
+
+
+def add_model_argument(p, default="shadowed"):
+    """`--model seed|shadowed`: the VLM shading model (vlmfit.ShadingModel)."""
+    p.add_argument("--model", default=default, choices=("seed", "shadowed"),
+                   help="VLM shading model: 'seed' = the thesis's (phase 1 at face "
+                        "centroids, VLM light not occluded), 'shadowed' = phase-1 "
+                        "quadrature (4 samples per face) and indirect shadows "
+                        f"(default: {default})")

@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import os
 
+from ._common import add_model_argument
+
 
 def register(sub):
     p = sub.add_parser("demo", help="the whole pipeline on the Cornell box",
@@ -28,6 +30,7 @@ def register(sub):
     p.add_argument("--spp", type=int, default=256, help="training reference spp")
     p.add_argument("--heldout-spp", type=int, default=1024, help="held-out reference spp")
     p.add_argument("--seed", type=int, default=0)
+    add_model_argument(p)
     p.set_defaults(func=run)
 
 
@@ -38,7 +41,15 @@ def run(args) -> int:
 
     import optim
     from optim._outputs import write_loss_curve, write_summary, write_view_images
-    from vlmfit import load_scene, render_view, save_views, save_vlm, vlm_from_scene, write_png
+    from vlmfit import (
+        load_scene,
+        render_view,
+        save_views,
+        save_vlm,
+        shading_model,
+        vlm_from_scene,
+        write_png,
+    )
 
     from ._common import check_positive, ensure_dir
 
@@ -63,9 +74,10 @@ def run(args) -> int:
     t_ref = time.perf_counter() - t0
 
     t0 = time.perf_counter()
+    model = shading_model(args.model)
     start = optim.generate_vlm(scene, train, args.budget)
     prob = optim.default_problem(scene, start, train, targets, positions=args.positions,
-                                 pixels_per_view=args.pixels, seed=args.seed)
+                                 pixels_per_view=args.pixels, seed=args.seed, model=model)
     with tqdm(total=args.steps, desc=f"fit ({args.solver})", unit="step") as bar:
         def progress(p):
             bar.n = p.step
@@ -80,9 +92,10 @@ def run(args) -> int:
     save_vlm(start, os.path.join(out, "start.ply"))
 
     scene_vlm = vlm_from_scene(scene, 0)
-    rows_scene, _ = optim.evaluate_vlm(scene, scene_vlm, held, hrefs, herrs)
-    rows_start, imgs_start = optim.evaluate_vlm(scene, start, held, hrefs, herrs)
-    rows_fit, imgs_fit = optim.evaluate_vlm(scene, res.vlm, held, hrefs, herrs)
+    # the baseline: the scene's own triangles, albedo colours, the seed's model
+    rows_scene, _ = optim.evaluate_vlm(scene, scene_vlm, held, hrefs, herrs, model="seed")
+    rows_start, imgs_start = optim.evaluate_vlm(scene, start, held, hrefs, herrs, model=model)
+    rows_fit, imgs_fit = optim.evaluate_vlm(scene, res.vlm, held, hrefs, herrs, model=model)
     names = ("held-out camera", "held-out light", "held-out camera + light")
     heldout = []
     for k in range(len(held)):
@@ -95,12 +108,12 @@ def run(args) -> int:
                         "start_psnr": rows_start[k]["psnr"], "fit_psnr": rows_fit[k]["psnr"]})
     write_loss_curve(os.path.join(out, "loss.png"), res.losses, res.times,
                      title=f"Cornell fit ({res.vlm.num_faces} faces, {args.solver})")
-    combined = render_view(scene, res.vlm, scene.camera).combined
+    combined = render_view(scene, res.vlm, scene.camera, model=model).combined
     write_png(os.path.join(out, "combined_fit.png"), combined)
     summary = {"scene": "cornell", "size": args.size, "budget": args.budget,
                "faces": res.vlm.num_faces, "train_views": len(train), "spp": args.spp,
                "heldout_spp": args.heldout_spp, "solver": args.solver,
-               "positions": args.positions, "fit": res.summary(),
+               "positions": args.positions, "model": model.to_dict(), "fit": res.summary(),
                "references_s": t_ref, "fit_s": t_fit, "total_s": time.perf_counter() - t_all,
                "heldout": heldout, "losses": res.losses, "loss_times": res.times,
                "files": sorted(os.listdir(out))}
