@@ -9,12 +9,21 @@ One frame of :class:`Renderer`:
 2. **Shadow maps** (`shadow.glsl`): one atlas of square tiles: 6 (a cube) per point
    light and per spot wider than 75 degrees, 1 per narrower spot (perspective) and per
    directional light (orthographic over the scene's bounding sphere).
-3. **Phase 1**: VLM face radiance `colors * E / pi`, either uploaded (e.g. the JAX
+3. **Hemicubes** (`hemicube_pass.glsl`, the shadowed model's indirect shadows only):
+   one distance map per VLM face sample, seen from the real surface point in front of
+   it, over the face's emitting hemisphere (`hemicube.glsl`); rendered once per VLM.
+4. **Phase 1**: VLM face radiance `colors * E / pi`, either uploaded (e.g. the JAX
    model's :func:`vlmfit.vlm_face_radiance`, for parity) or computed on the GPU
-   (`phase1.glsl`: shadow-map lookups from the real surface point in front of each face).
-4. **Lighting** (`lighting.glsl`): direct light `albedo / pi * E` and indirect light
+   (`phase1.glsl`: the mean over the model's `quadrature^2` samples per face of the
+   irradiance, shadow-map lookups from the real surface point in front of each sample).
+5. **Lighting** (`lighting.glsl`): direct light `albedo / pi * E` and indirect light
    `albedo * sum_v L_v F_v` (clipped form factor, id exclusion, all faces or the grid
-   cell's candidates).
+   cell's candidates; the shadowed model multiplies each `F_v` by the fraction `V_v` of
+   the face's samples that the receiver sees, from the hemicubes).
+
+The shading model (:class:`vlmfit.ShadingModel`, default the seed's) picks the number of
+phase-1 samples and whether indirect shadows are on; with them off, frames run exactly
+the seed's passes and shaders.
 
 VLM triangles, radiance, ids, grid candidate lists, lights and shadow views live in
 SSBOs (bindings in `shaders/irradiance.glsl`).
@@ -27,7 +36,7 @@ import time
 
 import numpy as np
 
-from vlmfit import Camera, DirectionalLight, PointLight, SpotLight, VlmfitError
+from vlmfit import Camera, DirectionalLight, PointLight, SpotLight, VlmfitError, shading_model
 
 from . import _shaders
 from ._context import check_context, create_context
@@ -36,6 +45,33 @@ _WIDE_SPOT = math.radians(75.0)  # spots with a wider outer angle get a cube of 
 _MAX_ATLAS = 8192
 _FAR_CLEAR = 3.0e38
 _TYPES = {PointLight: 0, SpotLight: 1, DirectionalLight: 2}
+# Indirect shadows: hemicube tile sizes R (texels) tried in order by default (the first
+# whose hemicubes fit max_vlm_shadow_bytes), the lookup's normal offset and depth bias
+# (in texels) and 2x2 percentage-closer filtering, chosen against vlmfit.vlm_occlusion
+# (tests/test_render_gl.py: Cornell relative L2 7.5e-3 at R = 64, 5.1e-3 at 128).
+VLM_SHADOW_SIZES = (128, 64, 32)
+HEMI_OFFSET = 0.1
+HEMI_BIAS = 1.0
+HEMI_PCF = True
+HEMI_NEAR = 1e-5  # metres
+MAX_VLM_SHADOW_BYTES = 512 << 20
+_HEMI_BATCH = 1 << 22  # scene triangles x views per instanced draw
+
+
+def hemicube_bytes(num_faces: int, samples: int, size: int = VLM_SHADOW_SIZES[0]) -> int:
+    """GPU memory of the indirect-shadow hemicubes: `faces x samples x 3 size^2 x 4`
+    bytes (five views per surface point: one `size^2` tile and four half tiles, float32
+    distances)."""
+    return int(num_faces) * int(samples) * 3 * int(size) ** 2 * 4
+
+
+def _face_frames(normals):
+    """`(T, 3)` unit tangents and bitangents (`cross(n, tangent)`) for unit `normals`."""
+    n = np.asarray(normals, np.float64)
+    helper = np.where((np.abs(n[:, 0]) < 0.9)[:, None], [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
+    t = np.cross(helper, n)
+    t /= np.maximum(np.linalg.norm(t, axis=1, keepdims=True), 1e-30)
+    return t, np.cross(n, t)
 
 
 def _look_at(eye, forward, up):
@@ -95,13 +131,21 @@ class Renderer:
     - `lights`: real lights (default: the scene's).
     - `ctx`: a moderngl context (default: a new headless one, released with the renderer).
     - `shadow_size`: shadow-map tile size in texels.
+    - `model`: the :class:`vlmfit.ShadingModel` or its name (`"seed"`, `"shadowed"`);
+      `None` = the seed's. Change with :meth:`set_model`.
+    - `vlm_shadow_size`: hemicube tile size `R` in texels (indirect shadows; even);
+      `None`: the first of `VLM_SHADOW_SIZES` (128, 64, 32) whose hemicubes fit
+      `max_vlm_shadow_bytes` (`self.hemi_size` is the one in use).
+    - `max_vlm_shadow_bytes`: refuse (:class:`vlmfit.VlmfitError`) a VLM whose hemicubes
+      (:func:`hemicube_bytes`) would need more GPU memory than this.
 
     Set the VLM with :meth:`set_vlm`, then :meth:`render` and :meth:`read`. Call
     :meth:`release` (or use it as a context manager) to free every GL object.
     """
 
     def __init__(self, scene, camera: Camera | None = None, lights=None, ctx=None,
-                 shadow_size: int = 1024):
+                 shadow_size: int = 1024, model=None, vlm_shadow_size: int | None = None,
+                 max_vlm_shadow_bytes: int = MAX_VLM_SHADOW_BYTES):
         self.ctx = create_context() if ctx is None else check_context(ctx)
         self._own_ctx = ctx is None
         self.scene = scene
@@ -113,8 +157,20 @@ class Renderer:
         self.grid = None
         self._uploaded_radiance = None
         self.num_faces = 0
+        self.num_samples = 1
         self.timings = {}
         self.timer_queries = False
+        self.model = shading_model(model)
+        if vlm_shadow_size is not None and (int(vlm_shadow_size) < 4 or vlm_shadow_size % 2):
+            raise VlmfitError(f"renderer: vlm_shadow_size must be an even number >= 4, "
+                              f"got {vlm_shadow_size}")
+        self.vlm_shadow_size = None if vlm_shadow_size is None else int(vlm_shadow_size)
+        self.hemi_size = self.vlm_shadow_size or VLM_SHADOW_SIZES[0]
+        self.max_vlm_shadow_bytes = int(max_vlm_shadow_bytes)
+        self.vlm_shadow_bytes = 0
+        self._hemi = self._hemi_fbo = None
+        self._hemi_valid = False
+        self.prog_lighting_shadowed = self.prog_hemi = None
         try:
             self._programs()
             self._upload_scene(scene)
@@ -125,6 +181,7 @@ class Renderer:
             self._lights_buf = self._buf(16)
             self._views_buf = self._buf(16 * 24)
             self._phase1_buf = self._buf(64)
+            self._samples_buf = self._buf(32)
             self._atlas = None
             self.set_lights(scene.lights if lights is None else lights)
             self.set_camera(scene.camera if camera is None else camera)
@@ -322,29 +379,82 @@ class Renderer:
         return out
 
     def set_vlm(self, vlm, grid=None, radiance=None):
-        """Upload a VLM (triangles, ids, colours, phase-1 shadow origins), an optional
-        grid for it, and optional phase-1 radiance `(T, 3)` (`None`: computed on the GPU
-        each frame)."""
-        from vlmfit._visibility import vlm_surface_points
-
+        """Upload a VLM (triangles, ids, colours, the model's face samples and the real
+        surface points in front of them), an optional grid for it, and optional phase-1
+        radiance `(T, 3)` (`None`: computed on the GPU each frame). With indirect
+        shadows, its hemicubes are rendered before the next frame."""
         tri = np.asarray(vlm.triangles, np.float32)
         t = tri.shape[0]
+        hemi_size = self._choose_hemi_size(t, self.model)
         tri4 = np.zeros((t, 3, 4), np.float32)
         tri4[..., :3] = tri
         self._write("_tri", tri4)
         self._write("_ids", np.asarray(vlm.ids, np.int32))
         p1 = np.zeros((t, 4, 4), np.float32)
-        p1[:, 0, :3] = np.asarray(vlm.centroids)
-        p1[:, 1, :3] = np.asarray(vlm.normals)
-        with np.errstate(invalid="ignore"):  # faces with no surface in front: inf * 0
-            p1[:, 2, :3] = vlm_surface_points(self.scene, vlm)
-        p1[:, 3, :3] = np.asarray(vlm.colors)
+        p1[:, 0, :3] = np.asarray(vlm.normals)
+        p1[:, 1, :3] = np.asarray(vlm.colors)
+        p1[:, 2, :3], p1[:, 3, :3] = _face_frames(np.asarray(vlm.normals))
         self._write("_phase1_buf", p1)
         self.vlm = vlm
         self.num_faces = t
         self._vlm_tri = tri
+        self.hemi_size = hemi_size
+        self._upload_samples()
         self.set_grid(grid)
         self.set_radiance(radiance)
+
+    def set_model(self, model):
+        """Use shading model `model` (a :class:`vlmfit.ShadingModel` or its name) for the
+        next frames; re-uploads the current VLM's face samples if needed."""
+        model = shading_model(model)
+        if model == self.model:
+            return
+        if self.vlm is not None:
+            self.hemi_size = self._choose_hemi_size(self.num_faces, model)
+        old, self.model = self.model, model
+        if self.vlm is not None and old.quadrature != model.quadrature:
+            self._upload_samples()
+        self._hemi_valid = False
+
+    def _choose_hemi_size(self, num_faces, model):
+        """The hemicube size for `num_faces` faces under `model`; raises
+        :class:`VlmfitError` when even the smallest allowed one is over the memory limit
+        (or the texture size limit)."""
+        if not model.indirect_shadows:
+            return self.hemi_size
+        sizes = VLM_SHADOW_SIZES if self.vlm_shadow_size is None else (self.vlm_shadow_size,)
+        s = model.quadrature ** 2
+        for size in sizes:
+            layout = self._hemi_layout(num_faces * s, size)
+            need = hemicube_bytes(num_faces, s, size) if layout is None else \
+                layout[0] * layout[1] * 3 * size * size * 4
+            if layout is not None and need <= self.max_vlm_shadow_bytes:
+                return size
+        raise VlmfitError(
+            f"renderer: indirect shadows for {num_faces} VLM faces x {s} samples need "
+            f"{need / 2**20:.0f} MB of hemicubes at {size}^2 texels (limit "
+            f"{self.max_vlm_shadow_bytes / 2**20:.0f} MB, textures up to "
+            f"{self._max_texture}^2): use the seed model (--model seed) or a smaller VLM")
+
+    def _upload_samples(self):
+        """Face samples (binding 7): the model's sample points and surface points."""
+        from vlmfit import sample_points, surface_points
+
+        m = self.model.quadrature
+        vlm = self.vlm
+        t = self.num_faces
+        with np.errstate(invalid="ignore"):  # faces with no surface in front: inf * 0
+            origins = surface_points(self.scene, vlm, m)  # (T, S, 3)
+        s = m * m
+        data = np.zeros((t, s, 2, 4), np.float32)
+        if m == 1:
+            data[:, 0, 0, :3] = np.asarray(vlm.centroids)
+        else:
+            data[:, :, 0, :3] = np.asarray(sample_points(vlm.triangles, m))
+        data[:, :, 1, :3] = origins
+        self._write("_samples_buf", data)
+        self.num_samples = s
+        self._hemi_valid = False
 
     def set_radiance(self, radiance=None):
         """Phase 1 from outside (`(T, 3)` W/m^2/sr), or `None` to compute it on the GPU."""
@@ -373,12 +483,14 @@ class Renderer:
     # -- frames ----------------------------------------------------------------------
     def _bind_storage(self):
         for binding, buf in enumerate((self._tri, self._rad, self._ids, self._grid_buf,
-                                       self._lights_buf, self._views_buf, self._phase1_buf)):
+                                       self._lights_buf, self._views_buf, self._phase1_buf,
+                                       self._samples_buf)):
             buf.bind_to_storage_buffer(binding)
 
     def _light_uniforms(self, prog, shadows, use_grid):
         _set(prog, "num_lights", len(self.lights))
         _set(prog, "num_faces", self.num_faces)
+        _set(prog, "num_samples", self.num_samples)
         _set(prog, "use_shadows", int(bool(shadows)))
         grid_on = use_grid and self.grid is not None
         _set(prog, "grid_enabled", int(grid_on))
@@ -408,6 +520,96 @@ class Renderer:
             _set(prog, "light_direction", tuple(float(x) for x in d))
             _set(prog, "orthographic", int(ortho))
             self._vao_shadow.render(ctx.TRIANGLES)
+
+    def _shadowed_programs(self):
+        """Compile the indirect-shadow programs (hemicube pass, lighting variant) once."""
+        if self.prog_hemi is not None:
+            return
+        ctx = self.ctx
+        self.prog_hemi = _shaders.program(ctx, "hemicube_pass.glsl")
+        self._objects.append(self.prog_hemi)
+        self.prog_lighting_shadowed = _shaders.program(ctx, "lighting.glsl",
+                                                       {"VLM_INDIRECT_SHADOWS": 1, **(
+                                                           {"VLM_HEMI_PCF": 1} if HEMI_PCF
+                                                           else {})})
+        self._objects.append(self.prog_lighting_shadowed)
+        prog = self.prog_lighting_shadowed
+        prog["g_position"].value = 0
+        prog["g_normal"].value = 1
+        prog["g_albedo_id"].value = 2
+        _set(prog, "shadow_atlas", 3)
+        _set(prog, "hemi_atlas", 4)
+        self._vao_hemi = ctx.vertex_array(
+            self.prog_hemi, [(self._scene_vbo, "3f 12x 16x", "in_position")])
+        self._empty_vao_shadowed = ctx.vertex_array(prog, [])
+        self._objects += [self._vao_hemi, self._empty_vao_shadowed]
+
+    @property
+    def _max_texture(self):
+        return int(self.ctx.info.get("GL_MAX_TEXTURE_SIZE", 16384))
+
+    def _hemi_layout(self, points=None, size=None):
+        """`(cols, rows)` of the hemicube atlas (`points` hemicubes of `size`; default:
+        the current VLM and model), `None` if it does not fit one texture."""
+        k = max(self.num_faces * self.num_samples if points is None else points, 1)
+        r = self.hemi_size if size is None else size
+        max_size = self._max_texture
+        if 3 * r > max_size:
+            return None
+        rows = -(-k // (max_size // (3 * r)))
+        cols = -(-k // rows)  # the fewest empty slots for that many rows
+        return None if rows * r > max_size else (cols, rows)
+
+    def _render_hemicubes(self):
+        """Distance maps of every VLM surface point's hemisphere (indirect shadows)."""
+        self._shadowed_programs()
+        ctx = self.ctx
+        cols, rows = self._hemi_layout()
+        r = self.hemi_size
+        size = (cols * 3 * r, rows * r)
+        if self._hemi is None or self._hemi.size != size:
+            for obj in (self._hemi_fbo, self._hemi):
+                if obj is not None:
+                    self._objects.remove(obj)
+                    obj.release()
+            self._hemi = ctx.texture(size, 1, dtype="f4")
+            self._hemi.filter = (ctx.NEAREST, ctx.NEAREST)
+            self._hemi_fbo = ctx.framebuffer([self._hemi])
+            self._objects += [self._hemi, self._hemi_fbo]
+        self.vlm_shadow_bytes = size[0] * size[1] * 4
+        prog = self.prog_hemi
+        _set(prog, "num_samples", self.num_samples)
+        _set(prog, "hemi_size", r)
+        _set(prog, "hemi_cols", cols)
+        _set(prog, "atlas_size", (float(size[0]), float(size[1])))
+        _set(prog, "near_dist", HEMI_NEAR)
+        fbo = self._hemi_fbo
+        fbo.use()
+        fbo.viewport = (0, 0) + size
+        fbo.clear(_FAR_CLEAR, 0.0, 0.0, 0.0)
+        ctx.disable(ctx.DEPTH_TEST)
+        ctx.enable(ctx.BLEND)
+        ctx.blend_equation = ctx.MIN
+        try:
+            points = self.num_faces * self.num_samples
+            n_tri = max(self.scene.triangles.shape[0], 1)
+            batch = max(1, _HEMI_BATCH // (5 * n_tri))
+            for first in range(0, points, batch):
+                _set(prog, "first_point", first)
+                self._vao_hemi.render(ctx.TRIANGLES, instances=5 * min(batch, points - first))
+        finally:
+            ctx.blend_equation = ctx.FUNC_ADD
+            ctx.disable(ctx.BLEND)
+            ctx.enable(ctx.DEPTH_TEST)
+
+    def _hemi_uniforms(self, prog):
+        cols, _ = self._hemi_layout()
+        r = self.hemi_size
+        _set(prog, "hemi_size", r)
+        _set(prog, "hemi_cols", cols)
+        _set(prog, "hemi_texel", 2.0 * math.sqrt(2.0) / r)
+        _set(prog, "hemi_offset", HEMI_OFFSET)
+        _set(prog, "hemi_bias", HEMI_BIAS)
 
     def _render_gbuffer(self):
         cam = self.camera
@@ -474,6 +676,12 @@ class Renderer:
             # the atlas is read by texelFetch in the compute and lighting passes
             ctx.memory_barrier(ctx.TEXTURE_FETCH_BARRIER_BIT | ctx.FRAMEBUFFER_BARRIER_BIT)
         mark("shadows")
+        hemi = self.model.indirect_shadows and indirect
+        if hemi and not self._hemi_valid:
+            self._render_hemicubes()
+            self._hemi_valid = True
+            ctx.memory_barrier(ctx.TEXTURE_FETCH_BARRIER_BIT | ctx.FRAMEBUFFER_BARRIER_BIT)
+            mark("vlm_shadows")
         self._render_gbuffer()
         ctx.memory_barrier(ctx.TEXTURE_FETCH_BARRIER_BIT | ctx.FRAMEBUFFER_BARRIER_BIT)
         mark("gbuffer")
@@ -485,8 +693,11 @@ class Renderer:
             ctx.memory_barrier(ctx.SHADER_STORAGE_BARRIER_BIT)
         mark("phase1")
         ctx.disable(ctx.DEPTH_TEST)
-        prog = self.prog_lighting
+        prog = self.prog_lighting_shadowed if hemi else self.prog_lighting
         self._light_uniforms(prog, shadows, use_grid)
+        if hemi:
+            self._hemi_uniforms(prog)
+            self._hemi.use(4)
         _set(prog, "want_direct", int(direct))
         _set(prog, "want_indirect", int(indirect))
         self.g_position.use(0)
@@ -494,7 +705,8 @@ class Renderer:
         self.g_albedo.use(2)
         self._atlas.use(3)
         self.fbo_lighting.use()
-        self._empty_vao.render(ctx.TRIANGLES, vertices=3)
+        (self._empty_vao_shadowed if hemi else self._empty_vao).render(ctx.TRIANGLES,
+                                                                      vertices=3)
         mark("lighting")
         previous_fbo.use()
 
@@ -561,7 +773,7 @@ class Renderer:
 
 
 def render_frame(scene, vlm, camera, lights, grid=None, indirect_only: bool = False,
-                 shadows: bool = True, radiance=None, ctx=None) -> np.ndarray:
+                 shadows: bool = True, radiance=None, ctx=None, model=None) -> np.ndarray:
     """Render one frame with the real-time renderer.
 
     **Arguments:**
@@ -573,10 +785,13 @@ def render_frame(scene, vlm, camera, lights, grid=None, indirect_only: bool = Fa
     - `radiance`: phase-1 VLM radiance `(T, 3)` to upload (e.g. from
       :func:`vlmfit.vlm_face_radiance`); `None` computes it on the GPU.
     - `ctx`: a moderngl context to use (default: a new headless one, released after).
+    - `model`: the :class:`vlmfit.ShadingModel` or its name (`"seed"`, `"shadowed"`);
+      `None` = the seed's. Uploaded `radiance` should come from the same model
+      (`vlm_face_radiance(..., quadrature=model.quadrature)`).
 
     **Returns:** `(H, W, 3)` float32 linear radiance, row 0 at the top.
     """
     lights = tuple(scene.lights if lights is None else lights)
-    with Renderer(scene, camera, lights, ctx=ctx) as r:
+    with Renderer(scene, camera, lights, ctx=ctx, model=model) as r:
         r.set_vlm(vlm, grid=grid, radiance=radiance)
         return r.frame(indirect_only=indirect_only, shadows=shadows)

@@ -187,6 +187,131 @@ def test_gpu_phase1_matches_jax(ctx, cornell_setup):
     assert rel_l2(shadowed, want, np.ones(len(want), bool)) <= 0.05
 
 
+@pytest.fixture(scope="module")
+def shadowed_setup(cornell_setup):
+    """The JAX shadowed model (phase-1 quadrature 2, ray-traced indirect shadows),
+    indirect only, on the seed setup's G-buffer."""
+    scene, vlm, view, res = cornell_setup
+    ref = vlmfit.render_view(scene, vlm, view.camera, view.lights, gbuffer=res.gbuffer,
+                             indirect_only=True, model="shadowed")
+    return scene, vlm, view, ref
+
+
+def _robust_errors(img, ref, mask):
+    """Relative L2 over `mask`, and the 99th percentile of the per-pixel max-channel
+    error relative to the image's maximum."""
+    err = np.abs(img - ref).max(-1)[mask] / np.abs(ref).max()
+    return rel_l2(img, ref, mask), float(np.percentile(err, 99))
+
+
+def test_shadowed_indirect_parity_dense_and_grid(ctx, shadowed_setup):
+    """Indirect shadows from hemicubes (GL) vs ray casting (vlmfit.vlm_occlusion), with
+    the JAX model's phase 1 uploaded, on the Cornell box (60 faces x 4 samples, 64^2
+    pixels away from edges). Binary visibility differs only where a ray passes within
+    about a texel of an occluder's silhouette, so a robust statistic: measured (llvmpipe,
+    128^2 hemicubes, 2x2 PCF) relative L2 5.1e-3 and 99th-percentile pixel error 9.0e-3
+    of the image maximum, dense and grid alike (the seed model's gap to the shadowed one
+    is 0.24 relative L2)."""
+    from render import render_frame
+    from vlmfit._grid import build_grid
+
+    scene, vlm, view, ref = shadowed_setup
+    keep = ~ref.gbuffer.edge_mask()
+    img = render_frame(scene, vlm, view.camera, view.lights, indirect_only=True,
+                       radiance=ref.radiance, ctx=ctx, model="shadowed")
+    l2, p99 = _robust_errors(img, ref.indirect, keep)
+    print(f"shadowed indirect, dense: rel L2 {l2:.2e}, p99 {p99:.2e}")
+    assert l2 <= 1e-2 and p99 <= 2e-2
+    seed = render_frame(scene, vlm, view.camera, view.lights, indirect_only=True,
+                        radiance=ref.radiance, ctx=ctx)
+    assert rel_l2(seed, ref.indirect, keep) > 0.1  # the shadows matter here
+    grid = build_grid(vlm, resolution=(6, 6, 6), capacity=48, range=4.0,
+                      bounds=_padded_bounds(scene))
+    ref_g = vlmfit.render_view(scene, vlm, view.camera, view.lights, grid=grid,
+                               gbuffer=ref.gbuffer, indirect_only=True, model="shadowed")
+    img_g = render_frame(scene, vlm, view.camera, view.lights, grid=grid,
+                         indirect_only=True, radiance=ref_g.radiance, ctx=ctx,
+                         model="shadowed")
+    l2, p99 = _robust_errors(img_g, ref_g.indirect, keep)
+    print(f"shadowed indirect, grid: rel L2 {l2:.2e}, p99 {p99:.2e}")
+    assert l2 <= 1e-2 and p99 <= 2e-2
+
+
+def test_gpu_phase1_quadrature_matches_jax(ctx, shadowed_setup):
+    """Phase 1 averaged over 4 samples per face on the GPU vs
+    vlmfit.vlm_face_radiance(quadrature=2): exact without shadows; with shadow maps
+    (vs shadow rays) measured 57 of 60 faces agree to 1e-4 and relative L2 8.2e-3."""
+    from render import Renderer
+
+    scene, vlm, view, ref = shadowed_setup
+    with Renderer(scene, view.camera, view.lights, ctx=ctx, model="shadowed") as r:
+        r.set_vlm(vlm)
+        r.render(indirect_only=True, shadows=False)
+        unshadowed = r.radiance()
+        r.render(indirect_only=True, shadows=True)
+        shadowed = r.radiance()
+    want = np.asarray(vlmfit.vlm_face_radiance(scene, vlm, view.lights, shadows=False,
+                                               quadrature=2))
+    np.testing.assert_allclose(unshadowed, want, rtol=1e-5, atol=1e-7)
+    want = ref.radiance
+    agree = np.all(np.isclose(shadowed, want, rtol=1e-4, atol=1e-6), axis=1)
+    assert agree.mean() >= 0.9
+    assert rel_l2(shadowed, want, np.ones(len(want), bool)) <= 0.03
+
+
+def test_model_switch_memory_limit_and_release(ctx, cornell_setup):
+    """The seed model runs no hemicube pass; set_model / set_vlm switch and re-render
+    the hemicubes; the memory limit picks a smaller hemicube, then refuses in one line;
+    every GL object is released."""
+    from render import Renderer, render_frame
+    from render._renderer import hemicube_bytes
+
+    scene, vlm, view, res = cornell_setup
+    seed = render_frame(scene, vlm, view.camera, view.lights, radiance=res.radiance, ctx=ctx)
+    made, names = _count_objects(ctx)
+    try:
+        with Renderer(scene, view.camera, view.lights, ctx=ctx) as r:
+            r.set_vlm(vlm, radiance=res.radiance)
+            r.render(timings=True)
+            assert "vlm_shadows" not in r.timings and r.prog_hemi is None
+            np.testing.assert_array_equal(r.read(), seed)
+            r.set_model("shadowed")
+            r.set_radiance(res.radiance)
+            r.render(timings=True)
+            assert "vlm_shadows" in r.timings
+            assert r.vlm_shadow_bytes == hemicube_bytes(vlm.num_faces, 4, 128)
+            shadowed = r.read()
+            ind = r.read("indirect")
+            assert rel_l2(ind, r.read("combined") - r.read("direct"), ind.sum(-1) >= 0) < 1e-6
+            assert np.abs(shadowed - seed).max() > 0.01
+            r.render()  # cached hemicubes: same image
+            np.testing.assert_array_equal(r.read(), shadowed)
+            r.set_vlm(vlm, radiance=res.radiance)  # a new VLM upload re-renders them
+            r.render(timings=True)
+            assert "vlm_shadows" in r.timings
+            np.testing.assert_array_equal(r.read(), shadowed)
+            r.set_model("seed")
+            r.set_radiance(res.radiance)
+            r.render()
+            np.testing.assert_array_equal(r.read(), seed)
+        live = [o for o in made if not _released(o)]
+        assert not live, f"{len(live)} GL objects not released: {live[:5]}"
+    finally:
+        for name in names:
+            delattr(ctx, name)
+    # 60 faces x 4 samples: 47 MB at 128^2, 12 MB at 64^2
+    budget = hemicube_bytes(vlm.num_faces, 4, 64)
+    with Renderer(scene, view.camera, view.lights, ctx=ctx, model="shadowed",
+                  max_vlm_shadow_bytes=budget) as r:
+        r.set_vlm(vlm)
+        assert r.hemi_size == 64
+    with Renderer(scene, view.camera, view.lights, ctx=ctx, model="shadowed",
+                  max_vlm_shadow_bytes=budget // 8) as r:
+        with pytest.raises(vlmfit.VlmfitError, match="use the seed model") as exc:
+            r.set_vlm(vlm)
+        assert "\n" not in str(exc.value)
+
+
 def _shadow_boundary(scene, gb, lights, radius=2):
     """`(H, W)` bool: pixels within `radius` of a change of any light's visibility."""
     vis = np.ones((len(gb.coverage), len(lights)), np.float32)
@@ -264,14 +389,17 @@ def test_cli_backends_agree(tmp_path, cornell_setup):
     view_path = str(tmp_path / "view.json")
     vlmfit.save_views([vlmfit.View(cam, view.lights)], view_path)
     keep = ~vlmfit.render_gbuffer(scene, cam).edge_mask()
-    for extra in ([], ["--grid", "4", "4", "4", "--capacity", "40"]):
+    runs = ((["--model", "seed"], 1e-4),
+            (["--model", "seed", "--grid", "4", "4", "4", "--capacity", "40"], 1e-4),
+            ([], 1e-2))  # the default, shadowed: hemicubes vs shadow rays
+    for extra, tol in runs:
         imgs = {}
         for backend in ("gl", "jax"):
             out = str(tmp_path / f"{backend}.exr")
             assert main(["render", "--view", view_path, "--out", out, "--indirect-only",
                          "--backend", backend] + extra) == 0
             imgs[backend] = vlmfit.read_image(out)
-        assert rel_l2(imgs["gl"], imgs["jax"], keep) <= 1e-4
+        assert rel_l2(imgs["gl"], imgs["jax"], keep) <= tol
 
 
 def _count_objects(ctx):

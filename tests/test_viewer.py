@@ -81,7 +81,8 @@ def test_view_screenshot_under_xvfb(tmp_path, xvfb_display, cornell):
     shots = {}
     runs = (("plain", []),
             ("wire_grid", ["--wireframe", "--grid", "4", "4", "4", "--mode", "indirect"]),
-            ("keys", ["--keys", "W1"]))  # the key callbacks: wireframe on, direct only
+            ("keys", ["--keys", "W1"]),  # the key callbacks: wireframe on, direct only
+            ("seed", ["--model", "seed"]))  # the default is the shadowed model
     for name, extra in runs:
         out = str(tmp_path / f"{name}.png")
         env = dict(os.environ, DISPLAY=xvfb_display)
@@ -107,3 +108,5 @@ def test_view_screenshot_under_xvfb(tmp_path, xvfb_display, cornell):
     # direct only (key 1) is darker than direct + indirect away from the overlay
     keys = shots["keys"]
     assert keys[~orange(keys)].mean() < plain[~orange(keys)].mean()
+    # --model reaches the renderer: the default (shadowed) image differs from the seed's
+    assert np.abs(shots["seed"] - plain).max() > 0.05

@@ -13,11 +13,21 @@
 //   binding 3  GridCells     int  grid_cand[cells K] (slot value >= T: empty)
 //   binding 4  Lights        Light lights[]
 //   binding 5  ShadowViews   ShadowView shadow_views[]
+//   (6, 7: face_samples.glsl, read with VLM_INDIRECT_SHADOWS)
+//
+// With VLM_INDIRECT_SHADOWS defined (the shadowed model) each form factor is multiplied
+// by the face's visibility from the receiver, from the hemicubes (hemicube.glsl).
 
 #ifndef VLM_IRRADIANCE_GLSL
 #define VLM_IRRADIANCE_GLSL
 
 #include "form_factor.glsl"
+// (the include preprocessor ignores #if: hemicube.glsl is always pasted, its lookup
+// compiled only for VLM_INDIRECT_SHADOWS)
+#if defined VLM_INDIRECT_SHADOWS
+#define VLM_HEMICUBE_LOOKUP 1
+#endif
+#include "hemicube.glsl"
 
 #define VLM_POINT 0
 #define VLM_SPOT 1
@@ -146,7 +156,13 @@ vec3 vlm_face_contribution(int t, vec3 p, vec3 n) {
     vec3 a = vlm_tri[3 * t].xyz;
     vec3 b = vlm_tri[3 * t + 1].xyz;
     vec3 c = vlm_tri[3 * t + 2].xyz;
+#if defined VLM_INDIRECT_SHADOWS
+    float f = vlm_form_factor(p, n, a, b, c);
+    if (f > 0.0) f *= vlm_face_visibility(t, p, n);
+    return f * vlm_rad[t].rgb;
+#else
     return vlm_form_factor(p, n, a, b, c) * vlm_rad[t].rgb;
+#endif
 }
 
 // Phase 2: sum_v L_v F_v(p) over VLM faces whose id differs from `id` (all faces, or the

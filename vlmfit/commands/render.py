@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import os
 
-from ._common import add_scene_argument, load_scene_arg, load_views_arg
+from ._common import add_model_argument, add_scene_argument, load_scene_arg, load_views_arg
 
 
 def register(sub):
@@ -18,6 +18,7 @@ def register(sub):
     p.add_argument("--out", required=True, help="output EXR path")
     p.add_argument("--indirect-only", action="store_true", help="write only the VLM's light")
     p.add_argument("--backend", choices=("jax", "gl"), default="jax")
+    add_model_argument(p)
     p.add_argument("--no-shadows", action="store_true", help="skip shadow rays")
     p.add_argument("--gl-phase1", action="store_true",
                    help="gl backend: compute phase 1 on the GPU with shadow maps (default: "
@@ -33,8 +34,9 @@ def register(sub):
 def run(args) -> int:
     import time
 
-    from vlmfit import VlmfitError, cornell_vlm, load_vlm, write_exr, write_png
+    from vlmfit import VlmfitError, cornell_vlm, load_vlm, shading_model, write_exr, write_png
 
+    model = shading_model(args.model)
     scene = load_scene_arg(args)
     view = load_views_arg(args.view, scene)[0]
     if args.vlm:
@@ -63,21 +65,23 @@ def run(args) -> int:
         # Phase 1 from the JAX model (shadow rays), like the jax backend; --gl-phase1
         # computes it on the GPU with shadow maps instead (the viewer's fast path).
         radiance = None if args.gl_phase1 else vlm_face_radiance(
-            scene, vlm, tuple(view.lights), shadows=not args.no_shadows)
+            scene, vlm, tuple(view.lights), shadows=not args.no_shadows,
+            quadrature=model.quadrature)
         img = render_frame(scene, vlm, view.camera, view.lights, grid=grid,
                            indirect_only=args.indirect_only, shadows=not args.no_shadows,
-                           radiance=radiance)
+                           radiance=radiance, model=model)
     else:
         from vlmfit import render_view
 
         res = render_view(scene, vlm, view.camera, view.lights, grid=grid,
                           shadows=not args.no_shadows, supersample=args.supersample,
-                          indirect_only=args.indirect_only)
+                          indirect_only=args.indirect_only, model=model)
         img = res.indirect if args.indirect_only else res.combined
     dt = time.perf_counter() - t0
     write_exr(args.out, img)
     png = os.path.splitext(args.out)[0] + ".png"
     write_png(png, img)
-    print(f"rendered {img.shape[1]}x{img.shape[0]} ({args.backend}, {vlm.num_faces} VLM faces) "
+    print(f"rendered {img.shape[1]}x{img.shape[0]} ({args.backend}, {model.name} model, "
+          f"{vlm.num_faces} VLM faces) "
           f"in {dt:.2f} s -> {args.out}, {png}")
     return 0

@@ -8,6 +8,9 @@ Controls: left drag orbits, right drag pans, wheel zooms; `1` direct only, `2` i
 only, `3` both; `W` VLM wireframe overlay; `G` grid on / off (when `--grid` is given);
 `S` shadows on / off; `+` / `-` exposure; `R` reload the VLM now; `Esc` / `Q` quit.
 
+`--model seed|shadowed` (default shadowed) picks the shading model (vlmfit.ShadingModel);
+the shadowed model's indirect-shadow hemicubes are re-rendered on each VLM reload.
+
 `--screenshot PATH --frames N` renders N frames, saves the window's contents as a PNG
 and exits (for tests, e.g. under `xvfb-run`).
 """
@@ -18,7 +21,7 @@ import logging
 import math
 import os
 
-from ._common import add_scene_argument, load_scene_arg, load_views_arg
+from ._common import add_model_argument, add_scene_argument, load_scene_arg, load_views_arg
 
 log = logging.getLogger(__name__)
 
@@ -42,6 +45,7 @@ def register(sub):
     p.add_argument("--capacity", type=int, default=32, help="grid candidates per cell")
     p.add_argument("--range", type=float, default=2.5, help="grid active-hemisphere range")
     p.add_argument("--exposure", type=float, default=1.0, help="display exposure (linear)")
+    add_model_argument(p)
     p.add_argument("--mode", choices=("both", "direct", "indirect"), default="both",
                    help="what to show first")
     p.add_argument("--wireframe", action="store_true", help="start with the VLM wireframe on")
@@ -202,7 +206,8 @@ def run(args) -> int:
         ctx = check_context(moderngl.create_context(require=430))
         screen = ctx.detect_framebuffer()
         fw, fh = glfw.get_framebuffer_size(window)
-        renderer = Renderer(scene, orbit.camera(fw, fh), view.lights, ctx=ctx)
+        renderer = Renderer(scene, orbit.camera(fw, fh), view.lights, ctx=ctx,
+                            model=args.model)
         renderer.set_vlm(vlm, grid=make_grid(vlm))
         display = Display(ctx)
 
@@ -310,6 +315,7 @@ def run(args) -> int:
                         "direct" if state["direct"] else "indirect")
                 grid = "grid" if state["grid"] else "no grid"
                 glfw.set_window_title(window, f"vlmfit view - {mode}, {grid}, "
+                                              f"{renderer.model.name} model, "
                                               f"{renderer.num_faces} VLM faces, "
                                               f"{frame_ms:.1f} ms")
                 t_title = now
