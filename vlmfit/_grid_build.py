@@ -282,6 +282,51 @@ def _tile_plan(params, lo, h, res, tile, margin):
     return t0, ext
 
 
+def node_bounds(c, n, big_r, w, area, r, blo, bhi, h3, margin):
+    """Conservative classification of a light against a node (a box `[blo, bhi]` made of
+    whole cells of size `h3`): `(hit, full, lb, ub)`. `hit` False: no cell of the node
+    meets the half ball (tested with a slightly inflated one); `full`: every cell of
+    the node lies inside it (tested with a slightly shrunk one); `lb <= P <= ub` for the
+    priority `P` of any cell of the node. Arguments broadcast (3-tuples for vectors)."""
+    # inflated half ball (contains the true one): centre c - m n, radius R + m
+    c_in = tuple(c[a] - margin * n[a] for a in range(3))
+    hit, _ = halfball_box(c_in, n, big_r + 2 * margin, blo, bhi)
+    # shrunk half ball (contained in the true one): centre c + m n, radius R - 2m
+    c_out = tuple(c[a] + margin * n[a] for a in range(3))
+    rs = big_r - 3 * margin
+    full = rs > 0
+    for corner in range(8):
+        x = tuple(bhi[a] if (corner >> a) & 1 else blo[a] for a in range(3))
+        u = tuple(x[a] - c_out[a] for a in range(3))
+        dd = u[0] * u[0] + u[1] * u[1] + u[2] * u[2]
+        full = full & (dd <= rs * rs) & (n[0] * u[0] + n[1] * u[1] + n[2] * u[2] >= 0)
+    far2 = 0.0
+    for a in range(3):
+        # the largest, over the node's cells, of the distance to the cell's closest
+        # point: per axis the extreme cell's near face (cells form a product)
+        far_a = jnp.maximum(jnp.maximum(c[a] - (blo[a] + h3[a]), (bhi[a] - h3[a]) - c[a]), 0.0)
+        far2 = far2 + far_a * far_a
+    # bounds on the priority of any cell of the node, with a relative safety factor
+    d2_true = 0.0
+    for a in range(3):
+        da = _clip(c[a], blo[a], bhi[a]) - c[a]
+        d2_true = d2_true + da * da
+    zmin_t, zmax_t = plane_heights(c, n, blo, bhi)
+    ub = priority(w, area, r, d2_true, zmin_t, zmax_t) * (1 + _PRIO_REL) + 1e-30
+    # for the lower bound: the largest cell z_min and the smallest cell z_max over the
+    # node (per axis at the extreme cells; the cells form a product)
+    zmin_far, zmax_near = 0.0, 0.0
+    for a in range(3):
+        first_hi, last_lo = blo[a] + h3[a], bhi[a] - h3[a]
+        pos = n[a] >= 0
+        zmin_far = zmin_far + n[a] * (jnp.where(pos, last_lo, first_hi) - c[a])
+        zmax_near = zmax_near + n[a] * (jnp.where(pos, first_hi, last_lo) - c[a])
+    s_far = jnp.maximum(jnp.sqrt(far2) - r, zmin_far)
+    lb = priority(w, area, r, jnp.square(jnp.maximum(s_far + r, 0.0)), s_far,
+                  zmax_near) * (1 - _PRIO_REL)
+    return hit, full, lb, ub
+
+
 def _tile_pairs_impl(p, t0, ext, light, local, lo, h, res, tile, margin):
     """Classify (light, tile) pairs (`light`, `local` = index of the tile in the light's
     tile box, -1 for padding): 0 miss / 1 partial / 2 full; return per pair the tile's
@@ -295,54 +340,25 @@ def _tile_pairs_impl(p, t0, ext, light, local, lo, h, res, tile, margin):
     ty = rest % jnp.maximum(ex[:, 1], 1)
     tx = rest // jnp.maximum(ex[:, 1], 1)
     tijk = (t0[light, 0] + tx, t0[light, 1] + ty, t0[light, 2] + tz)
-    cmin = tuple(tijk[a] * tile for a in range(3))
-    cmax = tuple(jnp.minimum((tijk[a] + 1) * tile, res[a]) - 1 for a in range(3))
-    lo3, h3 = _split3(lo), _split3(h)
-    blo, _ = _cell_boxes(cmin, lo3, h3)
-    _, bhi = _cell_boxes(cmax, lo3, h3)
+    blo, bhi = _node_box(tijk, lo, h, res, tile)
     c = _split3(p["c"][light])
     n = _split3(p["n"][light])
-    big_r = p["R"][light]
-    # inflated half ball (contains the true one): centre c - m n, radius R + m
-    c_in = tuple(c[a] - margin * n[a] for a in range(3))
-    hit, d2 = halfball_box(c_in, n, big_r + 2 * margin, blo, bhi)
-    # shrunk half ball (contained in the true one): centre c + m n, radius R - 2m
-    c_out = tuple(c[a] + margin * n[a] for a in range(3))
-    rs = big_r - 3 * margin
-    full = rs > 0
-    far2 = 0.0
-    for corner in range(8):
-        x = tuple(bhi[a] if (corner >> a) & 1 else blo[a] for a in range(3))
-        u = tuple(x[a] - c_out[a] for a in range(3))
-        dd = u[0] * u[0] + u[1] * u[1] + u[2] * u[2]
-        full = full & (dd <= rs * rs) & (n[0] * u[0] + n[1] * u[1] + n[2] * u[2] >= 0)
-    for a in range(3):
-        # the largest, over the tile's cells, of the distance to the cell's closest
-        # point: per axis the extreme cell's near face (cells form a product)
-        far_a = jnp.maximum(jnp.maximum(c[a] - (blo[a] + h3[a]), (bhi[a] - h3[a]) - c[a]), 0.0)
-        far2 = far2 + far_a * far_a
-    w, area, r = p["w"][light], p["A"][light], p["r"][light]
-    # bounds on the priority of any cell of the tile, with a relative safety factor
-    d2_true = 0.0
-    for a in range(3):
-        da = _clip(c[a], blo[a], bhi[a]) - c[a]
-        d2_true = d2_true + da * da
-    zmin_t, zmax_t = plane_heights(c, n, blo, bhi)
-    ub = priority(w, area, r, d2_true, zmin_t, zmax_t) * (1 + _PRIO_REL) + 1e-30
-    # for the lower bound: the largest cell z_min and the smallest cell z_max over the
-    # tile (per axis at the extreme cells; the cells form a product)
-    zmin_far, zmax_near = 0.0, 0.0
-    for a in range(3):
-        first_hi, last_lo = blo[a] + h3[a], bhi[a] - h3[a]
-        pos = n[a] >= 0
-        zmin_far = zmin_far + n[a] * (jnp.where(pos, last_lo, first_hi) - c[a])
-        zmax_near = zmax_near + n[a] * (jnp.where(pos, first_hi, last_lo) - c[a])
-    s_far = jnp.maximum(jnp.sqrt(far2) - r, zmin_far)
-    lb = priority(w, area, r, jnp.square(jnp.maximum(s_far + r, 0.0)), s_far,
-                  zmax_near) * (1 - _PRIO_REL)
+    hit, full, lb, ub = node_bounds(c, n, p["R"][light], p["w"][light], p["A"][light],
+                                    p["r"][light], blo, bhi, _split3(h), margin)
     cls = jnp.where(valid & hit, jnp.where(full, 2, 1), 0).astype(jnp.int8)
     tile_lin = (tijk[0] * nty + tijk[1]) * ntz + tijk[2]
     return tile_lin.astype(jnp.int32), cls, lb, ub
+
+
+def _node_box(nijk, lo, h, res, edge):
+    """Box of the grid cells of node `nijk` (3-tuple of int arrays, in units of `edge`
+    cells), clipped to the grid."""
+    cmin = tuple(nijk[a] * edge for a in range(3))
+    cmax = tuple(jnp.minimum((nijk[a] + 1) * edge, res[a]) - 1 for a in range(3))
+    lo3, h3 = _split3(lo), _split3(h)
+    blo, _ = _cell_boxes(cmin, lo3, h3)
+    _, bhi = _cell_boxes(cmax, lo3, h3)
+    return blo, bhi
 
 
 _tile_pairs_jit = jax.jit(_tile_pairs_impl, static_argnums=(7, 8))
@@ -350,50 +366,6 @@ _tile_pairs_jit = jax.jit(_tile_pairs_impl, static_argnums=(7, 8))
 
 def _pow2(x, lo=1):
     return int(max(lo, 1 << int(math.ceil(math.log2(max(int(x), 1))))))
-
-
-def _tile_dense_impl(p, lights, tiles, lo, h, res, tile, k, group, select):
-    """Dense stage for a bucket of tiles. `lights (B, M)` padded with index T (a null
-    light), `tiles (B,)` linear tile index. Returns per tile `(S^3, k)` indices (-1
-    empty) and `(S^3,)` counts and `(S^3,)` linear cell indices (-1 outside)."""
-    ntx, nty, ntz = (-(-res[a] // tile) for a in range(3))
-    s = tile
-    loc = jnp.arange(s * s * s, dtype=jnp.int32)
-    lx, ly, lz = loc // (s * s), (loc // s) % s, loc % s
-    lo3, h3 = _split3(lo), _split3(h)
-    ext = {key: jnp.concatenate([v, jnp.zeros((1,) + v.shape[1:], v.dtype)])
-           for key, v in p.items()}
-    ext["R"] = ext["R"].at[-1].set(-1.0)
-
-    def one(args):
-        lid, t = args
-        tx, ty, tz = t // (nty * ntz), (t // ntz) % nty, t % ntz
-        ijk = (tx * s + lx, ty * s + ly, tz * s + lz)
-        inside = (ijk[0] < res[0]) & (ijk[1] < res[1]) & (ijk[2] < res[2])
-        blo, bhi = _cell_boxes(tuple(x[:, None] for x in ijk), lo3, h3)
-        c = tuple(ext["c"][lid, a][None, :] for a in range(3))
-        n = tuple(ext["n"][lid, a][None, :] for a in range(3))
-        big_r, w, area, r = (ext[key][lid][None, :] for key in ("R", "w", "A", "r"))
-        cell = jnp.where(inside, (ijk[0] * res[1] + ijk[1]) * res[2] + ijk[2], -1)
-        if not select:  # count only
-            hit, _ = halfball_box(c, n, big_r, blo, bhi)
-            return jnp.sum(hit, axis=1, dtype=jnp.int32), cell.astype(jnp.int32)
-        key = cell_keys(c, n, big_r, w, area, r, blo, bhi)  # (S^3, M)
-        count = jnp.sum(key >= 0, axis=1, dtype=jnp.int32)
-        kk = min(k, key.shape[1])
-        val, pos = jax.lax.top_k(key, kk)
-        idx = jnp.where(val >= 0, lid[pos], -1).astype(jnp.int32)
-        if kk < k:
-            idx = jnp.concatenate([idx, jnp.full((idx.shape[0], k - kk), -1, jnp.int32)], 1)
-        return idx, count, cell.astype(jnp.int32)
-
-    g = group
-    nb = lights.shape[0] // g
-    out = jax.lax.map(jax.vmap(one), (lights.reshape(nb, g, -1), tiles.reshape(nb, g)))
-    return tuple(o.reshape((nb * g,) + o.shape[2:]) for o in out)
-
-
-_tile_dense_jit = jax.jit(_tile_dense_impl, static_argnums=(5, 6, 7, 8, 9))
 
 
 def _pair_cells(tl, res, tile):
@@ -546,13 +518,16 @@ def build_fast(params, lo, h, res, capacity, tile=None, pair_chunk=1 << 22):
     full = cls == 2
     tau = np.full(num_tiles, -np.inf, np.float32)
     if full.any():
-        ft, flb = tl[full], lb[full]
-        order = np.lexsort((-flb, ft))
-        ft, flb = ft[order], flb[order]
-        first = np.searchsorted(ft, ft, side="left")
-        rank = np.arange(ft.size) - first
-        sel = rank == k - 1
-        tau[ft[sel]] = flb[sel]
+        # one int64 sort: tile ascending, lb descending (lb >= 0: its float bits order it)
+        bits = np.maximum(lb[full], 0.0).astype(np.float32).view(np.uint32).astype(np.int64)
+        key = (tl[full].astype(np.int64) << 32) | (0x7FFFFFFF - bits)
+        key.sort()
+        ft = (key >> 32).astype(np.int32)
+        first = np.searchsorted(ft, np.arange(num_tiles), side="left")
+        size = np.diff(np.append(first, ft.size))
+        has = size >= k
+        kth = key[first[has] + k - 1] & 0xFFFFFFFF
+        tau[has] = (0x7FFFFFFF - kth).astype(np.uint32).view(np.float32)
     # a light whose best priority over the tile is below tau cannot enter any list of
     # the tile: full ones are only counted (per tile), partial ones only tested
     low = ub < tau[tl]
@@ -576,52 +551,276 @@ def build_fast(params, lo, h, res, capacity, tile=None, pair_chunk=1 << 22):
                  ntiles=ntiles, chunk=flat_chunk)
     _count_stage(light[count_only], tl[count_only], counts, **dense)
     _tick("count-only")
-    _dense_stage(light[sel], tl[sel], True, cells, counts, jp=jp, lo=lo_j, h=h_j, res=res,
-                 tile=tile, k=k, t=t, num_tiles=num_tiles)
-    _tick("select")
+    sub = tile // 2 if tile % 2 == 0 else tile
+    pl, pn, sgrid = _select_stage(light[sel], tl[sel], tau, cells, counts, jpn, lo_j, h_j,
+                                  res, tile, sub, k, t, margin)
+    _tick("select", pl.size)
+    _count_stage(pl, pn, counts, jpn, lo_j, h_j, res, sub, t, int(np.prod(sgrid)), sgrid,
+                 _pow2(max(1024, (1 << 21) // sub ** 3)))
+    _tick("select-count")
     return cells, counts
 
 
-def _dense_stage(light, tl, select, cells, counts, jp, lo, h, res, tile, k, t, num_tiles):
-    """Run the per-cell stage on (light, tile) pairs; adds counts, writes lists."""
+# ----------------------------------------------------------------------------------
+# fast builder, selection: second pruning level and a packed sort
+
+
+_INVALID = np.uint32(0xFFFFFFFF)
+
+
+def _sort_words(key, light):
+    """`(..., 2)` uint32 words of the sort key of candidates: viewed as little-endian
+    uint64 they sort ascending by key descending, then light index ascending (the order
+    of `jax.lax.top_k` on keys in light order); non-candidates (`key < 0`) sort last."""
+    bits = jax.lax.bitcast_convert_type(jnp.maximum(key, 0.0), jnp.uint32)
+    hi = jnp.where(key >= 0, jnp.uint32(0x7FFFFFFF) - bits, jnp.uint32(0xFFFFFFFF))
+    return jnp.stack([light.astype(jnp.uint32), hi], axis=-1)
+
+
+def _take_sorted(words, k):
+    """Host side of :func:`_sort_words`: `(..., W, 2)` uint32 -> `(..., k)` int32 light
+    indices by priority (-1 empty) via a row sort of the uint64 view."""
+    v = np.ascontiguousarray(words).view(np.uint64)[..., 0]
+    w = v.shape[-1]
+    if w > 2 * k:
+        v = np.partition(v, k - 1, axis=-1)[..., :k]
+    v = np.sort(v, axis=-1)[..., :k]
+    idx = (v & np.uint64(0xFFFFFFFF)).astype(np.int64)
+    idx = np.where((v >> np.uint64(32)) == np.uint64(0xFFFFFFFF), -1, idx).astype(np.int32)
+    if idx.shape[-1] < k:
+        pad = np.full(idx.shape[:-1] + (k - idx.shape[-1],), -1, np.int32)
+        idx = np.concatenate([idx, pad], -1)
+    return idx
+
+
+def _kth_bits(lb, mask, tau0, k, iters):
+    """A threshold `T >= tau0` per row such that at least `k` entries of the row with
+    `mask` have `lb >= T` (or `T = tau0`): bisection on the float bits (lb >= 0)."""
+    b = jnp.where(mask, jax.lax.bitcast_convert_type(jnp.maximum(lb, 0.0), jnp.int32), -1)
+    lo_b = jax.lax.bitcast_convert_type(jnp.maximum(tau0, 0.0), jnp.int32)
+    hi_b = jnp.max(b, axis=-1) + 1
+    hi_b = jnp.maximum(hi_b, lo_b)
+    for _ in range(iters):
+        mid = lo_b + (hi_b - lo_b) // 2
+        ok = jnp.sum(b >= mid[..., None], axis=-1) >= k
+        lo_b = jnp.where(ok, mid, lo_b)
+        hi_b = jnp.where(ok, hi_b, mid)
+    t = jax.lax.bitcast_convert_type(lo_b, jnp.float32)
+    return jnp.where(tau0 > t, tau0, t)
+
+
+def _subnode_cells(sub):
+    loc = jnp.arange(sub ** 3, dtype=jnp.int32)
+    return loc // (sub * sub), (loc // sub) % sub, loc % sub
+
+
+def _classify_tile_impl(p, lights, tiles, tau, lo, h, res, tile, sub, k, margin, group,
+                        iters):
+    """Second pruning level for a bucket of tiles. `lights (B, M)` padded with the null
+    light (index T), `tiles (B,)` linear tile index, `tau (B,)` the tile's threshold.
+
+    Per tile the `(tile/sub)^3` subtiles are classified against the tile's lights
+    (:func:`node_bounds`); a subtile's threshold is the largest of `tau` and a value
+    that at least `k` of its full lights' lower bounds reach (:func:`_kth_bits`): no cell
+    of the subtile keeps a light whose upper bound is below it.
+
+    Returns per tile `nsurv (nsub,)` survivors (upper bound >= the threshold),
+    `surv (nsub, M)` the survivors packed to the front of each row (null after),
+    `nfull (nsub,)` full lights that are not survivors (counted in every cell), and
+    `part (nsub, M)` bool: partial lights that are not survivors (counted by tests)."""
+    _, nty, ntz = (-(-res[a] // tile) for a in range(3))
+    ns = tile // sub
+    nsub = ns ** 3
+    qloc = jnp.arange(nsub, dtype=jnp.int32)
+    qx, qy, qz = qloc // (ns * ns), (qloc // ns) % ns, qloc % ns
+    h3 = _split3(h)
+    null = p["R"].shape[0] - 1
+
+    def one(args):
+        lid, t, tau_t = args
+        tx, ty, tz = t // (nty * ntz), (t // ntz) % nty, t % ntz
+        sijk = (tx * ns + qx, ty * ns + qy, tz * ns + qz)  # (nsub,) in subtile units
+        s_in = (sijk[0] * sub < res[0]) & (sijk[1] * sub < res[1]) & (sijk[2] * sub < res[2])
+        blo, bhi = _node_box(tuple(x[:, None] for x in sijk), lo, h, res, sub)
+        c = tuple(p["c"][lid, a][None, :] for a in range(3))
+        n = tuple(p["n"][lid, a][None, :] for a in range(3))
+        big_r, w, area, r = (p[key][lid][None, :] for key in ("R", "w", "A", "r"))
+        hit, full, lb, ub = node_bounds(c, n, big_r, w, area, r, blo, bhi, h3, margin)
+        hit = hit & s_in[:, None]
+        full = full & hit
+        thr = _kth_bits(lb, full, jnp.broadcast_to(tau_t, (nsub,)), k, iters)
+        surv = hit & (ub >= thr[:, None])
+        part = hit & ~full & ~surv
+        nfull = jnp.sum(full & ~surv, axis=1, dtype=jnp.int32)
+        nsurv = jnp.sum(surv, axis=1, dtype=jnp.int32)
+        m = lid.shape[0]
+        pos = jnp.where(surv, jnp.cumsum(surv, axis=1, dtype=jnp.int32) - 1, m)
+        rows = jnp.broadcast_to(jnp.arange(nsub, dtype=jnp.int32)[:, None], pos.shape)
+        packed = jnp.full((nsub, m), null, jnp.int32).at[rows, pos].set(
+            jnp.broadcast_to(lid[None, :], pos.shape), mode="drop")
+        return nsurv, packed, nfull, part
+
+    g = group
+    nb = lights.shape[0] // g
+    out = jax.lax.map(jax.vmap(one), (lights.reshape(nb, g, -1), tiles.reshape(nb, g),
+                                      tau.reshape(nb, g)))
+    return tuple(o.reshape((nb * g,) + o.shape[2:]) for o in out)
+
+
+_classify_tile_jit = jax.jit(_classify_tile_impl, static_argnums=tuple(range(6, 13)))
+
+
+def _select_rows_impl(p, lights, nodes, lo, h, res, sub):
+    """Exact keys of the cells of subtiles `nodes (B,)` (linear index in the grid of
+    subtiles) against `lights (B, W)` (null-padded): sort words `(B, sub^3, W, 2)` and
+    candidate counts `(B, sub^3)`."""
+    _, sy, sz = (-(-res[a] // sub) for a in range(3))
+    cx, cy, cz = _subnode_cells(sub)
+    sx_, sy_, sz_ = nodes // (sy * sz), (nodes // sz) % sy, nodes % sz
+    ijk = (sx_[:, None] * sub + cx[None], sy_[:, None] * sub + cy[None],
+           sz_[:, None] * sub + cz[None])
+    inside = (ijk[0] < res[0]) & (ijk[1] < res[1]) & (ijk[2] < res[2])
+    clo, chi = _cell_boxes(tuple(x[..., None] for x in ijk), _split3(lo), _split3(h))
+    c = tuple(p["c"][lights, a][:, None, :] for a in range(3))
+    n = tuple(p["n"][lights, a][:, None, :] for a in range(3))
+    big_r, w, area, r = (p[key][lights][:, None, :] for key in ("R", "w", "A", "r"))
+    key = cell_keys(c, n, big_r, w, area, r, clo, chi)
+    key = jnp.where(inside[..., None], key, -1.0)
+    cnt = jnp.sum(key >= 0, axis=-1, dtype=jnp.int32)
+    return _sort_words(key, jnp.broadcast_to(lights[:, None, :], key.shape)), cnt
+
+
+_select_rows_jit = jax.jit(_select_rows_impl, static_argnums=(5, 6))
+
+
+def _node_cells(nodes, res, edge):
+    """`(n, edge^3)` linear cell index of nodes of `edge` cells (linear index in the grid
+    of nodes), -1 outside the grid."""
+    nn = tuple(-(-res[a] // edge) for a in range(3))
+    return _tile_cell_index(np.asarray(nodes), nn, edge, res)
+
+
+def _width_buckets(m):
+    """Padded widths for row lengths `m`: powers of two and 1.5 x powers of two."""
+    m = np.maximum(np.asarray(m), 1)
+    p2 = 1 << np.ceil(np.log2(m)).astype(np.int64)
+    p15 = (p2 // 4) * 3
+    return np.where((p15 >= m) & (p15 >= 8), p15, p2)
+
+
+def _pad_rows(light, start, seg_len, null, width):
+    """`(n, width)` rows of `light[start_i : start_i + seg_len_i]`, null-padded."""
+    nb = seg_len.size
+    lid = np.full((nb, width), null, np.int32)
+    rows = np.repeat(np.arange(nb), seg_len)
+    first = np.repeat(np.cumsum(seg_len) - seg_len, seg_len)
+    cols = np.arange(rows.size) - first
+    lid[rows, cols] = light[np.repeat(start, seg_len) + cols]
+    return lid
+
+
+def _write_lists(cells, counts, cell, idx, cnt):
+    ok = cell >= 0
+    cells[cell[ok]] = idx[ok]
+    counts[cell[ok]] += cnt[ok]
+
+
+def _select_stage(light, tl, tau_tl, cells, counts, jpn, lo, h, res, tile, sub, k, t,
+                  margin, iters=12):
+    """Lists of the cells of the tiles of (light, tile) pairs `light, tl` that survived
+    the tile pruning (`tau_tl`: the tile thresholds, per tile); adds their counts.
+    Returns the (light, subtile) pairs that are only counted and the subtile grid."""
+    sgrid = tuple(-(-res[a] // sub) for a in range(3))
     if light.size == 0:
-        return
-    order = np.lexsort((light, tl))  # tile-major, light ascending inside a tile
-    light, tl = light[order].astype(np.int32), tl[order]
-    tile_start = np.searchsorted(tl, np.arange(num_tiles + 1), side="left")
+        return np.zeros(0, np.int32), np.zeros(0, np.int32), sgrid
+    num_tiles_all = tau_tl.size
+    key = (tl.astype(np.int64) << 32) | light.astype(np.int64)
+    key.sort()
+    tl = (key >> 32).astype(np.int32)
+    light = (key & 0xFFFFFFFF).astype(np.int32)
+    del key
+    tile_start = np.searchsorted(tl, np.arange(num_tiles_all + 1), side="left")
     m_t = np.diff(tile_start)
-    s3 = tile ** 3
     busy = np.nonzero(m_t > 0)[0]
-    widths = 1 << np.ceil(np.log2(np.maximum(m_t[busy], 32))).astype(np.int64)
+    widths = 1 << np.ceil(np.log2(np.maximum(m_t[busy], 8))).astype(np.int64)
+    ns = tile // sub
+    nsub, q3 = ns ** 3, sub ** 3
+    _, nty, ntz = (-(-res[a] // tile) for a in range(3))
+    qloc = np.arange(nsub)
+    qx, qy, qz = qloc // (ns * ns), (qloc // ns) % ns, qloc % ns
+    rows_l, nodes_l, part_l, part_n = [], [], [], []
     for width in np.unique(widths):
         width = int(width)
         tsel = busy[widths == width]
         nb = tsel.size
-        group = _pow2(max(1, (1 << 15) // (s3 * width)), 1)
+        group = 1 << int(math.floor(math.log2(max(1, 4096 // width))))
         group = min(group, _pow2(nb, 1))
-        batch = int(max(group, min(nb, (1 << 22) // (s3 * width))))
+        batch = int(max(group, min(nb, (1 << 20) // (nsub * width))))
         batch = -(-batch // group) * group
         nb_pad = -(-nb // batch) * batch
         lid = np.full((nb_pad, width), t, np.int32)
-        seg_len = m_t[tsel]
-        rows = np.repeat(np.arange(nb), seg_len)
-        first = np.repeat(np.cumsum(seg_len) - seg_len, seg_len)
-        cols = np.arange(rows.size) - first
-        src = np.repeat(tile_start[tsel], seg_len) + cols
-        lid[rows, cols] = light[src]
+        lid[:nb] = _pad_rows(light, tile_start[tsel], m_t[tsel], t, width)
         tl_pad = np.zeros(nb_pad, np.int32)
         tl_pad[:nb] = tsel
-        outs = [_tile_dense_jit(jp, jnp.asarray(lid[i:i + batch]),
-                                jnp.asarray(tl_pad[i:i + batch]), lo, h, res, tile, k, group,
-                                select)
-                for i in range(0, nb_pad, batch)]
-        outs = [np.concatenate([np.asarray(o[j]) for o in outs])[:nb]
-                for j in range(len(outs[0]))]
-        cell = outs[-1]
-        ok = cell >= 0
-        counts[cell[ok]] += outs[-2][ok]
-        if select:
-            cells[cell[ok]] = outs[0][ok]
+        tau_pad = np.zeros(nb_pad, np.float32)
+        tau_pad[:nb] = np.maximum(tau_tl[tsel], 0.0)
+        for i in range(0, nb, batch):
+            out = _classify_tile_jit(jpn, jnp.asarray(lid[i:i + batch]),
+                                     jnp.asarray(tl_pad[i:i + batch]),
+                                     jnp.asarray(tau_pad[i:i + batch]), lo, h, res, tile, sub,
+                                     k, margin, group, iters)
+            m = min(batch, nb - i)
+            nsurv, packed, nfull, part = (np.asarray(o)[:m] for o in out)
+            tt = tl_pad[i:i + m]
+            tx, ty, tz = tt // (nty * ntz), (tt // ntz) % nty, tt % ntz
+            sx, sy, sz = tx[:, None] * ns + qx, ty[:, None] * ns + qy, tz[:, None] * ns + qz
+            s_ok = (sx < sgrid[0]) & (sy < sgrid[1]) & (sz < sgrid[2])
+            snode = np.where(s_ok, (sx * sgrid[1] + sy) * sgrid[2] + sz, 0)  # (m, nsub)
+            # full lights that are not survivors: counted in every cell of the subtile
+            cnt_full = nfull[s_ok]
+            if cnt_full.any():
+                cell = _node_cells(snode[s_ok], res, sub)
+                okc = cell >= 0
+                counts[cell[okc]] += np.broadcast_to(cnt_full[:, None], cell.shape)[okc]
+            bi, qi = np.nonzero(nsurv > 0)
+            nodes_l.append(snode[bi, qi])
+            rows_l.append((packed, bi, qi, nsurv[bi, qi]))
+            pb, pq, pm = np.nonzero(part)
+            part_l.append(lid[i + pb, pm])
+            part_n.append(snode[pb, pq])
+    # the survivors of each subtile: exact keys of its cells, sorted on the host
+    nodes = np.concatenate(nodes_l)
+    nsv = np.concatenate([r[3] for r in rows_l])
+    wb = _width_buckets(np.maximum(nsv, 8))
+    offs = np.cumsum([0] + [r[1].size for r in rows_l])
+    for width in np.unique(wb):
+        width = int(width)
+        parts = []
+        for j, (packed, bi, qi, _) in enumerate(rows_l):
+            s = wb[offs[j]:offs[j + 1]] == width
+            if not s.any():
+                continue
+            rr = packed[bi[s], qi[s], :width]
+            if rr.shape[1] < width:
+                rr = np.pad(rr, ((0, 0), (0, width - rr.shape[1])), constant_values=t)
+            parts.append(rr)
+        lid = np.concatenate(parts)
+        sel_r = np.nonzero(wb == width)[0]
+        # entries past a row's survivor count are null lights already (packed rows)
+        step = _pow2(max(1, (1 << 19) // (q3 * width)))
+        for i in range(0, sel_r.size, step):
+            m = min(step, sel_r.size - i)
+            lrow = np.full((step, width), t, np.int32)
+            lrow[:m] = lid[i:i + m]
+            nrow = np.zeros(step, np.int32)
+            nrow[:m] = nodes[sel_r[i:i + m]]
+            words, cnt = _select_rows_jit(jpn, jnp.asarray(lrow), jnp.asarray(nrow), lo, h,
+                                          res, sub)
+            cell = _node_cells(nrow[:m], res, sub)
+            _write_lists(cells, counts, cell, _take_sorted(np.asarray(words)[:m], k),
+                         np.asarray(cnt)[:m])
+    return (np.concatenate(part_l) if part_l else np.zeros(0, np.int32),
+            np.concatenate(part_n) if part_n else np.zeros(0, np.int32), sgrid)
 
 
 def _fill_counts(counts, tiles_idx, pruned_count, ntiles, tile, res):
