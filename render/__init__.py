@@ -4,9 +4,13 @@ Deferred shading with OpenGL 4.3 (headless EGL by default): a G-buffer pass, sha
 for the real lights, phase 1 (VLM face radiance, uploaded or on the GPU) and a lighting
 pass with direct light and the VLM's indirect light (exact clipped form factor, id
 exclusion, optional candidate grid). Shaders are `.glsl` files in `render/shaders/`.
+The shading model (`model=`, :class:`vlmfit.ShadingModel`, default the seed's) adds
+phase-1 quadrature and, for the shadowed model, indirect shadows from one hemicube
+distance map per VLM face sample (rendered once per VLM upload).
 
 - :func:`render_frame`: one frame, `(H, W, 3)` float32.
 - :class:`Renderer`: GL resources for repeated frames (benchmark, viewer).
+- :func:`hemicube_bytes`: GPU memory of the shadowed model's hemicubes.
 - :func:`create_context`: a headless context, or one clear error saying what to install.
 - :class:`Display`: tone-mapped output and the VLM wireframe for a window (the viewer).
 """
@@ -15,4 +19,5 @@ from ._context import check_context as check_context
 from ._context import create_context as create_context
 from ._display import Display as Display
 from ._renderer import Renderer as Renderer
+from ._renderer import hemicube_bytes as hemicube_bytes
 from ._renderer import render_frame as render_frame
