@@ -74,7 +74,7 @@ def test_render_writes_exr_and_png(tmp_path):
     assert img.shape == (16, 24, 3) and img.max() > 0
     assert os.path.exists(out[:-4] + ".png")
     ref = vlmfit.render_view(scene, vlmfit.cornell_vlm(scene), scene.camera,
-                             indirect_only=True).indirect
+                             indirect_only=True, model="shadowed").indirect
     np.testing.assert_allclose(img, ref, rtol=1e-5, atol=1e-7)
 
 

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from ._common import add_scene_argument, load_scene_arg
+from ._common import add_model_argument, add_scene_argument, load_scene_arg
 
 
 def register(sub):
@@ -16,6 +16,7 @@ def register(sub):
     p.add_argument("--spp", type=int, default=1024, help="reference samples per pixel")
     p.add_argument("--seed", type=int, default=1000, help="reference seed")
     p.add_argument("--json", help="also write the rows to this JSON file")
+    add_model_argument(p)
     p.set_defaults(func=run)
 
 
@@ -31,7 +32,7 @@ def run(args) -> int:
     vlm = load_vlm(args.vlm).validate(args.vlm, len(scene.names))
     views = load_views(args.views)
     refs, errs = optim.render_references(scene, views, spp=args.spp, seed=args.seed)
-    rows, _ = optim.evaluate_vlm(scene, vlm, views, refs, errs)
+    rows, _ = optim.evaluate_vlm(scene, vlm, views, refs, errs, model=args.model)
     print(f"{'view':>4} {'rel_L2':>8} {'PSNR_dB':>8} {'ref_noise':>9}")
     for r in rows:
         print(f"{r['view']:>4} {r['rel_l2']:>8.4f} {r['psnr']:>8.2f} {r['noise_floor']:>9.4f}")

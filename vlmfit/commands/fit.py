@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import os
 
-from ._common import add_scene_argument, ensure_dir, load_scene_arg
+from ._common import add_model_argument, add_scene_argument, ensure_dir, load_scene_arg
 
 
 def add_fit_options(p):
@@ -29,6 +29,7 @@ def add_fit_options(p):
     p.add_argument("--checkpoint-every", type=int, default=10, help="steps between checkpoints")
     p.add_argument("--resume", action="store_true", help="continue from DIR/checkpoint.npz")
     p.add_argument("--seed", type=int, default=0, help="pixel subset and reference seed")
+    add_model_argument(p)
 
 
 def register(sub):
@@ -74,6 +75,7 @@ def run_fit(args, scene, start, views, targets, weights, out, label="fit"):
     import time
 
     import optim
+    import vlmfit
     from optim._outputs import write_loss_curve, write_summary, write_view_images
     from vlmfit import VlmfitError, render_view, save_vlm
 
@@ -83,7 +85,7 @@ def run_fit(args, scene, start, views, targets, weights, out, label="fit"):
               for k, (v, t, w) in enumerate(zip(views, targets, weights))]
     prob = optim.FitProblem(scene, param, tviews, priors=build_priors(args),
                             pixels_per_view=args.pixels, relative=args.relative,
-                            seed=args.seed)
+                            seed=args.seed, model=args.model)
     bar, callback = progress_bar(args.steps, label)
     fallback = None if args.fallback in ("none", "") else args.fallback
     if fallback is not None and fallback not in optim.SOLVERS:
@@ -102,8 +104,10 @@ def run_fit(args, scene, start, views, targets, weights, out, label="fit"):
     wall = time.perf_counter() - t0
     rows = []
     for k, (v, t, w) in enumerate(zip(views, targets, weights)):
-        s_img = render_view(scene, start, v.camera, v.lights, indirect_only=True).indirect
-        f_img = render_view(scene, res.vlm, v.camera, v.lights, indirect_only=True).indirect
+        s_img = render_view(scene, start, v.camera, v.lights, indirect_only=True,
+                            model=args.model).indirect
+        f_img = render_view(scene, res.vlm, v.camera, v.lights, indirect_only=True,
+                            model=args.model).indirect
         write_view_images(out, k, t, s_img, f_img)
         m = None if w is None else (w.reshape(w.shape[0], w.shape[1], -1).max(-1) > 0)
         tt, ss, ff = (t, s_img, f_img) if m is None else (t[m], s_img[m], f_img[m])
@@ -113,8 +117,8 @@ def run_fit(args, scene, start, views, targets, weights, out, label="fit"):
     write_loss_curve(os.path.join(out, "loss.png"), res.losses, res.times,
                                     title=f"{label}: {res.solvers[-1] if res.solvers else ''}")
     summary = {"command": label, "faces": res.vlm.num_faces, "positions": positions,
-               "solver": args.solver, "fit": res.summary(), "fit_wall_s": wall,
-               "views": rows, "losses": res.losses}
+               "model": vlmfit.shading_model(args.model).to_dict(), "solver": args.solver,
+               "fit": res.summary(), "fit_wall_s": wall, "views": rows, "losses": res.losses}
     write_summary(os.path.join(out, "summary.json"), summary)
     return summary, res
 

@@ -66,7 +66,7 @@ def run(args) -> int:
             heldout_refs=hrefs, callback=report, solver=args.solver, max_steps=args.steps,
             positions=positions, pixels_per_view=args.pixels, colors_linear=not args.no_linear,
             priors=optim.Priors(behind=args.behind, ridge=args.ridge, smooth=args.smooth),
-            offset=args.offset)
+            offset=args.offset, model=args.model)
         if best is None:
             print(f"no budget up to {args.budget} reached held-out relative L2 "
                   f"{args.tolerance}; fitting the largest")
@@ -80,8 +80,8 @@ def run(args) -> int:
         summary["budget_curve"] = curve
         summary["tolerance"] = args.tolerance
     if held:
-        hs, _ = optim.evaluate_vlm(scene, start, held, hrefs)
-        hf, _ = optim.evaluate_vlm(scene, res.vlm, held, hrefs)
+        hs, _ = optim.evaluate_vlm(scene, start, held, hrefs, model=args.model)
+        hf, _ = optim.evaluate_vlm(scene, res.vlm, held, hrefs, model=args.model)
         summary["heldout"] = [{"view": a["view"], "start_rel_l2": a["rel_l2"],
                                "fit_rel_l2": b["rel_l2"], "start_psnr": a["psnr"],
                                "fit_psnr": b["psnr"]} for a, b in zip(hs, hf)]
