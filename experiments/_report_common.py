@@ -167,6 +167,17 @@ def save_figure(fig, path: str, machine_text: str, note: str = "") -> str:
     return path
 
 
+def cached_scene(ctx, path):
+    """`vlmfit.load_scene(path)`, loaded once per report run (the default camera's size
+    does not matter: every section passes its own cameras)."""
+    import vlmfit
+
+    cache = ctx.setdefault("scenes", {})
+    if path not in cache:
+        cache[path] = vlmfit.load_scene(path)
+    return cache[path]
+
+
 @contextlib.contextmanager
 def quiet_grid_log():
     """Silence the grid's overflow warnings (the report records overflow in its tables)."""

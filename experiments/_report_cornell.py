@@ -178,11 +178,12 @@ class GLTimer:
         except Exception as exc:  # noqa: BLE001 - VlmfitError or a driver error
             raise NotRun(f"GL renderer unavailable: {exc}") from exc
 
-    def frame_time(self, vlm, view, grid, repeats, radiance=None):
+    def frame_time(self, vlm, view, grid, repeats, radiance=None, update_shadows=True):
         """`(frame, lighting)` :class:`Timing` of an indirect-only frame (shadow maps
-        re-rendered, G-buffer, phase 1 on the GPU unless `radiance` is given, lighting), with
-        `ctx.finish()` after each pass (the renderer's `timings=True`); `lighting` is
-        the phase-2 pass alone."""
+        re-rendered unless `update_shadows=None`: static lights, maps rendered once in
+        the warm-up; G-buffer, phase 1 on the GPU unless `radiance` is given, lighting),
+        with `ctx.finish()` after each pass (the renderer's `timings=True`); `lighting`
+        is the phase-2 pass alone."""
         r = self.r
         r.set_camera(view.camera)
         r.set_lights(view.lights)
@@ -190,7 +191,7 @@ class GLTimer:
         light = []
 
         def once():
-            r.render(indirect_only=True, timings=True, update_shadows=True)
+            r.render(indirect_only=True, timings=True, update_shadows=update_shadows)
             r.ctx.finish()
             light.append(r.timings.get("lighting", float("nan")) / 1e3)
 

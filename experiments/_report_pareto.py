@@ -38,14 +38,80 @@ def tolerance_pick(rows, tol, time_key):
     return min(ok, key=lambda r: r[time_key]) if ok else None
 
 
+def plot_front(ax, rows, key, tolerance, pick):
+    """One panel: error against the `key` frame time of every configuration (fitted:
+    squares, unfitted: circles; grids hollow and orange), horizontal bars = the timing
+    spread, the Pareto front as a step line, the tolerance and its pick (a red star)."""
+    pts = [(r[key], r["error"]) for r in rows]
+    front = pareto_front(pts)
+    for fitted, marker in ((False, "o"), (True, "s")):
+        sel = [r for r in rows if r["fitted"] == fitted]
+        if not sel:
+            continue
+        gridded = np.array([r["grid"] != "none" for r in sel])
+        x = np.array([r[key] for r in sel])
+        y = np.array([r["error"] for r in sel])
+        xe = np.array([r[key + "_spread"] for r in sel])
+        lab = "fitted" if fitted else "unfitted"
+        if (~gridded).any():
+            ax.errorbar(x[~gridded], y[~gridded], xerr=xe[~gridded], fmt=marker, color="C0",
+                        label=f"{lab}, no grid", ms=5, capsize=2)
+        if gridded.any():
+            ax.errorbar(x[gridded], y[gridded], xerr=xe[gridded], fmt=marker, color="C1",
+                        label=f"{lab}, grid", ms=5, capsize=2, mfc="none")
+    fx = [pts[i][0] for i in front]
+    fy = [pts[i][1] for i in front]
+    ax.step(fx, fy, where="post", color="k", lw=1, label="Pareto front")
+    ax.axhline(tolerance, color="r", ls=":", lw=1, label=f"tolerance {tolerance}")
+    if pick is not None:
+        ax.plot([pick[key]], [pick["error"]], "*", color="r", ms=14,
+                label=f"tolerance pick: {pick['vlm']} grid {pick['grid']}")
+    else:
+        ax.plot([], [], "*", color="r", ms=10, label="tolerance pick: none reaches it")
+    for r in rows:
+        if r["grid"] == "none":
+            ax.annotate(str(r["faces"]), (r[key], r["error"]), fontsize=7,
+                        xytext=(3, 3), textcoords="offset points")
+        elif r in [rows[i] for i in front]:
+            ax.annotate(f"{r['grid'].split('x')[0]}^3/{r['capacity']}/{r['range']:g}",
+                        (r[key], r["error"]), fontsize=6, xytext=(3, -8),
+                        textcoords="offset points", color="C1")
+    ax.set_xscale("log")
+    ax.set_xlabel(f"{'JAX' if key == 'jax_ms' else 'GL'} frame time (ms, median)")
+    ax.set_ylabel("held-out relative L2 (indirect)")
+    ax.legend(fontsize=7)
+
+
 def grid_configs(mode):
-    """(resolution, capacity, range) grid configurations per report size."""
+    """(resolution, capacity, range) grid configurations per report size. Capacity
+    "all" = the VLM's face count (with a range of 64 face radii every face is a
+    candidate everywhere in the Cornell box: the grid's error is the dense error, the
+    check that the grid path is right); these and capacities >= 256 are tried on the
+    largest VLM only. Small ranges (1.5, 4) lose most of the light in the small closed
+    box; 16 keeps the error within a few % of dense (measured: 544 faces, 8^3, capacity
+    256: 0.2004 against 0.1999 dense)."""
     if mode == "smoke":
-        return [((4, 4, 4), 8, 2.0)]
+        return [((4, 4, 4), 8, 2.0), ((4, 4, 4), "all", 64.0)]
     if mode == "quick":
-        return [((4, 4, 4), 16, 1.5), ((4, 4, 4), 128, 4.0), ((8, 8, 8), 384, 2.0)]
-    return [(res, cap, rng) for res in ((4, 4, 4), (8, 8, 8)) for cap in (16, 128, 384)
-            for rng in (1.5, 4.0)]
+        return [((4, 4, 4), 16, 1.5), ((4, 4, 4), 128, 8.0), ((4, 4, 4), 256, 16.0),
+                ((8, 8, 8), 256, 16.0), ((4, 4, 4), "all", 64.0)]
+    return [(res, cap, rng) for res in ((4, 4, 4), (8, 8, 8))
+            for cap, rng in ((16, 1.5), (128, 4.0), (128, 16.0), (256, 16.0), (512, 16.0))
+            ] + [((4, 4, 4), "all", 64.0)]
+
+
+def configs_for(vlm, largest, mode):
+    """The grid configurations tried on `vlm` (capacities resolved to ints): capacities
+    below its face count; "all" and capacities >= 256 on the largest VLM only."""
+    out = []
+    for res, cap, rng in grid_configs(mode):
+        big = cap == "all" or cap >= 256
+        if big and vlm.num_faces != largest:
+            continue
+        c = vlm.num_faces if cap == "all" else cap
+        if c < vlm.num_faces or cap == "all":
+            out.append((res, c, rng))
+    return out
 
 
 def grid_stats(grid):
@@ -100,7 +166,7 @@ def run(ctx, out_dir, mode, repeats, tolerance) -> SectionResult:
             # largest VLM only), capacities below the face count
             if build_grid is not None and vlm.num_faces >= min(60, largest) and (
                     mode != "smoke" or vlm.num_faces == largest):
-                configs += [c for c in grid_configs(mode) if c[1] < vlm.num_faces]
+                configs += configs_for(vlm, largest, mode)
             for cfg in configs:
                 grid = None
                 row = {"vlm": label, "faces": int(vlm.num_faces),
@@ -114,8 +180,13 @@ def run(ctx, out_dir, mode, repeats, tolerance) -> SectionResult:
                                           range=cfg[2], method="fast",
                                           bounds=grid_bounds(scene))
                     row.update(grid_stats(grid))
-                err, per, _ = cb.heldout_error(vlm, grid)
+                err, per, imgs = cb.heldout_error(vlm, grid)
+                energy = float(sum(np.sum(i, dtype=np.float64) for i in imgs))
+                if cfg is None:
+                    dense_energy = energy
                 row["error"] = err
+                # the share of the dense indirect energy (held-out views) the grid drops
+                row["energy_loss"] = max(0.0, 1.0 - energy / max(dense_energy, 1e-30))
                 row["error_views"] = " ".join(f"{e:.3f}" for e in per)
                 t = jax_frame_time(scene, vlm, view0, gb0, grid, repeats)
                 row["jax_ms"] = 1e3 * t.median
@@ -139,46 +210,11 @@ def run(ctx, out_dir, mode, repeats, tolerance) -> SectionResult:
             r[f"front_{key[:-3]}"] = i in front
     picks = {k: tolerance_pick(rows, tolerance, k) for k in keys}
     res.tables["pareto_cornell"] = rows
-    res.notes.append("large scene (Sponza / conference) Pareto front: not run: not "
-                     "implemented in this report (its path-traced held-out references and "
-                     "a generated VLM's fit do not fit the time budget on 2 CPU cores); "
-                     "Sponza frame times are in section 4")
     # chart
     fig, axes = new_figure(len(keys))
     for ax, key in zip(axes, keys):
-        pts = [(r[key], r["error"]) for r in rows]
-        front = pareto_front(pts)
-        for fitted, marker in ((False, "o"), (True, "s")):
-            sel = [r for r in rows if r["fitted"] == fitted]
-            if not sel:
-                continue
-            gridded = np.array([r["grid"] != "none" for r in sel])
-            x = np.array([r[key] for r in sel])
-            y = np.array([r["error"] for r in sel])
-            xe = np.array([r[key + "_spread"] for r in sel])
-            lab = "fitted" if fitted else "unfitted"
-            ax.errorbar(x[~gridded], y[~gridded], xerr=xe[~gridded], fmt=marker, color="C0",
-                        label=f"{lab}, no grid", ms=5, capsize=2)
-            if gridded.any():
-                ax.errorbar(x[gridded], y[gridded], xerr=xe[gridded], fmt=marker, color="C1",
-                            label=f"{lab}, grid", ms=5, capsize=2, mfc="none")
-        fx = [pts[i][0] for i in front]
-        fy = [pts[i][1] for i in front]
-        ax.step(fx, fy, where="post", color="k", lw=1, label="Pareto front")
-        ax.axhline(tolerance, color="r", ls=":", lw=1, label=f"tolerance {tolerance}")
-        pick = picks[key]
-        if pick is not None:
-            ax.plot([pick[key]], [pick["error"]], "*", color="r", ms=14,
-                    label=f"tolerance pick: {pick['vlm']} grid {pick['grid']}")
-        for r in rows:
-            if r["grid"] == "none":
-                ax.annotate(str(r["faces"]), (r[key], r["error"]), fontsize=7,
-                            xytext=(3, 3), textcoords="offset points")
-        ax.set_xscale("log")
-        ax.set_xlabel(f"{'JAX' if key == 'jax_ms' else 'GL'} frame time (ms, median)")
-        ax.set_ylabel("held-out relative L2 (indirect)")
+        plot_front(ax, rows, key, tolerance, picks[key])
         ax.set_title(f"Cornell box, {cb.width}x{cb.height}, {len(refs)} held-out views")
-        ax.legend(fontsize=7)
     png = "pareto_cornell.png"
     save_figure(fig, os.path.join(out_dir, png), ctx["machine_line"],
                 f"median of {repeats} repeats, bars = half IQR; reference noise "

@@ -89,8 +89,8 @@ def grid_table(ctx, mode, log=print):
 RENDER = {
     "smoke": None,  # no Sponza frame timings in the test size
     "quick": {"sizes": (20, 240), "lists": (10, 120), "width": 160, "height": 90,
-              "jax_size": (80, 45), "repeats": 2, "jax_repeats": 1, "grid_faces": 2000,
-              "resolution": 20},
+              "jax_size": (80, 45), "repeats": 2, "jax_repeats": 1, "grid_faces": 1000,
+              "resolution": 16},
     "full": {"sizes": tuple(range(20, 241, 20)), "lists": tuple(range(10, 121, 10)),
              "width": 1280, "height": 720, "jax_size": (320, 180), "repeats": 5,
              "jax_repeats": 3, "grid_faces": 10000, "resolution": 50},
@@ -111,9 +111,9 @@ def render_tables(ctx, mode):
         from render import Renderer
     except ImportError as exc:
         raise NotRun(f"the GL renderer is not importable ({exc})") from exc
-    import vlmfit
+    from ._report_common import cached_scene
 
-    scene = vlmfit.load_scene(br.SPONZA, width=cfg["width"], height=cfg["height"])
+    scene = cached_scene(ctx, br.SPONZA)  # shared with the large-scene Pareto section
     try:
         renderer = Renderer(scene, br.bench_camera(cfg["width"], cfg["height"]), scene.lights)
     except Exception as exc:  # noqa: BLE001 - no GL context here
@@ -231,8 +231,12 @@ def run(ctx, out_dir, mode, repeats) -> SectionResult:
            title="Table 5.3: frame time vs list size")
     ax.legend(fontsize=7)
     save_figure(fig, os.path.join(out_dir, "seed_tables.png"), ctx["machine_line"],
-                f"build times: median of {cfg['grid_repeats']} builds after a warm-up "
-                "(bench_grid reports medians only); dashed: the seed's GTX 950 numbers")
+                (f"frame times: median of {RENDER[mode]['repeats']} frames after a "
+                 "warm-up, bars = half IQR (JAX: median of "
+                 f"{RENDER[mode]['jax_repeats']}); " if RENDER[mode] else "")
+                + f"build times: median of {cfg['grid_repeats']} builds after a warm-up "
+                "(no spread: bench_grid reports medians only); dashed: the seed's GTX 950 "
+                "numbers")
     res.figures.append("seed_tables.png")
     if t52:
         honest = [r for r in t52 if not r.get("seed_extrapolated")]

@@ -51,6 +51,7 @@ def run(ctx, out_dir, mode, repeats) -> SectionResult:
     res = SectionResult("3. Error against VLM size: unfitted against fitted")
     cb = ctx["cornell"]
     rows = []
+    bars = {}  # label -> kind -> per-held-out-view errors (the plotted spread)
     vlms = ctx.setdefault("vlms", {})
     fitter = None
     try:
@@ -63,6 +64,7 @@ def run(ctx, out_dir, mode, repeats) -> SectionResult:
         vlms[label] = vlm
         err, per, _ = cb.heldout_error(vlm)
         row = {"vlm": label, "faces": int(vlm.num_faces), "unfitted_error": err}
+        spread = {"unfitted": per}
         if fitter is not None and label in FIT[mode]:
             try:
                 colours = fitter.colours_only(label, vlm, mode)
@@ -70,26 +72,31 @@ def run(ctx, out_dir, mode, repeats) -> SectionResult:
             except Exception as exc:  # noqa: BLE001 - report the failure, keep going
                 row["fit_status"] = f"failed: {type(exc).__name__}: {exc}"[:120]
             else:
-                cerr, _, _ = cb.heldout_error(colours)
-                ferr, _, _ = cb.heldout_error(fit.vlm)
+                cerr, cper, _ = cb.heldout_error(colours)
+                ferr, fper, _ = cb.heldout_error(fit.vlm)
+                spread.update(colours_only=cper, fitted=fper)
                 vlms["fit-" + label] = fit.vlm
                 row.update({"colours_only_error": cerr, "fitted_error": ferr,
                             "fit_seconds": fit.seconds, "fit_solver": fit.solver,
                             "fit_steps": fit.steps, "fit_status": fit.status})
+        for kind, per_view in spread.items():
+            row[f"{kind}_views"] = " ".join(f"{e:.3f}" for e in per_view)
         rows.append(row)
+        bars[label] = spread
     res.tables["size_cornell"] = rows
     fig, (ax,) = new_figure()
-    x = np.array([r["faces"] for r in rows])
-    order = np.argsort(x)
-    ax.plot(x[order], np.array([r["unfitted_error"] for r in rows])[order], "o-",
-            label="unfitted (albedo colours)")
-    for key, lab, mk in (("colours_only_error", "colours only (exact linear stage)", "^--"),
+    for key, lab, mk in (("unfitted_error", "unfitted (albedo colours)", "o-"),
+                         ("colours_only_error", "colours only (exact linear stage)", "^--"),
                          ("fitted_error", "fitted (colours + positions)", "s-")):
-        fr = [r for r in rows if key in r]
+        fr = sorted((r for r in rows if key in r), key=lambda r: r["faces"])
         if fr:
-            fx = np.array([r["faces"] for r in fr])
-            o = np.argsort(fx)
-            ax.plot(fx[o], np.array([r[key] for r in fr])[o], mk, label=lab)
+            kind = key[:-len("_error")]
+            y = np.array([r[key] for r in fr])
+            per = [bars[r["vlm"]][kind] for r in fr]
+            yerr = np.array([[max(0.0, v - min(p)) for v, p in zip(y, per)],
+                             [max(0.0, max(p) - v) for v, p in zip(y, per)]])
+            ax.errorbar([r["faces"] for r in fr], y, yerr=yerr, fmt=mk, capsize=2,
+                        label=lab)
     ax.axhline(TARGET, color="r", ls=":", lw=1, label=f"goal {TARGET}")
     ax.axhline(cb.reference_noise(), color="0.5", ls="--", lw=1, label="reference noise")
     ax.set_xscale("log")
@@ -100,7 +107,9 @@ def run(ctx, out_dir, mode, repeats) -> SectionResult:
     png = "size_cornell.png"
     save_figure(fig, os.path.join(out_dir, png), ctx["machine_line"],
                 f"{len(cb.heldout_refs())} held-out views, {cb.heldout_spp} spp references; "
-                f"fits: {len(cb.train_views)} training views, LM")
+                "points: the error over all held-out views together, bars: the range of "
+                "the per-view errors (errors are deterministic given the seeded references: "
+                f"no repeats); fits: {len(cb.train_views)} training views, LM")
     res.figures.append(png)
     # headline: the smallest VLM reaching the goal, else the best reached
     cands = []

@@ -36,7 +36,7 @@ def _has_generate():
 
 
 FIT_SOLVERS = {"smoke": {"budget": 16, "steps": 2, "pixels": 96, "solvers": ("adam",)},
-               "quick": {"budget": 32, "steps": 8, "pixels": 128, "solvers": SOLVERS},
+               "quick": {"budget": 32, "steps": 5, "pixels": 96, "solvers": SOLVERS},
                "full": {"budget": 64, "steps": 20, "pixels": 256, "solvers": SOLVERS}}
 
 
@@ -66,7 +66,17 @@ def run_fit_solvers(ctx, out_dir, mode, fs) -> SectionResult:
     curve, summary = fs.solver_comparison(setup, budget=cfg["budget"], steps=cfg["steps"],
                                           pixels=cfg["pixels"], solvers=cfg["solvers"],
                                           out_dir=sub)
-    res.tables["solvers"] = [dict(r) for r in summary]
+    from ._report_common import Timing
+
+    summary = [dict(r) for r in summary]
+    for r in summary:
+        # per-step wall time after the first step (which compiles): median and spread
+        t = [c["seconds"] for c in curve if c["solver"] == r["solver"]]
+        steps = Timing(tuple(np.diff(t[1:]))) if len(t) > 2 else None
+        r["first_step_s"] = t[1] - t[0] if len(t) > 1 else np.nan
+        r["step_ms_median"] = 1e3 * steps.median if steps else np.nan
+        r["step_ms_spread"] = 1e3 * steps.spread if steps else np.nan
+    res.tables["solvers"] = summary
     res.tables["solvers_curve"] = [dict(r) for r in curve]
     fig, axes = new_figure(2)
     ax = axes[0]
@@ -87,8 +97,10 @@ def run_fit_solvers(ctx, out_dir, mode, fs) -> SectionResult:
            title="training loss per step")
     ax.legend(fontsize=7)
     save_figure(fig, os.path.join(out_dir, "solvers_cornell.png"), ctx["machine_line"],
-                "one fit per solver (no repeats; wall time includes compiling the first "
-                "step); start = optim's generated VLM with exact colours")
+                "one fit per solver (its wall time includes compiling the first step); "
+                "per-step time = median of the later steps, spread = half IQR (table "
+                "`solvers`: step_ms_median, step_ms_spread); start = optim's generated VLM "
+                "with exact colours")
     res.figures.append("solvers_cornell.png")
     res.text.append(f"`experiments.fit_solvers.solver_comparison` (budget {cfg['budget']}, "
                     f"{cfg['steps']} steps, {cfg['pixels']} pixels per training view, "

@@ -44,7 +44,7 @@ def config(mode):
         # the grid situations (plain autodiff through the grid query: minutes per fit
         # here) and the rest run in the full size
         return {"solvers": ("lm", "adam"), "seeds": 2, "perturb": (0.01,),
-                "situations": ("perturb", "horizon", "bright"), "steps": 8}
+                "situations": ("perturb", "horizon", "bright"), "steps": 5}
     return {"solvers": ("lm", "gn", "bfgs", "adam"), "seeds": 4,
             "perturb": (0.003, 0.01, 0.03, 0.1),
             "situations": ("perturb", "horizon", "grid-range", "grid-overflow",
@@ -234,25 +234,29 @@ def run(ctx, out_dir, mode) -> SectionResult:
     solvers = list(dict.fromkeys(r["solver"] for r in rows))
     frac = np.full((len(solvers), len(sits)), np.nan)
     err = np.full_like(frac, np.nan)
+    worst_e = np.full_like(frac, np.nan)
     for r in rows:
         i, j = solvers.index(r["solver"]), sits.index(r["situation"])
         frac[i, j], err[i, j] = r["converged"], r["median_error"]
+        worst_e[i, j] = r["worst_error"]
     fig, (ax,) = new_figure(1, width=max(7.5, 1.2 * len(sits) + 2.5),
                             height=2.8 + 0.6 * len(solvers))
     im = ax.imshow(frac, vmin=0, vmax=1, cmap="RdYlGn", aspect="auto")
     for i in range(len(solvers)):
         for j in range(len(sits)):
-            ax.text(j, i, f"{frac[i, j]:.0%}\n{err[i, j]:.3g}", ha="center", va="center",
-                    fontsize=7)
+            ax.text(j, i, f"{frac[i, j]:.0%}\n{err[i, j]:.3g}\n({worst_e[i, j]:.3g})",
+                    ha="center", va="center", fontsize=7)
     ax.set_xticks(range(len(sits)), sits, rotation=30, ha="right", fontsize=8)
     ax.set_yticks(range(len(solvers)), solvers)
-    ax.set_title(f"fraction of {cfg['seeds']} seed(s) converged (median final error)\n"
+    ax.set_title(f"fraction of {cfg['seeds']} seed(s) converged, median final error "
+                 "(worst seed)\n"
                  f"{cfg['steps']} steps per fit, truth VLM {truth.num_faces} faces",
                  fontsize=9)
     fig.colorbar(im, ax=ax, fraction=0.03)
     save_figure(fig, os.path.join(out_dir, "stability_map.png"), ctx["machine_line"],
                 f"synthetic targets at {len(views)} training views; converged = {TOL} "
-                "rel. L2 (impossible: below start)")
+                f"rel. L2 (impossible: below start); median of {cfg['seeds']} seeds, "
+                "spread = the worst seed (in brackets)")
     res.figures.append("stability_map.png")
     # what the worst run of each situation looked like
     import matplotlib.pyplot as plt
@@ -272,8 +276,9 @@ def run(ctx, out_dir, mode) -> SectionResult:
         write_png(os.path.join(out_dir, f"stability_worst_{name}.png"),
                   np.concatenate([tgt, img, diff], 1), exposure=1.0 / scale)
     save_figure(fig, os.path.join(out_dir, "stability_failures.png"), ctx["machine_line"],
-                "worst run per situation (non-converged first, then the largest error); "
-                "training view 0, one exposure per row (the target's 99th percentile)")
+                "worst run per situation (non-converged first, then the largest error; "
+                "single runs, no repeats); training view 0, one exposure per row (the "
+                "target's 99th percentile)")
     res.figures.append("stability_failures.png")
     res.text.append("Converged: " + __doc__.split("Converged means: ")[1].strip())
     return res

@@ -8,6 +8,7 @@ Sections (each a function returning its tables and writing its PNG; a section wh
 dependency is missing is reported as "not run: <reason>"):
 
 1. error against frame time, the Pareto front (Cornell box; JAX and GL renderers);
+1b. the same on a large scene (Sponza, generated unfitted VLMs, a held-out view);
 2. error against fitting wall time per solver (the fitting contributor's experiment);
 3. error against VLM size, unfitted against fitted;
 4. the seed's Tables 5.1-5.3 on this machine beside the seed's GTX 950 numbers;
@@ -22,10 +23,13 @@ report is measured by the run that wrote it.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import datetime
 import json
 import os
+import shutil
 import sys
+import tempfile
 import time
 
 MODES = {
@@ -34,23 +38,32 @@ MODES = {
     # timing repeats
     "smoke": {"size": 24, "spp": 64, "heldout_spp": 64, "heldout": 1, "train": 2,
               "repeats": 2},
-    "quick": {"size": 32, "spp": 128, "heldout_spp": 512, "heldout": 3, "train": 9,
+    "quick": {"size": 32, "spp": 128, "heldout_spp": 512, "heldout": 3, "train": 3,
               "repeats": 5},
     "full": {"size": 48, "spp": 256, "heldout_spp": 1024, "heldout": 3, "train": 9,
              "repeats": 7},
 }
-SECTION_ORDER = ("pareto", "solvers", "size", "seed", "stability")
+SECTION_ORDER = ("pareto", "pareto_large", "solvers", "size", "seed", "stability")
 # execution order: fits (size) first, so the Pareto front can include fitted VLMs
-RUN_ORDER = ("size", "pareto", "solvers", "seed", "stability")
+RUN_ORDER = ("size", "pareto", "pareto_large", "solvers", "seed", "stability")
 
 
 def _sections():
-    from . import _report_pareto, _report_seed, _report_size, _report_solvers, _report_stability
+    from . import (
+        _report_large,
+        _report_pareto,
+        _report_seed,
+        _report_size,
+        _report_solvers,
+        _report_stability,
+    )
 
     return {
         "size": lambda ctx, a: _report_size.run(ctx, a.out, a.mode, a.repeats),
         "pareto": lambda ctx, a: _report_pareto.run(ctx, a.out, a.mode, a.repeats,
                                                     a.tolerance),
+        "pareto_large": lambda ctx, a: _report_large.run(ctx, a.out, a.mode, a.repeats,
+                                                         a.tolerance),
         "solvers": lambda ctx, a: _report_solvers.run(ctx, a.out, a.mode),
         "seed": lambda ctx, a: _report_seed.run(ctx, a.out, a.mode, a.repeats),
         "stability": lambda ctx, a: _report_stability.run(ctx, a.out, a.mode),
@@ -59,11 +72,45 @@ def _sections():
 
 TITLES = {
     "pareto": "1. Error against frame time (Pareto front), Cornell box",
+    "pareto_large": "1b. Error against frame time (Pareto front), large scene (Sponza)",
     "solvers": "2. Error against fitting wall time, per solver",
     "size": "3. Error against VLM size: unfitted against fitted",
     "seed": "4. The seed's tables on this machine",
     "stability": "5. Stability map",
 }
+
+
+@contextlib.contextmanager
+def run_compile_cache():
+    """A JAX compilation cache in a temporary folder for the duration of one report run
+    (then removed, and JAX's settings restored): a computation traced again with the
+    same shapes (a solver restarted on the same problem, a rebuilt grid) reuses its
+    executable instead of compiling again. Every first compilation still happens in the
+    run, and in its timings. Left alone if the caller already set a cache folder."""
+    import jax
+
+    keys = ("jax_compilation_cache_dir", "jax_persistent_cache_min_compile_time_secs")
+    old = {k: getattr(jax.config, k) for k in keys}
+    if old[keys[0]]:
+        yield old[keys[0]]
+        return
+    try:
+        from jax.experimental.compilation_cache import compilation_cache as cc
+    except ImportError:  # pragma: no cover - older JAX
+        cc = None
+    tmp = tempfile.mkdtemp(prefix="vlmfit-report-xla-")
+    jax.config.update(keys[0], tmp)
+    jax.config.update(keys[1], 0.2)
+    if cc is not None:
+        cc.reset_cache()
+    try:
+        yield tmp
+    finally:
+        for k, v in old.items():
+            jax.config.update(k, v)
+        if cc is not None:
+            cc.reset_cache()
+        shutil.rmtree(tmp, ignore_errors=True)
 
 
 def run_report(out: str, mode: str = "quick", tolerance: float = 0.12, only=None,
@@ -73,6 +120,11 @@ def run_report(out: str, mode: str = "quick", tolerance: float = 0.12, only=None
 
     `mode`: "smoke", "quick" or "full"; `only`: optional subset of section names
     (the others are reported as "not run: not selected")."""
+    with run_compile_cache():
+        return _run_report(out, mode, tolerance, only, repeats, log)
+
+
+def _run_report(out, mode, tolerance, only, repeats, log) -> dict:
     from ._report_common import SectionResult, machine, machine_line, run_section, write_csv
     from ._report_cornell import Cornell
 
@@ -169,7 +221,10 @@ def _write_markdown(out, results, ctx, headline, seconds, tolerance) -> str:
              f"views, references {cb.spp} spp (training) and {cb.heldout_spp} spp "
              "(held-out) from the project's one-bounce path tracer, timings = median of "
              f"{cfg['repeats']} repeats after a warm-up, spread = half the interquartile "
-             "range. Errors are relative L2 of the indirect image.", "",
+             "range. Errors are relative L2 of the indirect image. XLA executables are "
+             "shared within the run through a temporary JAX compilation cache (a "
+             "computation traced again with the same shapes is not compiled twice; "
+             "every first compilation is in the timings; the cache starts empty).", "",
              "## Headline figures", ""]
     names = {"smallest_vlm": "Smallest VLM reaching 0.12 relative L2 (Cornell held-out)",
              "smallest_vlm_frame_time": "Its frame time",
@@ -179,6 +234,7 @@ def _write_markdown(out, results, ctx, headline, seconds, tolerance) -> str:
              "grid_speedup_gl_config": "  Cornell grid, GL",
              "grid_speedup_sponza_gl": "Grid speedup on the large scene (GL frame)",
              "grid_speedup_sponza_gl_config": "  measured on",
+             "large_scene_pick": f"Large scene, `--tolerance {tolerance}` pick",
              "fast_builder_speedup": "Fast builder speedup over the seed's builder",
              "fast_builder_speedup_config": "  measured on"}
     shown = False

@@ -13,7 +13,7 @@ import re
 import pytest
 
 from experiments import _report_common as rc
-from experiments._report_pareto import pareto_front, tolerance_pick
+from experiments._report_pareto import configs_for, pareto_front, tolerance_pick
 
 
 @pytest.fixture(scope="module")
@@ -60,7 +60,8 @@ def test_report_names_machine_and_files_exist(smoke_report):
     assert platform.platform() in text
     assert f"CPU count: {os.cpu_count()}" in text
     assert "## Headline figures" in text
-    for title in ("1. Error against frame time", "2. Error against fitting wall time",
+    for title in ("1. Error against frame time", "1b. Error against frame time",
+                  "2. Error against fitting wall time",
                   "3. Error against VLM size", "4. The seed's tables", "5. Stability map"):
         assert f"## {title}" in text
     pngs = re.findall(r"!\[[^\]]*\]\(([^)]+\.png)\)", text)
@@ -72,6 +73,7 @@ def test_report_names_machine_and_files_exist(smoke_report):
     # the sections that only need the core always run
     assert result["sections"]["size"].not_run is None
     assert result["sections"]["pareto"].not_run is None
+    assert result["sections"]["pareto_large"].not_run is None
     # every section either ran or says why not
     for name, sec in result["sections"].items():
         assert sec.not_run is None or f"not run: {sec.not_run}" in text, name
@@ -149,3 +151,39 @@ def test_cli_lists_report():
     assert "report" in COMMANDS
     args = build_parser().parse_args(["report", "--out", "x", "--quick"])
     assert args.quick and args.out == "x"
+
+
+def test_large_scene_front(smoke_report):
+    """The large-scene section (the Cornell box stands in at the smoke size): a dense and
+    a grid configuration per VLM, the front marked among them, the grid's energy loss in
+    [0, 1], and its capacity-"all" grid at a range covering the box reproduces the dense
+    error (the grid path loses nothing when every face is a candidate)."""
+    _, result, _ = smoke_report
+    rows = result["sections"]["pareto_large"].tables["pareto_large"]
+    assert {r["grid"] for r in rows} >= {"none", "4x4x4"}
+    fronts = [r["front_jax"] for r in rows]
+    assert any(fronts)
+    best = min(rows, key=lambda r: r["error"])
+    assert best["front_jax"]  # the most accurate point is on the front
+    by_vlm = {}
+    for r in rows:
+        by_vlm.setdefault(r["vlm"], {})[r["grid"]] = r
+    for label, cfgs in by_vlm.items():
+        assert "none" in cfgs, label
+        for g, r in cfgs.items():
+            assert 0.0 <= r["energy_loss"] <= 1.0
+            if g != "none" and r["capacity"] == r["faces"]:
+                assert r["error"] == pytest.approx(cfgs["none"]["error"], rel=2e-3, abs=1e-4)
+
+
+def test_grid_configs_for():
+    class V:
+        def __init__(self, n):
+            self.num_faces = n
+
+    small, big = V(64), V(544)
+    got_small = configs_for(small, 544, "quick")
+    got_big = configs_for(big, 544, "quick")
+    assert all(c[1] < 64 for c in got_small)  # no capacity >= faces, no "all"
+    assert ((4, 4, 4), 544, 64.0) in got_big  # "all" = every face, largest VLM only
+    assert any(c[1] >= 256 and c[2] >= 16.0 for c in got_big)
