@@ -137,6 +137,70 @@ def test_builders_identical(cornell, res, cap, rng_, caplog):
         assert len(set(real)) == len(real)
 
 
+@pytest.mark.parametrize("res,cap,rng_,tile,dup", [
+    ((9, 7, 8), 6, 3.0, 4, False),    # subtiles of 2^3 cells, overflow
+    ((11, 9, 10), 7, 2.0, 8, False),  # subtiles of 4^3 cells, overflow
+    ((9, 7, 8), 3, 1.5, 3, False),    # odd tile: no subtile level
+    ((8, 8, 8), 5, 2.5, 4, True),     # every face twice: exact ties in every list
+    ((6, 7, 5), 128, 2.5, 4, False),  # capacity above every count: no overflow
+])
+def test_builders_identical_subtiles(cornell, res, cap, rng_, tile, dup):
+    """The fast builder's second pruning level (subtiles) and host-side sort keep the
+    seed's lists: same order, same tie-break (lower face index), same counts."""
+    scene, vlm = cornell
+    if dup:
+        vlm = vlmfit.concat_vlms([vlm, vlm])
+    gs = vlmfit.build_grid(vlm, res, cap, rng_, method="seed", bounds=scene.bounds)
+    gf = vlmfit.build_grid(vlm, res, cap, rng_, method="fast", bounds=scene.bounds, tile=tile)
+    np.testing.assert_array_equal(np.asarray(gs.cells), np.asarray(gf.cells))
+    np.testing.assert_array_equal(np.asarray(gs.counts), np.asarray(gf.counts))
+    counts = np.asarray(gs.counts)
+    assert (gs.num_overflow > 0) == (cap < counts.max())
+    if dup:  # a face and its copy have the same key: the copy (higher index) comes later
+        cells = np.asarray(gs.cells)
+        t = vlm.num_faces // 2
+        for row in cells[counts > cap]:
+            real = row[row != vlm.num_faces]
+            for a in real[real >= t]:
+                assert a - t in real and np.nonzero(real == a - t)[0][0] < np.nonzero(
+                    real == a)[0][0]
+
+
+def test_host_sort_matches_top_k():
+    """The packed uint64 row sort gives `lax.top_k`'s order (key descending, lower index
+    first on ties), non-candidates (-1) last."""
+    rng = np.random.default_rng(7)
+    key = rng.choice(np.float32([-1.0, 0.0, 0.25, 0.5, 1.0, 3.0]), size=(40, 37))
+    key = np.where(rng.random(key.shape) < 0.3, rng.random(key.shape), key).astype(np.float32)
+    light = np.broadcast_to(np.arange(37, dtype=np.int32), key.shape)
+    words = np.asarray(gb._sort_words(jnp.asarray(key), jnp.asarray(light)))
+    for k in (1, 5, 16, 37, 40):
+        got = gb._take_sorted(words, k)
+        kk = min(k, 37)
+        val, idx = jax.lax.top_k(jnp.asarray(key), kk)
+        want = np.where(np.asarray(val) >= 0, np.asarray(idx), -1)
+        np.testing.assert_array_equal(got[:, :kk], want)
+        assert np.all(got[:, kk:] == -1)
+
+
+def test_kth_bits_threshold_is_valid():
+    """The bisection threshold is at least `tau0` and, where it exceeds `tau0`, at least
+    `k` masked lower bounds reach it (so it never prunes a light a cell keeps)."""
+    rng = np.random.default_rng(8)
+    lb = (10.0 ** rng.uniform(-6, 1, size=(64, 50))).astype(np.float32)
+    mask = rng.random(lb.shape) < 0.6
+    tau0 = np.where(rng.random(64) < 0.5, 0.0, 10.0 ** rng.uniform(-6, 0, 64)).astype(np.float32)
+    for k in (1, 8, 30):
+        t = np.asarray(gb._kth_bits(jnp.asarray(lb), jnp.asarray(mask), jnp.asarray(tau0), k, 12))
+        assert np.all(t >= tau0)
+        reach = ((lb >= t[:, None]) & mask).sum(1)
+        assert np.all((reach >= k) | (t == tau0))
+        kth = -np.sort(-np.where(mask, lb, -np.inf), axis=1)[:, k - 1]
+        good = np.isfinite(kth) & (kth > tau0)
+        assert np.all(t[good] <= kth[good])
+        assert np.all(t[good] >= 0.95 * kth[good])  # 12 bisection steps: within 1/16 octave
+
+
 def test_candidates_match_independent_sampling(cornell):
     """Candidate sets against an independent numpy test: a dense sample of each cell's
     points inside a face's half ball proves candidacy; a QP distance proves absence."""

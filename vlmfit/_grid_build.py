@@ -432,6 +432,7 @@ def _count_stage(light, tl, counts, jp, lo, h, res, tile, t, num_tiles, ntiles, 
     if light.size == 0:
         return
     acc = np.zeros((num_tiles, tile ** 3), np.int64)
+    chunk = min(chunk, _pow2(light.size, 1024))
     for pl, pt, _ in _flat_chunks(light, tl, t, chunk):
         acc += np.asarray(_pair_eval_jit(jp, pl, pt, lo, h, res, tile, False, num_tiles))
     cell = _tile_cell_index(np.arange(num_tiles), ntiles, tile, res)
@@ -598,6 +599,10 @@ def _kth_bits(lb, mask, tau0, k, iters):
     `mask` have `lb >= T` (or `T = tau0`): bisection on the float bits (lb >= 0)."""
     b = jnp.where(mask, jax.lax.bitcast_convert_type(jnp.maximum(lb, 0.0), jnp.int32), -1)
     lo_b = jax.lax.bitcast_convert_type(jnp.maximum(tau0, 0.0), jnp.int32)
+    # with at least k masked entries their smallest lb is reached by all of them
+    enough = jnp.sum(mask, axis=-1) >= k
+    b_min = jnp.min(jnp.where(mask, b, jnp.int32(0x7FFFFFFF)), axis=-1)
+    lo_b = jnp.where(enough, jnp.maximum(lo_b, b_min), lo_b)
     hi_b = jnp.max(b, axis=-1) + 1
     hi_b = jnp.maximum(hi_b, lo_b)
     for _ in range(iters):
@@ -807,7 +812,7 @@ def _select_stage(light, tl, tau_tl, cells, counts, jpn, lo, h, res, tile, sub, 
         lid = np.concatenate(parts)
         sel_r = np.nonzero(wb == width)[0]
         # entries past a row's survivor count are null lights already (packed rows)
-        step = _pow2(max(1, (1 << 19) // (q3 * width)))
+        step = min(_pow2(max(1, (1 << 19) // (q3 * width))), _pow2(sel_r.size))
         for i in range(0, sel_r.size, step):
             m = min(step, sel_r.size - i)
             lrow = np.full((step, width), t, np.int32)
