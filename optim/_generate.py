@@ -6,8 +6,10 @@ triangle budget: quadric decimation (fast-simplification; it drops materials, so
 and albedo are carried per object here) when there are too many faces, conforming
 longest-edge bisection of the highest-priority faces when there are too few (the
 Cornell box has 30 such faces: 'simplifying' it to 64 means refining it). Priority is
-`area * (irradiance at the centroid / mean) ** energy_power`, summed over the lights,
-so faces in a light's hot spot are refined first. The mesh is then moved `offset`
+`area * ((E_centroid / mean) ** energy_power + variation * range(E) / mean)`, summed
+over the training lights, with `range(E)` the spread of the unshadowed irradiance over
+the face: faces that a light's hot spot falls on are refined first, because a
+constant-radiance face cannot represent the hot spot. The mesh is then moved `offset`
 metres behind the surface along the face normals, welded per object, with the albedo
 as colours.
 
@@ -69,18 +71,40 @@ def visible_faces(scene, views, eps: float = 1e-4) -> np.ndarray:
     return seen.reshape(len(tri), len(u)).any(1)
 
 
-def _irradiance_priority(tri, lights, power):
-    if power == 0 or not lights:
+_VARIATION_ORDER = 3  # lattice samples (plus the vertices) for the irradiance range
+# refinement weight of the irradiance range (measured on the Cornell demo, 64 faces,
+# BFGS 300 steps, 512 pixels per view: held-out worst 0.139 at 0, 0.118 at 1.0,
+# 0.121 at 0.7 and at 1.5)
+DEFAULT_VARIATION = 1.0
+
+
+def _irradiance_priority(tri, lights, power, variation=0.0):
+    """`(E_centroid / mean) ** power + variation * range(E) / mean` per face, summed
+    over lights: `range(E)` is max - min of the unshadowed irradiance over the face's
+    vertices and lattice samples (large where a light's hot spot falls on the face:
+    a constant-radiance face cannot represent it). `mean` = the mean over faces."""
+    if (power == 0 and variation == 0) or not lights:
         return np.ones(len(tri))
-    c = tri.mean(1)
     nrm = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
     nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-30)
-    e = np.asarray(vlmfit.lights_irradiance(lights, c.astype(np.float32),
-                                            nrm.astype(np.float32))).mean(1)
-    return (np.maximum(e, 0) / max(float(e.mean()), 1e-30)) ** power + 1e-3
+    bary = np.concatenate([np.eye(3), np.asarray(vlmfit.sample_barycentrics(_VARIATION_ORDER),
+                                                 np.float64)])
+    pts = np.einsum("sv,tvk->tsk", bary, tri)  # (T, S, 3)
+    s = pts.shape[1]
+    e = np.asarray(vlmfit.lights_irradiance(
+        lights, pts.reshape(-1, 3).astype(np.float32),
+        np.repeat(nrm, s, axis=0).astype(np.float32))).mean(1).reshape(len(tri), s)
+    e = np.maximum(e, 0.0)
+    cen = e[:, 3:].mean(1)
+    mean = max(float(cen.mean()), 1e-30)
+    pr = (cen / mean) ** power if power != 0 else np.ones(len(tri))
+    if variation:
+        pr = pr + variation * (e.max(1) - e.min(1)) / mean
+    return pr + 1e-3
 
 
-def refine(tri, ids, albedo, budget, lights=(), energy_power: float = 0.0):
+def refine(tri, ids, albedo, budget, lights=(), energy_power: float = 0.0,
+           variation: float = 0.0):
     """Longest-edge bisection until `budget` faces: the highest `area * priority` face is
     split at its longest edge's midpoint, together with the face of the same object
     that shares that edge (so the mesh stays conforming), if the budget allows."""
@@ -94,7 +118,7 @@ def refine(tri, ids, albedo, budget, lights=(), energy_power: float = 0.0):
     while len(tri) < budget:
         arr = np.array(tri)
         area = 0.5 * np.linalg.norm(np.cross(arr[:, 1] - arr[:, 0], arr[:, 2] - arr[:, 0]), axis=1)
-        pr = area * _irradiance_priority(arr, lights, energy_power)
+        pr = area * _irradiance_priority(arr, lights, energy_power, variation)
         k = int(np.argmax(pr))
         t = tri[k]
         lens = [np.linalg.norm(t[(i + 1) % 3] - t[i]) for i in range(3)]
@@ -154,7 +178,7 @@ def decimate(tri, ids, albedo, budget):
 
 
 def generate_vlm(scene, views, budget: int, offset: float = 0.01,
-                 energy_power: float = 0.0) -> VLM:
+                 energy_power: float = 0.0, variation: float = DEFAULT_VARIATION) -> VLM:
     """A start VLM of about `budget` faces (exactly `budget` when refining) from the
     faces of `scene` that the `views` see or light (see the module docstring)."""
     if budget < 1:
@@ -169,7 +193,7 @@ def generate_vlm(scene, views, budget: int, offset: float = 0.01,
     if len(tri) > budget:
         tri, ids, alb = decimate(tri, ids, alb, budget)
     elif len(tri) < budget:
-        tri, ids, alb = refine(tri, ids, alb, budget, lights, energy_power)
+        tri, ids, alb = refine(tri, ids, alb, budget, lights, energy_power, variation)
     nrm = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
     nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-30)
     tri = tri - offset * nrm[:, None, :]

@@ -23,10 +23,11 @@ def register(sub):
     p.add_argument("--out", default="out/demo", help="output folder (default: out/demo)")
     p.add_argument("--size", type=int, default=64, help="image width and height (default 64)")
     p.add_argument("--budget", type=int, default=64, help="VLM triangles (default 64)")
-    p.add_argument("--steps", type=int, default=100, help="solver steps (default 100)")
+    p.add_argument("--steps", type=int, default=300, help="solver steps (default 300)")
     p.add_argument("--solver", default="bfgs", choices=("lm", "gn", "gn-cg", "bfgs", "adam"))
     p.add_argument("--positions", default="free", choices=("free", "normal", "frozen"))
-    p.add_argument("--pixels", type=int, default=256, help="fit pixels per training view")
+    p.add_argument("--pixels", type=int, default=512,
+                   help="fit pixels per training view (default 512)")
     p.add_argument("--spp", type=int, default=256, help="training reference spp")
     p.add_argument("--heldout-spp", type=int, default=1024, help="held-out reference spp")
     p.add_argument("--seed", type=int, default=0)
