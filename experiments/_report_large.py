@@ -155,6 +155,8 @@ def run(ctx, out_dir, mode, repeats, tolerance) -> SectionResult:
                 configs += [c for c in cfg["grids"]
                             if c[1] == "all" or c[1] < vlm.num_faces]
             full_grids = {}
+            # the copy's dense frames take seconds each: fewer repeats there
+            vreps = reps if vlm.num_faces <= MAX_GRID_FACES else min(reps, 3)
             for gcfg in configs:
                 grid = None
                 row = {"vlm": label, "faces": int(vlm.num_faces), "fitted": False,
@@ -186,17 +188,18 @@ def run(ctx, out_dir, mode, repeats, tolerance) -> SectionResult:
                 else:
                     row["energy_loss"] = float(max(0.0, 1.0 - img.sum() /
                                                    max(dense_img.sum(), 1e-30)))
-                t = jax_frame_time(scene, vlm, held, gb, grid, reps)
+                t = jax_frame_time(scene, vlm, held, gb, grid, vreps)
                 row["jax_ms"] = 1e3 * t.median
                 row["jax_ms_spread"] = 1e3 * t.spread
                 if gl is not None:
-                    tg, tl = gl.frame_time(vlm, held, grid, reps, update_shadows=None)
+                    tg, tl = gl.frame_time(vlm, held, grid, vreps, update_shadows=None)
                     row["gl_ms"] = 1e3 * tg.median
                     row["gl_ms_spread"] = 1e3 * tg.spread
                     row["gl_lighting_ms"] = 1e3 * tl.median
                     gimg = gl.indirect()
                     row["gl_error"] = float(np.linalg.norm(gimg - ref_img) /
                                             np.linalg.norm(ref_img))
+                row["repeats"] = vreps
                 rows.append(row)
                 log(f"    large {label} ({vlm.num_faces} faces) grid {row['grid']} "
                     f"{row['capacity']}/{row['range']}: error {row['error']:.3f}, JAX "
@@ -216,12 +219,20 @@ def run(ctx, out_dir, mode, repeats, tolerance) -> SectionResult:
     res.tables["pareto_large"] = rows
     name = "Sponza" if cfg["scene"] == "sponza" else "Cornell (smoke stand-in)"
     fig, axes = new_figure(len(keys))
+    best = min(rows, key=lambda r: r["error"])
+    near = [r for r in rows if r["error"] <= 1.1 * best["error"]]
     for ax, key in zip(axes, keys):
         plot_front(ax, rows, key, tolerance, picks[key])
+        if picks[key] is None:  # what a tolerance the scene can reach would pick
+            fast = min(near, key=lambda r: r[key])
+            ax.plot([fast[key]], [fast["error"]], "*", color="r", mfc="none", ms=14,
+                    label="fastest within 10% of the best error")
+            ax.legend(fontsize=7)
         ax.set_title(f"{name}, {w}x{h}, held-out view, unfitted VLMs", fontsize=9)
     png = "pareto_large.png"
     save_figure(fig, os.path.join(out_dir, png), ctx["machine_line"],
-                f"median of {reps} repeats after a warm-up, bars = half IQR; reference "
+                f"median of {reps} repeats after a warm-up (column `repeats`), bars = half "
+                "IQR; reference "
                 f"{ref.spp} spp, its noise {noise:.3f} rel. L2; GL frames without the "
                 f"shadow pass (static lights; {shadow_ms:.0f} ms, once)")
     res.figures.append(png)
@@ -236,7 +247,6 @@ def run(ctx, out_dir, mode, repeats, tolerance) -> SectionResult:
         f"rendered once (that pass: {shadow_ms:.1f} ms, the same for every "
         "configuration); JAX frame = phase 1 with shadow rays + phase 2 over a fixed "
         "G-buffer.")
-    best = min(rows, key=lambda r: r["error"])
     head = []
     for key, pick in picks.items():
         rname = "JAX" if key == "jax_ms" else "GL"
@@ -245,7 +255,6 @@ def run(ctx, out_dir, mode, repeats, tolerance) -> SectionResult:
                                     f"{pick['capacity']}/{pick['range']}, error "
                                     f"{pick['error']:.4f}, {pick[key]:.1f} ms"))
         if pick is None:
-            near = [r for r in rows if r["error"] <= 1.1 * best["error"]]
             fast = min(near, key=lambda r: r[key])
             res.text.append(
                 f"{rname}: no configuration reaches the tolerance {tolerance} on this scene "

@@ -21,7 +21,7 @@ BUDGETS = {"smoke": (16, 34), "quick": (16, 32, 64, 128),
            "full": (16, 32, 64, 128, 256, 512)}
 # which VLMs are fitted (the rest are reported unfitted only)
 FIT = {"smoke": (), "quick": ("gen64",),
-       "full": ("gen16", "gen32", "gen64", "gen128", "gen256", "hand60")}
+       "full": ("gen16", "gen32", "gen64", "gen128", "hand60")}
 SUBDIV = {"smoke": (), "quick": (2,), "full": (2, 3)}
 
 

@@ -45,10 +45,12 @@ def config(mode):
         # here) and the rest run in the full size
         return {"solvers": ("lm", "adam"), "seeds": 2, "perturb": (0.01,),
                 "situations": ("perturb", "horizon", "bright"), "steps": 5}
-    return {"solvers": ("lm", "gn", "bfgs", "adam"), "seeds": 4,
-            "perturb": (0.003, 0.01, 0.03, 0.1),
+    # full: sized for the 30-minute budget (the grid situations differentiate through
+    # the grid query, tens of seconds per fit here: LM and Adam only)
+    return {"solvers": ("lm", "gn", "bfgs", "adam"), "seeds": 3,
+            "perturb": (0.003, 0.03), "grid_solvers": ("lm", "adam"),
             "situations": ("perturb", "horizon", "grid-range", "grid-overflow",
-                           "impossible", "dark", "bright"), "steps": 25}
+                           "impossible", "dark", "bright"), "steps": 10}
 
 
 def _quiet(gbuild):
@@ -192,7 +194,8 @@ def run(ctx, out_dir, mode) -> SectionResult:
                 start_fn.problem_start, mode, tviews,
                 grid_builder=None if gbuild is None else _quiet(gbuild))
         problem = problems[pkey]
-        for solver in cfg["solvers"]:
+        solvers = cfg["solvers"] if gbuild is None else cfg.get("grid_solvers", cfg["solvers"])
+        for solver in solvers:
             errs, conv, statuses = [], [], []
             for seed in range(cfg["seeds"]):
                 start = start_fn(seed)
@@ -244,8 +247,9 @@ def run(ctx, out_dir, mode) -> SectionResult:
     im = ax.imshow(frac, vmin=0, vmax=1, cmap="RdYlGn", aspect="auto")
     for i in range(len(solvers)):
         for j in range(len(sits)):
-            ax.text(j, i, f"{frac[i, j]:.0%}\n{err[i, j]:.3g}\n({worst_e[i, j]:.3g})",
-                    ha="center", va="center", fontsize=7)
+            txt = ("not run" if np.isnan(frac[i, j]) else
+                   f"{frac[i, j]:.0%}\n{err[i, j]:.3g}\n({worst_e[i, j]:.3g})")
+            ax.text(j, i, txt, ha="center", va="center", fontsize=7)
     ax.set_xticks(range(len(sits)), sits, rotation=30, ha="right", fontsize=8)
     ax.set_yticks(range(len(solvers)), solvers)
     ax.set_title(f"fraction of {cfg['seeds']} seed(s) converged, median final error "
