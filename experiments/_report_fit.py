@@ -73,7 +73,7 @@ def outcome(res) -> FitOutcome:
 
 # fit budgets per report mode: steps, sampled pixels per training view
 BUDGET = {"smoke": {"steps": 2, "pixels": 96, "max_faces": 0},
-          "quick": {"steps": 6, "pixels": 128, "max_faces": 64},
+          "quick": {"steps": 8, "pixels": 128, "max_faces": 64},
           "full": {"steps": 20, "pixels": 512, "max_faces": 544}}
 
 
