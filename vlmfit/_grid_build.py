@@ -39,18 +39,32 @@ index; lists are stored in that order, so the first `k` slots of a list are the 
 capacity-`k` grid would keep.
 
 **Seed builder** (`method="seed"`): every cell tests every light, in chunks of cells;
-then a per-cell `top_k`. **Fast builder** (`method="fast"`): lights are scattered to
-tiles of `S^3` cells that their active hemisphere's bounding box covers; a tile test
-(the exact test on the tile's box with a slightly inflated hemisphere) drops tiles the
-light cannot reach, and classifies tiles wholly inside a slightly shrunk hemisphere as
-*full*. In each tile, a full light whose best priority over the tile is below the
-`capacity`-th largest worst-case priority of the tile's full lights cannot enter any
-cell's list there: it is only counted. A partial light whose best priority is below
-that threshold is only counted too: its exact per-cell tests run on flat (light, tile)
-pairs (no padding to the tile's light count) and are summed per tile cell. The
-remaining lights of each tile are tested
-per cell with the same exact test and priority as the seed builder and the same
-`top_k`, so both builders give the same lists (when lists overflow, too).
+then a per-cell `top_k`. **Fast builder** (`method="fast"`), same lists:
+
+1. *Tiles.* Lights are scattered to the tiles of `S^3` cells that their active
+   hemisphere's bounding box covers. A conservative tile test (:func:`node_bounds`: the
+   exact test with a slightly inflated hemisphere, corners inside a slightly shrunk one)
+   drops tiles the light cannot reach and marks tiles wholly inside as *full*; it also
+   bounds the priority over the tile's cells (`lb <= P <= ub`).
+2. *Tile threshold.* `tau` = the `capacity`-th largest `lb` of the tile's full lights
+   (one int64 sort of (tile, lb) keys): every cell of the tile has at least `capacity`
+   candidates of priority `>= tau`, so a light with `ub < tau` is in no list of the tile.
+   Such full lights are only counted (per tile); such partial lights are only counted
+   by exact per-cell tests on flat (light, tile) pairs, summed per tile cell.
+3. *Subtiles* (second pruning level, `S` even: subtiles of `(S/2)^3` cells). For each
+   tile, its remaining lights are classified against its 8 subtiles with the same test
+   and bounds; a subtile's threshold is the larger of `tau` and a value reached by the
+   `lb` of at least `capacity` of its full lights (bisection on the float bits,
+   :func:`_kth_bits`). Lights with `ub` below it are counted only (full: per subtile;
+   partial: exact per-cell tests); the survivors are packed per subtile.
+4. *Selection.* For each subtile the exact keys (:func:`cell_keys`, as in the seed
+   builder) of its cells against its survivors are computed in JAX and returned as
+   `(light, key)` words; on the host each cell's row is sorted once as uint64 (key
+   descending, then lower light index: `lax.top_k`'s order; non-candidates last) and
+   its first `capacity` entries kept. The survivors' keys also give their counts.
+
+Counts are exact in every cell (overflowing ones too): each (light, cell) pair is
+counted once, by a full tile or subtile, or by the exact test.
 """
 
 from __future__ import annotations
@@ -442,9 +456,9 @@ def _count_stage(light, tl, counts, jp, lo, h, res, tile, t, num_tiles, ntiles, 
 
 def default_tile(res) -> int:
     """Tile edge (cells) for the fast builder: `2 + m / 25` for `m^3` cells, in [2, 4]
-    (measured on Sponza: smaller tiles prune better, larger ones enumerate fewer pairs;
-    at 100^3 x 100k tile 4 builds in 13.0 s, tile 3 in 16.9 s, tile 6 in 16.6 s; at
-    50^3 x 50k tile 4 in 2.75 s, tile 3 in 3.0 s)."""
+    (measured on Sponza before the subtile level: smaller tiles prune better, larger
+    ones enumerate fewer pairs). Even tiles get the subtile level (subtiles of
+    `tile / 2`)."""
     m = float(np.cbrt(np.prod(res)))
     return int(min(4, max(2, round(2 + m / 25))))
 
@@ -520,7 +534,8 @@ def build_fast(params, lo, h, res, capacity, tile=None, pair_chunk=1 << 22):
     tau = np.full(num_tiles, -np.inf, np.float32)
     if full.any():
         # one int64 sort: tile ascending, lb descending (lb >= 0: its float bits order it)
-        bits = np.maximum(lb[full], 0.0).astype(np.float32).view(np.uint32).astype(np.int64)
+        flb = lb[full].astype(np.float32)
+        bits = np.where(flb > 0, flb, np.float32(0)).view(np.uint32).astype(np.int64)
         key = (tl[full].astype(np.int64) << 32) | (0x7FFFFFFF - bits)
         key.sort()
         ft = (key >> 32).astype(np.int32)
@@ -573,7 +588,7 @@ def _sort_words(key, light):
     """`(..., 2)` uint32 words of the sort key of candidates: viewed as little-endian
     uint64 they sort ascending by key descending, then light index ascending (the order
     of `jax.lax.top_k` on keys in light order); non-candidates (`key < 0`) sort last."""
-    bits = jax.lax.bitcast_convert_type(jnp.maximum(key, 0.0), jnp.uint32)
+    bits = jax.lax.bitcast_convert_type(jnp.where(key > 0, key, 0.0), jnp.uint32)  # -0 -> 0
     hi = jnp.where(key >= 0, jnp.uint32(0x7FFFFFFF) - bits, jnp.uint32(0xFFFFFFFF))
     return jnp.stack([light.astype(jnp.uint32), hi], axis=-1)
 
@@ -597,8 +612,8 @@ def _take_sorted(words, k):
 def _kth_bits(lb, mask, tau0, k, iters):
     """A threshold `T >= tau0` per row such that at least `k` entries of the row with
     `mask` have `lb >= T` (or `T = tau0`): bisection on the float bits (lb >= 0)."""
-    b = jnp.where(mask, jax.lax.bitcast_convert_type(jnp.maximum(lb, 0.0), jnp.int32), -1)
-    lo_b = jax.lax.bitcast_convert_type(jnp.maximum(tau0, 0.0), jnp.int32)
+    b = jnp.where(mask, jax.lax.bitcast_convert_type(jnp.where(lb > 0, lb, 0.0), jnp.int32), -1)
+    lo_b = jax.lax.bitcast_convert_type(jnp.where(tau0 > 0, tau0, 0.0), jnp.int32)
     # with at least k masked entries their smallest lb is reached by all of them
     enough = jnp.sum(mask, axis=-1) >= k
     b_min = jnp.min(jnp.where(mask, b, jnp.int32(0x7FFFFFFF)), axis=-1)
