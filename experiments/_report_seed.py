@@ -91,9 +91,11 @@ RENDER = {
     "quick": {"sizes": (20, 240), "lists": (10, 120), "width": 160, "height": 90,
               "jax_size": (80, 45), "repeats": 2, "jax_repeats": 1, "grid_faces": 1000,
               "resolution": 16},
-    "full": {"sizes": tuple(range(20, 241, 20)), "lists": tuple(range(10, 121, 10)),
-             "width": 1280, "height": 720, "jax_size": (320, 180), "repeats": 5,
-             "jax_repeats": 3, "grid_faces": 10000, "resolution": 50},
+    # full: 320x180 (at the seed's 1280x720 the llvmpipe lighting pass takes seconds per
+    # frame, 20 minutes for the two tables; 16x fewer pixels), every other size
+    "full": {"sizes": (20, 60, 100, 140, 180, 240), "lists": (10, 30, 50, 70, 90, 120),
+             "width": 320, "height": 180, "jax_size": (160, 90), "repeats": 3,
+             "jax_repeats": 2, "grid_faces": 10000, "resolution": 50},
 }
 
 

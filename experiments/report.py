@@ -38,7 +38,7 @@ MODES = {
     # timing repeats
     "smoke": {"size": 24, "spp": 64, "heldout_spp": 64, "heldout": 1, "train": 2,
               "repeats": 2},
-    "quick": {"size": 32, "spp": 128, "heldout_spp": 512, "heldout": 3, "train": 9,
+    "quick": {"size": 32, "spp": 128, "heldout_spp": 512, "heldout": 3, "train": 3,
               "repeats": 5},
     "full": {"size": 48, "spp": 256, "heldout_spp": 1024, "heldout": 3, "train": 9,
              "repeats": 7},
