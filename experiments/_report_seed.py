@@ -51,7 +51,7 @@ def config(mode):
         # smoke: the embedded Cornell box's faces split to 2,000 lights (no Sponza load)
         "smoke": {"grid_sizes": [6], "grid_lights": [2000], "grid_repeats": 1,
                   "seed_max_pairs": 5e6, "scene": "cornell"},
-        "quick": {"grid_sizes": [10, 20], "grid_lights": [10000], "grid_repeats": 2,
+        "quick": {"grid_sizes": [10, 20], "grid_lights": [10000], "grid_repeats": 1,
                   "seed_max_pairs": 1e8},
         "full": {"grid_sizes": [10, 20, 30, 50], "grid_lights": [10000, 50000],
                  "grid_repeats": 3, "seed_max_pairs": 5e8},

@@ -17,7 +17,9 @@ from ._report_common import SectionResult, new_figure, save_figure
 TARGET = 0.12
 
 
-BUDGETS = {"smoke": (16, 34), "quick": (16, 32, 64, 128),
+# quick: no gen128 (optim.generate_vlm's refinement takes 28 s CPU for 128 faces here,
+# 13 s for 64); the 544-face subdivision shows where more faces stop paying
+BUDGETS = {"smoke": (16, 34), "quick": (32, 64),
            "full": (16, 32, 64, 128, 256, 512)}
 # which VLMs are fitted (the rest are reported unfitted only)
 FIT = {"smoke": (), "quick": ("gen64",),

@@ -36,7 +36,7 @@ def _has_generate():
 
 
 FIT_SOLVERS = {"smoke": {"budget": 16, "steps": 2, "pixels": 96, "solvers": ("adam",)},
-               "quick": {"budget": 32, "steps": 5, "pixels": 96, "solvers": SOLVERS},
+               "quick": {"budget": 32, "steps": 4, "pixels": 96, "solvers": SOLVERS},
                "full": {"budget": 64, "steps": 20, "pixels": 256, "solvers": SOLVERS}}
 
 

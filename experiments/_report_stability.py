@@ -44,7 +44,7 @@ def config(mode):
         # the grid situations (plain autodiff through the grid query: minutes per fit
         # here) and the rest run in the full size
         return {"solvers": ("lm", "adam"), "seeds": 2, "perturb": (0.01,),
-                "situations": ("perturb", "horizon", "bright"), "steps": 5}
+                "situations": ("perturb", "horizon", "bright"), "steps": 4}
     # full: sized for the 30-minute budget (the grid situations differentiate through
     # the grid query, tens of seconds per fit here: LM and Adam only)
     return {"solvers": ("lm", "gn", "bfgs", "adam"), "seeds": 3,
