@@ -78,13 +78,14 @@ _VARIATION_ORDER = 3  # lattice samples (plus the vertices) for the irradiance r
 DEFAULT_VARIATION = 1.0
 
 
-def _irradiance_priority(tri, lights, power, variation=0.0):
-    """`(E_centroid / mean) ** power + variation * range(E) / mean` per face, summed
-    over lights: `range(E)` is max - min of the unshadowed irradiance over the face's
-    vertices and lattice samples (large where a light's hot spot falls on the face:
-    a constant-radiance face cannot represent it). `mean` = the mean over faces."""
-    if (power == 0 and variation == 0) or not lights:
-        return np.ones(len(tri))
+def _face_irradiance_samples(tri, lights):
+    """`(E (T, S), E_mean (T,))`: the unshadowed irradiance (mean over lights) at each
+    face's 3 vertices and order-3 lattice samples, and its mean over the lattice samples.
+
+    Refinement priority (see the module docstring): `area * ((E_mean / mean) ** power
+    + variation * (max E - min E) / mean + 1e-3)`, `mean` = the mean of `E_mean` over the
+    current faces: large where a light's hot spot falls on a face (a constant-radiance
+    face cannot represent it)."""
     nrm = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
     nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-30)
     bary = np.concatenate([np.eye(3), np.asarray(vlmfit.sample_barycentrics(_VARIATION_ORDER),
@@ -95,12 +96,7 @@ def _irradiance_priority(tri, lights, power, variation=0.0):
         lights, pts.reshape(-1, 3).astype(np.float32),
         np.repeat(nrm, s, axis=0).astype(np.float32))).mean(1).reshape(len(tri), s)
     e = np.maximum(e, 0.0)
-    cen = e[:, 3:].mean(1)
-    mean = max(float(cen.mean()), 1e-30)
-    pr = (cen / mean) ** power if power != 0 else np.ones(len(tri))
-    if variation:
-        pr = pr + variation * (e.max(1) - e.min(1)) / mean
-    return pr + 1e-3
+    return e, e[:, 3:].mean(1)
 
 
 def refine(tri, ids, albedo, budget, lights=(), energy_power: float = 0.0,
@@ -115,10 +111,32 @@ def refine(tri, ids, albedo, budget, lights=(), energy_power: float = 0.0,
     def key(t):
         return tuple(np.round(t, 7))
 
+    # per-face cache: area, centroid irradiance and irradiance range (only split faces
+    # are re-evaluated; the normalisation by the mean over current faces is as in
+    # :func:`_irradiance_priority`)
+    use_e = bool(lights) and (energy_power != 0 or variation != 0)
+
+    def face_terms(faces):
+        arr = np.array(faces)
+        area = 0.5 * np.linalg.norm(np.cross(arr[:, 1] - arr[:, 0], arr[:, 2] - arr[:, 0]),
+                                    axis=1)
+        if not use_e:
+            return area, np.zeros(len(arr)), np.zeros(len(arr))
+        e, cen = _face_irradiance_samples(arr, lights)
+        return area, cen, e.max(1) - e.min(1)
+
+    area_c, cen_c, rng_c = (list(x) for x in face_terms(tri))
     while len(tri) < budget:
-        arr = np.array(tri)
-        area = 0.5 * np.linalg.norm(np.cross(arr[:, 1] - arr[:, 0], arr[:, 2] - arr[:, 0]), axis=1)
-        pr = area * _irradiance_priority(arr, lights, energy_power, variation)
+        area = np.asarray(area_c)
+        if use_e:
+            cen, rng = np.asarray(cen_c), np.asarray(rng_c)
+            mean = max(float(cen.mean()), 1e-30)
+            p = (cen / mean) ** energy_power if energy_power != 0 else np.ones(len(cen))
+            if variation:
+                p = p + variation * rng / mean
+            pr = area * (p + 1e-3)
+        else:
+            pr = area
         k = int(np.argmax(pr))
         t = tri[k]
         lens = [np.linalg.norm(t[(i + 1) % 3] - t[i]) for i in range(3)]
@@ -142,11 +160,17 @@ def refine(tri, ids, albedo, budget, lights=(), energy_power: float = 0.0,
             s = tri[idx]
             p0, p1, p2 = s[e], s[(e + 1) % 3], s[(e + 2) % 3]
             new.append((idx, np.stack([p0, m, p2]), np.stack([m, p1, p2])))
+        changed = []
         for idx, t1, t2 in new:
             tri[idx] = t1
             tri.append(t2)
             ids.append(ids[idx])
             albedo.append(albedo[idx])
+            for lst in (area_c, cen_c, rng_c):
+                lst.append(0.0)
+            changed += [idx, len(tri) - 1]
+        for j, a_, c_, r_ in zip(changed, *face_terms([tri[j] for j in changed])):
+            area_c[j], cen_c[j], rng_c[j] = float(a_), float(c_), float(r_)
     return np.array(tri), np.array(ids, np.int32), np.array(albedo, np.float32)
 
 
