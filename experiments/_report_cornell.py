@@ -84,6 +84,9 @@ class Cornell:
         self.train_views, self.heldout_views, self.views_source = views_for(
             width, train, heldout)
         self._refs = {}
+        # the shading model of the fitting pipeline (optim.DEFAULT_MODEL: shadowed);
+        # section 1 also charts the seed's model
+        self.model = report_model()
 
     def reference(self, view, key) -> Reference:
         from vlmfit._reference import render_reference
@@ -121,15 +124,16 @@ class Cornell:
         return vlmfit.vlm_from_scene(self.scene, subdivisions=int(size_label))
 
     # -- measurements -------------------------------------------------------------------
-    def heldout_error(self, vlm, grid=None):
-        """Relative L2 of the VLM's indirect image (JAX renderer, the reference's own
-        G-buffer samples) against the path-traced reference, over all held-out views
-        together; also per view."""
+    def heldout_error(self, vlm, grid=None, model=None):
+        """Relative L2 of the VLM's indirect image (JAX renderer with `model`, default
+        the report's, on the reference's own G-buffer samples) against the path-traced
+        reference, over all held-out views together; also per view."""
+        model = self.model if model is None else model
         num = den = 0.0
         per = []
         images = []
         for ref in self.heldout_refs():
-            img = render_indirect(self.scene, vlm, ref.view, ref.gbuffer, grid)
+            img = render_indirect(self.scene, vlm, ref.view, ref.gbuffer, grid, model)
             d = np.asarray(img, np.float64) - ref.indirect
             num += float(np.sum(d * d))
             den += float(np.sum(np.asarray(ref.indirect, np.float64) ** 2))
@@ -142,22 +146,37 @@ class Cornell:
         return float(np.sqrt(np.mean([r.noise ** 2 for r in refs])))
 
 
-def render_indirect(scene, vlm, view, gbuffer, grid=None):
+def report_model():
+    """The fitting pipeline's shading model (optim.DEFAULT_MODEL), else the seed's."""
+    import vlmfit
+
+    try:
+        from optim import DEFAULT_MODEL
+    except ImportError:
+        return vlmfit.SEED_MODEL
+    return DEFAULT_MODEL
+
+
+def render_indirect(scene, vlm, view, gbuffer, grid=None, model=None):
     import vlmfit
 
     res = vlmfit.render_view(scene, vlm, view.camera, view.lights, grid=grid,
-                             gbuffer=gbuffer, indirect_only=True)
+                             gbuffer=gbuffer, indirect_only=True,
+                             model=report_model() if model is None else model)
     return np.asarray(res.indirect)
 
 
-def jax_frame_time(scene, vlm, view, gbuffer, grid, repeats):
+def jax_frame_time(scene, vlm, view, gbuffer, grid, repeats, model=None):
     """Median wall time of the VLM part of a JAX frame (phase 1 with shadow rays and
-    phase 2 over the given G-buffer), after one warm-up (compilation) call."""
+    phase 2 over the given G-buffer; with the shadowed model also the indirect-shadow
+    rays), after one warm-up (compilation) call."""
     import vlmfit
+
+    model = report_model() if model is None else model
 
     def once():
         r = vlmfit.render_view(scene, vlm, view.camera, view.lights, grid=grid,
-                               gbuffer=gbuffer, indirect_only=True)
+                               gbuffer=gbuffer, indirect_only=True, model=model)
         return np.asarray(r.indirect)
 
     timing, _ = time_call(once, repeats, warmup=1)
@@ -178,13 +197,16 @@ class GLTimer:
         except Exception as exc:  # noqa: BLE001 - VlmfitError or a driver error
             raise NotRun(f"GL renderer unavailable: {exc}") from exc
 
-    def frame_time(self, vlm, view, grid, repeats, radiance=None, update_shadows=True):
+    def frame_time(self, vlm, view, grid, repeats, radiance=None, update_shadows=True,
+                   model=None):
         """`(frame, lighting)` :class:`Timing` of an indirect-only frame (shadow maps
         re-rendered unless `update_shadows=None`: static lights, maps rendered once in
         the warm-up; G-buffer, phase 1 on the GPU unless `radiance` is given, lighting),
         with `ctx.finish()` after each pass (the renderer's `timings=True`); `lighting`
         is the phase-2 pass alone."""
         r = self.r
+        if model is not None and hasattr(r, "set_model"):
+            r.set_model(model)
         r.set_camera(view.camera)
         r.set_lights(view.lights)
         r.set_vlm(vlm, grid=grid, radiance=radiance)

@@ -107,6 +107,7 @@ class Fitter:
         cb = self.ctx["cornell"]
         views = self.training_views() if views is None else views
         kw.setdefault("pixels_per_view", BUDGET[mode]["pixels"])
+        kw.setdefault("model", cb.model)  # the same model as the report's renders
         return self.FitProblem(cb.scene, self.Parameterisation(start_vlm), views, **kw)
 
     def colours_only(self, label, vlm, mode):

@@ -14,6 +14,8 @@ import os
 
 import numpy as np
 
+from vlmfit import SEED_MODEL
+
 from ._report_common import NotRun, SectionResult, new_figure, quiet_grid_log, save_figure
 from ._report_cornell import GLTimer, jax_frame_time
 
@@ -158,7 +160,11 @@ def run(ctx, out_dir, mode, repeats, tolerance) -> SectionResult:
     except NotRun as exc:
         res.notes.append(f"GL frame times: not run: {exc}")
     rows = []
+    dense_energy = {}
     largest = max(v.num_faces for v in vlms.values())
+    # both shading models: the seed's (cheaper) and the fitting pipeline's (shadowed);
+    # fitted VLMs only with the model they were fitted with
+    models = [cb.model] + ([SEED_MODEL] if cb.model != SEED_MODEL else [])
     try:
         for label, vlm in vlms.items():
             configs = [None]
@@ -167,9 +173,10 @@ def run(ctx, out_dir, mode, repeats, tolerance) -> SectionResult:
             if build_grid is not None and vlm.num_faces >= min(60, largest) and (
                     mode != "smoke" or vlm.num_faces == largest):
                 configs += configs_for(vlm, largest, mode)
-            for cfg in configs:
+            for cfg, model in [(c, m) for c in configs for m in models
+                               if not (label.startswith("fit") and m != cb.model)]:
                 grid = None
-                row = {"vlm": label, "faces": int(vlm.num_faces),
+                row = {"vlm": label, "model": model.name, "faces": int(vlm.num_faces),
                        "fitted": label.startswith("fit"),
                        "grid": "none" if cfg is None else "x".join(map(str, cfg[0])),
                        "capacity": "" if cfg is None else cfg[1],
@@ -180,19 +187,19 @@ def run(ctx, out_dir, mode, repeats, tolerance) -> SectionResult:
                                           range=cfg[2], method="fast",
                                           bounds=grid_bounds(scene))
                     row.update(grid_stats(grid))
-                err, per, imgs = cb.heldout_error(vlm, grid)
+                err, per, imgs = cb.heldout_error(vlm, grid, model)
                 energy = float(sum(np.sum(i, dtype=np.float64) for i in imgs))
                 if cfg is None:
-                    dense_energy = energy
+                    dense_energy[model] = energy
                 row["error"] = err
                 # the share of the dense indirect energy (held-out views) the grid drops
-                row["energy_loss"] = max(0.0, 1.0 - energy / max(dense_energy, 1e-30))
+                row["energy_loss"] = max(0.0, 1.0 - energy / max(dense_energy[model], 1e-30))
                 row["error_views"] = " ".join(f"{e:.3f}" for e in per)
-                t = jax_frame_time(scene, vlm, view0, gb0, grid, repeats)
+                t = jax_frame_time(scene, vlm, view0, gb0, grid, repeats, model)
                 row["jax_ms"] = 1e3 * t.median
                 row["jax_ms_spread"] = 1e3 * t.spread
                 if gl is not None:
-                    tg, tl = gl.frame_time(vlm, view0, grid, repeats)
+                    tg, tl = gl.frame_time(vlm, view0, grid, repeats, model=model)
                     row["gl_ms"] = 1e3 * tg.median
                     row["gl_ms_spread"] = 1e3 * tg.spread
                     row["gl_lighting_ms"] = 1e3 * tl.median

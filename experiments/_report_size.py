@@ -17,10 +17,12 @@ from ._report_common import SectionResult, new_figure, save_figure
 TARGET = 0.12
 
 
-# quick: no gen128 (optim.generate_vlm's refinement takes 28 s CPU for 128 faces here,
-# 13 s for 64); the 544-face subdivision shows where more faces stop paying
-BUDGETS = {"smoke": (16, 34), "quick": (32, 64),
+# the 544-face subdivision shows where more faces stop paying
+BUDGETS = {"smoke": (16, 34), "quick": (32, 64, 128),
            "full": (16, 32, 64, 128, 256, 512)}
+# solver and steps of the fits per mode (None: the report's fit budget); the full mode
+# uses the demo's recipe (BFGS, 300 steps) so its headline is the demo's pipeline
+SIZE_FIT = {"smoke": ("lm", None), "quick": ("lm", None), "full": ("bfgs", 300)}
 # which VLMs are fitted (the rest are reported unfitted only)
 FIT = {"smoke": (), "quick": ("gen64",),
        "full": ("gen16", "gen32", "gen64", "gen128", "hand60")}
@@ -70,7 +72,8 @@ def run(ctx, out_dir, mode, repeats) -> SectionResult:
         if fitter is not None and label in FIT[mode]:
             try:
                 colours = fitter.colours_only(label, vlm, mode)
-                fit, _, _ = fitter.fit_cornell(label, vlm, mode)
+                solver, steps = SIZE_FIT[mode]
+                fit, _, _ = fitter.fit_cornell(label, vlm, mode, solver=solver, steps=steps)
             except Exception as exc:  # noqa: BLE001 - report the failure, keep going
                 row["fit_status"] = f"failed: {type(exc).__name__}: {exc}"[:120]
             else:

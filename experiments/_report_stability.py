@@ -53,6 +53,9 @@ def config(mode):
                            "impossible", "dark", "bright"), "steps": 10}
 
 
+from ._report_cornell import report_model  # noqa: E402
+
+
 def _quiet(gbuild):
     def build(vlm):
         with quiet_grid_log():  # overflow is the situation being mapped
@@ -65,8 +68,10 @@ def _images(scene, vlm, views, grid_builder=None):
     import vlmfit
 
     grid = None if grid_builder is None else _quiet(grid_builder)(vlm)
+    model = report_model()  # the model the fits use (optim.DEFAULT_MODEL)
     return [np.asarray(vlmfit.render_view(scene, vlm, v.camera, v.lights, grid=grid,
-                                          indirect_only=True).indirect) for v in views]
+                                          indirect_only=True, model=model).indirect)
+            for v in views]
 
 
 def _error(images, targets):
