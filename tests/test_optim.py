@@ -429,6 +429,40 @@ def test_colours_only_freezes_positions_exactly(scene, start, views):
 
 
 # -- generation ---------------------------------------------------------------------------------
+def test_generate_variation_refines_the_hot_spot(scene):
+    """With the variation priority, the ceiling face under the default light (4.9 cm
+    below the ceiling: a hot spot) ends up smaller than with area-only refinement, and
+    the refinement's cached priorities give the same mesh as re-evaluating every face."""
+    from optim import _generate
+
+    views = [optim.cornell_views(SIZE)[0][0]]
+    light = np.asarray(views[0].lights[0].position, np.float64)
+    ceiling = scene.names.index("ceiling")
+
+    def hot_face_area(vlm):
+        tri = np.asarray(vlm.triangles, np.float64)
+        ids = np.asarray(vlm.ids)
+        # the ceiling face whose (x, z) footprint contains the light's (x, z)
+        for t in tri[ids == ceiling]:
+            a, b, c = (t[:, [0, 2]] - light[[0, 2]])
+            def cross2(u, v):
+                return u[0] * v[1] - u[1] * v[0]
+
+            cr = [cross2(b - a, -a), cross2(c - b, -b), cross2(a - c, -c)]
+            if all(x >= 0 for x in cr) or all(x <= 0 for x in cr):
+                return 0.5 * np.linalg.norm(np.cross(t[1] - t[0], t[2] - t[0]))
+        raise AssertionError("no ceiling face above the light")
+
+    plain = optim.generate_vlm(scene, views, 48, variation=0.0)
+    hot = optim.generate_vlm(scene, views, 48, variation=1.0)
+    assert hot_face_area(hot) < 0.5 * hot_face_area(plain)
+    # the cached refinement equals a direct evaluation of the priority on every face
+    tri = scene.triangles[optim.visible_faces(scene, views)].astype(np.float64)
+    e, mean_e = _generate._face_irradiance_samples(tri, views[0].lights)
+    assert e.shape == (len(tri), 3 + 9) and np.all(e >= 0)
+    np.testing.assert_allclose(mean_e, e[:, 3:].mean(1))
+
+
 def test_generate_reaches_budget_and_carries_ids(scene, views):
     vlm = optim.generate_vlm(scene, views, 40)
     assert vlm.num_faces == 40
