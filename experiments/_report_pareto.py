@@ -163,7 +163,7 @@ def run(ctx, out_dir, mode, repeats, tolerance) -> SectionResult:
     dense_energy = {}
     largest = max(v.num_faces for v in vlms.values())
     # both shading models: the seed's (cheaper) and the fitting pipeline's (shadowed);
-    # fitted VLMs only with the model they were fitted with
+    # fitted VLMs only with the model they were fitted with; grids with the seed's
     models = [cb.model] + ([SEED_MODEL] if cb.model != SEED_MODEL else [])
     try:
         for label, vlm in vlms.items():
@@ -173,8 +173,13 @@ def run(ctx, out_dir, mode, repeats, tolerance) -> SectionResult:
             if build_grid is not None and vlm.num_faces >= min(60, largest) and (
                     mode != "smoke" or vlm.num_faces == largest):
                 configs += configs_for(vlm, largest, mode)
-            for cfg, model in [(c, m) for c in configs for m in models
-                               if not (label.startswith("fit") and m != cb.model)]:
+            # the shadowed model without a grid only: its indirect-shadow rays (JAX)
+            # and hemicube lookups (GL) are per face, so a grid does not remove its
+            # main cost, and it keeps the section inside the report's time budget
+            pairs = [(c, m) for c in configs for m in models
+                     if not (label.startswith("fit") and m != cb.model)
+                     and (c is None or m == SEED_MODEL)]
+            for cfg, model in pairs:
                 grid = None
                 row = {"vlm": label, "model": model.name, "faces": int(vlm.num_faces),
                        "fitted": label.startswith("fit"),
