@@ -35,6 +35,8 @@ import os
 
 import numpy as np
 
+from vlmfit import SEED_MODEL
+
 from ._report_common import (
     NotRun,
     SectionResult,
@@ -188,11 +190,12 @@ def run(ctx, out_dir, mode, repeats, tolerance) -> SectionResult:
                 else:
                     row["energy_loss"] = float(max(0.0, 1.0 - img.sum() /
                                                    max(dense_img.sum(), 1e-30)))
-                t = jax_frame_time(scene, vlm, held, gb, grid, vreps)
+                t = jax_frame_time(scene, vlm, held, gb, grid, vreps, SEED_MODEL)
                 row["jax_ms"] = 1e3 * t.median
                 row["jax_ms_spread"] = 1e3 * t.spread
                 if gl is not None:
-                    tg, tl = gl.frame_time(vlm, held, grid, vreps, update_shadows=None)
+                    tg, tl = gl.frame_time(vlm, held, grid, vreps, update_shadows=None,
+                                           model=SEED_MODEL)
                     row["gl_ms"] = 1e3 * tg.median
                     row["gl_ms_spread"] = 1e3 * tg.spread
                     row["gl_lighting_ms"] = 1e3 * tl.median
