@@ -46,7 +46,7 @@ from ._report_common import (
     save_figure,
 )
 from ._report_cornell import GLTimer, jax_frame_time
-from ._report_pareto import grid_stats, pareto_front, plot_front, tolerance_pick
+from ._report_pareto import grid_stats, mark_fronts, plot_front
 
 TITLE = "1b. Error against frame time (Pareto front), large scene"
 
@@ -213,12 +213,7 @@ def run(ctx, out_dir, mode, repeats, tolerance) -> SectionResult:
     finally:
         if gl is not None:
             gl.close()
-    keys = ["jax_ms"] + (["gl_ms"] if gl is not None else [])
-    for key in keys:
-        front = pareto_front([(r[key], r["error"]) for r in rows])
-        for i, r in enumerate(rows):
-            r[f"front_{key[:-3]}"] = i in front
-    picks = {k: tolerance_pick(rows, tolerance, k) for k in keys}
+    keys, picks = mark_fronts(rows, gl is not None, tolerance)
     res.tables["pareto_large"] = rows
     name = "Sponza" if cfg["scene"] == "sponza" else "Cornell (smoke stand-in)"
     fig, axes = new_figure(len(keys))

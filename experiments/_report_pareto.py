@@ -40,6 +40,17 @@ def tolerance_pick(rows, tol, time_key):
     return min(ok, key=lambda r: r[time_key]) if ok else None
 
 
+def mark_fronts(rows, with_gl, tolerance):
+    """Mark each row's membership of the JAX (and GL) time/error front (`front_jax`,
+    `front_gl`); returns `(time keys, tolerance pick per key)`."""
+    keys = ["jax_ms"] + (["gl_ms"] if with_gl else [])
+    for key in keys:
+        front = pareto_front([(r[key], r["error"]) for r in rows])
+        for i, r in enumerate(rows):
+            r[f"front_{key[:-3]}"] = i in front
+    return keys, {k: tolerance_pick(rows, tolerance, k) for k in keys}
+
+
 def plot_front(ax, rows, key, tolerance, pick):
     """One panel: error against the `key` frame time of every configuration (fitted:
     squares, unfitted: circles; grids hollow and orange), horizontal bars = the timing
@@ -215,12 +226,7 @@ def run(ctx, out_dir, mode, repeats, tolerance) -> SectionResult:
     finally:
         if gl is not None:
             gl.close()
-    keys = ["jax_ms"] + (["gl_ms"] if gl is not None else [])
-    for key in keys:
-        front = pareto_front([(r[key], r["error"]) for r in rows])
-        for i, r in enumerate(rows):
-            r[f"front_{key[:-3]}"] = i in front
-    picks = {k: tolerance_pick(rows, tolerance, k) for k in keys}
+    keys, picks = mark_fronts(rows, gl is not None, tolerance)
     res.tables["pareto_cornell"] = rows
     # chart
     fig, axes = new_figure(len(keys))

@@ -112,8 +112,8 @@ def refine(tri, ids, albedo, budget, lights=(), energy_power: float = 0.0,
         return tuple(np.round(t, 7))
 
     # per-face cache: area, centroid irradiance and irradiance range (only split faces
-    # are re-evaluated; the normalisation by the mean over current faces is as in
-    # :func:`_irradiance_priority`)
+    # are re-evaluated; the normalisation is the mean over the current faces, see
+    # :func:`_face_irradiance_samples`)
     use_e = bool(lights) and (energy_power != 0 or variation != 0)
 
     def face_terms(faces):

@@ -25,7 +25,6 @@ import jax
 import jax.numpy as jnp
 
 from vlmfit._form_factor import form_factor_components
-from vlmfit._lights import lights_irradiance
 from vlmfit._shading import face_irradiance as vlmfit_face_irradiance
 
 
@@ -50,12 +49,9 @@ def _face_frame(tri):
 
 
 def face_irradiance(tri, lights, visibility, quadrature: int = 1):
-    """Phase-1 irradiance `(T, 3)` of faces `tri (T, 3, 3)`: the mean over `quadrature^2`
-    lattice samples per face (1 = the centroid), as :func:`vlmfit.face_irradiance`.
-    `visibility`: `None`, `(T, L)` or `(T, S, L)`."""
-    if quadrature == 1 and (visibility is None or visibility.ndim == 2):
-        cen, n = _face_frame(tri)
-        return lights_irradiance(lights, cen, n, visibility)
+    """Phase-1 irradiance `(T, 3)` of faces `tri (T, 3, 3)`: :func:`vlmfit.face_irradiance`
+    (mean over `quadrature^2` lattice samples per face; 1 = the centroid) with the
+    normals of the (moving) vertices. `visibility`: `None`, `(T, L)` or `(T, S, L)`."""
     _, n = _face_frame(tri)
     return vlmfit_face_irradiance(tri, n, lights, visibility, quadrature)
 

@@ -94,21 +94,10 @@ def test_frozen_objects_stay_fixed(start):
 
 
 # -- the model ----------------------------------------------------------------------------
-def test_structured_jvp_shadowed_model_matches_autodiff(scene, start, views):
-    """Quadrature 2 (per-sample phase-1 visibility) and indirect shadows: the structured
-    JVP equals plain autodiff, and the image equals vlmfit.render_view's."""
-    model = vlmfit.SHADOWED_MODEL
-    gb = vlmfit.render_gbuffer(scene, views[0].camera)
-    p, n, a, i = gb.covered()
-    rec = Receivers(jnp.asarray(p), jnp.asarray(n), jnp.asarray(a), jnp.asarray(i))
-    lights = views[0].lights
-    vis = (jnp.asarray(vlmfit.vlm_light_visibility(scene, start, lights, quadrature=2)),)
-    assert vis[0].shape == (start.num_faces, 4, len(lights))
-    occ = jnp.asarray(vlmfit.vlm_occlusion(scene, start, p, n, quadrature=2))
-    np.testing.assert_array_equal(np.asarray(occ) * 4, np.round(np.asarray(occ) * 4))
-    assert float(occ.min()) >= 0.0 and float(occ.mean()) < 1.0  # the blocks shadow some
-    args = (start.faces, start.ids, rec, (lights,), vis, occ, ((0, len(p)),), 2)
-    rng = np.random.default_rng(1)
+def _check_structured_jvp(start, args, seed):
+    """The structured JVP equals plain autodiff (values and tangents); returns the image
+    samples `(N, 3)`."""
+    rng = np.random.default_rng(seed)
     tv = jnp.asarray(rng.normal(size=start.vertices.shape), jnp.float32)
     tc = jnp.asarray(rng.normal(size=start.colors.shape), jnp.float32)
     y1, j1 = jax.jvp(lambda v, c: vlm_indirect(v, c, *args), (start.vertices, start.colors),
@@ -117,7 +106,28 @@ def test_structured_jvp_shadowed_model_matches_autodiff(scene, start, views):
                      (start.vertices, start.colors), (tv, tc))
     np.testing.assert_allclose(np.asarray(y1), np.asarray(y2), rtol=1e-6, atol=1e-8)
     assert float(jnp.linalg.norm(j1 - j2) / jnp.linalg.norm(j2)) < 1e-4
-    img = gb.resolve(gb.scatter(np.asarray(y1)))
+    return np.asarray(y1)
+
+
+def _receivers(gb):
+    p, n, a, i = gb.covered()
+    return p, n, Receivers(jnp.asarray(p), jnp.asarray(n), jnp.asarray(a), jnp.asarray(i))
+
+
+def test_structured_jvp_shadowed_model_matches_autodiff(scene, start, views):
+    """Quadrature 2 (per-sample phase-1 visibility) and indirect shadows: the structured
+    JVP equals plain autodiff, and the image equals vlmfit.render_view's."""
+    model = vlmfit.SHADOWED_MODEL
+    gb = vlmfit.render_gbuffer(scene, views[0].camera)
+    p, n, rec = _receivers(gb)
+    lights = views[0].lights
+    vis = (jnp.asarray(vlmfit.vlm_light_visibility(scene, start, lights, quadrature=2)),)
+    assert vis[0].shape == (start.num_faces, 4, len(lights))
+    occ = jnp.asarray(vlmfit.vlm_occlusion(scene, start, p, n, quadrature=2))
+    np.testing.assert_array_equal(np.asarray(occ) * 4, np.round(np.asarray(occ) * 4))
+    assert float(occ.min()) >= 0.0 and float(occ.mean()) < 1.0  # the blocks shadow some
+    args = (start.faces, start.ids, rec, (lights,), vis, occ, ((0, len(p)),), 2)
+    img = gb.resolve(gb.scatter(_check_structured_jvp(start, args, seed=1)))
     ref = vlmfit.render_view(scene, start, views[0].camera, lights, indirect_only=True,
                              model=model).indirect
     np.testing.assert_allclose(img, ref, rtol=1e-4, atol=1e-6)
@@ -128,21 +138,11 @@ def test_structured_jvp_shadowed_model_matches_autodiff(scene, start, views):
 
 def test_structured_jvp_matches_autodiff(scene, start, views):
     gb = vlmfit.render_gbuffer(scene, views[0].camera)
-    p, n, a, i = gb.covered()
-    rec = Receivers(jnp.asarray(p), jnp.asarray(n), jnp.asarray(a), jnp.asarray(i))
+    p, _, rec = _receivers(gb)
     vis = (jnp.asarray(vlmfit.vlm_light_visibility(scene, start, views[0].lights)),)
     args = (start.faces, start.ids, rec, (views[0].lights,), vis, None, ((0, len(p)),))
-    rng = np.random.default_rng(0)
-    tv = jnp.asarray(rng.normal(size=start.vertices.shape), jnp.float32)
-    tc = jnp.asarray(rng.normal(size=start.colors.shape), jnp.float32)
-    y1, j1 = jax.jvp(lambda v, c: vlm_indirect(v, c, *args), (start.vertices, start.colors),
-                     (tv, tc))
-    y2, j2 = jax.jvp(lambda v, c: vlm_indirect_plain(v, c, *args),
-                     (start.vertices, start.colors), (tv, tc))
-    np.testing.assert_allclose(np.asarray(y1), np.asarray(y2), rtol=1e-6, atol=1e-8)
-    assert float(jnp.linalg.norm(j1 - j2) / jnp.linalg.norm(j2)) < 1e-4
     # the image agrees with vlmfit.render_view
-    img = gb.resolve(gb.scatter(np.asarray(y1)))
+    img = gb.resolve(gb.scatter(_check_structured_jvp(start, args, seed=0)))
     ref = model_images(scene, start, views[:1])[0]
     np.testing.assert_allclose(img, ref, rtol=1e-4, atol=1e-6)
 

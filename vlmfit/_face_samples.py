@@ -28,7 +28,7 @@ import numpy as np
 
 from ._errors import VlmfitError
 
-SHADOW_EPS = 1e-4  # metres (the same lift as vlmfit._visibility)
+SHADOW_EPS = 1e-4  # metres: the lift of every shadow ray's start (vlmfit._visibility too)
 MAX_ORDER = 8
 
 

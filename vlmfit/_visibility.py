@@ -16,10 +16,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._face_samples import surface_points
+from ._face_samples import SHADOW_EPS, surface_points
 from ._lights import DirectionalLight
-
-SHADOW_EPS = 1e-4  # metres
 
 
 def shadow_ray_visibility(caster, origins, lights, eps: float = SHADOW_EPS, dtype=np.float64):
