@@ -266,6 +266,32 @@ _seed_jit = jax.jit(_seed_impl, static_argnums=(3, 4, 5, 6))
 # fast builder
 
 
+_SOA = ("c0", "c1", "c2", "n0", "n1", "n2", "R", "w", "A", "r")
+
+
+def _device_params(params):
+    """The light parameters on the device as 1-D arrays (structure of arrays: XLA CPU
+    gathers scalars from 1-D arrays several times faster than rows of `(T, 3)` ones),
+    with a null light (index `T`, `R = -1`: never a candidate) appended for padding."""
+    cols = {}
+    for a in range(3):
+        cols[f"c{a}"] = params["c"][:, a]
+        cols[f"n{a}"] = params["n"][:, a]
+    for key in ("R", "w", "A", "r"):
+        cols[key] = params[key]
+    return {key: jnp.asarray(np.append(np.asarray(v, np.float32),
+                                       np.float32(-1.0 if key == "R" else 0.0)))
+            for key, v in cols.items()}
+
+
+def _gather(p, idx, expand=lambda x: x):
+    """`(c, n, R, w, A, r)` of lights `idx` from :func:`_device_params` (3-tuples for
+    `c`, `n`), each passed through `expand` (e.g. to add broadcast axes)."""
+    g = {key: expand(p[key][idx]) for key in _SOA}
+    return ((g["c0"], g["c1"], g["c2"]), (g["n0"], g["n1"], g["n2"]), g["R"], g["w"], g["A"],
+            g["r"])
+
+
 def _halfball_bbox(c, n, big_r):
     """`(T, 3)` lo and hi of the half ball's bounding box (numpy)."""
     # support of {|u| <= R, n.u >= 0} in direction +e_i: R if n_i >= 0 else
@@ -341,24 +367,28 @@ def node_bounds(c, n, big_r, w, area, r, blo, bhi, h3, margin):
     return hit, full, lb, ub
 
 
-def _tile_pairs_impl(p, t0, ext, light, local, lo, h, res, tile, margin):
-    """Classify (light, tile) pairs (`light`, `local` = index of the tile in the light's
-    tile box, -1 for padding): 0 miss / 1 partial / 2 full; return per pair the tile's
-    linear index, the class and lb, ub priority bounds over the tile's cells."""
+def _tile_pairs_impl(p, t0, ext, starts, light, base, num, lo, h, res, tile, margin):
+    """Classify the (light, tile) pairs `base ... base + num - 1` of the enumeration in
+    light order (`light` their lights, padded; `starts (T,)` each light's first pair;
+    a pair's tile is its index in the light's tile box, `ext` tiles per axis from `t0`,
+    both 3-tuples of `(T,)` int32): 0 miss / 1 partial / 2 full; return per pair the
+    tile's linear index, the class and lb, ub priority bounds over the tile's cells."""
     ntx, nty, ntz = (-(-res[a] // tile) for a in range(3))
-    ex = ext[light]
-    valid = local >= 0
-    local = jnp.maximum(local, 0)
-    tz = local % jnp.maximum(ex[:, 2], 1)
-    rest = local // jnp.maximum(ex[:, 2], 1)
-    ty = rest % jnp.maximum(ex[:, 1], 1)
-    tx = rest // jnp.maximum(ex[:, 1], 1)
-    tijk = (t0[light, 0] + tx, t0[light, 1] + ty, t0[light, 2] + tz)
+    idx = jnp.arange(light.shape[0], dtype=jnp.int32)
+    valid = idx < num
+    local = jnp.maximum(base + idx - starts[light], 0)
+    # mixed-radix decoding of `local` in float32 (exact: local < 2^23, checked by the
+    # caller; XLA CPU divides int32 vectors element by element, about 3x slower)
+    e2 = jnp.maximum(ext[2][light], 1).astype(jnp.float32)
+    e1 = jnp.maximum(ext[1][light], 1).astype(jnp.float32)
+    lf = local.astype(jnp.float32)
+    rest = jnp.floor((lf + 0.5) / e2)
+    txf = jnp.floor((rest + 0.5) / e1)
+    tz = (lf - rest * e2).astype(jnp.int32)
+    ty = (rest - txf * e1).astype(jnp.int32)
+    tijk = (t0[0][light] + txf.astype(jnp.int32), t0[1][light] + ty, t0[2][light] + tz)
     blo, bhi = _node_box(tijk, lo, h, res, tile)
-    c = _split3(p["c"][light])
-    n = _split3(p["n"][light])
-    hit, full, lb, ub = node_bounds(c, n, p["R"][light], p["w"][light], p["A"][light],
-                                    p["r"][light], blo, bhi, _split3(h), margin)
+    hit, full, lb, ub = node_bounds(*_gather(p, light), blo, bhi, _split3(h), margin)
     cls = jnp.where(valid & hit, jnp.where(full, 2, 1), 0).astype(jnp.int8)
     tile_lin = (tijk[0] * nty + tijk[1]) * ntz + tijk[2]
     return tile_lin.astype(jnp.int32), cls, lb, ub
@@ -375,7 +405,7 @@ def _node_box(nijk, lo, h, res, edge):
     return blo, bhi
 
 
-_tile_pairs_jit = jax.jit(_tile_pairs_impl, static_argnums=(7, 8))
+_tile_pairs_jit = jax.jit(_tile_pairs_impl, static_argnums=(9, 10))
 
 
 def _pow2(x, lo=1):
@@ -402,9 +432,7 @@ def _pair_eval_impl(p, light, tl, lo, h, res, tile, select, num_tiles):
     the candidate counts per tile cell `(num_tiles, S^3)` int32."""
     ijk, inside = _pair_cells(tl, res, tile)
     blo, bhi = _cell_boxes(ijk, _split3(lo), _split3(h))
-    c = tuple(p["c"][light, a][:, None] for a in range(3))
-    n = tuple(p["n"][light, a][:, None] for a in range(3))
-    big_r, w, area, r = (p[key][light][:, None] for key in ("R", "w", "A", "r"))
+    c, n, big_r, w, area, r = _gather(p, light, lambda x: x[:, None])
     if select:
         key = cell_keys(c, n, big_r, w, area, r, blo, bhi)
         return jnp.where(inside, key, -1.0)
@@ -463,16 +491,22 @@ def default_tile(res) -> int:
     return int(min(4, max(2, round(2 + m / 25))))
 
 
-_T = [0.0]
+_T = [0.0, 0.0]
 
 
 def _tick(what, *info):
     import logging
     import time
 
+    import resource
+
     now = time.perf_counter()
-    logging.getLogger(__name__).debug("%s %.3f s %s", what, now - _T[0], info)
+    ru = resource.getrusage(resource.RUSAGE_SELF)
+    cpu = ru.ru_utime + ru.ru_stime
+    logging.getLogger(__name__).debug("%s %.3f s cpu %.3f %s", what, now - _T[0],
+                                      cpu - _T[1], info)
     _T[0] = now
+    _T[1] = cpu
 
 
 def build_fast(params, lo, h, res, capacity, tile=None, pair_chunk=1 << 22):
@@ -486,7 +520,7 @@ def build_fast(params, lo, h, res, capacity, tile=None, pair_chunk=1 << 22):
     k = int(capacity)
     t = params["c"].shape[0]
     margin = float(_MARGIN_REL * np.max(h))
-    jp = {key: jnp.asarray(v) for key, v in params.items()}
+    jpn = _device_params(params)
     lo_j, h_j = jnp.asarray(lo, jnp.float32), jnp.asarray(h, jnp.float32)
 
     # 1. (light, tile) pairs, enumerated in light order, in chunks of whole lights
@@ -496,20 +530,20 @@ def build_fast(params, lo, h, res, capacity, tile=None, pair_chunk=1 << 22):
     starts = np.concatenate([[0], np.cumsum(per_light)]).astype(np.int64)
     if starts[-1] >= 2**31 - 2 * pair_chunk:
         raise ValueError("build_grid: too many light-tile pairs; use a larger tile")
-    t0_j, ext_j = jnp.asarray(t0, jnp.int32), jnp.asarray(ext, jnp.int32)
+    if per_light.size and per_light.max() >= 2**23:
+        raise ValueError("build_grid: a light covers too many tiles; use a larger tile")
+    t0_j = tuple(jnp.asarray(t0[:, a], jnp.int32) for a in range(3))
+    ext_j = tuple(jnp.asarray(ext[:, a], jnp.int32) for a in range(3))
     total_pairs = int(starts[-1])
     chunk = min(_pow2(total_pairs, 1024), int(pair_chunk))
     pair_light = np.repeat(np.arange(t, dtype=np.int32), per_light)
-    pair_local = (np.arange(total_pairs, dtype=np.int64)
-                  - np.repeat(starts[:-1], per_light)).astype(np.int32)
+    starts_j = jnp.asarray(starts[:-1], jnp.int32)
     for base in range(0, total_pairs, chunk):
         pl = np.zeros(chunk, np.int32)
-        pc = np.full(chunk, -1, np.int32)
         m = min(chunk, total_pairs - base)
         pl[:m] = pair_light[base:base + m]
-        pc[:m] = pair_local[base:base + m]
-        out = _tile_pairs_jit(jp, t0_j, ext_j, jnp.asarray(pl), jnp.asarray(pc), lo_j, h_j,
-                              res, tile, margin)
+        out = _tile_pairs_jit(jpn, t0_j, ext_j, starts_j, jnp.asarray(pl), np.int32(base),
+                              np.int32(m), lo_j, h_j, res, tile, margin)
         tl, cls, lb, ub = (np.asarray(x) for x in out)
         keep = cls > 0
         lights_l.append(pl[keep])
@@ -558,10 +592,6 @@ def build_fast(params, lo, h, res, capacity, tile=None, pair_chunk=1 << 22):
     counts = np.zeros(num_cells, np.int32)
     # every cell gets its tile's count of pruned full lights
     _fill_counts(counts, np.arange(num_tiles), pruned_count, ntiles, tile, res)
-    # null light (index t) for padding pairs
-    jpn = {key: jnp.concatenate([v, jnp.zeros((1,) + v.shape[1:], v.dtype)])
-           for key, v in jp.items()}
-    jpn["R"] = jpn["R"].at[-1].set(-1.0)
     flat_chunk = _pow2(max(1024, (1 << 21) // tile ** 3))
     dense = dict(jp=jpn, lo=lo_j, h=h_j, res=res, tile=tile, t=t, num_tiles=num_tiles,
                  ntiles=ntiles, chunk=flat_chunk)
@@ -570,7 +600,7 @@ def build_fast(params, lo, h, res, capacity, tile=None, pair_chunk=1 << 22):
     sub = tile // 2 if tile % 2 == 0 else tile
     pl, pn, sgrid = _select_stage(light[sel], tl[sel], tau, cells, counts, jpn, lo_j, h_j,
                                   res, tile, sub, k, t, margin)
-    _tick("select", pl.size)
+    _tick("select", pl.size, _KEYS)
     _count_stage(pl, pn, counts, jpn, lo_j, h_j, res, sub, t, int(np.prod(sgrid)), sgrid,
                  _pow2(max(1024, (1 << 21) // sub ** 3)))
     _tick("select-count")
@@ -582,6 +612,7 @@ def build_fast(params, lo, h, res, capacity, tile=None, pair_chunk=1 << 22):
 
 
 _INVALID = np.uint32(0xFFFFFFFF)
+_KEYS = [0, 0]
 
 
 def _sort_words(key, light):
@@ -634,9 +665,8 @@ def _subnode_cells(sub):
     return loc // (sub * sub), (loc // sub) % sub, loc % sub
 
 
-def _classify_tile_impl(p, lights, tiles, tau, lo, h, res, tile, sub, k, margin, group,
-                        iters):
-    """Second pruning level for a bucket of tiles. `lights (B, M)` padded with the null
+def _classify_tile_impl(p, lights, tiles, tau, lo, h, res, tile, sub, k, margin, iters):
+    """Second pruning level for a batch of tiles. `lights (B, M)` padded with the null
     light (index T), `tiles (B,)` linear tile index, `tau (B,)` the tile's threshold.
 
     Per tile the `(tile/sub)^3` subtiles are classified against the tile's lights
@@ -644,50 +674,30 @@ def _classify_tile_impl(p, lights, tiles, tau, lo, h, res, tile, sub, k, margin,
     that at least `k` of its full lights' lower bounds reach (:func:`_kth_bits`): no cell
     of the subtile keeps a light whose upper bound is below it.
 
-    Returns per tile `nsurv (nsub,)` survivors (upper bound >= the threshold),
-    `surv (nsub, M)` the survivors packed to the front of each row (null after),
-    `nfull (nsub,)` full lights that are not survivors (counted in every cell), and
-    `part (nsub, M)` bool: partial lights that are not survivors (counted by tests)."""
+    Returns `state (B, nsub, M)` int8: 0 not in the subtile, 1 partial light that is not
+    a survivor (counted by exact tests), 2 full light that is not a survivor (counted in
+    every cell), 3 survivor (upper bound >= the threshold); packed on the host."""
     _, nty, ntz = (-(-res[a] // tile) for a in range(3))
     ns = tile // sub
     nsub = ns ** 3
     qloc = jnp.arange(nsub, dtype=jnp.int32)
     qx, qy, qz = qloc // (ns * ns), (qloc // ns) % ns, qloc % ns
-    h3 = _split3(h)
-    null = p["R"].shape[0] - 1
-
-    def one(args):
-        lid, t, tau_t = args
-        tx, ty, tz = t // (nty * ntz), (t // ntz) % nty, t % ntz
-        sijk = (tx * ns + qx, ty * ns + qy, tz * ns + qz)  # (nsub,) in subtile units
-        s_in = (sijk[0] * sub < res[0]) & (sijk[1] * sub < res[1]) & (sijk[2] * sub < res[2])
-        blo, bhi = _node_box(tuple(x[:, None] for x in sijk), lo, h, res, sub)
-        c = tuple(p["c"][lid, a][None, :] for a in range(3))
-        n = tuple(p["n"][lid, a][None, :] for a in range(3))
-        big_r, w, area, r = (p[key][lid][None, :] for key in ("R", "w", "A", "r"))
-        hit, full, lb, ub = node_bounds(c, n, big_r, w, area, r, blo, bhi, h3, margin)
-        hit = hit & s_in[:, None]
-        full = full & hit
-        thr = _kth_bits(lb, full, jnp.broadcast_to(tau_t, (nsub,)), k, iters)
-        surv = hit & (ub >= thr[:, None])
-        part = hit & ~full & ~surv
-        nfull = jnp.sum(full & ~surv, axis=1, dtype=jnp.int32)
-        nsurv = jnp.sum(surv, axis=1, dtype=jnp.int32)
-        m = lid.shape[0]
-        pos = jnp.where(surv, jnp.cumsum(surv, axis=1, dtype=jnp.int32) - 1, m)
-        rows = jnp.broadcast_to(jnp.arange(nsub, dtype=jnp.int32)[:, None], pos.shape)
-        packed = jnp.full((nsub, m), null, jnp.int32).at[rows, pos].set(
-            jnp.broadcast_to(lid[None, :], pos.shape), mode="drop")
-        return nsurv, packed, nfull, part
-
-    g = group
-    nb = lights.shape[0] // g
-    out = jax.lax.map(jax.vmap(one), (lights.reshape(nb, g, -1), tiles.reshape(nb, g),
-                                      tau.reshape(nb, g)))
-    return tuple(o.reshape((nb * g,) + o.shape[2:]) for o in out)
+    t = tiles[:, None]
+    tx, ty, tz = t // (nty * ntz), (t // ntz) % nty, t % ntz
+    sijk = (tx * ns + qx, ty * ns + qy, tz * ns + qz)  # (B, nsub) in subtile units
+    s_in = (sijk[0] * sub < res[0]) & (sijk[1] * sub < res[1]) & (sijk[2] * sub < res[2])
+    blo, bhi = _node_box(tuple(x[..., None] for x in sijk), lo, h, res, sub)
+    c, n, big_r, w, area, r = _gather(p, lights, lambda x: x[:, None, :])
+    hit, full, lb, ub = node_bounds(c, n, big_r, w, area, r, blo, bhi, _split3(h), margin)
+    hit = hit & s_in[..., None]
+    cls = jnp.where(hit, jnp.where(full, 2, 1), 0).astype(jnp.int8)
+    # materialised once: the reductions below would otherwise re-evaluate the bounds
+    cls, lb, ub = jax.lax.optimization_barrier((cls, lb, ub))
+    thr = _kth_bits(lb, cls == 2, jnp.broadcast_to(tau[:, None], cls.shape[:2]), k, iters)
+    return jnp.where((cls > 0) & (ub >= thr[..., None]), jnp.int8(3), cls)
 
 
-_classify_tile_jit = jax.jit(_classify_tile_impl, static_argnums=tuple(range(6, 13)))
+_classify_tile_jit = jax.jit(_classify_tile_impl, static_argnums=tuple(range(6, 12)))
 
 
 def _select_rows_impl(p, lights, nodes, lo, h, res, sub):
@@ -701,13 +711,15 @@ def _select_rows_impl(p, lights, nodes, lo, h, res, sub):
            sz_[:, None] * sub + cz[None])
     inside = (ijk[0] < res[0]) & (ijk[1] < res[1]) & (ijk[2] < res[2])
     clo, chi = _cell_boxes(tuple(x[..., None] for x in ijk), _split3(lo), _split3(h))
-    c = tuple(p["c"][lights, a][:, None, :] for a in range(3))
-    n = tuple(p["n"][lights, a][:, None, :] for a in range(3))
-    big_r, w, area, r = (p[key][lights][:, None, :] for key in ("R", "w", "A", "r"))
+    c, n, big_r, w, area, r = _gather(p, lights, lambda x: x[:, None, :])
     key = cell_keys(c, n, big_r, w, area, r, clo, chi)
     key = jnp.where(inside[..., None], key, -1.0)
-    cnt = jnp.sum(key >= 0, axis=-1, dtype=jnp.int32)
-    return _sort_words(key, jnp.broadcast_to(lights[:, None, :], key.shape)), cnt
+    words = _sort_words(key, jnp.broadcast_to(lights[:, None, :], key.shape))
+    # XLA CPU would fuse the count's reduction with the keys and evaluate them again
+    # (about 2.5x the time): count from the materialised words instead
+    words = jax.lax.optimization_barrier(words)
+    cnt = jnp.sum(words[..., 1] != jnp.uint32(0xFFFFFFFF), axis=-1, dtype=jnp.int32)
+    return words, cnt
 
 
 _select_rows_jit = jax.jit(_select_rows_impl, static_argnums=(5, 6))
@@ -739,6 +751,15 @@ def _pad_rows(light, start, seg_len, null, width):
     return lid
 
 
+def _finish_rows(cells, counts, out, nodes, res, sub, k):
+    """Host side of a batch of :func:`_select_rows_impl`: sort and write its lists."""
+    words, cnt = out
+    m = nodes.size
+    cell = _node_cells(nodes, res, sub)
+    _write_lists(cells, counts, cell, _take_sorted(np.asarray(words)[:m], k),
+                 np.asarray(cnt)[:m])
+
+
 def _write_lists(cells, counts, cell, idx, cnt):
     ok = cell >= 0
     cells[cell[ok]] = idx[ok]
@@ -768,15 +789,13 @@ def _select_stage(light, tl, tau_tl, cells, counts, jpn, lo, h, res, tile, sub, 
     _, nty, ntz = (-(-res[a] // tile) for a in range(3))
     qloc = np.arange(nsub)
     qx, qy, qz = qloc // (ns * ns), (qloc // ns) % ns, qloc % ns
-    rows_l, nodes_l, part_l, part_n = [], [], [], []
+    surv_l, nodes_l, nsv_l, part_l, part_n = [], [], [], [], []
     for width in np.unique(widths):
         width = int(width)
         tsel = busy[widths == width]
         nb = tsel.size
-        group = 1 << int(math.floor(math.log2(max(1, 4096 // width))))
-        group = min(group, _pow2(nb, 1))
-        batch = int(max(group, min(nb, (1 << 20) // (nsub * width))))
-        batch = -(-batch // group) * group
+        batch = int(max(1, min(nb, (1 << 20) // (nsub * width))))
+        batch = _pow2(batch)
         nb_pad = -(-nb // batch) * batch
         lid = np.full((nb_pad, width), t, np.int32)
         lid[:nb] = _pad_rows(light, tile_start[tsel], m_t[tsel], t, width)
@@ -785,48 +804,49 @@ def _select_stage(light, tl, tau_tl, cells, counts, jpn, lo, h, res, tile, sub, 
         tau_pad = np.zeros(nb_pad, np.float32)
         tau_pad[:nb] = np.maximum(tau_tl[tsel], 0.0)
         for i in range(0, nb, batch):
-            out = _classify_tile_jit(jpn, jnp.asarray(lid[i:i + batch]),
-                                     jnp.asarray(tl_pad[i:i + batch]),
-                                     jnp.asarray(tau_pad[i:i + batch]), lo, h, res, tile, sub,
-                                     k, margin, group, iters)
+            state = _classify_tile_jit(jpn, jnp.asarray(lid[i:i + batch]),
+                                       jnp.asarray(tl_pad[i:i + batch]),
+                                       jnp.asarray(tau_pad[i:i + batch]), lo, h, res, tile,
+                                       sub, k, margin, iters)
             m = min(batch, nb - i)
-            nsurv, packed, nfull, part = (np.asarray(o)[:m] for o in out)
+            state = np.asarray(state)[:m]
             tt = tl_pad[i:i + m]
             tx, ty, tz = tt // (nty * ntz), (tt // ntz) % nty, tt % ntz
             sx, sy, sz = tx[:, None] * ns + qx, ty[:, None] * ns + qy, tz[:, None] * ns + qz
             s_ok = (sx < sgrid[0]) & (sy < sgrid[1]) & (sz < sgrid[2])
             snode = np.where(s_ok, (sx * sgrid[1] + sy) * sgrid[2] + sz, 0)  # (m, nsub)
             # full lights that are not survivors: counted in every cell of the subtile
-            cnt_full = nfull[s_ok]
+            cnt_full = np.count_nonzero(state == 2, axis=-1)[s_ok]
             if cnt_full.any():
                 cell = _node_cells(snode[s_ok], res, sub)
                 okc = cell >= 0
                 counts[cell[okc]] += np.broadcast_to(cnt_full[:, None], cell.shape)[okc]
+            # survivors, in (tile, subtile, light) order: the rows of the selection
+            sb, sq, sm = np.nonzero(state == 3)
+            surv_l.append(lid[i + sb, sm])
+            nsurv = np.count_nonzero(state == 3, axis=-1)
             bi, qi = np.nonzero(nsurv > 0)
             nodes_l.append(snode[bi, qi])
-            rows_l.append((packed, bi, qi, nsurv[bi, qi]))
-            pb, pq, pm = np.nonzero(part)
+            nsv_l.append(nsurv[bi, qi])
+            pb, pq, pm = np.nonzero(state == 1)
             part_l.append(lid[i + pb, pm])
             part_n.append(snode[pb, pq])
-    # the survivors of each subtile: exact keys of its cells, sorted on the host
     nodes = np.concatenate(nodes_l)
-    nsv = np.concatenate([r[3] for r in rows_l])
+    nsv = np.concatenate(nsv_l)
+    surv = np.concatenate(surv_l)
+    row_start = np.cumsum(nsv) - nsv
+    _tick("classify", nodes.size)
+    # the survivors of each subtile: exact keys of its cells, sorted on the host; the
+    # next batch is dispatched before the host sorts the current one (JAX runs it
+    # asynchronously), so the sort overlaps the keys
     wb = _width_buckets(np.maximum(nsv, 8))
-    offs = np.cumsum([0] + [r[1].size for r in rows_l])
+    pending = None
     for width in np.unique(wb):
         width = int(width)
-        parts = []
-        for j, (packed, bi, qi, _) in enumerate(rows_l):
-            s = wb[offs[j]:offs[j + 1]] == width
-            if not s.any():
-                continue
-            rr = packed[bi[s], qi[s], :width]
-            if rr.shape[1] < width:
-                rr = np.pad(rr, ((0, 0), (0, width - rr.shape[1])), constant_values=t)
-            parts.append(rr)
-        lid = np.concatenate(parts)
         sel_r = np.nonzero(wb == width)[0]
-        # entries past a row's survivor count are null lights already (packed rows)
+        lid = _pad_rows(surv, row_start[sel_r], nsv[sel_r], t, width)
+        _KEYS[0] += sel_r.size * width * q3
+        _KEYS[1] += int(nsv[sel_r].sum()) * q3
         step = min(_pow2(max(1, (1 << 19) // (q3 * width))), _pow2(sel_r.size))
         for i in range(0, sel_r.size, step):
             m = min(step, sel_r.size - i)
@@ -834,11 +854,12 @@ def _select_stage(light, tl, tau_tl, cells, counts, jpn, lo, h, res, tile, sub, 
             lrow[:m] = lid[i:i + m]
             nrow = np.zeros(step, np.int32)
             nrow[:m] = nodes[sel_r[i:i + m]]
-            words, cnt = _select_rows_jit(jpn, jnp.asarray(lrow), jnp.asarray(nrow), lo, h,
-                                          res, sub)
-            cell = _node_cells(nrow[:m], res, sub)
-            _write_lists(cells, counts, cell, _take_sorted(np.asarray(words)[:m], k),
-                         np.asarray(cnt)[:m])
+            out = _select_rows_jit(jpn, jnp.asarray(lrow), jnp.asarray(nrow), lo, h, res, sub)
+            if pending is not None:
+                _finish_rows(cells, counts, *pending, res, sub, k)
+            pending = (out, nrow[:m])
+    if pending is not None:
+        _finish_rows(cells, counts, *pending, res, sub, k)
     return (np.concatenate(part_l) if part_l else np.zeros(0, np.int32),
             np.concatenate(part_n) if part_n else np.zeros(0, np.int32), sgrid)
 
