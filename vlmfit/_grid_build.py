@@ -69,6 +69,7 @@ counted once, by a full tile or subtile, or by the exact test.
 
 from __future__ import annotations
 
+import collections
 import math
 
 import jax
@@ -89,11 +90,17 @@ def light_params(vlm, range_: float, radiance=None):
 
     Returns a dict with `c (T,3)`, `n (T,3)`, `R (T,)` (active radius, -1 for faces that
     are never candidates), `r (T,)`, `A (T,)`, `w (T,)` (priority weight)."""
-    tri = np.asarray(vlm.triangles, np.float32)
+    # numpy (float32) rather than the VLM's JAX properties: no eager dispatch per op,
+    # which cost more than the arithmetic for per-frame rebuilds
+    tri = np.asarray(vlm.vertices, np.float32)[np.asarray(vlm.faces)]
     c = tri.mean(axis=1)
     r = np.sqrt(((tri - c[:, None, :]) ** 2).sum(-1)).max(axis=1).astype(np.float32)
-    n = np.asarray(vlm.normals, np.float32)
-    area = np.asarray(vlm.areas, np.float32)
+    sn = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])  # 2 area x unit normal
+    n2 = (sn * sn).sum(-1)
+    ok = n2 > 1e-30
+    norm = np.sqrt(np.where(ok, n2, 1.0)).astype(np.float32)
+    n = np.where(ok[:, None], sn / norm[:, None], 0.0).astype(np.float32)
+    area = np.where(ok, 0.5 * norm, 0.0).astype(np.float32)
     weight = np.asarray(vlm.colors if radiance is None else radiance, np.float32)
     if weight.shape != (tri.shape[0], 3):
         from ._errors import VlmfitError
@@ -473,10 +480,12 @@ def _count_stage(light, tl, counts, jp, lo, h, res, tile, t, num_tiles, ntiles, 
     """Candidate counts of (light, tile) pairs, added to `counts`."""
     if light.size == 0:
         return
-    acc = np.zeros((num_tiles, tile ** 3), np.int64)
     chunk = min(chunk, _pow2(light.size, 1024))
+    acc = None  # summed on the device: the chunks run back to back, one transfer
     for pl, pt, _ in _flat_chunks(light, tl, t, chunk):
-        acc += np.asarray(_pair_eval_jit(jp, pl, pt, lo, h, res, tile, False, num_tiles))
+        part = _pair_eval_jit(jp, pl, pt, lo, h, res, tile, False, num_tiles)
+        acc = part if acc is None else acc + part
+    acc = np.asarray(acc)
     cell = _tile_cell_index(np.arange(num_tiles), ntiles, tile, res)
     ok = cell >= 0
     counts[cell[ok]] += acc[ok].astype(np.int32)
@@ -538,12 +547,15 @@ def build_fast(params, lo, h, res, capacity, tile=None, pair_chunk=1 << 22):
     chunk = min(_pow2(total_pairs, 1024), int(pair_chunk))
     pair_light = np.repeat(np.arange(t, dtype=np.int32), per_light)
     starts_j = jnp.asarray(starts[:-1], jnp.int32)
+    jobs = []  # dispatched first: the device classifies while the host compacts
     for base in range(0, total_pairs, chunk):
         pl = np.zeros(chunk, np.int32)
         m = min(chunk, total_pairs - base)
         pl[:m] = pair_light[base:base + m]
-        out = _tile_pairs_jit(jpn, t0_j, ext_j, starts_j, jnp.asarray(pl), np.int32(base),
-                              np.int32(m), lo_j, h_j, res, tile, margin)
+        jobs.append((pl, _tile_pairs_jit(jpn, t0_j, ext_j, starts_j, jnp.asarray(pl),
+                                         np.int32(base), np.int32(m), lo_j, h_j, res, tile,
+                                         margin)))
+    for pl, out in jobs:
         tl, cls, lb, ub = (np.asarray(x) for x in out)
         keep = cls > 0
         lights_l.append(pl[keep])
@@ -612,6 +624,8 @@ def build_fast(params, lo, h, res, capacity, tile=None, pair_chunk=1 << 22):
 
 
 _INVALID = np.uint32(0xFFFFFFFF)
+# batches of exact keys in flight while the host sorts earlier ones (each about 4 MB)
+_LOOKAHEAD = 6
 _KEYS = [0, 0]
 
 
@@ -632,8 +646,8 @@ def _take_sorted(words, k):
     if w > 2 * k:
         v = np.partition(v, k - 1, axis=-1)[..., :k]
     v = np.sort(v, axis=-1)[..., :k]
-    idx = (v & np.uint64(0xFFFFFFFF)).astype(np.int64)
-    idx = np.where((v >> np.uint64(32)) == np.uint64(0xFFFFFFFF), -1, idx).astype(np.int32)
+    half = v.view(np.uint32).reshape(v.shape + (2,))  # little endian: (light, key word)
+    idx = np.where(half[..., 1] == _INVALID, np.int32(-1), half[..., 0].view(np.int32))
     if idx.shape[-1] < k:
         pad = np.full(idx.shape[:-1] + (k - idx.shape[-1],), -1, np.int32)
         idx = np.concatenate([idx, pad], -1)
@@ -751,6 +765,14 @@ def _pad_rows(light, start, seg_len, null, width):
     return lid
 
 
+def _pad_segments(values, seg_len, width, null):
+    """`(n, width)` rows holding consecutive segments of `values` (lengths `seg_len`,
+    each <= width), null-padded."""
+    out = np.full((seg_len.size, width), null, np.int32)
+    out[np.arange(width) < seg_len[:, None]] = values
+    return out
+
+
 def _finish_rows(cells, counts, out, nodes, res, sub, k):
     """Host side of a batch of :func:`_select_rows_impl`: sort and write its lists."""
     words, cnt = out
@@ -790,6 +812,9 @@ def _select_stage(light, tl, tau_tl, cells, counts, jpn, lo, h, res, tile, sub, 
     qloc = np.arange(nsub)
     qx, qy, qz = qloc // (ns * ns), (qloc // ns) % ns, qloc % ns
     surv_l, nodes_l, nsv_l, part_l, part_n = [], [], [], [], []
+    # every batch is dispatched first (JAX runs them asynchronously, and their int8
+    # outputs are small), so the host's work on one overlaps the device's on the next
+    jobs = []
     for width in np.unique(widths):
         width = int(width)
         tsel = busy[widths == width]
@@ -804,13 +829,16 @@ def _select_stage(light, tl, tau_tl, cells, counts, jpn, lo, h, res, tile, sub, 
         tau_pad = np.zeros(nb_pad, np.float32)
         tau_pad[:nb] = np.maximum(tau_tl[tsel], 0.0)
         for i in range(0, nb, batch):
-            state = _classify_tile_jit(jpn, jnp.asarray(lid[i:i + batch]),
-                                       jnp.asarray(tl_pad[i:i + batch]),
-                                       jnp.asarray(tau_pad[i:i + batch]), lo, h, res, tile,
-                                       sub, k, margin, iters)
+            out = _classify_tile_jit(jpn, jnp.asarray(lid[i:i + batch]),
+                                     jnp.asarray(tl_pad[i:i + batch]),
+                                     jnp.asarray(tau_pad[i:i + batch]), lo, h, res, tile,
+                                     sub, k, margin, iters)
             m = min(batch, nb - i)
-            state = np.asarray(state)[:m]
-            tt = tl_pad[i:i + m]
+            jobs.append((out, lid[i:i + m], tl_pad[i:i + m]))
+    for out, lid_m, tt in jobs:
+        if True:
+            m = tt.size
+            state = np.asarray(out)[:m]
             tx, ty, tz = tt // (nty * ntz), (tt // ntz) % nty, tt % ntz
             sx, sy, sz = tx[:, None] * ns + qx, ty[:, None] * ns + qy, tz[:, None] * ns + qz
             s_ok = (sx < sgrid[0]) & (sy < sgrid[1]) & (sz < sgrid[2])
@@ -822,29 +850,30 @@ def _select_stage(light, tl, tau_tl, cells, counts, jpn, lo, h, res, tile, sub, 
                 okc = cell >= 0
                 counts[cell[okc]] += np.broadcast_to(cnt_full[:, None], cell.shape)[okc]
             # survivors, in (tile, subtile, light) order: the rows of the selection
-            sb, sq, sm = np.nonzero(state == 3)
-            surv_l.append(lid[i + sb, sm])
-            nsurv = np.count_nonzero(state == 3, axis=-1)
-            bi, qi = np.nonzero(nsurv > 0)
-            nodes_l.append(snode[bi, qi])
-            nsv_l.append(nsurv[bi, qi])
-            pb, pq, pm = np.nonzero(state == 1)
-            part_l.append(lid[i + pb, pm])
-            part_n.append(snode[pb, pq])
+            lid_b = np.broadcast_to(lid_m[:, None, :], state.shape)
+            is_surv = state == 3
+            surv_l.append(lid_b[is_surv])
+            nsurv = np.count_nonzero(is_surv, axis=-1)
+            busy_q = nsurv > 0
+            nodes_l.append(snode[busy_q])
+            nsv_l.append(nsurv[busy_q])
+            is_part = state == 1
+            part_l.append(lid_b[is_part])
+            part_n.append(np.broadcast_to(snode[..., None], state.shape)[is_part])
     nodes = np.concatenate(nodes_l)
     nsv = np.concatenate(nsv_l)
     surv = np.concatenate(surv_l)
-    row_start = np.cumsum(nsv) - nsv
     _tick("classify", nodes.size)
     # the survivors of each subtile: exact keys of its cells, sorted on the host; the
     # next batch is dispatched before the host sorts the current one (JAX runs it
     # asynchronously), so the sort overlaps the keys
     wb = _width_buckets(np.maximum(nsv, 8))
-    pending = None
+    pending = collections.deque()
     for width in np.unique(wb):
         width = int(width)
         sel_r = np.nonzero(wb == width)[0]
-        lid = _pad_rows(surv, row_start[sel_r], nsv[sel_r], t, width)
+        in_bucket = wb == width
+        lid = _pad_segments(surv[np.repeat(in_bucket, nsv)], nsv[sel_r], width, t)
         _KEYS[0] += sel_r.size * width * q3
         _KEYS[1] += int(nsv[sel_r].sum()) * q3
         step = min(_pow2(max(1, (1 << 19) // (q3 * width))), _pow2(sel_r.size))
@@ -854,12 +883,12 @@ def _select_stage(light, tl, tau_tl, cells, counts, jpn, lo, h, res, tile, sub, 
             lrow[:m] = lid[i:i + m]
             nrow = np.zeros(step, np.int32)
             nrow[:m] = nodes[sel_r[i:i + m]]
-            out = _select_rows_jit(jpn, jnp.asarray(lrow), jnp.asarray(nrow), lo, h, res, sub)
-            if pending is not None:
-                _finish_rows(cells, counts, *pending, res, sub, k)
-            pending = (out, nrow[:m])
-    if pending is not None:
-        _finish_rows(cells, counts, *pending, res, sub, k)
+            pending.append((_select_rows_jit(jpn, jnp.asarray(lrow), jnp.asarray(nrow), lo,
+                                             h, res, sub), nrow[:m]))
+            if len(pending) > _LOOKAHEAD:
+                _finish_rows(cells, counts, *pending.popleft(), res, sub, k)
+    while pending:
+        _finish_rows(cells, counts, *pending.popleft(), res, sub, k)
     return (np.concatenate(part_l) if part_l else np.zeros(0, np.int32),
             np.concatenate(part_n) if part_n else np.zeros(0, np.int32), sgrid)
 
