@@ -70,6 +70,7 @@ counted once, by a full tile or subtile, or by the exact test.
 from __future__ import annotations
 
 import collections
+import concurrent.futures
 import math
 
 import jax
@@ -520,6 +521,20 @@ def _tick(what, *info):
 
 def build_fast(params, lo, h, res, capacity, tile=None, pair_chunk=1 << 22):
     """Tiled builder; same output as :func:`build_seed`. Returns `(cells, counts)`."""
+    with concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="grid-host") as host:
+        # one host worker thread: numpy releases the GIL, so it sorts and compacts while
+        # the main thread runs the next JAX batch; it alone writes `cells` and `counts`
+        # while it has work
+        return _build_fast(host, params, lo, h, res, capacity, tile, pair_chunk)
+
+
+def _compact_pairs(pl, out):
+    tl, cls, lb, ub = (np.asarray(x) for x in out)
+    keep = cls > 0
+    return pl[keep], tl[keep], cls[keep], lb[keep], ub[keep]
+
+
+def _build_fast(host, params, lo, h, res, capacity, tile, pair_chunk):
     _tick("start")
     res = tuple(int(v) for v in res)
     tile = default_tile(res) if tile is None else int(tile)
@@ -547,22 +562,17 @@ def build_fast(params, lo, h, res, capacity, tile=None, pair_chunk=1 << 22):
     chunk = min(_pow2(total_pairs, 1024), int(pair_chunk))
     pair_light = np.repeat(np.arange(t, dtype=np.int32), per_light)
     starts_j = jnp.asarray(starts[:-1], jnp.int32)
-    jobs = []  # dispatched first: the device classifies while the host compacts
+    jobs = []  # all dispatched first, then compacted (faster here than the worker)
     for base in range(0, total_pairs, chunk):
         pl = np.zeros(chunk, np.int32)
         m = min(chunk, total_pairs - base)
         pl[:m] = pair_light[base:base + m]
-        jobs.append((pl, _tile_pairs_jit(jpn, t0_j, ext_j, starts_j, jnp.asarray(pl),
-                                         np.int32(base), np.int32(m), lo_j, h_j, res, tile,
-                                         margin)))
+        out = _tile_pairs_jit(jpn, t0_j, ext_j, starts_j, jnp.asarray(pl), np.int32(base),
+                              np.int32(m), lo_j, h_j, res, tile, margin)
+        jobs.append((pl, out))
     for pl, out in jobs:
-        tl, cls, lb, ub = (np.asarray(x) for x in out)
-        keep = cls > 0
-        lights_l.append(pl[keep])
-        tiles_l.append(tl[keep])
-        cls_l.append(cls[keep])
-        lb_l.append(lb[keep])
-        ub_l.append(ub[keep])
+        for lst, x in zip((lights_l, tiles_l, cls_l, lb_l, ub_l), _compact_pairs(pl, out)):
+            lst.append(x)
     if lights_l:
         light = np.concatenate(lights_l)
         tl = np.concatenate(tiles_l)
@@ -611,7 +621,7 @@ def build_fast(params, lo, h, res, capacity, tile=None, pair_chunk=1 << 22):
     _tick("count-only")
     sub = tile // 2 if tile % 2 == 0 else tile
     pl, pn, sgrid = _select_stage(light[sel], tl[sel], tau, cells, counts, jpn, lo_j, h_j,
-                                  res, tile, sub, k, t, margin)
+                                  res, tile, sub, k, t, margin, host)
     _tick("select", pl.size, _KEYS)
     _count_stage(pl, pn, counts, jpn, lo_j, h_j, res, sub, t, int(np.prod(sgrid)), sgrid,
                  _pow2(max(1024, (1 << 21) // sub ** 3)))
@@ -625,7 +635,7 @@ def build_fast(params, lo, h, res, capacity, tile=None, pair_chunk=1 << 22):
 
 _INVALID = np.uint32(0xFFFFFFFF)
 # batches of exact keys in flight while the host sorts earlier ones (each about 4 MB)
-_LOOKAHEAD = 6
+_LOOKAHEAD = 8
 _KEYS = [0, 0]
 
 
@@ -788,8 +798,36 @@ def _write_lists(cells, counts, cell, idx, cnt):
     counts[cell[ok]] += cnt[ok]
 
 
+def _classify_host(out, lid, tt, counts, geo):
+    """Host side of one batch of :func:`_classify_tile_impl` (runs on the host worker
+    thread): adds the counts of full non-survivors to `counts` and returns the
+    survivors `(lights, subtiles, per-subtile survivor counts)` and the partial
+    non-survivors `(lights, subtiles)`."""
+    ns, nty, ntz, (qx, qy, qz), sgrid = geo["ns"], geo["nty"], geo["ntz"], geo["q"], geo["sgrid"]
+    m = tt.size
+    state = np.asarray(out)[:m]
+    tx, ty, tz = tt // (nty * ntz), (tt // ntz) % nty, tt % ntz
+    sx, sy, sz = tx[:, None] * ns + qx, ty[:, None] * ns + qy, tz[:, None] * ns + qz
+    s_ok = (sx < sgrid[0]) & (sy < sgrid[1]) & (sz < sgrid[2])
+    snode = np.where(s_ok, (sx * sgrid[1] + sy) * sgrid[2] + sz, 0)  # (m, nsub)
+    # full lights that are not survivors: counted in every cell of the subtile
+    cnt_full = np.count_nonzero(state == 2, axis=-1)[s_ok]
+    if cnt_full.any():
+        cell = _node_cells(snode[s_ok], geo["res"], geo["sub"])
+        okc = cell >= 0
+        counts[cell[okc]] += np.broadcast_to(cnt_full[:, None], cell.shape)[okc]
+    # survivors, in (tile, subtile, light) order: the rows of the selection
+    lid_b = np.broadcast_to(lid[:, None, :], state.shape)
+    is_surv = state == 3
+    nsurv = np.count_nonzero(is_surv, axis=-1)
+    busy_q = nsurv > 0
+    is_part = state == 1
+    return (lid_b[is_surv], snode[busy_q], nsurv[busy_q], lid_b[is_part],
+            np.broadcast_to(snode[..., None], state.shape)[is_part])
+
+
 def _select_stage(light, tl, tau_tl, cells, counts, jpn, lo, h, res, tile, sub, k, t,
-                  margin, iters=12):
+                  margin, host, iters=12):
     """Lists of the cells of the tiles of (light, tile) pairs `light, tl` that survived
     the tile pruning (`tau_tl`: the tile thresholds, per tile); adds their counts.
     Returns the (light, subtile) pairs that are only counted and the subtile grid."""
@@ -812,8 +850,8 @@ def _select_stage(light, tl, tau_tl, cells, counts, jpn, lo, h, res, tile, sub, 
     qloc = np.arange(nsub)
     qx, qy, qz = qloc // (ns * ns), (qloc // ns) % ns, qloc % ns
     surv_l, nodes_l, nsv_l, part_l, part_n = [], [], [], [], []
-    # every batch is dispatched first (JAX runs them asynchronously, and their int8
-    # outputs are small), so the host's work on one overlaps the device's on the next
+    # the host worker compacts each batch while the main thread runs the next
+    geo = dict(ns=ns, nty=nty, ntz=ntz, q=(qx, qy, qz), sgrid=sgrid, res=res, sub=sub)
     jobs = []
     for width in np.unique(widths):
         width = int(width)
@@ -834,32 +872,14 @@ def _select_stage(light, tl, tau_tl, cells, counts, jpn, lo, h, res, tile, sub, 
                                      jnp.asarray(tau_pad[i:i + batch]), lo, h, res, tile,
                                      sub, k, margin, iters)
             m = min(batch, nb - i)
-            jobs.append((out, lid[i:i + m], tl_pad[i:i + m]))
-    for out, lid_m, tt in jobs:
-        if True:
-            m = tt.size
-            state = np.asarray(out)[:m]
-            tx, ty, tz = tt // (nty * ntz), (tt // ntz) % nty, tt % ntz
-            sx, sy, sz = tx[:, None] * ns + qx, ty[:, None] * ns + qy, tz[:, None] * ns + qz
-            s_ok = (sx < sgrid[0]) & (sy < sgrid[1]) & (sz < sgrid[2])
-            snode = np.where(s_ok, (sx * sgrid[1] + sy) * sgrid[2] + sz, 0)  # (m, nsub)
-            # full lights that are not survivors: counted in every cell of the subtile
-            cnt_full = np.count_nonzero(state == 2, axis=-1)[s_ok]
-            if cnt_full.any():
-                cell = _node_cells(snode[s_ok], res, sub)
-                okc = cell >= 0
-                counts[cell[okc]] += np.broadcast_to(cnt_full[:, None], cell.shape)[okc]
-            # survivors, in (tile, subtile, light) order: the rows of the selection
-            lid_b = np.broadcast_to(lid_m[:, None, :], state.shape)
-            is_surv = state == 3
-            surv_l.append(lid_b[is_surv])
-            nsurv = np.count_nonzero(is_surv, axis=-1)
-            busy_q = nsurv > 0
-            nodes_l.append(snode[busy_q])
-            nsv_l.append(nsurv[busy_q])
-            is_part = state == 1
-            part_l.append(lid_b[is_part])
-            part_n.append(np.broadcast_to(snode[..., None], state.shape)[is_part])
+            jobs.append(host.submit(_classify_host, out, lid[i:i + m], tl_pad[i:i + m],
+                                    counts, geo))
+    for sv, nd, nv, pl_, pn_ in (f.result() for f in jobs):
+        surv_l.append(sv)
+        nodes_l.append(nd)
+        nsv_l.append(nv)
+        part_l.append(pl_)
+        part_n.append(pn_)
     nodes = np.concatenate(nodes_l)
     nsv = np.concatenate(nsv_l)
     surv = np.concatenate(surv_l)
@@ -883,12 +903,12 @@ def _select_stage(light, tl, tau_tl, cells, counts, jpn, lo, h, res, tile, sub, 
             lrow[:m] = lid[i:i + m]
             nrow = np.zeros(step, np.int32)
             nrow[:m] = nodes[sel_r[i:i + m]]
-            pending.append((_select_rows_jit(jpn, jnp.asarray(lrow), jnp.asarray(nrow), lo,
-                                             h, res, sub), nrow[:m]))
+            out = _select_rows_jit(jpn, jnp.asarray(lrow), jnp.asarray(nrow), lo, h, res, sub)
+            pending.append(host.submit(_finish_rows, cells, counts, out, nrow[:m], res, sub, k))
             if len(pending) > _LOOKAHEAD:
-                _finish_rows(cells, counts, *pending.popleft(), res, sub, k)
+                pending.popleft().result()
     while pending:
-        _finish_rows(cells, counts, *pending.popleft(), res, sub, k)
+        pending.popleft().result()
     return (np.concatenate(part_l) if part_l else np.zeros(0, np.int32),
             np.concatenate(part_n) if part_n else np.zeros(0, np.int32), sgrid)
 
