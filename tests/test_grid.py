@@ -377,15 +377,17 @@ def test_loss_falls_with_range_and_suggest(cornell):
 
 
 @pytest.mark.slow
-def test_builders_identical_real_geometry():
-    """Sponza decimated to 3,000 faces: both builders agree under heavy overflow."""
+@pytest.mark.parametrize("res,tile", [((12, 10, 9), 3), ((24, 12, 12), 4)])
+def test_builders_identical_real_geometry(res, tile):
+    """Sponza decimated to 3,000 faces: both builders agree under heavy overflow, with
+    one pruning level (odd tile) and with subtiles (even tile)."""
     from experiments.bench_grid import make_vlm
 
     scene = vlmfit.load_scene(scene_path("sponza-dabrovic", "sponza.obj"))
     vlm = make_vlm(scene, 3000)
     kw = dict(capacity=16, range=2.5, bounds=scene.bounds)
-    gs = vlmfit.build_grid(vlm, (12, 10, 9), method="seed", **kw)
-    gf = vlmfit.build_grid(vlm, (12, 10, 9), method="fast", tile=3, **kw)
+    gs = vlmfit.build_grid(vlm, res, method="seed", **kw)
+    gf = vlmfit.build_grid(vlm, res, method="fast", tile=tile, **kw)
     np.testing.assert_array_equal(np.asarray(gs.cells), np.asarray(gf.cells))
     np.testing.assert_array_equal(np.asarray(gs.counts), np.asarray(gf.counts))
     assert gs.num_overflow > 0

@@ -261,7 +261,7 @@ def build_grid(vlm, resolution=(32, 32, 32), capacity: int = 32, range: float = 
     else:
         cells, counts = gb.build_fast(params, lo, h, resolution, capacity, tile=tile)
     sentinel = vlm.num_faces
-    cells = np.where(cells < 0, sentinel, cells).astype(np.int32)
+    np.putmask(cells, cells < 0, np.int32(sentinel))  # in place: cells are int32
     seconds = time.perf_counter() - t0
     num_overflow = int((counts > capacity).sum())
     max_count = int(counts.max()) if counts.size else 0

@@ -128,10 +128,7 @@ def halfball_box(c, n, big_r, lo, hi, inv_n=None):
     `[lo, hi]`? Returns `(hit, d2)` with `d2` the squared distance from `c` to the box.
     `c, n, lo, hi`: 3-tuples of broadcastable arrays; `big_r`: array (negative: never);
     `inv_n`: optional precomputed `1 / n_i` (0 where `n_i == 0`)."""
-    d = [_clip(c[i], lo[i], hi[i]) - c[i] for i in range(3)]
-    d2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2]
-    ball = d2 <= big_r * big_r
-    ball = ball & (big_r >= 0)
+    ball, d, d2 = ball_box(c, big_r, lo, hi)
     s0 = n[0] * d[0] + n[1] * d[1] + n[2] * d[2]
     front = s0 >= 0
 
@@ -164,6 +161,16 @@ def halfball_box(c, n, big_r, lo, hi, inv_n=None):
     d2p = e[0] * e[0] + e[1] * e[1] + e[2] * e[2]
     plane_hit = feasible & (d2p <= big_r * big_r)
     return ball & (front | plane_hit), d2
+
+
+def ball_box(c, big_r, lo, hi):
+    """The ball part of :func:`halfball_box`: `(|p - c| <= R, p - c, |p - c|^2)` with
+    `p` the box's closest point to `c`. Where the whole box lies in front of the face's
+    plane this is the whole test (case 2 of the module docstring)."""
+    d = [_clip(c[i], lo[i], hi[i]) - c[i] for i in range(3)]
+    d2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2]
+    ball = d2 <= big_r * big_r
+    return ball & (big_r >= 0), d, d2
 
 
 def inverse_normal(n):
@@ -236,7 +243,7 @@ def build_seed(params, lo, h, res, capacity, cell_chunk=None):
         {key: jnp.asarray(v) for key, v in params.items()}, jnp.asarray(lo, jnp.float32),
         jnp.asarray(h, jnp.float32), tuple(int(v) for v in res), k, int(cell_chunk),
         int(n_chunks))
-    cells = np.asarray(out_cells)[:num_cells]
+    cells = np.array(out_cells[:num_cells], np.int32)  # writable (the sentinel goes in place)
     counts = np.asarray(out_counts)[:num_cells]
     if k < capacity:
         cells = np.concatenate([cells, np.full((num_cells, capacity - k), -1, np.int32)], 1)
@@ -396,8 +403,13 @@ def _tile_pairs_impl(p, t0, ext, starts, light, base, num, lo, h, res, tile, mar
     ty = (rest - txf * e1).astype(jnp.int32)
     tijk = (t0[0][light] + txf.astype(jnp.int32), t0[1][light] + ty, t0[2][light] + tz)
     blo, bhi = _node_box(tijk, lo, h, res, tile)
-    hit, full, lb, ub = node_bounds(*_gather(p, light), blo, bhi, _split3(h), margin)
+    g = _gather(p, light)
+    hit, full, lb, ub = node_bounds(*g, blo, bhi, _split3(h), margin)
     cls = jnp.where(valid & hit, jnp.where(full, 2, 1), 0).astype(jnp.int8)
+    # + 4: the whole tile lies in front of the light's plane, by a margin far above
+    # float32 rounding (so every cell's exact test reduces to its ball test)
+    front = plane_heights(g[0], g[1], blo, bhi)[0] >= margin
+    cls = jnp.where((cls > 0) & front, cls + 4, cls).astype(jnp.int8)
     tile_lin = (tijk[0] * nty + tijk[1]) * ntz + tijk[2]
     return tile_lin.astype(jnp.int32), cls, lb, ub
 
@@ -433,23 +445,28 @@ def _pair_cells(tl, res, tile):
     return ijk, inside
 
 
-def _pair_eval_impl(p, light, tl, lo, h, res, tile, select, num_tiles):
+def _pair_eval_impl(p, light, tl, lo, h, res, tile, select, num_tiles, front=False):
     """Per-cell stage on flat (light, tile) pairs, no padding to the tile's light count.
     `p`: light params with a null light (index T, `R = -1`) for padding pairs.
     `select`: return keys `(P, S^3)` (-1: not a candidate or outside the grid); else
-    the candidate counts per tile cell `(num_tiles, S^3)` int32."""
+    the candidate counts per tile cell `(num_tiles, S^3)` int32. `front`: every pair's
+    tile lies in front of its light's plane (by a margin), where the ball test alone
+    decides (:func:`ball_box`), at a fraction of the cost."""
     ijk, inside = _pair_cells(tl, res, tile)
     blo, bhi = _cell_boxes(ijk, _split3(lo), _split3(h))
     c, n, big_r, w, area, r = _gather(p, light, lambda x: x[:, None])
     if select:
         key = cell_keys(c, n, big_r, w, area, r, blo, bhi)
         return jnp.where(inside, key, -1.0)
-    hit, _ = halfball_box(c, n, big_r, blo, bhi)
+    if front:
+        hit = ball_box(c, big_r, blo, bhi)[0]
+    else:
+        hit, _ = halfball_box(c, n, big_r, blo, bhi)
     return jax.ops.segment_sum((hit & inside).astype(jnp.int32), tl,
                                num_segments=num_tiles)
 
 
-_pair_eval_jit = jax.jit(_pair_eval_impl, static_argnums=(5, 6, 7, 8))
+_pair_eval_jit = jax.jit(_pair_eval_impl, static_argnums=(5, 6, 7, 8, 9))
 
 
 def _tile_cell_index(tiles, ntiles, tile, res):
@@ -477,14 +494,16 @@ def _flat_chunks(light, tl, null, chunk):
         yield jnp.asarray(pl), jnp.asarray(pt), m
 
 
-def _count_stage(light, tl, counts, jp, lo, h, res, tile, t, num_tiles, ntiles, chunk):
-    """Candidate counts of (light, tile) pairs, added to `counts`."""
+def _count_stage(light, tl, counts, jp, lo, h, res, tile, t, num_tiles, ntiles, chunk,
+                 front=False):
+    """Candidate counts of (light, tile) pairs, added to `counts` (`front`: see
+    :func:`_pair_eval_impl`)."""
     if light.size == 0:
         return
     chunk = min(chunk, _pow2(light.size, 1024))
     acc = None  # summed on the device: the chunks run back to back, one transfer
     for pl, pt, _ in _flat_chunks(light, tl, t, chunk):
-        part = _pair_eval_jit(jp, pl, pt, lo, h, res, tile, False, num_tiles)
+        part = _pair_eval_jit(jp, pl, pt, lo, h, res, tile, False, num_tiles, front)
         acc = part if acc is None else acc + part
     acc = np.asarray(acc)
     cell = _tile_cell_index(np.arange(num_tiles), ntiles, tile, res)
@@ -586,6 +605,8 @@ def _build_fast(host, params, lo, h, res, capacity, tile, pair_chunk):
     _tick("pairs", light.size)
     # 2. per tile: threshold tau = k-th largest lb among full lights; prune full lights
     # whose ub < tau (they cannot enter any cell's list of that tile; counted only)
+    in_front = cls >= 4
+    cls = cls & 3
     full = cls == 2
     tau = np.full(num_tiles, -np.inf, np.float32)
     if full.any():
@@ -607,7 +628,8 @@ def _build_fast(host, params, lo, h, res, capacity, tile, pair_chunk):
     pruned_count = np.bincount(tl[pruned], minlength=num_tiles).astype(np.int32)
     count_only = ~full & low
     sel = ~low
-    _tick("prune", int(pruned.sum()), int(count_only.sum()), int(sel.sum()),
+    _tick("prune", int(pruned.sum()), int(count_only.sum()), int((count_only & in_front).sum()),
+          int(sel.sum()),
           int((sel & full).sum()))
 
     cells = np.full((num_cells, k), -1, np.int32)
@@ -617,7 +639,9 @@ def _build_fast(host, params, lo, h, res, capacity, tile, pair_chunk):
     flat_chunk = _pow2(max(1024, (1 << 21) // tile ** 3))
     dense = dict(jp=jpn, lo=lo_j, h=h_j, res=res, tile=tile, t=t, num_tiles=num_tiles,
                  ntiles=ntiles, chunk=flat_chunk)
-    _count_stage(light[count_only], tl[count_only], counts, **dense)
+    for front in (True, False):
+        m = count_only & (in_front == front)
+        _count_stage(light[m], tl[m], counts, front=front, **dense)
     _tick("count-only")
     sub = tile // 2 if tile % 2 == 0 else tile
     pl, pn, sgrid = _select_stage(light[sel], tl[sel], tau, cells, counts, jpn, lo_j, h_j,
