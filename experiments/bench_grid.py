@@ -95,6 +95,34 @@ def time_build(fn, repeats: int, long_s: float = 10.0):
     return statistics.median(times)
 
 
+def time_seed_full(vlm, res, capacity, rng, bounds):
+    """One whole-grid run of the seed builder, its kernel compiled ahead (untimed, as
+    the fast builder's warm-up build is): what `build_grid(method="seed")` does, timed
+    from its light parameters to its numpy lists."""
+    import jax
+    import jax.numpy as jnp
+
+    from vlmfit import _grid_build as gb
+
+    lo = np.asarray(bounds[0], np.float32)
+    h = ((np.asarray(bounds[1]) - lo) / np.asarray(res, np.float32)).astype(np.float32)
+    t = vlm.num_faces
+    chunk = int(max(8, min(4096, (1 << 21) // t)))
+    n_chunks = -(-int(np.prod(res)) // chunk)
+    k = min(capacity, t)
+
+    def args(params):
+        return ({key: jnp.asarray(v) for key, v in params.items()}, jnp.asarray(lo),
+                jnp.asarray(h), tuple(res), k, chunk, n_chunks)
+
+    compiled = gb._seed_jit.lower(*args(gb.light_params(vlm, rng))).compile()
+    t0 = time.perf_counter()
+    a = args(gb.light_params(vlm, rng))
+    out_cells, out_counts = compiled(*a[:3])
+    np.asarray(out_cells), np.asarray(out_counts)
+    return time.perf_counter() - t0
+
+
 def time_seed(vlm, res, capacity, rng, bounds, repeats, max_pairs, full=False):
     """Seed builder time; on a subset of the cells when cells x lights > max_pairs
     (unless `full`), extrapolated linearly. Returns `(seconds, extrapolated)`."""
@@ -104,9 +132,7 @@ def time_seed(vlm, res, capacity, rng, bounds, repeats, max_pairs, full=False):
     cells = int(np.prod(res))
     t = vlm.num_faces
     if full:
-        t0 = time.perf_counter()
-        vlmfit.build_grid(vlm, res, capacity, rng, "seed", bounds)  # one run, compile incl.
-        return time.perf_counter() - t0, False
+        return time_seed_full(vlm, res, capacity, rng, bounds), False
     if cells * t <= max_pairs:
         return time_build(lambda: vlmfit.build_grid(vlm, res, capacity, rng, "seed", bounds),
                           repeats), False
