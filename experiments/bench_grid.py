@@ -99,7 +99,6 @@ def time_seed_full(vlm, res, capacity, rng, bounds):
     """One whole-grid run of the seed builder, its kernel compiled ahead (untimed, as
     the fast builder's warm-up build is): what `build_grid(method="seed")` does, timed
     from its light parameters to its numpy lists."""
-    import jax
     import jax.numpy as jnp
 
     from vlmfit import _grid_build as gb

@@ -64,7 +64,18 @@ then a per-cell `top_k`. **Fast builder** (`method="fast"`), same lists:
    its first `capacity` entries kept. The survivors' keys also give their counts.
 
 Counts are exact in every cell (overflowing ones too): each (light, cell) pair is
-counted once, by a full tile or subtile, or by the exact test.
+counted once, by a full tile or subtile, or by the exact test. Where a count-only tile
+lies wholly in front of the light's plane (by a margin far above float32 rounding), the
+exact test of its cells is the ball test alone (case 2), a fraction of the cost.
+
+**Cost on XLA CPU** (measured, what shaped the kernels): a reduction that consumes an
+expensive elementwise producer makes XLA evaluate the producer again inside the
+reduction's loop (2-3x the time), so counts come from materialised outputs
+(`optimization_barrier`); scalar gathers from 1-D arrays are several times cheaper than
+row gathers from `(T, 3)` ones; int32 vector division runs element by element, so index
+decoding uses exact float32 arithmetic. The host's work (compaction, the row sorts) runs
+on one worker thread while the main thread runs the next JAX batch (numpy and XLA
+release the GIL).
 """
 
 from __future__ import annotations
@@ -525,9 +536,8 @@ _T = [0.0, 0.0]
 
 def _tick(what, *info):
     import logging
-    import time
-
     import resource
+    import time
 
     now = time.perf_counter()
     ru = resource.getrusage(resource.RUSAGE_SELF)
@@ -646,7 +656,7 @@ def _build_fast(host, params, lo, h, res, capacity, tile, pair_chunk):
     sub = tile // 2 if tile % 2 == 0 else tile
     pl, pn, sgrid = _select_stage(light[sel], tl[sel], tau, cells, counts, jpn, lo_j, h_j,
                                   res, tile, sub, k, t, margin, host)
-    _tick("select", pl.size, _KEYS)
+    _tick("select", pl.size)
     _count_stage(pl, pn, counts, jpn, lo_j, h_j, res, sub, t, int(np.prod(sgrid)), sgrid,
                  _pow2(max(1024, (1 << 21) // sub ** 3)))
     _tick("select-count")
@@ -660,7 +670,6 @@ def _build_fast(host, params, lo, h, res, capacity, tile, pair_chunk):
 _INVALID = np.uint32(0xFFFFFFFF)
 # batches of exact keys in flight while the host sorts earlier ones (each about 4 MB)
 _LOOKAHEAD = 8
-_KEYS = [0, 0]
 
 
 def _sort_words(key, light):
@@ -918,8 +927,6 @@ def _select_stage(light, tl, tau_tl, cells, counts, jpn, lo, h, res, tile, sub, 
         sel_r = np.nonzero(wb == width)[0]
         in_bucket = wb == width
         lid = _pad_segments(surv[np.repeat(in_bucket, nsv)], nsv[sel_r], width, t)
-        _KEYS[0] += sel_r.size * width * q3
-        _KEYS[1] += int(nsv[sel_r].sum()) * q3
         step = min(_pow2(max(1, (1 << 19) // (q3 * width))), _pow2(sel_r.size))
         for i in range(0, sel_r.size, step):
             m = min(step, sel_r.size - i)
