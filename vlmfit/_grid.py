@@ -27,6 +27,7 @@ import logging
 import time
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -269,7 +270,8 @@ def build_grid(vlm, resolution=(32, 32, 32), capacity: int = 32, range: float = 
         logger.warning("build_grid: %d of %d cells have more than %d candidates (worst %d); "
                        "kept the highest-priority ones", num_overflow, counts.size, capacity,
                        max_count)
-    return Grid(cells=jnp.asarray(cells), counts=jnp.asarray(counts, jnp.int32),
+    # device_put copies once (jnp.asarray took 1.5-2x as long for 100^3 x 32 lists)
+    return Grid(cells=jax.device_put(cells), counts=jax.device_put(counts.astype(np.int32)),
                 bounds=jnp.asarray(bounds), resolution=resolution, capacity=capacity,
                 sentinel=int(sentinel), range=float(range), method=method,
                 num_overflow=num_overflow, max_count=max_count,
