@@ -507,19 +507,23 @@ def _flat_chunks(light, tl, null, chunk):
 
 def _count_stage(light, tl, counts, jp, lo, h, res, tile, t, num_tiles, ntiles, chunk,
                  front=False):
-    """Candidate counts of (light, tile) pairs, added to `counts` (`front`: see
-    :func:`_pair_eval_impl`)."""
+    """Candidate counts of (light, tile) pairs (`front`: see :func:`_pair_eval_impl`).
+    Dispatches the work and returns a function that adds the counts to `counts` once
+    called (JAX runs it meanwhile, so later host work overlaps it)."""
     if light.size == 0:
-        return
+        return lambda: None
     chunk = min(chunk, _pow2(light.size, 1024))
     acc = None  # summed on the device: the chunks run back to back, one transfer
     for pl, pt, _ in _flat_chunks(light, tl, t, chunk):
         part = _pair_eval_jit(jp, pl, pt, lo, h, res, tile, False, num_tiles, front)
         acc = part if acc is None else acc + part
-    acc = np.asarray(acc)
-    cell = _tile_cell_index(np.arange(num_tiles), ntiles, tile, res)
-    ok = cell >= 0
-    counts[cell[ok]] += acc[ok].astype(np.int32)
+
+    def finish():
+        cell = _tile_cell_index(np.arange(num_tiles), ntiles, tile, res)
+        ok = cell >= 0
+        counts[cell[ok]] += np.asarray(acc)[ok].astype(np.int32)
+
+    return finish
 
 
 def default_tile(res) -> int:
@@ -649,16 +653,21 @@ def _build_fast(host, params, lo, h, res, capacity, tile, pair_chunk):
     flat_chunk = _pow2(max(1024, (1 << 21) // tile ** 3))
     dense = dict(jp=jpn, lo=lo_j, h=h_j, res=res, tile=tile, t=t, num_tiles=num_tiles,
                  ntiles=ntiles, chunk=flat_chunk)
+    finish = []  # count-only work runs on the device while the selection goes on
     for front in (True, False):
         m = count_only & (in_front == front)
-        _count_stage(light[m], tl[m], counts, front=front, **dense)
+        finish.append(_count_stage(light[m], tl[m], counts, front=front, **dense))
     _tick("count-only")
     sub = tile // 2 if tile % 2 == 0 else tile
     pl, pn, sgrid = _select_stage(light[sel], tl[sel], tau, cells, counts, jpn, lo_j, h_j,
                                   res, tile, sub, k, t, margin, host)
     _tick("select", pl.size)
-    _count_stage(pl, pn, counts, jpn, lo_j, h_j, res, sub, t, int(np.prod(sgrid)), sgrid,
-                 _pow2(max(1024, (1 << 21) // sub ** 3)))
+    # the host worker is idle now: the main thread alone adds the deferred counts
+    finish.append(_count_stage(pl, pn, counts, jpn, lo_j, h_j, res, sub, t,
+                               int(np.prod(sgrid)), sgrid,
+                               _pow2(max(1024, (1 << 21) // sub ** 3))))
+    for f in finish:
+        f()
     _tick("select-count")
     return cells, counts
 
