@@ -869,7 +869,7 @@ def _classify_host(out, lid, tt, counts, geo):
 
 
 def _select_stage(light, tl, tau_tl, cells, counts, jpn, lo, h, res, tile, sub, k, t,
-                  margin, host, iters=12):
+                  margin, host, iters=8):
     """Lists of the cells of the tiles of (light, tile) pairs `light, tl` that survived
     the tile pruning (`tau_tl`: the tile thresholds, per tile); adds their counts.
     Returns the (light, subtile) pairs that are only counted and the subtile grid."""
