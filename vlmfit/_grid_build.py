@@ -418,8 +418,10 @@ def _tile_pairs_impl(p, t0, ext, starts, light, base, num, lo, h, res, tile, mar
     hit, full, lb, ub = node_bounds(*g, blo, bhi, _split3(h), margin)
     cls = jnp.where(valid & hit, jnp.where(full, 2, 1), 0).astype(jnp.int8)
     # + 4: the whole tile lies in front of the light's plane, by a margin far above
-    # float32 rounding (so every cell's exact test reduces to its ball test)
-    front = plane_heights(g[0], g[1], blo, bhi)[0] >= margin
+    # float32 rounding (so every cell's exact test reduces to its ball test). The
+    # rounding of n . (p - c) grows with |p - c| <= R: hence the term in R (about 10x
+    # the float32 bound on it)
+    front = plane_heights(g[0], g[1], blo, bhi)[0] >= margin + 4e-6 * g[2]
     cls = jnp.where((cls > 0) & front, cls + 4, cls).astype(jnp.int8)
     tile_lin = (tijk[0] * nty + tijk[1]) * ntz + tijk[2]
     return tile_lin.astype(jnp.int32), cls, lb, ub
