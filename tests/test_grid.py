@@ -166,6 +166,41 @@ def test_builders_identical_subtiles(cornell, res, cap, rng_, tile, dup):
                     real == a)[0][0]
 
 
+def test_in_front_ball_test_shortcut_is_exact(cornell):
+    """Tiles flagged wholly in front of a light's plane are counted with the ball test
+    alone; on those pairs it gives the exact test's per-cell hits. On the other partial
+    pairs it does not (so the flag is what makes it exact). Cornell: walls on the grid's
+    cell faces, the adversarial case for the margin."""
+    scene, vlm = cornell
+    res, tile, rng_ = (9, 7, 8), 4, 3.0
+    params = gb.light_params(vlm, rng_)
+    lo = np.asarray(scene.bounds[0], np.float32)
+    h = ((np.asarray(scene.bounds[1]) - lo) / np.asarray(res, np.float32)).astype(np.float32)
+    margin = float(gb._MARGIN_REL * np.max(h))
+    jpn = gb._device_params(params)
+    lo_j, h_j = jnp.asarray(lo), jnp.asarray(h)
+    t0, ext = gb._tile_plan(params, lo, h, res, tile, margin)
+    per = ext.prod(axis=1)
+    starts = np.concatenate([[0], np.cumsum(per)[:-1]]).astype(np.int32)
+    pl = np.repeat(np.arange(vlm.num_faces, dtype=np.int32), per)
+    tl, cls, _, _ = (np.asarray(x) for x in gb._tile_pairs_jit(
+        jpn, tuple(jnp.asarray(t0[:, a], jnp.int32) for a in range(3)),
+        tuple(jnp.asarray(ext[:, a], jnp.int32) for a in range(3)), jnp.asarray(starts),
+        jnp.asarray(pl), np.int32(0), np.int32(pl.size), lo_j, h_j, res, tile, margin))
+    num_tiles = int(np.prod([-(-r // tile) for r in res]))
+    partial = (cls & 3) == 1
+
+    def counts(mask, front):
+        return np.asarray(gb._pair_eval_jit(jpn, jnp.asarray(pl[mask]), jnp.asarray(tl[mask]),
+                                            lo_j, h_j, res, tile, False, num_tiles, front))
+
+    flagged = partial & (cls >= 4)
+    assert flagged.sum() > 20
+    np.testing.assert_array_equal(counts(flagged, True), counts(flagged, False))
+    other = partial & (cls < 4)
+    assert (counts(other, True) > counts(other, False)).any()
+
+
 def test_host_sort_matches_top_k():
     """The packed uint64 row sort gives `lax.top_k`'s order (key descending, lower index
     first on ties), non-candidates (-1) last."""

@@ -540,16 +540,21 @@ def default_tile(res) -> int:
 _T = [0.0, 0.0]
 
 
-def _tick(what, *info):
+def _tick(what, info=None):
+    """Debug log of the stage just finished: wall and CPU time since the last tick, and
+    `info()` (evaluated only when debug logging is on: it may scan large arrays)."""
     import logging
     import resource
     import time
 
+    log = logging.getLogger(__name__)
+    if not log.isEnabledFor(logging.DEBUG):
+        return
+    info = info() if info is not None else ()
     now = time.perf_counter()
     ru = resource.getrusage(resource.RUSAGE_SELF)
     cpu = ru.ru_utime + ru.ru_stime
-    logging.getLogger(__name__).debug("%s %.3f s cpu %.3f %s", what, now - _T[0],
-                                      cpu - _T[1], info)
+    log.debug("%s %.3f s cpu %.3f %s", what, now - _T[0], cpu - _T[1], info)
     _T[0] = now
     _T[1] = cpu
 
@@ -564,6 +569,7 @@ def build_fast(params, lo, h, res, capacity, tile=None, pair_chunk=1 << 22):
 
 
 def _compact_pairs(pl, out):
+    """Host side of a chunk of :func:`_tile_pairs_impl`: the pairs that are not misses."""
     tl, cls, lb, ub = (np.asarray(x) for x in out)
     keep = cls > 0
     return pl[keep], tl[keep], cls[keep], lb[keep], ub[keep]
@@ -597,7 +603,7 @@ def _build_fast(host, params, lo, h, res, capacity, tile, pair_chunk):
     chunk = min(_pow2(total_pairs, 1024), int(pair_chunk))
     pair_light = np.repeat(np.arange(t, dtype=np.int32), per_light)
     starts_j = jnp.asarray(starts[:-1], jnp.int32)
-    jobs = []  # all dispatched first, then compacted (faster here than the worker)
+    jobs = []  # all dispatched first, then compacted (the worker thread did not help here)
     for base in range(0, total_pairs, chunk):
         pl = np.zeros(chunk, np.int32)
         m = min(chunk, total_pairs - base)
@@ -618,7 +624,7 @@ def _build_fast(host, params, lo, h, res, capacity, tile, pair_chunk):
         light = tl = cls = np.zeros(0, np.int32)
         lb = ub = np.zeros(0, np.float32)
 
-    _tick("pairs", light.size)
+    _tick("pairs", lambda: light.size)
     # 2. per tile: threshold tau = k-th largest lb among full lights; prune full lights
     # whose ub < tau (they cannot enter any cell's list of that tile; counted only)
     in_front = cls >= 4
@@ -644,9 +650,9 @@ def _build_fast(host, params, lo, h, res, capacity, tile, pair_chunk):
     pruned_count = np.bincount(tl[pruned], minlength=num_tiles).astype(np.int32)
     count_only = ~full & low
     sel = ~low
-    _tick("prune", int(pruned.sum()), int(count_only.sum()), int((count_only & in_front).sum()),
-          int(sel.sum()),
-          int((sel & full).sum()))
+    _tick("prune", lambda: dict(pruned=int(pruned.sum()), count_only=int(count_only.sum()),
+                                in_front=int((count_only & in_front).sum()),
+                                sel=int(sel.sum()), sel_full=int((sel & full).sum())))
 
     cells = np.full((num_cells, k), -1, np.int32)
     counts = np.zeros(num_cells, np.int32)
@@ -663,7 +669,7 @@ def _build_fast(host, params, lo, h, res, capacity, tile, pair_chunk):
     sub = tile // 2 if tile % 2 == 0 else tile
     pl, pn, sgrid = _select_stage(light[sel], tl[sel], tau, cells, counts, jpn, lo_j, h_j,
                                   res, tile, sub, k, t, margin, host)
-    _tick("select", pl.size)
+    _tick("select", lambda: pl.size)
     # the host worker is idle now: the main thread alone adds the deferred counts
     finish.append(_count_stage(pl, pn, counts, jpn, lo_j, h_j, res, sub, t,
                                int(np.prod(sgrid)), sgrid,
@@ -808,17 +814,6 @@ def _width_buckets(m):
     return np.where((p15 >= m) & (p15 >= 8), p15, p2)
 
 
-def _pad_rows(light, start, seg_len, null, width):
-    """`(n, width)` rows of `light[start_i : start_i + seg_len_i]`, null-padded."""
-    nb = seg_len.size
-    lid = np.full((nb, width), null, np.int32)
-    rows = np.repeat(np.arange(nb), seg_len)
-    first = np.repeat(np.cumsum(seg_len) - seg_len, seg_len)
-    cols = np.arange(rows.size) - first
-    lid[rows, cols] = light[np.repeat(start, seg_len) + cols]
-    return lid
-
-
 def _pad_segments(values, seg_len, width, null):
     """`(n, width)` rows holding consecutive segments of `values` (lengths `seg_len`,
     each <= width), null-padded."""
@@ -888,6 +883,8 @@ def _select_stage(light, tl, tau_tl, cells, counts, jpn, lo, h, res, tile, sub, 
     m_t = np.diff(tile_start)
     busy = np.nonzero(m_t > 0)[0]
     widths = 1 << np.ceil(np.log2(np.maximum(m_t[busy], 8))).astype(np.int64)
+    tile_width = np.zeros(num_tiles_all, np.int64)
+    tile_width[busy] = widths
     ns = tile // sub
     nsub, q3 = ns ** 3, sub ** 3
     _, nty, ntz = (-(-res[a] // tile) for a in range(3))
@@ -905,7 +902,9 @@ def _select_stage(light, tl, tau_tl, cells, counts, jpn, lo, h, res, tile, sub, 
         batch = _pow2(batch)
         nb_pad = -(-nb // batch) * batch
         lid = np.full((nb_pad, width), t, np.int32)
-        lid[:nb] = _pad_rows(light, tile_start[tsel], m_t[tsel], t, width)
+        # `light` is sorted by tile: the bucket's tiles' lights, in order, fill its rows
+        lid[:nb] = _pad_segments(light[np.repeat(tile_width == width, m_t)], m_t[tsel],
+                                 width, t)
         tl_pad = np.zeros(nb_pad, np.int32)
         tl_pad[:nb] = tsel
         tau_pad = np.zeros(nb_pad, np.float32)
@@ -927,10 +926,9 @@ def _select_stage(light, tl, tau_tl, cells, counts, jpn, lo, h, res, tile, sub, 
     nodes = np.concatenate(nodes_l)
     nsv = np.concatenate(nsv_l)
     surv = np.concatenate(surv_l)
-    _tick("classify", nodes.size)
-    # the survivors of each subtile: exact keys of its cells, sorted on the host; the
-    # next batch is dispatched before the host sorts the current one (JAX runs it
-    # asynchronously), so the sort overlaps the keys
+    _tick("classify", lambda: nodes.size)
+    # the survivors of each subtile: exact keys of its cells, sorted by the host worker
+    # while the main thread runs the next batches (at most _LOOKAHEAD in flight)
     wb = _width_buckets(np.maximum(nsv, 8))
     pending = collections.deque()
     for width in np.unique(wb):
