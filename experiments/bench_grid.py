@@ -99,24 +99,14 @@ def time_seed_full(vlm, res, capacity, rng, bounds):
     """One whole-grid run of the seed builder, its kernel compiled ahead (untimed, as
     the fast builder's warm-up build is): what `build_grid(method="seed")` does, timed
     from its light parameters to its numpy lists."""
-    import jax.numpy as jnp
-
     from vlmfit import _grid_build as gb
 
     lo = np.asarray(bounds[0], np.float32)
     h = ((np.asarray(bounds[1]) - lo) / np.asarray(res, np.float32)).astype(np.float32)
-    t = vlm.num_faces
-    chunk = int(max(8, min(4096, (1 << 21) // t)))
-    n_chunks = -(-int(np.prod(res)) // chunk)
-    k = min(capacity, t)
-
-    def args(params):
-        return ({key: jnp.asarray(v) for key, v in params.items()}, jnp.asarray(lo),
-                jnp.asarray(h), tuple(res), k, chunk, n_chunks)
-
-    compiled = gb._seed_jit.lower(*args(gb.light_params(vlm, rng))).compile()
+    compiled = gb._seed_jit.lower(*gb.seed_args(gb.light_params(vlm, rng), lo, h, res,
+                                                capacity)).compile()
     t0 = time.perf_counter()
-    a = args(gb.light_params(vlm, rng))
+    a = gb.seed_args(gb.light_params(vlm, rng), lo, h, res, capacity)
     out_cells, out_counts = compiled(*a[:3])
     np.asarray(out_cells), np.asarray(out_counts)
     return time.perf_counter() - t0
@@ -139,13 +129,11 @@ def time_seed(vlm, res, capacity, rng, bounds, repeats, max_pairs, full=False):
     params = gb.light_params(vlm, rng)
     lo = np.asarray(bounds[0], np.float32)
     h = ((np.asarray(bounds[1]) - lo) / np.asarray(res, np.float32)).astype(np.float32)
-    chunk = int(max(8, min(4096, (1 << 21) // t)))
+    chunk = gb.seed_args(params, lo, h, res, capacity)[5]
     n_chunks = max(1, int(max_pairs // (chunk * t)))
     import jax
-    import jax.numpy as jnp
 
-    jp = {k: jnp.asarray(v) for k, v in params.items()}
-    args = (jp, jnp.asarray(lo), jnp.asarray(h), tuple(res), min(capacity, t), chunk, n_chunks)
+    args = gb.seed_args(params, lo, h, res, capacity, chunk, n_chunks)
 
     def run():
         jax.block_until_ready(gb._seed_jit(*args))

@@ -241,19 +241,27 @@ def _cell_ijk(cell, res):
     return (cell // (ny * nz), (cell // nz) % ny, cell % nz)
 
 
+def seed_args(params, lo, h, res, capacity, cell_chunk=None, n_chunks=None):
+    """Arguments of `_seed_jit` (device parameters, then the static `res, k, chunk,
+    n_chunks`): chunks of `cell_chunk` cells, all of the grid unless `n_chunks` says
+    fewer (benchmarks time a subset)."""
+    t = params["c"].shape[0]
+    if cell_chunk is None:
+        cell_chunk = int(max(8, min(4096, (1 << 21) // max(t, 1))))
+    if n_chunks is None:
+        n_chunks = -(-int(np.prod(res)) // cell_chunk)
+    return ({key: jnp.asarray(v) for key, v in params.items()}, jnp.asarray(lo, jnp.float32),
+            jnp.asarray(h, jnp.float32), tuple(int(v) for v in res), int(min(capacity, t)),
+            int(cell_chunk), int(n_chunks))
+
+
 def build_seed(params, lo, h, res, capacity, cell_chunk=None):
     """Brute force: every cell against every light. Returns `(cells (C,K) i32 with -1
     for empty, counts (C,) i32)` as numpy."""
     num_cells = int(np.prod(res))
-    t = params["c"].shape[0]
-    k = int(min(capacity, t))
-    if cell_chunk is None:
-        cell_chunk = int(max(8, min(4096, (1 << 21) // max(t, 1))))
-    n_chunks = -(-num_cells // cell_chunk)
-    out_cells, out_counts = _seed_jit(
-        {key: jnp.asarray(v) for key, v in params.items()}, jnp.asarray(lo, jnp.float32),
-        jnp.asarray(h, jnp.float32), tuple(int(v) for v in res), k, int(cell_chunk),
-        int(n_chunks))
+    args = seed_args(params, lo, h, res, capacity, cell_chunk)
+    k = args[4]
+    out_cells, out_counts = _seed_jit(*args)
     cells = np.array(out_cells[:num_cells], np.int32)  # writable (the sentinel goes in place)
     counts = np.asarray(out_counts)[:num_cells]
     if k < capacity:
