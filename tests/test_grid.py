@@ -183,22 +183,40 @@ def test_in_front_ball_test_shortcut_is_exact(cornell):
     per = ext.prod(axis=1)
     starts = np.concatenate([[0], np.cumsum(per)[:-1]]).astype(np.int32)
     pl = np.repeat(np.arange(vlm.num_faces, dtype=np.int32), per)
-    tl, cls, _, _ = (np.asarray(x) for x in gb._tile_pairs_jit(
+    tl, word = (np.asarray(x) for x in gb._tile_pairs_jit(
         jpn, tuple(jnp.asarray(t0[:, a], jnp.int32) for a in range(3)),
         tuple(jnp.asarray(ext[:, a], jnp.int32) for a in range(3)), jnp.asarray(starts),
         jnp.asarray(pl), np.int32(0), np.int32(pl.size), lo_j, h_j, res, tile, margin))
     num_tiles = int(np.prod([-(-r // tile) for r in res]))
-    partial = (cls & 3) == 1
+    _, _, full, front = gb.unpack_bounds(word)
+    partial = (word != 0) & ~full
 
     def counts(mask, front):
         return np.asarray(gb._pair_eval_jit(jpn, jnp.asarray(pl[mask]), jnp.asarray(tl[mask]),
                                             lo_j, h_j, res, tile, False, num_tiles, front))
 
-    flagged = partial & (cls >= 4)
+    flagged = partial & front
     assert flagged.sum() > 20
     np.testing.assert_array_equal(counts(flagged, True), counts(flagged, False))
-    other = partial & (cls < 4)
+    other = partial & ~front
     assert (counts(other, True) > counts(other, False)).any()
+
+
+def test_packed_bounds_stay_bounds():
+    """`pack_bounds` rounds lb down and ub up to bfloat16 (relative error < 2^-7), keeps
+    both flags, and gives 0 exactly for misses; `unpack_bounds` inverts it."""
+    rng = np.random.default_rng(3)
+    n = 20000
+    lb = (rng.random(n) * 10.0 ** rng.integers(-30, 10, n)).astype(np.float32)
+    ub = (lb * (1 + rng.random(n) * 4) + 1e-30).astype(np.float32)
+    lb[:50] = 0.0  # lb may be exactly 0; ub > 0 for every hit
+    hit, fa, fb = (rng.random(n) < p for p in (0.8, 0.5, 0.5))
+    word = np.asarray(gb.pack_bounds(*(jnp.asarray(x) for x in (hit, lb, ub, fa, fb))))
+    assert ((word == 0) == ~hit).all()
+    lq, uq, qa, qb = gb.unpack_bounds(word[hit])
+    assert (lq <= lb[hit]).all() and (uq >= ub[hit]).all()
+    assert (lq >= lb[hit] * (1 - 2.0 ** -7)).all() and (uq <= ub[hit] * (1 + 2.0 ** -7)).all()
+    assert (qa == fa[hit]).all() and (qb == fb[hit]).all()
 
 
 def test_host_sort_matches_top_k():

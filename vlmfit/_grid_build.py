@@ -401,12 +401,40 @@ def node_bounds(c, n, big_r, w, area, r, blo, bhi, h3, margin):
     return hit, full, lb, ub
 
 
+def pack_bounds(hit, lb, ub, flag_lb, flag_ub):
+    """One uint32 word per (light, node) of :func:`node_bounds`' outputs: bits 30-16 hold
+    `lb` rounded down and bits 14-0 `ub` rounded up to bfloat16 (both are >= 0, so the
+    upper 16 bits of their float32 bits order them; the rounding keeps them bounds),
+    bits 31 and 15 the flags; 0 for misses (`ub > 0` for a hit, so a hit's word is
+    never 0). One output rather than four: XLA CPU evaluates each output of an
+    elementwise kernel in a loop of its own and materialises what they share (measured
+    on `node_bounds`: 28 ns per pair for four outputs, 8-12 ns for one word)."""
+    u = jax.lax.bitcast_convert_type(ub, jnp.uint32)
+    l = jax.lax.bitcast_convert_type(jnp.maximum(lb, 0.0), jnp.uint32)
+    u16 = jnp.minimum((u + jnp.uint32(0xFFFF)) >> 16, jnp.uint32(0x7F80))  # <= +inf
+    word = ((l >> 16) << 16) | u16
+    word = word | jnp.where(flag_lb, jnp.uint32(1 << 31), jnp.uint32(0))
+    word = word | jnp.where(flag_ub, jnp.uint32(1 << 15), jnp.uint32(0))
+    return jnp.where(hit, word, jnp.uint32(0))
+
+
+def unpack_bounds(word):
+    """numpy inverse of :func:`pack_bounds` for hits: `(lb, ub, flag_lb, flag_ub)`, with
+    `lb, ub` float32 (bfloat16 values)."""
+    word = np.asarray(word, np.uint32)
+    lb = (word & np.uint32(0x7FFF0000)).view(np.float32)
+    ub = ((word & np.uint32(0x7FFF)) << np.uint32(16)).view(np.float32)
+    return lb, ub, (word >> np.uint32(31)) != 0, (word & np.uint32(1 << 15)) != 0
+
+
 def _tile_pairs_impl(p, t0, ext, starts, light, base, num, lo, h, res, tile, margin):
     """Classify the (light, tile) pairs `base ... base + num - 1` of the enumeration in
     light order (`light` their lights, padded; `starts (T,)` each light's first pair;
     a pair's tile is its index in the light's tile box, `ext` tiles per axis from `t0`,
     both 3-tuples of `(T,)` int32): 0 miss / 1 partial / 2 full; return per pair the
-    tile's linear index, the class and lb, ub priority bounds over the tile's cells."""
+    tile's linear index and a word of :func:`pack_bounds`: 0 for misses, else the lb, ub
+    priority bounds over the tile's cells, flags `full` (bit 31) and `front` (bit 15:
+    the tile lies wholly in front of the light's plane)."""
     ntx, nty, ntz = (-(-res[a] // tile) for a in range(3))
     idx = jnp.arange(light.shape[0], dtype=jnp.int32)
     valid = idx < num
@@ -424,15 +452,13 @@ def _tile_pairs_impl(p, t0, ext, starts, light, base, num, lo, h, res, tile, mar
     blo, bhi = _node_box(tijk, lo, h, res, tile)
     g = _gather(p, light)
     hit, full, lb, ub = node_bounds(*g, blo, bhi, _split3(h), margin)
-    cls = jnp.where(valid & hit, jnp.where(full, 2, 1), 0).astype(jnp.int8)
-    # + 4: the whole tile lies in front of the light's plane, by a margin far above
+    # front: the whole tile lies in front of the light's plane, by a margin far above
     # float32 rounding (so every cell's exact test reduces to its ball test). The
     # rounding of n . (p - c) grows with |p - c| <= R: hence the term in R (about 10x
     # the float32 bound on it)
     front = plane_heights(g[0], g[1], blo, bhi)[0] >= margin + 4e-6 * g[2]
-    cls = jnp.where((cls > 0) & front, cls + 4, cls).astype(jnp.int8)
     tile_lin = (tijk[0] * nty + tijk[1]) * ntz + tijk[2]
-    return tile_lin.astype(jnp.int32), cls, lb, ub
+    return tile_lin.astype(jnp.int32), pack_bounds(valid & hit, lb, ub, full, front)
 
 
 def _node_box(nijk, lo, h, res, edge):
@@ -578,9 +604,9 @@ def build_fast(params, lo, h, res, capacity, tile=None, pair_chunk=1 << 22):
 
 def _compact_pairs(pl, out):
     """Host side of a chunk of :func:`_tile_pairs_impl`: the pairs that are not misses."""
-    tl, cls, lb, ub = (np.asarray(x) for x in out)
-    keep = cls > 0
-    return pl[keep], tl[keep], cls[keep], lb[keep], ub[keep]
+    tl, word = (np.asarray(x) for x in out)
+    keep = word != 0
+    return pl[keep], tl[keep], word[keep]
 
 
 def _build_fast(host, params, lo, h, res, capacity, tile, pair_chunk):
@@ -599,7 +625,7 @@ def _build_fast(host, params, lo, h, res, capacity, tile, pair_chunk):
     # 1. (light, tile) pairs, enumerated in light order, in chunks of whole lights
     t0, ext = _tile_plan(params, lo, h, res, tile, margin)
     per_light = ext.prod(axis=1)
-    lights_l, tiles_l, cls_l, lb_l, ub_l = [], [], [], [], []
+    lights_l, tiles_l, word_l = [], [], []
     starts = np.concatenate([[0], np.cumsum(per_light)]).astype(np.int64)
     if starts[-1] >= 2**31 - 2 * pair_chunk:
         raise ValueError("build_grid: too many light-tile pairs; use a larger tile")
@@ -620,29 +646,23 @@ def _build_fast(host, params, lo, h, res, capacity, tile, pair_chunk):
                               np.int32(m), lo_j, h_j, res, tile, margin)
         jobs.append((pl, out))
     for pl, out in jobs:
-        for lst, x in zip((lights_l, tiles_l, cls_l, lb_l, ub_l), _compact_pairs(pl, out)):
+        for lst, x in zip((lights_l, tiles_l, word_l), _compact_pairs(pl, out)):
             lst.append(x)
     if lights_l:
-        light = np.concatenate(lights_l)
-        tl = np.concatenate(tiles_l)
-        cls = np.concatenate(cls_l)
-        lb = np.concatenate(lb_l)
-        ub = np.concatenate(ub_l)
+        light, tl, word = (np.concatenate(x) for x in (lights_l, tiles_l, word_l))
     else:
-        light = tl = cls = np.zeros(0, np.int32)
-        lb = ub = np.zeros(0, np.float32)
+        light = tl = np.zeros(0, np.int32)
+        word = np.zeros(0, np.uint32)
+    lb, ub, full, in_front = unpack_bounds(word)
+    del word
 
     _tick("pairs", lambda: light.size)
     # 2. per tile: threshold tau = k-th largest lb among full lights; prune full lights
     # whose ub < tau (they cannot enter any cell's list of that tile; counted only)
-    in_front = cls >= 4
-    cls = cls & 3
-    full = cls == 2
     tau = np.full(num_tiles, -np.inf, np.float32)
     if full.any():
         # one int64 sort: tile ascending, lb descending (lb >= 0: its float bits order it)
-        flb = lb[full].astype(np.float32)
-        bits = np.where(flb > 0, flb, np.float32(0)).view(np.uint32).astype(np.int64)
+        bits = lb[full].view(np.uint32).astype(np.int64)  # lb >= 0, no -0 (unpacked)
         key = (tl[full].astype(np.int64) << 32) | (0x7FFFFFFF - bits)
         key.sort()
         ft = (key >> 32).astype(np.int32)
@@ -710,9 +730,9 @@ def _take_sorted(words, k):
     """Host side of :func:`_sort_words`: `(..., W, 2)` uint32 -> `(..., k)` int32 light
     indices by priority (-1 empty) via a row sort of the uint64 view."""
     v = np.ascontiguousarray(words).view(np.uint64)[..., 0]
-    w = v.shape[-1]
-    if w > 2 * k:
-        v = np.partition(v, k - 1, axis=-1)[..., :k]
+    # a whole-row sort beats partition + sort: numpy sorts uint64 with SIMD (AVX-512),
+    # its partition does not (measured at widths 64-128: 0.45-0.51 s against
+    # 0.59-0.69 s per million rows)
     v = np.sort(v, axis=-1)[..., :k]
     half = v.view(np.uint32).reshape(v.shape + (2,))  # little endian: (light, key word)
     idx = np.where(half[..., 1] == _INVALID, np.int32(-1), half[..., 0].view(np.int32))
@@ -934,7 +954,7 @@ def _select_stage(light, tl, tau_tl, cells, counts, jpn, lo, h, res, tile, sub, 
     nodes = np.concatenate(nodes_l)
     nsv = np.concatenate(nsv_l)
     surv = np.concatenate(surv_l)
-    _tick("classify", lambda: nodes.size)
+    _tick("classify", lambda: dict(subtiles=nodes.size, survivors=surv.size))
     # the survivors of each subtile: exact keys of its cells, sorted by the host worker
     # while the main thread runs the next batches (at most _LOOKAHEAD in flight)
     wb = _width_buckets(np.maximum(nsv, 8))
