@@ -742,12 +742,12 @@ def _take_sorted(words, k):
     return idx
 
 
-def _kth_bits(lb, mask, tau0, k, iters):
-    """A threshold `T >= tau0` per row such that at least `k` entries of the row with
-    `mask` have `lb >= T` (or `T = tau0`): bisection on the float bits (lb >= 0)."""
-    b = jnp.where(mask, jax.lax.bitcast_convert_type(jnp.where(lb > 0, lb, 0.0), jnp.int32), -1)
-    lo_b = jax.lax.bitcast_convert_type(jnp.where(tau0 > 0, tau0, 0.0), jnp.int32)
-    # with at least k masked entries their smallest lb is reached by all of them
+def _kth_bits(b, mask, lo_b, k, iters):
+    """A threshold `T >= lo_b` per row such that at least `k` entries of the row with
+    `mask` have `b >= T` (or `T = lo_b`): bisection on the int32 values `b >= 0` (the
+    order-preserving bits of non-negative floats)."""
+    b = jnp.where(mask, b, -1)
+    # with at least k masked entries their smallest value is reached by all of them
     enough = jnp.sum(mask, axis=-1) >= k
     b_min = jnp.min(jnp.where(mask, b, jnp.int32(0x7FFFFFFF)), axis=-1)
     lo_b = jnp.where(enough, jnp.maximum(lo_b, b_min), lo_b)
@@ -758,8 +758,7 @@ def _kth_bits(lb, mask, tau0, k, iters):
         ok = jnp.sum(b >= mid[..., None], axis=-1) >= k
         lo_b = jnp.where(ok, mid, lo_b)
         hi_b = jnp.where(ok, hi_b, mid)
-    t = jax.lax.bitcast_convert_type(lo_b, jnp.float32)
-    return jnp.where(tau0 > t, tau0, t)
+    return lo_b
 
 
 def _subnode_cells(sub):
@@ -767,18 +766,15 @@ def _subnode_cells(sub):
     return loc // (sub * sub), (loc // sub) % sub, loc % sub
 
 
-def _classify_tile_impl(p, lights, tiles, tau, lo, h, res, tile, sub, k, margin, iters):
-    """Second pruning level for a batch of tiles. `lights (B, M)` padded with the null
-    light (index T), `tiles (B,)` linear tile index, `tau (B,)` the tile's threshold.
-
-    Per tile the `(tile/sub)^3` subtiles are classified against the tile's lights
-    (:func:`node_bounds`); a subtile's threshold is the largest of `tau` and a value
-    that at least `k` of its full lights' lower bounds reach (:func:`_kth_bits`): no cell
-    of the subtile keeps a light whose upper bound is below it.
-
-    Returns `state (B, nsub, M)` int8: 0 not in the subtile, 1 partial light that is not
-    a survivor (counted by exact tests), 2 full light that is not a survivor (counted in
-    every cell), 3 survivor (upper bound >= the threshold); packed on the host."""
+def _subtile_bounds_impl(p, lights, tiles, lo, h, res, tile, sub, margin):
+    """Second pruning level for a batch of tiles, first kernel. `lights (B, M)` padded
+    with the null light (index T), `tiles (B,)` linear tile index. Classifies the tile's
+    lights against its `(tile/sub)^3` subtiles (:func:`node_bounds`): words `(B, nsub,
+    M)` of :func:`pack_bounds` (flag bit 31: full). One output, and a kernel of its own:
+    XLA CPU splits a kernel with several outputs, or with an `optimization_barrier`,
+    into loops over materialised intermediates (measured on Sponza batches: 6.7 ns per
+    (light, subtile) here and 14 ns with :func:`_subtile_state_impl`, against 23 ns for
+    both in one kernel with a barrier)."""
     _, nty, ntz = (-(-res[a] // tile) for a in range(3))
     ns = tile // sub
     nsub = ns ** 3
@@ -791,21 +787,43 @@ def _classify_tile_impl(p, lights, tiles, tau, lo, h, res, tile, sub, k, margin,
     blo, bhi = _node_box(tuple(x[..., None] for x in sijk), lo, h, res, sub)
     c, n, big_r, w, area, r = _gather(p, lights, lambda x: x[:, None, :])
     hit, full, lb, ub = node_bounds(c, n, big_r, w, area, r, blo, bhi, _split3(h), margin)
-    hit = hit & s_in[..., None]
+    return pack_bounds(hit & s_in[..., None], lb, ub, full, False)
+
+
+_subtile_bounds_jit = jax.jit(_subtile_bounds_impl, static_argnums=(5, 6, 7, 8))
+
+
+def _subtile_state_impl(word, tau, k, iters):
+    """Second kernel: from the words of :func:`_subtile_bounds_impl` and `tau (B,)`, the
+    tile's threshold, a subtile's threshold is the largest of `tau` and a value that at
+    least `k` of its full lights' lower bounds reach (:func:`_kth_bits`): no cell of the
+    subtile keeps a light whose upper bound is below it. The thresholds work on the
+    packed bfloat16 bits (lb rounded down, ub up, tau down), so bounds stay bounds: a
+    light is dropped only where its true upper bound is below the threshold.
+
+    Returns `state (B, nsub, M)` int8: 0 not in the subtile, 1 partial light that is not
+    a survivor (counted by exact tests), 2 full light that is not a survivor (counted in
+    every cell), 3 survivor (upper bound >= the threshold); packed on the host."""
+    hit = word != 0
+    full = (word >> 31) != 0
+    lb16 = ((word >> 16) & 0x7FFF).astype(jnp.int32)
+    ub16 = (word & 0x7FFF).astype(jnp.int32)
+    tau16 = jax.lax.bitcast_convert_type(jnp.maximum(tau, 0.0), jnp.uint32) >> 16
+    tau16 = jnp.broadcast_to(tau16.astype(jnp.int32)[:, None], word.shape[:2])
+    thr = _kth_bits(lb16, hit & full, tau16, k, iters)
     cls = jnp.where(hit, jnp.where(full, 2, 1), 0).astype(jnp.int8)
-    # materialised once: the reductions below would otherwise re-evaluate the bounds
-    cls, lb, ub = jax.lax.optimization_barrier((cls, lb, ub))
-    thr = _kth_bits(lb, cls == 2, jnp.broadcast_to(tau[:, None], cls.shape[:2]), k, iters)
-    return jnp.where((cls > 0) & (ub >= thr[..., None]), jnp.int8(3), cls)
+    return jnp.where(hit & (ub16 >= thr[..., None]), jnp.int8(3), cls)
 
 
-_classify_tile_jit = jax.jit(_classify_tile_impl, static_argnums=tuple(range(6, 12)))
+_subtile_state_jit = jax.jit(_subtile_state_impl, static_argnums=(2, 3))
 
 
 def _select_rows_impl(p, lights, nodes, lo, h, res, sub):
     """Exact keys of the cells of subtiles `nodes (B,)` (linear index in the grid of
-    subtiles) against `lights (B, W)` (null-padded): sort words `(B, sub^3, W, 2)` and
-    candidate counts `(B, sub^3)`."""
+    subtiles) against `lights (B, W)` (null-padded): sort words `(B, sub^3, W, 2)`. The
+    candidate counts come from a kernel of their own (:func:`_row_counts`): in this one
+    XLA CPU would evaluate the keys again inside the count's reduction, and an
+    `optimization_barrier` against that splits this kernel into materialised loops."""
     _, sy, sz = (-(-res[a] // sub) for a in range(3))
     cx, cy, cz = _subnode_cells(sub)
     sx_, sy_, sz_ = nodes // (sy * sz), (nodes // sz) % sy, nodes % sz
@@ -816,15 +834,16 @@ def _select_rows_impl(p, lights, nodes, lo, h, res, sub):
     c, n, big_r, w, area, r = _gather(p, lights, lambda x: x[:, None, :])
     key = cell_keys(c, n, big_r, w, area, r, clo, chi)
     key = jnp.where(inside[..., None], key, -1.0)
-    words = _sort_words(key, jnp.broadcast_to(lights[:, None, :], key.shape))
-    # XLA CPU would fuse the count's reduction with the keys and evaluate them again
-    # (about 2.5x the time): count from the materialised words instead
-    words = jax.lax.optimization_barrier(words)
-    cnt = jnp.sum(words[..., 1] != jnp.uint32(0xFFFFFFFF), axis=-1, dtype=jnp.int32)
-    return words, cnt
+    return _sort_words(key, jnp.broadcast_to(lights[:, None, :], key.shape))
 
 
 _select_rows_jit = jax.jit(_select_rows_impl, static_argnums=(5, 6))
+
+
+@jax.jit
+def _row_counts(words):
+    """Candidates per row of sort words `(..., W, 2)`: `(...)` int32."""
+    return jnp.sum(words[..., 1] != jnp.uint32(0xFFFFFFFF), axis=-1, dtype=jnp.int32)
 
 
 def _node_cells(nodes, res, edge):
@@ -866,7 +885,7 @@ def _write_lists(cells, counts, cell, idx, cnt):
 
 
 def _classify_host(out, lid, tt, counts, geo):
-    """Host side of one batch of :func:`_classify_tile_impl` (runs on the host worker
+    """Host side of one batch of :func:`_subtile_state_impl` (runs on the host worker
     thread): adds the counts of full non-survivors to `counts` and returns the
     survivors `(lights, subtiles, per-subtile survivor counts)` and the partial
     non-survivors `(lights, subtiles)`."""
@@ -938,10 +957,10 @@ def _select_stage(light, tl, tau_tl, cells, counts, jpn, lo, h, res, tile, sub, 
         tau_pad = np.zeros(nb_pad, np.float32)
         tau_pad[:nb] = np.maximum(tau_tl[tsel], 0.0)
         for i in range(0, nb, batch):
-            out = _classify_tile_jit(jpn, jnp.asarray(lid[i:i + batch]),
-                                     jnp.asarray(tl_pad[i:i + batch]),
-                                     jnp.asarray(tau_pad[i:i + batch]), lo, h, res, tile,
-                                     sub, k, margin, iters)
+            word = _subtile_bounds_jit(jpn, jnp.asarray(lid[i:i + batch]),
+                                       jnp.asarray(tl_pad[i:i + batch]), lo, h, res, tile,
+                                       sub, margin)
+            out = _subtile_state_jit(word, jnp.asarray(tau_pad[i:i + batch]), k, iters)
             m = min(batch, nb - i)
             jobs.append(host.submit(_classify_host, out, lid[i:i + m], tl_pad[i:i + m],
                                     counts, geo))
@@ -971,7 +990,8 @@ def _select_stage(light, tl, tau_tl, cells, counts, jpn, lo, h, res, tile, sub, 
             lrow[:m] = lid[i:i + m]
             nrow = np.zeros(step, np.int32)
             nrow[:m] = nodes[sel_r[i:i + m]]
-            out = _select_rows_jit(jpn, jnp.asarray(lrow), jnp.asarray(nrow), lo, h, res, sub)
+            words = _select_rows_jit(jpn, jnp.asarray(lrow), jnp.asarray(nrow), lo, h, res, sub)
+            out = words, _row_counts(words)
             pending.append(host.submit(_finish_rows, cells, counts, out, nrow[:m], res, sub, k))
             if len(pending) > _LOOKAHEAD:
                 pending.popleft().result()
