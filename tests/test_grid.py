@@ -244,7 +244,10 @@ def test_kth_bits_threshold_is_valid():
     mask = rng.random(lb.shape) < 0.6
     tau0 = np.where(rng.random(64) < 0.5, 0.0, 10.0 ** rng.uniform(-6, 0, 64)).astype(np.float32)
     for k in (1, 8, 30):
-        t = np.asarray(gb._kth_bits(jnp.asarray(lb), jnp.asarray(mask), jnp.asarray(tau0), k, 12))
+        # on the order-preserving int32 bits of the (non-negative) floats
+        tb = gb._kth_bits(jnp.asarray(lb.view(np.int32)), jnp.asarray(mask),
+                          jnp.asarray(tau0.view(np.int32)), k, 12)
+        t = np.asarray(tb).view(np.float32)
         assert np.all(t >= tau0)
         reach = ((lb >= t[:, None]) & mask).sum(1)
         assert np.all((reach >= k) | (t == tau0))
