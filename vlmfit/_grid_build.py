@@ -538,7 +538,7 @@ def _flat_chunks(light, tl, null, chunk):
         pt = np.zeros(chunk, np.int32)
         pl[:m] = light[base:base + m]
         pt[:m] = tl[base:base + m]
-        yield jnp.asarray(pl), jnp.asarray(pt), m
+        yield pl, pt, m  # numpy: the jitted kernel transfers it
 
 
 def _count_stage(light, tl, counts, jp, lo, h, res, tile, t, num_tiles, ntiles, chunk,
@@ -642,7 +642,7 @@ def _build_fast(host, params, lo, h, res, capacity, tile, pair_chunk):
         pl = np.zeros(chunk, np.int32)
         m = min(chunk, total_pairs - base)
         pl[:m] = pair_light[base:base + m]
-        out = _tile_pairs_jit(jpn, t0_j, ext_j, starts_j, jnp.asarray(pl), np.int32(base),
+        out = _tile_pairs_jit(jpn, t0_j, ext_j, starts_j, pl, np.int32(base),
                               np.int32(m), lo_j, h_j, res, tile, margin)
         jobs.append((pl, out))
     for pl, out in jobs:
@@ -861,11 +861,20 @@ def _width_buckets(m):
     return np.where((p15 >= m) & (p15 >= 8), p15, p2)
 
 
-def _pad_segments(values, seg_len, width, null):
-    """`(n, width)` rows holding consecutive segments of `values` (lengths `seg_len`,
-    each <= width), null-padded."""
-    out = np.full((seg_len.size, width), null, np.int32)
-    out[np.arange(width) < seg_len[:, None]] = values
+def _regroup(values, seg_len, order):
+    """`values` made of consecutive segments (lengths `seg_len`) with the segments put in
+    `order` (one gather); returns it and each reordered segment's start."""
+    cnt = seg_len[order]
+    pos = np.cumsum(cnt) - cnt
+    src = (np.cumsum(seg_len) - seg_len)[order]
+    return values[np.repeat(src - pos, cnt) + np.arange(values.size)], pos
+
+
+def _pad_segments(values, seg_len, width, null, rows=None):
+    """`(rows, width)` rows (default: one per segment) whose first ones hold the
+    consecutive segments of `values` (lengths `seg_len`, each <= width), null-padded."""
+    out = np.full((seg_len.size if rows is None else rows, width), null, np.int32)
+    out[:seg_len.size][np.arange(width) < seg_len[:, None]] = values
     return out
 
 
@@ -930,8 +939,11 @@ def _select_stage(light, tl, tau_tl, cells, counts, jpn, lo, h, res, tile, sub, 
     m_t = np.diff(tile_start)
     busy = np.nonzero(m_t > 0)[0]
     widths = 1 << np.ceil(np.log2(np.maximum(m_t[busy], 8))).astype(np.int64)
-    tile_width = np.zeros(num_tiles_all, np.int64)
-    tile_width[busy] = widths
+    # busy tiles ordered by width, their lights regrouped to match (as in the selection)
+    order = np.argsort(widths, kind="stable")
+    light, pos = _regroup(light, m_t[busy], order)
+    busy, widths = busy[order], widths[order]
+    m_b = m_t[busy]
     ns = tile // sub
     nsub, q3 = ns ** 3, sub ** 3
     _, nty, ntz = (-(-res[a] // tile) for a in range(3))
@@ -941,26 +953,26 @@ def _select_stage(light, tl, tau_tl, cells, counts, jpn, lo, h, res, tile, sub, 
     # the host worker compacts each batch while the main thread runs the next
     geo = dict(ns=ns, nty=nty, ntz=ntz, q=(qx, qy, qz), sgrid=sgrid, res=res, sub=sub)
     jobs = []
-    for width in np.unique(widths):
-        width = int(width)
-        tsel = busy[widths == width]
+    edges = np.flatnonzero(np.diff(widths)) + 1
+    for r0, r1 in zip(np.r_[0, edges], np.r_[edges, widths.size]):
+        width = int(widths[r0])
+        tsel = busy[r0:r1]
         nb = tsel.size
         batch = int(max(1, min(nb, (1 << 20) // (nsub * width))))
         batch = _pow2(batch)
         nb_pad = -(-nb // batch) * batch
-        lid = np.full((nb_pad, width), t, np.int32)
-        # `light` is sorted by tile: the bucket's tiles' lights, in order, fill its rows
-        lid[:nb] = _pad_segments(light[np.repeat(tile_width == width, m_t)], m_t[tsel],
-                                 width, t)
+        # the bucket's tiles' lights (in light order per tile) fill its rows
+        first = pos[r0]
+        lid = _pad_segments(light[first:first + m_b[r0:r1].sum()], m_b[r0:r1], width, t,
+                            nb_pad)
         tl_pad = np.zeros(nb_pad, np.int32)
         tl_pad[:nb] = tsel
         tau_pad = np.zeros(nb_pad, np.float32)
         tau_pad[:nb] = np.maximum(tau_tl[tsel], 0.0)
         for i in range(0, nb, batch):
-            word = _subtile_bounds_jit(jpn, jnp.asarray(lid[i:i + batch]),
-                                       jnp.asarray(tl_pad[i:i + batch]), lo, h, res, tile,
-                                       sub, margin)
-            out = _subtile_state_jit(word, jnp.asarray(tau_pad[i:i + batch]), k, iters)
+            word = _subtile_bounds_jit(jpn, lid[i:i + batch], tl_pad[i:i + batch], lo, h, res,
+                                       tile, sub, margin)
+            out = _subtile_state_jit(word, tau_pad[i:i + batch], k, iters)
             m = min(batch, nb - i)
             jobs.append(host.submit(_classify_host, out, lid[i:i + m], tl_pad[i:i + m],
                                     counts, geo))
@@ -977,22 +989,29 @@ def _select_stage(light, tl, tau_tl, cells, counts, jpn, lo, h, res, tile, sub, 
     # the survivors of each subtile: exact keys of its cells, sorted by the host worker
     # while the main thread runs the next batches (at most _LOOKAHEAD in flight)
     wb = _width_buckets(np.maximum(nsv, 8))
+    # subtiles ordered by bucket, their survivors regrouped to match with one gather:
+    # each bucket's rows and survivors are then contiguous
+    order = np.argsort(wb, kind="stable")
+    surv, pos = _regroup(surv, nsv, order)
+    wb, nodes, cnt = wb[order], nodes[order], nsv[order]
+    edges = np.flatnonzero(np.diff(wb)) + 1
     pending = collections.deque()
-    for width in np.unique(wb):
-        width = int(width)
-        sel_r = np.nonzero(wb == width)[0]
-        in_bucket = wb == width
-        lid = _pad_segments(surv[np.repeat(in_bucket, nsv)], nsv[sel_r], width, t)
-        step = min(_pow2(max(1, (1 << 19) // (q3 * width))), _pow2(sel_r.size))
-        for i in range(0, sel_r.size, step):
-            m = min(step, sel_r.size - i)
-            lrow = np.full((step, width), t, np.int32)
-            lrow[:m] = lid[i:i + m]
-            nrow = np.zeros(step, np.int32)
-            nrow[:m] = nodes[sel_r[i:i + m]]
-            words = _select_rows_jit(jpn, jnp.asarray(lrow), jnp.asarray(nrow), lo, h, res, sub)
+    for r0, r1 in zip(np.r_[0, edges], np.r_[edges, wb.size]):
+        width = int(wb[r0])
+        nb = int(r1 - r0)
+        step = min(_pow2(max(1, (1 << 19) // (q3 * width))), _pow2(nb))
+        rows = -(-nb // step) * step
+        first = pos[r0]
+        lid = _pad_segments(surv[first:first + cnt[r0:r1].sum()], cnt[r0:r1], width, t, rows)
+        nrow = np.zeros(rows, np.int32)
+        nrow[:nb] = nodes[r0:r1]
+        for i in range(0, nb, step):
+            m = min(step, nb - i)
+            # numpy arguments straight to the jitted kernel: one transfer, no eager op
+            words = _select_rows_jit(jpn, lid[i:i + step], nrow[i:i + step], lo, h, res, sub)
             out = words, _row_counts(words)
-            pending.append(host.submit(_finish_rows, cells, counts, out, nrow[:m], res, sub, k))
+            pending.append(host.submit(_finish_rows, cells, counts, out, nrow[i:i + m], res,
+                                       sub, k))
             if len(pending) > _LOOKAHEAD:
                 pending.popleft().result()
     while pending:
