@@ -226,9 +226,9 @@ def test_host_sort_matches_top_k():
     key = rng.choice(np.float32([-1.0, 0.0, 0.25, 0.5, 1.0, 3.0]), size=(40, 37))
     key = np.where(rng.random(key.shape) < 0.3, rng.random(key.shape), key).astype(np.float32)
     light = np.broadcast_to(np.arange(37, dtype=np.int32), key.shape)
-    words = np.asarray(gb._sort_words(jnp.asarray(key), jnp.asarray(light)))
+    hi = np.asarray(gb._sort_hi(jnp.asarray(key)))
     for k in (1, 5, 16, 37, 40):
-        got = gb._take_sorted(words, k)
+        got = gb._take_sorted(hi, light, k)
         kk = min(k, 37)
         val, idx = jax.lax.top_k(jnp.asarray(key), kk)
         want = np.where(np.asarray(val) >= 0, np.asarray(idx), -1)

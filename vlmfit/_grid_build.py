@@ -59,9 +59,10 @@ then a per-cell `top_k`. **Fast builder** (`method="fast"`), same lists:
    partial: exact per-cell tests); the survivors are packed per subtile.
 4. *Selection.* For each subtile the exact keys (:func:`cell_keys`, as in the seed
    builder) of its cells against its survivors are computed in JAX and returned as
-   `(light, key)` words; on the host each cell's row is sorted once as uint64 (key
-   descending, then lower light index: `lax.top_k`'s order; non-candidates last) and
-   its first `capacity` entries kept. The survivors' keys also give their counts.
+   uint32 key words; on the host each cell's row of `key word << 32 | light` is sorted
+   once as uint64 (key descending, then lower light index: `lax.top_k`'s order;
+   non-candidates last) and its first `capacity` entries kept. The survivors' keys
+   also give their counts.
 
 Counts are exact in every cell (overflowing ones too): each (light, cell) pair is
 counted once, by a full tile or subtile, or by the exact test. Where a count-only tile
@@ -717,23 +718,28 @@ _INVALID = np.uint32(0xFFFFFFFF)
 _LOOKAHEAD = 8
 
 
-def _sort_words(key, light):
-    """`(..., 2)` uint32 words of the sort key of candidates: viewed as little-endian
-    uint64 they sort ascending by key descending, then light index ascending (the order
-    of `jax.lax.top_k` on keys in light order); non-candidates (`key < 0`) sort last."""
+def _sort_hi(key):
+    """uint32 upper word of the sort key of candidates: `hi << 32 | light` sorts ascending
+    by key descending, then light index ascending (the order of `jax.lax.top_k` on keys
+    in light order); non-candidates (`key < 0`) get `_INVALID` and sort last. The light
+    index is added on the host (:func:`_take_sorted`): a `(..., 2)` word stack costs the
+    key kernel about a third more on XLA CPU."""
     bits = jax.lax.bitcast_convert_type(jnp.where(key > 0, key, 0.0), jnp.uint32)  # -0 -> 0
-    hi = jnp.where(key >= 0, jnp.uint32(0x7FFFFFFF) - bits, jnp.uint32(0xFFFFFFFF))
-    return jnp.stack([light.astype(jnp.uint32), hi], axis=-1)
+    return jnp.where(key >= 0, jnp.uint32(0x7FFFFFFF) - bits, jnp.uint32(0xFFFFFFFF))
 
 
-def _take_sorted(words, k):
-    """Host side of :func:`_sort_words`: `(..., W, 2)` uint32 -> `(..., k)` int32 light
-    indices by priority (-1 empty) via a row sort of the uint64 view."""
-    v = np.ascontiguousarray(words).view(np.uint64)[..., 0]
+def _take_sorted(hi, light, k):
+    """Host side of :func:`_sort_hi`: `hi (..., W)` uint32 and `light` (broadcastable to
+    it) -> `(..., k)` int32 light indices by priority (-1 empty) via a row sort of
+    `hi << 32 | light` as uint64."""
+    v = np.asarray(hi).astype(np.uint64)
+    v <<= np.uint64(32)
+    v |= np.asarray(light).astype(np.uint64)
     # a whole-row sort beats partition + sort: numpy sorts uint64 with SIMD (AVX-512),
     # its partition does not (measured at widths 64-128: 0.45-0.51 s against
     # 0.59-0.69 s per million rows)
-    v = np.sort(v, axis=-1)[..., :k]
+    v.sort(axis=-1)
+    v = np.ascontiguousarray(v[..., :k])
     half = v.view(np.uint32).reshape(v.shape + (2,))  # little endian: (light, key word)
     idx = np.where(half[..., 1] == _INVALID, np.int32(-1), half[..., 0].view(np.int32))
     if idx.shape[-1] < k:
@@ -820,7 +826,8 @@ _subtile_state_jit = jax.jit(_subtile_state_impl, static_argnums=(2, 3))
 
 def _select_rows_impl(p, lights, nodes, lo, h, res, sub):
     """Exact keys of the cells of subtiles `nodes (B,)` (linear index in the grid of
-    subtiles) against `lights (B, W)` (null-padded): sort words `(B, sub^3, W, 2)`. The
+    subtiles) against `lights (B, W)` (null-padded): sort key words `(B, sub^3, W)` of
+    :func:`_sort_hi`. The
     candidate counts come from a kernel of their own (:func:`_row_counts`): in this one
     XLA CPU would evaluate the keys again inside the count's reduction, and an
     `optimization_barrier` against that splits this kernel into materialised loops."""
@@ -834,16 +841,16 @@ def _select_rows_impl(p, lights, nodes, lo, h, res, sub):
     c, n, big_r, w, area, r = _gather(p, lights, lambda x: x[:, None, :])
     key = cell_keys(c, n, big_r, w, area, r, clo, chi)
     key = jnp.where(inside[..., None], key, -1.0)
-    return _sort_words(key, jnp.broadcast_to(lights[:, None, :], key.shape))
+    return _sort_hi(key)
 
 
 _select_rows_jit = jax.jit(_select_rows_impl, static_argnums=(5, 6))
 
 
 @jax.jit
-def _row_counts(words):
-    """Candidates per row of sort words `(..., W, 2)`: `(...)` int32."""
-    return jnp.sum(words[..., 1] != jnp.uint32(0xFFFFFFFF), axis=-1, dtype=jnp.int32)
+def _row_counts(hi):
+    """Candidates per row of sort key words `(..., W)` (:func:`_sort_hi`): `(...)` int32."""
+    return jnp.sum(hi != jnp.uint32(0xFFFFFFFF), axis=-1, dtype=jnp.int32)
 
 
 def _node_cells(nodes, res, edge):
@@ -878,12 +885,13 @@ def _pad_segments(values, seg_len, width, null, rows=None):
     return out
 
 
-def _finish_rows(cells, counts, out, nodes, res, sub, k):
-    """Host side of a batch of :func:`_select_rows_impl`: sort and write its lists."""
-    words, cnt = out
+def _finish_rows(cells, counts, out, lights, nodes, res, sub, k):
+    """Host side of a batch of :func:`_select_rows_impl` (`lights (m, W)` its rows):
+    sort and write its lists."""
+    hi, cnt = out
     m = nodes.size
     cell = _node_cells(nodes, res, sub)
-    _write_lists(cells, counts, cell, _take_sorted(np.asarray(words)[:m], k),
+    _write_lists(cells, counts, cell, _take_sorted(np.asarray(hi)[:m], lights[:, None, :], k),
                  np.asarray(cnt)[:m])
 
 
@@ -1008,10 +1016,10 @@ def _select_stage(light, tl, tau_tl, cells, counts, jpn, lo, h, res, tile, sub, 
         for i in range(0, nb, step):
             m = min(step, nb - i)
             # numpy arguments straight to the jitted kernel: one transfer, no eager op
-            words = _select_rows_jit(jpn, lid[i:i + step], nrow[i:i + step], lo, h, res, sub)
-            out = words, _row_counts(words)
-            pending.append(host.submit(_finish_rows, cells, counts, out, nrow[i:i + m], res,
-                                       sub, k))
+            hi = _select_rows_jit(jpn, lid[i:i + step], nrow[i:i + step], lo, h, res, sub)
+            out = hi, _row_counts(hi)
+            pending.append(host.submit(_finish_rows, cells, counts, out, lid[i:i + m],
+                                       nrow[i:i + m], res, sub, k))
             if len(pending) > _LOOKAHEAD:
                 pending.popleft().result()
     while pending:
