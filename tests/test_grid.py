@@ -192,8 +192,9 @@ def test_in_front_ball_test_shortcut_is_exact(cornell):
     partial = (word != 0) & ~full
 
     def counts(mask, front):
-        return np.asarray(gb._pair_eval_jit(jpn, jnp.asarray(pl[mask]), jnp.asarray(tl[mask]),
-                                            lo_j, h_j, res, tile, False, num_tiles, front))
+        acc = jnp.zeros((num_tiles, tile ** 3), jnp.int32)
+        return np.asarray(gb._pair_counts_jit(jpn, pl[mask], tl[mask], acc, lo_j, h_j, res,
+                                              tile, front))
 
     flagged = partial & front
     assert flagged.sum() > 20

@@ -493,28 +493,24 @@ def _pair_cells(tl, res, tile):
     return ijk, inside
 
 
-def _pair_eval_impl(p, light, tl, lo, h, res, tile, select, num_tiles, front=False):
-    """Per-cell stage on flat (light, tile) pairs, no padding to the tile's light count.
-    `p`: light params with a null light (index T, `R = -1`) for padding pairs.
-    `select`: return keys `(P, S^3)` (-1: not a candidate or outside the grid); else
-    the candidate counts per tile cell `(num_tiles, S^3)` int32. `front`: every pair's
-    tile lies in front of its light's plane (by a margin), where the ball test alone
-    decides (:func:`ball_box`), at a fraction of the cost."""
+def _pair_counts_impl(p, light, tl, acc, lo, h, res, tile, front=False):
+    """Exact per-cell tests of flat (light, tile) pairs, no padding to the tile's light
+    count: adds each pair's hits to `acc (num_tiles, S^3)` int32, the candidate counts
+    per tile cell (donated: updated in place, one buffer for all chunks). `p`: light
+    params with a null light (index T, `R = -1`) for padding pairs. `front`: every
+    pair's tile lies in front of its light's plane (by a margin), where the ball test
+    alone decides (:func:`ball_box`), at a fraction of the cost."""
     ijk, inside = _pair_cells(tl, res, tile)
     blo, bhi = _cell_boxes(ijk, _split3(lo), _split3(h))
-    c, n, big_r, w, area, r = _gather(p, light, lambda x: x[:, None])
-    if select:
-        key = cell_keys(c, n, big_r, w, area, r, blo, bhi)
-        return jnp.where(inside, key, -1.0)
+    c, n, big_r, _, _, _ = _gather(p, light, lambda x: x[:, None])
     if front:
         hit = ball_box(c, big_r, blo, bhi)[0]
     else:
         hit, _ = halfball_box(c, n, big_r, blo, bhi)
-    return jax.ops.segment_sum((hit & inside).astype(jnp.int32), tl,
-                               num_segments=num_tiles)
+    return acc.at[tl].add((hit & inside).astype(jnp.int32))
 
 
-_pair_eval_jit = jax.jit(_pair_eval_impl, static_argnums=(5, 6, 7, 8, 9))
+_pair_counts_jit = jax.jit(_pair_counts_impl, static_argnums=(6, 7, 8), donate_argnums=(3,))
 
 
 def _tile_cell_index(tiles, ntiles, tile, res):
@@ -544,16 +540,16 @@ def _flat_chunks(light, tl, null, chunk):
 
 def _count_stage(light, tl, counts, jp, lo, h, res, tile, t, num_tiles, ntiles, chunk,
                  front=False):
-    """Candidate counts of (light, tile) pairs (`front`: see :func:`_pair_eval_impl`).
+    """Candidate counts of (light, tile) pairs (`front`: see :func:`_pair_counts_impl`).
     Dispatches the work and returns a function that adds the counts to `counts` once
     called (JAX runs it meanwhile, so later host work overlaps it)."""
     if light.size == 0:
         return lambda: None
     chunk = min(chunk, _pow2(light.size, 1024))
-    acc = None  # summed on the device: the chunks run back to back, one transfer
+    # summed on the device: the chunks run back to back, one transfer
+    acc = jnp.zeros((num_tiles, tile ** 3), jnp.int32)
     for pl, pt, _ in _flat_chunks(light, tl, t, chunk):
-        part = _pair_eval_jit(jp, pl, pt, lo, h, res, tile, False, num_tiles, front)
-        acc = part if acc is None else acc + part
+        acc = _pair_counts_jit(jp, pl, pt, acc, lo, h, res, tile, front)
 
     def finish():
         cell = _tile_cell_index(np.arange(num_tiles), ntiles, tile, res)
