@@ -599,11 +599,16 @@ def build_fast(params, lo, h, res, capacity, tile=None, pair_chunk=1 << 22):
         return _build_fast(host, params, lo, h, res, capacity, tile, pair_chunk)
 
 
-def _compact_pairs(pl, out):
-    """Host side of a chunk of :func:`_tile_pairs_impl`: the pairs that are not misses."""
+def _compact_pairs(pl, out, dest, n):
+    """Host side of a chunk of :func:`_tile_pairs_impl`: writes the pairs that are not
+    misses (light, tile, word) to `dest` (three arrays) from index `n`; returns how
+    many."""
     tl, word = (np.asarray(x) for x in out)
     keep = word != 0
-    return pl[keep], tl[keep], word[keep]
+    m = int(np.count_nonzero(keep))
+    for src, d in zip((pl, tl, word), dest):
+        np.compress(keep, src, out=d[n:n + m])
+    return m
 
 
 def _build_fast(host, params, lo, h, res, capacity, tile, pair_chunk):
@@ -622,7 +627,6 @@ def _build_fast(host, params, lo, h, res, capacity, tile, pair_chunk):
     # 1. (light, tile) pairs, enumerated in light order, in chunks of whole lights
     t0, ext = _tile_plan(params, lo, h, res, tile, margin)
     per_light = ext.prod(axis=1)
-    lights_l, tiles_l, word_l = [], [], []
     starts = np.concatenate([[0], np.cumsum(per_light)]).astype(np.int64)
     if starts[-1] >= 2**31 - 2 * pair_chunk:
         raise ValueError("build_grid: too many light-tile pairs; use a larger tile")
@@ -642,35 +646,40 @@ def _build_fast(host, params, lo, h, res, capacity, tile, pair_chunk):
         out = _tile_pairs_jit(jpn, t0_j, ext_j, starts_j, pl, np.int32(base),
                               np.int32(m), lo_j, h_j, res, tile, margin)
         jobs.append((pl, out))
+    # the pairs that are not misses, compacted straight into one buffer per array
+    light, tl = np.empty(total_pairs, np.int32), np.empty(total_pairs, np.int32)
+    word = np.empty(total_pairs, np.uint32)
+    n = 0
     for pl, out in jobs:
-        for lst, x in zip((lights_l, tiles_l, word_l), _compact_pairs(pl, out)):
-            lst.append(x)
-    if lights_l:
-        light, tl, word = (np.concatenate(x) for x in (lights_l, tiles_l, word_l))
-    else:
-        light = tl = np.zeros(0, np.int32)
-        word = np.zeros(0, np.uint32)
-    lb, ub, full, in_front = unpack_bounds(word)
-    del word
+        n += _compact_pairs(pl, out, (light, tl, word), n)
+    light, tl, word = light[:n], tl[:n], word[:n]
+    full = (word >> np.uint32(31)) != 0
+    in_front = (word & np.uint32(1 << 15)) != 0
+    ub16 = (word & np.uint32(0x7FFF)).astype(np.int32)  # the bfloat16 bits of ub (> 0)
 
     _tick("pairs", lambda: light.size)
     # 2. per tile: threshold tau = k-th largest lb among full lights; prune full lights
     # whose ub < tau (they cannot enter any cell's list of that tile; counted only)
-    tau = np.full(num_tiles, -np.inf, np.float32)
+    # (in the bfloat16 bits of the packed bounds: lb and ub >= 0, so bits order them)
+    tau16 = np.full(num_tiles, -1, np.int32)  # -1: no threshold
     if full.any():
-        # one int64 sort: tile ascending, lb descending (lb >= 0: its float bits order it)
-        bits = lb[full].view(np.uint32).astype(np.int64)  # lb >= 0, no -0 (unpacked)
-        key = (tl[full].astype(np.int64) << 32) | (0x7FFFFFFF - bits)
+        # one sort: tile ascending, lb descending (uint32 keys while the tiles fit)
+        lb16 = ((word[full] >> np.uint32(16)) & np.uint32(0x7FFF)).astype(np.int64)
+        wide = num_tiles > 1 << 17
+        key = (tl[full].astype(np.int64) << 15) | (0x7FFF - lb16)
+        key = key if wide else key.astype(np.uint32)
         key.sort()
-        ft = (key >> 32).astype(np.int32)
+        ft = (key >> 15).astype(np.int32)
         first = np.searchsorted(ft, np.arange(num_tiles), side="left")
         size = np.diff(np.append(first, ft.size))
         has = size >= k
-        kth = key[first[has] + k - 1] & 0xFFFFFFFF
-        tau[has] = (0x7FFFFFFF - kth).astype(np.uint32).view(np.float32)
+        tau16[has] = 0x7FFF - (key[first[has] + k - 1] & 0x7FFF).astype(np.int32)
+    tau = np.where(tau16 >= 0, (np.maximum(tau16, 0).astype(np.uint32) << np.uint32(16)).view(
+        np.float32), -np.inf).astype(np.float32)
+    del word
     # a light whose best priority over the tile is below tau cannot enter any list of
     # the tile: full ones are only counted (per tile), partial ones only tested
-    low = ub < tau[tl]
+    low = ub16 < tau16[tl]
     pruned = full & low
     pruned_count = np.bincount(tl[pruned], minlength=num_tiles).astype(np.int32)
     count_only = ~full & low
