@@ -560,11 +560,14 @@ def _count_stage(light, tl, counts, jp, lo, h, res, tile, t, num_tiles, ntiles, 
 
 
 def default_tile(res) -> int:
-    """Tile edge (cells) for the fast builder: `2 + m / 25` for `m^3` cells, in [2, 4]
-    (measured on Sponza before the subtile level: smaller tiles prune better, larger
-    ones enumerate fewer pairs). Even tiles get the subtile level (subtiles of
-    `tile / 2`)."""
+    """Tile edge (cells) for the fast builder, for `m^3` cells: 6 from `m = 70` (subtiles
+    of 3^3 cells; measured on Sponza with 50k-100k lights: 17-26% faster than 4 at
+    100^3, 8% at 80^3, even at 60^3, 10% slower at 50^3), else `2 + m / 25` in [2, 4]
+    (measured before the subtile level: smaller tiles prune better, larger ones
+    enumerate fewer pairs). Even tiles get the subtile level (subtiles of `tile / 2`)."""
     m = float(np.cbrt(np.prod(res)))
+    if m >= 70:
+        return 6
     return int(min(4, max(2, round(2 + m / 25))))
 
 
