@@ -704,13 +704,10 @@ def _build_fast(host, params, lo, h, res, capacity, tile, pair_chunk):
         finish.append(_count_stage(light[m], tl[m], counts, front=front, **dense))
     _tick("count-only")
     sub = tile // 2 if tile % 2 == 0 else tile
-    pl, pn, sgrid = _select_stage(light[sel], tl[sel], tau, cells, counts, jpn, lo_j, h_j,
-                                  res, tile, sub, k, t, margin, host)
-    _tick("select", lambda: pl.size)
+    finish.append(_select_stage(light[sel], tl[sel], tau, cells, counts, jpn, lo_j, h_j,
+                                res, tile, sub, k, t, margin, host))
+    _tick("select")
     # the host worker is idle now: the main thread alone adds the deferred counts
-    finish.append(_count_stage(pl, pn, counts, jpn, lo_j, h_j, res, sub, t,
-                               int(np.prod(sgrid)), sgrid,
-                               _pow2(max(1024, (1 << 21) // sub ** 3))))
     for f in finish:
         f()
     _tick("select-count")
@@ -940,11 +937,13 @@ def _classify_host(out, lid, tt, counts, geo):
 def _select_stage(light, tl, tau_tl, cells, counts, jpn, lo, h, res, tile, sub, k, t,
                   margin, host, iters=8):
     """Lists of the cells of the tiles of (light, tile) pairs `light, tl` that survived
-    the tile pruning (`tau_tl`: the tile thresholds, per tile); adds their counts.
-    Returns the (light, subtile) pairs that are only counted and the subtile grid."""
+    the tile pruning (`tau_tl`: the tile thresholds, per tile); adds their counts,
+    except those of the partial non-survivors: their exact tests run on the device
+    while the keys are sorted, and the returned function adds them (call it once the
+    host worker is done)."""
     sgrid = tuple(-(-res[a] // sub) for a in range(3))
     if light.size == 0:
-        return np.zeros(0, np.int32), np.zeros(0, np.int32), sgrid
+        return lambda: None
     num_tiles_all = tau_tl.size
     key = (tl.astype(np.int64) << 32) | light.astype(np.int64)
     key.sort()
@@ -1002,6 +1001,11 @@ def _select_stage(light, tl, tau_tl, cells, counts, jpn, lo, h, res, tile, sub, 
     nsv = np.concatenate(nsv_l)
     surv = np.concatenate(surv_l)
     _tick("classify", lambda: dict(subtiles=nodes.size, survivors=surv.size))
+    # partial non-survivors: exact per-cell tests, dispatched first (they overlap the
+    # host's sorting of the keys instead of following it)
+    finish = _count_stage(np.concatenate(part_l), np.concatenate(part_n), counts, jpn, lo,
+                          h, res, sub, t, int(np.prod(sgrid)), sgrid,
+                          _pow2(max(1024, (1 << 21) // sub ** 3)))
     # the survivors of each subtile: exact keys of its cells, sorted by the host worker
     # while the main thread runs the next batches (at most _LOOKAHEAD in flight)
     wb = _width_buckets(np.maximum(nsv, 8))
@@ -1032,8 +1036,7 @@ def _select_stage(light, tl, tau_tl, cells, counts, jpn, lo, h, res, tile, sub, 
                 pending.popleft().result()
     while pending:
         pending.popleft().result()
-    return (np.concatenate(part_l) if part_l else np.zeros(0, np.int32),
-            np.concatenate(part_n) if part_n else np.zeros(0, np.int32), sgrid)
+    return finish
 
 
 def _fill_counts(counts, tiles_idx, pruned_count, ntiles, tile, res):
