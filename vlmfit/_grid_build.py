@@ -45,16 +45,17 @@ then a per-cell `top_k`. **Fast builder** (`method="fast"`), same lists:
    hemisphere's bounding box covers. A conservative tile test (:func:`node_bounds`: the
    exact test with a slightly inflated hemisphere, corners inside a slightly shrunk one)
    drops tiles the light cannot reach and marks tiles wholly inside as *full*; it also
-   bounds the priority over the tile's cells (`lb <= P <= ub`).
+   bounds the priority over the tile's cells (`lb <= P <= ub`), packed to bfloat16 with
+   `lb` rounded down and `ub` up (:func:`pack_bounds`: bounds stay bounds).
 2. *Tile threshold.* `tau` = the `capacity`-th largest `lb` of the tile's full lights
-   (one int64 sort of (tile, lb) keys): every cell of the tile has at least `capacity`
+   (one sort of (tile, lb) keys): every cell of the tile has at least `capacity`
    candidates of priority `>= tau`, so a light with `ub < tau` is in no list of the tile.
    Such full lights are only counted (per tile); such partial lights are only counted
    by exact per-cell tests on flat (light, tile) pairs, summed per tile cell.
 3. *Subtiles* (second pruning level, `S` even: subtiles of `(S/2)^3` cells). For each
    tile, its remaining lights are classified against its 8 subtiles with the same test
    and bounds; a subtile's threshold is the larger of `tau` and a value reached by the
-   `lb` of at least `capacity` of its full lights (bisection on the float bits,
+   `lb` of at least `capacity` of its full lights (bisection on the packed bits,
    :func:`_kth_bits`). Lights with `ub` below it are counted only (full: per subtile;
    partial: exact per-cell tests); the survivors are packed per subtile.
 4. *Selection.* For each subtile the exact keys (:func:`cell_keys`, as in the seed
@@ -69,14 +70,17 @@ counted once, by a full tile or subtile, or by the exact test. Where a count-onl
 lies wholly in front of the light's plane (by a margin far above float32 rounding), the
 exact test of its cells is the ball test alone (case 2), a fraction of the cost.
 
-**Cost on XLA CPU** (measured, what shaped the kernels): a reduction that consumes an
-expensive elementwise producer makes XLA evaluate the producer again inside the
-reduction's loop (2-3x the time), so counts come from materialised outputs
-(`optimization_barrier`); scalar gathers from 1-D arrays are several times cheaper than
-row gathers from `(T, 3)` ones; int32 vector division runs element by element, so index
-decoding uses exact float32 arithmetic. The host's work (compaction, the row sorts) runs
-on one worker thread while the main thread runs the next JAX batch (numpy and XLA
-release the GIL).
+**Cost on XLA CPU** (measured, what shaped the kernels): each output of an elementwise
+kernel gets a loop of its own over materialised shared intermediates (the gathers), so
+kernels return one packed word (:func:`pack_bounds`: 28 against 8-12 ns per pair), not
+four arrays, nor `(..., 2)` stacks; a reduction that consumes an expensive elementwise
+producer makes XLA evaluate the producer again inside the reduction's loop, and an
+`optimization_barrier` against that splits the producer into materialised loops, so
+reductions run in a kernel of their own on a materialised output; scalar gathers from
+1-D arrays are several times cheaper than row gathers from `(T, 3)` ones; int32 vector
+division runs element by element, so index decoding uses exact float32 arithmetic.
+The host's work (compaction, the row sorts) runs on one worker thread while the main
+thread runs the next JAX batch (numpy and XLA release the GIL).
 """
 
 from __future__ import annotations
@@ -410,10 +414,10 @@ def pack_bounds(hit, lb, ub, flag_lb, flag_ub):
     never 0). One output rather than four: XLA CPU evaluates each output of an
     elementwise kernel in a loop of its own and materialises what they share (measured
     on `node_bounds`: 28 ns per pair for four outputs, 8-12 ns for one word)."""
-    u = jax.lax.bitcast_convert_type(ub, jnp.uint32)
-    l = jax.lax.bitcast_convert_type(jnp.maximum(lb, 0.0), jnp.uint32)
-    u16 = jnp.minimum((u + jnp.uint32(0xFFFF)) >> 16, jnp.uint32(0x7F80))  # <= +inf
-    word = ((l >> 16) << 16) | u16
+    ubits = jax.lax.bitcast_convert_type(ub, jnp.uint32)
+    lbits = jax.lax.bitcast_convert_type(jnp.maximum(lb, 0.0), jnp.uint32)
+    u16 = jnp.minimum((ubits + jnp.uint32(0xFFFF)) >> 16, jnp.uint32(0x7F80))  # <= +inf
+    word = ((lbits >> 16) << 16) | u16
     word = word | jnp.where(flag_lb, jnp.uint32(1 << 31), jnp.uint32(0))
     word = word | jnp.where(flag_ub, jnp.uint32(1 << 15), jnp.uint32(0))
     return jnp.where(hit, word, jnp.uint32(0))
@@ -421,7 +425,8 @@ def pack_bounds(hit, lb, ub, flag_lb, flag_ub):
 
 def unpack_bounds(word):
     """numpy inverse of :func:`pack_bounds` for hits: `(lb, ub, flag_lb, flag_ub)`, with
-    `lb, ub` float32 (bfloat16 values)."""
+    `lb, ub` float32 (bfloat16 values). The reference decoder (tests); the builder
+    decodes the bits it needs in place."""
     word = np.asarray(word, np.uint32)
     lb = (word & np.uint32(0x7FFF0000)).view(np.float32)
     ub = ((word & np.uint32(0x7FFF)) << np.uint32(16)).view(np.float32)
