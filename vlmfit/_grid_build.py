@@ -423,14 +423,25 @@ def pack_bounds(hit, lb, ub, flag_lb, flag_ub):
     return jnp.where(hit, word, jnp.uint32(0))
 
 
+def bound_fields(word):
+    """The fields of :func:`pack_bounds` words (numpy or JAX uint32 arrays): `(lb16,
+    ub16, flag_lb, flag_ub)` with `lb16, ub16` int32, the upper 16 bits of the bounds'
+    float32 bits (non-negative, so they order the bounds as the floats do)."""
+    lb16 = ((word >> 16) & 0x7FFF).astype(np.int32)
+    ub16 = (word & 0x7FFF).astype(np.int32)
+    return lb16, ub16, (word >> 31) != 0, (word & (1 << 15)) != 0
+
+
+def bf16_value(bits16):
+    """float32 value (numpy) of the bfloat16 bits `bits16 >= 0` of :func:`bound_fields`."""
+    return (np.asarray(bits16).astype(np.uint32) << np.uint32(16)).view(np.float32)
+
+
 def unpack_bounds(word):
     """numpy inverse of :func:`pack_bounds` for hits: `(lb, ub, flag_lb, flag_ub)`, with
-    `lb, ub` float32 (bfloat16 values). The reference decoder (tests); the builder
-    decodes the bits it needs in place."""
-    word = np.asarray(word, np.uint32)
-    lb = (word & np.uint32(0x7FFF0000)).view(np.float32)
-    ub = ((word & np.uint32(0x7FFF)) << np.uint32(16)).view(np.float32)
-    return lb, ub, (word >> np.uint32(31)) != 0, (word & np.uint32(1 << 15)) != 0
+    `lb, ub` float32 (bfloat16 values)."""
+    lb16, ub16, flag_lb, flag_ub = bound_fields(np.asarray(word, np.uint32))
+    return bf16_value(lb16), bf16_value(ub16), flag_lb, flag_ub
 
 
 def _tile_pairs_impl(p, t0, ext, starts, light, base, num, lo, h, res, tile, margin):
@@ -661,9 +672,8 @@ def _build_fast(host, params, lo, h, res, capacity, tile, pair_chunk):
     for pl, out in jobs:
         n += _compact_pairs(pl, out, (light, tl, word), n)
     light, tl, word = light[:n], tl[:n], word[:n]
-    full = (word >> np.uint32(31)) != 0
-    in_front = (word & np.uint32(1 << 15)) != 0
-    ub16 = (word & np.uint32(0x7FFF)).astype(np.int32)  # the bfloat16 bits of ub (> 0)
+    lb16, ub16, full, in_front = bound_fields(word)
+    del word
 
     _tick("pairs", lambda: light.size)
     # 2. per tile: threshold tau = k-th largest lb among full lights; prune full lights
@@ -672,9 +682,8 @@ def _build_fast(host, params, lo, h, res, capacity, tile, pair_chunk):
     tau16 = np.full(num_tiles, -1, np.int32)  # -1: no threshold
     if full.any():
         # one sort: tile ascending, lb descending (uint32 keys while the tiles fit)
-        lb16 = ((word[full] >> np.uint32(16)) & np.uint32(0x7FFF)).astype(np.int64)
         wide = num_tiles > 1 << 17
-        key = (tl[full].astype(np.int64) << 15) | (0x7FFF - lb16)
+        key = (tl[full].astype(np.int64) << 15) | (0x7FFF - lb16[full].astype(np.int64))
         key = key if wide else key.astype(np.uint32)
         key.sort()
         ft = (key >> 15).astype(np.int32)
@@ -682,9 +691,7 @@ def _build_fast(host, params, lo, h, res, capacity, tile, pair_chunk):
         size = np.diff(np.append(first, ft.size))
         has = size >= k
         tau16[has] = 0x7FFF - (key[first[has] + k - 1] & 0x7FFF).astype(np.int32)
-    tau = np.where(tau16 >= 0, (np.maximum(tau16, 0).astype(np.uint32) << np.uint32(16)).view(
-        np.float32), -np.inf).astype(np.float32)
-    del word
+    del lb16
     # a light whose best priority over the tile is below tau cannot enter any list of
     # the tile: full ones are only counted (per tile), partial ones only tested
     low = ub16 < tau16[tl]
@@ -709,7 +716,7 @@ def _build_fast(host, params, lo, h, res, capacity, tile, pair_chunk):
         finish.append(_count_stage(light[m], tl[m], counts, front=front, **dense))
     _tick("count-only")
     sub = tile // 2 if tile % 2 == 0 else tile
-    finish.append(_select_stage(light[sel], tl[sel], tau, cells, counts, jpn, lo_j, h_j,
+    finish.append(_select_stage(light[sel], tl[sel], tau16, cells, counts, jpn, lo_j, h_j,
                                 res, tile, sub, k, t, margin, host))
     _tick("select")
     # the host worker is idle now: the main thread alone adds the deferred counts
@@ -746,8 +753,8 @@ def _take_sorted(hi, light, k):
     v <<= np.uint64(32)
     v |= np.asarray(light).astype(np.uint64)
     # a whole-row sort beats partition + sort: numpy sorts uint64 with SIMD (AVX-512),
-    # its partition does not (measured at widths 64-128: 0.45-0.51 s against
-    # 0.59-0.69 s per million rows)
+    # its partition does not (measured at widths 64-128: 0.30-0.51 s against
+    # 0.44-0.69 s per million rows)
     v.sort(axis=-1)
     v = np.ascontiguousarray(v[..., :k])
     half = v.view(np.uint32).reshape(v.shape + (2,))  # little endian: (light, key word)
@@ -809,9 +816,10 @@ def _subtile_bounds_impl(p, lights, tiles, lo, h, res, tile, sub, margin):
 _subtile_bounds_jit = jax.jit(_subtile_bounds_impl, static_argnums=(5, 6, 7, 8))
 
 
-def _subtile_state_impl(word, tau, k, iters):
-    """Second kernel: from the words of :func:`_subtile_bounds_impl` and `tau (B,)`, the
-    tile's threshold, a subtile's threshold is the largest of `tau` and a value that at
+def _subtile_state_impl(word, tau16, k, iters):
+    """Second kernel: from the words of :func:`_subtile_bounds_impl` and `tau16 (B,)`,
+    the bfloat16 bits of the tile's threshold (0: none), a subtile's threshold is the
+    largest of `tau` and a value that at
     least `k` of its full lights' lower bounds reach (:func:`_kth_bits`): no cell of the
     subtile keeps a light whose upper bound is below it. The thresholds work on the
     packed bfloat16 bits (lb rounded down, ub up, tau down), so bounds stay bounds: a
@@ -821,12 +829,9 @@ def _subtile_state_impl(word, tau, k, iters):
     a survivor (counted by exact tests), 2 full light that is not a survivor (counted in
     every cell), 3 survivor (upper bound >= the threshold); packed on the host."""
     hit = word != 0
-    full = (word >> 31) != 0
-    lb16 = ((word >> 16) & 0x7FFF).astype(jnp.int32)
-    ub16 = (word & 0x7FFF).astype(jnp.int32)
-    tau16 = jax.lax.bitcast_convert_type(jnp.maximum(tau, 0.0), jnp.uint32) >> 16
-    tau16 = jnp.broadcast_to(tau16.astype(jnp.int32)[:, None], word.shape[:2])
-    thr = _kth_bits(lb16, hit & full, tau16, k, iters)
+    lb16, ub16, full, _ = bound_fields(word)
+    thr = _kth_bits(lb16, hit & full, jnp.broadcast_to(tau16[:, None], word.shape[:2]), k,
+                    iters)
     cls = jnp.where(hit, jnp.where(full, 2, 1), 0).astype(jnp.int8)
     return jnp.where(hit & (ub16 >= thr[..., None]), jnp.int8(3), cls)
 
@@ -878,6 +883,24 @@ def _width_buckets(m):
     return np.where((p15 >= m) & (p15 >= 8), p15, p2)
 
 
+def _bucketed_rows(values, seg_len, widths, per_row, budget, null):
+    """Rows of segments (consecutive in `values`, lengths `seg_len`), bucketed by their
+    padded `widths`: yields per bucket the indices of its segments, their rows
+    `(rows, width)` (null-padded, `rows` a multiple of `batch`) and `batch`, the rows per
+    kernel call (a power of two with about `budget` entries of `per_row` each)."""
+    order = np.argsort(widths, kind="stable")
+    values, pos = _regroup(values, seg_len, order)  # each bucket's segments contiguous
+    w, n = widths[order], seg_len[order]
+    edges = np.flatnonzero(np.diff(w)) + 1
+    for r0, r1 in zip(np.r_[0, edges], np.r_[edges, w.size]):
+        width, nb = int(w[r0]), int(r1 - r0)
+        batch = min(_pow2(max(1, budget // (per_row * width))), _pow2(nb))
+        rows = -(-nb // batch) * batch
+        lid = _pad_segments(values[pos[r0]:pos[r0] + n[r0:r1].sum()], n[r0:r1], width, null,
+                            rows)
+        yield order[r0:r1], lid, batch
+
+
 def _regroup(values, seg_len, order):
     """`values` made of consecutive segments (lengths `seg_len`) with the segments put in
     `order` (one gather); returns it and each reordered segment's start."""
@@ -887,10 +910,10 @@ def _regroup(values, seg_len, order):
     return values[np.repeat(src - pos, cnt) + np.arange(values.size)], pos
 
 
-def _pad_segments(values, seg_len, width, null, rows=None):
-    """`(rows, width)` rows (default: one per segment) whose first ones hold the
-    consecutive segments of `values` (lengths `seg_len`, each <= width), null-padded."""
-    out = np.full((seg_len.size if rows is None else rows, width), null, np.int32)
+def _pad_segments(values, seg_len, width, null, rows):
+    """`(rows, width)` rows (`rows >= seg_len.size`) whose first ones hold the consecutive
+    segments of `values` (lengths `seg_len`, each <= width), null-padded."""
+    out = np.full((rows, width), null, np.int32)
     out[:seg_len.size][np.arange(width) < seg_len[:, None]] = values
     return out
 
@@ -939,30 +962,24 @@ def _classify_host(out, lid, tt, counts, geo):
             np.broadcast_to(snode[..., None], state.shape)[is_part])
 
 
-def _select_stage(light, tl, tau_tl, cells, counts, jpn, lo, h, res, tile, sub, k, t,
+def _select_stage(light, tl, tau16, cells, counts, jpn, lo, h, res, tile, sub, k, t,
                   margin, host, iters=8):
     """Lists of the cells of the tiles of (light, tile) pairs `light, tl` that survived
-    the tile pruning (`tau_tl`: the tile thresholds, per tile); adds their counts,
+    the tile pruning (`tau16`: the bfloat16 bits of the tile thresholds, per tile, -1
+    for none); adds their counts,
     except those of the partial non-survivors: their exact tests run on the device
     while the keys are sorted, and the returned function adds them (call it once the
     host worker is done)."""
     sgrid = tuple(-(-res[a] // sub) for a in range(3))
     if light.size == 0:
         return lambda: None
-    num_tiles_all = tau_tl.size
     key = (tl.astype(np.int64) << 32) | light.astype(np.int64)
     key.sort()
     tl = (key >> 32).astype(np.int32)
     light = (key & 0xFFFFFFFF).astype(np.int32)
     del key
-    tile_start = np.searchsorted(tl, np.arange(num_tiles_all + 1), side="left")
-    m_t = np.diff(tile_start)
+    m_t = np.bincount(tl, minlength=tau16.size)
     busy = np.nonzero(m_t > 0)[0]
-    widths = 1 << np.ceil(np.log2(np.maximum(m_t[busy], 8))).astype(np.int64)
-    # busy tiles ordered by width, their lights regrouped to match (as in the selection)
-    order = np.argsort(widths, kind="stable")
-    light, pos = _regroup(light, m_t[busy], order)
-    busy, widths = busy[order], widths[order]
     m_b = m_t[busy]
     ns = tile // sub
     nsub, q3 = ns ** 3, sub ** 3
@@ -973,22 +990,15 @@ def _select_stage(light, tl, tau_tl, cells, counts, jpn, lo, h, res, tile, sub, 
     # the host worker compacts each batch while the main thread runs the next
     geo = dict(ns=ns, nty=nty, ntz=ntz, q=(qx, qy, qz), sgrid=sgrid, res=res, sub=sub)
     jobs = []
-    edges = np.flatnonzero(np.diff(widths)) + 1
-    for r0, r1 in zip(np.r_[0, edges], np.r_[edges, widths.size]):
-        width = int(widths[r0])
-        tsel = busy[r0:r1]
+    widths = 1 << np.ceil(np.log2(np.maximum(m_b, 8))).astype(np.int64)
+    # each tile's row: its lights in light order (`light` is sorted by tile)
+    for sel_t, lid, batch in _bucketed_rows(light, m_b, widths, nsub, 1 << 20, t):
+        tsel = busy[sel_t]
         nb = tsel.size
-        batch = int(max(1, min(nb, (1 << 20) // (nsub * width))))
-        batch = _pow2(batch)
-        nb_pad = -(-nb // batch) * batch
-        # the bucket's tiles' lights (in light order per tile) fill its rows
-        first = pos[r0]
-        lid = _pad_segments(light[first:first + m_b[r0:r1].sum()], m_b[r0:r1], width, t,
-                            nb_pad)
-        tl_pad = np.zeros(nb_pad, np.int32)
+        tl_pad = np.zeros(lid.shape[0], np.int32)
         tl_pad[:nb] = tsel
-        tau_pad = np.zeros(nb_pad, np.float32)
-        tau_pad[:nb] = np.maximum(tau_tl[tsel], 0.0)
+        tau_pad = np.zeros(lid.shape[0], np.int32)
+        tau_pad[:nb] = np.maximum(tau16[tsel], 0)
         for i in range(0, nb, batch):
             word = _subtile_bounds_jit(jpn, lid[i:i + batch], tl_pad[i:i + batch], lo, h, res,
                                        tile, sub, margin)
@@ -1013,23 +1023,12 @@ def _select_stage(light, tl, tau_tl, cells, counts, jpn, lo, h, res, tile, sub, 
                           _pow2(max(1024, (1 << 21) // sub ** 3)))
     # the survivors of each subtile: exact keys of its cells, sorted by the host worker
     # while the main thread runs the next batches (at most _LOOKAHEAD in flight)
-    wb = _width_buckets(np.maximum(nsv, 8))
-    # subtiles ordered by bucket, their survivors regrouped to match with one gather:
-    # each bucket's rows and survivors are then contiguous
-    order = np.argsort(wb, kind="stable")
-    surv, pos = _regroup(surv, nsv, order)
-    wb, nodes, cnt = wb[order], nodes[order], nsv[order]
-    edges = np.flatnonzero(np.diff(wb)) + 1
     pending = collections.deque()
-    for r0, r1 in zip(np.r_[0, edges], np.r_[edges, wb.size]):
-        width = int(wb[r0])
-        nb = int(r1 - r0)
-        step = min(_pow2(max(1, (1 << 19) // (q3 * width))), _pow2(nb))
-        rows = -(-nb // step) * step
-        first = pos[r0]
-        lid = _pad_segments(surv[first:first + cnt[r0:r1].sum()], cnt[r0:r1], width, t, rows)
-        nrow = np.zeros(rows, np.int32)
-        nrow[:nb] = nodes[r0:r1]
+    wb = _width_buckets(np.maximum(nsv, 8))
+    for sel_n, lid, step in _bucketed_rows(surv, nsv, wb, q3, 1 << 19, t):
+        nb = sel_n.size
+        nrow = np.zeros(lid.shape[0], np.int32)
+        nrow[:nb] = nodes[sel_n]
         for i in range(0, nb, step):
             m = min(step, nb - i)
             # numpy arguments straight to the jitted kernel: one transfer, no eager op
@@ -1045,14 +1044,7 @@ def _select_stage(light, tl, tau_tl, cells, counts, jpn, lo, h, res, tile, sub, 
 
 
 def _fill_counts(counts, tiles_idx, pruned_count, ntiles, tile, res):
-    _, nty, ntz = ntiles
-    loc = np.arange(tile ** 3)
-    lx, ly, lz = loc // (tile * tile), (loc // tile) % tile, loc % tile
-    tx, ty, tz = tiles_idx // (nty * ntz), (tiles_idx // ntz) % nty, tiles_idx % ntz
-    ix = tx[:, None] * tile + lx[None]
-    iy = ty[:, None] * tile + ly[None]
-    iz = tz[:, None] * tile + lz[None]
-    ok = (ix < res[0]) & (iy < res[1]) & (iz < res[2])
-    lin = (ix * res[1] + iy) * res[2] + iz
-    val = np.broadcast_to(pruned_count[tiles_idx][:, None], lin.shape)
-    counts[lin[ok]] = val[ok]
+    """Sets the counts of the cells of tiles `tiles_idx` to their tile's `pruned_count`."""
+    cell = _tile_cell_index(tiles_idx, ntiles, tile, res)
+    ok = cell >= 0
+    counts[cell[ok]] = np.broadcast_to(pruned_count[tiles_idx][:, None], cell.shape)[ok]
