@@ -230,7 +230,7 @@ def test_host_sort_matches_top_k():
     light = np.broadcast_to(np.arange(37, dtype=np.int32), key.shape)
     hi = np.asarray(gb._sort_hi(jnp.asarray(key)))
     for k in (1, 5, 16, 37, 40):
-        got = gb._take_sorted(hi, light, k)
+        got = gb._take_sorted([(hi, light)], k)
         kk = min(k, 37)
         val, idx = jax.lax.top_k(jnp.asarray(key), kk)
         want = np.where(np.asarray(val) >= 0, np.asarray(idx), -1)

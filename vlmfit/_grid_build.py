@@ -88,6 +88,7 @@ from __future__ import annotations
 import collections
 import concurrent.futures
 import math
+import sys
 
 import jax
 import jax.numpy as jnp
@@ -469,13 +470,17 @@ def _tile_pairs_impl(p, t0, ext, starts, light, base, num, lo, h, res, tile, mar
     blo, bhi = _node_box(tijk, lo, h, res, tile)
     g = _gather(p, light)
     hit, full, lb, ub = node_bounds(*g, blo, bhi, _split3(h), margin)
-    # front: the whole tile lies in front of the light's plane, by a margin far above
-    # float32 rounding (so every cell's exact test reduces to its ball test). The
-    # rounding of n . (p - c) grows with |p - c| <= R: hence the term in R (about 10x
-    # the float32 bound on it)
-    front = plane_heights(g[0], g[1], blo, bhi)[0] >= margin + 4e-6 * g[2]
     tile_lin = (tijk[0] * nty + tijk[1]) * ntz + tijk[2]
-    return tile_lin.astype(jnp.int32), pack_bounds(valid & hit, lb, ub, full, front)
+    return tile_lin.astype(jnp.int32), pack_bounds(valid & hit, lb, ub, full,
+                                                   _in_front(g[0], g[1], g[2], blo, bhi, margin))
+
+
+def _in_front(c, n, big_r, blo, bhi, margin):
+    """Does the box `[blo, bhi]` lie wholly in front of the light's plane, by a margin
+    far above float32 rounding? Then the exact test of each of its cells is its ball
+    test (:func:`ball_box`). The rounding of `n . (p - c)` grows with `|p - c| <= R`:
+    hence the term in `R` (about 10x the float32 bound on it)."""
+    return plane_heights(c, n, blo, bhi)[0] >= margin + 4e-6 * big_r
 
 
 def _node_box(nijk, lo, h, res, edge):
@@ -532,14 +537,22 @@ _pair_counts_jit = jax.jit(_pair_counts_impl, static_argnums=(6, 7, 8), donate_a
 def _tile_cell_index(tiles, ntiles, tile, res):
     """`(n, S^3)` linear cell index of each tile's cells, -1 outside the grid."""
     _, nty, ntz = ntiles
+    tiles = np.asarray(tiles, np.int64)
     loc = np.arange(tile ** 3)
     lx, ly, lz = loc // (tile * tile), (loc // tile) % tile, loc % tile
     tx, ty, tz = tiles // (nty * ntz), (tiles // ntz) % nty, tiles % ntz
-    ix = tx[:, None] * tile + lx[None]
-    iy = ty[:, None] * tile + ly[None]
-    iz = tz[:, None] * tile + lz[None]
-    ok = (ix < res[0]) & (iy < res[1]) & (iz < res[2])
-    return np.where(ok, (ix * res[1] + iy) * res[2] + iz, -1)
+    # the tile's first cell plus the offsets of its cells (a tile's cells are a box)
+    first = ((tx * tile) * res[1] + ty * tile) * res[2] + tz * tile
+    cell = first[:, None] + ((lx * res[1] + ly) * res[2] + lz)[None]
+    # only tiles at the far faces of the grid have cells outside it
+    edge = np.nonzero(((tx + 1) * tile > res[0]) | ((ty + 1) * tile > res[1])
+                      | ((tz + 1) * tile > res[2]))[0]
+    if edge.size:
+        ok = ((tx[edge, None] * tile + lx[None] < res[0])
+              & (ty[edge, None] * tile + ly[None] < res[1])
+              & (tz[edge, None] * tile + lz[None] < res[2]))
+        cell[edge] = np.where(ok, cell[edge], -1)
+    return cell
 
 
 def _flat_chunks(light, tl, null, chunk):
@@ -731,6 +744,8 @@ def _build_fast(host, params, lo, h, res, capacity, tile, pair_chunk):
 
 
 _INVALID = np.uint32(0xFFFFFFFF)
+# the host sort writes uint64 words as two uint32 halves (:func:`_take_sorted`)
+assert sys.byteorder == "little", "the grid builder's host sort assumes little endian"
 # batches of exact keys in flight while the host sorts earlier ones (each about 4 MB)
 _LOOKAHEAD = 8
 
@@ -745,20 +760,31 @@ def _sort_hi(key):
     return jnp.where(key >= 0, jnp.uint32(0x7FFFFFFF) - bits, jnp.uint32(0xFFFFFFFF))
 
 
-def _take_sorted(hi, light, k):
-    """Host side of :func:`_sort_hi`: `hi (..., W)` uint32 and `light` (broadcastable to
-    it) -> `(..., k)` int32 light indices by priority (-1 empty) via a row sort of
-    `hi << 32 | light` as uint64."""
-    v = np.asarray(hi).astype(np.uint64)
-    v <<= np.uint64(32)
-    v |= np.asarray(light).astype(np.uint64)
+def _take_sorted(parts, k):
+    """Host side of :func:`_sort_hi`: `parts` a sequence of `(hi (..., W_i) uint32,
+    light)` (`light` broadcastable to `hi`), the column sets of the same rows -> `(...,
+    k)` int32 light indices by priority (-1 empty) via a row sort of `hi << 32 | light`
+    as uint64 over all the columns. (Sorting truncated uint32 words with the column in
+    the low bits is 2.2x faster, but most rows have equal priorities among their
+    first entries, faces of one colour close to the cell: measured 94% on Sponza.)"""
+    shape = np.shape(parts[0][0])[:-1]
+    width = sum(np.shape(hi)[-1] for hi, _ in parts)
+    v = np.empty(shape + (width,), np.uint64)
+    # the words written as their two uint32 halves (little endian: light, then key
+    # word): two strided stores instead of a cast, a shift and an or (2-3x faster)
+    half = v.view(np.uint32).reshape(shape + (width, 2))
+    a = 0
+    for hi, light in parts:
+        w = np.shape(hi)[-1]
+        half[..., a:a + w, 1] = hi
+        half[..., a:a + w, 0] = light
+        a += w
     # a whole-row sort beats partition + sort: numpy sorts uint64 with SIMD (AVX-512),
     # its partition does not (measured at widths 64-128: 0.30-0.51 s against
     # 0.44-0.69 s per million rows)
     v.sort(axis=-1)
-    v = np.ascontiguousarray(v[..., :k])
-    half = v.view(np.uint32).reshape(v.shape + (2,))  # little endian: (light, key word)
-    idx = np.where(half[..., 1] == _INVALID, np.int32(-1), half[..., 0].view(np.int32))
+    top = half[..., :k, :]
+    idx = np.where(top[..., 1] == _INVALID, np.int32(-1), top[..., 0].view(np.int32))
     if idx.shape[-1] < k:
         pad = np.full(idx.shape[:-1] + (k - idx.shape[-1],), -1, np.int32)
         idx = np.concatenate([idx, pad], -1)
@@ -810,7 +836,8 @@ def _subtile_bounds_impl(p, lights, tiles, lo, h, res, tile, sub, margin):
     blo, bhi = _node_box(tuple(x[..., None] for x in sijk), lo, h, res, sub)
     c, n, big_r, w, area, r = _gather(p, lights, lambda x: x[:, None, :])
     hit, full, lb, ub = node_bounds(c, n, big_r, w, area, r, blo, bhi, _split3(h), margin)
-    return pack_bounds(hit & s_in[..., None], lb, ub, full, False)
+    return pack_bounds(hit & s_in[..., None], lb, ub, full, _in_front(c, n, big_r, blo, bhi,
+                                                                      margin))
 
 
 _subtile_bounds_jit = jax.jit(_subtile_bounds_impl, static_argnums=(5, 6, 7, 8))
@@ -825,26 +852,39 @@ def _subtile_state_impl(word, tau16, k, iters):
     packed bfloat16 bits (lb rounded down, ub up, tau down), so bounds stay bounds: a
     light is dropped only where its true upper bound is below the threshold.
 
-    Returns `state (B, nsub, M)` int8: 0 not in the subtile, 1 partial light that is not
-    a survivor (counted by exact tests), 2 full light that is not a survivor (counted in
-    every cell), 3 survivor (upper bound >= the threshold); packed on the host."""
+    Returns `state (B, nsub, M)` int8 (:data:`_STATE`), packed on the host: not in the
+    subtile; a partial light that is not a survivor (counted by exact tests: the ball
+    test alone where the subtile lies in front of the light); a full light that is not
+    a survivor (counted in every cell); a survivor (upper bound >= the threshold) whose
+    keys need the whole exact test, or one whose keys need only the ball test (full, or
+    the subtile in front: :func:`_select_rows_impl` with `easy`)."""
     hit = word != 0
-    lb16, ub16, full, _ = bound_fields(word)
+    lb16, ub16, full, front = bound_fields(word)
     thr = _kth_bits(lb16, hit & full, jnp.broadcast_to(tau16[:, None], word.shape[:2]), k,
                     iters)
-    cls = jnp.where(hit, jnp.where(full, 2, 1), 0).astype(jnp.int8)
-    return jnp.where(hit & (ub16 >= thr[..., None]), jnp.int8(3), cls)
+    st = _STATE
+    part = jnp.where(front, st.partial_front, st.partial)
+    cls = jnp.where(hit, jnp.where(full, st.full, part), st.none).astype(jnp.int8)
+    surv = jnp.where(full | front, st.survivor_easy, st.survivor).astype(jnp.int8)
+    return jnp.where(hit & (ub16 >= thr[..., None]), surv, cls)
+
+
+# states of a (light, subtile) pair from :func:`_subtile_state_impl`
+_STATE = collections.namedtuple("_State", "none partial full survivor survivor_easy "
+                                          "partial_front")(0, 1, 2, 3, 4, 5)
 
 
 _subtile_state_jit = jax.jit(_subtile_state_impl, static_argnums=(2, 3))
 
 
-def _select_rows_impl(p, lights, nodes, lo, h, res, sub):
+def _select_rows_impl(p, lights, nodes, lo, h, res, sub, easy=False):
     """Exact keys of the cells of subtiles `nodes (B,)` (linear index in the grid of
     subtiles) against `lights (B, W)` (null-padded): sort key words `(B, sub^3, W)` of
-    :func:`_sort_hi`. The
-    candidate counts come from a kernel of their own (:func:`_row_counts`): in this one
-    XLA CPU would evaluate the keys again inside the count's reduction, and an
+    :func:`_sort_hi`. `easy`: every light is full in its subtile or the subtile lies in
+    front of it, so the exact test is the ball test (:func:`ball_box`; the same keys,
+    bit for bit, at about a third of the cost: measured 1.7 against 4.8 ns per key).
+    The candidate counts come from a kernel of their own (:func:`_row_counts`): in this
+    one XLA CPU would evaluate the keys again inside the count's reduction, and an
     `optimization_barrier` against that splits this kernel into materialised loops."""
     _, sy, sz = (-(-res[a] // sub) for a in range(3))
     cx, cy, cz = _subnode_cells(sub)
@@ -854,12 +894,17 @@ def _select_rows_impl(p, lights, nodes, lo, h, res, sub):
     inside = (ijk[0] < res[0]) & (ijk[1] < res[1]) & (ijk[2] < res[2])
     clo, chi = _cell_boxes(tuple(x[..., None] for x in ijk), _split3(lo), _split3(h))
     c, n, big_r, w, area, r = _gather(p, lights, lambda x: x[:, None, :])
-    key = cell_keys(c, n, big_r, w, area, r, clo, chi)
+    if easy:
+        ball, _, d2 = ball_box(c, big_r, clo, chi)
+        zmin, zmax = plane_heights(c, n, clo, chi)
+        key = jnp.where(ball, priority(w, area, r, d2, zmin, zmax), -1.0)
+    else:
+        key = cell_keys(c, n, big_r, w, area, r, clo, chi)
     key = jnp.where(inside[..., None], key, -1.0)
     return _sort_hi(key)
 
 
-_select_rows_jit = jax.jit(_select_rows_impl, static_argnums=(5, 6))
+_select_rows_jit = jax.jit(_select_rows_impl, static_argnums=(5, 6, 7))
 
 
 @jax.jit
@@ -918,59 +963,147 @@ def _pad_segments(values, seg_len, width, null, rows):
     return out
 
 
-def _finish_rows(cells, counts, out, lights, nodes, res, sub, k):
-    """Host side of a batch of :func:`_select_rows_impl` (`lights (m, W)` its rows):
-    sort and write its lists."""
-    hi, cnt = out
+def _finish_rows(cells, counts, parts, nodes, res, sub, k):
+    """Host side of a batch of :func:`_select_rows_impl`: `parts` the `(hi, cnt, lights
+    (m, W_i))` of the kernel calls on the batch's column sets (rows of the same subtiles
+    `nodes (m,)`); sorts the rows and writes their lists and counts."""
     m = nodes.size
     cell = _node_cells(nodes, res, sub)
-    _write_lists(cells, counts, cell, _take_sorted(np.asarray(hi)[:m], lights[:, None, :], k),
-                 np.asarray(cnt)[:m])
+    idx = _take_sorted([(np.asarray(hi)[:m], lid[:, None, :]) for hi, _, lid in parts], k)
+    cnt = sum(np.asarray(c)[:m] for _, c, _ in parts)
+    _write_lists(cells, counts, cell, idx, cnt)
 
 
 def _write_lists(cells, counts, cell, idx, cnt):
-    ok = cell >= 0
-    cells[cell[ok]] = idx[ok]
-    counts[cell[ok]] += cnt[ok]
+    """`cells[cell] = idx`, `counts[cell] += cnt` where `cell >= 0` (`cell (...,)` of
+    distinct cells, `idx (..., k)`, `cnt (...,)`)."""
+    if cell.min(initial=0) < 0:
+        ok = cell >= 0
+        cell, idx, cnt = cell[ok], idx[ok], cnt[ok]
+    else:  # no masked copies where every cell is inside the grid (most batches)
+        cell, idx, cnt = cell.reshape(-1), idx.reshape(-1, idx.shape[-1]), cnt.reshape(-1)
+    cells[cell] = idx
+    counts[cell] += cnt
 
 
-def _classify_host(out, lid, tt, counts, geo):
+def _row_cost(w_easy, w_general):
+    """Relative cost of a row (a cell) of `w_easy` keys of the ball-test kernel and
+    `w_general` of the general one, sorted on the host (measured per key on Sponza
+    rows, one core: about 3.2 and 9.5 ns in the kernels, 1 ns to write the sort words;
+    the row sort, 2.3 ns per entry of the sorting network: numpy's SIMD sort pads a
+    row to a power of two)."""
+    w = np.asarray(w_easy + w_general)
+    return 3.2 * w_easy + 9.5 * w_general + 1.0 * w + 2.3 * _pow2_array(w)
+
+
+def _pow2_array(x):
+    x = np.maximum(np.asarray(x), 1)
+    return 1 << np.ceil(np.log2(x)).astype(np.int64)
+# rows (subtile cells) per key kernel call; subtiles per call = this / cells per subtile
+_ROWS_PER_CALL = 4096
+
+
+def _join_segments(a, a_len, b, b_len, take_a):
+    """Per segment `i` (consecutive segments of `a`, `b` with lengths `a_len`, `b_len`):
+    `a_i ++ b_i` where `take_a[i]`, else `b_i`. Returns the values and lengths."""
+    la = np.where(take_a, a_len, 0)
+    out_len = la + b_len
+    out_start = np.cumsum(out_len) - out_len
+    keep_a = np.repeat(take_a, a_len)
+    out = np.empty(int(out_len.sum()), np.int32)
+    a_start = np.cumsum(a_len) - a_len
+    out[(np.repeat(out_start - a_start, a_len) + np.arange(a.size))[keep_a]] = a[keep_a]
+    b_start = np.cumsum(b_len) - b_len
+    out[np.repeat(out_start + la - b_start, b_len) + np.arange(b.size)] = b
+    return out, out_len
+
+
+def _classify_host(out, lid, nodes, counts, geo):
     """Host side of one batch of :func:`_subtile_state_impl` (runs on the host worker
-    thread): adds the counts of full non-survivors to `counts` and returns the
-    survivors `(lights, subtiles, per-subtile survivor counts)` and the partial
-    non-survivors `(lights, subtiles)`."""
-    ns, nty, ntz, (qx, qy, qz), sgrid = geo["ns"], geo["nty"], geo["ntz"], geo["q"], geo["sgrid"]
-    m = tt.size
+    thread) for rows of lights `lid (m, M)` of tiles `nodes (m,)`: adds the counts of
+    full non-survivors to `counts` and returns the survivors (the `easy` ones and the
+    others, each in (tile, subtile, light) order), the busy subtiles, their numbers of
+    survivors of each kind, and the partial non-survivors `(lights, subtiles)` (those
+    with the subtile in front of the light, the others)."""
+    ns, (nty, ntz), (qx, qy, qz), sgrid = geo["ns"], geo["ngrid"][1:], geo["q"], geo["sgrid"]
+    m = nodes.size
     state = np.asarray(out)[:m]
-    tx, ty, tz = tt // (nty * ntz), (tt // ntz) % nty, tt % ntz
+    tx, ty, tz = nodes // (nty * ntz), (nodes // ntz) % nty, nodes % ntz
     sx, sy, sz = tx[:, None] * ns + qx, ty[:, None] * ns + qy, tz[:, None] * ns + qz
     s_ok = (sx < sgrid[0]) & (sy < sgrid[1]) & (sz < sgrid[2])
     snode = np.where(s_ok, (sx * sgrid[1] + sy) * sgrid[2] + sz, 0)  # (m, nsub)
-    # full lights that are not survivors: counted in every cell of the subtile
-    cnt_full = np.count_nonzero(state == 2, axis=-1)[s_ok]
+    # full lights that are not survivors: counted in every cell of the child
+    cnt_full = np.count_nonzero(state == _STATE.full, axis=-1)[s_ok]
     if cnt_full.any():
         cell = _node_cells(snode[s_ok], geo["res"], geo["sub"])
         okc = cell >= 0
         counts[cell[okc]] += np.broadcast_to(cnt_full[:, None], cell.shape)[okc]
-    # survivors, in (tile, subtile, light) order: the rows of the selection
     lid_b = np.broadcast_to(lid[:, None, :], state.shape)
-    is_surv = state == 3
-    nsurv = np.count_nonzero(is_surv, axis=-1)
-    busy_q = nsurv > 0
-    is_part = state == 1
-    return (lid_b[is_surv], snode[busy_q], nsurv[busy_q], lid_b[is_part],
-            np.broadcast_to(snode[..., None], state.shape)[is_part])
+    snode_b = np.broadcast_to(snode[..., None], state.shape)
+    parts = [(lid_b[x], snode_b[x]) for x in (state == _STATE.partial_front,
+                                              state == _STATE.partial)]
+    kinds = (state == _STATE.survivor_easy, state == _STATE.survivor)
+    n_kind = [np.count_nonzero(x, axis=-1) for x in kinds]
+    busy_q = (n_kind[0] + n_kind[1]) > 0
+    return [lid_b[x] for x in kinds], snode[busy_q], [n[busy_q] for n in n_kind], parts
+
+
+def _subtile_stage(values, seg_len, nodes, tau, edge, child, counts, jpn, lo, h, res, k, t,
+                   margin, host, iters):
+    """The second pruning level: the lights of tiles of `edge` cells (segments of
+    `values` with lengths `seg_len`, tile linear indices `nodes`, thresholds `tau` as
+    bfloat16 bits, 0 for none) classified against each tile's subtiles of `child`
+    cells. Adds the counts of the full non-survivors; returns the survivors of the busy
+    subtiles (:func:`_classify_host`: `easy` ones and the others), the subtiles, their
+    numbers of survivors of each kind, and the functions that add the counts of the
+    partial non-survivors (their exact tests are dispatched here)."""
+    ns = edge // child
+    nsub = ns ** 3
+    ngrid = tuple(-(-res[a] // edge) for a in range(3))
+    sgrid = tuple(-(-res[a] // child) for a in range(3))
+    qloc = np.arange(nsub)
+    geo = dict(ns=ns, ngrid=ngrid, q=(qloc // (ns * ns), (qloc // ns) % ns, qloc % ns),
+               sgrid=sgrid, res=res, sub=child)
+    jobs = []
+    widths = _pow2_array(np.maximum(seg_len, 8))
+    # the host worker compacts each batch while the main thread runs the next
+    for sel, lid, batch in _bucketed_rows(values, seg_len, widths, nsub, 1 << 20, t):
+        nb = sel.size
+        node_pad = np.zeros(lid.shape[0], np.int32)
+        node_pad[:nb] = nodes[sel]
+        tau_pad = np.zeros(lid.shape[0], np.int32)
+        tau_pad[:nb] = tau[sel]
+        for i in range(0, nb, batch):
+            word = _subtile_bounds_jit(jpn, lid[i:i + batch], node_pad[i:i + batch], lo, h,
+                                       res, edge, child, margin)
+            out = _subtile_state_jit(word, tau_pad[i:i + batch], k, iters)
+            m = min(batch, nb - i)
+            jobs.append(host.submit(_classify_host, out, lid[i:i + m], node_pad[i:i + m],
+                                    counts, geo))
+    res_ = [f.result() for f in jobs]
+    surv = [np.concatenate([r[0][j] for r in res_]) for j in range(2)]
+    n_surv = [np.concatenate([r[2][j] for r in res_]) for j in range(2)]
+    child_nodes = np.concatenate([r[1] for r in res_])
+    finish = []
+    # partial non-survivors: exact per-cell tests, dispatched now (they overlap the
+    # host's later work instead of following it)
+    for j, front in enumerate((True, False)):
+        pl_ = np.concatenate([r[3][j][0] for r in res_])
+        pn_ = np.concatenate([r[3][j][1] for r in res_])
+        finish.append(_count_stage(pl_, pn_, counts, jpn, lo, h, res, child, t,
+                                   int(np.prod(sgrid)), sgrid,
+                                   _pow2(max(1024, (1 << 21) // child ** 3)), front=front))
+    return surv, child_nodes, n_surv, finish
 
 
 def _select_stage(light, tl, tau16, cells, counts, jpn, lo, h, res, tile, sub, k, t,
                   margin, host, iters=8):
     """Lists of the cells of the tiles of (light, tile) pairs `light, tl` that survived
     the tile pruning (`tau16`: the bfloat16 bits of the tile thresholds, per tile, -1
-    for none); adds their counts,
+    for none), through the subtiles of `sub` cells; adds their counts,
     except those of the partial non-survivors: their exact tests run on the device
     while the keys are sorted, and the returned function adds them (call it once the
     host worker is done)."""
-    sgrid = tuple(-(-res[a] // sub) for a in range(3))
     if light.size == 0:
         return lambda: None
     key = (tl.astype(np.int64) << 32) | light.astype(np.int64)
@@ -980,67 +1113,58 @@ def _select_stage(light, tl, tau16, cells, counts, jpn, lo, h, res, tile, sub, k
     del key
     m_t = np.bincount(tl, minlength=tau16.size)
     busy = np.nonzero(m_t > 0)[0]
-    m_b = m_t[busy]
-    ns = tile // sub
-    nsub, q3 = ns ** 3, sub ** 3
-    _, nty, ntz = (-(-res[a] // tile) for a in range(3))
-    qloc = np.arange(nsub)
-    qx, qy, qz = qloc // (ns * ns), (qloc // ns) % ns, qloc % ns
-    surv_l, nodes_l, nsv_l, part_l, part_n = [], [], [], [], []
-    # the host worker compacts each batch while the main thread runs the next
-    geo = dict(ns=ns, nty=nty, ntz=ntz, q=(qx, qy, qz), sgrid=sgrid, res=res, sub=sub)
-    jobs = []
-    widths = 1 << np.ceil(np.log2(np.maximum(m_b, 8))).astype(np.int64)
     # each tile's row: its lights in light order (`light` is sorted by tile)
-    for sel_t, lid, batch in _bucketed_rows(light, m_b, widths, nsub, 1 << 20, t):
-        tsel = busy[sel_t]
-        nb = tsel.size
-        tl_pad = np.zeros(lid.shape[0], np.int32)
-        tl_pad[:nb] = tsel
-        tau_pad = np.zeros(lid.shape[0], np.int32)
-        tau_pad[:nb] = np.maximum(tau16[tsel], 0)
-        for i in range(0, nb, batch):
-            word = _subtile_bounds_jit(jpn, lid[i:i + batch], tl_pad[i:i + batch], lo, h, res,
-                                       tile, sub, margin)
-            out = _subtile_state_jit(word, tau_pad[i:i + batch], k, iters)
-            m = min(batch, nb - i)
-            jobs.append(host.submit(_classify_host, out, lid[i:i + m], tl_pad[i:i + m],
-                                    counts, geo))
-    for sv, nd, nv, pl_, pn_ in (f.result() for f in jobs):
-        surv_l.append(sv)
-        nodes_l.append(nd)
-        nsv_l.append(nv)
-        part_l.append(pl_)
-        part_n.append(pn_)
-    nodes = np.concatenate(nodes_l)
-    nsv = np.concatenate(nsv_l)
-    surv = np.concatenate(surv_l)
-    _tick("classify", lambda: dict(subtiles=nodes.size, survivors=surv.size))
-    # partial non-survivors: exact per-cell tests, dispatched first (they overlap the
-    # host's sorting of the keys instead of following it)
-    finish = _count_stage(np.concatenate(part_l), np.concatenate(part_n), counts, jpn, lo,
-                          h, res, sub, t, int(np.prod(sgrid)), sgrid,
-                          _pow2(max(1024, (1 << 21) // sub ** 3)))
-    # the survivors of each subtile: exact keys of its cells, sorted by the host worker
-    # while the main thread runs the next batches (at most _LOOKAHEAD in flight)
+    (easy, gen), nodes, (ne, ng), finish = _subtile_stage(
+        light, m_t[busy], busy, np.maximum(tau16[busy], 0), tile, sub, counts, jpn, lo, h,
+        res, k, t, margin, host, iters)
+    _tick("classify", lambda: dict(subtiles=nodes.size, easy=easy.size, general=gen.size))
+    q3 = sub ** 3
+    # a subtile's survivors go to two rows: those whose keys need only the ball test
+    # (easy) and the others, unless one row of all is cheaper (padded widths)
+    w_all = _width_buckets(np.maximum(ne + ng, 8))
+    we = np.where(ne > 0, _width_buckets(np.maximum(ne, 8)), 0)
+    wg = np.where(ng > 0, _width_buckets(np.maximum(ng, 8)), 0)
+    split = _row_cost(we, wg) < _row_cost(0, w_all)
+    gen, n_gen = _join_segments(easy, ne, gen, ng, ~split)
+    easy, n_easy = easy[np.repeat(split, ne)], np.where(split, ne, 0)
+    we, wg = np.where(split, we, 0), np.where(split, wg, w_all)
+    # batches of consecutive subtiles in (easy width, general width) order, padded to
+    # the widest of each; consecutive batches of the same widths are padded at once
+    order = np.lexsort((wg, we))
+    easy, e_pos = _regroup(easy, n_easy, order)
+    gen, g_pos = _regroup(gen, n_gen, order)
+    n_easy, n_gen, we, wg, nodes = (x[order] for x in (n_easy, n_gen, we, wg, nodes))
+    step = max(1, _pow2(_ROWS_PER_CALL // q3 + 1) // 2)  # power of two <= rows / q3
+    starts = np.arange(0, nodes.size, step)
+    bwe, bwg = np.maximum.reduceat(we, starts), np.maximum.reduceat(wg, starts)
+    run_edges = np.flatnonzero((np.diff(bwe) != 0) | (np.diff(bwg) != 0)) + 1
     pending = collections.deque()
-    wb = _width_buckets(np.maximum(nsv, 8))
-    for sel_n, lid, step in _bucketed_rows(surv, nsv, wb, q3, 1 << 19, t):
-        nb = sel_n.size
-        nrow = np.zeros(lid.shape[0], np.int32)
-        nrow[:nb] = nodes[sel_n]
-        for i in range(0, nb, step):
-            m = min(step, nb - i)
-            # numpy arguments straight to the jitted kernel: one transfer, no eager op
-            hi = _select_rows_jit(jpn, lid[i:i + step], nrow[i:i + step], lo, h, res, sub)
-            out = hi, _row_counts(hi)
-            pending.append(host.submit(_finish_rows, cells, counts, out, lid[i:i + m],
-                                       nrow[i:i + m], res, sub, k))
+    for r0, r1 in zip(np.r_[0, run_edges], np.r_[run_edges, starts.size]):
+        s0, s1 = int(starts[r0]), min(int(r1) * step, nodes.size)
+        rows = (r1 - r0) * step
+        nrow = np.zeros(rows, np.int32)
+        nrow[:s1 - s0] = nodes[s0:s1]
+        cols = []
+        for vals, pos, cnt, width, easy_k in ((easy, e_pos, n_easy, bwe[r0], True),
+                                              (gen, g_pos, n_gen, bwg[r0], False)):
+            if width > 0:
+                seg = vals[pos[s0]:pos[s0] + cnt[s0:s1].sum()]
+                cols.append((_pad_segments(seg, cnt[s0:s1], int(width), t, rows), easy_k))
+        for i in range(0, s1 - s0, step):
+            m = min(step, s1 - s0 - i)
+            parts = []
+            for lid, easy_k in cols:
+                # numpy arguments straight to the jitted kernel: one transfer, no eager op
+                hi = _select_rows_jit(jpn, lid[i:i + step], nrow[i:i + step], lo, h, res, sub,
+                                      easy_k)
+                parts.append((hi, _row_counts(hi), lid[i:i + m]))
+            pending.append(host.submit(_finish_rows, cells, counts, parts, nrow[i:i + m],
+                                       res, sub, k))
             if len(pending) > _LOOKAHEAD:
                 pending.popleft().result()
     while pending:
         pending.popleft().result()
-    return finish
+    return lambda: [f() for f in finish]
 
 
 def _fill_counts(counts, tiles_idx, pruned_count, ntiles, tile, res):
