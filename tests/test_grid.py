@@ -221,6 +221,33 @@ def test_packed_bounds_stay_bounds():
     assert (qa == fa[hit]).all() and (qb == fb[hit]).all()
 
 
+def test_exact_test_products_are_rounded_alone():
+    """XLA CPU fuses a product and the addition that uses it into one multiply-add where
+    they share a loop, so the same expression could round differently from kernel to
+    kernel (measured: a light 2e-8 outside a cell's ball counted by one kernel and not
+    by the seed's). The exact test's sums of products round each product first, as
+    numpy's float32 arithmetic does, in any kernel."""
+    rng = np.random.default_rng(11)
+    u = tuple(rng.normal(size=4096).astype(np.float32) for _ in range(3))
+    v = tuple(rng.normal(size=4096).astype(np.float32) for _ in range(3))
+    want = (u[0] * v[0] + u[1] * v[1]) + u[2] * v[2]  # numpy: each product rounded
+    got = np.asarray(jax.jit(gb._dot)(u, v))
+    np.testing.assert_array_equal(got, want)
+    # the unguarded sum does fuse where the CPU has FMA (else the test above proves
+    # nothing there)
+    plain = np.asarray(jax.jit(lambda a, b: a[0] * b[0] + a[1] * b[1] + a[2] * b[2])(u, v))
+    if jax.default_backend() == "cpu" and _cpu_has_fma():
+        assert (plain != want).any()
+
+
+def _cpu_has_fma():
+    try:
+        with open("/proc/cpuinfo") as f:
+            return any(line.startswith("flags") and " fma" in line for line in f)
+    except OSError:
+        return False
+
+
 def test_host_sort_matches_top_k():
     """The packed uint64 row sort gives `lax.top_k`'s order (key descending, lower index
     first on ties), non-candidates (-1) last."""

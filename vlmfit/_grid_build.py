@@ -79,8 +79,14 @@ producer makes XLA evaluate the producer again inside the reduction's loop, and 
 reductions run in a kernel of their own on a materialised output; scalar gathers from
 1-D arrays are several times cheaper than row gathers from `(T, 3)` ones; int32 vector
 division runs element by element, so index decoding uses exact float32 arithmetic.
-The host's work (compaction, the row sorts) runs on one worker thread while the main
-thread runs the next JAX batch (numpy and XLA release the GIL).
+The host's work (compaction, the row sorts) runs on two worker threads while the main
+thread runs the next JAX batch (numpy and XLA release the GIL; two rather than one:
+measured 4-9% faster on 2 cores, the selection's sorts had been the bottleneck).
+
+**Rounding.** The exact test's sums of products round each product on its own
+(:func:`_mul`): XLA CPU fuses a product and its addition into one multiply-add where
+they share a loop, which differs from kernel to kernel, and the builders' outputs
+would differ where a light grazes a cell (measured once in 512k cells at 80^3).
 """
 
 from __future__ import annotations
@@ -140,18 +146,38 @@ def _clip(x, lo, hi):
     return jnp.minimum(jnp.maximum(x, lo), hi)
 
 
+_NEG_MAX = float(np.finfo(np.float32).min)
+
+
+def _mul(a, b):
+    """`a * b`, rounded to float32 before any addition uses it. XLA CPU turns a product
+    and an addition that share a fused loop into one fused multiply-add (one rounding
+    instead of two), and whether they share a loop depends on the kernel around them:
+    measured, the same half-ball test counted a light in a cell in one kernel and not in
+    another (the squared distance 2e-8 above `R^2`). The max against the most negative
+    float (the identity on finite values and NaN; the compiler cannot drop it, it moves
+    -inf) stands between them, so every kernel that calls the exact test (the seed
+    builder's, the fast builder's) rounds alike."""
+    return jnp.maximum(a * b, _NEG_MAX)
+
+
+def _dot(u, v):
+    """`u . v` of 3-tuples, each product rounded (:func:`_mul`)."""
+    return _mul(u[0], v[0]) + _mul(u[1], v[1]) + _mul(u[2], v[2])
+
+
 def halfball_box(c, n, big_r, lo, hi, inv_n=None):
     """Exact test: does the half ball `|x - c| <= R, n . (x - c) >= 0` meet the box
     `[lo, hi]`? Returns `(hit, d2)` with `d2` the squared distance from `c` to the box.
     `c, n, lo, hi`: 3-tuples of broadcastable arrays; `big_r`: array (negative: never);
     `inv_n`: optional precomputed `1 / n_i` (0 where `n_i == 0`)."""
     ball, d, d2 = ball_box(c, big_r, lo, hi)
-    s0 = n[0] * d[0] + n[1] * d[1] + n[2] * d[2]
+    s0 = _dot(n, d)
     front = s0 >= 0
 
     def g(t):
-        e = [_clip(c[i] + t * n[i], lo[i], hi[i]) - c[i] for i in range(3)]
-        return n[0] * e[0] + n[1] * e[1] + n[2] * e[2]
+        e = [_clip(c[i] + _mul(t, n[i]), lo[i], hi[i]) - c[i] for i in range(3)]
+        return _dot(n, e)
 
     zero = jnp.zeros_like(s0)
     ta, ga = zero, s0  # last breakpoint with g < 0 (t = 0 has g = s0 < 0 in case 3)
@@ -174,8 +200,8 @@ def halfball_box(c, n, big_r, lo, hi, inv_n=None):
     den = jnp.where(feasible, gb - ga, 1.0)
     den = jnp.where(den > 0, den, 1.0)
     ts = ta + (-ga) * (jnp.where(feasible, tb, ta) - ta) / den
-    e = [_clip(c[i] + ts * n[i], lo[i], hi[i]) - c[i] for i in range(3)]
-    d2p = e[0] * e[0] + e[1] * e[1] + e[2] * e[2]
+    e = [_clip(c[i] + _mul(ts, n[i]), lo[i], hi[i]) - c[i] for i in range(3)]
+    d2p = _dot(e, e)
     plane_hit = feasible & (d2p <= big_r * big_r)
     return ball & (front | plane_hit), d2
 
@@ -185,7 +211,7 @@ def ball_box(c, big_r, lo, hi):
     `p` the box's closest point to `c`. Where the whole box lies in front of the face's
     plane this is the whole test (case 2 of the module docstring)."""
     d = [_clip(c[i], lo[i], hi[i]) - c[i] for i in range(3)]
-    d2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2]
+    d2 = _dot(d, d)
     ball = d2 <= big_r * big_r
     return ball & (big_r >= 0), d, d2
 
@@ -229,8 +255,8 @@ def cell_keys(c, n, big_r, w, area, r, lo, hi):
 
 def _cell_boxes(ijk, lo, h):
     """Boxes of integer cells: `ijk` 3-tuple of int arrays -> (lo 3-tuple, hi 3-tuple)."""
-    blo = tuple(lo[a] + ijk[a].astype(jnp.float32) * h[a] for a in range(3))
-    bhi = tuple(lo[a] + (ijk[a] + 1).astype(jnp.float32) * h[a] for a in range(3))
+    blo = tuple(lo[a] + _mul(ijk[a].astype(jnp.float32), h[a]) for a in range(3))
+    bhi = tuple(lo[a] + _mul((ijk[a] + 1).astype(jnp.float32), h[a]) for a in range(3))
     return blo, bhi
 
 
@@ -624,10 +650,12 @@ def _tick(what, info=None):
 
 def build_fast(params, lo, h, res, capacity, tile=None, pair_chunk=1 << 22):
     """Tiled builder; same output as :func:`build_seed`. Returns `(cells, counts)`."""
-    with concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="grid-host") as host:
-        # one host worker thread: numpy releases the GIL, so it sorts and compacts while
-        # the main thread runs the next JAX batch; it alone writes `cells` and `counts`
-        # while it has work
+    with concurrent.futures.ThreadPoolExecutor(_HOST_WORKERS,
+                                               thread_name_prefix="grid-host") as host:
+        # host worker threads: numpy releases the GIL, so they sort and compact while
+        # the main thread runs the next JAX batches; they alone write `cells` and
+        # `counts` while they have work, each batch to cells of its own (a tile's or a
+        # subtile's cells belong to one batch)
         return _build_fast(host, params, lo, h, res, capacity, tile, pair_chunk)
 
 
@@ -732,7 +760,7 @@ def _build_fast(host, params, lo, h, res, capacity, tile, pair_chunk):
     finish.append(_select_stage(light[sel], tl[sel], tau16, cells, counts, jpn, lo_j, h_j,
                                 res, tile, sub, k, t, margin, host))
     _tick("select")
-    # the host worker is idle now: the main thread alone adds the deferred counts
+    # the host workers are idle now: the main thread alone adds the deferred counts
     for f in finish:
         f()
     _tick("select-count")
@@ -748,6 +776,8 @@ _INVALID = np.uint32(0xFFFFFFFF)
 assert sys.byteorder == "little", "the grid builder's host sort assumes little endian"
 # batches of exact keys in flight while the host sorts earlier ones (each about 4 MB)
 _LOOKAHEAD = 8
+# host worker threads (measured on 2 cores: 2 against 1, 4-9% faster; 3 no faster)
+_HOST_WORKERS = 2
 
 
 def _sort_hi(key):
