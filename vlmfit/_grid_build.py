@@ -170,14 +170,18 @@ def halfball_box(c, n, big_r, lo, hi, inv_n=None):
     """Exact test: does the half ball `|x - c| <= R, n . (x - c) >= 0` meet the box
     `[lo, hi]`? Returns `(hit, d2)` with `d2` the squared distance from `c` to the box.
     `c, n, lo, hi`: 3-tuples of broadcastable arrays; `big_r`: array (negative: never);
-    `inv_n`: optional precomputed `1 / n_i` (0 where `n_i == 0`)."""
-    ball, d, d2 = ball_box(c, big_r, lo, hi)
+    `inv_n`: optional precomputed `1 / n_i` (0 where `n_i == 0`).
+
+    Works relative to the centre: with `a = lo - c`, `b = hi - c` the box's point of
+    `c + t n` is `c + clip(t n, a, b)`, so `g(t) = n . clip(t n, a, b)`."""
+    a = [lo[i] - c[i] for i in range(3)]
+    b = [hi[i] - c[i] for i in range(3)]
+    ball, d, d2 = _ball_rel(big_r, a, b)
     s0 = _dot(n, d)
     front = s0 >= 0
 
     def g(t):
-        e = [_clip(c[i] + _mul(t, n[i]), lo[i], hi[i]) - c[i] for i in range(3)]
-        return _dot(n, e)
+        return _dot(n, [_clip(_mul(t, n[i]), a[i], b[i]) for i in range(3)])
 
     zero = jnp.zeros_like(s0)
     ta, ga = zero, s0  # last breakpoint with g < 0 (t = 0 has g = s0 < 0 in case 3)
@@ -186,8 +190,8 @@ def halfball_box(c, n, big_r, lo, hi, inv_n=None):
     if inv_n is None:
         inv_n = inverse_normal(n)
     for i in range(3):
-        for bound in (lo[i], hi[i]):
-            t = jnp.maximum((bound - c[i]) * inv_n[i], 0.0)
+        for bound in (a[i], b[i]):
+            t = jnp.maximum(bound * inv_n[i], 0.0)
             gt = g(t)
             neg = gt < 0
             upd_a = neg & (t > ta)
@@ -200,7 +204,7 @@ def halfball_box(c, n, big_r, lo, hi, inv_n=None):
     den = jnp.where(feasible, gb - ga, 1.0)
     den = jnp.where(den > 0, den, 1.0)
     ts = ta + (-ga) * (jnp.where(feasible, tb, ta) - ta) / den
-    e = [_clip(c[i] + _mul(ts, n[i]), lo[i], hi[i]) - c[i] for i in range(3)]
+    e = [_clip(_mul(ts, n[i]), a[i], b[i]) for i in range(3)]
     d2p = _dot(e, e)
     plane_hit = feasible & (d2p <= big_r * big_r)
     return ball & (front | plane_hit), d2
@@ -210,7 +214,13 @@ def ball_box(c, big_r, lo, hi):
     """The ball part of :func:`halfball_box`: `(|p - c| <= R, p - c, |p - c|^2)` with
     `p` the box's closest point to `c`. Where the whole box lies in front of the face's
     plane this is the whole test (case 2 of the module docstring)."""
-    d = [_clip(c[i], lo[i], hi[i]) - c[i] for i in range(3)]
+    return _ball_rel(big_r, [lo[i] - c[i] for i in range(3)], [hi[i] - c[i] for i in range(3)])
+
+
+def _ball_rel(big_r, a, b):
+    """:func:`ball_box` from the box relative to the centre, `[a, b] = [lo - c, hi - c]`:
+    `p - c = clip(0, a, b)` (bit for bit `clip(c, lo, hi) - c`)."""
+    d = [_clip(0.0, a[i], b[i]) for i in range(3)]
     d2 = _dot(d, d)
     ball = d2 <= big_r * big_r
     return ball & (big_r >= 0), d, d2
@@ -1029,8 +1039,11 @@ def _row_cost(w_easy, w_general):
 def _pow2_array(x):
     x = np.maximum(np.asarray(x), 1)
     return 1 << np.ceil(np.log2(x)).astype(np.int64)
-# rows (subtile cells) per key kernel call; subtiles per call = this / cells per subtile
+# rows (subtile cells) per key kernel call, and subtiles (measured at 100^3 and 50^3:
+# 4096 rows of 128 subtiles of 27 cells, 1024 rows of 128 subtiles of 8 cells; more rows
+# pad more, fewer cost more calls)
 _ROWS_PER_CALL = 4096
+_SUBTILES_PER_CALL = 128
 
 
 def _join_segments(a, a_len, b, b_len, take_a):
@@ -1164,7 +1177,9 @@ def _select_stage(light, tl, tau16, cells, counts, jpn, lo, h, res, tile, sub, k
     easy, e_pos = _regroup(easy, n_easy, order)
     gen, g_pos = _regroup(gen, n_gen, order)
     n_easy, n_gen, we, wg, nodes = (x[order] for x in (n_easy, n_gen, we, wg, nodes))
-    step = max(1, _pow2(_ROWS_PER_CALL // q3 + 1) // 2)  # power of two <= rows / q3
+    # subtiles per call: a power of two <= rows / q3, at most _SUBTILES_PER_CALL (the
+    # more subtiles in a call, the wider their rows are padded)
+    step = min(_SUBTILES_PER_CALL, max(1, _pow2(_ROWS_PER_CALL // q3 + 1) // 2))
     starts = np.arange(0, nodes.size, step)
     bwe, bwg = np.maximum.reduceat(we, starts), np.maximum.reduceat(wg, starts)
     run_edges = np.flatnonzero((np.diff(bwe) != 0) | (np.diff(bwg) != 0)) + 1
