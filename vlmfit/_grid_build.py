@@ -963,7 +963,7 @@ def _node_cells(nodes, res, edge):
 def _width_buckets(m):
     """Padded widths for row lengths `m`: powers of two and 1.5 x powers of two."""
     m = np.maximum(np.asarray(m), 1)
-    p2 = 1 << np.ceil(np.log2(m)).astype(np.int64)
+    p2 = _pow2_array(m)
     p15 = (p2 // 4) * 3
     return np.where((p15 >= m) & (p15 >= 8), p15, p2)
 
@@ -1037,8 +1037,11 @@ def _row_cost(w_easy, w_general):
 
 
 def _pow2_array(x):
+    """Elementwise smallest power of two `>= max(x, 1)` (int64 numpy)."""
     x = np.maximum(np.asarray(x), 1)
     return 1 << np.ceil(np.log2(x)).astype(np.int64)
+
+
 # rows (subtile cells) per key kernel call, and subtiles (measured at 100^3 and 50^3:
 # 4096 rows of 128 subtiles of 27 cells, 1024 rows of 128 subtiles of 8 cells; more rows
 # pad more, fewer cost more calls)
