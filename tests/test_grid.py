@@ -139,8 +139,8 @@ def test_builders_identical(cornell, res, cap, rng_, caplog):
 
 @pytest.mark.parametrize("res,cap,rng_,tile,dup", [
     ((9, 7, 8), 6, 3.0, 4, False),    # subtiles of 2^3 cells, overflow
-    ((11, 9, 10), 7, 2.0, 8, False),  # subtiles of 4^3 cells, overflow
-    ((13, 11, 12), 6, 2.5, 6, False),  # subtiles of 3^3 cells (the default from 70^3)
+    ((11, 9, 10), 7, 2.0, 8, False),  # subtiles of 4^3 cells (the default from 95^3)
+    ((13, 11, 12), 6, 2.5, 6, False),  # subtiles of 3^3 cells (the default 70^3-94^3)
     ((9, 7, 8), 3, 1.5, 3, False),    # odd tile: no subtile level
     ((8, 8, 8), 5, 2.5, 4, True),     # every face twice: exact ties in every list
     ((6, 7, 5), 128, 2.5, 4, False),  # capacity above every count: no overflow
@@ -462,7 +462,8 @@ def test_loss_falls_with_range_and_suggest(cornell):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("res,tile", [((12, 10, 9), 3), ((24, 12, 12), 4), ((24, 18, 12), 6)])
+@pytest.mark.parametrize("res,tile", [((12, 10, 9), 3), ((24, 12, 12), 4), ((24, 18, 12), 6),
+                                      ((24, 16, 20), 8)])
 def test_builders_identical_real_geometry(res, tile):
     """Sponza decimated to 3,000 faces: both builders agree under heavy overflow, with
     one pruning level (odd tile) and with subtiles (even tile)."""

@@ -625,12 +625,17 @@ def _count_stage(light, tl, counts, jp, lo, h, res, tile, t, num_tiles, ntiles, 
 
 
 def default_tile(res) -> int:
-    """Tile edge (cells) for the fast builder, for `m^3` cells: 6 from `m = 70` (subtiles
-    of 3^3 cells; measured on Sponza with 50k-100k lights: 17-26% faster than 4 at
-    100^3, 8% at 80^3, even at 60^3, 10% slower at 50^3), else `2 + m / 25` in [2, 4]
-    (measured before the subtile level: smaller tiles prune better, larger ones
-    enumerate fewer pairs). Even tiles get the subtile level (subtiles of `tile / 2`)."""
+    """Tile edge (cells) for the fast builder, for `m^3` cells: 8 from `m = 95` (subtiles
+    of 4^3 cells; measured on Sponza at 100^3: 0.65, 0.78, 0.89 x the time of tile 6
+    with 10k, 50k, 100k lights), 6 from `m = 70` (subtiles of 3^3 cells; 17-26% faster
+    than 4 at 100^3, 8% at 80^3, even at 60^3, 10% slower at 50^3; tile 8 there was
+    0.90 x at 80^3 but 1.05 x at 90^3 and 1.2 x at 75^3, too uneven to use), else
+    `2 + m / 25` in [2, 4] (measured before the subtile level: smaller tiles prune
+    better, larger ones enumerate fewer pairs). Even tiles get the subtile level
+    (subtiles of `tile / 2`)."""
     m = float(np.cbrt(np.prod(res)))
+    if m >= 95:
+        return 8
     if m >= 70:
         return 6
     return int(min(4, max(2, round(2 + m / 25))))
