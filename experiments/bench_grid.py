@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import math
 import os
 import platform
 import statistics
@@ -156,8 +157,10 @@ def bench(sizes, counts, capacity=32, rng=2.5, repeats=3, seed_max_pairs=1e8,
             f"({time.perf_counter() - t:.1f} s)")
         for n in sizes:
             res = (n, n, n)
+            # every repeat for the fast builder: its warm-up call is mostly compilation
+            # (13-16 s at 100^3), which says nothing of a build's length
             tf = time_build(lambda: vlmfit.build_grid(vlm, res, capacity, rng, "fast", bounds),
-                            repeats)
+                            repeats, long_s=math.inf)
             g = vlmfit.build_grid(vlm, res, capacity, rng, "fast", bounds)
             ts, extrap = time_seed(vlm, res, capacity, rng, bounds, repeats, seed_max_pairs,
                                    full=(n, count) in seed_full)
