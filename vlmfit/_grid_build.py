@@ -255,10 +255,15 @@ def priority(w, area, r, d2, zmin, zmax):
     return w * ff
 
 
-def cell_keys(c, n, big_r, w, area, r, lo, hi):
+def cell_keys(c, n, big_r, w, area, r, lo, hi, ball_only=False):
     """Count key per (cell, light): the priority where the light is a candidate, else
-    -1. Arguments broadcast (3-tuples for vectors)."""
-    hit, d2 = halfball_box(c, n, big_r, lo, hi)
+    -1. Arguments broadcast (3-tuples for vectors). `ball_only`: every box lies in front
+    of its light's plane or inside its half ball (by a margin), where the ball test
+    decides: the same keys bit for bit at about a third of the cost."""
+    if ball_only:
+        hit, _, d2 = ball_box(c, big_r, lo, hi)
+    else:
+        hit, d2 = halfball_box(c, n, big_r, lo, hi)
     zmin, zmax = plane_heights(c, n, lo, hi)
     return jnp.where(hit, priority(w, area, r, d2, zmin, zmax), -1.0)
 
@@ -939,12 +944,7 @@ def _select_rows_impl(p, lights, nodes, lo, h, res, sub, easy=False):
     inside = (ijk[0] < res[0]) & (ijk[1] < res[1]) & (ijk[2] < res[2])
     clo, chi = _cell_boxes(tuple(x[..., None] for x in ijk), _split3(lo), _split3(h))
     c, n, big_r, w, area, r = _gather(p, lights, lambda x: x[:, None, :])
-    if easy:
-        ball, _, d2 = ball_box(c, big_r, clo, chi)
-        zmin, zmax = plane_heights(c, n, clo, chi)
-        key = jnp.where(ball, priority(w, area, r, d2, zmin, zmax), -1.0)
-    else:
-        key = cell_keys(c, n, big_r, w, area, r, clo, chi)
+    key = cell_keys(c, n, big_r, w, area, r, clo, chi, ball_only=easy)
     key = jnp.where(inside[..., None], key, -1.0)
     return _sort_hi(key)
 
@@ -1033,10 +1033,11 @@ def _write_lists(cells, counts, cell, idx, cnt):
 
 def _row_cost(w_easy, w_general):
     """Relative cost of a row (a cell) of `w_easy` keys of the ball-test kernel and
-    `w_general` of the general one, sorted on the host (measured per key on Sponza
-    rows, one core: about 3.2 and 9.5 ns in the kernels, 1 ns to write the sort words;
-    the row sort, 2.3 ns per entry of the sorting network: numpy's SIMD sort pads a
-    row to a power of two)."""
+    `w_general` of the general one, sorted on the host. Per key: 9.5 ns for the general
+    kernel (measured in Sponza builds, with the host sorting beside it) and a third of
+    that for the ball test (1.7 against 4.8 ns in a kernel timed alone); about 1 ns to
+    write the sort words; the row sort about 2.3 ns per entry of the sorting network
+    (numpy's SIMD sort pads a row to a power of two; measured at widths 32-256)."""
     w = np.asarray(w_easy + w_general)
     return 3.2 * w_easy + 9.5 * w_general + 1.0 * w + 2.3 * _pow2_array(w)
 
@@ -1154,7 +1155,7 @@ def _select_stage(light, tl, tau16, cells, counts, jpn, lo, h, res, tile, sub, k
     for none), through the subtiles of `sub` cells; adds their counts,
     except those of the partial non-survivors: their exact tests run on the device
     while the keys are sorted, and the returned function adds them (call it once the
-    host worker is done)."""
+    host workers are done)."""
     if light.size == 0:
         return lambda: None
     key = (tl.astype(np.int64) << 32) | light.astype(np.int64)
