@@ -3,6 +3,7 @@ static + dynamic grids, shading with a grid and the energy-loss measure."""
 
 from __future__ import annotations
 
+import collections
 import logging
 
 import jax
@@ -194,14 +195,62 @@ def test_in_front_ball_test_shortcut_is_exact(cornell):
 
     def counts(mask, front):
         acc = jnp.zeros((num_tiles, tile ** 3), jnp.int32)
-        return np.asarray(gb._pair_counts_jit(jpn, pl[mask], tl[mask], acc, lo_j, h_j, res,
-                                              tile, front))
+        if front:  # the shortcut: the ball test alone
+            return np.asarray(gb._pair_counts_jit(jpn, pl[mask], tl[mask], acc, lo_j, h_j,
+                                                  res, tile))
+        ijk, inside = gb._pair_cells(jnp.asarray(tl[mask]), res, tile)
+        blo, bhi = gb._cell_boxes(ijk, gb._split3(lo_j), gb._split3(h_j))
+        c, n, big_r, _, _, _ = gb._gather(jpn, jnp.asarray(pl[mask]), lambda x: x[:, None])
+        hit, _ = gb.halfball_box(c, n, big_r, blo, bhi)
+        return np.asarray(acc.at[tl[mask]].add((hit & inside).astype(jnp.int32)))
 
     flagged = partial & front
     assert flagged.sum() > 20
     np.testing.assert_array_equal(counts(flagged, True), counts(flagged, False))
     other = partial & ~front
     assert (counts(other, True) > counts(other, False)).any()
+
+
+def test_plane_test_only_where_needed(cornell):
+    """The fast builder's counts of pairs that cross their light's plane: the cheap
+    part of the test on every cell and `plane_hit` on the cells that need it give the
+    exact test's per-cell hits; and some cells do need it (the plane test changes
+    their outcome)."""
+    scene, vlm = cornell
+    res, edge, rng_ = (9, 7, 8), 3, 3.0
+    params = gb.light_params(vlm, rng_)
+    lo = np.asarray(scene.bounds[0], np.float32)
+    h = ((np.asarray(scene.bounds[1]) - lo) / np.asarray(res, np.float32)).astype(np.float32)
+    jpn = gb._device_params(params)
+    lo_j, h_j = jnp.asarray(lo), jnp.asarray(h)
+    ngrid = tuple(-(-r // edge) for r in res)
+    num = int(np.prod(ngrid))
+    # every (light, node) pair
+    pl = np.repeat(np.arange(vlm.num_faces, dtype=np.int32), num)
+    pt = np.tile(np.arange(num, dtype=np.int32), vlm.num_faces)
+    counts = np.zeros(int(np.prod(res)), np.int32)
+
+    class Now:  # runs the host jobs at once
+        def submit(self, f, *a):
+            class Done:
+                result = staticmethod(lambda r=f(*a): r)
+            return Done()
+
+    work = collections.deque()
+    finish = gb._count_stage(pl, pt, counts, jpn, lo_j, h_j, res, edge, vlm.num_faces, num,
+                             ngrid, 1 << 9, Now(), work, front=False)
+    assert len(work) > 1  # several chunks
+    finish()
+    cell = np.arange(counts.size)
+    ijk = tuple(jnp.asarray(x[None, :]) for x in gb._cell_ijk(cell, res))
+    blo, bhi = gb._cell_boxes(ijk, gb._split3(lo_j), gb._split3(h_j))
+    c, n, big_r, _, _, _ = gb._gather(jpn, jnp.arange(vlm.num_faces), lambda x: x[:, None])
+    hit, _ = gb.halfball_box(c, n, big_r, blo, bhi)
+    np.testing.assert_array_equal(counts, np.asarray(hit).sum(0))
+    ball, front, _, _, zmax = gb.cell_terms(c, n, big_r, blo, bhi)
+    need = np.asarray(ball & ~front & (zmax >= 0))
+    assert need.sum() > 20
+    assert (np.asarray(hit) != np.asarray(ball & front))[need].any()
 
 
 def test_packed_bounds_stay_bounds():
@@ -250,14 +299,20 @@ def _cpu_has_fma():
 
 def test_host_sort_matches_top_k():
     """The packed uint64 row sort gives `lax.top_k`'s order (key descending, lower index
-    first on ties), non-candidates (-1) last."""
+    first on ties), non-candidates (-1) last, and each row's number of candidates."""
     rng = np.random.default_rng(7)
     key = rng.choice(np.float32([-1.0, 0.0, 0.25, 0.5, 1.0, 3.0]), size=(40, 37))
     key = np.where(rng.random(key.shape) < 0.3, rng.random(key.shape), key).astype(np.float32)
     light = np.broadcast_to(np.arange(37, dtype=np.int32), key.shape)
     hi = np.asarray(gb._sort_hi(jnp.asarray(key)))
+    # rows with no candidate and rows of candidates only, for the counts' bisection
+    key[0] = -1.0
+    key[1] = np.abs(key[1]) + 0.5
+    light = np.broadcast_to(np.arange(37, dtype=np.int32), key.shape)
+    hi = np.asarray(gb._sort_hi(jnp.asarray(key)))
     for k in (1, 5, 16, 37, 40):
-        got = gb._take_sorted([(hi, light)], k)
+        got, cnt = gb._take_sorted([(hi, light)], k)
+        np.testing.assert_array_equal(cnt, (key >= 0).sum(1))
         kk = min(k, 37)
         val, idx = jax.lax.top_k(jnp.asarray(key), kk)
         want = np.where(np.asarray(val) >= 0, np.asarray(idx), -1)

@@ -93,6 +93,7 @@ from __future__ import annotations
 
 import collections
 import concurrent.futures
+import functools
 import math
 import sys
 
@@ -166,19 +167,33 @@ def _dot(u, v):
     return _mul(u[0], v[0]) + _mul(u[1], v[1]) + _mul(u[2], v[2])
 
 
-def halfball_box(c, n, big_r, lo, hi, inv_n=None):
-    """Exact test: does the half ball `|x - c| <= R, n . (x - c) >= 0` meet the box
-    `[lo, hi]`? Returns `(hit, d2)` with `d2` the squared distance from `c` to the box.
-    `c, n, lo, hi`: 3-tuples of broadcastable arrays; `big_r`: array (negative: never);
-    `inv_n`: optional precomputed `1 / n_i` (0 where `n_i == 0`).
+def cell_terms(c, n, big_r, lo, hi):
+    """The cheap part of the exact test, per (light, box): `(ball, front, d2, zmin,
+    zmax)`: the ball meets the box (`d2 = |p - c|^2 <= R^2`, `p` the box's closest point
+    to `c`), `p` lies in front of the plane (`n . (p - c) >= 0`), and the smallest and
+    largest height `n . (x - c)` over the box (:func:`plane_heights`). Where `ball` and
+    not `front`, the exact test needs :func:`plane_hit` only if `zmax >= 0` (the box
+    crosses the plane): measured on Sponza at 100^3, 3% of the tests of lights whose
+    tile crosses their plane. Arguments broadcast (3-tuples for vectors)."""
+    a = [lo[i] - c[i] for i in range(3)]
+    b = [hi[i] - c[i] for i in range(3)]
+    ball, d, d2 = _ball_rel(big_r, a, b)
+    front = _dot(n, d) >= 0
+    zmin, zmax = plane_heights(c, n, lo, hi)
+    return ball, front, d2, zmin, zmax
+
+
+def plane_hit(c, n, big_r, lo, hi, inv_n=None):
+    """Case 3 of the module docstring: for a box whose closest point `p` to `c` lies
+    behind the plane (and which crosses it), does the box's closest point on the plane
+    lie within `R` of `c`? `inv_n`: optional precomputed `1 / n_i` (0 where `n_i == 0`).
 
     Works relative to the centre: with `a = lo - c`, `b = hi - c` the box's point of
     `c + t n` is `c + clip(t n, a, b)`, so `g(t) = n . clip(t n, a, b)`."""
     a = [lo[i] - c[i] for i in range(3)]
     b = [hi[i] - c[i] for i in range(3)]
-    ball, d, d2 = _ball_rel(big_r, a, b)
+    d = [_clip(0.0, a[i], b[i]) for i in range(3)]
     s0 = _dot(n, d)
-    front = s0 >= 0
 
     def g(t):
         return _dot(n, [_clip(_mul(t, n[i]), a[i], b[i]) for i in range(3)])
@@ -206,8 +221,18 @@ def halfball_box(c, n, big_r, lo, hi, inv_n=None):
     ts = ta + (-ga) * (jnp.where(feasible, tb, ta) - ta) / den
     e = [_clip(_mul(ts, n[i]), a[i], b[i]) for i in range(3)]
     d2p = _dot(e, e)
-    plane_hit = feasible & (d2p <= big_r * big_r)
-    return ball & (front | plane_hit), d2
+    return feasible & (d2p <= big_r * big_r)
+
+
+def halfball_box(c, n, big_r, lo, hi):
+    """Exact test: does the half ball `|x - c| <= R, n . (x - c) >= 0` meet the box
+    `[lo, hi]`? Returns `(hit, d2)` with `d2` the squared distance from `c` to the box.
+    `c, n, lo, hi`: 3-tuples of broadcastable arrays; `big_r`: array (negative: never).
+    It is `ball & (front | (zmax >= 0 & plane_hit))` (:func:`cell_terms`,
+    :func:`plane_hit`): every builder decides it in this form, the fast one computing
+    :func:`plane_hit` only where it decides."""
+    ball, front, d2, _, zmax = cell_terms(c, n, big_r, lo, hi)
+    return ball & (front | ((zmax >= 0) & plane_hit(c, n, big_r, lo, hi))), d2
 
 
 def ball_box(c, big_r, lo, hi):
@@ -255,16 +280,15 @@ def priority(w, area, r, d2, zmin, zmax):
     return w * ff
 
 
-def cell_keys(c, n, big_r, w, area, r, lo, hi, ball_only=False):
+def cell_keys(c, n, big_r, w, area, r, lo, hi, plane=None):
     """Count key per (cell, light): the priority where the light is a candidate, else
-    -1. Arguments broadcast (3-tuples for vectors). `ball_only`: every box lies in front
-    of its light's plane or inside its half ball (by a margin), where the ball test
-    decides: the same keys bit for bit at about a third of the cost."""
-    if ball_only:
-        hit, _, d2 = ball_box(c, big_r, lo, hi)
-    else:
-        hit, d2 = halfball_box(c, n, big_r, lo, hi)
-    zmin, zmax = plane_heights(c, n, lo, hi)
+    -1. Arguments broadcast (3-tuples for vectors). `plane`: the outcome of
+    :func:`plane_hit` where the exact test needs it (:func:`cell_terms`; elsewhere
+    anything); None computes it."""
+    ball, front, d2, zmin, zmax = cell_terms(c, n, big_r, lo, hi)
+    if plane is None:
+        plane = plane_hit(c, n, big_r, lo, hi)
+    hit = ball & (front | ((zmax >= 0) & plane))
     return jnp.where(hit, priority(w, area, r, d2, zmin, zmax), -1.0)
 
 
@@ -555,24 +579,104 @@ def _pair_cells(tl, res, tile):
     return ijk, inside
 
 
-def _pair_counts_impl(p, light, tl, acc, lo, h, res, tile, front=False):
-    """Exact per-cell tests of flat (light, tile) pairs, no padding to the tile's light
-    count: adds each pair's hits to `acc (num_tiles, S^3)` int32, the candidate counts
-    per tile cell (donated: updated in place, one buffer for all chunks). `p`: light
-    params with a null light (index T, `R = -1`) for padding pairs. `front`: every
-    pair's tile lies in front of its light's plane (by a margin), where the ball test
-    alone decides (:func:`ball_box`), at a fraction of the cost."""
+def _pair_counts_impl(p, light, tl, acc, lo, h, res, tile):
+    """Ball-test counts of flat (light, tile) pairs whose tile lies in front of the
+    light's plane (by a margin: there the ball test alone decides, :func:`ball_box`),
+    no padding to the tile's light count: adds each pair's hits to `acc (num_tiles,
+    S^3)` int32, the candidate counts per tile cell (donated: updated in place, one
+    buffer for all chunks). `p`: light params with a null light (index T, `R = -1`) for
+    padding pairs."""
     ijk, inside = _pair_cells(tl, res, tile)
     blo, bhi = _cell_boxes(ijk, _split3(lo), _split3(h))
-    c, n, big_r, _, _, _ = _gather(p, light, lambda x: x[:, None])
-    if front:
-        hit = ball_box(c, big_r, blo, bhi)[0]
-    else:
-        hit, _ = halfball_box(c, n, big_r, blo, bhi)
+    c, _, big_r, _, _, _ = _gather(p, light, lambda x: x[:, None])
+    hit = ball_box(c, big_r, blo, bhi)[0]
     return acc.at[tl].add((hit & inside).astype(jnp.int32))
 
 
-_pair_counts_jit = jax.jit(_pair_counts_impl, static_argnums=(6, 7, 8), donate_argnums=(3,))
+_pair_counts_jit = jax.jit(_pair_counts_impl, static_argnums=(6, 7), donate_argnums=(3,))
+
+# per-cell states of :func:`_pair_state_impl`: no candidate, a candidate, and a cell
+# whose exact test needs :func:`plane_hit`
+_CELL_MISS, _CELL_HIT, _CELL_PLANE = 0, 1, 2
+
+
+def _pair_state_impl(p, light, tl, lo, h, res, tile):
+    """The cheap part of the exact test (:func:`cell_terms`) on flat (light, tile)
+    pairs: `(P, S^3)` int8 per cell, `_CELL_HIT` where the light is a candidate by the
+    ball test alone, `_CELL_PLANE` where the test needs :func:`plane_hit` (the ball
+    meets the cell, whose closest point lies behind the plane, and the cell crosses
+    it), else `_CELL_MISS` (cells outside the grid too)."""
+    ijk, inside = _pair_cells(tl, res, tile)
+    blo, bhi = _cell_boxes(ijk, _split3(lo), _split3(h))
+    c, n, big_r, _, _, _ = _gather(p, light, lambda x: x[:, None])
+    ball, front, _, _, zmax = cell_terms(c, n, big_r, blo, bhi)
+    ball = ball & inside
+    state = jnp.where(front, _CELL_HIT, jnp.where(zmax >= 0, _CELL_PLANE, _CELL_MISS))
+    return jnp.where(ball, state, _CELL_MISS).astype(jnp.int8)
+
+
+_pair_state_jit = jax.jit(_pair_state_impl, static_argnums=(5, 6))
+
+
+def _state_counts_impl(state, tl, acc):
+    """Adds the `_CELL_HIT` cells of `state (P, S^3)` of tiles `tl (P,)` to `acc
+    (num_tiles, S^3)` (donated). A kernel of its own on the materialised states: in the
+    state kernel, XLA CPU would evaluate the states again inside the scatter's loop."""
+    return acc.at[tl].add((state == _CELL_HIT).astype(jnp.int32))
+
+
+_state_counts_jit = jax.jit(_state_counts_impl, donate_argnums=(2,))
+
+
+def _plane_items(state, m):
+    """Host side of :func:`_pair_state_impl` on the first `m` pairs: the `_CELL_PLANE`
+    cells as `(pair, q)` int64, the pair's index in the chunk and the cell's in its
+    node."""
+    st = np.asarray(state)[:m]
+    return np.divmod(np.flatnonzero(st.reshape(-1) == _CELL_PLANE), st.shape[1])
+
+
+def _item_cells(node, q, edge, ngrid):
+    """`(i, j, k)` int32 of the cells `q` (index in the node) of nodes `node` (linear
+    index in the grid `ngrid` of nodes of `edge` cells), by lookup tables (cheaper than
+    vector division)."""
+    _, ny, nz = ngrid
+    nn = np.arange(int(np.prod(ngrid)))
+    qq = np.arange(edge ** 3)
+    base = ((nn // (ny * nz)) * edge, ((nn // nz) % ny) * edge, (nn % nz) * edge)
+    off = (qq // (edge * edge), (qq // edge) % edge, qq % edge)
+    return tuple((base[a].astype(np.int32)[node] + off[a].astype(np.int32)[q]) for a in range(3))
+
+
+def _plane_items_impl(p, light, i, j, k, lo, h):
+    """:func:`plane_hit` of lights `light (N,)` against the cells `(i, j, k)` (int32)."""
+    blo, bhi = _cell_boxes((i, j, k), _split3(lo), _split3(h))
+    c, n, big_r, _, _, _ = _gather(p, light)
+    return plane_hit(c, n, big_r, blo, bhi)
+
+
+_plane_items_jit = jax.jit(_plane_items_impl)
+
+
+def _plane_tests(jp, light, ijk, lo, h, t):
+    """:func:`plane_hit` of (light, cell) items on the device, in padded chunks (numpy
+    bool)."""
+    out = np.zeros(light.size, bool)
+    if light.size == 0:
+        return out
+    chunk = min(1 << 20, _pow2(light.size, 1024))
+    jobs = []
+    for base in range(0, light.size, chunk):
+        m = min(chunk, light.size - base)
+        args = []
+        for x, fill in ((light, t), *((v, 0) for v in ijk)):
+            y = np.full(chunk, fill, np.int32)
+            y[:m] = x[base:base + m]
+            args.append(y)
+        jobs.append((base, m, _plane_items_jit(jp, *args, lo, h)))
+    for base, m, hit in jobs:
+        out[base:base + m] = np.asarray(hit)[:m]
+    return out
 
 
 def _tile_cell_index(tiles, ntiles, tile, res):
@@ -609,22 +713,50 @@ def _flat_chunks(light, tl, null, chunk):
 
 
 def _count_stage(light, tl, counts, jp, lo, h, res, tile, t, num_tiles, ntiles, chunk,
-                 front=False):
-    """Candidate counts of (light, tile) pairs (`front`: see :func:`_pair_counts_impl`).
-    Dispatches the work and returns a function that adds the counts to `counts` once
-    called (JAX runs it meanwhile, so later host work overlaps it)."""
+                 host, work, front=False):
+    """Candidate counts of (light, tile) pairs. `front`: every pair's tile lies in front
+    of its light's plane (:func:`_pair_counts_impl`); else the cheap part of the test
+    runs on every cell (:func:`_pair_state_impl`) and :func:`plane_hit` on the cells
+    that need it, found by the host workers at the end. Appends the dispatch of each
+    chunk to the deque `work` and returns a function that adds the counts to `counts`
+    once called (it first runs what is left of `work`)."""
     if light.size == 0:
         return lambda: None
     chunk = min(chunk, _pow2(light.size, 1024))
     # summed on the device: the chunks run back to back, one transfer
-    acc = jnp.zeros((num_tiles, tile ** 3), jnp.int32)
-    for pl, pt, _ in _flat_chunks(light, tl, t, chunk):
-        acc = _pair_counts_jit(jp, pl, pt, acc, lo, h, res, tile, front)
+    acc = [jnp.zeros((num_tiles, tile ** 3), jnp.int32)]
+    states = []
+
+    def step(pl, pt, m):
+        if front:
+            acc[0] = _pair_counts_jit(jp, pl, pt, acc[0], lo, h, res, tile)
+        else:
+            state = _pair_state_jit(jp, pl, pt, lo, h, res, tile)
+            acc[0] = _state_counts_jit(state, pt, acc[0])
+            states.append((pl, pt, state, m))
+
+    for args in _flat_chunks(light, tl, t, chunk):
+        work.append(functools.partial(step, *args))
 
     def finish():
+        while work:
+            work.popleft()()
         cell = _tile_cell_index(np.arange(num_tiles), ntiles, tile, res)
         ok = cell >= 0
-        counts[cell[ok]] += np.asarray(acc)[ok].astype(np.int32)
+        counts[cell[ok]] += np.asarray(acc[0])[ok].astype(np.int32)
+        if states:
+            # the host workers are idle by now (measured: submitted with the dispatch,
+            # the jobs waiting on the device held up the row sorts, 1.26 x the time;
+            # behind the first key batch, 1.13 x)
+            jobs = [(pl, pt, host.submit(_plane_items, st, m)) for pl, pt, st, m in states]
+            items = [(pl[pair], pt[pair], q) for pl, pt, f in jobs for pair, q in [f.result()]]
+            il = np.concatenate([x[0] for x in items])
+            ijk = _item_cells(np.concatenate([x[1] for x in items]),
+                              np.concatenate([x[2] for x in items]), tile, ntiles)
+            hit = _plane_tests(jp, il, ijk, lo, h, t)
+            lin = (ijk[0][hit].astype(np.int64) * res[1] + ijk[1][hit]) * res[2] + ijk[2][hit]
+            np.add(counts, np.bincount(lin, minlength=counts.size).astype(np.int32),
+                   out=counts)
 
     return finish
 
@@ -772,13 +904,15 @@ def _build_fast(host, params, lo, h, res, capacity, tile, pair_chunk):
     dense = dict(jp=jpn, lo=lo_j, h=h_j, res=res, tile=tile, t=t, num_tiles=num_tiles,
                  ntiles=ntiles, chunk=flat_chunk)
     finish = []  # count-only work runs on the device while the selection goes on
+    work = collections.deque()
     for front in (True, False):
         m = count_only & (in_front == front)
-        finish.append(_count_stage(light[m], tl[m], counts, front=front, **dense))
+        finish.append(_count_stage(light[m], tl[m], counts, host=host, work=work,
+                                   front=front, **dense))
     _tick("count-only")
     sub = tile // 2 if tile % 2 == 0 else tile
     finish.append(_select_stage(light[sel], tl[sel], tau16, cells, counts, jpn, lo_j, h_j,
-                                res, tile, sub, k, t, margin, host))
+                                res, tile, sub, k, t, margin, host, work))
     _tick("select")
     # the host workers are idle now: the main thread alone adds the deferred counts
     for f in finish:
@@ -838,7 +972,26 @@ def _take_sorted(parts, k):
     if idx.shape[-1] < k:
         pad = np.full(idx.shape[:-1] + (k - idx.shape[-1],), -1, np.int32)
         idx = np.concatenate([idx, pad], -1)
-    return idx
+    return idx, _sorted_counts(half[..., 1])
+
+
+def _sorted_counts(hi):
+    """Candidates per row of sorted key words `hi (..., W)` (non-candidates last): the
+    position of the first `_INVALID`, by a bisection over the rows together (a few
+    gathers per row instead of a pass over every entry)."""
+    shape, width = hi.shape[:-1], hi.shape[-1]
+    flat = hi.reshape(-1, width)
+    rows = np.arange(flat.shape[0])
+    lo = np.zeros(flat.shape[0], np.int64)
+    up = np.full(flat.shape[0], width, np.int64)
+    while True:
+        open_ = lo < up
+        if not open_.any():
+            return lo.astype(np.int32).reshape(shape)
+        mid = (lo + up) // 2
+        valid = open_ & (flat[rows, np.minimum(mid, width - 1)] != _INVALID)
+        lo = np.where(valid, mid + 1, lo)
+        up = np.where(open_ & ~valid, mid, up)
 
 
 def _kth_bits(b, mask, lo_b, k, iters):
@@ -906,8 +1059,9 @@ def _subtile_state_impl(word, tau16, k, iters):
     subtile; a partial light that is not a survivor (counted by exact tests: the ball
     test alone where the subtile lies in front of the light); a full light that is not
     a survivor (counted in every cell); a survivor (upper bound >= the threshold) whose
-    keys need the whole exact test, or one whose keys need only the ball test (full, or
-    the subtile in front: :func:`_select_rows_impl` with `easy`)."""
+    subtile crosses its plane (some cells may need :func:`plane_hit`:
+    :func:`_plane_masks`), or one whose keys need only the ball test (full, or the
+    subtile in front)."""
     hit = word != 0
     lb16, ub16, full, front = bound_fields(word)
     thr = _kth_bits(lb16, hit & full, jnp.broadcast_to(tau16[:, None], word.shape[:2]), k,
@@ -920,22 +1074,23 @@ def _subtile_state_impl(word, tau16, k, iters):
 
 
 # states of a (light, subtile) pair from :func:`_subtile_state_impl`
-_STATE = collections.namedtuple("_State", "none partial full survivor survivor_easy "
-                                          "partial_front")(0, 1, 2, 3, 4, 5)
+_STATE = collections.namedtuple("_State", "none partial partial_front full survivor "
+                                          "survivor_easy")(0, 1, 2, 3, 4, 5)
 
 
 _subtile_state_jit = jax.jit(_subtile_state_impl, static_argnums=(2, 3))
 
 
-def _select_rows_impl(p, lights, nodes, lo, h, res, sub, easy=False):
+def _select_rows_impl(p, lights, masks, nodes, lo, h, res, sub):
     """Exact keys of the cells of subtiles `nodes (B,)` (linear index in the grid of
     subtiles) against `lights (B, W)` (null-padded): sort key words `(B, sub^3, W)` of
-    :func:`_sort_hi`. `easy`: every light is full in its subtile or the subtile lies in
-    front of it, so the exact test is the ball test (:func:`ball_box`; the same keys,
-    bit for bit, at about a third of the cost: measured 1.7 against 4.8 ns per key).
-    The candidate counts come from a kernel of their own (:func:`_row_counts`): in this
-    one XLA CPU would evaluate the keys again inside the count's reduction, and an
-    `optimization_barrier` against that splits this kernel into materialised loops."""
+    :func:`_sort_hi`. `masks`: a tuple of `(B, W)` uint32 words, bit `q % 32` of word
+    `q // 32` the outcome of :func:`plane_hit` for the subtile's cell `q` where the exact
+    test needs it (:func:`_plane_masks`), so the kernel computes the cheap part alone.
+    The candidate counts come from the sorted rows (:func:`_sorted_counts`): a
+    reduction in this kernel would make XLA CPU evaluate the keys again inside the
+    count's loop, an `optimization_barrier` against that splits the kernel into
+    materialised loops, and a kernel of its own cost 0.2 s of CPU at 100^3 x 100k."""
     _, sy, sz = (-(-res[a] // sub) for a in range(3))
     cx, cy, cz = _subnode_cells(sub)
     sx_, sy_, sz_ = nodes // (sy * sz), (nodes // sz) % sy, nodes % sz
@@ -944,18 +1099,17 @@ def _select_rows_impl(p, lights, nodes, lo, h, res, sub, easy=False):
     inside = (ijk[0] < res[0]) & (ijk[1] < res[1]) & (ijk[2] < res[2])
     clo, chi = _cell_boxes(tuple(x[..., None] for x in ijk), _split3(lo), _split3(h))
     c, n, big_r, w, area, r = _gather(p, lights, lambda x: x[:, None, :])
-    key = cell_keys(c, n, big_r, w, area, r, clo, chi, ball_only=easy)
+    q = jnp.arange(sub ** 3, dtype=jnp.uint32)[None, :, None]
+    word = masks[0][:, None, :]
+    for i in range(1, len(masks)):
+        word = jnp.where(q >= 32 * i, masks[i][:, None, :], word)
+    plane = ((word >> (q & jnp.uint32(31))) & jnp.uint32(1)) != 0
+    key = cell_keys(c, n, big_r, w, area, r, clo, chi, plane=plane)
     key = jnp.where(inside[..., None], key, -1.0)
     return _sort_hi(key)
 
 
-_select_rows_jit = jax.jit(_select_rows_impl, static_argnums=(5, 6, 7))
-
-
-@jax.jit
-def _row_counts(hi):
-    """Candidates per row of sort key words `(..., W)` (:func:`_sort_hi`): `(...)` int32."""
-    return jnp.sum(hi != jnp.uint32(0xFFFFFFFF), axis=-1, dtype=jnp.int32)
+_select_rows_jit = jax.jit(_select_rows_impl, static_argnums=(6, 7))
 
 
 def _node_cells(nodes, res, edge):
@@ -992,30 +1146,34 @@ def _bucketed_rows(values, seg_len, widths, per_row, budget, null):
 
 
 def _regroup(values, seg_len, order):
-    """`values` made of consecutive segments (lengths `seg_len`) with the segments put in
-    `order` (one gather); returns it and each reordered segment's start."""
+    """`values` (an array, or a list of arrays gathered alike) made of consecutive
+    segments (lengths `seg_len`) with the segments put in `order` (one gather); returns
+    it and each reordered segment's start."""
     cnt = seg_len[order]
     pos = np.cumsum(cnt) - cnt
     src = (np.cumsum(seg_len) - seg_len)[order]
-    return values[np.repeat(src - pos, cnt) + np.arange(values.size)], pos
+    size = int(seg_len.sum())
+    idx = np.repeat(src - pos, cnt) + np.arange(size)
+    if isinstance(values, list):
+        return [v[idx] for v in values], pos
+    return values[idx], pos
 
 
-def _pad_segments(values, seg_len, width, null, rows):
+def _pad_segments(values, seg_len, width, null, rows, dtype=np.int32):
     """`(rows, width)` rows (`rows >= seg_len.size`) whose first ones hold the consecutive
     segments of `values` (lengths `seg_len`, each <= width), null-padded."""
-    out = np.full((rows, width), null, np.int32)
+    out = np.full((rows, width), null, dtype)
     out[:seg_len.size][np.arange(width) < seg_len[:, None]] = values
     return out
 
 
-def _finish_rows(cells, counts, parts, nodes, res, sub, k):
-    """Host side of a batch of :func:`_select_rows_impl`: `parts` the `(hi, cnt, lights
-    (m, W_i))` of the kernel calls on the batch's column sets (rows of the same subtiles
-    `nodes (m,)`); sorts the rows and writes their lists and counts."""
+def _finish_rows(cells, counts, hi, lid, nodes, res, sub, k):
+    """Host side of a batch of :func:`_select_rows_impl`: `hi` its sort words, `lid (m,
+    W)` the lights of the batch's subtiles `nodes (m,)`; sorts the rows and writes their
+    lists and counts."""
     m = nodes.size
     cell = _node_cells(nodes, res, sub)
-    idx = _take_sorted([(np.asarray(hi)[:m], lid[:, None, :]) for hi, _, lid in parts], k)
-    cnt = sum(np.asarray(c)[:m] for _, c, _ in parts)
+    idx, cnt = _take_sorted([(np.asarray(hi)[:m], lid[:, None, :])], k)
     _write_lists(cells, counts, cell, idx, cnt)
 
 
@@ -1031,17 +1189,6 @@ def _write_lists(cells, counts, cell, idx, cnt):
     counts[cell] += cnt
 
 
-def _row_cost(w_easy, w_general):
-    """Relative cost of a row (a cell) of `w_easy` keys of the ball-test kernel and
-    `w_general` of the general one, sorted on the host. Per key: 9.5 ns for the general
-    kernel (measured in Sponza builds, with the host sorting beside it) and a third of
-    that for the ball test (1.7 against 4.8 ns in a kernel timed alone); about 1 ns to
-    write the sort words; the row sort about 2.3 ns per entry of the sorting network
-    (numpy's SIMD sort pads a row to a power of two; measured at widths 32-256)."""
-    w = np.asarray(w_easy + w_general)
-    return 3.2 * w_easy + 9.5 * w_general + 1.0 * w + 2.3 * _pow2_array(w)
-
-
 def _pow2_array(x):
     """Elementwise smallest power of two `>= max(x, 1)` (int64 numpy)."""
     x = np.maximum(np.asarray(x), 1)
@@ -1055,28 +1202,14 @@ _ROWS_PER_CALL = 4096
 _SUBTILES_PER_CALL = 128
 
 
-def _join_segments(a, a_len, b, b_len, take_a):
-    """Per segment `i` (consecutive segments of `a`, `b` with lengths `a_len`, `b_len`):
-    `a_i ++ b_i` where `take_a[i]`, else `b_i`. Returns the values and lengths."""
-    la = np.where(take_a, a_len, 0)
-    out_len = la + b_len
-    out_start = np.cumsum(out_len) - out_len
-    keep_a = np.repeat(take_a, a_len)
-    out = np.empty(int(out_len.sum()), np.int32)
-    a_start = np.cumsum(a_len) - a_len
-    out[(np.repeat(out_start - a_start, a_len) + np.arange(a.size))[keep_a]] = a[keep_a]
-    b_start = np.cumsum(b_len) - b_len
-    out[np.repeat(out_start + la - b_start, b_len) + np.arange(b.size)] = b
-    return out, out_len
-
-
 def _classify_host(out, lid, nodes, counts, geo):
-    """Host side of one batch of :func:`_subtile_state_impl` (runs on the host worker
+    """Host side of one batch of :func:`_subtile_state_impl` (runs on a host worker
     thread) for rows of lights `lid (m, M)` of tiles `nodes (m,)`: adds the counts of
-    full non-survivors to `counts` and returns the survivors (the `easy` ones and the
-    others, each in (tile, subtile, light) order), the busy subtiles, their numbers of
-    survivors of each kind, and the partial non-survivors `(lights, subtiles)` (those
-    with the subtile in front of the light, the others)."""
+    full non-survivors to `counts` and returns the survivors in (tile, subtile, light)
+    order with a flag for those whose exact test may need :func:`plane_hit` (the
+    subtile crosses the light's plane), the busy subtiles, their numbers of survivors,
+    and the partial non-survivors `(lights, subtiles)` (those with the subtile in front
+    of the light, the others)."""
     ns, (nty, ntz), (qx, qy, qz), sgrid = geo["ns"], geo["ngrid"][1:], geo["q"], geo["sgrid"]
     m = nodes.size
     state = np.asarray(out)[:m]
@@ -1094,21 +1227,21 @@ def _classify_host(out, lid, nodes, counts, geo):
     snode_b = np.broadcast_to(snode[..., None], state.shape)
     parts = [(lid_b[x], snode_b[x]) for x in (state == _STATE.partial_front,
                                               state == _STATE.partial)]
-    kinds = (state == _STATE.survivor_easy, state == _STATE.survivor)
-    n_kind = [np.count_nonzero(x, axis=-1) for x in kinds]
-    busy_q = (n_kind[0] + n_kind[1]) > 0
-    return [lid_b[x] for x in kinds], snode[busy_q], [n[busy_q] for n in n_kind], parts
+    surv = state >= _STATE.survivor  # either kind
+    n_surv = np.count_nonzero(surv, axis=-1)
+    busy_q = n_surv > 0
+    return lid_b[surv], state[surv] == _STATE.survivor, snode[busy_q], n_surv[busy_q], parts
 
 
 def _subtile_stage(values, seg_len, nodes, tau, edge, child, counts, jpn, lo, h, res, k, t,
-                   margin, host, iters):
+                   margin, host, work, iters):
     """The second pruning level: the lights of tiles of `edge` cells (segments of
     `values` with lengths `seg_len`, tile linear indices `nodes`, thresholds `tau` as
     bfloat16 bits, 0 for none) classified against each tile's subtiles of `child`
     cells. Adds the counts of the full non-survivors; returns the survivors of the busy
-    subtiles (:func:`_classify_host`: `easy` ones and the others), the subtiles, their
-    numbers of survivors of each kind, and the functions that add the counts of the
-    partial non-survivors (their exact tests are dispatched here)."""
+    subtiles and their flags (:func:`_classify_host`), the subtiles, their numbers of
+    survivors, and the functions that add the counts of the partial non-survivors
+    (their exact tests are dispatched here)."""
     ns = edge // child
     nsub = ns ** 3
     ngrid = tuple(-(-res[a] // edge) for a in range(3))
@@ -1133,23 +1266,23 @@ def _subtile_stage(values, seg_len, nodes, tau, edge, child, counts, jpn, lo, h,
             jobs.append(host.submit(_classify_host, out, lid[i:i + m], node_pad[i:i + m],
                                     counts, geo))
     res_ = [f.result() for f in jobs]
-    surv = [np.concatenate([r[0][j] for r in res_]) for j in range(2)]
-    n_surv = [np.concatenate([r[2][j] for r in res_]) for j in range(2)]
-    child_nodes = np.concatenate([r[1] for r in res_])
+    surv, general, child_nodes, n_surv = (np.concatenate([r[j] for r in res_])
+                                          for j in range(4))
     finish = []
     # partial non-survivors: exact per-cell tests, dispatched now (they overlap the
     # host's later work instead of following it)
     for j, front in enumerate((True, False)):
-        pl_ = np.concatenate([r[3][j][0] for r in res_])
-        pn_ = np.concatenate([r[3][j][1] for r in res_])
+        pl_ = np.concatenate([r[4][j][0] for r in res_])
+        pn_ = np.concatenate([r[4][j][1] for r in res_])
         finish.append(_count_stage(pl_, pn_, counts, jpn, lo, h, res, child, t,
                                    int(np.prod(sgrid)), sgrid,
-                                   _pow2(max(1024, (1 << 21) // child ** 3)), front=front))
-    return surv, child_nodes, n_surv, finish
+                                   _pow2(max(1024, (1 << 21) // child ** 3)), host,
+                                   work, front=front))
+    return surv, general, child_nodes, n_surv, finish
 
 
 def _select_stage(light, tl, tau16, cells, counts, jpn, lo, h, res, tile, sub, k, t,
-                  margin, host, iters=8):
+                  margin, host, work, iters=8):
     """Lists of the cells of the tiles of (light, tile) pairs `light, tl` that survived
     the tile pruning (`tau16`: the bfloat16 bits of the tile thresholds, per tile, -1
     for none), through the subtiles of `sub` cells; adds their counts,
@@ -1166,59 +1299,87 @@ def _select_stage(light, tl, tau16, cells, counts, jpn, lo, h, res, tile, sub, k
     m_t = np.bincount(tl, minlength=tau16.size)
     busy = np.nonzero(m_t > 0)[0]
     # each tile's row: its lights in light order (`light` is sorted by tile)
-    (easy, gen), nodes, (ne, ng), finish = _subtile_stage(
+    surv, general, nodes, n_surv, finish = _subtile_stage(
         light, m_t[busy], busy, np.maximum(tau16[busy], 0), tile, sub, counts, jpn, lo, h,
-        res, k, t, margin, host, iters)
-    _tick("classify", lambda: dict(subtiles=nodes.size, easy=easy.size, general=gen.size))
+        res, k, t, margin, host, work, iters)
+    _tick("classify", lambda: dict(subtiles=nodes.size, survivors=surv.size,
+                                   general=int(general.sum())))
+    masks = _plane_masks(surv, general, nodes, n_surv, jpn, lo, h, res, sub, t, host)
+    _tick("plane masks")
     q3 = sub ** 3
-    # a subtile's survivors go to two rows: those whose keys need only the ball test
-    # (easy) and the others, unless one row of all is cheaper (padded widths)
-    w_all = _width_buckets(np.maximum(ne + ng, 8))
-    we = np.where(ne > 0, _width_buckets(np.maximum(ne, 8)), 0)
-    wg = np.where(ng > 0, _width_buckets(np.maximum(ng, 8)), 0)
-    split = _row_cost(we, wg) < _row_cost(0, w_all)
-    gen, n_gen = _join_segments(easy, ne, gen, ng, ~split)
-    easy, n_easy = easy[np.repeat(split, ne)], np.where(split, ne, 0)
-    we, wg = np.where(split, we, 0), np.where(split, wg, w_all)
-    # batches of consecutive subtiles in (easy width, general width) order, padded to
-    # the widest of each; consecutive batches of the same widths are padded at once
-    order = np.lexsort((wg, we))
-    easy, e_pos = _regroup(easy, n_easy, order)
-    gen, g_pos = _regroup(gen, n_gen, order)
-    n_easy, n_gen, we, wg, nodes = (x[order] for x in (n_easy, n_gen, we, wg, nodes))
+    # batches of consecutive subtiles in width order, padded to the widest of each;
+    # consecutive batches of the same width are padded at once
+    widths = _width_buckets(np.maximum(n_surv, 8))
+    order = np.argsort(widths, kind="stable")
+    (surv, *masks), pos = _regroup([surv, *masks], n_surv, order)
+    n_surv, widths, nodes = n_surv[order], widths[order], nodes[order]
     # subtiles per call: a power of two <= rows / q3, at most _SUBTILES_PER_CALL (the
     # more subtiles in a call, the wider their rows are padded)
     step = min(_SUBTILES_PER_CALL, max(1, _pow2(_ROWS_PER_CALL // q3 + 1) // 2))
     starts = np.arange(0, nodes.size, step)
-    bwe, bwg = np.maximum.reduceat(we, starts), np.maximum.reduceat(wg, starts)
-    run_edges = np.flatnonzero((np.diff(bwe) != 0) | (np.diff(bwg) != 0)) + 1
+    bw = np.maximum.reduceat(widths, starts)
+    run_edges = np.flatnonzero(np.diff(bw) != 0) + 1
+    # the count-only work, dispatched before the keys (measured at 100^3 x 100k: 0.87 x
+    # the time of dispatching it between the key batches, 0.97 x after them)
+    while work:
+        work.popleft()()
     pending = collections.deque()
     for r0, r1 in zip(np.r_[0, run_edges], np.r_[run_edges, starts.size]):
         s0, s1 = int(starts[r0]), min(int(r1) * step, nodes.size)
         rows = (r1 - r0) * step
         nrow = np.zeros(rows, np.int32)
         nrow[:s1 - s0] = nodes[s0:s1]
-        cols = []
-        for vals, pos, cnt, width, easy_k in ((easy, e_pos, n_easy, bwe[r0], True),
-                                              (gen, g_pos, n_gen, bwg[r0], False)):
-            if width > 0:
-                seg = vals[pos[s0]:pos[s0] + cnt[s0:s1].sum()]
-                cols.append((_pad_segments(seg, cnt[s0:s1], int(width), t, rows), easy_k))
+        seg = slice(pos[s0], pos[s0] + n_surv[s0:s1].sum())
+        lid = _pad_segments(surv[seg], n_surv[s0:s1], int(bw[r0]), t, rows)
+        mrow = [_pad_segments(mk[seg], n_surv[s0:s1], int(bw[r0]), 0, rows, np.uint32)
+                for mk in masks]
         for i in range(0, s1 - s0, step):
             m = min(step, s1 - s0 - i)
-            parts = []
-            for lid, easy_k in cols:
-                # numpy arguments straight to the jitted kernel: one transfer, no eager op
-                hi = _select_rows_jit(jpn, lid[i:i + step], nrow[i:i + step], lo, h, res, sub,
-                                      easy_k)
-                parts.append((hi, _row_counts(hi), lid[i:i + m]))
-            pending.append(host.submit(_finish_rows, cells, counts, parts, nrow[i:i + m],
-                                       res, sub, k))
+            # numpy arguments straight to the jitted kernel: one transfer, no eager op
+            hi = _select_rows_jit(jpn, lid[i:i + step], tuple(x[i:i + step] for x in mrow),
+                                  nrow[i:i + step], lo, h, res, sub)
+            pending.append(host.submit(_finish_rows, cells, counts, hi,
+                                       lid[i:i + m], nrow[i:i + m], res, sub, k))
             if len(pending) > _LOOKAHEAD:
                 pending.popleft().result()
     while pending:
         pending.popleft().result()
     return lambda: [f() for f in finish]
+
+
+def _plane_masks(surv, general, nodes, n_surv, jpn, lo, h, res, sub, t, host):
+    """Per survivor (`surv`, in subtile order: `n_surv` each of subtiles `nodes`), the
+    words of :func:`_select_rows_impl`'s masks: :func:`plane_hit` of the cells of its
+    subtile whose exact test needs it (elsewhere the bits are 0, and unused). Only the
+    `general` survivors (the subtile crosses the light's plane) can have such cells:
+    the cheap part of the test finds them (:func:`_pair_state_impl`), and the plane test
+    runs on those alone (measured on Sponza at 100^3: 3.5 M cells of the 51 M of the
+    general survivors; 97% of them pass)."""
+    q3 = sub ** 3
+    n64 = -(-q3 // 64)
+    m64 = np.zeros((surv.size, n64), np.uint64)
+    # the kernel's uint32 words: the halves of the uint64 ones (little endian)
+    masks = [m64.view(np.uint32)[:, i] for i in range(-(-q3 // 32))]
+    g = np.flatnonzero(general)
+    if g.size == 0:
+        return masks
+    sgrid = tuple(-(-res[a] // sub) for a in range(3))
+    gl, gn = surv[g], np.repeat(nodes, n_surv)[g]
+    chunk = min(_pow2(max(1024, (1 << 21) // q3)), _pow2(g.size, 1024))
+    jobs = [(base, host.submit(_plane_items, _pair_state_jit(jpn, pl, pt, lo, h, res, sub), m))
+            for base, (pl, pt, m) in zip(range(0, g.size, chunk),
+                                         _flat_chunks(gl, gn, t, chunk))]
+    items = [(base + pair, q) for base, f in jobs for pair, q in [f.result()]]
+    pair = np.concatenate([x[0] for x in items])
+    q = np.concatenate([x[1] for x in items])
+    hit = _plane_tests(jpn, gl[pair], _item_cells(gn[pair], q, sub, sgrid), lo, h, t)
+    # items come in (survivor, cell) order: the bits of a mask word are contiguous
+    word = g[pair[hit]] * n64 + (q[hit] >> 6)
+    if word.size:
+        first = np.flatnonzero(np.r_[True, word[1:] != word[:-1]])
+        bit = np.left_shift(np.uint64(1), (q[hit] & 63).astype(np.uint64))
+        m64.reshape(-1)[word[first]] = np.bitwise_or.reduceat(bit, first)
+    return masks
 
 
 def _fill_counts(counts, tiles_idx, pruned_count, ntiles, tile, res):
