@@ -9,15 +9,22 @@ the cell with box `X` iff `H_l` and `X` intersect. The test is exact: with
 
 1. `|p - c| > R`: the ball misses the box, no candidate;
 2. else `n . (p - c) >= 0`: `p` itself lies in `H_l`, candidate;
-3. else the closest point of `X ∩ {n . (x - c) >= 0}` to `c` lies on the plane. By the
+3. else, if the box lies wholly behind the plane (its largest height `z_max = max n .
+   (x - c)` over the box is negative), no candidate;
+4. else the closest point of `X ∩ {n . (x - c) >= 0}` to `c` lies on the plane. By the
    KKT conditions of `min |x - c|^2` over the box and the half space it is
    `x(t*) = clamp(c + t* n, X)` with `t* >= 0` the root of the monotone, piecewise
    linear `g(t) = n . (clamp(c + t n, X) - c)` (each component of the clamp is monotone
    in `t` with the sign of `n_i`). `g` bends only at the 6 values of `t` where a
    coordinate of `c + t n` meets a face of the box, so `t*` is found exactly by
    evaluating `g` there and interpolating linearly between the last breakpoint with
-   `g < 0` and the first with `g >= 0`; none with `g >= 0` means the box lies behind
-   the plane. Candidate iff `|x(t*) - c| <= R`.
+   `g < 0` and the first with `g >= 0`. Candidate iff `|x(t*) - c| <= R`
+   (:func:`plane_hit`).
+
+Cases 1-3 are cheap (:func:`cell_terms`); case 4, several times their cost, arises in few
+cells: measured on Sponza at 100^3 x 100k, 3.5 M of the 51 M cell tests of survivors
+whose subtile crosses their plane, 3% of the count tests of tiles that cross it. The
+fast builder finds those cells first and runs :func:`plane_hit` on them alone.
 
 Faces of zero area or zero radius are never candidates (they emit nothing).
 
@@ -60,15 +67,18 @@ then a per-cell `top_k`. **Fast builder** (`method="fast"`), same lists:
    partial: exact per-cell tests); the survivors are packed per subtile.
 4. *Selection.* For each subtile the exact keys (:func:`cell_keys`, as in the seed
    builder) of its cells against its survivors are computed in JAX and returned as
-   uint32 key words; on the host each cell's row of `key word << 32 | light` is sorted
-   once as uint64 (key descending, then lower light index: `lax.top_k`'s order;
-   non-candidates last) and its first `capacity` entries kept. The survivors' keys
-   also give their counts.
+   uint32 key words, with the outcomes of case 4 given as bit masks per (light,
+   subtile), computed beforehand on the cells that need them (:func:`_plane_masks`);
+   on the host each cell's row of `key word << 32 | light` is sorted once as uint64
+   (key descending, then lower light index: `lax.top_k`'s order; non-candidates last)
+   and its first `capacity` entries kept; the position of its first non-candidate is
+   its count.
 
 Counts are exact in every cell (overflowing ones too): each (light, cell) pair is
 counted once, by a full tile or subtile, or by the exact test. Where a count-only tile
 lies wholly in front of the light's plane (by a margin far above float32 rounding), the
-exact test of its cells is the ball test alone (case 2), a fraction of the cost.
+exact test of its cells is the ball test alone (case 2); elsewhere cases 1-3 run on every
+cell and case 4 on the cells that need it (:func:`_pair_state_impl`).
 
 **Cost on XLA CPU** (measured, what shaped the kernels): each output of an elementwise
 kernel gets a loop of its own over materialised shared intermediates (the gathers), so
