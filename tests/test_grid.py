@@ -4,6 +4,7 @@ static + dynamic grids, shading with a grid and the energy-loss measure."""
 from __future__ import annotations
 
 import collections
+import concurrent.futures
 import logging
 
 import jax
@@ -230,17 +231,12 @@ def test_plane_test_only_where_needed(cornell):
     pt = np.tile(np.arange(num, dtype=np.int32), vlm.num_faces)
     counts = np.zeros(int(np.prod(res)), np.int32)
 
-    class Now:  # runs the host jobs at once
-        def submit(self, f, *a):
-            class Done:
-                result = staticmethod(lambda r=f(*a): r)
-            return Done()
-
     work = collections.deque()
-    finish = gb._count_stage(pl, pt, counts, jpn, lo_j, h_j, res, edge, vlm.num_faces, num,
-                             ngrid, 1 << 9, Now(), work, front=False)
-    assert len(work) > 1  # several chunks
-    finish()
+    with concurrent.futures.ThreadPoolExecutor(2) as host:
+        finish = gb._count_stage(pl, pt, counts, jpn, lo_j, h_j, res, edge, vlm.num_faces,
+                                 num, ngrid, 1 << 9, host, work, front=False)
+        assert len(work) > 1  # several chunks
+        finish()
     cell = np.arange(counts.size)
     ijk = tuple(jnp.asarray(x[None, :]) for x in gb._cell_ijk(cell, res))
     blo, bhi = gb._cell_boxes(ijk, gb._split3(lo_j), gb._split3(h_j))
@@ -311,7 +307,7 @@ def test_host_sort_matches_top_k():
     light = np.broadcast_to(np.arange(37, dtype=np.int32), key.shape)
     hi = np.asarray(gb._sort_hi(jnp.asarray(key)))
     for k in (1, 5, 16, 37, 40):
-        got, cnt = gb._take_sorted([(hi, light)], k)
+        got, cnt = gb._take_sorted(hi, light, k)
         np.testing.assert_array_equal(cnt, (key >= 0).sum(1))
         kk = min(k, 37)
         val, idx = jax.lax.top_k(jnp.asarray(key), kk)

@@ -193,10 +193,10 @@ def cell_terms(c, n, big_r, lo, hi):
     return ball, front, d2, zmin, zmax
 
 
-def plane_hit(c, n, big_r, lo, hi, inv_n=None):
+def plane_hit(c, n, big_r, lo, hi):
     """Case 3 of the module docstring: for a box whose closest point `p` to `c` lies
     behind the plane (and which crosses it), does the box's closest point on the plane
-    lie within `R` of `c`? `inv_n`: optional precomputed `1 / n_i` (0 where `n_i == 0`).
+    lie within `R` of `c`?
 
     Works relative to the centre: with `a = lo - c`, `b = hi - c` the box's point of
     `c + t n` is `c + clip(t n, a, b)`, so `g(t) = n . clip(t n, a, b)`."""
@@ -212,8 +212,7 @@ def plane_hit(c, n, big_r, lo, hi, inv_n=None):
     ta, ga = zero, s0  # last breakpoint with g < 0 (t = 0 has g = s0 < 0 in case 3)
     tb = jnp.full_like(s0, jnp.inf)
     gb = zero
-    if inv_n is None:
-        inv_n = inverse_normal(n)
+    inv_n = inverse_normal(n)
     for i in range(3):
         for bound in (a[i], b[i]):
             t = jnp.maximum(bound * inv_n[i], 0.0)
@@ -675,15 +674,8 @@ def _plane_tests(jp, light, ijk, lo, h, t):
     if light.size == 0:
         return out
     chunk = min(1 << 20, _pow2(light.size, 1024))
-    jobs = []
-    for base in range(0, light.size, chunk):
-        m = min(chunk, light.size - base)
-        args = []
-        for x, fill in ((light, t), *((v, 0) for v in ijk)):
-            y = np.full(chunk, fill, np.int32)
-            y[:m] = x[base:base + m]
-            args.append(y)
-        jobs.append((base, m, _plane_items_jit(jp, *args, lo, h)))
+    jobs = [(base, m, _plane_items_jit(jp, *args, lo, h)) for base, (*args, m) in zip(
+        range(0, light.size, chunk), _flat_chunks(light, ijk[0], t, chunk, *ijk[1:]))]
     for base, m, hit in jobs:
         out[base:base + m] = np.asarray(hit)[:m]
     return out
@@ -710,16 +702,18 @@ def _tile_cell_index(tiles, ntiles, tile, res):
     return cell
 
 
-def _flat_chunks(light, tl, null, chunk):
-    """Yield fixed-size `(light, tile)` chunks (padded with the null light) and the
+def _flat_chunks(light, tl, null, chunk, *more):
+    """Yield fixed-size chunks of the `(light, tile)` pairs (padded with the null light
+    and tile 0), of any `more` int32 arrays alongside them (padded with 0), and the
     number of real pairs in each."""
     for base in range(0, light.size, chunk):
         m = min(chunk, light.size - base)
-        pl = np.full(chunk, null, np.int32)
-        pt = np.zeros(chunk, np.int32)
-        pl[:m] = light[base:base + m]
-        pt[:m] = tl[base:base + m]
-        yield pl, pt, m  # numpy: the jitted kernel transfers it
+        out = []
+        for x, fill in ((light, null), (tl, 0), *((y, 0) for y in more)):
+            y = np.full(chunk, fill, np.int32)
+            y[:m] = x[base:base + m]
+            out.append(y)  # numpy: the jitted kernel transfers it
+        yield (*out, m)
 
 
 def _count_stage(light, tl, counts, jp, lo, h, res, tile, t, num_tiles, ntiles, chunk,
@@ -954,25 +948,21 @@ def _sort_hi(key):
     return jnp.where(key >= 0, jnp.uint32(0x7FFFFFFF) - bits, jnp.uint32(0xFFFFFFFF))
 
 
-def _take_sorted(parts, k):
-    """Host side of :func:`_sort_hi`: `parts` a sequence of `(hi (..., W_i) uint32,
-    light)` (`light` broadcastable to `hi`), the column sets of the same rows -> `(...,
-    k)` int32 light indices by priority (-1 empty) via a row sort of `hi << 32 | light`
-    as uint64 over all the columns. (Sorting truncated uint32 words with the column in
-    the low bits is 2.2x faster, but most rows have equal priorities among their
-    first entries, faces of one colour close to the cell: measured 94% on Sponza.)"""
-    shape = np.shape(parts[0][0])[:-1]
-    width = sum(np.shape(hi)[-1] for hi, _ in parts)
-    v = np.empty(shape + (width,), np.uint64)
+def _take_sorted(hi, light, k):
+    """Host side of :func:`_sort_hi`: sort key words `hi (..., W)` uint32 of rows whose
+    columns hold the lights `light` (broadcastable to `hi`) -> `(idx (..., k) int32
+    light indices by priority, -1 empty; counts (...) int32 candidates per row)` via a
+    row sort of `hi << 32 | light` as uint64. (Sorting truncated uint32 words with the
+    column's rank in the low bits sorts 3.7x faster, but most rows have near-equal
+    priorities among their first entries, faces of one colour close to the cell:
+    measured on Sponza at 100^3, 69% of the rows come out in another order with 24 key
+    bits.)"""
+    v = np.empty(np.shape(hi), np.uint64)
     # the words written as their two uint32 halves (little endian: light, then key
     # word): two strided stores instead of a cast, a shift and an or (2-3x faster)
-    half = v.view(np.uint32).reshape(shape + (width, 2))
-    a = 0
-    for hi, light in parts:
-        w = np.shape(hi)[-1]
-        half[..., a:a + w, 1] = hi
-        half[..., a:a + w, 0] = light
-        a += w
+    half = v.view(np.uint32).reshape(v.shape + (2,))
+    half[..., 1] = hi
+    half[..., 0] = light
     # a whole-row sort beats partition + sort: numpy sorts uint64 with SIMD (AVX-512),
     # its partition does not (measured at widths 64-128: 0.30-0.51 s against
     # 0.44-0.69 s per million rows)
@@ -1183,7 +1173,7 @@ def _finish_rows(cells, counts, hi, lid, nodes, res, sub, k):
     lists and counts."""
     m = nodes.size
     cell = _node_cells(nodes, res, sub)
-    idx, cnt = _take_sorted([(np.asarray(hi)[:m], lid[:, None, :])], k)
+    idx, cnt = _take_sorted(np.asarray(hi)[:m], lid[:, None, :], k)
     _write_lists(cells, counts, cell, idx, cnt)
 
 
