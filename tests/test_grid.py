@@ -106,6 +106,34 @@ def test_halfball_box_matches_qp_and_sampling():
     assert np.any(sphere_box & half_box & ~hit)
 
 
+def test_box_in_ball_shortcut_agrees_with_plane_search():
+    """Case 4: a box that lies wholly in the ball and crosses the plane, with its closest
+    point behind it, meets the half ball; `plane_hit` (the search of case 5, which the
+    shortcut replaces there) finds a point within `R` in every such case; and the
+    shortcut decides cases the cheaper terms do not."""
+    rng = np.random.default_rng(7)
+    m = 20000
+    c = rng.normal(size=(m, 3))
+    n = rng.normal(size=(m, 3))
+    n[: m // 6, 1:] = 0.0
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    lo = c + rng.normal(size=(m, 3)) * 0.6
+    hi = lo + rng.uniform(0.05, 1.0, size=(m, 3))
+    big_r = rng.uniform(0.5, 3.0, size=m)
+    f32 = lambda x: tuple(jnp.asarray(x[:, a], jnp.float32) for a in range(3))  # noqa: E731
+    args = f32(c), f32(n), jnp.asarray(big_r, jnp.float32), f32(lo), f32(hi)
+    ball, front, _, _, zmax = (np.asarray(x) for x in gb.cell_terms(*args))
+    in_ball = np.asarray(gb.box_in_ball(args[0], args[2], args[3], args[4]))
+    case4 = ball & ~front & (zmax >= 0) & in_ball
+    assert case4.sum() > 500
+    assert np.asarray(gb.plane_hit(*args))[case4].all()
+    # float64 check of "wholly in the ball": the farthest corner
+    far = np.maximum(c - lo, hi - c)
+    assert ((far ** 2).sum(1) <= big_r ** 2 * (1 + 1e-5))[in_ball].all()
+    hit, _ = gb.halfball_box(*args)
+    assert np.asarray(hit)[case4].all()
+
+
 # ---------------------------------------------------------------------- builders
 
 
@@ -215,8 +243,8 @@ def test_in_front_ball_test_shortcut_is_exact(cornell):
 def test_plane_test_only_where_needed(cornell):
     """The fast builder's counts of pairs that cross their light's plane: the cheap
     part of the test on every cell and `plane_hit` on the cells that need it give the
-    exact test's per-cell hits; and some cells do need it (the plane test changes
-    their outcome)."""
+    exact test's per-cell hits; some cells do need it (the plane test changes their
+    outcome), and some are decided by the in-ball shortcut."""
     scene, vlm = cornell
     res, edge, rng_ = (9, 7, 8), 3, 3.0
     params = gb.light_params(vlm, rng_)
@@ -244,9 +272,12 @@ def test_plane_test_only_where_needed(cornell):
     hit, _ = gb.halfball_box(c, n, big_r, blo, bhi)
     np.testing.assert_array_equal(counts, np.asarray(hit).sum(0))
     ball, front, _, _, zmax = gb.cell_terms(c, n, big_r, blo, bhi)
-    need = np.asarray(ball & ~front & (zmax >= 0))
-    assert need.sum() > 20
-    assert (np.asarray(hit) != np.asarray(ball & front))[need].any()
+    in_ball = gb.box_in_ball(c, big_r, blo, bhi)
+    cross = np.asarray(ball & ~front & (zmax >= 0))
+    need = cross & ~np.asarray(in_ball)
+    assert need.sum() > 20 and (cross & ~need).sum() > 20
+    cheap = np.asarray(ball & (front | ((zmax >= 0) & in_ball)))
+    assert (np.asarray(hit) != cheap)[need].any()
 
 
 def test_packed_bounds_stay_bounds():

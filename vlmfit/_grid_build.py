@@ -11,7 +11,9 @@ the cell with box `X` iff `H_l` and `X` intersect. The test is exact: with
 2. else `n . (p - c) >= 0`: `p` itself lies in `H_l`, candidate;
 3. else, if the box lies wholly behind the plane (its largest height `z_max = max n .
    (x - c)` over the box is negative), no candidate;
-4. else the closest point of `X ∩ {n . (x - c) >= 0}` to `c` lies on the plane. By the
+4. else, if the whole box lies in the ball (its farthest point from `c` is within `R`:
+   :func:`box_in_ball`), candidate (the box has a point in front of the plane);
+5. else the closest point of `X ∩ {n . (x - c) >= 0}` to `c` lies on the plane. By the
    KKT conditions of `min |x - c|^2` over the box and the half space it is
    `x(t*) = clamp(c + t* n, X)` with `t* >= 0` the root of the monotone, piecewise
    linear `g(t) = n . (clamp(c + t n, X) - c)` (each component of the clamp is monotone
@@ -21,10 +23,12 @@ the cell with box `X` iff `H_l` and `X` intersect. The test is exact: with
    `g < 0` and the first with `g >= 0`. Candidate iff `|x(t*) - c| <= R`
    (:func:`plane_hit`).
 
-Cases 1-3 are cheap (:func:`cell_terms`); case 4, several times their cost, arises in few
-cells: measured on Sponza at 100^3 x 100k, 3.5 M of the 51 M cell tests of survivors
-whose subtile crosses their plane, 3% of the count tests of tiles that cross it. The
-fast builder finds those cells first and runs :func:`plane_hit` on them alone.
+Cases 1-4 are cheap (:func:`cell_terms`, :func:`box_in_ball`); case 5, several times
+their cost, arises in few cells: measured on Sponza at 100^3 x 100k, 0.92 M of the 51 M
+cell tests of survivors whose subtile crosses their plane (3.5 M before case 4 took 73%
+of them), 0.4 M of the count tests of lights whose tile or subtile crosses it (2.7 M
+before). The fast builder finds those cells first and runs :func:`plane_hit` on them
+alone.
 
 Faces of zero area or zero radius are never candidates (they emit nothing).
 
@@ -67,7 +71,7 @@ then a per-cell `top_k`. **Fast builder** (`method="fast"`), same lists:
    partial: exact per-cell tests); the survivors are packed per subtile.
 4. *Selection.* For each subtile the exact keys (:func:`cell_keys`, as in the seed
    builder) of its cells against its survivors are computed in JAX and returned as
-   uint32 key words, with the outcomes of case 4 given as bit masks per (light,
+   uint32 key words, with the failures of case 5 given as bit masks per (light,
    subtile), computed beforehand on the cells that need them (:func:`_plane_masks`);
    on the host each cell's row of `key word << 32 | light` is sorted once as uint64
    (key descending, then lower light index: `lax.top_k`'s order; non-candidates last)
@@ -77,8 +81,8 @@ then a per-cell `top_k`. **Fast builder** (`method="fast"`), same lists:
 Counts are exact in every cell (overflowing ones too): each (light, cell) pair is
 counted once, by a full tile or subtile, or by the exact test. Where a count-only tile
 lies wholly in front of the light's plane (by a margin far above float32 rounding), the
-exact test of its cells is the ball test alone (case 2); elsewhere cases 1-3 run on every
-cell and case 4 on the cells that need it (:func:`_pair_state_impl`).
+exact test of its cells is the ball test alone (case 2); elsewhere cases 1-4 run on every
+cell and case 5 on the cells that need it (:func:`_pair_state_impl`).
 
 **Cost on XLA CPU** (measured, what shaped the kernels): each output of an elementwise
 kernel gets a loop of its own over materialised shared intermediates (the gathers), so
@@ -183,8 +187,8 @@ def cell_terms(c, n, big_r, lo, hi):
     to `c`), `p` lies in front of the plane (`n . (p - c) >= 0`), and the smallest and
     largest height `n . (x - c)` over the box (:func:`plane_heights`). Where `ball` and
     not `front`, the exact test needs :func:`plane_hit` only if `zmax >= 0` (the box
-    crosses the plane): measured on Sponza at 100^3, 3% of the tests of lights whose
-    tile crosses their plane. Arguments broadcast (3-tuples for vectors)."""
+    crosses the plane) and the box does not lie wholly in the ball
+    (:func:`box_in_ball`). Arguments broadcast (3-tuples for vectors)."""
     a = [lo[i] - c[i] for i in range(3)]
     b = [hi[i] - c[i] for i in range(3)]
     ball, d, d2 = _ball_rel(big_r, a, b)
@@ -194,7 +198,7 @@ def cell_terms(c, n, big_r, lo, hi):
 
 
 def plane_hit(c, n, big_r, lo, hi):
-    """Case 3 of the module docstring: for a box whose closest point `p` to `c` lies
+    """Case 5 of the module docstring: for a box whose closest point `p` to `c` lies
     behind the plane (and which crosses it), does the box's closest point on the plane
     lie within `R` of `c`?
 
@@ -209,7 +213,7 @@ def plane_hit(c, n, big_r, lo, hi):
         return _dot(n, [_clip(_mul(t, n[i]), a[i], b[i]) for i in range(3)])
 
     zero = jnp.zeros_like(s0)
-    ta, ga = zero, s0  # last breakpoint with g < 0 (t = 0 has g = s0 < 0 in case 3)
+    ta, ga = zero, s0  # last breakpoint with g < 0 (t = 0 has g = s0 < 0 in case 5)
     tb = jnp.full_like(s0, jnp.inf)
     gb = zero
     inv_n = inverse_normal(n)
@@ -237,11 +241,22 @@ def halfball_box(c, n, big_r, lo, hi):
     """Exact test: does the half ball `|x - c| <= R, n . (x - c) >= 0` meet the box
     `[lo, hi]`? Returns `(hit, d2)` with `d2` the squared distance from `c` to the box.
     `c, n, lo, hi`: 3-tuples of broadcastable arrays; `big_r`: array (negative: never).
-    It is `ball & (front | (zmax >= 0 & plane_hit))` (:func:`cell_terms`,
-    :func:`plane_hit`): every builder decides it in this form, the fast one computing
-    :func:`plane_hit` only where it decides."""
+    It is `ball & (front | (zmax >= 0 & (box_in_ball | plane_hit)))` (:func:`cell_terms`,
+    :func:`box_in_ball`, :func:`plane_hit`): every builder decides it in this form, the
+    fast one computing :func:`plane_hit` only where it decides."""
     ball, front, d2, _, zmax = cell_terms(c, n, big_r, lo, hi)
-    return ball & (front | ((zmax >= 0) & plane_hit(c, n, big_r, lo, hi))), d2
+    plane = box_in_ball(c, big_r, lo, hi) | plane_hit(c, n, big_r, lo, hi)
+    return ball & (front | ((zmax >= 0) & plane)), d2
+
+
+def box_in_ball(c, big_r, lo, hi):
+    """Case 4 of the module docstring: the box lies wholly in the ball (its farthest
+    point from `c` is within `R`), so a box that crosses the plane meets the half ball
+    and needs no :func:`plane_hit` (measured on Sponza at 100^3 x 100k: 73% of the
+    cells that would need it). Every builder takes this shortcut (mathematically
+    :func:`plane_hit` is true there; computed alike, the builders agree bit for bit)."""
+    far = [jnp.maximum(c[i] - lo[i], hi[i] - c[i]) for i in range(3)]
+    return _dot(far, far) <= big_r * big_r
 
 
 def ball_box(c, big_r, lo, hi):
@@ -291,12 +306,12 @@ def priority(w, area, r, d2, zmin, zmax):
 
 def cell_keys(c, n, big_r, w, area, r, lo, hi, plane=None):
     """Count key per (cell, light): the priority where the light is a candidate, else
-    -1. Arguments broadcast (3-tuples for vectors). `plane`: the outcome of
-    :func:`plane_hit` where the exact test needs it (:func:`cell_terms`; elsewhere
-    anything); None computes it."""
+    -1. Arguments broadcast (3-tuples for vectors). `plane`: `box_in_ball |
+    plane_hit` where the exact test needs it (:func:`cell_terms`; elsewhere anything);
+    None computes it."""
     ball, front, d2, zmin, zmax = cell_terms(c, n, big_r, lo, hi)
     if plane is None:
-        plane = plane_hit(c, n, big_r, lo, hi)
+        plane = box_in_ball(c, big_r, lo, hi) | plane_hit(c, n, big_r, lo, hi)
     hit = ball & (front | ((zmax >= 0) & plane))
     return jnp.where(hit, priority(w, area, r, d2, zmin, zmax), -1.0)
 
@@ -612,15 +627,17 @@ _CELL_MISS, _CELL_HIT, _CELL_PLANE = 0, 1, 2
 def _pair_state_impl(p, light, tl, lo, h, res, tile):
     """The cheap part of the exact test (:func:`cell_terms`) on flat (light, tile)
     pairs: `(P, S^3)` int8 per cell, `_CELL_HIT` where the light is a candidate by the
-    ball test alone, `_CELL_PLANE` where the test needs :func:`plane_hit` (the ball
+    cheap part alone, `_CELL_PLANE` where the test needs :func:`plane_hit` (the ball
     meets the cell, whose closest point lies behind the plane, and the cell crosses
-    it), else `_CELL_MISS` (cells outside the grid too)."""
+    it, but does not lie wholly in the ball: :func:`box_in_ball`), else `_CELL_MISS`
+    (cells outside the grid too)."""
     ijk, inside = _pair_cells(tl, res, tile)
     blo, bhi = _cell_boxes(ijk, _split3(lo), _split3(h))
     c, n, big_r, _, _, _ = _gather(p, light, lambda x: x[:, None])
     ball, front, _, _, zmax = cell_terms(c, n, big_r, blo, bhi)
     ball = ball & inside
-    state = jnp.where(front, _CELL_HIT, jnp.where(zmax >= 0, _CELL_PLANE, _CELL_MISS))
+    cross = jnp.where(box_in_ball(c, big_r, blo, bhi), _CELL_HIT, _CELL_PLANE)
+    state = jnp.where(front, _CELL_HIT, jnp.where(zmax >= 0, cross, _CELL_MISS))
     return jnp.where(ball, state, _CELL_MISS).astype(jnp.int8)
 
 
@@ -1085,7 +1102,7 @@ def _select_rows_impl(p, lights, masks, nodes, lo, h, res, sub):
     """Exact keys of the cells of subtiles `nodes (B,)` (linear index in the grid of
     subtiles) against `lights (B, W)` (null-padded): sort key words `(B, sub^3, W)` of
     :func:`_sort_hi`. `masks`: a tuple of `(B, W)` uint32 words, bit `q % 32` of word
-    `q // 32` the outcome of :func:`plane_hit` for the subtile's cell `q` where the exact
+    `q // 32` set where :func:`plane_hit` fails for the subtile's cell `q` and the exact
     test needs it (:func:`_plane_masks`), so the kernel computes the cheap part alone.
     The candidate counts come from the sorted rows (:func:`_sorted_counts`): a
     reduction in this kernel would make XLA CPU evaluate the keys again inside the
@@ -1103,7 +1120,7 @@ def _select_rows_impl(p, lights, masks, nodes, lo, h, res, sub):
     word = masks[0][:, None, :]
     for i in range(1, len(masks)):
         word = jnp.where(q >= 32 * i, masks[i][:, None, :], word)
-    plane = ((word >> (q & jnp.uint32(31))) & jnp.uint32(1)) != 0
+    plane = ((word >> (q & jnp.uint32(31))) & jnp.uint32(1)) == 0
     key = cell_keys(c, n, big_r, w, area, r, clo, chi, plane=plane)
     key = jnp.where(inside[..., None], key, -1.0)
     return _sort_hi(key)
@@ -1349,12 +1366,13 @@ def _select_stage(light, tl, tau16, cells, counts, jpn, lo, h, res, tile, sub, k
 
 def _plane_masks(surv, general, nodes, n_surv, jpn, lo, h, res, sub, t, host):
     """Per survivor (`surv`, in subtile order: `n_surv` each of subtiles `nodes`), the
-    words of :func:`_select_rows_impl`'s masks: :func:`plane_hit` of the cells of its
-    subtile whose exact test needs it (elsewhere the bits are 0, and unused). Only the
-    `general` survivors (the subtile crosses the light's plane) can have such cells:
-    the cheap part of the test finds them (:func:`_pair_state_impl`), and the plane test
-    runs on those alone (measured on Sponza at 100^3: 3.5 M cells of the 51 M of the
-    general survivors; 97% of them pass)."""
+    words of :func:`_select_rows_impl`'s masks: a bit set for each cell of its subtile
+    whose exact test needs :func:`plane_hit` and fails it (elsewhere the bits are 0).
+    Only the `general` survivors (the subtile crosses the light's plane) can have such
+    cells: the cheap part of the test finds them (:func:`_pair_state_impl`), and the
+    plane test runs on those alone (measured on Sponza at 100^3 x 100k: 0.92 M cells of
+    the 51 M of the general survivors, 88% of which pass; the set bits, 0.1 M, are the
+    failures)."""
     q3 = sub ** 3
     n64 = -(-q3 // 64)
     m64 = np.zeros((surv.size, n64), np.uint64)
@@ -1373,11 +1391,13 @@ def _plane_masks(surv, general, nodes, n_surv, jpn, lo, h, res, sub, t, host):
     pair = np.concatenate([x[0] for x in items])
     q = np.concatenate([x[1] for x in items])
     hit = _plane_tests(jpn, gl[pair], _item_cells(gn[pair], q, sub, sgrid), lo, h, t)
-    # items come in (survivor, cell) order: the bits of a mask word are contiguous
-    word = g[pair[hit]] * n64 + (q[hit] >> 6)
+    # the bits of the cells that fail it (few); items come in (survivor, cell) order,
+    # so the bits of a mask word are contiguous
+    miss = ~hit
+    word = g[pair[miss]] * n64 + (q[miss] >> 6)
     if word.size:
         first = np.flatnonzero(np.r_[True, word[1:] != word[:-1]])
-        bit = np.left_shift(np.uint64(1), (q[hit] & 63).astype(np.uint64))
+        bit = np.left_shift(np.uint64(1), (q[miss] & 63).astype(np.uint64))
         m64.reshape(-1)[word[first]] = np.bitwise_or.reduceat(bit, first)
     return masks
 
