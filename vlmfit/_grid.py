@@ -257,12 +257,14 @@ def build_grid(vlm, resolution=(32, 32, 32), capacity: int = 32, range: float = 
     lo = bounds[0]
     h = ((bounds[1] - bounds[0]) / np.asarray(resolution, np.float32)).astype(np.float32)
     small = np.prod(resolution) * vlm.num_faces <= SMALL_PAIRS and tile is None
+    sentinel = vlm.num_faces
     if method == "seed" or small:
         cells, counts = gb.build_seed(params, lo, h, resolution, capacity)
+        np.putmask(cells, cells < 0, np.int32(sentinel))  # in place: cells are int32
     else:
-        cells, counts = gb.build_fast(params, lo, h, resolution, capacity, tile=tile)
-    sentinel = vlm.num_faces
-    np.putmask(cells, cells < 0, np.int32(sentinel))  # in place: cells are int32
+        # the sentinel written in place, and lists jax.device_put takes without a copy
+        cells, counts = gb.build_fast(params, lo, h, resolution, capacity, tile=tile,
+                                      empty=sentinel)
     seconds = time.perf_counter() - t0
     num_overflow = int((counts > capacity).sum())
     max_count = int(counts.max()) if counts.size else 0
@@ -270,7 +272,8 @@ def build_grid(vlm, resolution=(32, 32, 32), capacity: int = 32, range: float = 
         logger.warning("build_grid: %d of %d cells have more than %d candidates (worst %d); "
                        "kept the highest-priority ones", num_overflow, counts.size, capacity,
                        max_count)
-    # device_put copies once (jnp.asarray took 1.5-2x as long for 100^3 x 32 lists)
+    # device_put copies at most once (jnp.asarray took 1.5-2x as long for 100^3 x 32
+    # lists), and not at all for the fast builder's aligned lists
     return Grid(cells=jax.device_put(cells), counts=jax.device_put(counts.astype(np.int32)),
                 bounds=jnp.asarray(bounds), resolution=resolution, capacity=capacity,
                 sentinel=int(sentinel), range=float(range), method=method,

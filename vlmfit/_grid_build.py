@@ -821,15 +821,18 @@ def _tick(what, info=None):
     _T[1] = cpu
 
 
-def build_fast(params, lo, h, res, capacity, tile=None, pair_chunk=1 << 22):
-    """Tiled builder; same output as :func:`build_seed`. Returns `(cells, counts)`."""
+def build_fast(params, lo, h, res, capacity, tile=None, pair_chunk=1 << 22, empty=-1):
+    """Tiled builder; same output as :func:`build_seed`, with `empty` in the unused
+    slots (-1 like :func:`build_seed`, or the grid's sentinel). Returns `(cells,
+    counts)`; `cells` is 64-byte aligned, so `jax.device_put` takes it without a copy
+    (measured for 100^3 x 32 lists: 10 against 70-78 ms)."""
     with concurrent.futures.ThreadPoolExecutor(_HOST_WORKERS,
                                                thread_name_prefix="grid-host") as host:
         # host worker threads: numpy releases the GIL, so they sort and compact while
         # the main thread runs the next JAX batches; they alone write `cells` and
         # `counts` while they have work, each batch to cells of its own (a tile's or a
         # subtile's cells belong to one batch)
-        return _build_fast(host, params, lo, h, res, capacity, tile, pair_chunk)
+        return _build_fast(host, params, lo, h, res, capacity, tile, pair_chunk, empty)
 
 
 def _compact_pairs(pl, out, dest, n):
@@ -844,7 +847,17 @@ def _compact_pairs(pl, out, dest, n):
     return m
 
 
-def _build_fast(host, params, lo, h, res, capacity, tile, pair_chunk):
+def _aligned_full(shape, value, dtype, align=64):
+    """`np.full(shape, value, dtype)` whose data starts on an `align`-byte boundary."""
+    size = int(np.prod(shape)) * np.dtype(dtype).itemsize
+    raw = np.empty(size + align, np.uint8)
+    off = -raw.ctypes.data % align
+    out = raw[off:off + size].view(dtype).reshape(shape)
+    out.fill(value)
+    return out
+
+
+def _build_fast(host, params, lo, h, res, capacity, tile, pair_chunk, empty):
     _tick("start")
     res = tuple(int(v) for v in res)
     tile = default_tile(res) if tile is None else int(tile)
@@ -917,7 +930,7 @@ def _build_fast(host, params, lo, h, res, capacity, tile, pair_chunk):
                                 in_front=int((count_only & in_front).sum()),
                                 sel=int(sel.sum()), sel_full=int((sel & full).sum())))
 
-    cells = np.full((num_cells, k), -1, np.int32)
+    cells = _aligned_full((num_cells, k), empty, np.int32)
     counts = np.zeros(num_cells, np.int32)
     # every cell gets its tile's count of pruned full lights
     _fill_counts(counts, np.arange(num_tiles), pruned_count, ntiles, tile, res)
@@ -933,7 +946,7 @@ def _build_fast(host, params, lo, h, res, capacity, tile, pair_chunk):
     _tick("count-only")
     sub = tile // 2 if tile % 2 == 0 else tile
     finish.append(_select_stage(light[sel], tl[sel], tau16, cells, counts, jpn, lo_j, h_j,
-                                res, tile, sub, k, t, margin, host, work))
+                                res, tile, sub, k, t, margin, host, work, empty))
     _tick("select")
     # the host workers are idle now: the main thread alone adds the deferred counts
     for f in finish:
@@ -965,10 +978,10 @@ def _sort_hi(key):
     return jnp.where(key >= 0, jnp.uint32(0x7FFFFFFF) - bits, jnp.uint32(0xFFFFFFFF))
 
 
-def _take_sorted(hi, light, k):
+def _take_sorted(hi, light, k, empty=-1):
     """Host side of :func:`_sort_hi`: sort key words `hi (..., W)` uint32 of rows whose
     columns hold the lights `light` (broadcastable to `hi`) -> `(idx (..., k) int32
-    light indices by priority, -1 empty; counts (...) int32 candidates per row)` via a
+    light indices by priority, then `empty`; counts (...) int32 candidates per row)` via a
     row sort of `hi << 32 | light` as uint64. (Sorting truncated uint32 words with the
     column's rank in the low bits sorts 3.7x faster, but most rows have near-equal
     priorities among their first entries, faces of one colour close to the cell:
@@ -985,9 +998,9 @@ def _take_sorted(hi, light, k):
     # 0.44-0.69 s per million rows)
     v.sort(axis=-1)
     top = half[..., :k, :]
-    idx = np.where(top[..., 1] == _INVALID, np.int32(-1), top[..., 0].view(np.int32))
+    idx = np.where(top[..., 1] == _INVALID, np.int32(empty), top[..., 0].view(np.int32))
     if idx.shape[-1] < k:
-        pad = np.full(idx.shape[:-1] + (k - idx.shape[-1],), -1, np.int32)
+        pad = np.full(idx.shape[:-1] + (k - idx.shape[-1],), empty, np.int32)
         idx = np.concatenate([idx, pad], -1)
     return idx, _sorted_counts(half[..., 1])
 
@@ -1184,13 +1197,13 @@ def _pad_segments(values, seg_len, width, null, rows, dtype=np.int32):
     return out
 
 
-def _finish_rows(cells, counts, hi, lid, nodes, res, sub, k):
+def _finish_rows(cells, counts, hi, lid, nodes, res, sub, k, empty):
     """Host side of a batch of :func:`_select_rows_impl`: `hi` its sort words, `lid (m,
     W)` the lights of the batch's subtiles `nodes (m,)`; sorts the rows and writes their
-    lists and counts."""
+    lists (`empty` in unused slots) and counts."""
     m = nodes.size
     cell = _node_cells(nodes, res, sub)
-    idx, cnt = _take_sorted(np.asarray(hi)[:m], lid[:, None, :], k)
+    idx, cnt = _take_sorted(np.asarray(hi)[:m], lid[:, None, :], k, empty)
     _write_lists(cells, counts, cell, idx, cnt)
 
 
@@ -1299,7 +1312,7 @@ def _subtile_stage(values, seg_len, nodes, tau, edge, child, counts, jpn, lo, h,
 
 
 def _select_stage(light, tl, tau16, cells, counts, jpn, lo, h, res, tile, sub, k, t,
-                  margin, host, work, iters=8):
+                  margin, host, work, empty, iters=8):
     """Lists of the cells of the tiles of (light, tile) pairs `light, tl` that survived
     the tile pruning (`tau16`: the bfloat16 bits of the tile thresholds, per tile, -1
     for none), through the subtiles of `sub` cells; adds their counts,
@@ -1356,7 +1369,7 @@ def _select_stage(light, tl, tau16, cells, counts, jpn, lo, h, res, tile, sub, k
             hi = _select_rows_jit(jpn, lid[i:i + step], tuple(x[i:i + step] for x in mrow),
                                   nrow[i:i + step], lo, h, res, sub)
             pending.append(host.submit(_finish_rows, cells, counts, hi,
-                                       lid[i:i + m], nrow[i:i + m], res, sub, k))
+                                       lid[i:i + m], nrow[i:i + m], res, sub, k, empty))
             if len(pending) > _LOOKAHEAD:
                 pending.popleft().result()
     while pending:
