@@ -345,6 +345,23 @@ def test_host_sort_matches_top_k():
         want = np.where(np.asarray(val) >= 0, np.asarray(idx), -1)
         np.testing.assert_array_equal(got[:, :kk], want)
         assert np.all(got[:, kk:] == -1)
+        got_e, _ = gb._take_sorted(hi, light, k, empty=99)
+        np.testing.assert_array_equal(got_e, np.where(got < 0, 99, got))
+
+
+def test_tile_counts_through_strided_view():
+    """`_add_tile_counts` adds per-tile-cell counts to the grid's cells, tiles past the
+    grid's far faces cropped, as the tile cell index does."""
+    rng = np.random.default_rng(4)
+    for res, tile in (((9, 7, 8), 3), ((10, 10, 10), 4), ((8, 8, 8), 8), ((5, 3, 2), 4)):
+        nt = tuple(-(-r // tile) for r in res)
+        acc = rng.integers(0, 50, (int(np.prod(nt)), tile ** 3)).astype(np.int32)
+        want = rng.integers(0, 5, int(np.prod(res))).astype(np.int32)
+        got = want.copy()
+        cell = gb._tile_cell_index(np.arange(acc.shape[0]), nt, tile, res)
+        np.add.at(want, cell[cell >= 0], acc[cell >= 0])
+        gb._add_tile_counts(got, acc, nt, tile, res)
+        np.testing.assert_array_equal(got, want)
 
 
 def test_kth_bits_threshold_is_valid():

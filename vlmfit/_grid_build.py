@@ -698,6 +698,16 @@ def _plane_tests(jp, light, ijk, lo, h, t):
     return out
 
 
+def _add_tile_counts(counts, acc, ntiles, tile, res):
+    """`counts (cells,)` += the per-tile-cell counts `acc (num_tiles, S^3)` of every tile
+    (linear tile and cell order), through a strided view of the grid (measured at
+    100^3: 2.3-2.7 ms against 12-21 ms with index arrays)."""
+    a = acc.reshape(tuple(ntiles) + (tile,) * 3).transpose(0, 3, 1, 4, 2, 5)
+    a = a.reshape(tuple(n * tile for n in ntiles))
+    grid = counts.reshape(res)
+    grid += a[:res[0], :res[1], :res[2]]
+
+
 def _tile_cell_index(tiles, ntiles, tile, res):
     """`(n, S^3)` linear cell index of each tile's cells, -1 outside the grid."""
     _, nty, ntz = ntiles
@@ -762,9 +772,7 @@ def _count_stage(light, tl, counts, jp, lo, h, res, tile, t, num_tiles, ntiles, 
     def finish():
         while work:
             work.popleft()()
-        cell = _tile_cell_index(np.arange(num_tiles), ntiles, tile, res)
-        ok = cell >= 0
-        counts[cell[ok]] += np.asarray(acc[0])[ok].astype(np.int32)
+        _add_tile_counts(counts, np.asarray(acc[0]), ntiles, tile, res)
         if states:
             # the host workers are idle by now (measured: submitted with the dispatch,
             # the jobs waiting on the device held up the row sorts, 1.26 x the time;
@@ -933,7 +941,8 @@ def _build_fast(host, params, lo, h, res, capacity, tile, pair_chunk, empty):
     cells = _aligned_full((num_cells, k), empty, np.int32)
     counts = np.zeros(num_cells, np.int32)
     # every cell gets its tile's count of pruned full lights
-    _fill_counts(counts, np.arange(num_tiles), pruned_count, ntiles, tile, res)
+    _add_tile_counts(counts, np.broadcast_to(pruned_count[:, None], (num_tiles, tile ** 3)),
+                     ntiles, tile, res)
     flat_chunk = _pow2(max(1024, (1 << 21) // tile ** 3))
     dense = dict(jp=jpn, lo=lo_j, h=h_j, res=res, tile=tile, t=t, num_tiles=num_tiles,
                  ntiles=ntiles, chunk=flat_chunk)
@@ -1413,10 +1422,3 @@ def _plane_masks(surv, general, nodes, n_surv, jpn, lo, h, res, sub, t, host):
         bit = np.left_shift(np.uint64(1), (q[miss] & 63).astype(np.uint64))
         m64.reshape(-1)[word[first]] = np.bitwise_or.reduceat(bit, first)
     return masks
-
-
-def _fill_counts(counts, tiles_idx, pruned_count, ntiles, tile, res):
-    """Sets the counts of the cells of tiles `tiles_idx` to their tile's `pruned_count`."""
-    cell = _tile_cell_index(tiles_idx, ntiles, tile, res)
-    ok = cell >= 0
-    counts[cell[ok]] = np.broadcast_to(pruned_count[tiles_idx][:, None], cell.shape)[ok]
