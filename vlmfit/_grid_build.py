@@ -1343,6 +1343,10 @@ def _select_stage(light, tl, tau16, cells, counts, jpn, lo, h, res, tile, sub, k
         res, k, t, margin, host, work, iters)
     _tick("classify", lambda: dict(subtiles=nodes.size, survivors=surv.size,
                                    general=int(general.sum())))
+    # the count-only work, dispatched from a host worker while the main thread computes
+    # the plane masks: XLA CPU runs a thread's dispatches in order, so from this thread
+    # it would hold up the masks' kernels
+    dispatched = host.submit(_drain, work)
     masks = _plane_masks(surv, general, nodes, n_surv, jpn, lo, h, res, sub, t, host)
     _tick("plane masks")
     q3 = sub ** 3
@@ -1358,10 +1362,7 @@ def _select_stage(light, tl, tau16, cells, counts, jpn, lo, h, res, tile, sub, k
     starts = np.arange(0, nodes.size, step)
     bw = np.maximum.reduceat(widths, starts)
     run_edges = np.flatnonzero(np.diff(bw) != 0) + 1
-    # the count-only work, dispatched before the keys (measured at 100^3 x 100k: 0.87 x
-    # the time of dispatching it between the key batches, 0.97 x after them)
-    while work:
-        work.popleft()()
+    dispatched.result()
     pending = collections.deque()
     for r0, r1 in zip(np.r_[0, run_edges], np.r_[run_edges, starts.size]):
         s0, s1 = int(starts[r0]), min(int(r1) * step, nodes.size)
@@ -1384,6 +1385,12 @@ def _select_stage(light, tl, tau16, cells, counts, jpn, lo, h, res, tile, sub, k
     while pending:
         pending.popleft().result()
     return lambda: [f() for f in finish]
+
+
+def _drain(work):
+    """Runs the functions in the deque `work` in order."""
+    while work:
+        work.popleft()()
 
 
 def _plane_masks(surv, general, nodes, n_surv, jpn, lo, h, res, sub, t, host):
