@@ -90,9 +90,12 @@ kernels return one packed word (:func:`pack_bounds`: 28 against 8-12 ns per pair
 four arrays, nor `(..., 2)` stacks; a reduction that consumes an expensive elementwise
 producer makes XLA evaluate the producer again inside the reduction's loop, and an
 `optimization_barrier` against that splits the producer into materialised loops, so
-reductions run in a kernel of their own on a materialised output; scalar gathers from
-1-D arrays are several times cheaper than row gathers from `(T, 3)` ones; int32 vector
-division runs element by element, so index decoding uses exact float32 arithmetic.
+reductions run in a kernel of their own on a materialised output; a thread's dispatches
+run in order (a small kernel dispatched behind large ones waited 0.9 s for them, and
+1 ms when dispatched from another thread), so independent work is dispatched from a
+host worker; scalar gathers from 1-D arrays are several times cheaper than row gathers
+from `(T, 3)` ones; int32 vector division runs element by element, so index decoding
+uses exact float32 arithmetic.
 The host's work (compaction, the row sorts) runs on two worker threads while the main
 thread runs the next JAX batch (numpy and XLA release the GIL; two rather than one:
 measured 4-9% faster on 2 cores, the selection's sorts had been the bottleneck).
@@ -770,8 +773,7 @@ def _count_stage(light, tl, counts, jp, lo, h, res, tile, t, num_tiles, ntiles, 
         work.append(functools.partial(step, *args))
 
     def finish():
-        while work:
-            work.popleft()()
+        _drain(work)
         _add_tile_counts(counts, np.asarray(acc[0]), ntiles, tile, res)
         if states:
             # the host workers are idle by now (measured: submitted with the dispatch,
