@@ -332,7 +332,7 @@ def test_host_sort_matches_top_k():
     key = np.where(rng.random(key.shape) < 0.3, rng.random(key.shape), key).astype(np.float32)
     light = np.broadcast_to(np.arange(37, dtype=np.int32), key.shape)
     hi = np.asarray(gb._sort_hi(jnp.asarray(key)))
-    # rows with no candidate and rows of candidates only, for the counts' bisection
+    # rows with no candidate and rows of candidates only
     key[0] = -1.0
     key[1] = np.abs(key[1]) + 0.5
     light = np.broadcast_to(np.arange(37, dtype=np.int32), key.shape)

@@ -998,6 +998,9 @@ def _take_sorted(hi, light, k, empty=-1):
     priorities among their first entries, faces of one colour close to the cell:
     measured on Sponza at 100^3, 69% of the rows come out in another order with 24 key
     bits.)"""
+    # candidates per row: a pass over the words (measured per 4096 rows: 0.11-0.31 ms at
+    # widths 64-192 against 0.35-0.6 ms for a bisection on the sorted rows, even at 384)
+    counts = (hi != _INVALID).sum(-1, dtype=np.int32)
     v = np.empty(np.shape(hi), np.uint64)
     # the words written as their two uint32 halves (little endian: light, then key
     # word): two strided stores instead of a cast, a shift and an or (2-3x faster)
@@ -1013,26 +1016,7 @@ def _take_sorted(hi, light, k, empty=-1):
     if idx.shape[-1] < k:
         pad = np.full(idx.shape[:-1] + (k - idx.shape[-1],), empty, np.int32)
         idx = np.concatenate([idx, pad], -1)
-    return idx, _sorted_counts(half[..., 1])
-
-
-def _sorted_counts(hi):
-    """Candidates per row of sorted key words `hi (..., W)` (non-candidates last): the
-    position of the first `_INVALID`, by a bisection over the rows together (a few
-    gathers per row instead of a pass over every entry)."""
-    shape, width = hi.shape[:-1], hi.shape[-1]
-    flat = hi.reshape(-1, width)
-    rows = np.arange(flat.shape[0])
-    lo = np.zeros(flat.shape[0], np.int64)
-    up = np.full(flat.shape[0], width, np.int64)
-    while True:
-        open_ = lo < up
-        if not open_.any():
-            return lo.astype(np.int32).reshape(shape)
-        mid = (lo + up) // 2
-        valid = open_ & (flat[rows, np.minimum(mid, width - 1)] != _INVALID)
-        lo = np.where(valid, mid + 1, lo)
-        up = np.where(open_ & ~valid, mid, up)
+    return idx, counts
 
 
 def _kth_bits(b, mask, lo_b, k, iters):
@@ -1128,7 +1112,7 @@ def _select_rows_impl(p, lights, masks, nodes, lo, h, res, sub):
     :func:`_sort_hi`. `masks`: a tuple of `(B, W)` uint32 words, bit `q % 32` of word
     `q // 32` set where :func:`plane_hit` fails for the subtile's cell `q` and the exact
     test needs it (:func:`_plane_masks`), so the kernel computes the cheap part alone.
-    The candidate counts come from the sorted rows (:func:`_sorted_counts`): a
+    The candidate counts are counted on the host (:func:`_take_sorted`): a
     reduction in this kernel would make XLA CPU evaluate the keys again inside the
     count's loop, an `optimization_barrier` against that splits the kernel into
     materialised loops, and a kernel of its own cost 0.2 s of CPU at 100^3 x 100k."""
@@ -1210,11 +1194,12 @@ def _pad_segments(values, seg_len, width, null, rows, dtype=np.int32):
 
 def _finish_rows(cells, counts, hi, lid, nodes, res, sub, k, empty):
     """Host side of a batch of :func:`_select_rows_impl`: `hi` its sort words, `lid (m,
-    W)` the lights of the batch's subtiles `nodes (m,)`; sorts the rows and writes their
-    lists (`empty` in unused slots) and counts."""
-    m = nodes.size
+    W)` the lights of the batch's subtiles `nodes (m,)` in the first `W` columns of `hi`
+    (the others padding); sorts the rows and writes their lists (`empty` in unused
+    slots) and counts."""
+    m, width = lid.shape
     cell = _node_cells(nodes, res, sub)
-    idx, cnt = _take_sorted(np.asarray(hi)[:m], lid[:, None, :], k, empty)
+    idx, cnt = _take_sorted(np.asarray(hi)[:m, :, :width], lid[:, None, :], k, empty)
     _write_lists(cells, counts, cell, idx, cnt)
 
 
@@ -1352,10 +1337,11 @@ def _select_stage(light, tl, tau16, cells, counts, jpn, lo, h, res, tile, sub, k
     masks = _plane_masks(surv, general, nodes, n_surv, jpn, lo, h, res, sub, t, host)
     _tick("plane masks")
     q3 = sub ** 3
-    # batches of consecutive subtiles in width order, padded to the widest of each;
-    # consecutive batches of the same width are padded at once
+    # batches of consecutive subtiles in order of their numbers of survivors (so in
+    # width order), padded to the widest of each; consecutive batches of the same width
+    # are padded at once
     widths = _width_buckets(np.maximum(n_surv, 8))
-    order = np.argsort(widths, kind="stable")
+    order = np.argsort(n_surv, kind="stable")
     (surv, *masks), pos = _regroup([surv, *masks], n_surv, order)
     n_surv, widths, nodes = n_surv[order], widths[order], nodes[order]
     # subtiles per call: a power of two <= rows / q3, at most _SUBTILES_PER_CALL (the
@@ -1380,8 +1366,11 @@ def _select_stage(light, tl, tau16, cells, counts, jpn, lo, h, res, tile, sub, k
             # numpy arguments straight to the jitted kernel: one transfer, no eager op
             hi = _select_rows_jit(jpn, lid[i:i + step], tuple(x[i:i + step] for x in mrow),
                                   nrow[i:i + step], lo, h, res, sub)
-            pending.append(host.submit(_finish_rows, cells, counts, hi,
-                                       lid[i:i + m], nrow[i:i + m], res, sub, k, empty))
+            # the host sorts only the columns in use: past the call's most survivors they
+            # are padding (measured at 100^3 x 100k: 137 M of the kernels' 166 M entries)
+            used = int(n_surv[s0 + i:s0 + i + m].max())
+            pending.append(host.submit(_finish_rows, cells, counts, hi, lid[i:i + m, :used],
+                                       nrow[i:i + m], res, sub, k, empty))
             if len(pending) > _LOOKAHEAD:
                 pending.popleft().result()
     while pending:
