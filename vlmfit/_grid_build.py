@@ -256,8 +256,9 @@ def box_in_ball(c, big_r, lo, hi):
     """Case 4 of the module docstring: the box lies wholly in the ball (its farthest
     point from `c` is within `R`), so a box that crosses the plane meets the half ball
     and needs no :func:`plane_hit` (measured on Sponza at 100^3 x 100k: 73% of the
-    cells that would need it). Every builder takes this shortcut (mathematically
-    :func:`plane_hit` is true there; computed alike, the builders agree bit for bit)."""
+    survivors' cells that would need it, 84% of the count tests' cells). Every builder
+    takes this shortcut (mathematically :func:`plane_hit` is true there; computed alike,
+    the builders agree bit for bit)."""
     far = [jnp.maximum(c[i] - lo[i], hi[i] - c[i]) for i in range(3)]
     return _dot(far, far) <= big_r * big_r
 
