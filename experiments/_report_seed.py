@@ -80,6 +80,8 @@ def grid_table(ctx, mode, log=print):
     for r in rows:
         r = dict(r)
         r["fast_ms"] = 1e3 * r.pop("fast_s")
+        for end in ("min", "max"):  # the spread of the repeats
+            r[f"fast_{end}_ms"] = 1e3 * r.pop(f"fast_{end}_s")
         r["seed_builder_ms"] = 1e3 * r.pop("seed_s")
         r["gtx950_ms"] = SEED_T52.get((int(r["grid"]), int(r["lights"])), np.nan)
         out.append(r)

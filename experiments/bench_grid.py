@@ -81,8 +81,8 @@ def make_vlm(scene, count: int):
                       colors=colors, ids=np.zeros(count, np.int32))
 
 
-def time_build(fn, repeats: int, long_s: float = 10.0):
-    """Median of `repeats` timed calls after one untimed warm-up call (which compiles);
+def time_runs(fn, repeats: int, long_s: float = 10.0):
+    """Seconds of `repeats` timed calls after one untimed warm-up call (which compiles);
     a single timed call when the warm-up took longer than `long_s`."""
     t = time.perf_counter()
     fn()
@@ -93,7 +93,12 @@ def time_build(fn, repeats: int, long_s: float = 10.0):
         t = time.perf_counter()
         fn()
         times.append(time.perf_counter() - t)
-    return statistics.median(times)
+    return times
+
+
+def time_build(fn, repeats: int, long_s: float = 10.0):
+    """Median of :func:`time_runs`."""
+    return statistics.median(time_runs(fn, repeats, long_s))
 
 
 def time_seed_full(vlm, res, capacity, rng, bounds):
@@ -159,17 +164,22 @@ def bench(sizes, counts, capacity=32, rng=2.5, repeats=3, seed_max_pairs=1e8,
             res = (n, n, n)
             # every repeat for the fast builder: its warm-up call is mostly compilation
             # (13-16 s at 100^3), which says nothing of a build's length
-            tf = time_build(lambda: vlmfit.build_grid(vlm, res, capacity, rng, "fast", bounds),
-                            repeats, long_s=math.inf)
+            runs = time_runs(lambda: vlmfit.build_grid(vlm, res, capacity, rng, "fast", bounds),
+                             repeats, long_s=math.inf)
+            # the spread of the repeats beside the median: this machine's speed moves
+            # in phases (the same build 1.8-2.8 s at 100^3 x 100k within an hour)
+            tf, tf_min, tf_max = statistics.median(runs), min(runs), max(runs)
             g = vlmfit.build_grid(vlm, res, capacity, rng, "fast", bounds)
             ts, extrap = time_seed(vlm, res, capacity, rng, bounds, repeats, seed_max_pairs,
                                    full=(n, count) in seed_full)
-            row = dict(grid=n, lights=count, fast_s=tf, seed_s=ts,
+            row = dict(grid=n, lights=count, fast_s=tf, fast_min_s=tf_min, fast_max_s=tf_max,
+                       seed_s=ts,
                        seed_extrapolated=extrap, speedup=ts / tf,
                        overflow_cells=g.num_overflow, max_count=g.max_count,
                        total_candidates=g.total_candidates, memory_mb=g.memory_bytes / 2**20)
             rows.append(row)
-            log(f"{n:4d}^3 x {count:7d}: fast {tf * 1e3:10.1f} ms  seed {ts * 1e3:12.1f} ms"
+            log(f"{n:4d}^3 x {count:7d}: fast {tf * 1e3:10.1f} ms "
+                f"({tf_min * 1e3:.0f}-{tf_max * 1e3:.0f})  seed {ts * 1e3:12.1f} ms"
                 f"{' (extrapolated)' if extrap else ''}  speedup {ts / tf:7.1f}x  "
                 f"overflow {g.num_overflow}/{n ** 3} (worst {g.max_count})  "
                 f"mem {g.memory_bytes / 2**20:.1f} MiB")
