@@ -173,8 +173,7 @@ def bench(sizes, counts, capacity=32, rng=2.5, repeats=3, seed_max_pairs=1e8,
             ts, extrap = time_seed(vlm, res, capacity, rng, bounds, repeats, seed_max_pairs,
                                    full=(n, count) in seed_full)
             row = dict(grid=n, lights=count, fast_s=tf, fast_min_s=tf_min, fast_max_s=tf_max,
-                       seed_s=ts,
-                       seed_extrapolated=extrap, speedup=ts / tf,
+                       seed_s=ts, seed_extrapolated=extrap, speedup=ts / tf,
                        overflow_cells=g.num_overflow, max_count=g.max_count,
                        total_candidates=g.total_candidates, memory_mb=g.memory_bytes / 2**20)
             rows.append(row)

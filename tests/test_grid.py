@@ -167,6 +167,24 @@ def test_builders_identical(cornell, res, cap, rng_, caplog):
         assert len(set(real)) == len(real)
 
 
+def test_fast_lists_aligned_with_empty_value(cornell):
+    """The fast builder writes `empty` into unused slots (as the seed builder does) and
+    returns 64-byte aligned lists (what lets `jax.device_put` take them without a copy)."""
+    scene, vlm = cornell
+    res = (9, 7, 8)
+    params = gb.light_params(vlm, 1.5)
+    lo = np.asarray(scene.bounds[0], np.float32)
+    h = ((np.asarray(scene.bounds[1]) - lo) / np.asarray(res, np.float32)).astype(np.float32)
+    a, na = gb.build_fast(params, lo, h, res, 64, tile=4)
+    b, nb = gb.build_fast(params, lo, h, res, 64, tile=4, empty=vlm.num_faces)
+    s, ns = gb.build_seed(params, lo, h, res, 64, empty=vlm.num_faces)
+    assert (a < 0).any() and b.ctypes.data % 64 == 0
+    np.testing.assert_array_equal(b, np.where(a < 0, vlm.num_faces, a))
+    np.testing.assert_array_equal(b, s)
+    np.testing.assert_array_equal(na, nb)
+    np.testing.assert_array_equal(na, ns)
+
+
 @pytest.mark.parametrize("res,cap,rng_,tile,dup", [
     ((9, 7, 8), 6, 3.0, 4, False),    # subtiles of 2^3 cells, overflow
     ((11, 9, 10), 7, 2.0, 8, False),  # subtiles of 4^3 cells (the default from 95^3)
@@ -330,8 +348,6 @@ def test_host_sort_matches_top_k():
     rng = np.random.default_rng(7)
     key = rng.choice(np.float32([-1.0, 0.0, 0.25, 0.5, 1.0, 3.0]), size=(40, 37))
     key = np.where(rng.random(key.shape) < 0.3, rng.random(key.shape), key).astype(np.float32)
-    light = np.broadcast_to(np.arange(37, dtype=np.int32), key.shape)
-    hi = np.asarray(gb._sort_hi(jnp.asarray(key)))
     # rows with no candidate and rows of candidates only
     key[0] = -1.0
     key[1] = np.abs(key[1]) + 0.5

@@ -259,10 +259,9 @@ def build_grid(vlm, resolution=(32, 32, 32), capacity: int = 32, range: float = 
     small = np.prod(resolution) * vlm.num_faces <= SMALL_PAIRS and tile is None
     sentinel = vlm.num_faces
     if method == "seed" or small:
-        cells, counts = gb.build_seed(params, lo, h, resolution, capacity)
-        np.putmask(cells, cells < 0, np.int32(sentinel))  # in place: cells are int32
+        cells, counts = gb.build_seed(params, lo, h, resolution, capacity, empty=sentinel)
     else:
-        # the sentinel written in place, and lists jax.device_put takes without a copy
+        # aligned lists, which jax.device_put takes without a copy
         cells, counts = gb.build_fast(params, lo, h, resolution, capacity, tile=tile,
                                       empty=sentinel)
     seconds = time.perf_counter() - t0

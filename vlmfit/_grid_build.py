@@ -75,8 +75,8 @@ then a per-cell `top_k`. **Fast builder** (`method="fast"`), same lists:
    subtile), computed beforehand on the cells that need them (:func:`_plane_masks`);
    on the host each cell's row of `key word << 32 | light` is sorted once as uint64
    (key descending, then lower light index: `lax.top_k`'s order; non-candidates last)
-   and its first `capacity` entries kept; the position of its first non-candidate is
-   its count.
+   and its first `capacity` entries kept; its candidates are counted in the same pass
+   over the words.
 
 Counts are exact in every cell (overflowing ones too): each (light, cell) pair is
 counted once, by a full tile or subtile, or by the exact test. Where a count-only tile
@@ -354,17 +354,19 @@ def seed_args(params, lo, h, res, capacity, cell_chunk=None, n_chunks=None):
             int(cell_chunk), int(n_chunks))
 
 
-def build_seed(params, lo, h, res, capacity, cell_chunk=None):
-    """Brute force: every cell against every light. Returns `(cells (C,K) i32 with -1
-    for empty, counts (C,) i32)` as numpy."""
+def build_seed(params, lo, h, res, capacity, cell_chunk=None, empty=-1):
+    """Brute force: every cell against every light. Returns `(cells (C,K) i32 with
+    `empty` in the unused slots, counts (C,) i32)` as numpy."""
     num_cells = int(np.prod(res))
     args = seed_args(params, lo, h, res, capacity, cell_chunk)
     k = args[4]
     out_cells, out_counts = _seed_jit(*args)
-    cells = np.array(out_cells[:num_cells], np.int32)  # writable (the sentinel goes in place)
+    cells = np.array(out_cells[:num_cells], np.int32)  # writable: `empty` goes in place
     counts = np.asarray(out_counts)[:num_cells]
     if k < capacity:
         cells = np.concatenate([cells, np.full((num_cells, capacity - k), -1, np.int32)], 1)
+    if empty != -1:
+        np.putmask(cells, cells < 0, np.int32(empty))
     return cells, counts
 
 
