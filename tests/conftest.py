@@ -8,6 +8,10 @@ import os
 import numpy as np
 import pytest
 
+# no persistent XLA cache in tests unless a test asks for one (tests/test_cli.py): the
+# suite stays hermetic and writes nothing to the user's cache folder
+os.environ.setdefault("VLMFIT_XLA_CACHE", "off")
+
 SHARED = os.path.abspath(os.path.join(os.path.dirname(__file__), "..", "..", "shared"))
 SCENES = os.path.join(SHARED, "scenes")
 

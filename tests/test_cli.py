@@ -83,3 +83,45 @@ def test_demo_runs(tmp_path):
     r = run_cli("demo", "--out", str(tmp_path), timeout=1200)
     assert r.returncode == 0, r.stderr
     assert os.path.exists(tmp_path / "vlm.ply")
+
+
+def test_compiled_kernels_kept_between_runs(tmp_path):
+    """The command line keeps XLA executables on disk: a first grid render writes cache
+    entries, a second one finds them all (writes none) and gives the same image."""
+    view = tmp_path / "view.json"
+    scene = vlmfit.load_scene("cornell", width=16, height=12)
+    vlmfit.save_views([vlmfit.scene_view(scene)], str(view))
+    cache = tmp_path / "xla"
+    env = dict(os.environ, VLMFIT_XLA_CACHE=str(cache))
+    images = []
+    entries = []
+    for i in range(2):
+        out = str(tmp_path / f"frame{i}.exr")
+        r = subprocess.run([sys.executable, "-m", "vlmfit", "render", "--view", str(view),
+                            "--out", out, "--indirect-only", "--grid", "6", "5", "4",
+                            "--capacity", "8"], capture_output=True, text=True, cwd=ROOT,
+                           env=env, timeout=300)
+        assert r.returncode == 0, r.stderr
+        images.append(vlmfit.read_image(out))
+        entries.append(sorted(os.listdir(cache)))
+    assert len(entries[0]) > 5
+    assert entries[1] == entries[0]
+    np.testing.assert_array_equal(images[0], images[1])
+
+
+def test_cache_folder_setting(tmp_path, monkeypatch):
+    from vlmfit._xla_cache import default_cache_dir
+    from vlmfit.cli import build_parser
+
+    for off in ("off", "0", "", "None"):
+        monkeypatch.setenv("VLMFIT_XLA_CACHE", off)
+        assert default_cache_dir() is None
+    monkeypatch.setenv("VLMFIT_XLA_CACHE", str(tmp_path / "c"))
+    assert default_cache_dir() == str(tmp_path / "c")
+    monkeypatch.delenv("VLMFIT_XLA_CACHE")
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    assert default_cache_dir() == os.path.join(str(tmp_path), "vlmfit", "xla")
+    # the report times first compilations: it keeps no cache; the other commands do
+    parser = build_parser()
+    assert parser.parse_args(["report", "--out", "x"]).xla_cache is False
+    assert getattr(parser.parse_args(["render", "--out", "x.exr"]), "xla_cache", True)

@@ -68,6 +68,7 @@ from ._vlm_build import subdivide_triangles as subdivide_triangles
 from ._vlm_build import vlm_from_scene as vlm_from_scene
 from ._vlm_io import load_vlm as load_vlm
 from ._vlm_io import save_vlm as save_vlm
+from ._xla_cache import enable_compilation_cache as enable_compilation_cache
 
 try:
     __version__ = version("vlmfit")

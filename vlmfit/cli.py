@@ -7,6 +7,10 @@ use never loads moderngl.
 
 Errors: a :class:`VlmfitError` (bad input) prints `error: <one line>` and exits 2;
 Ctrl-C exits 130.
+
+Compiled kernels are kept on disk between runs (:mod:`vlmfit._xla_cache`; a command
+opts out with `set_defaults(xla_cache=False)`); `VLMFIT_XLA_CACHE=off` turns that off,
+`VLMFIT_XLA_CACHE=DIR` moves it.
 """
 
 from __future__ import annotations
@@ -42,6 +46,10 @@ def main(argv=None) -> int:
         return 2
     from vlmfit._errors import VlmfitError
 
+    if getattr(args, "xla_cache", True):
+        from vlmfit._xla_cache import enable_compilation_cache
+
+        enable_compilation_cache()
     try:
         return int(args.func(args) or 0)
     except VlmfitError as exc:

@@ -14,7 +14,8 @@ def register(sub):
     from experiments.report import build_parser
 
     build_parser(p)
-    p.set_defaults(func=run)
+    # the report times every first compilation: no cache kept between runs
+    p.set_defaults(func=run, xla_cache=False)
 
 
 def run(args) -> int:
