@@ -1,6 +1,6 @@
 """A persistent XLA compilation cache for the command line and scripts.
 
-vlmfit's kernels are compiled per shape: the fast grid builder alone compiles about 40
+vlmfit's kernels are compiled per shape: the fast grid builder alone compiles over 30
 (one per width bucket of its batches), which makes a process's first
 `build_grid(100^3, 100k lights)` take 9-10 s against 1.5-2 s after (measured on the
 2-core CPU machine). JAX can keep compiled executables on disk; with them a later
