@@ -125,3 +125,17 @@ def test_cache_folder_setting(tmp_path, monkeypatch):
     parser = build_parser()
     assert parser.parse_args(["report", "--out", "x"]).xla_cache is False
     assert getattr(parser.parse_args(["render", "--out", "x.exr"]), "xla_cache", True)
+
+
+def test_cache_folder_that_cannot_be_made_only_warns(tmp_path):
+    import jax
+
+    from vlmfit import enable_compilation_cache
+
+    if jax.config.jax_compilation_cache_dir:
+        pytest.skip("this process already has a compilation cache")
+    blocker = tmp_path / "a-file"
+    blocker.write_text("")
+    with pytest.warns(UserWarning, match="no XLA compilation cache"):
+        assert enable_compilation_cache(str(blocker / "xla")) is None
+    assert not jax.config.jax_compilation_cache_dir

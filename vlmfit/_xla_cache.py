@@ -50,7 +50,7 @@ def enable_compilation_cache(path: str | None = None) -> str | None:
     try:
         os.makedirs(path, exist_ok=True)
     except OSError as exc:
-        warnings.warn(f"vlmfit: no XLA compilation cache ({path}: {exc.strerror})",
+        warnings.warn(f"vlmfit: no XLA compilation cache ({path}: {exc.strerror or exc})",
                       stacklevel=2)
         return None
     jax.config.update("jax_compilation_cache_dir", path)
