@@ -2,10 +2,10 @@
 
 vlmfit's kernels are compiled per shape: the fast grid builder alone compiles over 30
 (one per width bucket of its batches), which makes a process's first
-`build_grid(100^3, 100k lights)` take 9-10 s against 1.5-2 s after (measured on the
-2-core CPU machine). JAX can keep compiled executables on disk; with them a later
-process's first build took 3.8 s (2.7 s at 50^3 against 6.0 s), the rest being
-tracing and lowering, which JAX does again in every process.
+`build_grid(100^3, 100k lights)` take 9-10 s against about 2 s for the next one
+(measured on the 2-core CPU machine). JAX can keep compiled executables on disk; with
+them a later process's first build took 3.8-4.8 s (2.7-3.5 s at 50^3 against 7.4-8.1 s),
+the rest being tracing and lowering, which JAX does again in every process.
 
 `vlmfit` commands turn the cache on (except `vlmfit report`, whose timings include
 every first compilation by design); library users call :func:`enable_compilation_cache`
