@@ -139,3 +139,21 @@ def test_cache_folder_that_cannot_be_made_only_warns(tmp_path):
     with pytest.warns(UserWarning, match="no XLA compilation cache"):
         assert enable_compilation_cache(str(blocker / "xla")) is None
     assert not jax.config.jax_compilation_cache_dir
+
+
+def test_cache_enabled_after_other_compilations(tmp_path):
+    """A script that turns the cache on after JAX has compiled something still keeps the
+    later compilations (a fresh process: the setting is global)."""
+    cache = tmp_path / "xla"
+    code = ("import os, jax, jax.numpy as jnp, vlmfit; "
+            "jax.jit(lambda x: x + 1)(jnp.ones(3)).block_until_ready(); "
+            f"print(vlmfit.enable_compilation_cache({str(cache)!r})); "
+            "jax.jit(lambda x: x * 3 - 2)(jnp.ones(5)).block_until_ready(); "
+            f"print(len(os.listdir({str(cache)!r})))")
+    env = dict(os.environ)
+    env.pop("VLMFIT_XLA_CACHE", None)
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                       cwd=ROOT, env=env, timeout=300)
+    assert r.returncode == 0, r.stderr
+    path, count = r.stdout.split()
+    assert path == str(cache) and int(count) >= 1

@@ -258,7 +258,8 @@ def box_in_ball(c, big_r, lo, hi):
     and needs no :func:`plane_hit` (measured on Sponza at 100^3 x 100k: 73% of the
     survivors' cells that would need it, 84% of the count tests' cells). Every builder
     takes this shortcut (mathematically :func:`plane_hit` is true there; computed alike,
-    the builders agree bit for bit)."""
+    the builders agree bit for bit). `R < 0` is not checked here: every caller ands it
+    with the ball test, which is false there."""
     far = [jnp.maximum(c[i] - lo[i], hi[i] - c[i]) for i in range(3)]
     return _dot(far, far) <= big_r * big_r
 
