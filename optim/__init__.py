@@ -29,6 +29,9 @@ from ._generate import generate_vlm as generate_vlm  # noqa: E402
 from ._generate import render_references as render_references  # noqa: E402
 from ._generate import search_budget as search_budget  # noqa: E402
 from ._generate import visible_faces as visible_faces  # noqa: E402
+from ._outputs import write_loss_curve as write_loss_curve
+from ._outputs import write_summary as write_summary
+from ._outputs import write_view_images as write_view_images
 from ._params import Parameterisation as Parameterisation
 from ._params import inverse_softplus as inverse_softplus
 from ._params import softplus as softplus

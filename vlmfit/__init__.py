@@ -8,6 +8,9 @@ Conventions: right-handed, Y up, metres, radians, linear RGB float32; a triangle
 
 from importlib.metadata import PackageNotFoundError, version
 
+from ._atomic import atomic_path as atomic_path
+from ._atomic import atomic_write_bytes as atomic_write_bytes
+from ._atomic import atomic_write_text as atomic_write_text
 from ._camera import Camera as Camera
 from ._cornell import cornell_box as cornell_box
 from ._errors import VlmfitError as VlmfitError
@@ -15,9 +18,11 @@ from ._face_samples import sample_barycentrics as sample_barycentrics
 from ._face_samples import sample_points as sample_points
 from ._face_samples import surface_points as surface_points
 from ._form_factor import form_factor as form_factor
+from ._form_factor import form_factor_components as form_factor_components
 from ._form_factor import form_factor_pairs as form_factor_pairs
 from ._gbuffer import GBuffer as GBuffer
 from ._gbuffer import render_gbuffer as render_gbuffer
+from ._grid import BOUNDS_TOL as BOUNDS_TOL
 from ._grid import CombinedGrid as CombinedGrid
 from ._grid import Grid as Grid
 from ._grid import GridLoss as GridLoss
@@ -66,6 +71,7 @@ from ._vlm_build import concat_vlms as concat_vlms
 from ._vlm_build import cornell_vlm as cornell_vlm
 from ._vlm_build import subdivide_triangles as subdivide_triangles
 from ._vlm_build import vlm_from_scene as vlm_from_scene
+from ._vlm_build import weld as weld
 from ._vlm_io import load_vlm as load_vlm
 from ._vlm_io import save_vlm as save_vlm
 from ._xla_cache import enable_compilation_cache as enable_compilation_cache
