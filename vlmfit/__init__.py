@@ -48,6 +48,8 @@ from ._render import RenderResult as RenderResult
 from ._render import render_view as render_view
 from ._render import vlm_face_radiance as vlm_face_radiance
 from ._scene import Scene as Scene
+from ._scenes_dir import scene_path as scene_path
+from ._scenes_dir import scenes_dir as scenes_dir
 from ._shading import face_irradiance as face_irradiance
 from ._shading import shade_direct as shade_direct
 from ._shading import shade_indirect as shade_indirect
