@@ -18,6 +18,6 @@ distance map per VLM face sample (rendered once per VLM upload).
 from ._context import check_context as check_context
 from ._context import create_context as create_context
 from ._display import Display as Display
+from ._hemicubes import hemicube_bytes as hemicube_bytes
 from ._renderer import Renderer as Renderer
-from ._renderer import hemicube_bytes as hemicube_bytes
 from ._renderer import render_frame as render_frame

@@ -41,8 +41,8 @@ class Display:
     def draw_wireframe(self, renderer, fbo, color=(1.0, 0.75, 0.1, 1.0)):
         """Draw the renderer's VLM edges over `fbo` (no depth test: an overlay)."""
         ctx = self.ctx
-        tri = renderer._vlm_tri
-        key = (id(renderer.vlm), tri.shape)
+        tri = renderer.vlm_triangles
+        key = renderer.vlm_upload  # unique per upload; an id() could be reused
         if key != self._wire_key:
             self._release_wire()
             self._wire_vbo = ctx.buffer(np.ascontiguousarray(tri, np.float32).tobytes())

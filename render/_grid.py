@@ -13,8 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from vlmfit import VlmfitError
-from vlmfit._grid import BOUNDS_TOL
+from vlmfit import BOUNDS_TOL, VlmfitError
 
 
 def _rows(grid):

@@ -6,12 +6,10 @@ One frame of :class:`Renderer`:
    covered pixel holds the point where the ray through the pixel *centre* meets the
    face (as the ray-cast G-buffer of :func:`vlmfit.render_gbuffer`), the face normal
    turned towards the camera, the albedo and the object id.
-2. **Shadow maps** (`shadow.glsl`): one atlas of square tiles: 6 (a cube) per point
-   light and per spot wider than 75 degrees, 1 per narrower spot (perspective) and per
-   directional light (orthographic over the scene's bounding sphere).
-3. **Hemicubes** (`hemicube_pass.glsl`, the shadowed model's indirect shadows only):
-   one distance map per VLM face sample, seen from the real surface point in front of
-   it, over the face's emitting hemisphere (`hemicube.glsl`); rendered once per VLM.
+2. **Shadow maps** (:class:`render._shadow_atlas.ShadowAtlas`, `shadow.glsl`): one atlas
+   of square tiles for the real lights.
+3. **Hemicubes** (:class:`render._hemicubes.Hemicubes`, the shadowed model's indirect
+   shadows only): one distance map per VLM face sample; rendered once per VLM.
 4. **Phase 1**: VLM face radiance `colors * E / pi`, either uploaded (e.g. the JAX
    model's :func:`vlmfit.vlm_face_radiance`, for parity) or computed on the GPU
    (`phase1.glsl`: the mean over the model's `quadrature^2` samples per face of the
@@ -26,43 +24,29 @@ phase-1 samples and whether indirect shadows are on; with them off, frames run e
 the seed's passes and shaders.
 
 VLM triangles, radiance, ids, grid candidate lists, lights and shadow views live in
-SSBOs (bindings in `shaders/irradiance.glsl`).
+SSBOs (bindings in `shaders/irradiance.glsl` and `shaders/face_samples.glsl`).
 """
 
 from __future__ import annotations
 
+import itertools
 import math
 import time
 
 import numpy as np
 
-from vlmfit import Camera, DirectionalLight, PointLight, SpotLight, VlmfitError, shading_model
+from vlmfit import Camera, VlmfitError, shading_model
 
 from . import _shaders
 from ._context import check_context, create_context
+from ._gl import GLObjects, f4, set_uniform, write_matrix
+from ._hemicubes import MAX_VLM_SHADOW_BYTES, Hemicubes, lighting_defines
+from ._shadow_atlas import ShadowAtlas
 
-_WIDE_SPOT = math.radians(75.0)  # spots with a wider outer angle get a cube of 6 tiles
-_MAX_ATLAS = 8192
-_FAR_CLEAR = 3.0e38
-_TYPES = {PointLight: 0, SpotLight: 1, DirectionalLight: 2}
-# Indirect shadows: hemicube tile sizes R (texels) tried in order by default (the first
-# whose hemicubes fit max_vlm_shadow_bytes), the lookup's normal offset and depth bias
-# (in texels) and 2x2 percentage-closer filtering, chosen against vlmfit.vlm_occlusion
-# (tests/test_render_gl.py: Cornell relative L2 7.5e-3 at R = 64, 5.1e-3 at 128).
-VLM_SHADOW_SIZES = (128, 64, 32)
-HEMI_OFFSET = 0.1
-HEMI_BIAS = 1.0
-HEMI_PCF = True
-HEMI_NEAR = 1e-5  # metres
-MAX_VLM_SHADOW_BYTES = 512 << 20
-_HEMI_BATCH = 1 << 22  # scene triangles x views per instanced draw
-
-
-def hemicube_bytes(num_faces: int, samples: int, size: int = VLM_SHADOW_SIZES[0]) -> int:
-    """GPU memory of the indirect-shadow hemicubes: `faces x samples x 3 size^2 x 4`
-    bytes (five views per surface point: one `size^2` tile and four half tiles, float32
-    distances)."""
-    return int(num_faces) * int(samples) * 3 * int(size) ** 2 * 4
+# SSBO names in binding order (0 ... 7); "lights" and "views" belong to the shadow atlas
+_BINDINGS = ("tri", "rad", "ids", "grid", "lights", "views", "phase1", "samples")
+_UPLOADS = itertools.count(1)  # VLM upload numbers, unique in the process
+_ATLAS_UNIT, _HEMI_UNIT = 3, 4  # texture units (0-2: the G-buffer)
 
 
 def _face_frames(normals):
@@ -72,52 +56,6 @@ def _face_frames(normals):
     t = np.cross(helper, n)
     t /= np.maximum(np.linalg.norm(t, axis=1, keepdims=True), 1e-30)
     return t, np.cross(n, t)
-
-
-def _look_at(eye, forward, up):
-    """World-to-view `(4, 4)` (OpenGL: camera looks down -z)."""
-    f = np.asarray(forward, np.float64)
-    f = f / np.linalg.norm(f)
-    r = np.cross(f, up)
-    if np.linalg.norm(r) < 1e-6:
-        r = np.cross(f, (1.0, 0.0, 0.0) if abs(f[0]) < 0.9 else (0.0, 0.0, 1.0))
-    r = r / np.linalg.norm(r)
-    u = np.cross(r, f)
-    m = np.eye(4)
-    m[0, :3], m[1, :3], m[2, :3] = r, u, -f
-    m[:3, 3] = -m[:3, :3] @ np.asarray(eye, np.float64)
-    return m
-
-
-def _perspective(fov, near, far):
-    f = 1.0 / math.tan(fov / 2)
-    m = np.zeros((4, 4))
-    m[0, 0] = m[1, 1] = f
-    m[2, 2] = (far + near) / (near - far)
-    m[2, 3] = 2 * far * near / (near - far)
-    m[3, 2] = -1.0
-    return m
-
-
-def _orthographic(half, near, far):
-    m = np.eye(4)
-    m[0, 0] = m[1, 1] = 1.0 / half
-    m[2, 2] = -2.0 / (far - near)
-    m[2, 3] = -(far + near) / (far - near)
-    return m
-
-
-_CUBE = (((1, 0, 0), (0, -1, 0)), ((-1, 0, 0), (0, -1, 0)), ((0, 1, 0), (0, 0, 1)),
-         ((0, -1, 0), (0, 0, -1)), ((0, 0, 1), (0, -1, 0)), ((0, 0, -1), (0, -1, 0)))
-
-
-def _f4(x):
-    return np.ascontiguousarray(x, np.float32)
-
-
-def _set(prog, name, value):
-    if name in prog:
-        prog[name].value = value
 
 
 class Renderer:
@@ -141,6 +79,8 @@ class Renderer:
 
     Set the VLM with :meth:`set_vlm`, then :meth:`render` and :meth:`read`. Call
     :meth:`release` (or use it as a context manager) to free every GL object.
+    `vlm_upload` numbers each :meth:`set_vlm` (unique in the process, for caches of the
+    VLM's GL objects such as :class:`render.Display`'s wireframe).
     """
 
     def __init__(self, scene, camera: Camera | None = None, lights=None, ctx=None,
@@ -148,41 +88,31 @@ class Renderer:
                  max_vlm_shadow_bytes: int = MAX_VLM_SHADOW_BYTES):
         self.ctx = create_context() if ctx is None else check_context(ctx)
         self._own_ctx = ctx is None
+        self._objects = GLObjects(self.ctx)  # released with the renderer
+        self._targets = GLObjects(self.ctx)  # the size-dependent frame targets
+        self._default_fbo = self.ctx.detect_framebuffer(0)  # a wrapper of name 0; kept
         self.scene = scene
         self.shadow_size = int(shadow_size)
-        self._objects = []  # everything to release, besides the size-dependent targets
-        self._targets = []
         self._size = None
         self.vlm = None
+        self.vlm_triangles = np.zeros((0, 3, 3), np.float32)
+        self.vlm_upload = 0
         self.grid = None
         self._uploaded_radiance = None
         self.num_faces = 0
         self.num_samples = 1
         self.timings = {}
-        self.timer_queries = False
         self.model = shading_model(model)
-        if vlm_shadow_size is not None and (int(vlm_shadow_size) < 4 or vlm_shadow_size % 2):
-            raise VlmfitError(f"renderer: vlm_shadow_size must be an even number >= 4, "
-                              f"got {vlm_shadow_size}")
-        self.vlm_shadow_size = None if vlm_shadow_size is None else int(vlm_shadow_size)
-        self.hemi_size = self.vlm_shadow_size or VLM_SHADOW_SIZES[0]
-        self.max_vlm_shadow_bytes = int(max_vlm_shadow_bytes)
-        self.vlm_shadow_bytes = 0
-        self._hemi = self._hemi_fbo = None
-        self._hemi_valid = False
-        self.prog_lighting_shadowed = self.prog_hemi = None
+        self._prog_lighting_shadowed = None
         try:
             self._programs()
             self._upload_scene(scene)
-            self._tri = self._buf(16)
-            self._rad = self._buf(16)
-            self._ids = self._buf(16)
-            self._grid_buf = self._buf(16)
-            self._lights_buf = self._buf(16)
-            self._views_buf = self._buf(16 * 24)
-            self._phase1_buf = self._buf(64)
-            self._samples_buf = self._buf(32)
-            self._atlas = None
+            self._hemicubes = Hemicubes(self.ctx, self._objects, self._scene_vbo,
+                                        scene.triangles.shape[0], vlm_shadow_size,
+                                        max_vlm_shadow_bytes)
+            self._ssbo = {name: self._objects.buffer(size) for name, size in
+                          (("tri", 16), ("rad", 16), ("ids", 16), ("grid", 16),
+                           ("phase1", 64), ("samples", 32))}
             self.set_lights(scene.lights if lights is None else lights)
             self.set_camera(scene.camera if camera is None else camera)
         except BaseException:
@@ -190,86 +120,91 @@ class Renderer:
             raise
 
     # -- resources -------------------------------------------------------------------
-    def _buf(self, size):
-        b = self.ctx.buffer(reserve=max(int(size), 16))
-        self._objects.append(b)
-        return b
-
-    def _write(self, attr, data):
-        """Write `data` into the SSBO `attr`, growing (re-allocating) it when needed."""
-        data = np.ascontiguousarray(data).tobytes()
-        buf = getattr(self, attr)
-        if len(data) > buf.size:
-            self._objects.remove(buf)
-            buf.release()
-            buf = self._buf(len(data))
-            setattr(self, attr, buf)
-        if data:
-            buf.write(data)
-        return buf
+    def _write(self, name, data):
+        """Write `data` into SSBO `name`, growing (re-allocating) it when needed."""
+        self._ssbo[name] = self._objects.write(self._ssbo[name], data)
 
     def _programs(self):
-        ctx = self.ctx
-        self.prog_gbuffer = _shaders.program(ctx, "gbuffer.glsl")
-        self.prog_shadow = _shaders.program(ctx, "shadow.glsl")
-        self.prog_lighting = _shaders.program(ctx, "lighting.glsl")
-        self.prog_phase1 = _shaders.compute(ctx, "phase1.glsl")
-        self._objects += [self.prog_gbuffer, self.prog_shadow, self.prog_lighting,
-                          self.prog_phase1]
-        self.prog_lighting["g_position"].value = 0
-        self.prog_lighting["g_normal"].value = 1
-        self.prog_lighting["g_albedo_id"].value = 2
-        for prog in (self.prog_lighting, self.prog_phase1):
-            _set(prog, "shadow_atlas", 3)
-        self._empty_vao = ctx.vertex_array(self.prog_lighting, [])
-        self._default_fbo = ctx.detect_framebuffer(0)  # a wrapper of name 0; not released
-        self._objects.append(self._empty_vao)
+        ctx, add = self.ctx, self._objects.add
+        self.prog_gbuffer = add(_shaders.program(ctx, "gbuffer.glsl"))
+        self.prog_lighting = add(_shaders.program(ctx, "lighting.glsl"))
+        self.prog_phase1 = add(_shaders.compute(ctx, "phase1.glsl"))
+        self._bind_gbuffer_units(self.prog_lighting)
+        set_uniform(self.prog_phase1, "shadow_atlas", _ATLAS_UNIT)
+        self._empty_vao = add(ctx.vertex_array(self.prog_lighting, []))
+
+    @staticmethod
+    def _bind_gbuffer_units(prog):
+        prog["g_position"].value = 0
+        prog["g_normal"].value = 1
+        prog["g_albedo_id"].value = 2
+        set_uniform(prog, "shadow_atlas", _ATLAS_UNIT)
+
+    def _lighting_shadowed(self):
+        """The lighting program and its VAO with indirect shadows (compiled once)."""
+        if self._prog_lighting_shadowed is None:
+            prog = self._objects.add(_shaders.program(self.ctx, "lighting.glsl",
+                                                      lighting_defines()))
+            self._prog_lighting_shadowed = prog
+            self._bind_gbuffer_units(prog)
+            set_uniform(prog, "hemi_atlas", _HEMI_UNIT)
+            self._empty_vao_shadowed = self._objects.add(self.ctx.vertex_array(prog, []))
+        return self._prog_lighting_shadowed, self._empty_vao_shadowed
 
     def _upload_scene(self, scene):
-        tri = _f4(scene.triangles)
+        tri = f4(scene.triangles)
         t = tri.shape[0]
-        nrm = np.repeat(_f4(scene.normals)[:, None], 3, 1)
-        alb = np.concatenate([_f4(scene.albedo), scene.ids[:, None].astype(np.float32)], 1)
+        nrm = np.repeat(f4(scene.normals)[:, None], 3, 1)
+        alb = np.concatenate([f4(scene.albedo), scene.ids[:, None].astype(np.float32)], 1)
         alb = np.repeat(alb[:, None], 3, 1)
         data = np.concatenate([tri, nrm, alb], -1).reshape(t * 3, 10)
-        self._scene_vbo = self.ctx.buffer(_f4(data).tobytes())
-        self._objects.append(self._scene_vbo)
-        self._vao_gbuffer = self.ctx.vertex_array(
+        self._scene_vbo = self._objects.add(self.ctx.buffer(f4(data).tobytes()))
+        self._vao_gbuffer = self._objects.add(self.ctx.vertex_array(
             self.prog_gbuffer, [(self._scene_vbo, "3f 3f 4f", "in_position", "in_normal",
-                                 "in_albedo_id")])
-        self._vao_shadow = self.ctx.vertex_array(
-            self.prog_shadow, [(self._scene_vbo, "3f 12x 16x", "in_position")])
-        self._objects += [self._vao_gbuffer, self._vao_shadow]
-        lo, hi = scene.bounds.astype(np.float64)
-        self._center = 0.5 * (lo + hi)
-        self._radius = max(0.5 * float(np.linalg.norm(hi - lo)), 1e-3)
-
-    def _release_targets(self):
-        for obj in self._targets:
-            obj.release()
-        self._targets = []
+                                 "in_albedo_id")]))
+        self._atlas = ShadowAtlas(self.ctx, self._objects, self._scene_vbo, scene.bounds,
+                                  self.shadow_size)
 
     def _make_targets(self, width, height):
-        self._release_targets()
-        ctx = self.ctx
+        self._targets.release()
+        ctx, add = self.ctx, self._targets.add
         size = (width, height)
-        self.g_position = ctx.texture(size, 4, dtype="f4")
-        self.g_normal = ctx.texture(size, 4, dtype="f4")
-        self.g_albedo = ctx.texture(size, 4, dtype="f4")
-        self.g_depth = ctx.depth_renderbuffer(size)
-        self.fbo_gbuffer = ctx.framebuffer([self.g_position, self.g_normal, self.g_albedo],
-                                           self.g_depth)
-        self.out_direct = ctx.texture(size, 4, dtype="f4")
-        self.out_indirect = ctx.texture(size, 4, dtype="f4")
-        self.fbo_lighting = ctx.framebuffer([self.out_direct, self.out_indirect])
+        self.g_position = add(ctx.texture(size, 4, dtype="f4"))
+        self.g_normal = add(ctx.texture(size, 4, dtype="f4"))
+        self.g_albedo = add(ctx.texture(size, 4, dtype="f4"))
+        self.g_depth = add(ctx.depth_renderbuffer(size))
+        self.out_direct = add(ctx.texture(size, 4, dtype="f4"))
+        self.out_indirect = add(ctx.texture(size, 4, dtype="f4"))
         for tex in (self.g_position, self.g_normal, self.g_albedo, self.out_direct,
                     self.out_indirect):
             tex.filter = (ctx.NEAREST, ctx.NEAREST)
-        self._targets = [self.fbo_gbuffer, self.fbo_lighting, self.g_position, self.g_normal,
-                         self.g_albedo, self.g_depth, self.out_direct, self.out_indirect]
+        self.fbo_gbuffer = add(ctx.framebuffer([self.g_position, self.g_normal,
+                                                self.g_albedo], self.g_depth))
+        self.fbo_lighting = add(ctx.framebuffer([self.out_direct, self.out_indirect]))
         self._size = size
 
     # -- state -----------------------------------------------------------------------
+    @property
+    def lights(self) -> tuple:
+        """The real lights in use."""
+        return self._atlas.lights
+
+    @property
+    def hemi_size(self) -> int:
+        """The hemicube tile size `R` in use (texels)."""
+        return self._hemicubes.size
+
+    @property
+    def vlm_shadow_bytes(self) -> int:
+        """GPU memory of the hemicubes rendered last (0 before any)."""
+        return self._hemicubes.bytes
+
+    @property
+    def hemicubes_compiled(self) -> bool:
+        """Whether the hemicube pass has been compiled (only for a model with indirect
+        shadows)."""
+        return self._hemicubes.compiled
+
     def set_camera(self, camera: Camera):
         """Use `camera` for the next frames (re-allocates targets if the size changed)."""
         self.camera = camera
@@ -278,105 +213,7 @@ class Renderer:
 
     def set_lights(self, lights):
         """Upload real lights (point, spot, directional) and lay out their shadow tiles."""
-        lights = tuple(lights)
-        rows, views = [], []
-        for light in lights:
-            kind = _TYPES.get(type(light))
-            if kind is None:
-                raise VlmfitError(f"renderer: unsupported light type {type(light).__name__}")
-            if kind == 2:
-                pos = np.zeros(3)
-                direction, cos_out, value, width = light.direction, 0.0, light.irradiance, 1.0
-                tiles = [("ortho", np.asarray(light.direction, np.float64))]
-            else:
-                pos = np.asarray(light.position, np.float64)
-                value = light.intensity
-                if kind == 1:
-                    direction = light.direction
-                    c_in, c_out = np.cos(light.inner_angle), np.cos(light.outer_angle)
-                    cos_out, width = float(c_out), float(max(c_in - c_out, 1e-6))
-                    wide = light.outer_angle > _WIDE_SPOT
-                else:
-                    direction, cos_out, width, wide = np.zeros(3), 0.0, 1.0, True
-                if wide:
-                    tiles = [("cube", np.asarray(f, np.float64), np.asarray(u, np.float64))
-                             for f, u in _CUBE]
-                else:
-                    tiles = [("spot", np.asarray(light.direction, np.float64),
-                              2.0 * light.outer_angle + math.radians(2.0))]
-            rows.append((pos, kind, direction, cos_out, value, width, len(views), len(tiles),
-                         light))
-            views += [(light, t) for t in tiles]
-        self.lights = lights
-        self._light_rows = rows
-        self._shadow_tiles = views
-        n = max(len(views), 1)
-        cols = math.ceil(math.sqrt(n))
-        nrows = math.ceil(n / cols)
-        tile = self.shadow_size
-        while tile > 64 and (cols * tile > _MAX_ATLAS or nrows * tile > _MAX_ATLAS):
-            tile //= 2
-        self._tile, self._cols = tile, cols
-        atlas_size = (cols * tile, nrows * tile)
-        if self._atlas is None or self._atlas.size != atlas_size:
-            for obj in (getattr(self, "_atlas_fbo", None), self._atlas,
-                        getattr(self, "_atlas_depth", None)):
-                if obj is not None:
-                    self._objects.remove(obj)
-                    obj.release()
-            self._atlas = self.ctx.texture(atlas_size, 1, dtype="f4")
-            self._atlas.filter = (self.ctx.NEAREST, self.ctx.NEAREST)
-            self._atlas_depth = self.ctx.depth_renderbuffer(atlas_size)
-            self._atlas_fbo = self.ctx.framebuffer([self._atlas], self._atlas_depth)
-            self._objects += [self._atlas, self._atlas_depth, self._atlas_fbo]
-        # lights SSBO: position.xyz type, direction.xyz cos_out, intensity.rgb width, shadow
-        lbuf = np.zeros((max(len(rows), 1), 16), np.float32)
-        ibuf = lbuf.view(np.int32)
-        for k, (pos, kind, direction, cos_out, value, width, first, count, _) in enumerate(rows):
-            lbuf[k, 0:3], lbuf[k, 3] = pos, kind
-            lbuf[k, 4:7], lbuf[k, 7] = direction, cos_out
-            lbuf[k, 8:11], lbuf[k, 11] = value, width
-            ibuf[k, 12], ibuf[k, 13] = first, count
-        self._write("_lights_buf", lbuf)
-        self._view_mats = self._shadow_matrices()
-        self._shadows_valid = False
-
-    def _shadow_matrices(self):
-        """`[(world_to_clip (4,4), rect (4,), params (4,), light_pos, light_dir, ortho)]`."""
-        out = []
-        tile, cols = self._tile, self._cols
-        aw, ah = self._atlas.size
-        for k, (light, spec) in enumerate(self._shadow_tiles):
-            col, row = k % cols, k // cols
-            rect = np.array([col * tile / aw, row * tile / ah, tile / aw, tile / ah])
-            if spec[0] == "ortho":
-                d = spec[1] / np.linalg.norm(spec[1])
-                eye = self._center - d * 2.0 * self._radius
-                m = _orthographic(self._radius * 1.001, 0.0, 4.0 * self._radius) @ _look_at(
-                    eye, d, (0.0, 1.0, 0.0))
-                params = (2.0 * self._radius / tile, 1.0, 0.0, 0.0)
-                pos, ortho = np.zeros(3), True
-            else:
-                pos = np.asarray(light.position, np.float64)
-                dist = np.linalg.norm(pos - self._center) + self._radius
-                near = max(1e-4 * self._radius, 1e-5)
-                if spec[0] == "cube":
-                    fov = 2.0 * math.atan(1.0 + 4.0 / tile)  # a little overlap at the seams
-                    m = _perspective(fov, near, dist + 1.0) @ _look_at(pos, spec[1], spec[2])
-                else:
-                    fov = min(spec[2], math.radians(170.0))
-                    m = _perspective(fov, near, dist + 1.0) @ _look_at(pos, spec[1],
-                                                                         (0.0, 1.0, 0.0))
-                # worst-case (corner) texel size per metre of distance
-                params = (2.0 * math.sqrt(2.0) * math.tan(fov / 2) / tile, 0.0, 0.0, 0.0)
-                d, ortho = np.zeros(3), False
-            out.append((m, rect, np.asarray(params), pos, d, ortho))
-        vbuf = np.zeros((max(len(out), 1), 24), np.float32)
-        for k, (m, rect, params, *_rest) in enumerate(out):
-            vbuf[k, :16] = m.T.reshape(-1)  # column-major
-            vbuf[k, 16:20], vbuf[k, 20:24] = rect, params
-        self._write("_views_buf", vbuf)
-        return out
+        self._atlas.set_lights(lights)
 
     def set_vlm(self, vlm, grid=None, radiance=None):
         """Upload a VLM (triangles, ids, colours, the model's face samples and the real
@@ -385,20 +222,21 @@ class Renderer:
         shadows, its hemicubes are rendered before the next frame."""
         tri = np.asarray(vlm.triangles, np.float32)
         t = tri.shape[0]
-        hemi_size = self._choose_hemi_size(t, self.model)
+        hemi_size = self._hemicubes.choose_size(t, self.model)
         tri4 = np.zeros((t, 3, 4), np.float32)
         tri4[..., :3] = tri
-        self._write("_tri", tri4)
-        self._write("_ids", np.asarray(vlm.ids, np.int32))
+        self._write("tri", tri4)
+        self._write("ids", np.asarray(vlm.ids, np.int32))
         p1 = np.zeros((t, 4, 4), np.float32)
         p1[:, 0, :3] = np.asarray(vlm.normals)
         p1[:, 1, :3] = np.asarray(vlm.colors)
         p1[:, 2, :3], p1[:, 3, :3] = _face_frames(np.asarray(vlm.normals))
-        self._write("_phase1_buf", p1)
+        self._write("phase1", p1)
         self.vlm = vlm
+        self.vlm_upload = next(_UPLOADS)
         self.num_faces = t
-        self._vlm_tri = tri
-        self.hemi_size = hemi_size
+        self.vlm_triangles = tri
+        self._hemicubes.size = hemi_size
         self._upload_samples()
         self.set_grid(grid)
         self.set_radiance(radiance)
@@ -410,31 +248,11 @@ class Renderer:
         if model == self.model:
             return
         if self.vlm is not None:
-            self.hemi_size = self._choose_hemi_size(self.num_faces, model)
+            self._hemicubes.size = self._hemicubes.choose_size(self.num_faces, model)
         old, self.model = self.model, model
         if self.vlm is not None and old.quadrature != model.quadrature:
             self._upload_samples()
-        self._hemi_valid = False
-
-    def _choose_hemi_size(self, num_faces, model):
-        """The hemicube size for `num_faces` faces under `model`; raises
-        :class:`VlmfitError` when even the smallest allowed one is over the memory limit
-        (or the texture size limit)."""
-        if not model.indirect_shadows:
-            return self.hemi_size
-        sizes = VLM_SHADOW_SIZES if self.vlm_shadow_size is None else (self.vlm_shadow_size,)
-        s = model.quadrature ** 2
-        for size in sizes:
-            layout = self._hemi_layout(num_faces * s, size)
-            need = hemicube_bytes(num_faces, s, size) if layout is None else \
-                layout[0] * layout[1] * 3 * size * size * 4
-            if layout is not None and need <= self.max_vlm_shadow_bytes:
-                return size
-        raise VlmfitError(
-            f"renderer: indirect shadows for {num_faces} VLM faces x {s} samples need "
-            f"{need / 2**20:.0f} MB of hemicubes at {size}^2 texels (limit "
-            f"{self.max_vlm_shadow_bytes / 2**20:.0f} MB, textures up to "
-            f"{self._max_texture}^2): use the seed model (--model seed) or a smaller VLM")
+        self._hemicubes.valid = False
 
     def _upload_samples(self):
         """Face samples (binding 7): the model's sample points and surface points."""
@@ -452,22 +270,22 @@ class Renderer:
         else:
             data[:, :, 0, :3] = np.asarray(sample_points(vlm.triangles, m))
         data[:, :, 1, :3] = origins
-        self._write("_samples_buf", data)
+        self._write("samples", data)
         self.num_samples = s
-        self._hemi_valid = False
+        self._hemicubes.valid = False
 
     def set_radiance(self, radiance=None):
         """Phase 1 from outside (`(T, 3)` W/m^2/sr), or `None` to compute it on the GPU."""
         if radiance is None:
             self._uploaded_radiance = None
-            self._write("_rad", np.zeros((max(self.num_faces, 1), 4), np.float32))
+            self._write("rad", np.zeros((max(self.num_faces, 1), 4), np.float32))
             return
         r = np.asarray(radiance, np.float32)
         if r.shape != (self.num_faces, 3):
             raise VlmfitError(f"renderer: radiance must be ({self.num_faces}, 3), got {r.shape}")
         r4 = np.zeros((self.num_faces, 4), np.float32)
         r4[:, :3] = r
-        self._write("_rad", r4)
+        self._write("rad", r4)
         self._uploaded_radiance = r
 
     def set_grid(self, grid=None):
@@ -478,138 +296,29 @@ class Renderer:
         from ._grid import grid_layout
 
         self._grid_info = grid_layout(grid, self.num_faces)
-        self._write("_grid_buf", self._grid_info["candidates"])
+        self._write("grid", self._grid_info["candidates"])
 
     # -- frames ----------------------------------------------------------------------
     def _bind_storage(self):
-        for binding, buf in enumerate((self._tri, self._rad, self._ids, self._grid_buf,
-                                       self._lights_buf, self._views_buf, self._phase1_buf,
-                                       self._samples_buf)):
-            buf.bind_to_storage_buffer(binding)
+        bufs = dict(self._ssbo, lights=self._atlas.lights_buf, views=self._atlas.views_buf)
+        for binding, name in enumerate(_BINDINGS):
+            bufs[name].bind_to_storage_buffer(binding)
 
     def _light_uniforms(self, prog, shadows, use_grid):
-        _set(prog, "num_lights", len(self.lights))
-        _set(prog, "num_faces", self.num_faces)
-        _set(prog, "num_samples", self.num_samples)
-        _set(prog, "use_shadows", int(bool(shadows)))
+        set_uniform(prog, "num_lights", len(self.lights))
+        set_uniform(prog, "num_faces", self.num_faces)
+        set_uniform(prog, "num_samples", self.num_samples)
+        set_uniform(prog, "use_shadows", int(bool(shadows)))
         grid_on = use_grid and self.grid is not None
-        _set(prog, "grid_enabled", int(grid_on))
+        set_uniform(prog, "grid_enabled", int(grid_on))
         if grid_on:
             info = self._grid_info
-            _set(prog, "grid_resolution", tuple(int(x) for x in info["resolution"]))
-            _set(prog, "grid_lo", tuple(float(x) for x in info["lo"]))
-            _set(prog, "grid_hi", tuple(float(x) for x in info["hi"]))
-            _set(prog, "grid_cell_size", tuple(float(x) for x in info["cell_size"]))
-            _set(prog, "grid_tol", info["tol"])
-            _set(prog, "grid_capacity", int(info["capacity"]))
-
-    def _render_shadows(self):
-        ctx = self.ctx
-        fbo = self._atlas_fbo
-        fbo.use()
-        fbo.clear(_FAR_CLEAR, 0.0, 0.0, 0.0, depth=1.0)
-        prog = self.prog_shadow
-        tile = self._tile
-        for k, (m, _rect, _params, pos, _d, ortho) in enumerate(self._view_mats):
-            light = self._shadow_tiles[k][0]
-            col, row = k % self._cols, k // self._cols
-            fbo.viewport = (col * tile, row * tile, tile, tile)
-            prog["world_to_clip"].write(_f4(m.T).tobytes())
-            _set(prog, "light_position", tuple(float(x) for x in pos))
-            d = light.direction if ortho else np.zeros(3)
-            _set(prog, "light_direction", tuple(float(x) for x in d))
-            _set(prog, "orthographic", int(ortho))
-            self._vao_shadow.render(ctx.TRIANGLES)
-
-    def _shadowed_programs(self):
-        """Compile the indirect-shadow programs (hemicube pass, lighting variant) once."""
-        if self.prog_hemi is not None:
-            return
-        ctx = self.ctx
-        self.prog_hemi = _shaders.program(ctx, "hemicube_pass.glsl")
-        self._objects.append(self.prog_hemi)
-        self.prog_lighting_shadowed = _shaders.program(ctx, "lighting.glsl",
-                                                       {"VLM_INDIRECT_SHADOWS": 1, **(
-                                                           {"VLM_HEMI_PCF": 1} if HEMI_PCF
-                                                           else {})})
-        self._objects.append(self.prog_lighting_shadowed)
-        prog = self.prog_lighting_shadowed
-        prog["g_position"].value = 0
-        prog["g_normal"].value = 1
-        prog["g_albedo_id"].value = 2
-        _set(prog, "shadow_atlas", 3)
-        _set(prog, "hemi_atlas", 4)
-        self._vao_hemi = ctx.vertex_array(
-            self.prog_hemi, [(self._scene_vbo, "3f 12x 16x", "in_position")])
-        self._empty_vao_shadowed = ctx.vertex_array(prog, [])
-        self._objects += [self._vao_hemi, self._empty_vao_shadowed]
-
-    @property
-    def _max_texture(self):
-        return int(self.ctx.info.get("GL_MAX_TEXTURE_SIZE", 16384))
-
-    def _hemi_layout(self, points=None, size=None):
-        """`(cols, rows)` of the hemicube atlas (`points` hemicubes of `size`; default:
-        the current VLM and model), `None` if it does not fit one texture."""
-        k = max(self.num_faces * self.num_samples if points is None else points, 1)
-        r = self.hemi_size if size is None else size
-        max_size = self._max_texture
-        if 3 * r > max_size:
-            return None
-        rows = -(-k // (max_size // (3 * r)))
-        cols = -(-k // rows)  # the fewest empty slots for that many rows
-        return None if rows * r > max_size else (cols, rows)
-
-    def _render_hemicubes(self):
-        """Distance maps of every VLM surface point's hemisphere (indirect shadows)."""
-        self._shadowed_programs()
-        ctx = self.ctx
-        cols, rows = self._hemi_layout()
-        r = self.hemi_size
-        size = (cols * 3 * r, rows * r)
-        if self._hemi is None or self._hemi.size != size:
-            for obj in (self._hemi_fbo, self._hemi):
-                if obj is not None:
-                    self._objects.remove(obj)
-                    obj.release()
-            self._hemi = ctx.texture(size, 1, dtype="f4")
-            self._hemi.filter = (ctx.NEAREST, ctx.NEAREST)
-            self._hemi_fbo = ctx.framebuffer([self._hemi])
-            self._objects += [self._hemi, self._hemi_fbo]
-        self.vlm_shadow_bytes = size[0] * size[1] * 4
-        prog = self.prog_hemi
-        _set(prog, "num_samples", self.num_samples)
-        _set(prog, "hemi_size", r)
-        _set(prog, "hemi_cols", cols)
-        _set(prog, "atlas_size", (float(size[0]), float(size[1])))
-        _set(prog, "near_dist", HEMI_NEAR)
-        fbo = self._hemi_fbo
-        fbo.use()
-        fbo.viewport = (0, 0) + size
-        fbo.clear(_FAR_CLEAR, 0.0, 0.0, 0.0)
-        ctx.disable(ctx.DEPTH_TEST)
-        ctx.enable(ctx.BLEND)
-        ctx.blend_equation = ctx.MIN
-        try:
-            points = self.num_faces * self.num_samples
-            n_tri = max(self.scene.triangles.shape[0], 1)
-            batch = max(1, _HEMI_BATCH // (5 * n_tri))
-            for first in range(0, points, batch):
-                _set(prog, "first_point", first)
-                self._vao_hemi.render(ctx.TRIANGLES, instances=5 * min(batch, points - first))
-        finally:
-            ctx.blend_equation = ctx.FUNC_ADD
-            ctx.disable(ctx.BLEND)
-            ctx.enable(ctx.DEPTH_TEST)
-
-    def _hemi_uniforms(self, prog):
-        cols, _ = self._hemi_layout()
-        r = self.hemi_size
-        _set(prog, "hemi_size", r)
-        _set(prog, "hemi_cols", cols)
-        _set(prog, "hemi_texel", 2.0 * math.sqrt(2.0) / r)
-        _set(prog, "hemi_offset", HEMI_OFFSET)
-        _set(prog, "hemi_bias", HEMI_BIAS)
+            set_uniform(prog, "grid_resolution", tuple(int(x) for x in info["resolution"]))
+            set_uniform(prog, "grid_lo", tuple(float(x) for x in info["lo"]))
+            set_uniform(prog, "grid_hi", tuple(float(x) for x in info["hi"]))
+            set_uniform(prog, "grid_cell_size", tuple(float(x) for x in info["cell_size"]))
+            set_uniform(prog, "grid_tol", info["tol"])
+            set_uniform(prog, "grid_capacity", int(info["capacity"]))
 
     def _render_gbuffer(self):
         cam = self.camera
@@ -622,14 +331,14 @@ class Renderer:
         near = max(float(depth.min()) * 0.99, far * 1e-4)  # 24-bit depth: keep it coarse
         vp = cam.projection_matrix(near, far) @ cam.view_matrix()
         prog = self.prog_gbuffer
-        prog["view_proj"].write(_f4(vp.T).tobytes())
-        _set(prog, "eye", tuple(float(x) for x in cam.eye))
-        _set(prog, "forward", tuple(float(x) for x in fwd))
-        _set(prog, "right", tuple(float(x) for x in right))
-        _set(prog, "up", tuple(float(x) for x in up))
+        write_matrix(prog, "view_proj", vp)
+        set_uniform(prog, "eye", tuple(float(x) for x in cam.eye))
+        set_uniform(prog, "forward", tuple(float(x) for x in fwd))
+        set_uniform(prog, "right", tuple(float(x) for x in right))
+        set_uniform(prog, "up", tuple(float(x) for x in up))
         tan_y = math.tan(cam.fov_y / 2)
-        _set(prog, "tan_half", (tan_y * cam.width / cam.height, tan_y))
-        _set(prog, "image_size", (float(cam.width), float(cam.height)))
+        set_uniform(prog, "tan_half", (tan_y * cam.width / cam.height, tan_y))
+        set_uniform(prog, "image_size", (float(cam.width), float(cam.height)))
         self.fbo_gbuffer.use()
         self.fbo_gbuffer.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
         self._vao_gbuffer.render(self.ctx.TRIANGLES)
@@ -670,22 +379,22 @@ class Renderer:
         ctx.enable(ctx.DEPTH_TEST)
         ctx.wireframe = False
         self._bind_storage()
-        if need_shadows and (update_shadows or not self._shadows_valid):
-            self._render_shadows()
-            self._shadows_valid = True
-            # the atlas is read by texelFetch in the compute and lighting passes
-            ctx.memory_barrier(ctx.TEXTURE_FETCH_BARRIER_BIT | ctx.FRAMEBUFFER_BARRIER_BIT)
+        # the atlases are read by texelFetch in the compute and lighting passes
+        barrier = ctx.TEXTURE_FETCH_BARRIER_BIT | ctx.FRAMEBUFFER_BARRIER_BIT
+        if need_shadows and (update_shadows or not self._atlas.valid):
+            self._atlas.render()
+            ctx.memory_barrier(barrier)
         mark("shadows")
         hemi = self.model.indirect_shadows and indirect
-        if hemi and not self._hemi_valid:
-            self._render_hemicubes()
-            self._hemi_valid = True
-            ctx.memory_barrier(ctx.TEXTURE_FETCH_BARRIER_BIT | ctx.FRAMEBUFFER_BARRIER_BIT)
+        if hemi and not self._hemicubes.valid:
+            self._hemicubes.render(self.num_faces, self.num_samples)
+            ctx.memory_barrier(barrier)
             mark("vlm_shadows")
         self._render_gbuffer()
-        ctx.memory_barrier(ctx.TEXTURE_FETCH_BARRIER_BIT | ctx.FRAMEBUFFER_BARRIER_BIT)
+        ctx.memory_barrier(barrier)
         mark("gbuffer")
-        self._atlas.use(3)
+        atlas = self._atlas.texture
+        atlas.use(_ATLAS_UNIT)
         if indirect and self._uploaded_radiance is None:
             prog = self.prog_phase1
             self._light_uniforms(prog, shadows, use_grid)
@@ -693,23 +402,23 @@ class Renderer:
             ctx.memory_barrier(ctx.SHADER_STORAGE_BARRIER_BIT)
         mark("phase1")
         ctx.disable(ctx.DEPTH_TEST)
-        prog = self.prog_lighting_shadowed if hemi else self.prog_lighting
+        prog, vao = self._lighting_shadowed() if hemi else (self.prog_lighting,
+                                                            self._empty_vao)
         self._light_uniforms(prog, shadows, use_grid)
         if hemi:
-            self._hemi_uniforms(prog)
-            self._hemi.use(4)
-        _set(prog, "want_direct", int(direct))
-        _set(prog, "want_indirect", int(indirect))
+            self._hemicubes.bind(prog, _HEMI_UNIT)
+        set_uniform(prog, "want_direct", int(direct))
+        set_uniform(prog, "want_indirect", int(indirect))
         self.g_position.use(0)
         self.g_normal.use(1)
         self.g_albedo.use(2)
-        self._atlas.use(3)
+        atlas.use(_ATLAS_UNIT)
         self.fbo_lighting.use()
-        (self._empty_vao_shadowed if hemi else self._empty_vao).render(ctx.TRIANGLES,
-                                                                      vertices=3)
+        vao.render(ctx.TRIANGLES, vertices=3)
         mark("lighting")
         previous_fbo.use()
 
+    # -- results ---------------------------------------------------------------------
     def _read_texture(self, tex):
         w, h = tex.size
         img = np.frombuffer(tex.read(), np.float32).reshape(h, w, 4)
@@ -750,17 +459,17 @@ class Renderer:
 
     def radiance(self) -> np.ndarray:
         """The phase-1 VLM radiance used by the last frame: `(T, 3)` float32."""
-        r = np.frombuffer(self._rad.read(), np.float32)[: 4 * self.num_faces]
+        r = np.frombuffer(self._ssbo["rad"].read(), np.float32)[: 4 * self.num_faces]
         return r.reshape(self.num_faces, 4)[:, :3].copy()
 
     def release(self):
         """Free every GL object (and the context if the renderer made it)."""
-        if self.ctx is not None and self.ctx.fbo in self._targets + self._objects:
-            self._default_fbo.use()
-        self._release_targets()
-        for obj in reversed(self._objects):
-            obj.release()
-        self._objects = []
+        if self.ctx is not None:
+            fbo = self.ctx.fbo
+            if fbo is not None and (fbo in self._targets or fbo in self._objects):
+                self._default_fbo.use()
+        self._targets.release()
+        self._objects.release()
         if self._own_ctx and self.ctx is not None:
             self.ctx.release()
         self.ctx = None

@@ -263,8 +263,7 @@ def test_model_switch_memory_limit_and_release(ctx, cornell_setup):
     """The seed model runs no hemicube pass; set_model / set_vlm switch and re-render
     the hemicubes; the memory limit picks a smaller hemicube, then refuses in one line;
     every GL object is released."""
-    from render import Renderer, render_frame
-    from render._renderer import hemicube_bytes
+    from render import Renderer, hemicube_bytes, render_frame
 
     scene, vlm, view, res = cornell_setup
     seed = render_frame(scene, vlm, view.camera, view.lights, radiance=res.radiance, ctx=ctx)
@@ -273,7 +272,7 @@ def test_model_switch_memory_limit_and_release(ctx, cornell_setup):
         with Renderer(scene, view.camera, view.lights, ctx=ctx) as r:
             r.set_vlm(vlm, radiance=res.radiance)
             r.render(timings=True)
-            assert "vlm_shadows" not in r.timings and r.prog_hemi is None
+            assert "vlm_shadows" not in r.timings and not r.hemicubes_compiled
             np.testing.assert_array_equal(r.read(), seed)
             r.set_model("shadowed")
             r.set_radiance(res.radiance)

@@ -67,18 +67,27 @@ class Camera(eqx.Module):
         true_up = np.cross(right, fwd)
         return fwd, right, true_up
 
-    def view_matrix(self) -> np.ndarray:
-        """World-to-camera `(4, 4)` matrix in the OpenGL convention (camera looks down -z)."""
-        fwd, right, up = self.basis()
+    @staticmethod
+    def look_at(eye, forward, up) -> np.ndarray:
+        """World-to-view `(4, 4)` matrix in the OpenGL convention (the view looks down
+        -z) for an `eye` position, a `forward` direction and an `up` hint not parallel to
+        it (the basis of :meth:`basis`). Shared by :meth:`view_matrix` and the real-time
+        renderer's light views."""
+        fwd = np.asarray(forward, np.float64)
+        fwd = fwd / np.linalg.norm(fwd)
+        right = np.cross(fwd, up)
+        right = right / np.linalg.norm(right)
+        true_up = np.cross(right, fwd)
         m = np.eye(4)
-        m[0, :3], m[1, :3], m[2, :3] = right, up, -fwd
-        m[:3, 3] = -m[:3, :3] @ self.eye
+        m[0, :3], m[1, :3], m[2, :3] = right, true_up, -fwd
+        m[:3, 3] = -m[:3, :3] @ np.asarray(eye, np.float64)
         return m
 
-    def projection_matrix(self, near: float = 0.01, far: float = 100.0) -> np.ndarray:
-        """OpenGL perspective `(4, 4)` matrix for this camera's fov and aspect."""
-        f = 1.0 / np.tan(self.fov_y / 2)
-        aspect = self.width / self.height
+    @staticmethod
+    def perspective(fov_y: float, aspect: float, near: float, far: float) -> np.ndarray:
+        """OpenGL perspective `(4, 4)` matrix: full vertical field of view `fov_y`
+        (radians), `aspect` = width / height, clip planes `near`, `far` (metres)."""
+        f = 1.0 / np.tan(fov_y / 2)
         m = np.zeros((4, 4))
         m[0, 0] = f / aspect
         m[1, 1] = f
@@ -86,6 +95,14 @@ class Camera(eqx.Module):
         m[2, 3] = 2 * far * near / (near - far)
         m[3, 2] = -1.0
         return m
+
+    def view_matrix(self) -> np.ndarray:
+        """World-to-camera `(4, 4)` matrix in the OpenGL convention (camera looks down -z)."""
+        return self.look_at(self.eye, self.target - self.eye, self.up)
+
+    def projection_matrix(self, near: float = 0.01, far: float = 100.0) -> np.ndarray:
+        """OpenGL perspective `(4, 4)` matrix for this camera's fov and aspect."""
+        return self.perspective(self.fov_y, self.width / self.height, near, far)
 
     def rays(self, jitter: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Primary rays, one per pixel, row-major (row 0 at the top).
