@@ -13,11 +13,19 @@ distance map per VLM face sample (rendered once per VLM upload).
 - :func:`hemicube_bytes`: GPU memory of the shadowed model's hemicubes.
 - :func:`create_context`: a headless context, or one clear error saying what to install.
 - :class:`Display`: tone-mapped output and the VLM wireframe for a window (the viewer).
+- :func:`run_viewer`: the interactive viewer (`vlmfit view`), with its parts
+  :class:`ViewerState` (keys), :class:`OrbitCamera` (mouse) and :class:`VlmWatcher`
+  (live reload of a VLM file); :class:`ViewerResult` is what a session returns.
 """
 
 from ._context import check_context as check_context
 from ._context import create_context as create_context
 from ._display import Display as Display
 from ._hemicubes import hemicube_bytes as hemicube_bytes
+from ._orbit import OrbitCamera as OrbitCamera
 from ._renderer import Renderer as Renderer
 from ._renderer import render_frame as render_frame
+from ._viewer import ViewerResult as ViewerResult
+from ._viewer import ViewerState as ViewerState
+from ._viewer import run_viewer as run_viewer
+from ._watcher import VlmWatcher as VlmWatcher

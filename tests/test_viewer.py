@@ -1,4 +1,5 @@
-"""`vlmfit view`: the VLM file watcher, the orbit camera, and a screenshot under Xvfb."""
+"""`vlmfit view` (render.run_viewer): the VLM file watcher, the orbit camera, the key
+state, and screenshots under Xvfb."""
 
 from __future__ import annotations
 
@@ -12,7 +13,7 @@ import numpy as np
 import pytest
 
 import vlmfit
-from vlmfit.commands.view import OrbitCamera, VlmWatcher
+from render import OrbitCamera, ViewerState, VlmWatcher
 
 
 def test_watcher_reloads_when_the_file_changes(tmp_path, cornell):
@@ -45,6 +46,30 @@ def test_orbit_camera_starts_at_the_view(cornell):
     orbit.zoom(2)
     moved = orbit.camera(64, 48)
     assert np.linalg.norm(moved.target - moved.eye) < np.linalg.norm(cam.target - cam.eye)
+
+
+def test_viewer_state_keys():
+    s = ViewerState("indirect", grid=True)
+    assert (s.direct, s.indirect, s.grid, s.wire, s.shadows) == (False, True, True, False, True)
+    s.press_all("1 w")
+    assert (s.direct, s.indirect, s.wire) == (True, False, True)
+    s.press_all("3GS++-")
+    assert (s.direct, s.indirect, s.grid, s.shadows) == (True, True, False, False)
+    assert s.exposure == pytest.approx(1.25)
+    s.press("G")
+    assert s.grid
+    no_grid = ViewerState()
+    no_grid.press("G")  # nothing to toggle without a grid
+    assert not no_grid.grid
+    s.press("R")
+    assert s.reload and not s.quit
+    s.press("q")
+    assert s.quit
+    with pytest.raises(vlmfit.VlmfitError, match="unknown key 'X'") as exc:
+        ViewerState().press_all("1X")
+    assert "\n" not in str(exc.value)
+    with pytest.raises(vlmfit.VlmfitError, match="unknown mode"):
+        ViewerState("all")
 
 
 @pytest.fixture
