@@ -5,7 +5,8 @@
 - **Table 5.3**: frame time versus the candidate list size (10 ... 120 slots per cell)
   of a 50^3 grid, for a large VLM.
 
-Scene: Sponza (`../shared/scenes/sponza-dabrovic/sponza.obj`, read in place) seen from
+Scene: Sponza (`vlmfit.scene_path("sponza-dabrovic", "sponza.obj")`: the scenes folder
+of `$VLMFIT_SCENES`, default `../shared/scenes`, read in place) seen from
 inside the atrium, its point light (6 shadow-map tiles); VLMs made by decimating the
 scene with fast-simplification (largest faces kept to reach the count exactly), 5 cm
 behind the real surfaces, colours and ids from the nearest scene face.
@@ -35,8 +36,9 @@ import time
 
 import numpy as np
 
-SPONZA = os.path.abspath(os.path.join(os.path.dirname(__file__), "..", "..", "shared",
-                                      "scenes", "sponza-dabrovic", "sponza.obj"))
+import vlmfit
+
+SPONZA = vlmfit.scene_path("sponza-dabrovic", "sponza.obj")
 SIZES_5_1 = tuple(range(20, 241, 20))
 LISTS_5_3 = tuple(range(10, 121, 10))
 # the seed's GTX 950 figures (ms)
@@ -53,11 +55,8 @@ def make_sponza_vlm(scene, count: int, offset: float = 0.05):
     import fast_simplification
     from scipy.spatial import cKDTree
 
-    import vlmfit
-    from vlmfit._vlm_build import weld
-
     tri = scene.triangles.astype(np.float64)
-    verts, faces = weld(tri, np.zeros(tri.shape[0], np.int32), decimals=4)
+    verts, faces = vlmfit.weld(tri, np.zeros(tri.shape[0], np.int32), decimals=4)
     target = 1.0 - min(1.0, 1.5 * count / faces.shape[0])
     if target > 0:
         verts, faces = fast_simplification.simplify(verts, faces, target_reduction=target)
@@ -76,8 +75,6 @@ def make_sponza_vlm(scene, count: int, offset: float = 0.05):
 
 def bench_camera(width: int, height: int):
     """Inside Sponza's atrium, looking along it."""
-    import vlmfit
-
     return vlmfit.Camera((-11.0, 2.5, 0.5), (6.0, 5.0, -0.5), (0.0, 1.0, 0.0),
                          math.radians(60.0), width, height)
 
@@ -136,8 +133,6 @@ def time_gl(renderer, repeats: int) -> dict:
 def time_jax(scene, vlm, camera, lights, grid, gbuffer, repeats: int) -> tuple[float, float]:
     """Median and spread (ms) of `vlmfit.render_view` with a reused G-buffer (after one
     warm-up call that compiles)."""
-    import vlmfit
-
     def once():
         r = vlmfit.render_view(scene, vlm, camera, lights, grid=grid, gbuffer=gbuffer)
         np.asarray(r.combined)
@@ -179,8 +174,6 @@ def table_5_1(scene, renderer, sizes=SIZES_5_1, width=1280, height=720, jax_size
     """Frame time vs VLM size without a grid. Rows: `lights`, `gl_ms`, `gl_ms_spread`,
     `gl_small_ms` (GL at the JAX resolution), `jax_ms`, `jax_ms_spread` (NaN when
     `jax_size` is None), pass breakdown, `seed_gtx950_ms`."""
-    import vlmfit
-
     lights = scene.lights
     cam = bench_camera(width, height)
     rows = []
@@ -212,14 +205,11 @@ def table_5_3(scene, renderer, lists=LISTS_5_3, resolution=50, vlm_faces=10000,
     non-empty slots at visible points), `gl_ms`, `gl_ms_spread`, `gl_small_ms`, `jax_ms`,
     `jax_ms_spread`, pass breakdown, `seed_gtx950_ms`; the grid build time is in
     `build_s`."""
-    import vlmfit
-    from vlmfit._grid import build_grid
-
     lights = scene.lights
     vlm = make_sponza_vlm(scene, vlm_faces)
     t0 = time.perf_counter()
-    full = build_grid(vlm, resolution=(resolution,) * 3, capacity=max(lists), range=range_,
-                      bounds=padded_bounds(scene))
+    full = vlmfit.build_grid(vlm, resolution=(resolution,) * 3, capacity=max(lists),
+                             range=range_, bounds=padded_bounds(scene))
     build_s = time.perf_counter() - t0
     progress(f"  5.3  grid {resolution}^3 for {vlm.num_faces} faces, capacity {max(lists)}, "
              f"range {range_}: built in {build_s:.1f} s")
@@ -328,13 +318,12 @@ def bench_render(out_dir: str = "out/bench_render", quick: bool = False, repeats
     `machine.txt` into `out_dir` (`shadow_size`: shadow-map tile texels). `quick`: 3
     sizes / list sizes, 320x180 GL, 160x90 JAX, 2 repeats, a 2,000-face VLM for the grid.
     Returns `{"5.1": rows, "5.3": rows, "machine": str}`."""
-    import vlmfit
     from render import Renderer
 
     sizes, lists = SIZES_5_1, LISTS_5_3
     if quick:
         sizes, lists = (20, 120, 240), (10, 60, 120)
-        width, height, jax_size = 320, 180, (160, 90)
+        width, height, jax_size = 320, 180, (160, 90) if jax_size else None
         repeats, jax_repeats, grid_faces = 2, 1, 2000
     os.makedirs(out_dir, exist_ok=True)
     scene = vlmfit.load_scene(scene_path, width=width, height=height)

@@ -7,6 +7,11 @@ ray casting may pick different faces right at an edge). Direct light uses shadow
 in GL and shadow rays in JAX: they agree only away from shadow boundaries, so that test
 masks pixels within 2 pixels of a change of ray-traced visibility and uses a looser
 tolerance.
+
+Every GL-vs-JAX comparison goes through :func:`assert_parity`: on failure it writes the
+GL image, the JAX image and their difference (EXR, and PNG at the reference's exposure)
+into the test's `parity_out` folder (`$VLMFIT_TEST_OUT/<test>` if set, else pytest's
+`tmp_path`) and names the folder in the assertion message.
 """
 
 from __future__ import annotations
@@ -48,6 +53,79 @@ def rel_l2(a, b, mask):
     return float(np.linalg.norm((a - b)[mask]) / np.linalg.norm(b[mask]))
 
 
+def allclose_excess(got, want, rtol=1e-7, atol=0.0) -> float:
+    """The largest `|got - want| - rtol |want|`: `np.testing.assert_allclose(got, want,
+    rtol, atol)` passes where this is `<= atol` (NaN where either is NaN)."""
+    got, want = np.asarray(got, np.float64), np.asarray(want, np.float64)
+    return float(np.max(np.abs(got - want) - rtol * np.abs(want), initial=-np.inf))
+
+
+@pytest.fixture
+def parity_out(request, tmp_path):
+    """Where failing parity checks write their images: `$VLMFIT_TEST_OUT/<test name>`,
+    else the test's `tmp_path`."""
+    root = os.environ.get("VLMFIT_TEST_OUT")
+    if not root:
+        return str(tmp_path)
+    return os.path.join(root, request.node.name.replace("/", "_"))
+
+
+def _finite(img):
+    return np.nan_to_num(np.asarray(img, np.float32), nan=0.0, posinf=3e38, neginf=-3e38)
+
+
+def write_parity_images(out_dir, name, gl, ref, mask=None) -> str:
+    """Write `{name}_gl`, `{name}_jax` and `{name}_error` (`|gl - ref|`, zero outside
+    `mask`) as EXR and PNG (`(H, W)`, `(H, W, 1)` or `(H, W, 3)`; non-finite values
+    clamped); returns the folder."""
+    gl, ref = np.asarray(gl, np.float32), np.asarray(ref, np.float32)
+    err = np.abs(gl - ref)
+    err = np.where(np.isfinite(err), err, 3e38)
+    if mask is not None:
+        m = np.asarray(mask, bool)
+        err = np.where(m.reshape(m.shape + (1,) * (err.ndim - m.ndim)), err, 0.0)
+    os.makedirs(out_dir, exist_ok=True)
+    finite_ref = ref[np.isfinite(ref)]
+    top = float(np.percentile(np.abs(finite_ref), 99)) if finite_ref.size else 0.0
+    exposure = 1.0 / top if top > 0 else 1.0
+    err_top = float(err.max()) if err.size else 0.0
+    for label, img, exp in (("gl", gl, exposure), ("jax", ref, exposure),
+                            ("error", err, 1.0 / err_top if err_top > 0 else 1.0)):
+        vlmfit.write_exr(os.path.join(out_dir, f"{name}_{label}.exr"), _finite(img))
+        vlmfit.write_png(os.path.join(out_dir, f"{name}_{label}.png"), _finite(img), exp)
+    return out_dir
+
+
+def assert_parity(out_dir, name, gl, ref, mask=None, **checks):
+    """Assert `value <= tol` for every `label=(value, tol)` in `checks`; on failure write
+    the GL, JAX and error images (:func:`write_parity_images`) and name the folder."""
+    failed = [f"{label} {value:.3g} > {tol:.3g}" for label, (value, tol) in checks.items()
+              if not value <= tol]
+    if failed:
+        where = write_parity_images(out_dir, name, gl, ref, mask)
+        raise AssertionError(f"{name}: {', '.join(failed)}; GL, JAX and |GL - JAX| images "
+                             f"({name}_gl/_jax/_error .exr/.png) in {where}")
+
+
+def test_parity_failure_writes_images(tmp_path):
+    """The helper itself: a failing check writes the three images and names them."""
+    ref = np.ones((4, 5, 3), np.float32)
+    gl = ref.copy()
+    gl[1, 2] = (2.0, np.nan, 1.0)
+    assert_parity(str(tmp_path / "pass"), "same", ref, ref, l2=(0.0, 0.0))
+    assert not (tmp_path / "pass").exists()
+    out = str(tmp_path / "fail")
+    with pytest.raises(AssertionError, match=r"broken: l2 nan > 0\.1.* in .*fail") as exc:
+        assert_parity(out, "broken", gl, ref, np.ones((4, 5), bool),
+                      l2=(rel_l2(gl, ref, np.ones((4, 5), bool)), 0.1), within=(0.0, 1.0))
+    assert "within" not in str(exc.value)  # only the failed checks are named
+    for label in ("gl", "jax", "error"):
+        for ext in ("exr", "png"):
+            assert os.path.isfile(os.path.join(out, f"broken_{label}.{ext}"))
+    err = vlmfit.read_image(os.path.join(out, "broken_error.exr"))
+    assert err[1, 2, 0] == 1.0 and err[1, 2, 1] > 1e38 and err[0, 0].max() == 0.0
+
+
 @pytest.fixture(scope="module")
 def cornell_setup():
     scene = vlmfit.load_scene("cornell", width=SIZE, height=SIZE)
@@ -79,7 +157,7 @@ def test_include_preprocessor_expands_once():
     assert src.startswith("#version 430")
 
 
-def test_form_factor_kernel_matches_jax(ctx, rng):
+def test_form_factor_kernel_matches_jax(ctx, rng, parity_out):
     """form_factor.glsl in a compute shader vs vlmfit.form_factor_pairs."""
     from render import _shaders
 
@@ -115,12 +193,13 @@ void main() {
         for obj in (prog, b_in, b_out):
             obj.release()
     want = np.asarray(vlmfit.form_factor_pairs(p, nrm, tri))
-    assert np.all(np.isfinite(got))
-    np.testing.assert_allclose(got, want, atol=2e-6)
-    assert np.all(got[:64] == 0.0)
+    assert_parity(parity_out, "form_factor", got.reshape(64, 64), want.reshape(64, 64),
+                  non_finite=(int((~np.isfinite(got)).sum()), 0),
+                  allclose_excess=(allclose_excess(got, want), 2e-6),
+                  zero_area=(float(np.abs(got[:64]).max()), 0.0))
 
 
-def test_gbuffer_matches_ray_cast(ctx, cornell_setup):
+def test_gbuffer_matches_ray_cast(ctx, cornell_setup, parity_out):
     from render import Renderer
 
     scene, vlm, view, res = cornell_setup
@@ -131,14 +210,16 @@ def test_gbuffer_matches_ray_cast(ctx, cornell_setup):
         r.render(indirect_only=True)
         g = r.read_gbuffer()
     shape = (SIZE, SIZE, 3)
-    np.testing.assert_array_equal(g["ids"][keep], gb.ids.reshape(SIZE, SIZE)[keep])
-    np.testing.assert_allclose(g["position"][keep], gb.position.reshape(shape)[keep],
-                               atol=2e-6)
-    np.testing.assert_allclose(g["normal"][keep], gb.normal.reshape(shape)[keep], atol=1e-6)
-    np.testing.assert_allclose(g["albedo"][keep], gb.albedo.reshape(shape)[keep], atol=1e-7)
+    ids = gb.ids.reshape(SIZE, SIZE)
+    assert_parity(parity_out, "ids", g["ids"].astype(np.float32), ids.astype(np.float32),
+                  keep, mismatched=(int((g["ids"] != ids)[keep].sum()), 0))
+    for name, tol in (("position", 2e-6), ("normal", 1e-6), ("albedo", 1e-7)):
+        want = getattr(gb, name).reshape(shape)
+        assert_parity(parity_out, name, g[name], want, keep,
+                      allclose_excess=(allclose_excess(g[name][keep], want[keep]), tol))
 
 
-def test_indirect_parity_dense(ctx, cornell_setup):
+def test_indirect_parity_dense(ctx, cornell_setup, parity_out):
     from render import render_frame
 
     scene, vlm, view, res = cornell_setup
@@ -146,29 +227,30 @@ def test_indirect_parity_dense(ctx, cornell_setup):
     img = render_frame(scene, vlm, view.camera, view.lights, indirect_only=True,
                        radiance=res.radiance, ctx=ctx)
     assert img.shape == (SIZE, SIZE, 3) and img.dtype == np.float32
-    assert rel_l2(img, res.indirect, keep) <= 1e-4
+    assert_parity(parity_out, "indirect", img, res.indirect, keep,
+                  rel_l2=(rel_l2(img, res.indirect, keep), 1e-4))
 
 
-def test_indirect_parity_grid(ctx, cornell_setup):
+def test_indirect_parity_grid(ctx, cornell_setup, parity_out):
     from render import render_frame
-    from vlmfit._grid import build_grid
 
     scene, vlm, view, res = cornell_setup
-    grid = build_grid(vlm, resolution=(6, 6, 6), capacity=48, range=4.0,
-                      bounds=_padded_bounds(scene))
+    grid = vlmfit.build_grid(vlm, resolution=(6, 6, 6), capacity=48, range=4.0,
+                             bounds=_padded_bounds(scene))
     ref = vlmfit.render_view(scene, vlm, view.camera, view.lights, grid=grid,
                              gbuffer=res.gbuffer, indirect_only=True)
     keep = ~res.gbuffer.edge_mask()
     img = render_frame(scene, vlm, view.camera, view.lights, grid=grid, indirect_only=True,
                        radiance=ref.radiance, ctx=ctx)
-    assert rel_l2(img, ref.indirect, keep) <= 1e-4
+    assert_parity(parity_out, "indirect_grid", img, ref.indirect, keep,
+                  rel_l2=(rel_l2(img, ref.indirect, keep), 1e-4))
     # and the grid really restricts the sum: a 1-slot grid gives a different image
     small = render_frame(scene, vlm, view.camera, view.lights, grid=grid.truncate(1),
                          indirect_only=True, radiance=ref.radiance, ctx=ctx)
     assert rel_l2(small, ref.indirect, keep) > 1e-2
 
 
-def test_gpu_phase1_matches_jax(ctx, cornell_setup):
+def test_gpu_phase1_matches_jax(ctx, cornell_setup, parity_out):
     from render import Renderer
 
     scene, vlm, view, res = cornell_setup
@@ -179,12 +261,14 @@ def test_gpu_phase1_matches_jax(ctx, cornell_setup):
         r.render(indirect_only=True, shadows=True)
         shadowed = r.radiance()
     want = np.asarray(vlmfit.vlm_face_radiance(scene, vlm, view.lights, shadows=False))
-    np.testing.assert_allclose(unshadowed, want, rtol=1e-5, atol=1e-7)
+    assert_parity(parity_out, "radiance_unshadowed", unshadowed[None], want[None],
+                  allclose_excess=(allclose_excess(unshadowed, want, rtol=1e-5), 1e-7))
     want = res.radiance
     # shadow maps vs shadow rays: the same faces are lit except near shadow boundaries
     agree = np.all(np.isclose(shadowed, want, rtol=1e-4, atol=1e-6), axis=1)
-    assert agree.mean() >= 0.9
-    assert rel_l2(shadowed, want, np.ones(len(want), bool)) <= 0.05
+    assert_parity(parity_out, "radiance_shadowed", shadowed[None], want[None],
+                  faces_disagreeing=(1.0 - agree.mean(), 0.1),
+                  rel_l2=(rel_l2(shadowed, want, np.ones(len(want), bool)), 0.05))
 
 
 @pytest.fixture(scope="module")
@@ -204,16 +288,14 @@ def _robust_errors(img, ref, mask):
     return rel_l2(img, ref, mask), float(np.percentile(err, 99))
 
 
-def test_shadowed_indirect_parity_dense_and_grid(ctx, shadowed_setup):
+def test_shadowed_indirect_parity_dense_and_grid(ctx, shadowed_setup, parity_out):
     """Indirect shadows from hemicubes (GL) vs ray casting (vlmfit.vlm_occlusion), with
     the JAX model's phase 1 uploaded, on the Cornell box (60 faces x 4 samples, 64^2
     pixels away from edges). Binary visibility differs only where a ray passes within
-    about a texel of an occluder's silhouette, so a robust statistic: measured (llvmpipe,
-    128^2 hemicubes, 2x2 PCF) relative L2 5.1e-3 and 99th-percentile pixel error 9.0e-3
-    of the image maximum, dense and grid alike (the seed model's gap to the shadowed one
-    is 0.24 relative L2)."""
+    about a texel of an occluder's silhouette, so a robust statistic: relative L2 and
+    the 99th-percentile pixel error (of the image maximum), dense and grid alike, with
+    tolerances well below the seed model's gap to the shadowed one (checked too)."""
     from render import render_frame
-    from vlmfit._grid import build_grid
 
     scene, vlm, view, ref = shadowed_setup
     keep = ~ref.gbuffer.edge_mask()
@@ -221,12 +303,13 @@ def test_shadowed_indirect_parity_dense_and_grid(ctx, shadowed_setup):
                        radiance=ref.radiance, ctx=ctx, model="shadowed")
     l2, p99 = _robust_errors(img, ref.indirect, keep)
     print(f"shadowed indirect, dense: rel L2 {l2:.2e}, p99 {p99:.2e}")
-    assert l2 <= 1e-2 and p99 <= 2e-2
+    assert_parity(parity_out, "shadowed", img, ref.indirect, keep, rel_l2=(l2, 1e-2),
+                  p99=(p99, 2e-2))
     seed = render_frame(scene, vlm, view.camera, view.lights, indirect_only=True,
                         radiance=ref.radiance, ctx=ctx)
     assert rel_l2(seed, ref.indirect, keep) > 0.1  # the shadows matter here
-    grid = build_grid(vlm, resolution=(6, 6, 6), capacity=48, range=4.0,
-                      bounds=_padded_bounds(scene))
+    grid = vlmfit.build_grid(vlm, resolution=(6, 6, 6), capacity=48, range=4.0,
+                             bounds=_padded_bounds(scene))
     ref_g = vlmfit.render_view(scene, vlm, view.camera, view.lights, grid=grid,
                                gbuffer=ref.gbuffer, indirect_only=True, model="shadowed")
     img_g = render_frame(scene, vlm, view.camera, view.lights, grid=grid,
@@ -234,13 +317,15 @@ def test_shadowed_indirect_parity_dense_and_grid(ctx, shadowed_setup):
                          model="shadowed")
     l2, p99 = _robust_errors(img_g, ref_g.indirect, keep)
     print(f"shadowed indirect, grid: rel L2 {l2:.2e}, p99 {p99:.2e}")
-    assert l2 <= 1e-2 and p99 <= 2e-2
+    assert_parity(parity_out, "shadowed_grid", img_g, ref_g.indirect, keep,
+                  rel_l2=(l2, 1e-2), p99=(p99, 2e-2))
 
 
-def test_gpu_phase1_quadrature_matches_jax(ctx, shadowed_setup):
+def test_gpu_phase1_quadrature_matches_jax(ctx, shadowed_setup, parity_out):
     """Phase 1 averaged over 4 samples per face on the GPU vs
     vlmfit.vlm_face_radiance(quadrature=2): exact without shadows; with shadow maps
-    (vs shadow rays) measured 57 of 60 faces agree to 1e-4 and relative L2 8.2e-3."""
+    (vs shadow rays) most faces agree to 1e-4, the rest differ where a sample sits near
+    a shadow boundary."""
     from render import Renderer
 
     scene, vlm, view, ref = shadowed_setup
@@ -252,11 +337,13 @@ def test_gpu_phase1_quadrature_matches_jax(ctx, shadowed_setup):
         shadowed = r.radiance()
     want = np.asarray(vlmfit.vlm_face_radiance(scene, vlm, view.lights, shadows=False,
                                                quadrature=2))
-    np.testing.assert_allclose(unshadowed, want, rtol=1e-5, atol=1e-7)
+    assert_parity(parity_out, "radiance_unshadowed", unshadowed[None], want[None],
+                  allclose_excess=(allclose_excess(unshadowed, want, rtol=1e-5), 1e-7))
     want = ref.radiance
     agree = np.all(np.isclose(shadowed, want, rtol=1e-4, atol=1e-6), axis=1)
-    assert agree.mean() >= 0.9
-    assert rel_l2(shadowed, want, np.ones(len(want), bool)) <= 0.03
+    assert_parity(parity_out, "radiance_shadowed", shadowed[None], want[None],
+                  faces_disagreeing=(1.0 - agree.mean(), 0.1),
+                  rel_l2=(rel_l2(shadowed, want, np.ones(len(want), bool)), 0.03))
 
 
 def test_model_switch_memory_limit_and_release(ctx, cornell_setup):
@@ -298,7 +385,7 @@ def test_model_switch_memory_limit_and_release(ctx, cornell_setup):
     finally:
         for name in names:
             delattr(ctx, name)
-    # 60 faces x 4 samples: 47 MB at 128^2, 12 MB at 64^2
+    # a budget of the 64^2 hemicubes' bytes: 128^2 does not fit, 64^2 does
     budget = hemicube_bytes(vlm.num_faces, 4, 64)
     with Renderer(scene, view.camera, view.lights, ctx=ctx, model="shadowed",
                   max_vlm_shadow_bytes=budget) as r:
@@ -309,6 +396,44 @@ def test_model_switch_memory_limit_and_release(ctx, cornell_setup):
         with pytest.raises(vlmfit.VlmfitError, match="use the seed model") as exc:
             r.set_vlm(vlm)
         assert "\n" not in str(exc.value)
+
+
+def test_display_wireframe_follows_each_upload(ctx, cornell_setup):
+    """The wireframe overlay shows the VLM uploaded last, also when that VLM has the id
+    of the one drawn before (a reloaded VLM can take a freed one's place in memory):
+    simulated by one object whose vertices change between uploads."""
+    from render import Display, Renderer
+
+    scene, vlm, view, res = cornell_setup
+    held = vlmfit.VLM(vlm.vertices, vlm.faces, vlm.colors, vlm.ids)
+    bound = ctx.fbo if ctx.fbo is not None else ctx.detect_framebuffer(0)
+    tex = ctx.texture((SIZE, SIZE), 4, dtype="f4")
+    fbo = ctx.framebuffer([tex])
+    displays = [Display(ctx), Display(ctx)]
+
+    def wire(display, r):
+        fbo.clear(0.0, 0.0, 0.0, 0.0)
+        display.draw_wireframe(r, fbo)
+        return np.frombuffer(fbo.read(components=4, dtype="f4"), np.float32).reshape(
+            SIZE, SIZE, 4)[..., 3] > 0
+
+    try:
+        with Renderer(scene, view.camera, view.lights, ctx=ctx) as r:
+            r.set_vlm(held, radiance=res.radiance)
+            r.render()
+            first = wire(displays[0], r)
+            # another VLM at the same id: what an id-keyed cache cannot tell apart
+            object.__setattr__(held, "vertices", np.asarray(vlm.vertices) + [0.05, 0, 0])
+            r.set_vlm(held, radiance=res.radiance)
+            r.render()
+            got = wire(displays[0], r)
+            want = wire(displays[1], r)  # a fresh cache
+    finally:
+        bound.use()  # not our framebuffer, which is released now
+        for obj in displays + [fbo, tex]:
+            obj.release()
+    assert first.sum() > 50 and (want != first).any()
+    np.testing.assert_array_equal(got, want)
 
 
 def _shadow_boundary(scene, gb, lights, radius=2):
@@ -325,7 +450,7 @@ def _shadow_boundary(scene, gb, lights, radius=2):
     return out
 
 
-def test_direct_parity_all_light_types(ctx, cornell_setup):
+def test_direct_parity_all_light_types(ctx, cornell_setup, parity_out):
     """Point, spot and directional lights: exact without shadows; with shadow maps,
     relative L2 <= 2e-3 away from shadow boundaries (shadow rays vs shadow maps)."""
     from render import Renderer
@@ -350,7 +475,8 @@ def test_direct_parity_all_light_types(ctx, cornell_setup):
         r.render(shadows=True)
         shadowed = r.read("direct")
     ref_free = vlmfit.render_view(scene, vlm, view.camera, lights, shadows=False, gbuffer=gb)
-    assert rel_l2(free, ref_free.direct, keep) <= 1e-5
+    assert_parity(parity_out, "direct_unshadowed", free, ref_free.direct, keep,
+                  rel_l2=(rel_l2(free, ref_free.direct, keep), 1e-5))
     ref = vlmfit.render_view(scene, vlm, view.camera, lights, shadows=True, gbuffer=gb)
     for k in range(len(lights)):  # every light lights something
         e = vlmfit.light_irradiance(lights[k], gb.position, gb.normal)
@@ -359,7 +485,8 @@ def test_direct_parity_all_light_types(ctx, cornell_setup):
     assert interior.mean() > 0.3
     err = rel_l2(shadowed, ref.direct, interior)
     print(f"direct with shadow maps: rel L2 {err:.2e} on {interior.mean():.0%} of pixels")
-    assert err <= 2e-3
+    assert_parity(parity_out, "direct_shadowed", shadowed, ref.direct, interior,
+                  rel_l2=(err, 2e-3))
 
 
 def test_no_lights_and_light_updates(ctx, cornell_setup):
@@ -378,7 +505,7 @@ def test_no_lights_and_light_updates(ctx, cornell_setup):
     np.testing.assert_array_equal(again, fresh)
 
 
-def test_cli_backends_agree(tmp_path, cornell_setup):
+def test_cli_backends_agree(tmp_path, cornell_setup, parity_out):
     """`vlmfit render --backend gl` vs `--backend jax`, indirect only, dense and grid."""
     from vlmfit.cli import main
 
@@ -391,14 +518,15 @@ def test_cli_backends_agree(tmp_path, cornell_setup):
     runs = ((["--model", "seed"], 1e-4),
             (["--model", "seed", "--grid", "4", "4", "4", "--capacity", "40"], 1e-4),
             ([], 1e-2))  # the default, shadowed: hemicubes vs shadow rays
-    for extra, tol in runs:
+    for k, (extra, tol) in enumerate(runs):
         imgs = {}
         for backend in ("gl", "jax"):
             out = str(tmp_path / f"{backend}.exr")
             assert main(["render", "--view", view_path, "--out", out, "--indirect-only",
                          "--backend", backend] + extra) == 0
             imgs[backend] = vlmfit.read_image(out)
-        assert rel_l2(imgs["gl"], imgs["jax"], keep) <= tol
+        assert_parity(parity_out, f"cli_{k}", imgs["gl"], imgs["jax"], keep,
+                      rel_l2=(rel_l2(imgs["gl"], imgs["jax"], keep), tol))
 
 
 def _count_objects(ctx):
@@ -458,22 +586,21 @@ def test_no_leaks_over_100_renders(ctx, cornell_setup):
             delattr(ctx, name)
 
 
-@pytest.mark.skipif(not os.path.isdir(os.path.join(os.path.dirname(__file__), "..", "..",
-                                                   "shared", "scenes", "sponza-dabrovic")),
-                    reason="../shared/scenes/sponza-dabrovic not present")
+SPONZA = vlmfit.scene_path("sponza-dabrovic", "sponza.obj")
+
+
+@pytest.mark.skipif(not os.path.isfile(SPONZA),
+                    reason=f"scene not found: {SPONZA} (set VLMFIT_SCENES)")
 @pytest.mark.slow
-def test_large_scene_renders(ctx):
+def test_large_scene_renders(ctx, parity_out):
     """Sponza with a decimated VLM and a grid renders without GL errors, finite values."""
     from experiments.bench_render import bench_camera, make_sponza_vlm
     from render import Renderer
-    from vlmfit._grid import build_grid
 
-    scene = vlmfit.load_scene(os.path.join(os.path.dirname(__file__), "..", "..", "shared",
-                                           "scenes", "sponza-dabrovic", "sponza.obj"),
-                              width=96, height=54)
+    scene = vlmfit.load_scene(SPONZA, width=96, height=54)
     vlm = make_sponza_vlm(scene, 200)
-    grid = build_grid(vlm, resolution=(10, 10, 10), capacity=16, range=2.5,
-                      bounds=_padded_bounds(scene))
+    grid = vlmfit.build_grid(vlm, resolution=(10, 10, 10), capacity=16, range=2.5,
+                             bounds=_padded_bounds(scene))
     cam = bench_camera(96, 54)  # inside the atrium
     with Renderer(scene, cam, scene.lights, ctx=ctx) as r:
         r.set_vlm(vlm, grid=grid)
@@ -483,6 +610,8 @@ def test_large_scene_renders(ctx):
         gb = r.read_gbuffer()
     ref = vlmfit.render_gbuffer(scene, cam)
     keep = ~ref.edge_mask()
+    ids = ref.ids.reshape(54, 96)
     # rasterised visibility agrees with ray casting away from object edges
-    agree = gb["ids"][keep] == ref.ids.reshape(54, 96)[keep]
-    assert agree.mean() > 0.99
+    agree = gb["ids"][keep] == ids[keep]
+    assert_parity(parity_out, "ids", gb["ids"].astype(np.float32), ids.astype(np.float32),
+                  keep, mismatched=(1.0 - agree.mean(), 0.01))
