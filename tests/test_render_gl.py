@@ -8,10 +8,10 @@ in GL and shadow rays in JAX: they agree only away from shadow boundaries, so th
 masks pixels within 2 pixels of a change of ray-traced visibility and uses a looser
 tolerance.
 
-Every GL-vs-JAX comparison goes through :func:`assert_parity`: on failure it writes the
-GL image, the JAX image and their difference (EXR, and PNG at the reference's exposure)
-into the test's `parity_out` folder (`$VLMFIT_TEST_OUT/<test>` if set, else pytest's
-`tmp_path`) and names the folder in the assertion message.
+Every GL-vs-JAX comparison goes through `assert_parity` (tests/_parity.py): on failure
+it writes the GL image, the JAX image and their difference (EXR, and PNG at the
+reference's exposure) into the test's `parity_out` folder (`$VLMFIT_TEST_OUT/<test>` if
+set, else pytest's `tmp_path`) and names the folder in the assertion message.
 """
 
 from __future__ import annotations
@@ -23,6 +23,8 @@ import numpy as np
 import pytest
 
 import vlmfit
+
+from ._parity import allclose_excess, assert_parity, rel_l2
 
 pytestmark = pytest.mark.gl
 
@@ -49,17 +51,6 @@ def ctx(gl_context):
     assert gl_context.error == "GL_NO_ERROR"
 
 
-def rel_l2(a, b, mask):
-    return float(np.linalg.norm((a - b)[mask]) / np.linalg.norm(b[mask]))
-
-
-def allclose_excess(got, want, rtol=1e-7, atol=0.0) -> float:
-    """The largest `|got - want| - rtol |want|`: `np.testing.assert_allclose(got, want,
-    rtol, atol)` passes where this is `<= atol` (NaN where either is NaN)."""
-    got, want = np.asarray(got, np.float64), np.asarray(want, np.float64)
-    return float(np.max(np.abs(got - want) - rtol * np.abs(want), initial=-np.inf))
-
-
 @pytest.fixture
 def parity_out(request, tmp_path):
     """Where failing parity checks write their images: `$VLMFIT_TEST_OUT/<test name>`,
@@ -68,43 +59,6 @@ def parity_out(request, tmp_path):
     if not root:
         return str(tmp_path)
     return os.path.join(root, request.node.name.replace("/", "_"))
-
-
-def _finite(img):
-    return np.nan_to_num(np.asarray(img, np.float32), nan=0.0, posinf=3e38, neginf=-3e38)
-
-
-def write_parity_images(out_dir, name, gl, ref, mask=None) -> str:
-    """Write `{name}_gl`, `{name}_jax` and `{name}_error` (`|gl - ref|`, zero outside
-    `mask`) as EXR and PNG (`(H, W)`, `(H, W, 1)` or `(H, W, 3)`; non-finite values
-    clamped); returns the folder."""
-    gl, ref = np.asarray(gl, np.float32), np.asarray(ref, np.float32)
-    err = np.abs(gl - ref)
-    err = np.where(np.isfinite(err), err, 3e38)
-    if mask is not None:
-        m = np.asarray(mask, bool)
-        err = np.where(m.reshape(m.shape + (1,) * (err.ndim - m.ndim)), err, 0.0)
-    os.makedirs(out_dir, exist_ok=True)
-    finite_ref = ref[np.isfinite(ref)]
-    top = float(np.percentile(np.abs(finite_ref), 99)) if finite_ref.size else 0.0
-    exposure = 1.0 / top if top > 0 else 1.0
-    err_top = float(err.max()) if err.size else 0.0
-    for label, img, exp in (("gl", gl, exposure), ("jax", ref, exposure),
-                            ("error", err, 1.0 / err_top if err_top > 0 else 1.0)):
-        vlmfit.write_exr(os.path.join(out_dir, f"{name}_{label}.exr"), _finite(img))
-        vlmfit.write_png(os.path.join(out_dir, f"{name}_{label}.png"), _finite(img), exp)
-    return out_dir
-
-
-def assert_parity(out_dir, name, gl, ref, mask=None, **checks):
-    """Assert `value <= tol` for every `label=(value, tol)` in `checks`; on failure write
-    the GL, JAX and error images (:func:`write_parity_images`) and name the folder."""
-    failed = [f"{label} {value:.3g} > {tol:.3g}" for label, (value, tol) in checks.items()
-              if not value <= tol]
-    if failed:
-        where = write_parity_images(out_dir, name, gl, ref, mask)
-        raise AssertionError(f"{name}: {', '.join(failed)}; GL, JAX and |GL - JAX| images "
-                             f"({name}_gl/_jax/_error .exr/.png) in {where}")
 
 
 def test_parity_failure_writes_images(tmp_path):
@@ -155,6 +109,9 @@ def test_include_preprocessor_expands_once():
     assert src.count("float vlm_form_factor(") == 1
     assert "#include" not in src
     assert src.startswith("#version 430")
+    for name in ("lighting.glsl", "display.glsl"):  # one full-screen vertex shader
+        vert = _shaders.source(name, "VERTEX_SHADER")
+        assert vert.count("gl_VertexID << 1") == 1 and "#include" not in vert
 
 
 def test_form_factor_kernel_matches_jax(ctx, rng, parity_out):
