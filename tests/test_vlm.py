@@ -36,6 +36,41 @@ def test_ply_opens_in_trimesh(tmp_path):
     assert len(m.faces) == 2 and len(m.vertices) == 4
 
 
+def test_ply_keeps_float_colours_and_int_ids_exactly(tmp_path):
+    """trimesh parses the files; its mesh quantises face colours to 8 bits, so the reader
+    must take them as stored: HDR colours far from any 8-bit value, and ids past 2^24
+    (a float32 would round them), in binary and in ASCII."""
+    cols = np.array([[1e-7, 123.456, 3.0e4], [0.1, 1.0 / 3.0, 7.77]], np.float32)
+    ids = np.array([2**31 - 1, 2**24 + 1], np.int64)
+    v = VLM(vertices=[[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0.5]], faces=[[0, 1, 2], [1, 3, 2]],
+            colors=cols, ids=ids)
+    path = tmp_path / "b.ply"
+    vlmfit.save_vlm(v, str(path))
+    w = vlmfit.load_vlm(str(path))
+    np.testing.assert_array_equal(np.asarray(w.colors), cols)
+    np.testing.assert_array_equal(np.asarray(w.ids), ids)
+    rows = "".join(f"3 {f[0]} {f[1]} {f[2]} " + " ".join(f"{x:.9g}" for x in c) + f" {i}\n"
+                   for f, c, i in zip([[0, 1, 2], [1, 3, 2]], cols, ids))
+    (tmp_path / "a.ply").write_text(
+        "ply\nformat ascii 1.0\nelement vertex 4\nproperty float x\nproperty float y\n"
+        "property float z\nelement face 2\nproperty list uchar int vertex_indices\n"
+        "property float red\nproperty float green\nproperty float blue\n"
+        "property int object_id\nend_header\n0 0 0\n1 0 0\n0 1 0\n1 1 0.5\n" + rows)
+    a = vlmfit.load_vlm(str(tmp_path / "a.ply"))
+    np.testing.assert_array_equal(np.asarray(a.colors), cols)
+    np.testing.assert_array_equal(np.asarray(a.ids), ids)
+
+
+def test_binary_ply_with_quads_is_refused(tmp_path):
+    head = (b"ply\nformat binary_little_endian 1.0\nelement vertex 4\nproperty float x\n"
+            b"property float y\nproperty float z\nelement face 1\n"
+            b"property list uchar int vertex_indices\nend_header\n")
+    body = np.zeros((4, 3), "<f4").tobytes() + bytes([4]) + np.arange(4, dtype="<i4").tobytes()
+    (tmp_path / "q.ply").write_bytes(head + body)
+    with pytest.raises(VlmfitError, match="triangles"):
+        vlmfit.load_vlm(str(tmp_path / "q.ply"))
+
+
 def test_ascii_ply_and_validation(tmp_path):
     def write(body_faces, verts="0 0 0\n1 0 0\n0 1 0\n", nf=1, idtype="int"):
         p = tmp_path / "a.ply"

@@ -13,6 +13,7 @@ atomically (a temporary file renamed into place).
 
 from __future__ import annotations
 
+import io
 import os
 
 import numpy as np
@@ -21,13 +22,9 @@ from ._atomic import atomic_write_bytes
 from ._errors import VlmfitError
 from ._vlm import VLM
 
-_PLY_TYPES = {"char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1", "short": "i2",
-              "int16": "i2", "ushort": "u2", "uint16": "u2", "int": "i4", "int32": "i4",
-              "uint": "u4", "uint32": "u4", "float": "f4", "float32": "f4", "double": "f8",
-              "float64": "f8"}
-
 
 def vlm_to_ply_bytes(vlm: VLM) -> bytes:
+    """The binary little-endian PLY of `vlm` (the layout in the module docstring)."""
     v = np.asarray(vlm.vertices, "<f4")
     f = np.asarray(vlm.faces, "<i4")
     c = np.asarray(vlm.colors, "<f4")
@@ -46,94 +43,59 @@ def vlm_to_ply_bytes(vlm: VLM) -> bytes:
     return header + v.tobytes() + rec.tobytes()
 
 
+def _column(element, name, count):
+    """Property `name` of a PLY element as parsed by trimesh (a structured array for
+    binary files, a dict of `(count, 1)` arrays for ASCII ones), or `None`."""
+    data = element.get("data")
+    if data is None:
+        return None
+    names = data.dtype.names if hasattr(data, "dtype") else tuple(data)
+    if name not in (names or ()):
+        return None
+    return np.asarray(data[name]).reshape(count, -1)
+
+
 def _parse_ply(data: bytes, path: str) -> VLM:
-    end = data.find(b"end_header")
-    if not data.startswith(b"ply") or end < 0:
+    """Read with trimesh's PLY parser. Its mesh quantises face colours to 8 bits, so the
+    values come from the elements it parsed as stored (`metadata["_ply_raw"]`): float32
+    colours and int32 object ids exactly as written."""
+    from trimesh.exchange.ply import load_ply
+
+    if not data.startswith(b"ply") or b"end_header" not in data:
         raise VlmfitError(f"{path}: not a PLY file")
-    header_end = data.index(b"\n", end) + 1
-    lines = data[:header_end].decode("ascii", "replace").splitlines()
-    fmt = None
-    elements = []
-    for line in lines:
-        tok = line.split()
-        if not tok:
-            continue
-        if tok[0] == "format":
-            fmt = tok[1]
-        elif tok[0] == "element":
-            elements.append([tok[1], int(tok[2]), []])
-        elif tok[0] == "property" and elements:
-            elements[-1][2].append(tok[1:])
-    if fmt not in ("binary_little_endian", "ascii"):
-        raise VlmfitError(f"{path}: PLY format {fmt!r} is not supported "
-                          "(use binary_little_endian or ascii)")
-    body = data[header_end:]
-    out = {}
-    if fmt == "ascii":
-        values = iter(body.decode("ascii", "replace").split())
-        for name, count, props in elements:
-            rows = []
-            for _ in range(count):
-                row = {}
-                for p in props:
-                    if p[0] == "list":
-                        n = int(next(values))
-                        row[p[3]] = [float(next(values)) for _ in range(n)]
-                    else:
-                        row[p[1]] = float(next(values))
-                rows.append(row)
-            out[name] = rows
-        verts = np.array([[r["x"], r["y"], r["z"]] for r in out.get("vertex", [])], np.float32)
-        frows = out.get("face", [])
-        if any(len(r.get("vertex_indices", r.get("vertex_index", []))) != 3 for r in frows):
-            raise VlmfitError(f"{path}: VLM faces must be triangles")
-        faces = np.array([r.get("vertex_indices", r.get("vertex_index")) for r in frows],
-                         np.int64).reshape(-1, 3)
-        cols = np.array([[r.get("red", 1.0), r.get("green", 1.0), r.get("blue", 1.0)]
-                         for r in frows], np.float32).reshape(-1, 3)
-        ids_f = np.array([r.get("object_id", 0) for r in frows], np.float64)
-    else:
-        offset = 0
-        for name, count, props in elements:
-            if any(p[0] == "list" for p in props):
-                fields = []
-                for p in props:
-                    if p[0] == "list":
-                        if p[1] not in ("uchar", "uint8") or p[2] not in ("int", "int32", "uint",
-                                                                          "uint32"):
-                            raise VlmfitError(f"{path}: unsupported list type {p[1:3]}")
-                        fields += [("_n", "u1"), (p[3], "<" + _PLY_TYPES[p[2]], 3)]
-                    else:
-                        fields.append((p[1], "<" + _PLY_TYPES[p[0]]))
-                dt = np.dtype(fields)
-                if count and body[offset] != 3:
-                    raise VlmfitError(f"{path}: VLM faces must be triangles")
-            else:
-                dt = np.dtype([(p[1], "<" + _PLY_TYPES[p[0]]) for p in props])
-            size = dt.itemsize * count
-            if offset + size > len(body):
-                raise VlmfitError(f"{path}: truncated PLY (element {name!r})")
-            arr = np.frombuffer(body, dt, count, offset)
-            if "_n" in (dt.names or ()) and count and np.any(arr["_n"] != 3):
-                raise VlmfitError(f"{path}: VLM faces must be triangles")
-            out[name] = arr
-            offset += size
-        vert = out.get("vertex")
-        face = out.get("face")
-        if vert is None or face is None:
-            raise VlmfitError(f"{path}: PLY needs vertex and face elements")
-        verts = np.stack([vert["x"], vert["y"], vert["z"]], 1).astype(np.float32)
-        key = "vertex_indices" if "vertex_indices" in face.dtype.names else "vertex_index"
-        faces = np.asarray(face[key], np.int64).reshape(-1, 3)
-        names = face.dtype.names
-        if all(k in names for k in ("red", "green", "blue")):
-            cols = np.stack([face["red"], face["green"], face["blue"]], 1).astype(np.float32)
-        else:
-            cols = np.ones((len(faces), 3), np.float32)
-        ids_f = np.asarray(face["object_id"] if "object_id" in names else np.zeros(len(faces)),
-                           np.float64)
-    if len(faces) == 0:
+    header = data[:data.index(b"end_header")].decode("ascii", "replace").split()
+    if any(header[k:k + 3] == ["element", "face", "0"] for k in range(len(header))):
+        # checked here: trimesh fails on an empty face element that has colours
         raise VlmfitError(f"{path}: the VLM has no faces")
+    raw = load_ply(io.BytesIO(data), prefer_color=None, skip_materials=True,
+                   fix_texture=False)["metadata"]["_ply_raw"]
+    if "vertex" not in raw or "face" not in raw:
+        raise VlmfitError(f"{path}: PLY needs vertex and face elements")
+    nv, nf = int(raw["vertex"]["length"]), int(raw["face"]["length"])
+    if nf == 0:
+        raise VlmfitError(f"{path}: the VLM has no faces")
+    xyz = [_column(raw["vertex"], k, nv) for k in "xyz"]
+    if any(x is None for x in xyz):
+        raise VlmfitError(f"{path}: PLY vertices need x, y and z")
+    verts = np.concatenate(xyz, 1).astype(np.float32)
+    face = raw["face"]
+    idx = _column(face, "vertex_indices", nf)
+    if idx is None:
+        idx = _column(face, "vertex_index", nf)
+    if idx is None:
+        raise VlmfitError(f"{path}: PLY faces need vertex_indices")
+    if idx.dtype.names:  # binary list: (count, indices) per face
+        counts, idx = idx["f0"].reshape(nf), idx["f1"].reshape(nf, -1)
+        if np.any(counts != idx.shape[1]):
+            raise VlmfitError(f"{path}: VLM faces must be triangles")
+    if idx.shape[1] != 3:
+        raise VlmfitError(f"{path}: VLM faces must be triangles")
+    faces = idx.astype(np.int64)
+    rgb = [_column(face, k, nf) for k in ("red", "green", "blue")]
+    cols = (np.ones((nf, 3), np.float32) if any(c is None for c in rgb)
+            else np.concatenate(rgb, 1).astype(np.float32))
+    ids = _column(face, "object_id", nf)
+    ids_f = np.zeros(nf) if ids is None else ids.reshape(nf).astype(np.float64)
     if not np.all(ids_f == np.round(ids_f)):
         raise VlmfitError(f"{path}: object_id values must be integers")
     if faces.min() < 0 or faces.max() >= len(verts):
