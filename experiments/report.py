@@ -1,4 +1,4 @@
-"""The speed-against-accuracy report (issue 7): one command that runs the experiments
+"""The speed-against-accuracy report: one command that runs the experiments
 and writes `DIR/report.md` with PNG charts and CSV tables beside it.
 
     python -m experiments.report --out out/report [--quick | --smoke]
@@ -196,7 +196,7 @@ def _headline(results, ctx) -> dict:
 
 
 def _write_markdown(out, results, ctx, headline, seconds, tolerance) -> str:
-    from vlmfit._atomic import atomic_write_text
+    from vlmfit import atomic_write_text
 
     from ._report_common import markdown_table
 
@@ -283,26 +283,26 @@ def _loadavg() -> str:
 
 
 def build_parser(p=None):
+    from vlmfit.commands.report import add_report_arguments
+
     p = p or argparse.ArgumentParser(prog="python -m experiments.report",
                                      description=__doc__.split("\n\n")[0])
-    p.add_argument("--out", default="out/report", help="output folder (default out/report)")
-    g = p.add_mutually_exclusive_group()
-    g.add_argument("--quick", action="store_true", help="the CI size: under 5 minutes")
-    g.add_argument("--smoke", action="store_true", help="the test size: seconds")
-    p.add_argument("--tolerance", type=float, default=0.12,
-                   help="held-out error the Pareto pick must reach (default 0.12)")
-    p.add_argument("--only", nargs="+", choices=SECTION_ORDER, help="run these sections only")
-    p.add_argument("--repeats", type=int, help="timing repeats (default per mode)")
-    return p
+    return add_report_arguments(p)
+
+
+def print_headline(result: dict) -> None:
+    """Print the headline figures of a :func:`run_report` result, one a line."""
+    for k, v in result["headline"].items():
+        if not k.endswith(("_label", "_kind")):
+            print(f"{k}: {v}")
 
 
 def main(argv=None) -> int:
+    from vlmfit.commands.report import report_mode
+
     args = build_parser().parse_args(argv)
-    mode = "smoke" if args.smoke else "quick" if args.quick else "full"
-    r = run_report(args.out, mode, args.tolerance, args.only, args.repeats)
-    for k, v in r["headline"].items():
-        if not k.endswith(("_label", "_kind")):
-            print(f"{k}: {v}")
+    print_headline(run_report(args.out, report_mode(args), args.tolerance, args.only,
+                              args.repeats))
     return 0
 
 

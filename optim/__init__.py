@@ -9,12 +9,17 @@
 - :func:`fit_colors_linear`: the exact bounded linear colours-only stage.
 - :func:`generate_vlm`, :func:`render_references`, :func:`generate`: semi-automatic
   VLM generation from a scene; :func:`evaluate_vlm`: held-out relative L2 and PSNR.
+- the commands' workflows, which write an output folder: :func:`run_fit`,
+  :func:`fit_to_folder` (`vlmfit fit`), :func:`run_generate` (`vlmfit generate`),
+  :func:`run_evaluate` (`vlmfit evaluate`), :func:`run_demo` (`vlmfit demo`), with
+  :class:`FitSettings`.
 """
 
 from ._checkpoint import load_checkpoint as load_checkpoint
 from ._checkpoint import save_checkpoint as save_checkpoint
 from ._colors import fit_colors_linear as fit_colors_linear
 from ._cornell import cornell_views as cornell_views
+from ._demo import run_demo as run_demo
 from ._evaluate import DEFAULT_MODEL as DEFAULT_MODEL
 from ._evaluate import evaluate_vlm as evaluate_vlm
 from ._evaluate import psnr as psnr
@@ -22,13 +27,13 @@ from ._evaluate import relative_l2 as relative_l2
 from ._fit import FitProgress as FitProgress
 from ._fit import FitResult as FitResult
 from ._fit import fit as fit
-from ._generate import GenerateResult as GenerateResult  # noqa: E402
-from ._generate import default_problem as default_problem  # noqa: E402
-from ._generate import generate as generate  # noqa: E402
-from ._generate import generate_vlm as generate_vlm  # noqa: E402
-from ._generate import render_references as render_references  # noqa: E402
-from ._generate import search_budget as search_budget  # noqa: E402
-from ._generate import visible_faces as visible_faces  # noqa: E402
+from ._generate import GenerateResult as GenerateResult
+from ._generate import default_problem as default_problem
+from ._generate import generate as generate
+from ._generate import generate_vlm as generate_vlm
+from ._generate import render_references as render_references
+from ._generate import search_budget as search_budget
+from ._generate import visible_faces as visible_faces
 from ._outputs import write_loss_curve as write_loss_curve
 from ._outputs import write_summary as write_summary
 from ._outputs import write_view_images as write_view_images
@@ -40,3 +45,9 @@ from ._problem import FitProblem as FitProblem
 from ._problem import TrainingView as TrainingView
 from ._solvers import SOLVERS as SOLVERS
 from ._solvers import make_solver as make_solver
+from ._workflow import FitSettings as FitSettings
+from ._workflow import fit_to_folder as fit_to_folder
+from ._workflow import load_targets as load_targets
+from ._workflow import run_evaluate as run_evaluate
+from ._workflow import run_fit as run_fit
+from ._workflow import run_generate as run_generate

@@ -18,16 +18,35 @@ def run_cli(*args, timeout=300):
 
 
 def test_help_lists_commands_without_loading_the_wings():
-    code = ("import sys; from vlmfit.cli import build_parser; build_parser().format_help(); "
-            "print(*[m in sys.modules for m in ('moderngl', 'render', 'optim')])")
+    """`vlmfit --help` (and every command's parser) loads neither the renderer, the fitter
+    nor the experiments."""
+    code = ("import sys\nfrom vlmfit.cli import main\ntry:\n    main(['--help'])\n"
+            "except SystemExit:\n    pass\n"
+            "print('LOADED', *sorted(m for m in sys.modules if m.split('.')[0] in "
+            "('moderngl', 'render', 'optim', 'experiments')))")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)
-    assert r.stdout.split() == ["False", "False", "False"], r.stderr
+    assert r.returncode == 0, r.stderr
+    assert "usage: vlmfit" in r.stdout
+    assert r.stdout.split("LOADED")[-1].split() == [], r.stdout
     from vlmfit.cli import COMMANDS
 
     r = run_cli("--help")
     assert r.returncode == 0
     for name in COMMANDS:
         assert name in r.stdout
+
+
+def test_solver_choices_are_optim_solvers():
+    """The command line's solver list (kept out of optim so that --help stays light) is
+    optim's."""
+    import optim
+    from vlmfit.cli import build_parser
+    from vlmfit.commands.fit import SOLVERS
+
+    assert SOLVERS == optim.SOLVERS
+    for cmd in (["fit", "--vlm", "v", "--views", "w", "--out", "o"], ["demo"]):
+        for s in optim.SOLVERS:
+            assert build_parser().parse_args([*cmd, "--solver", s]).solver == s
 
 
 def test_every_command_has_help(capsys):
@@ -80,9 +99,25 @@ def test_render_writes_exr_and_png(tmp_path):
 
 @pytest.mark.slow
 def test_demo_runs(tmp_path):
+    """The main job end to end: the fitted VLM beats the generated start on every
+    held-out view (camera, light, both), as `summary.json` records it, and the files the
+    summary lists are there."""
+    import json
+
     r = run_cli("demo", "--out", str(tmp_path), timeout=1200)
     assert r.returncode == 0, r.stderr
-    assert os.path.exists(tmp_path / "vlm.ply")
+    with open(tmp_path / "summary.json") as f:
+        summary = json.load(f)
+    rows = summary["heldout"]
+    assert len(rows) == 3
+    for row in rows:
+        assert row["fit_rel_l2"] < row["start_rel_l2"], row
+        assert row["fit_psnr"] > row["start_psnr"], row
+    assert max(r["fit_rel_l2"] for r in rows) < max(r["start_rel_l2"] for r in rows)
+    for name in ("vlm.ply", "start.ply", "loss.png", "target_0.exr", "fit_2.png"):
+        assert name in summary["files"] and os.path.exists(tmp_path / name), name
+    fitted = vlmfit.load_vlm(str(tmp_path / "vlm.ply"))
+    assert fitted.num_faces == summary["faces"]
 
 
 def test_compiled_kernels_kept_between_runs(tmp_path):

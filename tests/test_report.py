@@ -145,12 +145,34 @@ def test_timing_median_and_spread():
     assert rc.fmt(0.000123456) == "0.0001235" and rc.fmt(3) == "3" and rc.fmt(True) == "True"
 
 
-def test_cli_lists_report():
-    from vlmfit.cli import COMMANDS, build_parser
+def test_cli_report_runs_the_report(tmp_path, capsys):
+    """`vlmfit report --smoke --only seed` runs that section of the report (its table and
+    chart are written; the other sections say why they did not run) and prints the
+    headline that report.json records."""
+    import json
 
-    assert "report" in COMMANDS
-    args = build_parser().parse_args(["report", "--out", "x", "--quick"])
-    assert args.quick and args.out == "x"
+    from experiments.report import SECTION_ORDER
+    from vlmfit.cli import main
+    from vlmfit.commands.report import SECTIONS
+
+    assert SECTIONS == SECTION_ORDER
+    out = tmp_path / "rep"
+    assert main(["report", "--smoke", "--only", "seed", "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    with open(out / "report.json") as f:
+        meta = json.load(f)
+    assert meta["mode"] == "smoke"
+    assert meta["sections"]["seed"]["not_run"] is None
+    assert meta["sections"]["seed"]["tables"] and meta["sections"]["seed"]["figures"]
+    for name in ("pareto", "solvers", "size", "stability"):
+        assert meta["sections"][name]["not_run"].startswith("not selected")
+    for table in meta["sections"]["seed"]["tables"]:
+        assert (out / f"{table}.csv").is_file()
+    for key, value in meta["headline"].items():
+        if not key.endswith(("_label", "_kind")):
+            assert f"{key}: " in printed
+    text = _read(out / "report.md")
+    assert "**not run: not selected (--only)**" in text
 
 
 def test_large_scene_front(smoke_report):

@@ -1,4 +1,5 @@
-"""`vlmfit evaluate`: a VLM's error per view against the project's reference."""
+"""`vlmfit evaluate`: a VLM's error per view against the project's reference
+(:func:`optim.run_evaluate`)."""
 
 from __future__ import annotations
 
@@ -22,21 +23,14 @@ def register(sub):
 
 def run(args) -> int:
     import optim
-    from optim._outputs import write_summary
     from vlmfit import load_views, load_vlm
 
-    from ._common import check_positive
-
-    check_positive("--spp", args.spp)
     scene = load_scene_arg(args)
     vlm = load_vlm(args.vlm).validate(args.vlm, len(scene.names))
     views = load_views(args.views)
-    refs, errs = optim.render_references(scene, views, spp=args.spp, seed=args.seed)
-    rows, _ = optim.evaluate_vlm(scene, vlm, views, refs, errs, model=args.model)
+    rows = optim.run_evaluate(scene, vlm, views, spp=args.spp, seed=args.seed,
+                              model=args.model, json_path=args.json, source=args.vlm)
     print(f"{'view':>4} {'rel_L2':>8} {'PSNR_dB':>8} {'ref_noise':>9}")
     for r in rows:
         print(f"{r['view']:>4} {r['rel_l2']:>8.4f} {r['psnr']:>8.2f} {r['noise_floor']:>9.4f}")
-    if args.json:
-        write_summary(args.json, {"vlm": args.vlm, "faces": vlm.num_faces, "spp": args.spp,
-                                  "views": rows})
     return 0

@@ -1,8 +1,9 @@
-"""`vlmfit generate`: make a VLM from a scene to a triangle budget and fit it."""
+"""`vlmfit generate`: make a VLM from a scene to a triangle budget and fit it.
+
+The work is :func:`optim.run_generate` (references, the budget search, generation, the
+fit and the output folder)."""
 
 from __future__ import annotations
-
-import os
 
 from ._common import add_scene_argument, ensure_dir, load_scene_arg
 
@@ -32,61 +33,19 @@ def register(sub):
 
 def run(args) -> int:
     import optim
-    from optim._outputs import write_summary
-    from vlmfit import VlmfitError, load_views, save_vlm
+    from vlmfit import load_views
 
     from ._common import check_positive
-    from .fit import run_fit
+    from .fit import fit_settings
 
     check_positive("--budget", args.budget)
+    settings = fit_settings(args)
     scene = load_scene_arg(args)
     out = ensure_dir(args.out)
     views = load_views(args.views)
     held = load_views(args.heldout) if args.heldout else []
-    print(f"rendering {len(views) + len(held)} reference(s) at {args.spp} spp ...")
-    targets, _ = optim.render_references(scene, views, spp=args.spp, seed=args.seed)
-    hrefs = optim.render_references(scene, held, spp=args.spp, seed=args.seed + 1000)[0] \
-        if held else []
-    budget = args.budget
-    curve = None
-    if args.tolerance is not None:
-        if not held:
-            raise VlmfitError("--tolerance needs --heldout views")
-        budgets = [b for b in (8, 12, 16, 24, 32, 48, 64, 96, 128, 192, 256, 384, 512)
-                   if b < args.budget] + [args.budget]
-        positions = "frozen" if getattr(args, "colors_only", False) else args.positions
-
-        def report(row):
-            print(f"  budget {row['budget']:>4}: held-out worst relative L2 "
-                  f"{row['start_rel_l2']:.3f} -> {row['heldout_rel_l2']:.3f} "
-                  f"({row['fit_s']:.1f} s)")
-
-        best, curve = optim.search_budget(
-            scene, views, held, args.tolerance, budgets=budgets, targets=targets,
-            heldout_refs=hrefs, callback=report, solver=args.solver, max_steps=args.steps,
-            positions=positions, pixels_per_view=args.pixels, colors_linear=not args.no_linear,
-            priors=optim.Priors(behind=args.behind, ridge=args.ridge, smooth=args.smooth),
-            offset=args.offset, model=args.model)
-        if best is None:
-            print(f"no budget up to {args.budget} reached held-out relative L2 "
-                  f"{args.tolerance}; fitting the largest")
-        else:
-            budget = best.vlm.num_faces
-    start = optim.generate_vlm(scene, views, budget, offset=args.offset)
-    summary, res = run_fit(args, scene, start, views, targets, [None] * len(views), out,
-                           label="generate")
-    summary["budget"] = budget
-    if curve is not None:
-        summary["budget_curve"] = curve
-        summary["tolerance"] = args.tolerance
-    if held:
-        hs, _ = optim.evaluate_vlm(scene, start, held, hrefs, model=args.model)
-        hf, _ = optim.evaluate_vlm(scene, res.vlm, held, hrefs, model=args.model)
-        summary["heldout"] = [{"view": a["view"], "start_rel_l2": a["rel_l2"],
-                               "fit_rel_l2": b["rel_l2"], "start_psnr": a["psnr"],
-                               "fit_psnr": b["psnr"]} for a, b in zip(hs, hf)]
-    write_summary(os.path.join(out, "summary.json"), summary)
-    save_vlm(res.vlm, os.path.join(out, "vlm.ply"))
+    summary, res = optim.run_generate(scene, views, args.budget, out, settings, heldout=held,
+                                      tolerance=args.tolerance, offset=args.offset)
     msg = ""
     if held:
         h = summary["heldout"]

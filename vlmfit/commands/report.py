@@ -1,6 +1,25 @@
-"""`vlmfit report`: run the speed-against-accuracy experiments and write a report."""
+"""`vlmfit report`: run the speed-against-accuracy experiments and write a report.
+
+The work is :func:`experiments.report.run_report`, imported only when the command runs
+(`vlmfit --help` stays free of the experiments and JAX)."""
 
 from __future__ import annotations
+
+# `experiments.report.SECTION_ORDER` (tests/test_report.py checks that they agree)
+SECTIONS = ("pareto", "pareto_large", "solvers", "size", "seed", "stability")
+
+
+def add_report_arguments(p):
+    """The report's options, shared with `python -m experiments.report`."""
+    p.add_argument("--out", default="out/report", help="output folder (default out/report)")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--quick", action="store_true", help="the CI size: under 5 minutes")
+    g.add_argument("--smoke", action="store_true", help="the test size: seconds")
+    p.add_argument("--tolerance", type=float, default=0.12,
+                   help="held-out error the Pareto pick must reach (default 0.12)")
+    p.add_argument("--only", nargs="+", choices=SECTIONS, help="run these sections only")
+    p.add_argument("--repeats", type=int, help="timing repeats (default per mode)")
+    return p
 
 
 def register(sub):
@@ -11,23 +30,18 @@ def register(sub):
                     "map) and write DIR/report.md with PNG charts and CSV tables beside it. "
                     "The default size finishes in under 30 minutes on 2 CPU cores, "
                     "--quick in under 5.")
-    from experiments.report import build_parser
-
-    build_parser(p)
+    add_report_arguments(p)
     # the report times every first compilation: no cache kept between runs
     p.set_defaults(func=run, xla_cache=False)
 
 
-def run(args) -> int:
-    from experiments.report import main
+def report_mode(args) -> str:
+    return "smoke" if args.smoke else "quick" if args.quick else "full"
 
-    argv = ["--out", args.out, "--tolerance", str(args.tolerance)]
-    if args.quick:
-        argv.append("--quick")
-    if args.smoke:
-        argv.append("--smoke")
-    if args.only:
-        argv += ["--only", *args.only]
-    if args.repeats:
-        argv += ["--repeats", str(args.repeats)]
-    return main(argv)
+
+def run(args) -> int:
+    from experiments.report import print_headline, run_report
+
+    r = run_report(args.out, report_mode(args), args.tolerance, args.only, args.repeats)
+    print_headline(r)
+    return 0

@@ -1,0 +1,226 @@
+"""The fit and generate workflows behind `vlmfit fit` and `vlmfit generate`: fit a VLM,
+render it against the targets, and write the output folder.
+
+An output folder holds `start.ply` and `vlm.ply`, per view `target_k`, `start_k`,
+`fit_k` (EXR + PNG) and `error_k.png`, `loss.png`, `checkpoint.npz` and `summary.json`
+(see :mod:`optim._outputs`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import time
+
+import vlmfit
+from vlmfit import VlmfitError
+
+from ._evaluate import DEFAULT_MODEL, evaluate_vlm, psnr, relative_l2
+from ._fit import fit
+from ._generate import generate_vlm, render_references, search_budget
+from ._outputs import write_loss_curve, write_summary, write_view_images
+from ._params import Parameterisation
+from ._priors import Priors
+from ._problem import FitProblem, TrainingView
+from ._solvers import SOLVERS
+
+# the budgets `run_generate` walks (below the largest) when it searches for a tolerance
+SEARCH_BUDGETS = (8, 12, 16, 24, 32, 48, 64, 96, 128, 192, 256, 384, 512)
+
+
+@dataclasses.dataclass(frozen=True)
+class FitSettings:
+    """How a workflow fits: the solver and its budget, what moves, the residual and
+    the priors (the `vlmfit fit` / `vlmfit generate` options of the same names).
+
+    `positions`: `"free"`, `"normal"` or `"frozen"`; `pixels`: random pixels per view in
+    the residual; `relative`: divide residuals by `target + eps`; `colors_linear`: the
+    exact bounded linear colour stage first; `spp`: reference samples per pixel;
+    `fallback`: solver after a failure (`None`: stop); `model`: the shading model."""
+
+    solver: str = "bfgs"
+    steps: int = 100
+    tol: float = 1e-5
+    positions: str = "free"
+    pixels: int = 256
+    relative: bool = False
+    colors_linear: bool = True
+    priors: Priors = Priors()
+    spp: int = 256
+    learning_rate: float = 0.01
+    fallback: str | None = "adam"
+    checkpoint_every: int = 10
+    resume: bool = False
+    seed: int = 0
+    model: object = DEFAULT_MODEL
+
+    def __post_init__(self):
+        if self.solver not in SOLVERS:
+            raise VlmfitError(f"unknown solver {self.solver!r}; choose one of "
+                              f"{', '.join(SOLVERS)}")
+        if self.fallback is not None and self.fallback not in SOLVERS:
+            raise VlmfitError(f"--fallback must be one of {', '.join(SOLVERS)} or none")
+
+
+def progress_bar(total: int, desc: str):
+    """`(bar, callback)`: a tqdm bar of `total` steps and the :func:`optim.fit` callback
+    that moves it (loss, best loss and solver beside it)."""
+    from tqdm import tqdm
+
+    bar = tqdm(total=total, desc=desc, unit="step")
+
+    def callback(p):
+        bar.n = p.step
+        bar.set_postfix(loss=f"{p.loss:.4g}", best=f"{p.best_loss:.4g}", solver=p.solver)
+        bar.refresh()
+
+    return bar, callback
+
+
+def run_fit(scene, start, views, targets, weights, out: str, settings: FitSettings,
+            label: str = "fit"):
+    """Fit `start` to `targets` (one `(H, W, 3)` image per view; `weights`: per view
+    `None` or a weight image, 0 = ignore the pixel) and write the output folder `out`.
+
+    Returns `(summary, result)`: the dict written to `summary.json` (per view relative L2
+    and PSNR of start and fit, over the weighted pixels) and the :class:`FitResult`."""
+    s = settings
+    os.makedirs(out, exist_ok=True)
+    param = Parameterisation(start, positions=s.positions)
+    tviews = [TrainingView(v.camera, v.lights, t, w, name=f"view {k}")
+              for k, (v, t, w) in enumerate(zip(views, targets, weights))]
+    prob = FitProblem(scene, param, tviews, priors=s.priors, pixels_per_view=s.pixels,
+                      relative=s.relative, seed=s.seed, model=s.model)
+    bar, callback = progress_bar(s.steps, label)
+    vlmfit.save_vlm(start, os.path.join(out, "start.ply"))
+    t0 = time.perf_counter()
+    try:
+        res = fit(prob, solver=s.solver, max_steps=s.steps, tol=s.tol, callback=callback,
+                  checkpoint_path=os.path.join(out, "checkpoint.npz"),
+                  checkpoint_every=s.checkpoint_every, resume=s.resume, fallback=s.fallback,
+                  learning_rate=s.learning_rate, vlm_path=os.path.join(out, "vlm.ply"),
+                  colors_linear=s.colors_linear and param.colors)
+    finally:
+        bar.close()
+    wall = time.perf_counter() - t0
+    rows = []
+    for k, (v, t, w) in enumerate(zip(views, targets, weights)):
+        s_img = vlmfit.render_view(scene, start, v.camera, v.lights, indirect_only=True,
+                                   model=s.model).indirect
+        f_img = vlmfit.render_view(scene, res.vlm, v.camera, v.lights, indirect_only=True,
+                                   model=s.model).indirect
+        write_view_images(out, k, t, s_img, f_img)
+        m = None if w is None else (w.reshape(w.shape[0], w.shape[1], -1).max(-1) > 0)
+        tt, ss, ff = (t, s_img, f_img) if m is None else (t[m], s_img[m], f_img[m])
+        rows.append({"view": k, "start_rel_l2": relative_l2(ss, tt),
+                     "fit_rel_l2": relative_l2(ff, tt),
+                     "start_psnr": psnr(ss, tt), "fit_psnr": psnr(ff, tt)})
+    write_loss_curve(os.path.join(out, "loss.png"), res.losses, res.times,
+                     title=f"{label}: {res.solvers[-1] if res.solvers else ''}")
+    summary = {"command": label, "faces": res.vlm.num_faces, "positions": s.positions,
+               "model": vlmfit.shading_model(s.model).to_dict(), "solver": s.solver,
+               "fit": res.summary(), "fit_wall_s": wall, "views": rows, "losses": res.losses}
+    write_summary(os.path.join(out, "summary.json"), summary)
+    return summary, res
+
+
+def load_targets(views, targets, masks=None):
+    """Artist targets for `views`: `(images, weights)` from the image paths `targets`
+    and optional mask paths `masks` (one per target; see :func:`vlmfit.load_target`)."""
+    if masks and not targets:
+        raise VlmfitError("--masks needs --targets")
+    if len(targets) != len(views):
+        raise VlmfitError(f"--targets: {len(targets)} images for {len(views)} views")
+    masks = masks or [None] * len(views)
+    if len(masks) != len(views):
+        raise VlmfitError(f"--masks: {len(masks)} images for {len(views)} targets")
+    images, weights = [], []
+    for v, t, m in zip(views, targets, masks):
+        img, w = vlmfit.load_target(t, v.camera, m)
+        images.append(img)
+        weights.append(None if m is None else w)
+    return images, weights
+
+
+def fit_to_folder(scene, start, views, out: str, settings: FitSettings, targets=None,
+                  masks=None, log=print):
+    """`vlmfit fit`: fit `start` to artist `targets` (image paths, optional `masks`) or,
+    without them, to references rendered at `settings.spp` for `views`; writes `out`
+    (see :func:`run_fit`). Returns `(summary, result)`."""
+    if targets or masks:
+        images, weights = load_targets(views, targets, masks)
+    else:
+        log(f"rendering {len(views)} reference(s) at {settings.spp} spp ...")
+        images, _ = render_references(scene, views, spp=settings.spp, seed=settings.seed)
+        weights = [None] * len(views)
+    return run_fit(scene, start, views, images, weights, out, settings)
+
+
+def run_generate(scene, views, budget: int, out: str, settings: FitSettings, heldout=(),
+                 tolerance: float | None = None, offset: float = 0.01, log=print):
+    """`vlmfit generate`: a VLM of `budget` faces from `scene` (see
+    :func:`optim.generate_vlm`), fitted to references of `views`, written to `out`.
+
+    With `tolerance`, first search the smallest budget up to `budget` whose fitted VLM
+    reaches that worst held-out relative L2 (needs `heldout` views). Returns
+    `(summary, result)`; the summary adds `budget`, the search's `budget_curve` and,
+    with held-out views, their start and fit errors."""
+    s = settings
+    if budget is None or budget < 1:
+        raise VlmfitError(f"--budget must be at least 1, got {budget}")
+    if tolerance is not None and not heldout:
+        raise VlmfitError("--tolerance needs --heldout views")
+    log(f"rendering {len(views) + len(heldout)} reference(s) at {s.spp} spp ...")
+    targets, _ = render_references(scene, views, spp=s.spp, seed=s.seed)
+    hrefs = render_references(scene, heldout, spp=s.spp, seed=s.seed + 1000)[0] \
+        if heldout else []
+    curve = None
+    if tolerance is not None:
+        def report(row):
+            log(f"  budget {row['budget']:>4}: held-out worst relative L2 "
+                f"{row['start_rel_l2']:.3f} -> {row['heldout_rel_l2']:.3f} "
+                f"({row['fit_s']:.1f} s)")
+
+        best, curve = search_budget(
+            scene, views, heldout, tolerance,
+            budgets=[b for b in SEARCH_BUDGETS if b < budget] + [budget], targets=targets,
+            heldout_refs=hrefs, callback=report, solver=s.solver, max_steps=s.steps,
+            positions=s.positions, pixels_per_view=s.pixels, colors_linear=s.colors_linear,
+            priors=s.priors, offset=offset, model=s.model)
+        if best is None:
+            log(f"no budget up to {budget} reached held-out relative L2 {tolerance}; "
+                "fitting the largest")
+        else:
+            budget = best.vlm.num_faces
+    start = generate_vlm(scene, views, budget, offset=offset)
+    summary, res = run_fit(scene, start, views, targets, [None] * len(views), out, s,
+                           label="generate")
+    summary["budget"] = budget
+    if curve is not None:
+        summary["budget_curve"] = curve
+        summary["tolerance"] = tolerance
+    if heldout:
+        hs, _ = evaluate_vlm(scene, start, heldout, hrefs, model=s.model)
+        hf, _ = evaluate_vlm(scene, res.vlm, heldout, hrefs, model=s.model)
+        summary["heldout"] = [{"view": a["view"], "start_rel_l2": a["rel_l2"],
+                               "fit_rel_l2": b["rel_l2"], "start_psnr": a["psnr"],
+                               "fit_psnr": b["psnr"]} for a, b in zip(hs, hf)]
+    write_summary(os.path.join(out, "summary.json"), summary)
+    vlmfit.save_vlm(res.vlm, os.path.join(out, "vlm.ply"))
+    return summary, res
+
+
+def run_evaluate(scene, vlm, views, spp: int = 1024, seed: int = 1000, model=DEFAULT_MODEL,
+                 json_path: str | None = None, source: str | None = None):
+    """`vlmfit evaluate`: references of `views` at `spp` (view `k` with seed `seed + k`)
+    and `vlm`'s rows against them (:func:`optim.evaluate_vlm`, noise floors included);
+    also written to `json_path` when given (with `source`, the VLM's file). Returns the
+    rows."""
+    if spp is None or spp < 1:
+        raise VlmfitError(f"--spp must be at least 1, got {spp}")
+    refs, errs = render_references(scene, views, spp=spp, seed=seed)
+    rows, _ = evaluate_vlm(scene, vlm, views, refs, errs, model=model)
+    if json_path:
+        write_summary(json_path, {"vlm": source, "faces": vlm.num_faces, "spp": spp,
+                                  "views": rows})
+    return rows
