@@ -1,5 +1,5 @@
 """The report's Cornell-box workload: held-out and training views, their path-traced
-references (the project's :func:`vlmfit._reference.render_reference`), the VLM family
+references (the project's :func:`vlmfit.render_reference`), the VLM family
 (scene faces subdivided: 34, 136, 544, 2,176 ... triangles, and the hand-made 60-face
 VLM), and the error / frame-time measurements every section shares.
 
@@ -89,7 +89,7 @@ class Cornell:
         self.model = report_model()
 
     def reference(self, view, key) -> Reference:
-        from vlmfit._reference import render_reference
+        from vlmfit import render_reference
 
         if key not in self._refs:
             offset = (100 if key[0] == "train" else 0) + int(key[1])

@@ -14,7 +14,7 @@ import os
 
 import numpy as np
 
-from vlmfit import SEED_MODEL
+from vlmfit import SEED_MODEL, build_grid
 
 from ._report_common import NotRun, SectionResult, new_figure, quiet_grid_log, save_figure
 from ._report_cornell import GLTimer, jax_frame_time
@@ -101,8 +101,7 @@ def grid_configs(mode):
     candidate everywhere in the Cornell box: the grid's error is the dense error, the
     check that the grid path is right); these and capacities >= 256 are tried on the
     largest VLM only. Small ranges (1.5, 4) lose most of the light in the small closed
-    box; 16 keeps the error within a few % of dense (measured: 544 faces, 8^3, capacity
-    256: 0.2004 against 0.1999 dense)."""
+    box; 16 keeps the error within a few % of dense."""
     if mode == "smoke":
         return [((4, 4, 4), 8, 2.0), ((4, 4, 4), "all", 64.0)]
     if mode == "quick":
@@ -140,19 +139,6 @@ def grid_bounds(scene):
     return np.asarray(scene.bounds, np.float32)
 
 
-def _build_grid():
-    """`vlmfit.build_grid` (adapter: `vlmfit._grid.build_grid` while the package does not
-    re-export it yet); None if neither exists."""
-    try:
-        from vlmfit import build_grid
-    except ImportError:
-        try:
-            from vlmfit._grid import build_grid
-        except ImportError:
-            return None
-    return build_grid
-
-
 def run(ctx, out_dir, mode, repeats, tolerance) -> SectionResult:
     res = SectionResult("1. Error against frame time (Pareto front), Cornell box")
     cb = ctx["cornell"]
@@ -162,9 +148,6 @@ def run(ctx, out_dir, mode, repeats, tolerance) -> SectionResult:
     vlms = dict(ctx.get("vlms", {}))
     if not vlms:
         raise NotRun("no VLMs in the shared context")
-    build_grid = _build_grid()
-    if build_grid is None:
-        res.notes.append("grid configurations: not run: vlmfit.build_grid is missing")
     gl = None
     try:
         gl = GLTimer(scene, view0.camera)
@@ -181,7 +164,7 @@ def run(ctx, out_dir, mode, repeats, tolerance) -> SectionResult:
             configs = [None]
             # grids only where they can pay: VLMs of at least 60 faces (smoke: the
             # largest VLM only), capacities below the face count
-            if build_grid is not None and vlm.num_faces >= min(60, largest) and (
+            if vlm.num_faces >= min(60, largest) and (
                     mode != "smoke" or vlm.num_faces == largest):
                 configs += configs_for(vlm, largest, mode)
             # the shadowed model without a grid only: its indirect-shadow rays (JAX)

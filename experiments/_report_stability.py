@@ -148,11 +148,10 @@ def situations(ctx, cfg, truth):
                    _Start(_horizon_start(scene, truth), 0.003, 0.05), None, None, "tol",
                    "horizon")
         elif name in ("grid-range", "grid-overflow"):
-            from ._report_pareto import _build_grid, grid_bounds
+            from vlmfit import build_grid
 
-            build_grid = _build_grid()
-            if build_grid is None:
-                continue
+            from ._report_pareto import grid_bounds
+
             if name == "grid-range":
                 gbuild = functools.partial(build_grid, resolution=(4, 4, 4),
                                            capacity=truth.num_faces, range=0.3,

@@ -49,7 +49,7 @@ def cornell_setup(size: int = 48, spp: int = 256, heldout_spp: int = 1024, seed:
         hrefs, _ = optim.render_references(scene, held, spp=heldout_spp, seed=seed + 1000)
         if path:
             os.makedirs(cache_dir, exist_ok=True)
-            with vlmfit._atomic.atomic_path(path) as tmp:
+            with vlmfit.atomic_path(path) as tmp:
                 with open(tmp, "wb") as fh:
                     np.savez(fh, refs=np.stack(refs), hrefs=np.stack(hrefs))
     return {"scene": scene, "train": train, "held": held, "refs": refs, "hrefs": hrefs}
@@ -64,7 +64,7 @@ def _write_csv(path, rows):
     if not rows:
         return
     keys = list(rows[0])
-    with vlmfit._atomic.atomic_path(path) as tmp:
+    with vlmfit.atomic_path(path) as tmp:
         with open(tmp, "w", newline="") as fh:
             w = csv.DictWriter(fh, keys)
             w.writeheader()

@@ -1,6 +1,6 @@
 """Checkpoints of a fit: the parameter arrays plus a little JSON metadata in one `.npz`,
-written atomically (`vlmfit._atomic`): a crash or Ctrl-C during the write leaves the
-previous checkpoint intact."""
+written atomically (:func:`vlmfit.atomic_write_bytes`): a crash or Ctrl-C during the
+write leaves the previous checkpoint intact."""
 
 from __future__ import annotations
 
@@ -10,8 +10,7 @@ import os
 
 import numpy as np
 
-from vlmfit import VlmfitError
-from vlmfit._atomic import atomic_write_bytes
+from vlmfit import VlmfitError, atomic_write_bytes
 
 
 def save_checkpoint(path: str, params: dict, meta: dict) -> str:

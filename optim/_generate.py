@@ -28,8 +28,7 @@ import time
 import numpy as np
 
 import vlmfit
-from vlmfit import VLM, VlmfitError
-from vlmfit._vlm_build import weld
+from vlmfit import VLM, VlmfitError, weld
 
 from ._evaluate import DEFAULT_MODEL, evaluate_vlm
 from ._fit import fit
@@ -58,7 +57,7 @@ def visible_faces(scene, views, eps: float = 1e-4) -> np.ndarray:
     for view in views:
         targets.append(np.asarray(view.camera.eye, np.float64))
         for light in view.lights:
-            targets.append(np.asarray(vlmfit._lights.light_position(light), np.float64))
+            targets.append(np.asarray(vlmfit.light_position(light), np.float64))
     for q in targets:
         d = q[None] - p
         dist = np.linalg.norm(d, axis=1)
@@ -72,9 +71,8 @@ def visible_faces(scene, views, eps: float = 1e-4) -> np.ndarray:
 
 
 _VARIATION_ORDER = 3  # lattice samples (plus the vertices) for the irradiance range
-# refinement weight of the irradiance range (measured on the Cornell demo, 64 faces,
-# BFGS 300 steps, 512 pixels per view: held-out worst 0.139 at 0, 0.118 at 1.0,
-# 0.121 at 0.7 and at 1.5)
+# refinement weight of the irradiance range: the demo's held-out error is lowest near 1
+# (0.7 and 1.5 are close behind; 0, no range term, is clearly worse)
 DEFAULT_VARIATION = 1.0
 
 

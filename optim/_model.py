@@ -17,15 +17,14 @@ data and the lights are ignored (they are constants of the fit).
 
 from __future__ import annotations
 
-import functools
 import math
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 
-from vlmfit._form_factor import form_factor_components
-from vlmfit._shading import face_irradiance as vlmfit_face_irradiance
+from vlmfit import face_irradiance as vlmfit_face_irradiance
+from vlmfit import form_factor_components, unit_normals
 
 
 class Receivers(eqx.Module):
@@ -38,22 +37,11 @@ class Receivers(eqx.Module):
     ids: jax.Array
 
 
-def _face_frame(tri):
-    a, b, c = tri[:, 0], tri[:, 1], tri[:, 2]
-    cen = (a + b + c) / 3.0
-    n = jnp.cross(b - a, c - a)
-    n2 = jnp.sum(n * n, -1, keepdims=True)
-    ok = n2 > 1e-30
-    n = jnp.where(ok, n / jnp.sqrt(jnp.where(ok, n2, 1.0)), 0.0)
-    return cen, n
-
-
 def face_irradiance(tri, lights, visibility, quadrature: int = 1):
     """Phase-1 irradiance `(T, 3)` of faces `tri (T, 3, 3)`: :func:`vlmfit.face_irradiance`
     (mean over `quadrature^2` lattice samples per face; 1 = the centroid) with the
     normals of the (moving) vertices. `visibility`: `None`, `(T, L)` or `(T, S, L)`."""
-    _, n = _face_frame(tri)
-    return vlmfit_face_irradiance(tri, n, lights, visibility, quadrature)
+    return vlmfit_face_irradiance(tri, unit_normals(tri), lights, visibility, quadrature)
 
 
 def _form_factors(tri, rec: Receivers, vlm_ids, occlusion=None):
@@ -84,9 +72,8 @@ def _segments_apply(f, rads, segments):
     return jnp.concatenate([f[a:b] @ r for (a, b), r in zip(segments, rads)])
 
 
-@functools.partial(jax.custom_jvp, nondiff_argnums=(8, 9))
-def vlm_indirect(vertices, colors, faces, vlm_ids, rec: Receivers, lights, visibility,
-                 occlusion, segments, quadrature=1):
+def vlm_indirect_plain(vertices, colors, faces, vlm_ids, rec: Receivers, lights, visibility,
+                       occlusion, segments, quadrature=1):
     """Indirect light `(N, 3)` at the receivers of several views from a VLM.
 
     **Arguments:**
@@ -101,13 +88,18 @@ def vlm_indirect(vertices, colors, faces, vlm_ids, rec: Receivers, lights, visib
     - `quadrature`: static phase-1 lattice order (`visibility` then `(T, S, L)`).
 
     **Returns:** `(N, 3)` outgoing radiance, W/m^2/sr. Differentiable in `vertices` and
-    `colors` (structured JVP, see the module docstring).
+    `colors`: :func:`vlm_indirect` by its structured JVP (see the module docstring), this
+    function by plain autodiff (the tests' reference for the JVP).
     """
     tri = vertices[faces]
     f = _form_factors(tri, rec, vlm_ids, occlusion)
     rads = [colors * face_irradiance(tri, lt, v, quadrature) / math.pi
             for lt, v in zip(lights, visibility)]
     return rec.albedo * _segments_apply(f, rads, segments)
+
+
+# the same function with the structured JVP below
+vlm_indirect = jax.custom_jvp(vlm_indirect_plain, nondiff_argnums=(8, 9))
 
 
 @vlm_indirect.defjvp
@@ -129,16 +121,6 @@ def _vlm_indirect_jvp(segments, quadrature, primals, tangents):
     dout = rec.albedo * (_segments_apply(df_t, rads, segments)
                          + _segments_apply(f, drads, segments))
     return out, dout
-
-
-def vlm_indirect_plain(vertices, colors, faces, vlm_ids, rec: Receivers, lights, visibility,
-                       occlusion, segments, quadrature=1):
-    """:func:`vlm_indirect` without the custom JVP (plain autodiff), for tests."""
-    tri = vertices[faces]
-    f = _form_factors(tri, rec, vlm_ids, occlusion)
-    rads = [colors * face_irradiance(tri, lt, v, quadrature) / math.pi
-            for lt, v in zip(lights, visibility)]
-    return rec.albedo * _segments_apply(f, rads, segments)
 
 
 def color_design(vertices, faces, vlm_ids, rec: Receivers, lights, visibility,

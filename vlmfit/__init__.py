@@ -39,6 +39,7 @@ from ._lights import DirectionalLight as DirectionalLight
 from ._lights import PointLight as PointLight
 from ._lights import SpotLight as SpotLight
 from ._lights import light_irradiance as light_irradiance
+from ._lights import light_position as light_position
 from ._lights import lights_irradiance as lights_irradiance
 from ._loader import load_scene as load_scene
 from ._raycast import RayCaster as RayCaster
@@ -69,6 +70,7 @@ from ._visibility import light_visibility as light_visibility
 from ._visibility import vlm_light_visibility as vlm_light_visibility
 from ._visibility import vlm_occlusion as vlm_occlusion
 from ._vlm import VLM as VLM
+from ._vlm import unit_normals as unit_normals
 from ._vlm_build import concat_vlms as concat_vlms
 from ._vlm_build import cornell_vlm as cornell_vlm
 from ._vlm_build import subdivide_triangles as subdivide_triangles

@@ -20,6 +20,16 @@ import numpy as np
 from ._errors import VlmfitError
 
 
+def unit_normals(triangles):
+    """`(T, 3)` unit emitting-side normals of `triangles (T, 3, 3)` (`(b - a) x (c - a)`
+    normalised); zero for degenerate faces, with finite gradients (double where)."""
+    t = triangles
+    n = jnp.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])
+    n2 = jnp.sum(n * n, axis=-1, keepdims=True)
+    ok = n2 > 1e-30
+    return jnp.where(ok, n / jnp.sqrt(jnp.where(ok, n2, 1.0)), 0.0)
+
+
 class VLM(eqx.Module):
     """A Virtual Light Mesh.
 
@@ -76,10 +86,7 @@ class VLM(eqx.Module):
     @property
     def normals(self):
         """`(T, 3)` unit emitting-side normals; zero for degenerate faces (finite grads)."""
-        n = self.scaled_normals
-        n2 = jnp.sum(n * n, axis=-1, keepdims=True)
-        ok = n2 > 1e-30
-        return jnp.where(ok, n / jnp.sqrt(jnp.where(ok, n2, 1.0)), 0.0)
+        return unit_normals(self.triangles)
 
     @property
     def areas(self):

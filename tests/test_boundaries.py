@@ -1,0 +1,140 @@
+"""The house rules that a reading of the source can check: no package reaches into another
+package's private modules or names, and the third-party packages the code imports are
+exactly the dependencies pyproject.toml declares."""
+
+from __future__ import annotations
+
+import ast
+import importlib.util
+import os
+import re
+import sys
+import tomllib
+from importlib.metadata import packages_distributions
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+PACKAGES = ("vlmfit", "optim", "render", "experiments")
+# declared, needed at run time, never imported by name
+RUNTIME_ONLY = {
+    "jaxlib": "jax's compiled backend",
+    "glcontext": "moderngl's headless (EGL) context backend",
+}
+
+
+def _sources(*folders):
+    for folder in folders:
+        for root, _, files in os.walk(os.path.join(ROOT, folder)):
+            for name in sorted(files):
+                if name.endswith(".py"):
+                    path = os.path.join(root, name)
+                    with open(path, encoding="utf-8") as f:
+                        yield os.path.relpath(path, ROOT), ast.parse(f.read(), path)
+
+
+def _private(parts) -> bool:
+    return any(p.startswith("_") and not (p.startswith("__") and p.endswith("__"))
+               for p in parts)
+
+
+def reach_ins(package: str, tree) -> list[str]:
+    """`from other._x import ...`, `from other import _x`, `import other._x` and
+    `other._x` attribute uses in `tree`, a module of `package`, for `other` another of
+    :data:`PACKAGES`."""
+    others = set(PACKAGES) - {package}
+    found = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+            parts = node.module.split(".")
+            if parts[0] in others and (_private(parts[1:])
+                                       or _private(a.name for a in node.names)):
+                found.append((node.lineno, f"from {node.module} import "
+                                           f"{', '.join(a.name for a in node.names)}"))
+        elif isinstance(node, ast.Import):
+            for a in node.names:
+                parts = a.name.split(".")
+                if parts[0] in others and _private(parts[1:]):
+                    found.append((node.lineno, f"import {a.name}"))
+        elif (isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name)
+              and node.value.id in others and _private([node.attr])):
+            found.append((node.lineno, f"{node.value.id}.{node.attr}"))
+    return [f"line {n}: {what}" for n, what in sorted(found)]
+
+
+def test_the_checker_finds_reach_ins():
+    src = ("from optim._outputs import write_summary\nfrom optim import _fit\n"
+           "import render._renderer\nx = vlmfit._grid.BOUNDS_TOL\n"
+           "from vlmfit._grid import build_grid\nfrom ._x import y\nimport vlmfit\n"
+           "v = optim.__doc__\n")
+    found = reach_ins("vlmfit", ast.parse(src))
+    assert [f.split(":")[0] for f in found] == ["line 1", "line 2", "line 3"]
+    assert reach_ins("experiments", ast.parse(src))[-2:] == [
+        "line 4: vlmfit._grid", "line 5: from vlmfit._grid import build_grid"]
+
+
+def test_no_package_reaches_into_another_packages_private_names():
+    bad = []
+    for path, tree in _sources(*PACKAGES):
+        package = path.split(os.sep)[0]
+        bad += [f"{path} {hit}" for hit in reach_ins(package, tree)]
+    assert not bad, "private names of another package:\n" + "\n".join(bad)
+
+
+def _third_party_imports(*folders) -> dict[str, set[str]]:
+    """Top-level module name -> files that import it, outside the stdlib and the
+    project's own packages."""
+    skip = set(PACKAGES) | set(sys.stdlib_module_names) | {"__future__", "tests"}
+    found: dict[str, set[str]] = {}
+    for path, tree in _sources(*folders):
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Import):
+                mods = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+                mods = [node.module]
+            else:
+                continue
+            for m in mods:
+                top = m.split(".")[0]
+                if top not in skip:
+                    found.setdefault(top, set()).add(path)
+    return found
+
+
+def _norm(name: str) -> str:
+    return re.sub(r"[-_.]+", "-", name).lower()
+
+
+def _distribution(module: str) -> str:
+    dists = packages_distributions().get(module) or [module]
+    return _norm(dists[0])
+
+
+def _declared():
+    with open(os.path.join(ROOT, "pyproject.toml"), "rb") as f:
+        project = tomllib.load(f)["project"]
+
+    def names(reqs):
+        return {_norm(re.split(r"[<>=!~;\[ ]", r, maxsplit=1)[0]) for r in reqs}
+
+    return names(project["dependencies"]), names(project["optional-dependencies"]["test"])
+
+
+def test_dependencies_are_the_imports():
+    """Every third-party package the four packages import is a declared dependency, and
+    every declared dependency is imported (or is a run-time backend, RUNTIME_ONLY)."""
+    deps, _ = _declared()
+    imports = _third_party_imports(*PACKAGES)
+    used = {_distribution(m): files for m, files in imports.items()}
+    undeclared = {d: sorted(f) for d, f in used.items() if d not in deps}
+    assert not undeclared, f"imported but not declared in pyproject.toml: {undeclared}"
+    unused = deps - set(used) - {_norm(d) for d in RUNTIME_ONLY}
+    assert not unused, f"declared in pyproject.toml but never imported: {sorted(unused)}"
+
+
+def test_test_imports_are_declared():
+    deps, test = _declared()
+    # a module that is not installed at all is one a test imports to see it fail
+    imports = {m: f for m, f in _third_party_imports("tests").items()
+               if importlib.util.find_spec(m) is not None}
+    undeclared = {d: sorted(f) for d, f in ((_distribution(m), f) for m, f in imports.items())
+                  if d not in deps | test}
+    assert not undeclared, f"tests import undeclared packages: {undeclared}"
