@@ -1,6 +1,6 @@
 """Report section 1b: error against frame time (the Pareto front) on a large scene.
 
-Scene: Sponza (`../shared/scenes/sponza-dabrovic/sponza.obj`, read in place, 66,450
+Scene: Sponza (`sponza-dabrovic/sponza.obj` of the test scenes, read in place, 66,450
 triangles; the smoke size uses the Cornell box instead, to test the code path in
 seconds). Each point is a configuration: a generated VLM (size) x an optional grid
 (resolution x capacity x range).
@@ -72,9 +72,10 @@ MAX_GRID_FACES = 20000
 
 
 def sponza_path():
-    from .bench_render import SPONZA
+    """Sponza in the test scenes' folder (:func:`vlmfit.scene_path`, `VLMFIT_SCENES`)."""
+    import vlmfit
 
-    return SPONZA
+    return vlmfit.scene_path("sponza-dabrovic", "sponza.obj")
 
 
 def views(scene_key, scene, width, height):

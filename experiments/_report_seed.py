@@ -16,6 +16,7 @@ import os
 import numpy as np
 
 from ._report_common import NotRun, SectionResult, new_figure, quiet_grid_log, save_figure
+from ._report_large import sponza_path
 
 # Seed Table 5.1: virtual lights -> frame time (ms), Sponza 1280x720, no grid, GTX 950.
 SEED_T51 = {20: 2.40, 40: 6.25, 60: 11.07, 80: 12.88, 100: 17.15, 120: 21.03, 140: 24.41,
@@ -71,7 +72,12 @@ def grid_table(ctx, mode, log=print):
     except ImportError as exc:
         raise NotRun(f"experiments.bench_grid is missing ({exc})") from exc
     cfg = config(mode)
-    kw = {"scene_path": cfg["scene"]} if "scene" in cfg else {}
+    if "scene" in cfg:
+        kw = {"scene_path": cfg["scene"]}
+    else:
+        kw = {"scene_path": sponza_path()}
+        if not os.path.isfile(kw["scene_path"]):
+            raise NotRun(f"Sponza is missing ({kw['scene_path']})")
     with quiet_grid_log():  # overflow is recorded in the table instead
         rows = _call(bg.bench, sizes=cfg["grid_sizes"], counts=cfg["grid_lights"],
                      repeats=cfg["grid_repeats"], seed_max_pairs=cfg["seed_max_pairs"],
@@ -117,7 +123,10 @@ def render_tables(ctx, mode):
         raise NotRun(f"the GL renderer is not importable ({exc})") from exc
     from ._report_common import cached_scene
 
-    scene = cached_scene(ctx, br.SPONZA)  # shared with the large-scene Pareto section
+    path = sponza_path()
+    if not os.path.isfile(path):
+        raise NotRun(f"Sponza is missing ({path})")
+    scene = cached_scene(ctx, path)  # shared with the large-scene Pareto section
     try:
         renderer = Renderer(scene, br.bench_camera(cfg["width"], cfg["height"]), scene.lights)
     except Exception as exc:  # noqa: BLE001 - no GL context here

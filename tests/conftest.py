@@ -12,13 +12,18 @@ import pytest
 # suite stays hermetic and writes nothing to the user's cache folder
 os.environ.setdefault("VLMFIT_XLA_CACHE", "off")
 
-SHARED = os.path.abspath(os.path.join(os.path.dirname(__file__), "..", "..", "shared"))
-SCENES = os.path.join(SHARED, "scenes")
 
 
 def scene_path(*parts: str) -> str:
-    """Path of a test scene in ../shared/scenes (read in place, never copied)."""
-    return os.path.join(SCENES, *parts)
+    """Path of a test scene (:func:`vlmfit.scene_path`: `$VLMFIT_SCENES`, else
+    ../shared/scenes; read in place, never copied). A scene that is not there skips the
+    calling test with a one-line reason naming the missing file."""
+    import vlmfit
+
+    path = vlmfit.scene_path(*parts)
+    if not os.path.exists(path):
+        pytest.skip(f"test scene not found: {path} (set VLMFIT_SCENES to the scenes folder)")
+    return path
 
 
 @pytest.fixture

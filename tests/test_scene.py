@@ -22,7 +22,7 @@ def test_cornell_box_objects_and_albedo(cornell):
 
 
 def test_cornell_box_matches_mitsuba_meshes_in_metres(cornell):
-    """Same geometry as ../shared/scenes/cornell-box-mitsuba (millimetres there)."""
+    """Same geometry as the test scenes' cornell-box-mitsuba (millimetres there)."""
     lo, hi = cornell.bounds
     np.testing.assert_allclose(lo, [0, 0, 0], atol=1e-6)
     np.testing.assert_allclose(hi, [0.556, 0.5488, 0.5592], atol=1e-6)
@@ -103,11 +103,14 @@ def test_scale_and_object_ids_from_a_big_file():
     assert len(s.names) > 10 and s.ids.max() == len(s.names) - 1
 
 
-def test_ply_and_gltf_scenes(tmp_path):
-    import trimesh
-
+def test_ply_scene():
     s = vlmfit.load_scene(scene_path("stanford-bunny", "bun_zipper_res4.ply"))
     assert s.num_triangles == 948
+
+
+def test_gltf_scene(tmp_path):
+    import trimesh
+
     box = trimesh.creation.box((1.0, 2.0, 3.0))
     path = tmp_path / "box.glb"
     trimesh.Scene(box).export(str(path))
