@@ -479,12 +479,38 @@ def test_generate_reaches_budget_and_carries_ids(scene, views):
 
 
 def test_decimate_reduces_per_object():
-    tri = vlmfit.subdivide_triangles(np.array([[[0, 0, 0], [1, 0, 0], [1, 1, 0]],
-                                               [[0, 0, 0], [1, 1, 0], [0, 1, 0]]], float), 3)
-    ids = np.zeros(len(tri), np.int32)
-    alb = np.full((len(tri), 3), 0.5, np.float32)
-    t2, i2, a2 = optim._generate.decimate(tri, ids, alb, 16)
-    assert 2 <= len(t2) <= 20 and np.all(i2 == 0) and np.allclose(a2, 0.5)
+    """Four planar objects of areas 1, 2, 0.25 and 0.01 m^2 (128, 128, 128 and 2 faces):
+    each gets its area's share of the budget (at least 2; one already below that is kept
+    as is), stays in its own plane and footprint with its id, and gets the area-weighted
+    mean albedo of its faces."""
+    square = np.array([[[0, 0, 0], [1, 0, 0], [1, 1, 0]], [[0, 0, 0], [1, 1, 0], [0, 1, 0]]],
+                      float)
+    objects = [vlmfit.subdivide_triangles(square, 3),
+               vlmfit.subdivide_triangles(square * [2, 1, 1] + [0, 0, 1], 3),
+               vlmfit.subdivide_triangles(square * 0.5 + [0, 0, 2], 3),
+               square * 0.1 + [0, 0, 3]]
+    tri = np.concatenate(objects)
+    ids = np.repeat(np.arange(4), [len(o) for o in objects]).astype(np.int32)
+    alb = np.random.default_rng(3).uniform(0.1, 0.9, (len(tri), 3)).astype(np.float32)
+
+    def areas(t):
+        return 0.5 * np.linalg.norm(np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]), axis=1)
+
+    area = np.array([1.0, 2.0, 0.25, 0.01])
+    for budget in (40, 100):
+        t2, i2, a2 = optim._generate.decimate(tri, ids, alb, budget)
+        want = np.maximum(2, np.floor(budget * area / area.sum()))
+        for o in range(4):
+            sel = i2 == o
+            n = int(sel.sum())
+            assert abs(n - want[o]) <= max(1, 0.1 * want[o]), (budget, o, n, want[o])
+            np.testing.assert_allclose(t2[sel][..., 2], o, atol=1e-6)
+            src = ids == o
+            lo, hi = tri[src].min((0, 1)), tri[src].max((0, 1))
+            assert np.all(t2[sel] >= lo - 1e-6) and np.all(t2[sel] <= hi + 1e-6)
+            mean = np.average(alb[src], axis=0, weights=areas(tri[src]))
+            np.testing.assert_allclose(a2[sel], np.tile(mean, (n, 1)), rtol=1e-5)
+        assert len(t2) < len(tri) and sum(i2 == 3) == 2
 
 
 # -- grid and budget search -----------------------------------------------------------------

@@ -36,9 +36,10 @@ def floor_points():
     return pts, np.tile([0.0, 1.0, 0.0], (len(pts), 1))
 
 
-def analytic_one_bounce(points, order=400):
+def analytic_one_bounce(points, order=400, wall_radiance=None):
     """Float64 Gauss-Legendre quadrature over the wall of
-    `rho_floor * (rho_wall E(q) / pi) * cos cos / (pi r^2)` (floor normal +y, wall +x)."""
+    `rho_floor * (rho_wall E(q) / pi) * cos cos / (pi r^2)` (floor normal +y, wall +x);
+    `wall_radiance (3,)`: a constant wall radiance instead of `rho_wall E(q) / pi`."""
     g, wts = np.polynomial.legendre.leggauss(order)
     y, z = (g + 1) / 2, (g + 1) / 2
     wy, wz = wts / 2, wts / 2
@@ -49,6 +50,8 @@ def analytic_one_bounce(points, order=400):
     dist = np.linalg.norm(to_light, axis=-1)
     e = LIGHT_I[None, None, :] * (np.maximum(to_light[..., 0], 0) / dist ** 3)[..., None]
     radiance = RHO_WALL * e / math.pi
+    if wall_radiance is not None:
+        radiance = np.broadcast_to(np.asarray(wall_radiance, float), radiance.shape)
     out = []
     for x in points:
         d = q - x
@@ -60,10 +63,34 @@ def analytic_one_bounce(points, order=400):
     return np.array(out)
 
 
-def test_quadrature_is_converged():
+def test_reference_quadrature_self_check():
+    """The test's own reference (not vlmfit): its quadrature is converged in the order."""
     pts, _ = floor_points()
     a, b = analytic_one_bounce(pts, 200), analytic_one_bounce(pts, 400)
     assert np.abs(a - b).max() <= 1e-10 * np.abs(b).max()
+
+
+def _lambert_form_factor(x, n, polygon):
+    """Point-to-polygon form factor by Lambert's contour formula, float64, for a polygon
+    wholly above the receiver's horizon: `|sum_i theta_i n . unit(R_i x R_i+1)| / 2 pi`."""
+    r = np.asarray(polygon, float) - x
+    total = 0.0
+    for a, b in zip(r, np.roll(r, -1, axis=0)):
+        c = np.cross(a, b)
+        theta = math.atan2(np.linalg.norm(c), np.dot(a, b))
+        total += theta * np.dot(n, c) / np.linalg.norm(c)
+    return abs(total) / (2 * math.pi)
+
+
+def test_reference_kernel_matches_lambert():
+    """The reference's kernel and weights against independent truth: with a constant
+    wall radiance L its integral is `rho_floor * L * F`, F the closed-form form factor
+    of the wall (Lambert's contour integral)."""
+    pts, nrm = floor_points()
+    wall = [[0, 0, 0], [0, 1, 0], [0, 1, 1], [0, 0, 1]]
+    f = np.array([_lambert_form_factor(x, n, wall) for x, n in zip(pts, nrm)])
+    got = analytic_one_bounce(pts, wall_radiance=(1.0, 1.0, 1.0))
+    np.testing.assert_allclose(got, f[:, None] * RHO_FLOOR[None, :], rtol=1e-9)
 
 
 def test_one_bounce_converges_to_analytic():
