@@ -7,8 +7,8 @@ import numpy as np
 
 import vlmfit
 
-# the fitting pipeline's shading model: phase-1 quadrature 2 and indirect shadows
-# (measured on the Cornell held-out views: see vlmfit._shading_model)
+# the fitting pipeline's shading model: phase-1 quadrature 2 and indirect shadows (why:
+# vlmfit.ShadingModel)
 DEFAULT_MODEL = vlmfit.SHADOWED_MODEL
 
 

@@ -157,8 +157,8 @@ def fit(problem, solver: str = "bfgs", max_steps: int = 100, tol: float = 1e-5, 
 
     - `problem`: the :class:`FitProblem`.
     - `solver`: `"lm"`, `"gn"`, `"gn-cg"`, `"bfgs"` or `"adam"` (see `optim._solvers`).
-      Default BFGS: on the Cornell fit it reached the lowest loss and held-out error, and
-      its steps cost ~0.1 s against ~2 s for LM (experiments/fit_solvers.py).
+      Default BFGS: on the Cornell fit it reaches the lowest loss and held-out error, with
+      steps far cheaper than LM's (`python -m experiments.fit_solvers` compares them).
     - `max_steps`: solver steps in all (fallback included).
     - `tol`: relative tolerance on loss and parameter change (`atol = tol / 100`).
     - `callback`: `callback(FitProgress)` after every step; may raise

@@ -42,9 +42,9 @@ def make_solver(name: str, rtol: float = 1e-5, atol: float = 1e-7,
                 dense_limit: int = DENSE_JACOBIAN_LIMIT, cg_steps: int = 50) -> SolverChoice:
     """Build the solver called `name` (see the module table)."""
     if name == "lm":
-        # Cholesky on the damped normal equations: ~10x faster per step than optimistix's
-        # default QR here (measured: 1 s against 12 s for 4k residuals x 444 parameters),
-        # and the damping keeps J^T J + lambda I positive definite.
+        # Cholesky on the damped normal equations: an order of magnitude faster per step
+        # than optimistix's default QR at our sizes (thousands of residuals, hundreds of
+        # parameters), and the damping keeps J^T J + lambda I positive definite.
         return SolverChoice(name, optx.LevenbergMarquardt(
             rtol=rtol, atol=atol, linear_solver=lx.Normal(lx.Cholesky())), "least_squares")
     if name in ("gn", "gn-cg"):
