@@ -116,8 +116,10 @@ def columns(rows) -> list:
 
 def write_csv(path: str, rows) -> str:
     """Rows (list of dicts) to CSV with the same cell formatting as the markdown."""
+    import vlmfit
+
     cols = columns(rows)
-    with open(path, "w", newline="") as f:
+    with vlmfit.atomic_path(path) as tmp, open(tmp, "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(cols)
         for r in rows:
@@ -162,7 +164,10 @@ def save_figure(fig, path: str, machine_text: str, note: str = "") -> str:
     lines = foot.count("\n") + 1
     fig.text(0.01, 0.005, foot, fontsize=7, ha="left", va="bottom", color="0.3")
     fig.tight_layout(rect=(0, min(0.3, 0.12 * lines / fig.get_figheight()), 1, 1))
-    fig.savefig(path, dpi=90)
+    import vlmfit
+
+    with vlmfit.atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=90)
     plt.close(fig)
     return path
 

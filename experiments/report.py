@@ -125,6 +125,8 @@ def run_report(out: str, mode: str = "quick", tolerance: float = 0.12, only=None
 
 
 def _run_report(out, mode, tolerance, only, repeats, log) -> dict:
+    from vlmfit import atomic_write_text
+
     from ._report_common import SectionResult, machine, machine_line, run_section, write_csv
     from ._report_cornell import Cornell
 
@@ -163,15 +165,12 @@ def _run_report(out, mode, tolerance, only, repeats, log) -> dict:
     ctx["cpu_seconds"] = time.process_time() - c0
     headline = _headline(results, ctx)
     path = _write_markdown(out, results, ctx, headline, seconds, tolerance)
-    with open(os.path.join(out, "report.json"), "w") as f:
-        json.dump({"machine": m, "mode": mode, "config": cfg, "seconds": seconds,
-                   "headline": headline,
-                   "cpu_seconds": ctx["cpu_seconds"],
-                   "sections": {k: {"not_run": v.not_run, "seconds": v.seconds,
-                                    "cpu_seconds": v.cpu_seconds,
-                                    "tables": sorted(v.tables), "figures": v.figures,
-                                    "notes": v.notes} for k, v in results.items()}},
-                  f, indent=1, default=str)
+    sections = {k: {"not_run": v.not_run, "seconds": v.seconds, "cpu_seconds": v.cpu_seconds,
+                    "tables": sorted(v.tables), "figures": v.figures, "notes": v.notes}
+                for k, v in results.items()}
+    atomic_write_text(os.path.join(out, "report.json"), json.dumps(
+        {"machine": m, "mode": mode, "config": cfg, "seconds": seconds, "headline": headline,
+         "cpu_seconds": ctx["cpu_seconds"], "sections": sections}, indent=1, default=str))
     log(f"report written: {path} ({seconds:.1f} s)")
     return {"path": path, "seconds": seconds, "headline": headline, "sections": results}
 
