@@ -45,6 +45,9 @@ from ._loader import load_scene as load_scene
 from ._raycast import RayCaster as RayCaster
 from ._reference import ReferenceResult as ReferenceResult
 from ._reference import render_reference as render_reference
+from ._reference_files import check_reference_paths as check_reference_paths
+from ._reference_files import relative_mc_error as relative_mc_error
+from ._reference_files import write_reference as write_reference
 from ._render import RenderResult as RenderResult
 from ._render import render_view as render_view
 from ._render import vlm_face_radiance as vlm_face_radiance

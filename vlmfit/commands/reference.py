@@ -1,8 +1,9 @@
-"""`vlmfit reference`: a one-bounce diffuse path-traced reference (a fitting target)."""
+"""`vlmfit reference`: a one-bounce diffuse path-traced reference (a fitting target).
+
+The work is :func:`vlmfit.render_reference`; :func:`vlmfit.write_reference` writes its
+files."""
 
 from __future__ import annotations
-
-import os
 
 from ._common import add_scene_argument, load_scene_arg, load_views_arg
 
@@ -37,18 +38,14 @@ def register(sub):
     p.set_defaults(func=run)
 
 
-def _exr_path(flag, path):
-    from vlmfit import VlmfitError
-
-    if not path.lower().endswith(".exr"):
-        raise VlmfitError(f"{flag} must be an .exr path, got {path}")
-    return path
-
-
 def run(args) -> int:
-    import numpy as np
-
-    from vlmfit import VlmfitError, render_reference, write_exr, write_png
+    from vlmfit import (
+        VlmfitError,
+        check_reference_paths,
+        relative_mc_error,
+        render_reference,
+        write_reference,
+    )
 
     from ._common import check_positive
 
@@ -58,11 +55,7 @@ def run(args) -> int:
     check_positive("--replicates", args.replicates)
     if args.threads is not None:
         check_positive("--threads", args.threads)
-    _exr_path("--out", args.out)
-    if args.direct_out:
-        _exr_path("--direct-out", args.direct_out)
-    if args.stderr_out:
-        _exr_path("--stderr-out", args.stderr_out)
+    check_reference_paths(args.out, args.direct_out, args.stderr_out)
     width, height = args.size if args.size else (256, 256)
     check_positive("--size", min(width, height))
     scene = load_scene_arg(args, width=width, height=height)
@@ -92,42 +85,11 @@ def run(args) -> int:
     finally:
         if bar is not None:
             bar.close()
-
-    def both(path, img):
-        write_exr(path, img)
-        png = os.path.splitext(path)[0] + ".png"
-        write_png(png, img)
-        return png
-
-    written = [args.out, both(args.out, res.indirect)]
-    if args.direct_out:
-        written += [args.direct_out, both(args.direct_out, res.direct)]
-    if args.stderr_out:
-        write_exr(args.stderr_out, np.nan_to_num(res.stderr, nan=0.0))
-        written.append(args.stderr_out)
-    if args.gbuffer_out:
-        gb = res.gbuffer
-        folder = args.gbuffer_out
-        ids = gb.ids.reshape(gb.height, gb.width, gb.spp)[:, :, 0].astype(np.float32)
-        for name, img in (("position", gb.resolve(gb.position)),
-                          ("normal", gb.resolve(gb.normal)),
-                          ("albedo", gb.resolve(gb.albedo)),
-                          ("ids", ids),
-                          ("coverage", gb.pixel_coverage.astype(np.float32))):
-            path = os.path.join(folder, f"{name}.exr")
-            write_exr(path, img)
-            written.append(path)
+    written = write_reference(res, args.out, args.direct_out, args.stderr_out,
+                              args.gbuffer_out)
     h, w = res.indirect.shape[:2]
     print(f"reference {w}x{h}, {res.spp} spp, seed {args.seed}: {res.rays / 1e6:.1f} M rays "
           f"in {res.seconds:.2f} s ({res.rays_per_second / 1e6:.2f} M rays/s); mean indirect "
           f"{res.indirect.mean():.4g}, direct {res.direct.mean():.4g} W/m^2/sr; "
-          f"relative MC error {_rel_err(res):.2%} -> {', '.join(written)}")
+          f"relative MC error {relative_mc_error(res):.2%} -> {', '.join(written)}")
     return 0
-
-
-def _rel_err(res) -> float:
-    import numpy as np
-
-    s = np.nan_to_num(res.stderr, nan=0.0)
-    norm = float(np.linalg.norm(res.indirect))
-    return float(np.linalg.norm(s)) / norm if norm > 0 else 0.0
