@@ -39,11 +39,15 @@ from ._lights import DirectionalLight as DirectionalLight
 from ._lights import PointLight as PointLight
 from ._lights import SpotLight as SpotLight
 from ._lights import light_irradiance as light_irradiance
+from ._lights import light_position as light_position
 from ._lights import lights_irradiance as lights_irradiance
 from ._loader import load_scene as load_scene
 from ._raycast import RayCaster as RayCaster
 from ._reference import ReferenceResult as ReferenceResult
 from ._reference import render_reference as render_reference
+from ._reference_files import check_reference_paths as check_reference_paths
+from ._reference_files import relative_mc_error as relative_mc_error
+from ._reference_files import write_reference as write_reference
 from ._render import RenderResult as RenderResult
 from ._render import render_view as render_view
 from ._render import vlm_face_radiance as vlm_face_radiance
@@ -69,6 +73,7 @@ from ._visibility import light_visibility as light_visibility
 from ._visibility import vlm_light_visibility as vlm_light_visibility
 from ._visibility import vlm_occlusion as vlm_occlusion
 from ._vlm import VLM as VLM
+from ._vlm import unit_normals as unit_normals
 from ._vlm_build import concat_vlms as concat_vlms
 from ._vlm_build import cornell_vlm as cornell_vlm
 from ._vlm_build import subdivide_triangles as subdivide_triangles
