@@ -20,6 +20,7 @@ import numpy as np
 from ._atomic import atomic_write_bytes
 from ._errors import VlmfitError
 from ._vlm import VLM
+from ._vlm_gltf import vlm_from_gltf_bytes, vlm_to_glb_bytes, vlm_to_gltf_bytes
 
 _PLY_TYPES = {"char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1", "short": "i2",
               "int16": "i2", "ushort": "u2", "uint16": "u2", "int": "i4", "int32": "i4",
@@ -145,25 +146,28 @@ def _parse_ply(data: bytes, path: str) -> VLM:
 
 
 def save_vlm(vlm: VLM, path: str) -> str:
-    """Write `vlm` to a binary PLY at `path`. Atomic: an existing file is replaced only
-    once the new one is complete. Returns the path."""
+    """Write `vlm` to `path` as binary PLY, `.glb` or `.gltf` (by extension). Atomic: an
+    existing file is replaced only once the new one is complete. Returns the path."""
     vlm.validate(path)
-    if os.path.splitext(path)[1].lower() != ".ply":
-        raise VlmfitError(f"unsupported VLM format {os.path.splitext(path)[1]!r} ({path}); "
-                          "use .ply")
-    atomic_write_bytes(path, vlm_to_ply_bytes(vlm))
+    ext = os.path.splitext(path)[1].lower()
+    writers = {".ply": vlm_to_ply_bytes, ".glb": vlm_to_glb_bytes, ".gltf": vlm_to_gltf_bytes}
+    if ext not in writers:
+        raise VlmfitError(f"unsupported VLM format {ext!r} ({path}); use .ply, .glb or .gltf")
+    atomic_write_bytes(path, writers[ext](vlm))
     return path
 
 
 def load_vlm(path: str) -> VLM:
-    """Read a VLM from a PLY (binary or ASCII) file and validate it."""
+    """Read a VLM from a PLY (binary or ASCII), `.glb` or `.gltf` file and validate it."""
     if not os.path.isfile(path):
         raise VlmfitError(f"VLM file not found: {path}")
     ext = os.path.splitext(path)[1].lower()
-    if ext != ".ply":
-        raise VlmfitError(f"unsupported VLM format {ext!r} ({path}); use .ply")
+    if ext not in (".ply", ".glb", ".gltf"):
+        raise VlmfitError(f"unsupported VLM format {ext!r} ({path}); use .ply, .glb or .gltf")
     with open(path, "rb") as fh:
         data = fh.read()
+    if ext in (".glb", ".gltf"):
+        return vlm_from_gltf_bytes(data, path)
     try:
         return _parse_ply(data, path)
     except (KeyError, ValueError, IndexError, StopIteration, UnicodeDecodeError) as exc:
