@@ -9,7 +9,9 @@ One frame of :class:`Renderer`:
 2. **Shadow maps** (:class:`render._shadow_atlas.ShadowAtlas`, `shadow.glsl`): one atlas
    of square tiles for the real lights.
 3. **Hemicubes** (:class:`render._hemicubes.Hemicubes`, the shadowed model's indirect
-   shadows only): one distance map per VLM face sample; rendered once per VLM.
+   shadows by `vlm_shadow_method="hemicube"` only): one distance map per VLM face
+   sample; rendered once per VLM. Small scenes skip them: exact rays
+   (:mod:`render._scene_rays`).
 4. **Phase 1**: VLM face radiance `colors * E / pi`, either uploaded (e.g. the JAX
    model's :func:`vlmfit.vlm_face_radiance`, for parity) or computed on the GPU
    (`phase1.glsl`: the mean over the model's `quadrature^2` samples per face of the
@@ -17,14 +19,16 @@ One frame of :class:`Renderer`:
 5. **Lighting** (`lighting.glsl`): direct light `albedo / pi * E` and indirect light
    `albedo * sum_v L_v F_v` (clipped form factor, id exclusion, all faces or the grid
    cell's candidates; the shadowed model multiplies each `F_v` by the fraction `V_v` of
-   the face's samples that the receiver sees, from the hemicubes).
+   the face's samples that the receiver sees: exact rays against the scene's triangles
+   or hemicube lookups).
 
 The shading model (:class:`vlmfit.ShadingModel`, default the seed's) picks the number of
 phase-1 samples and whether indirect shadows are on; with them off, frames run exactly
 the seed's passes and shaders.
 
 VLM triangles, radiance, ids, grid candidate lists, lights and shadow views live in
-SSBOs (bindings in `shaders/irradiance.glsl` and `shaders/face_samples.glsl`).
+SSBOs (bindings in `shaders/irradiance.glsl`, `shaders/face_samples.glsl` and
+`shaders/scene_rays.glsl`).
 """
 
 from __future__ import annotations
@@ -40,7 +44,8 @@ from vlmfit import Camera, VlmfitError, shading_model
 from . import _shaders
 from ._context import check_context, create_context
 from ._gl import GLObjects, f4, set_uniform, write_matrix
-from ._hemicubes import MAX_VLM_SHADOW_BYTES, Hemicubes, lighting_defines
+from ._hemicubes import MAX_VLM_SHADOW_BYTES, Hemicubes
+from ._scene_rays import SceneRays, resolve_method, shadow_defines
 from ._shadow_atlas import ShadowAtlas
 
 # SSBO names in binding order (0 ... 7); "lights" and "views" belong to the shadow atlas
@@ -76,6 +81,11 @@ class Renderer:
       `max_vlm_shadow_bytes` (`self.hemi_size` is the one in use).
     - `max_vlm_shadow_bytes`: refuse (:class:`vlmfit.VlmfitError`) a VLM whose hemicubes
       (:func:`hemicube_bytes`) would need more GPU memory than this.
+    - `vlm_shadow_method`: how the shadowed model's indirect shadows are found:
+      `"exact"` (the ray-cast model's own rays, against the scene's triangles),
+      `"hemicube"` (distance maps, for large scenes) or `"auto"` (exact up to
+      `EXACT_MAX_TRIANGLES` scene triangles, else hemicube; :mod:`render._scene_rays`).
+      The one in use is `self.vlm_shadow_method`.
 
     Set the VLM with :meth:`set_vlm`, then :meth:`render` and :meth:`read`. Call
     :meth:`release` (or use it as a context manager) to free every GL object.
@@ -85,7 +95,8 @@ class Renderer:
 
     def __init__(self, scene, camera: Camera | None = None, lights=None, ctx=None,
                  shadow_size: int = 1024, model=None, vlm_shadow_size: int | None = None,
-                 max_vlm_shadow_bytes: int = MAX_VLM_SHADOW_BYTES):
+                 max_vlm_shadow_bytes: int = MAX_VLM_SHADOW_BYTES,
+                 vlm_shadow_method: str = "auto"):
         self.ctx = create_context() if ctx is None else check_context(ctx)
         self._own_ctx = ctx is None
         self._objects = GLObjects(self.ctx)  # released with the renderer
@@ -103,6 +114,7 @@ class Renderer:
         self.num_samples = 1
         self.timings = {}
         self.model = shading_model(model)
+        self.vlm_shadow_method = resolve_method(vlm_shadow_method, scene.triangles.shape[0])
         self._prog_lighting_shadowed = None
         try:
             self._programs()
@@ -110,6 +122,8 @@ class Renderer:
             self._hemicubes = Hemicubes(self.ctx, self._objects, self._scene_vbo,
                                         scene.triangles.shape[0], vlm_shadow_size,
                                         max_vlm_shadow_bytes)
+            self._scene_rays = (SceneRays(self._objects, scene.triangles, scene.ids)
+                                if self.vlm_shadow_method == "exact" else None)
             self._ssbo = {name: self._objects.buffer(size) for name, size in
                           (("tri", 16), ("rad", 16), ("ids", 16), ("grid", 16),
                            ("phase1", 64), ("samples", 32))}
@@ -143,8 +157,8 @@ class Renderer:
     def _lighting_shadowed(self):
         """The lighting program and its VAO with indirect shadows (compiled once)."""
         if self._prog_lighting_shadowed is None:
-            prog = self._objects.add(_shaders.program(self.ctx, "lighting.glsl",
-                                                      lighting_defines()))
+            prog = self._objects.add(_shaders.program(
+                self.ctx, "lighting.glsl", shadow_defines(self.vlm_shadow_method)))
             self._prog_lighting_shadowed = prog
             self._bind_gbuffer_units(prog)
             set_uniform(prog, "hemi_atlas", _HEMI_UNIT)
@@ -222,7 +236,7 @@ class Renderer:
         shadows, its hemicubes are rendered before the next frame."""
         tri = np.asarray(vlm.triangles, np.float32)
         t = tri.shape[0]
-        hemi_size = self._hemicubes.choose_size(t, self.model)
+        hemi_size = self._choose_hemi_size(t, self.model)
         tri4 = np.zeros((t, 3, 4), np.float32)
         tri4[..., :3] = tri
         self._write("tri", tri4)
@@ -241,6 +255,11 @@ class Renderer:
         self.set_grid(grid)
         self.set_radiance(radiance)
 
+    def _choose_hemi_size(self, num_faces: int, model) -> int:
+        if self._scene_rays is not None:  # exact rays: no hemicubes
+            return self._hemicubes.size
+        return self._hemicubes.choose_size(num_faces, model)
+
     def set_model(self, model):
         """Use shading model `model` (a :class:`vlmfit.ShadingModel` or its name) for the
         next frames; re-uploads the current VLM's face samples if needed."""
@@ -248,7 +267,7 @@ class Renderer:
         if model == self.model:
             return
         if self.vlm is not None:
-            self._hemicubes.size = self._hemicubes.choose_size(self.num_faces, model)
+            self._hemicubes.size = self._choose_hemi_size(self.num_faces, model)
         old, self.model = self.model, model
         if self.vlm is not None and old.quadrature != model.quadrature:
             self._upload_samples()
@@ -386,7 +405,7 @@ class Renderer:
             ctx.memory_barrier(barrier)
         mark("shadows")
         hemi = self.model.indirect_shadows and indirect
-        if hemi and not self._hemicubes.valid:
+        if hemi and self._scene_rays is None and not self._hemicubes.valid:
             self._hemicubes.render(self.num_faces, self.num_samples)
             ctx.memory_barrier(barrier)
             mark("vlm_shadows")
@@ -405,7 +424,9 @@ class Renderer:
         prog, vao = self._lighting_shadowed() if hemi else (self.prog_lighting,
                                                             self._empty_vao)
         self._light_uniforms(prog, shadows, use_grid)
-        if hemi:
+        if hemi and self._scene_rays is not None:
+            self._scene_rays.bind(prog)
+        elif hemi:
             self._hemicubes.bind(prog, _HEMI_UNIT)
         set_uniform(prog, "want_direct", int(direct))
         set_uniform(prog, "want_indirect", int(indirect))
@@ -482,7 +503,8 @@ class Renderer:
 
 
 def render_frame(scene, vlm, camera, lights, grid=None, indirect_only: bool = False,
-                 shadows: bool = True, radiance=None, ctx=None, model=None) -> np.ndarray:
+                 shadows: bool = True, radiance=None, ctx=None, model=None,
+                 vlm_shadow_method: str = "auto") -> np.ndarray:
     """Render one frame with the real-time renderer.
 
     **Arguments:**
@@ -497,10 +519,12 @@ def render_frame(scene, vlm, camera, lights, grid=None, indirect_only: bool = Fa
     - `model`: the :class:`vlmfit.ShadingModel` or its name (`"seed"`, `"shadowed"`);
       `None` = the seed's. Uploaded `radiance` should come from the same model
       (`vlm_face_radiance(..., quadrature=model.quadrature)`).
+    - `vlm_shadow_method`: as for :class:`Renderer`.
 
     **Returns:** `(H, W, 3)` float32 linear radiance, row 0 at the top.
     """
     lights = tuple(scene.lights if lights is None else lights)
-    with Renderer(scene, camera, lights, ctx=ctx, model=model) as r:
+    with Renderer(scene, camera, lights, ctx=ctx, model=model,
+                  vlm_shadow_method=vlm_shadow_method) as r:
         r.set_vlm(vlm, grid=grid, radiance=radiance)
         return r.frame(indirect_only=indirect_only, shadows=shadows)

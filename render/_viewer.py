@@ -182,7 +182,7 @@ def run_viewer(scene, vlm, view=None, *, width: int = 960, height: int = 720,
                model=None, grid_resolution=None, grid_capacity: int = 32,
                grid_range: float = 2.5, mode: str = "both", wireframe: bool = False,
                exposure: float = 1.0, keys: str = "", screenshot: str | None = None,
-               frames: int = 1, progress=None) -> ViewerResult:
+               frames: int = 1, progress=None, vlm_shadow_method: str = "auto") -> ViewerResult:
     """Open the viewer window and run it until it is closed (or the screenshot is taken).
 
     **Arguments:**
@@ -201,6 +201,9 @@ def run_viewer(scene, vlm, view=None, *, width: int = 960, height: int = 720,
     - `keys`: keys pressed before the first frame (for scripts and tests), from `KEYS`.
     - `screenshot`: a PNG path: render `frames` frames, save the window there and return.
     - `progress`: called with one line per event (a reload); default: logging.
+    - `vlm_shadow_method`: the shadowed model's indirect shadows, as for
+      :class:`render.Renderer` (`"auto"`: exact rays in small scenes; `"hemicube"` is
+      faster on a software rasteriser).
 
     **Returns:** a :class:`ViewerResult`. Raises :class:`vlmfit.VlmfitError` when no
     window or OpenGL 4.3 context can be had.
@@ -232,7 +235,8 @@ def run_viewer(scene, vlm, view=None, *, width: int = 960, height: int = 720,
         ctx = check_context(moderngl.create_context(require=430))
         screen = ctx.detect_framebuffer()
         fw, fh = glfw.get_framebuffer_size(window)
-        renderer = Renderer(scene, orbit.camera(fw, fh), view.lights, ctx=ctx, model=model)
+        renderer = Renderer(scene, orbit.camera(fw, fh), view.lights, ctx=ctx, model=model,
+                            vlm_shadow_method=vlm_shadow_method)
         renderer.set_vlm(vlm, grid=make_grid(vlm))
         display = Display(ctx)
         _input_callbacks(glfw, window, state, orbit, renderer)

@@ -245,23 +245,32 @@ def _robust_errors(img, ref, mask):
     return rel_l2(img, ref, mask), float(np.percentile(err, 99))
 
 
-def test_shadowed_indirect_parity_dense_and_grid(ctx, shadowed_setup, parity_out):
-    """Indirect shadows from hemicubes (GL) vs ray casting (vlmfit.vlm_occlusion), with
-    the JAX model's phase 1 uploaded, on the Cornell box (60 faces x 4 samples, 64^2
-    pixels away from edges). Binary visibility differs only where a ray passes within
-    about a texel of an occluder's silhouette, so a robust statistic: relative L2 and
-    the 99th-percentile pixel error (of the image maximum), dense and grid alike, with
-    tolerances well below the seed model's gap to the shadowed one (checked too)."""
+# measured on llvmpipe (Cornell box, 64^2): exact rays rel L2 1.4e-6, p99 1.4e-6;
+# hemicubes (R = 128) rel L2 5.1e-3, p99 9.0e-3
+SHADOWED_TOLERANCES = {"exact": (1e-5, 1e-5), "hemicube": (1e-2, 2e-2)}
+
+
+@pytest.mark.parametrize("method", ["exact", "hemicube"])
+def test_shadowed_indirect_parity_dense_and_grid(ctx, shadowed_setup, parity_out, method):
+    """Indirect shadows in GL vs ray casting (vlmfit.vlm_occlusion), with the JAX model's
+    phase 1 uploaded, on the Cornell box (60 faces x 4 samples, 64^2 pixels away from
+    edges), dense and grid alike: relative L2 and the 99th-percentile pixel error (of
+    the image maximum). `exact` casts the same rays on the GPU, so it matches to float32
+    round-off; `hemicube` (distance maps) differs where a ray passes within about a
+    texel of an occluder's silhouette, with tolerances well below the seed model's gap
+    to the shadowed one (checked too)."""
     from render import render_frame
 
+    l2_tol, p99_tol = SHADOWED_TOLERANCES[method]
     scene, vlm, view, ref = shadowed_setup
     keep = ~ref.gbuffer.edge_mask()
     img = render_frame(scene, vlm, view.camera, view.lights, indirect_only=True,
-                       radiance=ref.radiance, ctx=ctx, model="shadowed")
+                       radiance=ref.radiance, ctx=ctx, model="shadowed",
+                       vlm_shadow_method=method)
     l2, p99 = _robust_errors(img, ref.indirect, keep)
-    print(f"shadowed indirect, dense: rel L2 {l2:.2e}, p99 {p99:.2e}")
-    assert_parity(parity_out, "shadowed", img, ref.indirect, keep, rel_l2=(l2, 1e-2),
-                  p99=(p99, 2e-2))
+    print(f"shadowed indirect ({method}), dense: rel L2 {l2:.2e}, p99 {p99:.2e}")
+    assert_parity(parity_out, f"shadowed_{method}", img, ref.indirect, keep,
+                  rel_l2=(l2, l2_tol), p99=(p99, p99_tol))
     seed = render_frame(scene, vlm, view.camera, view.lights, indirect_only=True,
                         radiance=ref.radiance, ctx=ctx)
     assert rel_l2(seed, ref.indirect, keep) > 0.1  # the shadows matter here
@@ -271,11 +280,47 @@ def test_shadowed_indirect_parity_dense_and_grid(ctx, shadowed_setup, parity_out
                                gbuffer=ref.gbuffer, indirect_only=True, model="shadowed")
     img_g = render_frame(scene, vlm, view.camera, view.lights, grid=grid,
                          indirect_only=True, radiance=ref_g.radiance, ctx=ctx,
-                         model="shadowed")
+                         model="shadowed", vlm_shadow_method=method)
     l2, p99 = _robust_errors(img_g, ref_g.indirect, keep)
-    print(f"shadowed indirect, grid: rel L2 {l2:.2e}, p99 {p99:.2e}")
-    assert_parity(parity_out, "shadowed_grid", img_g, ref_g.indirect, keep,
-                  rel_l2=(l2, 1e-2), p99=(p99, 2e-2))
+    print(f"shadowed indirect ({method}), grid: rel L2 {l2:.2e}, p99 {p99:.2e}")
+    assert_parity(parity_out, f"shadowed_grid_{method}", img_g, ref_g.indirect, keep,
+                  rel_l2=(l2, l2_tol), p99=(p99, p99_tol))
+
+
+def test_exact_shadows_by_default_for_small_scenes(ctx, cornell_setup):
+    """`auto` traces exact rays for a small scene (no hemicube pass, no atlas) and
+    hemicubes beyond EXACT_MAX_TRIANGLES; an unknown method is a one-line error."""
+    from render import Renderer
+    from render._scene_rays import EXACT_MAX_TRIANGLES, resolve_method, scene_ray_rows
+
+    scene, vlm, view, res = cornell_setup
+    with Renderer(scene, view.camera, view.lights, ctx=ctx, model="shadowed") as r:
+        assert r.vlm_shadow_method == "exact"
+        r.set_vlm(vlm, radiance=res.radiance)
+        r.render(indirect_only=True, timings=True)
+        assert "vlm_shadows" not in r.timings and r.vlm_shadow_bytes == 0
+        assert not r.hemicubes_compiled
+    assert resolve_method("auto", EXACT_MAX_TRIANGLES + 1) == "hemicube"
+    with pytest.raises(vlmfit.VlmfitError, match="vlm_shadow_method must be one of") as exc:
+        Renderer(scene, view.camera, view.lights, ctx=ctx, vlm_shadow_method="bvh")
+    assert "\n" not in str(exc.value)
+    # the BVH's boxes hold every triangle once, each inside its box
+    rows, boxes, origin = scene_ray_rows(scene.triangles, scene.ids)
+    v0 = rows.reshape(-1, 3, 4)[:, 0, :3]
+    tri = np.stack([v0, v0 + rows.reshape(-1, 3, 4)[:, 1, :3],
+                    v0 + rows.reshape(-1, 3, 4)[:, 2, :3]], 1)
+    boxes = boxes.reshape(-1, 2, 4)
+    counts = boxes[:, 1, 3].astype(int)
+    firsts = boxes[:, 0, 3].astype(int)
+    assert counts.sum() == len(scene.triangles)
+    assert np.array_equal(np.sort(np.concatenate([np.arange(f, f + c)
+                                                  for f, c in zip(firsts, counts)])),
+                          np.arange(len(scene.triangles)))
+    for (lo, hi), f, c in zip(boxes[:, :, :3], firsts, counts):
+        pts = tri[f:f + c].reshape(-1, 3)
+        assert np.all(pts >= lo) and np.all(pts <= hi)
+    want = np.sort((np.asarray(scene.triangles, np.float64) - origin).reshape(-1, 9), 0)
+    np.testing.assert_allclose(np.sort(tri.reshape(-1, 9), 0), want, atol=1e-6)
 
 
 def test_gpu_phase1_quadrature_matches_jax(ctx, shadowed_setup, parity_out):
@@ -313,7 +358,8 @@ def test_model_switch_memory_limit_and_release(ctx, cornell_setup):
     seed = render_frame(scene, vlm, view.camera, view.lights, radiance=res.radiance, ctx=ctx)
     made, names = _count_objects(ctx)
     try:
-        with Renderer(scene, view.camera, view.lights, ctx=ctx) as r:
+        with Renderer(scene, view.camera, view.lights, ctx=ctx,
+                      vlm_shadow_method="hemicube") as r:
             r.set_vlm(vlm, radiance=res.radiance)
             r.render(timings=True)
             assert "vlm_shadows" not in r.timings and not r.hemicubes_compiled
@@ -345,11 +391,11 @@ def test_model_switch_memory_limit_and_release(ctx, cornell_setup):
     # a budget of the 64^2 hemicubes' bytes: 128^2 does not fit, 64^2 does
     budget = hemicube_bytes(vlm.num_faces, 4, 64)
     with Renderer(scene, view.camera, view.lights, ctx=ctx, model="shadowed",
-                  max_vlm_shadow_bytes=budget) as r:
+                  max_vlm_shadow_bytes=budget, vlm_shadow_method="hemicube") as r:
         r.set_vlm(vlm)
         assert r.hemi_size == 64
     with Renderer(scene, view.camera, view.lights, ctx=ctx, model="shadowed",
-                  max_vlm_shadow_bytes=budget // 8) as r:
+                  max_vlm_shadow_bytes=budget // 8, vlm_shadow_method="hemicube") as r:
         with pytest.raises(vlmfit.VlmfitError, match="use the seed model") as exc:
             r.set_vlm(vlm)
         assert "\n" not in str(exc.value)

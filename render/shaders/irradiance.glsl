@@ -16,18 +16,21 @@
 //   (6, 7: face_samples.glsl, read with VLM_INDIRECT_SHADOWS)
 //
 // With VLM_INDIRECT_SHADOWS defined (the shadowed model) each form factor is multiplied
-// by the face's visibility from the receiver, from the hemicubes (hemicube.glsl).
+// by the face's visibility from the receiver: from exact rays against the scene's
+// triangles with VLM_EXACT_SHADOWS also defined (scene_rays.glsl, small scenes), else
+// from the hemicubes (hemicube.glsl).
 
 #ifndef VLM_IRRADIANCE_GLSL
 #define VLM_IRRADIANCE_GLSL
 
 #include "form_factor.glsl"
-// (the include preprocessor ignores #if: hemicube.glsl is always pasted, its lookup
-// compiled only for VLM_INDIRECT_SHADOWS)
-#if defined VLM_INDIRECT_SHADOWS
+// (the include preprocessor ignores #if: both files are always pasted, the hemicube
+// lookup compiled only for VLM_INDIRECT_SHADOWS without VLM_EXACT_SHADOWS)
+#if defined VLM_INDIRECT_SHADOWS && !defined VLM_EXACT_SHADOWS
 #define VLM_HEMICUBE_LOOKUP 1
 #endif
 #include "hemicube.glsl"
+#include "scene_rays.glsl"
 
 #define VLM_POINT 0
 #define VLM_SPOT 1
