@@ -10,6 +10,7 @@ ray-cast model's own rays against the scene's triangles (a one-level BVH in SSBO
 large ones one hemicube distance map per VLM face sample (rendered once per VLM upload).
 
 - :func:`render_frame`: one frame, `(H, W, 3)` float32.
+- :func:`render_image`: one image from either backend (JAX model or GL), `vlmfit render`.
 - :class:`Renderer`: GL resources for repeated frames (benchmark, viewer).
 - :func:`hemicube_bytes`: GPU memory of the shadowed model's hemicubes.
 - :func:`create_context`: a headless context, or one clear error saying what to install.
@@ -24,6 +25,7 @@ from ._context import create_context as create_context
 from ._display import Display as Display
 from ._hemicubes import hemicube_bytes as hemicube_bytes
 from ._orbit import OrbitCamera as OrbitCamera
+from ._render_image import render_image as render_image
 from ._renderer import Renderer as Renderer
 from ._renderer import render_frame as render_frame
 from ._viewer import ViewerResult as ViewerResult

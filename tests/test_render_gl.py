@@ -520,7 +520,9 @@ def test_cli_backends_agree(tmp_path, cornell_setup, parity_out):
     keep = ~vlmfit.render_gbuffer(scene, cam).edge_mask()
     runs = ((["--model", "seed"], 1e-4),
             (["--model", "seed", "--grid", "4", "4", "4", "--capacity", "40"], 1e-4),
-            ([], 1e-2))  # the default, shadowed: hemicubes vs shadow rays
+            ([], 1e-4),  # the default, shadowed: exact rays in a small scene ("auto")
+            (["--vlm-shadows", "hemicube"], 1e-2))  # hemicubes vs shadow rays
+    gl = {}
     for k, (extra, tol) in enumerate(runs):
         imgs = {}
         for backend in ("gl", "jax"):
@@ -530,6 +532,9 @@ def test_cli_backends_agree(tmp_path, cornell_setup, parity_out):
             imgs[backend] = vlmfit.read_image(out)
         assert_parity(parity_out, f"cli_{k}", imgs["gl"], imgs["jax"], keep,
                       rel_l2=(rel_l2(imgs["gl"], imgs["jax"], keep), tol))
+        gl[k] = imgs["gl"]
+    # --vlm-shadows reaches the renderer: hemicubes give another (close) image
+    assert rel_l2(gl[3], gl[2], keep) > 1e-4
 
 
 def _count_objects(ctx):

@@ -41,6 +41,15 @@ def check_positive(name, value):
     return value
 
 
+def add_vlm_shadows_argument(p):
+    """`--vlm-shadows auto|exact|hemicube`: how the GL renderer shadows VLM light."""
+    p.add_argument("--vlm-shadows", default="auto", choices=("auto", "exact", "hemicube"),
+                   help="GL, shadowed model: indirect shadows from exact rays against the "
+                        "scene's triangles ('exact'), hemicube depth maps ('hemicube', "
+                        "faster on a software rasteriser) or exact up to 256 scene "
+                        "triangles ('auto', the default)")
+
+
 def add_model_argument(p, default="shadowed"):
     """`--model seed|shadowed`: the VLM shading model (vlmfit.ShadingModel)."""
     p.add_argument("--model", default=default, choices=("seed", "shadowed"),

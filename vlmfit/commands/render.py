@@ -4,7 +4,13 @@ from __future__ import annotations
 
 import os
 
-from ._common import add_model_argument, add_scene_argument, load_scene_arg, load_views_arg
+from ._common import (
+    add_model_argument,
+    add_scene_argument,
+    add_vlm_shadows_argument,
+    load_scene_arg,
+    load_views_arg,
+)
 
 
 def register(sub):
@@ -12,7 +18,7 @@ def register(sub):
                        description="Render direct + indirect light (or indirect only) for a "
                                    "view and write a linear EXR (and a tonemapped PNG beside it).")
     add_scene_argument(p)
-    p.add_argument("--vlm", help="VLM PLY file (default: the hand-made Cornell VLM)")
+    p.add_argument("--vlm", help="VLM file, .ply/.glb/.gltf (default: the hand-made Cornell VLM)")
     p.add_argument("--view", help="view JSON (default: the scene's camera and lights); "
                                   "a views file renders its first view")
     p.add_argument("--out", required=True, help="output EXR path")
@@ -23,6 +29,7 @@ def register(sub):
     p.add_argument("--gl-phase1", action="store_true",
                    help="gl backend: compute phase 1 on the GPU with shadow maps (default: "
                         "upload the JAX model's, as the jax backend computes it)")
+    add_vlm_shadows_argument(p)
     p.add_argument("--supersample", type=int, default=1, help="k for k x k samples per pixel")
     p.add_argument("--grid", type=int, nargs=3, metavar=("NX", "NY", "NZ"),
                    help="use a candidate grid of this resolution")
@@ -32,8 +39,6 @@ def register(sub):
 
 
 def run(args) -> int:
-    import time
-
     from vlmfit import VlmfitError, cornell_vlm, load_vlm, shading_model, write_exr, write_png
 
     model = shading_model(args.model)
@@ -55,29 +60,12 @@ def run(args) -> int:
         # get the edge cells (Grid.cell_index's BOUNDS_TOL)
         grid = build_grid(vlm, resolution=tuple(args.grid), capacity=args.capacity,
                           range=args.range, bounds=scene.bounds)
-    t0 = time.perf_counter()
-    if args.backend == "gl":
-        if args.supersample != 1:
-            raise VlmfitError("--supersample needs --backend jax (gl samples pixel centres)")
-        from render import render_frame
-        from vlmfit import vlm_face_radiance
+    from render import render_image
 
-        # Phase 1 from the JAX model (shadow rays), like the jax backend; --gl-phase1
-        # computes it on the GPU with shadow maps instead (the viewer's fast path).
-        radiance = None if args.gl_phase1 else vlm_face_radiance(
-            scene, vlm, tuple(view.lights), shadows=not args.no_shadows,
-            quadrature=model.quadrature)
-        img = render_frame(scene, vlm, view.camera, view.lights, grid=grid,
+    img, dt = render_image(scene, vlm, view, backend=args.backend, model=model, grid=grid,
                            indirect_only=args.indirect_only, shadows=not args.no_shadows,
-                           radiance=radiance, model=model)
-    else:
-        from vlmfit import render_view
-
-        res = render_view(scene, vlm, view.camera, view.lights, grid=grid,
-                          shadows=not args.no_shadows, supersample=args.supersample,
-                          indirect_only=args.indirect_only, model=model)
-        img = res.indirect if args.indirect_only else res.combined
-    dt = time.perf_counter() - t0
+                           supersample=args.supersample, gl_phase1=args.gl_phase1,
+                           vlm_shadow_method=args.vlm_shadows)
     write_exr(args.out, img)
     png = os.path.splitext(args.out)[0] + ".png"
     write_png(png, img)

@@ -18,7 +18,13 @@ and exits (for tests, e.g. under `xvfb-run`).
 
 from __future__ import annotations
 
-from ._common import add_model_argument, add_scene_argument, load_scene_arg, load_views_arg
+from ._common import (
+    add_model_argument,
+    add_scene_argument,
+    add_vlm_shadows_argument,
+    load_scene_arg,
+    load_views_arg,
+)
 
 HELP = ("mouse: left drag orbit, right drag pan, wheel zoom | keys: 1 direct, 2 indirect, "
         "3 both, W wireframe, G grid, S shadows, +/- exposure, R reload, Esc quit")
@@ -30,7 +36,8 @@ def register(sub):
                                    "orbit camera, direct / indirect toggles, VLM wireframe, "
                                    "grid on/off, live reload of the VLM file. " + HELP)
     add_scene_argument(p)
-    p.add_argument("--vlm", help="VLM PLY file, reloaded when it changes (default: the "
+    p.add_argument("--vlm", help="VLM file (.ply/.glb/.gltf), reloaded when it changes "
+                                 "(default: the "
                                  "hand-made Cornell VLM)")
     p.add_argument("--view", help="view JSON for the first camera and the lights")
     p.add_argument("--width", type=int, default=960, help="window width in pixels")
@@ -41,6 +48,7 @@ def register(sub):
     p.add_argument("--range", type=float, default=2.5, help="grid active-hemisphere range")
     p.add_argument("--exposure", type=float, default=1.0, help="display exposure (linear)")
     add_model_argument(p)
+    add_vlm_shadows_argument(p)
     p.add_argument("--mode", choices=("both", "direct", "indirect"), default="both",
                    help="what to show first")
     p.add_argument("--wireframe", action="store_true", help="start with the VLM wireframe on")
@@ -77,7 +85,8 @@ def run(args) -> int:
         scene, vlm, view, width=args.width, height=args.height, model=args.model,
         grid_resolution=args.grid, grid_capacity=args.capacity, grid_range=args.range,
         mode=args.mode, wireframe=args.wireframe, exposure=args.exposure, keys=args.keys,
-        screenshot=args.screenshot, frames=args.frames, progress=print)
+        screenshot=args.screenshot, frames=args.frames, progress=print,
+        vlm_shadow_method=args.vlm_shadows)
     if result.screenshot:
         w, h = result.size
         print(f"saved {result.screenshot} ({w}x{h}, {result.frames} frames, "
