@@ -70,9 +70,93 @@ def surface_points(scene, vlm, order: int = 1, max_offset: float = 0.05,
     c = q.reshape(-1, 3)
     if c.shape[0] == 0:
         return q
+    return _lift_to_surface(scene, c, n, ids, max_offset, eps).reshape(t_faces, s, 3)
+
+
+def ragged_surface_points(scene, vlm, orders, max_offset: float = 0.05,
+                          eps: float = SHADOW_EPS) -> np.ndarray:
+    """`(S_total, 3)` float64: :func:`surface_points` for the per-face lattices of
+    :func:`ragged_samples` (`orders (T,)`)."""
+    face, bary = ragged_samples(orders)
+    tri = np.asarray(vlm.triangles, np.float64)
+    c = np.einsum("sv,svk->sk", bary, tri[face])
+    if c.shape[0] == 0:
+        return c
+    n = np.asarray(vlm.normals, np.float64)[face]
+    return _lift_to_surface(scene, c, n, np.asarray(vlm.ids)[face], max_offset, eps)
+
+
+def _lift_to_surface(scene, c, n, ids, max_offset, eps):
     t, prim = scene.ray_caster.intersect(c - 1e-6 * n, n)
     own = (prim >= 0) & (t <= max_offset)
     own &= scene.ids[np.maximum(prim, 0)] == ids
     t_own = np.where(own, t, 1e-6)  # t is inf for misses: keep inf * 0 out
     start = np.where(own[:, None], c + (t_own[:, None] - 1e-6) * n, c)
-    return (start + eps * n).reshape(t_faces, s, 3)
+    return start + eps * n
+
+
+@functools.cache
+def lattice_barycentrics(order: int) -> np.ndarray:
+    """`(order^2, 3)` float64 barycentrics of the order-`order` lattice, any order >= 1
+    (the same points and ordering as :func:`sample_barycentrics`, without its cap)."""
+    m = int(order)
+    if m < 1 or m != order:
+        raise VlmfitError(f"lattice order must be a positive integer, got {order}")
+    i, j = np.meshgrid(np.arange(m), np.arange(m), indexing="ij")
+    ok = i + j <= m - 1
+    i, j = i[ok], j[ok]  # row-major: i outer, j inner, as sample_barycentrics
+    up = np.stack([(i + 1 / 3) / m, (j + 1 / 3) / m], -1)
+    down = np.stack([(i + 2 / 3) / m, (j + 2 / 3) / m], -1)
+    has_down = i + j <= m - 2
+    # interleave: each up sample followed by its down sample where there is one
+    pts = np.empty((len(i) + has_down.sum(), 2))
+    slot = np.arange(len(i)) + np.concatenate([[0], np.cumsum(has_down)[:-1]])
+    pts[slot] = up
+    pts[slot[has_down] + 1] = down[has_down]
+    out = np.stack([pts[:, 0], pts[:, 1], 1.0 - pts[:, 0] - pts[:, 1]], 1)
+    out.setflags(write=False)
+    return out
+
+
+def lattice_cell(u, v, order) -> np.ndarray:
+    """Index (in :func:`lattice_barycentrics` order) of the order-`order` lattice
+    sub-triangle that holds the point of barycentrics `(u, v, 1 - u - v)`; `u, v` and
+    `order` broadcast (numpy arrays, `order >= 1`)."""
+    m = np.asarray(order, np.int64)
+    u = np.clip(np.asarray(u, np.float64), 0.0, 1.0)
+    v = np.clip(np.asarray(v, np.float64), 0.0, 1.0)
+    i = np.clip(np.floor(u * m).astype(np.int64), 0, m - 1)
+    j = np.clip(np.floor(v * m).astype(np.int64), 0, m - 1 - i)
+    down = ((u * m - i) + (v * m - j) > 1.0) & (i + j <= m - 2)
+    # samples before row i: sum over rows r < i of (2 (m - r) - 1)
+    before = i * (2 * m - 1) - i * (i - 1)
+    return before + 2 * j + down
+
+
+def face_orders(triangles, spacing: float, min_order: int = 1, max_order: int = 64):
+    """`(T,)` int lattice orders that grow with face size: `ceil(longest edge / spacing)`
+    clipped to `[min_order, max_order]` (`spacing` in metres; samples then lie about
+    `spacing / 2` apart or closer)."""
+    if not spacing > 0:
+        raise VlmfitError(f"sample spacing must be positive, got {spacing!r}")
+    tri = np.asarray(triangles, np.float64)
+    edges = np.linalg.norm(tri - np.roll(tri, 1, axis=1), axis=2).max(1)
+    return np.clip(np.ceil(edges / spacing), min_order, max_order).astype(np.int64)
+
+
+def ragged_samples(orders):
+    """Per-face lattices of varying order, flattened: `(face (S,) int64, bary (S, 3)
+    float64)` with face `t`'s `orders[t]^2` samples contiguous and in lattice order."""
+    orders = np.asarray(orders, np.int64)
+    faces, bary = [], []
+    for m in np.unique(orders):
+        idx = np.flatnonzero(orders == m)
+        b = lattice_barycentrics(int(m))
+        faces.append(np.repeat(idx, len(b)))
+        bary.append(np.tile(b, (len(idx), 1)))
+    if not faces:
+        return np.zeros(0, np.int64), np.zeros((0, 3))
+    face = np.concatenate(faces)
+    b = np.concatenate(bary)
+    order = np.argsort(face, kind="stable")
+    return face[order], b[order]

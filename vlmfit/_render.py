@@ -2,7 +2,7 @@
 
 `render_view` = ray-cast G-buffer -> direct light with shadow rays -> phase 1 (VLM
 face radiance, shadowed from the real surface point) -> phase 2 (clipped form factors,
-id exclusion, optional grid) -> images resolved over the pixel's samples.
+id exclusion or not, optional grid) -> images resolved over the pixel's samples.
 """
 
 from __future__ import annotations
@@ -30,12 +30,14 @@ class RenderResult:
     radiance: np.ndarray
 
 
-def vlm_face_radiance(scene, vlm, lights, shadows: bool = True, quadrature: int = 1):
+def vlm_face_radiance(scene, vlm, lights, shadows: bool = True, quadrature: int = 1,
+                      orders=None):
     """Phase 1 with shadow rays from the real surface points: `(T, 3)` radiance
-    (`quadrature = m`: averaged over `m^2` samples per face)."""
-    vis = (vlm_light_visibility(scene, vlm, lights, quadrature=quadrature)
+    (`quadrature = m`: averaged over `m^2` samples per face; `orders (T,)`: a lattice
+    order per face instead, :meth:`ShadingModel.phase1_orders`)."""
+    vis = (vlm_light_visibility(scene, vlm, lights, quadrature=quadrature, orders=orders)
            if shadows and lights else None)
-    return vlm_radiance(vlm, lights, vis, quadrature)
+    return vlm_radiance(vlm, lights, vis, quadrature, orders)
 
 
 _shade_indirect_jit = jax.jit(shade_indirect, static_argnames=("chunk_size",))
@@ -56,13 +58,18 @@ def render_view(scene, vlm, camera, lights=None, grid=None, shadows: bool = True
     - `gbuffer`: reuse a G-buffer made by :func:`render_gbuffer`.
     - `indirect_only`: skip the direct light (`direct` is then zeros).
     - `model`: the :class:`ShadingModel` (or its name, "seed" / "shadowed"); `None`
-      = the seed's (centroid phase 1, no indirect shadows).
+      = the seed's (centroid phase 1, no indirect shadows). Its `exclusion =
+      "visibility"` turns the receivers' id test off; `phase1_spacing` sets phase-1
+      samples by face size.
     """
     model = shading_model(model)
     lights = tuple(scene.lights if lights is None else lights)
     gb = render_gbuffer(scene, camera, supersample) if gbuffer is None else gbuffer
     p, n, a, i = gb.covered()
-    radiance = vlm_face_radiance(scene, vlm, lights, shadows, model.quadrature)
+    if model.exclusion == "visibility":  # no receiver shares an id with a VLM face
+        i = np.full_like(i, -1)
+    radiance = vlm_face_radiance(scene, vlm, lights, shadows, model.quadrature,
+                                 model.phase1_orders(vlm.triangles))
     occ = vlm_occlusion(scene, vlm, p, n, model.quadrature) if model.indirect_shadows \
         else None
     ind = np.asarray(_shade_indirect_jit(p, n, a, i, vlm, radiance, grid=grid,

@@ -21,9 +21,10 @@ import math
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from ._errors import VlmfitError
-from ._face_samples import sample_points
+from ._face_samples import ragged_samples, sample_points
 from ._form_factor import form_factor, form_factor_pairs
 from ._lights import lights_irradiance
 
@@ -31,12 +32,19 @@ from ._lights import lights_irradiance
 DEFAULT_PAIR_BUDGET = 1 << 21
 
 
-def face_irradiance(triangles, normals, lights, visibility=None, quadrature: int = 1):
+def face_irradiance(triangles, normals, lights, visibility=None, quadrature: int = 1,
+                    orders=None):
     """Phase-1 irradiance `(T, 3)` of faces `triangles (T, 3, 3)` with unit `normals
     (T, 3)`: the mean over the face's `quadrature^2` lattice samples
     (:mod:`vlmfit._face_samples`; order 1 = the centroid) of the shadowed irradiance.
     `visibility`: `None`, `(T, L)` (one value per face and light, used for every
-    sample) or `(T, S, L)` (per sample). Differentiable in the vertices."""
+    sample) or `(T, S, L)` (per sample). Differentiable in the vertices.
+
+    `orders`: optional `(T,)` numpy ints, a lattice order per face (then `quadrature`
+    is ignored): the samples of :func:`vlmfit._face_samples.ragged_samples`, and
+    `visibility` is `None`, `(T, L)` or `(S_total, L)` per sample."""
+    if orders is not None:
+        return _ragged_face_irradiance(triangles, normals, lights, visibility, orders)
     q = sample_points(triangles, quadrature)  # (T, S, 3)
     t, s = q.shape[:2]
     n = jnp.broadcast_to(jnp.asarray(normals)[:, None, :], q.shape).reshape(-1, 3)
@@ -53,7 +61,28 @@ def face_irradiance(triangles, normals, lights, visibility=None, quadrature: int
     return jnp.mean(e.reshape(t, s, 3), axis=1)
 
 
-def vlm_radiance(vlm, lights, visibility=None, quadrature: int = 1):
+def _ragged_face_irradiance(triangles, normals, lights, visibility, orders):
+    orders = np.asarray(orders, np.int64)
+    t = int(orders.shape[0])
+    face, bary = ragged_samples(orders)
+    tri = jnp.asarray(triangles)
+    q = jnp.einsum("sv,svk->sk", jnp.asarray(bary, tri.dtype), tri[face])
+    n = jnp.asarray(normals)[face]
+    vis = None
+    if visibility is not None:
+        vis = jnp.asarray(visibility, q.dtype)
+        if vis.shape[0] == t and t != face.shape[0]:
+            vis = vis[face]
+        if vis.shape[0] != face.shape[0]:
+            raise VlmfitError(f"phase-1 visibility has {vis.shape[0]} rows; expected {t} "
+                              f"(faces) or {face.shape[0]} (samples)")
+    e = lights_irradiance(lights, q, n, vis)
+    count = np.bincount(face, minlength=t).astype(np.float32)
+    total = jax.ops.segment_sum(e, jnp.asarray(face), num_segments=t)
+    return total / jnp.asarray(np.maximum(count, 1.0))[:, None]
+
+
+def vlm_radiance(vlm, lights, visibility=None, quadrature: int = 1, orders=None):
     """Phase 1: emitted radiance of each VLM face.
 
     **Arguments:**
@@ -65,10 +94,13 @@ def vlm_radiance(vlm, lights, visibility=None, quadrature: int = 1):
       :func:`vlmfit.vlm_light_visibility`. `None` = unshadowed.
     - `quadrature`: lattice order `m`; the irradiance is averaged over `m^2` samples of
       each face (1 = the centroid, the seed's phase 1).
+    - `orders`: optional `(T,)` lattice order per face (samples by face size,
+      :meth:`vlmfit.ShadingModel.phase1_orders`); then `visibility` is per sample of
+      :func:`vlmfit._face_samples.ragged_samples`.
 
     **Returns:** `(T, 3)` radiance `colors * E / pi`, W/m^2/sr.
     """
-    e = face_irradiance(vlm.triangles, vlm.normals, lights, visibility, quadrature)
+    e = face_irradiance(vlm.triangles, vlm.normals, lights, visibility, quadrature, orders)
     return vlm.colors * e / math.pi
 
 

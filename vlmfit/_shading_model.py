@@ -12,27 +12,66 @@ floor those indirect shadows carry most of the error of even a dense VLM. The
 - `indirect_shadows`: each form factor `F_v(x)` is multiplied by the fraction of face
   `v`'s samples (their real surface points) that receiver `x` sees
   (:func:`vlmfit.vlm_occlusion`, shadow maps in the GL renderer).
+
+Two options for real scenes, whose faces span metres (Sponza's largest is 144 m^2) and
+whose objects are concave (one object holds walls, floors and arches that light each
+other):
+
+- `phase1_spacing = h` (metres): phase-1 samples grow with the face, a lattice of order
+  `ceil(longest edge / h)` (at least `quadrature`, at most `MAX_PHASE1_ORDER`) per face;
+- `exclusion`: `"id"` (the seed's: a receiver ignores VLM faces of its own object) or
+  `"visibility"` (no id test: a surface's own VLM part lies behind it, so the horizon
+  clipping of the form factor and the indirect shadows remove it, and an object still
+  lights its own other parts).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
+
+import numpy as np
 
 from ._errors import VlmfitError
+from ._face_samples import face_orders
+
+EXCLUSIONS = ("id", "visibility")
+MAX_PHASE1_ORDER = 32  # at most 1,024 phase-1 samples per face
 
 
 @dataclasses.dataclass(frozen=True)
 class ShadingModel:
-    """`quadrature`: phase-1 lattice order (1..8, `m^2` samples per face; 1 = centroid);
-    `indirect_shadows`: occlude VLM light by the scene (receiver to face samples)."""
+    """`quadrature`: phase-1 lattice order (1..8, `m^2` samples per face; 1 = centroid),
+    and the occlusion samples per face; `indirect_shadows`: occlude VLM light by the
+    scene (receiver to face samples); `phase1_spacing`: `None` or metres between phase-1
+    samples (the order then grows with the face); `exclusion`: `"id"` or
+    `"visibility"` (see the module docstring)."""
 
     quadrature: int = 1
     indirect_shadows: bool = False
+    phase1_spacing: float | None = None
+    exclusion: str = "id"
 
     def __post_init__(self):
         q = self.quadrature
         if not isinstance(q, int) or isinstance(q, bool) or not 1 <= q <= 8:
             raise VlmfitError(f"shading model: quadrature must be an integer in 1..8, got {q!r}")
+        h = self.phase1_spacing
+        if h is not None and not (isinstance(h, (int, float)) and not isinstance(h, bool)
+                                  and math.isfinite(h) and h > 0):
+            raise VlmfitError(f"shading model: phase1_spacing must be None or a positive "
+                              f"number of metres, got {h!r}")
+        if self.exclusion not in EXCLUSIONS:
+            raise VlmfitError(f"shading model: exclusion must be one of "
+                              f"{', '.join(EXCLUSIONS)}, got {self.exclusion!r}")
+
+    def phase1_orders(self, triangles):
+        """`None` (every face uses `quadrature`) or `(T,)` int lattice orders of the
+        faces `triangles (T, 3, 3)` under `phase1_spacing`."""
+        if self.phase1_spacing is None:
+            return None
+        return face_orders(np.asarray(triangles), float(self.phase1_spacing),
+                           self.quadrature, MAX_PHASE1_ORDER)
 
     @property
     def name(self) -> str:
@@ -40,16 +79,26 @@ class ShadingModel:
             return "seed"
         if self == SHADOWED_MODEL:
             return "shadowed"
-        return f"quadrature {self.quadrature}" + (", indirect shadows"
-                                                 if self.indirect_shadows else "")
+        if self == REAL_SCENE_MODEL:
+            return "real"
+        return (f"quadrature {self.quadrature}"
+                + (", indirect shadows" if self.indirect_shadows else "")
+                + (f", phase-1 spacing {self.phase1_spacing:g} m"
+                   if self.phase1_spacing is not None else "")
+                + (f", exclusion by {self.exclusion}" if self.exclusion != "id" else ""))
 
     def to_dict(self) -> dict:
         return {"name": self.name, "quadrature": self.quadrature,
-                "indirect_shadows": self.indirect_shadows}
+                "indirect_shadows": self.indirect_shadows,
+                "phase1_spacing": self.phase1_spacing, "exclusion": self.exclusion}
 
 
 SEED_MODEL = ShadingModel()
 SHADOWED_MODEL = ShadingModel(quadrature=2, indirect_shadows=True)
+# the model for real scenes: samples by face size, self-exclusion by visibility (not in
+# MODELS: the GL renderer does not implement its two options)
+REAL_SCENE_MODEL = ShadingModel(quadrature=1, indirect_shadows=True, phase1_spacing=0.5,
+                                exclusion="visibility")
 MODELS = {"seed": SEED_MODEL, "shadowed": SHADOWED_MODEL}
 
 

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._face_samples import SHADOW_EPS, surface_points
+from ._face_samples import SHADOW_EPS, ragged_surface_points, surface_points
 from ._lights import DirectionalLight
 
 
@@ -61,13 +61,19 @@ def vlm_surface_points(scene, vlm, max_offset: float = 0.05, eps: float = SHADOW
 
 
 def vlm_light_visibility(scene, vlm, lights, max_offset: float = 0.05,
-                         eps: float = SHADOW_EPS, quadrature: int = 1):
+                         eps: float = SHADOW_EPS, quadrature: int = 1, orders=None):
     """Real-light visibility of VLM faces, from the real surface points in front of them.
 
     `quadrature = 1`: `(T, L)` float32 in {0, 1}, does light `l` reach face `t` (at its
     centroid)? `quadrature = m > 1`: `(T, m^2, L)`, one shadow ray per lattice sample
     of the face (:mod:`vlmfit._face_samples`). Feed either to
-    :func:`vlmfit.vlm_radiance` as `visibility` (with the same `quadrature`)."""
+    :func:`vlmfit.vlm_radiance` as `visibility` (with the same `quadrature`).
+    `orders (T,)`: a lattice order per face instead: `(S_total, L)`, one row per sample
+    of :func:`vlmfit._face_samples.ragged_samples` (give `vlm_radiance` the same
+    `orders`)."""
+    if orders is not None:
+        starts = ragged_surface_points(scene, vlm, orders, max_offset, eps)
+        return shadow_ray_visibility(scene.ray_caster, starts, lights, eps)
     starts = surface_points(scene, vlm, quadrature, max_offset, eps)
     t, s = starts.shape[:2]
     vis = shadow_ray_visibility(scene.ray_caster, starts.reshape(-1, 3), lights, eps)

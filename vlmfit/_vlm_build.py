@@ -26,6 +26,34 @@ def subdivide_triangles(tri: np.ndarray, levels: int) -> np.ndarray:
     return tri
 
 
+def lattice_subdivide(tri: np.ndarray, orders) -> tuple[np.ndarray, np.ndarray]:
+    """Split triangle `t` into the `orders[t]^2` congruent cells of its order-`orders[t]`
+    lattice (:func:`vlmfit._face_samples.lattice_barycentrics` order, orientation kept).
+
+    Returns `(children (sum orders^2, 3, 3) float64, parent (sum orders^2,) int64)`,
+    the children of a face contiguous and in face order."""
+    tri = np.asarray(tri, np.float64)
+    orders = np.broadcast_to(np.asarray(orders, np.int64), (len(tri),))
+    out, parent = [], []
+    for m in np.unique(orders):
+        idx = np.flatnonzero(orders == m)
+        cells = []  # (u, v) lattice coordinates of each cell's corners, in lattice order
+        for i in range(m):
+            for j in range(m - i):
+                cells.append(((i, j), (i + 1, j), (i, j + 1)))
+                if i + j <= m - 2:
+                    cells.append(((i + 1, j), (i + 1, j + 1), (i, j + 1)))
+        uv = np.asarray(cells, np.float64) / m  # (m^2, 3, 2)
+        w = np.concatenate([uv, 1.0 - uv.sum(-1, keepdims=True)], -1)  # (m^2, 3, 3)
+        out.append(np.einsum("cjv,tvk->tcjk", w, tri[idx]).reshape(-1, 3, 3))
+        parent.append(np.repeat(idx, len(cells)))
+    if not out:
+        return np.zeros((0, 3, 3)), np.zeros(0, np.int64)
+    children, parent = np.concatenate(out), np.concatenate(parent)
+    order = np.argsort(parent, kind="stable")
+    return children[order], parent[order]
+
+
 def weld(tri: np.ndarray, ids: np.ndarray, decimals: int = 7):
     """Index a triangle soup: vertices shared only by faces of the same id.
 
@@ -43,7 +71,7 @@ def weld(tri: np.ndarray, ids: np.ndarray, decimals: int = 7):
 
 
 def vlm_from_scene(scene, subdivisions: int = 0, offset: float = 0.01, mask=None,
-                   colors=None) -> VLM:
+                   colors=None, max_edge: float | None = None) -> VLM:
     """A VLM that copies the scene's faces.
 
     **Arguments:**
@@ -53,6 +81,9 @@ def vlm_from_scene(scene, subdivisions: int = 0, offset: float = 0.01, mask=None
     - `offset`: metres to move each face behind its real surface (along -normal).
     - `mask`: optional `(T_scene,)` bool, which scene faces to copy.
     - `colors`: optional `(T_scene, 3)` light colours (default: the albedo).
+    - `max_edge`: optional metres: after `subdivisions`, a face whose longest edge
+      exceeds it is split into the `m^2` cells of its order-`m` lattice, `m = ceil(longest
+      edge / max_edge)` (at most 64), so large faces get their own radiance per cell.
 
     **Returns:** a :class:`VLM`, vertices welded within each object.
     """
@@ -66,6 +97,11 @@ def vlm_from_scene(scene, subdivisions: int = 0, offset: float = 0.01, mask=None
     cols = scene.albedo if colors is None else np.asarray(colors, np.float32)
     cols = np.repeat(cols[mask], n, axis=0)
     ids = np.repeat(scene.ids[mask], n)
+    if max_edge is not None:
+        from ._face_samples import face_orders
+
+        tri, parent = lattice_subdivide(tri, face_orders(tri, float(max_edge), 1, 64))
+        cols, ids = cols[parent], ids[parent]
     verts, faces = weld(tri, ids)
     return VLM(vertices=verts, faces=faces, colors=cols, ids=ids)
 

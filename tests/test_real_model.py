@@ -1,0 +1,152 @@
+"""The shading model's real-scene options: phase-1 samples by face size, self-exclusion
+by visibility instead of object id, and VLM faces split by size."""
+
+from __future__ import annotations
+
+import math
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import vlmfit
+from vlmfit import Camera, PointLight, Scene, VlmfitError
+from vlmfit._face_samples import (
+    face_orders,
+    lattice_barycentrics,
+    lattice_cell,
+    ragged_samples,
+    sample_barycentrics,
+)
+from vlmfit._shading import face_irradiance
+from vlmfit._shading_model import REAL_SCENE_MODEL, SEED_MODEL, ShadingModel
+from vlmfit._vlm_build import lattice_subdivide, vlm_from_scene
+
+
+@pytest.mark.parametrize("order", [1, 2, 3, 8])
+def test_general_lattice_is_the_capped_one(order):
+    np.testing.assert_allclose(lattice_barycentrics(order), sample_barycentrics(order),
+                               atol=1e-6)
+
+
+@pytest.mark.parametrize("order", [1, 2, 5, 12])
+def test_lattice_cell_finds_each_sample_and_nests(order):
+    b = lattice_barycentrics(order)
+    np.testing.assert_array_equal(lattice_cell(b[:, 0], b[:, 1], order), np.arange(order ** 2))
+    fine = lattice_barycentrics(3 * order)  # each coarse cell holds 9 fine cells
+    cells = lattice_cell(fine[:, 0], fine[:, 1], order)
+    np.testing.assert_array_equal(np.bincount(cells, minlength=order ** 2), 9)
+
+
+def test_ragged_samples_keep_faces_contiguous():
+    face, bary = ragged_samples(np.array([2, 1, 3]))
+    np.testing.assert_array_equal(face, [0] * 4 + [1] + [2] * 9)
+    np.testing.assert_allclose(bary[5:], lattice_barycentrics(3))
+
+
+def test_orders_grow_with_face_size():
+    tri = np.array([[[0, 0, 0], [0.1, 0, 0], [0, 0.1, 0]],
+                    [[0, 0, 0], [3.0, 0, 0], [0, 1.0, 0]]], np.float64)
+    np.testing.assert_array_equal(face_orders(tri, 0.5), [1, 7])
+    np.testing.assert_array_equal(face_orders(tri, 0.5, min_order=2, max_order=4), [2, 4])
+    m = ShadingModel(phase1_spacing=0.5)
+    np.testing.assert_array_equal(m.phase1_orders(tri), [1, 7])
+    assert SEED_MODEL.phase1_orders(tri) is None
+
+
+def test_bad_options_are_clear_errors():
+    with pytest.raises(VlmfitError, match="exclusion"):
+        ShadingModel(exclusion="name")
+    for bad in (0.0, -1.0, float("nan"), True):
+        with pytest.raises(VlmfitError, match="phase1_spacing"):
+            ShadingModel(phase1_spacing=bad)
+    with pytest.raises(VlmfitError, match="spacing"):
+        face_orders(np.zeros((1, 3, 3)), 0.0)
+
+
+def test_ragged_phase1_with_equal_orders_is_the_lattice_rule():
+    rng = np.random.default_rng(3)
+    tri = jnp.asarray(rng.normal(size=(5, 3, 3)), jnp.float32)
+    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    n = jnp.asarray(n / np.linalg.norm(n, axis=1, keepdims=True))
+    light = (PointLight((0.3, 2.0, 0.1), (1.0, 1.0, 1.0)),)
+    for m in (1, 3):
+        a = face_irradiance(tri, n, light, quadrature=m)
+        b = face_irradiance(tri, n, light, orders=np.full(5, m))
+        np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=1e-5, atol=1e-7)
+
+
+def test_ragged_phase1_converges_on_a_large_face_near_a_light():
+    """The mean irradiance over a face = I * solid angle / area; samples by size get it."""
+    tri = np.array([[[0.0, 0.0, 0.0], [0.0, 4.0, 0.0], [4.0, 0.0, 0.0]]])
+    light = PointLight((1.0, 1.0, -0.2), (1.0, 1.0, 1.0))
+    r = tri[0] - np.asarray(light.position)
+    ln = np.linalg.norm(r, axis=1)
+    num = abs(np.dot(r[0], np.cross(r[1], r[2])))
+    den = (ln.prod() + np.dot(r[0], r[1]) * ln[2] + np.dot(r[0], r[2]) * ln[1]
+           + np.dot(r[1], r[2]) * ln[0])
+    exact = 2.0 * math.atan2(num, den) / 8.0
+    n = jnp.asarray([[0.0, 0.0, -1.0]])
+    t = jnp.asarray(tri, jnp.float32)
+    centroid = float(face_irradiance(t, n, (light,))[0, 0])
+    orders = ShadingModel(phase1_spacing=0.1).phase1_orders(tri)
+    by_size = float(face_irradiance(t, n, (light,), orders=orders)[0, 0])
+    assert abs(centroid - exact) / exact > 0.3
+    assert abs(by_size - exact) / exact < 0.02
+
+
+def test_lattice_subdivide_keeps_area_orientation_and_centroids():
+    tri = np.array([[[0, 0, 0], [2, 0, 0], [0, 3, 0.0]], [[0, 0, 1], [1, 0, 1], [0, 1, 1.0]]])
+    ch, parent = lattice_subdivide(tri, [3, 1])
+    np.testing.assert_array_equal(parent, [0] * 9 + [1])
+    n0 = np.cross(tri[0, 1] - tri[0, 0], tri[0, 2] - tri[0, 0])
+    nc = np.cross(ch[:, 1] - ch[:, 0], ch[:, 2] - ch[:, 0])
+    assert np.all(nc[:9] @ n0 > 0)
+    np.testing.assert_allclose(0.5 * np.linalg.norm(nc[:9], axis=1), 3.0 / 9)
+    np.testing.assert_allclose(ch[:9].mean(1), lattice_barycentrics(3) @ tri[0])
+    np.testing.assert_allclose(ch[9], np.roll(tri[1], 1, axis=0))  # (c, a, b): same face
+
+
+def test_vlm_from_scene_splits_large_faces_only():
+    s = vlmfit.load_scene("cornell")
+    v = vlm_from_scene(s, max_edge=0.2)
+    edges = np.linalg.norm(np.asarray(v.triangles) - np.roll(np.asarray(v.triangles), 1, 1),
+                           axis=2).max(1)
+    assert edges.max() <= 0.2 + 1e-5
+    assert v.num_faces > s.num_triangles
+    np.testing.assert_allclose(np.asarray(v.areas).sum(), s.areas.sum(), rtol=1e-4)
+
+
+def _l_shape():
+    """One object: a floor (y = 0, facing +y) and a wall (x = 0, facing +x), 1 m each."""
+    floor = [[[0, 0, 0], [0, 0, 1], [1, 0, 1]], [[0, 0, 0], [1, 0, 1], [1, 0, 0]]]
+    wall = [[[0, 0, 0], [0, 1, 0], [0, 1, 1]], [[0, 0, 0], [0, 1, 1], [0, 0, 1]]]
+    tri = np.asarray(floor + wall, np.float32)
+    cam = Camera((2.0, 1.5, 0.5), (0.2, 0.2, 0.5), (0, 1, 0), math.radians(60), 12, 12)
+    light = PointLight((0.5, 0.3, 0.5), (1.0, 1.0, 1.0))
+    return Scene(tri, np.full((4, 3), 0.6, np.float32), np.zeros(4, np.int32), ("l",), cam,
+                 (light,))
+
+
+def test_exclusion_by_visibility_lets_an_object_light_itself():
+    """The id test drops all of a concave object's light on itself; by visibility the
+    floor gets the wall's light (and the wall the floor's) and each receiver's own VLM
+    face, behind it, gives nothing: the dense VLM then meets the one-bounce reference."""
+    s = _l_shape()
+    vlm = vlm_from_scene(s, max_edge=0.05)
+    ref = vlmfit.render_reference(s, s.camera, spp=1024, seed=2)
+    by_id = vlmfit.render_view(s, vlm, s.camera, indirect_only=True,
+                               gbuffer=ref.gbuffer, model=ShadingModel(phase1_spacing=0.02))
+    by_vis = vlmfit.render_view(s, vlm, s.camera, indirect_only=True, gbuffer=ref.gbuffer,
+                                model=ShadingModel(phase1_spacing=0.02,
+                                                   exclusion="visibility"))
+    assert np.all(by_id.indirect == 0.0)
+    err = np.linalg.norm(by_vis.indirect - ref.indirect) / np.linalg.norm(ref.indirect)
+    assert err < 0.1, err
+
+
+def test_real_scene_model_is_named_and_serialised():
+    assert REAL_SCENE_MODEL.name == "real"
+    d = REAL_SCENE_MODEL.to_dict()
+    assert d["exclusion"] == "visibility" and d["phase1_spacing"] == 0.5
+    assert "exclusion by visibility" in ShadingModel(exclusion="visibility").name
