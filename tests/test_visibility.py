@@ -124,3 +124,41 @@ def test_cornell_vlm_shadows_come_from_the_blocks():
     dark &= ~fallback
     assert np.all(np.isin(hit_names[dark], ["short_block", "tall_block"]))
     assert np.all(hit_names[dark] != names[dark])
+
+
+def test_occlusion_for_candidate_pairs_matches_the_dense_occlusion():
+    """N x K rays for a grid's candidates give the dense (N, T) values at those slots,
+    sentinels get 0, and shading with either is the same image."""
+    import jax.numpy as jnp
+
+    from vlmfit._visibility import vlm_occlusion_pairs
+
+    s = vlmfit.load_scene("cornell", width=12, height=12)
+    vlm = vlmfit.cornell_vlm(s)
+    gb = vlmfit.render_gbuffer(s, s.camera)
+    p, n, a, i = gb.covered()
+    grid = vlmfit.build_grid(vlm, resolution=(4, 4, 4), capacity=12, range=2.0,
+                             bounds=np.asarray(s.bounds, np.float32) + [[-1e-3], [1e-3]])
+    idx = np.asarray(grid.query(p))
+    dense = vlmfit.vlm_occlusion(s, vlm, p, n, quadrature=2)
+    # plus a column of sentinels (empty slots)
+    slots = np.concatenate([idx, np.full((len(idx), 1), vlm.num_faces)], 1)
+    pairs = vlm_occlusion_pairs(s, vlm, p, n, slots, quadrature=2, ray_budget=500)
+    assert pairs.shape == slots.shape
+    ok = slots < vlm.num_faces
+    assert (~ok).any() and ok.any()
+    np.testing.assert_array_equal(pairs[ok], dense[np.nonzero(ok)[0], slots[ok]])
+    assert np.all(pairs[~ok] == 0)
+    assert 0 < (pairs[ok] < 1).mean() < 1  # some pairs are shadowed, some are not
+    pairs = pairs[:, :-1]
+    rad = vlmfit.vlm_face_radiance(s, vlm, s.lights, quadrature=2)  # the shadowed model's
+    by_dense = vlmfit.shade_indirect(p, n, a, i, vlm, rad, grid=grid, occlusion=dense)
+    by_pairs = vlmfit.shade_indirect(p, n, a, i, vlm, rad, grid=grid,
+                                     occlusion=jnp.asarray(pairs))
+    np.testing.assert_allclose(np.asarray(by_pairs), np.asarray(by_dense), rtol=1e-5,
+                               atol=1e-9)
+    # render_view with a grid and the shadowed model casts only the candidates' rays
+    r = vlmfit.render_view(s, vlm, s.camera, grid=grid, gbuffer=gb, indirect_only=True,
+                           model="shadowed")
+    np.testing.assert_allclose(r.indirect, gb.resolve(gb.scatter(np.asarray(by_dense))),
+                               rtol=1e-5, atol=1e-9)

@@ -15,7 +15,12 @@ import numpy as np
 from ._gbuffer import GBuffer, render_gbuffer
 from ._shading import shade_direct, shade_indirect, vlm_radiance
 from ._shading_model import shading_model
-from ._visibility import light_visibility, vlm_light_visibility, vlm_occlusion
+from ._visibility import (
+    light_visibility,
+    vlm_light_visibility,
+    vlm_occlusion,
+    vlm_occlusion_pairs,
+)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -45,7 +50,7 @@ _shade_indirect_jit = jax.jit(shade_indirect, static_argnames=("chunk_size",))
 
 def render_view(scene, vlm, camera, lights=None, grid=None, shadows: bool = True,
                 supersample: int = 1, gbuffer: GBuffer | None = None,
-                indirect_only: bool = False, model=None) -> RenderResult:
+                indirect_only: bool = False, model=None, progress=None) -> RenderResult:
     """Render a view with the JAX model.
 
     **Arguments:**
@@ -60,7 +65,10 @@ def render_view(scene, vlm, camera, lights=None, grid=None, shadows: bool = True
     - `model`: the :class:`ShadingModel` (or its name, "seed" / "shadowed"); `None`
       = the seed's (centroid phase 1, no indirect shadows). Its `exclusion =
       "visibility"` turns the receivers' id test off; `phase1_spacing` sets phase-1
-      samples by face size.
+      samples by face size. With a grid, indirect shadows are cast for each
+      receiver's candidates only.
+    - `progress`: optional `progress(done, total)` callback (receivers) for the
+      grid's occlusion rays.
     """
     model = shading_model(model)
     lights = tuple(scene.lights if lights is None else lights)
@@ -70,8 +78,13 @@ def render_view(scene, vlm, camera, lights=None, grid=None, shadows: bool = True
         i = np.full_like(i, -1)
     radiance = vlm_face_radiance(scene, vlm, lights, shadows, model.quadrature,
                                  model.phase1_orders(vlm.triangles))
-    occ = vlm_occlusion(scene, vlm, p, n, model.quadrature) if model.indirect_shadows \
-        else None
+    occ = None
+    if model.indirect_shadows and grid is not None and grid.capacity < vlm.num_faces:
+        # rays only for the receivers' candidates: N x K, not N x T
+        occ = vlm_occlusion_pairs(scene, vlm, p, n, np.asarray(grid.query(p)),
+                                  model.quadrature, progress=progress)
+    elif model.indirect_shadows:
+        occ = vlm_occlusion(scene, vlm, p, n, model.quadrature)
     ind = np.asarray(_shade_indirect_jit(p, n, a, i, vlm, radiance, grid=grid,
                                          occlusion=occ))
     if indirect_only or not lights:

@@ -143,7 +143,7 @@ def _dense_chunk(triangles, radiance, vlm_ids):
     return fn
 
 
-def _grid_chunk(grid, triangles, radiance, vlm_ids):
+def _grid_chunk(grid, triangles, radiance, vlm_ids, per_slot=False):
     zero_tri = jnp.zeros((1, 3, 3), triangles.dtype)
     tri_ext = jnp.concatenate([triangles, zero_tri])
     rad_ext = jnp.concatenate([radiance, jnp.zeros((1, 3), radiance.dtype)])
@@ -158,7 +158,9 @@ def _grid_chunk(grid, triangles, radiance, vlm_ids):
             tri_ext[idx],
         )
         f = jnp.where(ids_ext[idx] != i[:, None], f, 0.0)
-        if occ is not None:
+        if occ is not None and per_slot:
+            f = f * occ
+        elif occ is not None:
             occ_ext = jnp.concatenate([occ, jnp.zeros((occ.shape[0], 1), occ.dtype)], 1)
             f = f * jnp.take_along_axis(occ_ext, idx, axis=1)
         return a * jnp.einsum("ck,ckj->cj", f, rad_ext[idx])
@@ -183,7 +185,9 @@ def shade_indirect(points, normals, albedo, ids, vlm, radiance, grid=None, chunk
     - `chunk_size`: receivers per chunk (default: about 2M receiver-light pairs).
     - `occlusion`: optional `(N, T)` in `[0, 1]` multiplying each form factor: the
       indirect shadows of :func:`vlmfit.vlm_occlusion` (`None`: the seed's model, VLM
-      light is not occluded).
+      light is not occluded). With a grid it may instead be `(N, capacity)`, one value
+      per candidate slot of `grid.query(points)`
+      (:func:`vlmfit._visibility.vlm_occlusion_pairs`: N x K rays, not N x T).
 
     **Returns:** `(N, 3)` outgoing radiance `albedo * sum_v L_v F_v(x)`, W/m^2/sr.
     """
@@ -201,14 +205,21 @@ def shade_indirect(points, normals, albedo, ids, vlm, radiance, grid=None, chunk
             raise VlmfitError(f"the grid was built for a VLM of {grid.sentinel} faces, this VLM "
                               f"has {triangles.shape[0]}: rebuild it (or combine_grids)")
         width = grid.capacity
-        fn = _grid_chunk(grid, triangles, radiance, vlm.ids)
+        per_slot = (occlusion is not None and np.shape(occlusion)[1:] == (grid.capacity,)
+                    and grid.capacity != triangles.shape[0])
+        fn = _grid_chunk(grid, triangles, radiance, vlm.ids, per_slot)
     if chunk_size is None:
         chunk_size = max(256, DEFAULT_PAIR_BUDGET // max(width, 1))
     arrays = (points, normals, albedo, ids)
     if occlusion is not None:
         occlusion = jnp.asarray(occlusion, jnp.float32)
-        if occlusion.shape != (points.shape[0], triangles.shape[0]):
+        shapes = [(points.shape[0], triangles.shape[0])]
+        if grid is not None:
+            shapes.append((points.shape[0], grid.capacity))
+        if occlusion.shape not in shapes:
             raise VlmfitError(f"occlusion has shape {tuple(occlusion.shape)}; expected "
-                              f"({points.shape[0]}, {triangles.shape[0]}) (receivers, faces)")
+                              f"({points.shape[0]}, {triangles.shape[0]}) (receivers, faces)"
+                              + (f" or ({points.shape[0]}, {grid.capacity}) (receivers, "
+                                 "grid slots)" if grid is not None else ""))
         arrays = arrays + (occlusion,)
     return _map_chunks(fn, int(chunk_size), *arrays)

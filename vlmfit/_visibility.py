@@ -9,13 +9,16 @@ the shadow ray there (lifted by `eps`).
 
 :func:`vlm_occlusion` is the optional *indirect shadow* term (not in the seed, whose
 VLM light passes through walls): the fraction of a face's surface points that a
-receiver sees, which phase 2 multiplies into the form factor.
+receiver sees, which phase 2 multiplies into the form factor. It casts N x T x S rays;
+:func:`vlm_occlusion_pairs` casts them only for given pairs (a grid's candidate lists:
+N x K x S), which is what scales to real scenes.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from ._errors import VlmfitError
 from ._face_samples import SHADOW_EPS, ragged_surface_points, surface_points
 from ._lights import DirectionalLight
 
@@ -115,4 +118,51 @@ def vlm_occlusion(scene, vlm, points, normals, quadrature: int = 1,
                                             np.maximum(dist - eps, 0.0))
             vis[front] = ~occ
         out[base:base + rows] = vis.reshape(pc.shape[0], t_faces, s).mean(axis=2)
+    return out
+
+
+def vlm_occlusion_pairs(scene, vlm, points, normals, faces, quadrature: int = 1,
+                        max_offset: float = 0.05, eps: float = SHADOW_EPS,
+                        ray_budget: int = 1 << 22, progress=None) -> np.ndarray:
+    """Indirect shadows for chosen pairs only: `(N, K)` float32 in `[0, 1]`, the fraction
+    of face `faces[n, k]`'s `quadrature^2` surface points that receiver `n` sees.
+
+    `faces (N, K)` int: VLM face indices per receiver, e.g. a grid's candidate lists
+    (`grid.query(points)`); entries outside `[0, T)` (the grid's sentinel `T`) get 0
+    without a ray. Rays as :func:`vlm_occlusion` (N x K x S of them, not N x T x S); a
+    receiver behind a face's plane gets 1 without a ray. `progress(done, total)`: an
+    optional callback in receivers, after each batch of about `ray_budget` rays."""
+    p = np.asarray(points, np.float64) + eps * np.asarray(normals, np.float64)
+    faces = np.asarray(faces)
+    if faces.ndim != 2 or faces.shape[0] != p.shape[0]:
+        raise VlmfitError(f"vlm_occlusion_pairs: faces must be (N, K) with N = {p.shape[0]} "
+                          f"receivers, got shape {faces.shape}")
+    q = surface_points(scene, vlm, quadrature, max_offset, eps)  # (T, S, 3)
+    t_faces, s = q.shape[:2]
+    n_faces = np.asarray(vlm.normals, np.float64)
+    valid = (faces >= 0) & (faces < t_faces)
+    out = np.where(valid, 1.0, 0.0).astype(np.float32)
+    if p.shape[0] == 0 or t_faces == 0 or faces.shape[1] == 0:
+        return out
+    k = faces.shape[1]
+    rows = max(1, ray_budget // (k * s))
+    for base in range(0, p.shape[0], rows):
+        f = faces[base:base + rows]
+        ok = valid[base:base + rows]
+        fs = np.where(ok, f, 0)
+        pc = p[base:base + rows]
+        qq = q[fs]  # (c, K, S, 3)
+        d = qq - pc[:, None, None, :]
+        front = (np.einsum("cksj,ckj->cks", d, n_faces[fs]) < 0) & ok[:, :, None]
+        vis = np.ones(front.shape, np.float32)
+        if front.any():
+            o = np.broadcast_to(pc[:, None, None, :], d.shape)[front]
+            dd = d[front]
+            dist = np.linalg.norm(dd, axis=1)
+            occ = scene.ray_caster.occluded(o, dd / np.maximum(dist, 1e-30)[:, None],
+                                            np.maximum(dist - eps, 0.0))
+            vis[front] = ~occ
+        out[base:base + rows] = np.where(ok, vis.mean(axis=2), 0.0)
+        if progress is not None:
+            progress(min(base + rows, p.shape[0]), p.shape[0])
     return out
