@@ -421,11 +421,14 @@ def run_scene(key, spp, size, stride, ff, out_dir):
     if ff:
         table += run_ff(key, scene, gb, lights, stride, imgs, ref)
     write_csv(os.path.join(out_dir, f"terms_{key}.csv"), table)
-    save_images(out_dir, key, imgs, ref)
+    # the ff rows are scored on their own pixels (their images are upsampled for show)
+    scores = {("ff: " + r["term"] if r["estimator"] != "gather" else r["term"]):
+              (r["rel_l2"], r["energy"]) for r in table}
+    save_images(out_dir, key, imgs, scores)
     return table, extra
 
 
-def save_images(out_dir, key, imgs, ref):
+def save_images(out_dir, key, imgs, scores):
     import matplotlib
 
     matplotlib.use("Agg")
@@ -438,10 +441,10 @@ def save_images(out_dir, key, imgs, ref):
     cols = 4
     rws = -(-len(names) // cols)
     fig, axes = plt.subplots(rws, cols, figsize=(4 * cols, 2.5 * rws))
-    scale = float(np.quantile(ref, 0.99)) or 1.0
+    scale = float(np.quantile(imgs["reference"], 0.99)) or 1.0
     for ax, name in zip(np.ravel(axes), names):
         ax.imshow(tonemap(imgs[name], exposure=1.0 / scale))
-        err, energy = metrics(imgs[name], ref) if name != "reference" else (0.0, 1.0)
+        err, energy = scores.get(name, (0.0, 1.0))
         ax.set_title(f"{name[:48]}\n{err:.3f} (energy {energy:.2f})", fontsize=7)
     for ax in np.ravel(axes):
         ax.axis("off")

@@ -150,3 +150,29 @@ def test_real_scene_model_is_named_and_serialised():
     d = REAL_SCENE_MODEL.to_dict()
     assert d["exclusion"] == "visibility" and d["phase1_spacing"] == 0.5
     assert "exclusion by visibility" in ShadingModel(exclusion="visibility").name
+
+
+@pytest.mark.slow
+def test_dense_vlm_meets_the_reference_on_sponza_with_the_real_scene_model():
+    """Sponza, a small held-out view: the dense VLM (every face, split to 1 m, albedo
+    colours, unfitted) under the real-scene model is within 0.10 of the one-bounce
+    reference; the seed's model is not (measured at 96x54: 0.059 and 0.37)."""
+    import os
+
+    path = vlmfit.scene_path("sponza-dabrovic", "sponza.obj")
+    if not os.path.isfile(path):
+        pytest.skip(f"Sponza is missing ({path})")
+    s = vlmfit.load_scene(path)
+    cam = Camera((11.0, 2.0, -0.5), (-6.0, 4.5, 0.5), (0, 1, 0), math.radians(60), 24, 14)
+    light = (PointLight((0.0, 8.0, 0.0), s.lights[0].intensity),)
+    ref = vlmfit.render_reference(s, cam, light, spp=1024, seed=5)
+    vlm = vlm_from_scene(s, max_edge=1.0)
+
+    def err(model):
+        img = vlmfit.render_view(s, vlm, cam, light, gbuffer=ref.gbuffer, indirect_only=True,
+                                 model=model).indirect
+        return float(np.linalg.norm(img - ref.indirect) / np.linalg.norm(ref.indirect))
+
+    real, seed = err(REAL_SCENE_MODEL), err(SEED_MODEL)
+    assert real < 0.10, real
+    assert seed > 0.25, seed
