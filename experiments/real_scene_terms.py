@@ -348,7 +348,7 @@ def metrics(img, ref):
 BOUND = "bound: exact phase 1, exact visibility, no exclusion"
 
 
-def run_scene(key, spp, size, stride, ff, out_dir):
+def run_scene(key, spp, size, stride, ff, out_dir, view=0):
     import optim
     import vlmfit
     from vlmfit._face_samples import face_orders
@@ -360,7 +360,7 @@ def run_scene(key, spp, size, stride, ff, out_dir):
     log(f"{key}: {scene.num_triangles} faces, {len(scene.names)} objects, loaded in "
         f"{time.perf_counter() - t0:.1f} s")
     views = make_views(scene, spec, *size)
-    held, train = views[0], views[1:]
+    held, train = views[view], views[:view] + views[view + 1:]
     lights = held.lights
     gb = render_gbuffer(scene, held.camera)
     copy = optim.visible_faces(scene, train)
@@ -486,13 +486,15 @@ def main(argv=None):
     ap.add_argument("--size", type=int, nargs=2, default=(96, 54))
     ap.add_argument("--stride", type=int, default=4, help="pixel stride of the ff rows")
     ap.add_argument("--no-ff", action="store_true", help="gather rows only")
+    ap.add_argument("--view", type=int, default=0, choices=(0, 1, 2),
+                    help="the view to judge (0: held out; 1, 2: where choices were checked)")
     ap.add_argument("--out", default="out/real_scene_terms")
     args = ap.parse_args(argv)
     os.makedirs(args.out, exist_ok=True)
     all_rows = []
     for key in args.scenes:
         rows, extra = run_scene(key, args.spp, tuple(args.size), args.stride,
-                                not args.no_ff, args.out)
+                                not args.no_ff, args.out, args.view)
         print_table([r for r in rows if r["estimator"] != "gather"], extra)
         all_rows += rows
         write_csv(os.path.join(args.out, "terms.csv"), all_rows)
