@@ -28,8 +28,15 @@ the reference's; added = the row's squared error minus the bound's (in units of 
 reference's squared norm); share = added over the sum of the bound's squared error and
 every single-term row's added error of that estimator.
 
+Views: per scene three cameras with a point light each (`SCENES`), chosen by looking at
+their direct-light G-buffers only (they see the lit interior); view 0 is judged, views
+1 and 2 make the "copy" (`optim.visible_faces`); `--view 1` judges another view.
+Outputs: `OUT/terms.csv` (all scenes), `OUT/terms_SCENE.csv` and `OUT/terms_SCENE.png`
+(every row's image; the ff rows are upsampled from their pixels), written atomically.
+
     python -m experiments.real_scene_terms [--scenes sponza sibenik conference]
-        [--spp 4096] [--size 96 54] [--stride 3] [--out out/real_scene_terms]
+        [--spp 4096] [--size 96 54] [--stride 4] [--view 0] [--no-ff]
+        [--out out/real_scene_terms]
 """
 
 from __future__ import annotations
