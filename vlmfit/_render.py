@@ -2,7 +2,7 @@
 
 `render_view` = ray-cast G-buffer -> direct light with shadow rays -> phase 1 (VLM
 face radiance, shadowed from the real surface point) -> phase 2 (clipped form factors,
-id exclusion, optional grid) -> images resolved over the pixel's samples.
+id exclusion or not, optional grid) -> images resolved over the pixel's samples.
 """
 
 from __future__ import annotations
@@ -15,7 +15,12 @@ import numpy as np
 from ._gbuffer import GBuffer, render_gbuffer
 from ._shading import shade_direct, shade_indirect, vlm_radiance
 from ._shading_model import shading_model
-from ._visibility import light_visibility, vlm_light_visibility, vlm_occlusion
+from ._visibility import (
+    light_visibility,
+    vlm_light_visibility,
+    vlm_occlusion,
+    vlm_occlusion_pairs,
+)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -30,12 +35,14 @@ class RenderResult:
     radiance: np.ndarray
 
 
-def vlm_face_radiance(scene, vlm, lights, shadows: bool = True, quadrature: int = 1):
+def vlm_face_radiance(scene, vlm, lights, shadows: bool = True, quadrature: int = 1,
+                      orders=None):
     """Phase 1 with shadow rays from the real surface points: `(T, 3)` radiance
-    (`quadrature = m`: averaged over `m^2` samples per face)."""
-    vis = (vlm_light_visibility(scene, vlm, lights, quadrature=quadrature)
+    (`quadrature = m`: averaged over `m^2` samples per face; `orders (T,)`: a lattice
+    order per face instead, :meth:`ShadingModel.phase1_orders`)."""
+    vis = (vlm_light_visibility(scene, vlm, lights, quadrature=quadrature, orders=orders)
            if shadows and lights else None)
-    return vlm_radiance(vlm, lights, vis, quadrature)
+    return vlm_radiance(vlm, lights, vis, quadrature, orders)
 
 
 _shade_indirect_jit = jax.jit(shade_indirect, static_argnames=("chunk_size",))
@@ -43,7 +50,7 @@ _shade_indirect_jit = jax.jit(shade_indirect, static_argnames=("chunk_size",))
 
 def render_view(scene, vlm, camera, lights=None, grid=None, shadows: bool = True,
                 supersample: int = 1, gbuffer: GBuffer | None = None,
-                indirect_only: bool = False, model=None) -> RenderResult:
+                indirect_only: bool = False, model=None, progress=None) -> RenderResult:
     """Render a view with the JAX model.
 
     **Arguments:**
@@ -56,15 +63,28 @@ def render_view(scene, vlm, camera, lights=None, grid=None, shadows: bool = True
     - `gbuffer`: reuse a G-buffer made by :func:`render_gbuffer`.
     - `indirect_only`: skip the direct light (`direct` is then zeros).
     - `model`: the :class:`ShadingModel` (or its name, "seed" / "shadowed"); `None`
-      = the seed's (centroid phase 1, no indirect shadows).
+      = the seed's (centroid phase 1, no indirect shadows). Its `exclusion =
+      "visibility"` turns the receivers' id test off; `phase1_spacing` sets phase-1
+      samples by face size. With a grid, indirect shadows are cast for each
+      receiver's candidates only.
+    - `progress`: optional `progress(done, total)` callback (receivers) for the
+      grid's occlusion rays.
     """
     model = shading_model(model)
     lights = tuple(scene.lights if lights is None else lights)
     gb = render_gbuffer(scene, camera, supersample) if gbuffer is None else gbuffer
     p, n, a, i = gb.covered()
-    radiance = vlm_face_radiance(scene, vlm, lights, shadows, model.quadrature)
-    occ = vlm_occlusion(scene, vlm, p, n, model.quadrature) if model.indirect_shadows \
-        else None
+    if model.exclusion == "visibility":  # no receiver shares an id with a VLM face
+        i = np.full_like(i, -1)
+    radiance = vlm_face_radiance(scene, vlm, lights, shadows, model.quadrature,
+                                 model.phase1_orders(vlm.triangles))
+    occ = None
+    if model.indirect_shadows and grid is not None and grid.capacity < vlm.num_faces:
+        # rays only for the receivers' candidates: N x K, not N x T
+        occ = vlm_occlusion_pairs(scene, vlm, p, n, np.asarray(grid.query(p)),
+                                  model.quadrature, progress=progress)
+    elif model.indirect_shadows:
+        occ = vlm_occlusion(scene, vlm, p, n, model.quadrature)
     ind = np.asarray(_shade_indirect_jit(p, n, a, i, vlm, radiance, grid=grid,
                                          occlusion=occ))
     if indirect_only or not lights:

@@ -21,9 +21,10 @@ import math
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from ._errors import VlmfitError
-from ._face_samples import sample_points
+from ._face_samples import ragged_samples, sample_points
 from ._form_factor import form_factor, form_factor_pairs
 from ._lights import lights_irradiance
 
@@ -31,12 +32,19 @@ from ._lights import lights_irradiance
 DEFAULT_PAIR_BUDGET = 1 << 21
 
 
-def face_irradiance(triangles, normals, lights, visibility=None, quadrature: int = 1):
+def face_irradiance(triangles, normals, lights, visibility=None, quadrature: int = 1,
+                    orders=None):
     """Phase-1 irradiance `(T, 3)` of faces `triangles (T, 3, 3)` with unit `normals
     (T, 3)`: the mean over the face's `quadrature^2` lattice samples
     (:mod:`vlmfit._face_samples`; order 1 = the centroid) of the shadowed irradiance.
     `visibility`: `None`, `(T, L)` (one value per face and light, used for every
-    sample) or `(T, S, L)` (per sample). Differentiable in the vertices."""
+    sample) or `(T, S, L)` (per sample). Differentiable in the vertices.
+
+    `orders`: optional `(T,)` numpy ints, a lattice order per face (then `quadrature`
+    is ignored): the samples of :func:`vlmfit._face_samples.ragged_samples`, and
+    `visibility` is `None`, `(T, L)` or `(S_total, L)` per sample."""
+    if orders is not None:
+        return _ragged_face_irradiance(triangles, normals, lights, visibility, orders)
     q = sample_points(triangles, quadrature)  # (T, S, 3)
     t, s = q.shape[:2]
     n = jnp.broadcast_to(jnp.asarray(normals)[:, None, :], q.shape).reshape(-1, 3)
@@ -53,7 +61,28 @@ def face_irradiance(triangles, normals, lights, visibility=None, quadrature: int
     return jnp.mean(e.reshape(t, s, 3), axis=1)
 
 
-def vlm_radiance(vlm, lights, visibility=None, quadrature: int = 1):
+def _ragged_face_irradiance(triangles, normals, lights, visibility, orders):
+    orders = np.asarray(orders, np.int64)
+    t = int(orders.shape[0])
+    face, bary = ragged_samples(orders)
+    tri = jnp.asarray(triangles)
+    q = jnp.einsum("sv,svk->sk", jnp.asarray(bary, tri.dtype), tri[face])
+    n = jnp.asarray(normals)[face]
+    vis = None
+    if visibility is not None:
+        vis = jnp.asarray(visibility, q.dtype)
+        if vis.shape[0] == t and t != face.shape[0]:
+            vis = vis[face]
+        if vis.shape[0] != face.shape[0]:
+            raise VlmfitError(f"phase-1 visibility has {vis.shape[0]} rows; expected {t} "
+                              f"(faces) or {face.shape[0]} (samples)")
+    e = lights_irradiance(lights, q, n, vis)
+    count = np.bincount(face, minlength=t).astype(np.float32)
+    total = jax.ops.segment_sum(e, jnp.asarray(face), num_segments=t)
+    return total / jnp.asarray(np.maximum(count, 1.0))[:, None]
+
+
+def vlm_radiance(vlm, lights, visibility=None, quadrature: int = 1, orders=None):
     """Phase 1: emitted radiance of each VLM face.
 
     **Arguments:**
@@ -65,10 +94,13 @@ def vlm_radiance(vlm, lights, visibility=None, quadrature: int = 1):
       :func:`vlmfit.vlm_light_visibility`. `None` = unshadowed.
     - `quadrature`: lattice order `m`; the irradiance is averaged over `m^2` samples of
       each face (1 = the centroid, the seed's phase 1).
+    - `orders`: optional `(T,)` lattice order per face (samples by face size,
+      :meth:`vlmfit.ShadingModel.phase1_orders`); then `visibility` is per sample of
+      :func:`vlmfit._face_samples.ragged_samples`.
 
     **Returns:** `(T, 3)` radiance `colors * E / pi`, W/m^2/sr.
     """
-    e = face_irradiance(vlm.triangles, vlm.normals, lights, visibility, quadrature)
+    e = face_irradiance(vlm.triangles, vlm.normals, lights, visibility, quadrature, orders)
     return vlm.colors * e / math.pi
 
 
@@ -111,7 +143,7 @@ def _dense_chunk(triangles, radiance, vlm_ids):
     return fn
 
 
-def _grid_chunk(grid, triangles, radiance, vlm_ids):
+def _grid_chunk(grid, triangles, radiance, vlm_ids, per_slot=False):
     zero_tri = jnp.zeros((1, 3, 3), triangles.dtype)
     tri_ext = jnp.concatenate([triangles, zero_tri])
     rad_ext = jnp.concatenate([radiance, jnp.zeros((1, 3), radiance.dtype)])
@@ -126,7 +158,9 @@ def _grid_chunk(grid, triangles, radiance, vlm_ids):
             tri_ext[idx],
         )
         f = jnp.where(ids_ext[idx] != i[:, None], f, 0.0)
-        if occ is not None:
+        if occ is not None and per_slot:
+            f = f * occ
+        elif occ is not None:
             occ_ext = jnp.concatenate([occ, jnp.zeros((occ.shape[0], 1), occ.dtype)], 1)
             f = f * jnp.take_along_axis(occ_ext, idx, axis=1)
         return a * jnp.einsum("ck,ckj->cj", f, rad_ext[idx])
@@ -151,7 +185,9 @@ def shade_indirect(points, normals, albedo, ids, vlm, radiance, grid=None, chunk
     - `chunk_size`: receivers per chunk (default: about 2M receiver-light pairs).
     - `occlusion`: optional `(N, T)` in `[0, 1]` multiplying each form factor: the
       indirect shadows of :func:`vlmfit.vlm_occlusion` (`None`: the seed's model, VLM
-      light is not occluded).
+      light is not occluded). With a grid it may instead be `(N, capacity)`, one value
+      per candidate slot of `grid.query(points)`
+      (:func:`vlmfit._visibility.vlm_occlusion_pairs`: N x K rays, not N x T).
 
     **Returns:** `(N, 3)` outgoing radiance `albedo * sum_v L_v F_v(x)`, W/m^2/sr.
     """
@@ -169,14 +205,21 @@ def shade_indirect(points, normals, albedo, ids, vlm, radiance, grid=None, chunk
             raise VlmfitError(f"the grid was built for a VLM of {grid.sentinel} faces, this VLM "
                               f"has {triangles.shape[0]}: rebuild it (or combine_grids)")
         width = grid.capacity
-        fn = _grid_chunk(grid, triangles, radiance, vlm.ids)
+        per_slot = (occlusion is not None and np.shape(occlusion)[1:] == (grid.capacity,)
+                    and grid.capacity != triangles.shape[0])
+        fn = _grid_chunk(grid, triangles, radiance, vlm.ids, per_slot)
     if chunk_size is None:
         chunk_size = max(256, DEFAULT_PAIR_BUDGET // max(width, 1))
     arrays = (points, normals, albedo, ids)
     if occlusion is not None:
         occlusion = jnp.asarray(occlusion, jnp.float32)
-        if occlusion.shape != (points.shape[0], triangles.shape[0]):
+        shapes = [(points.shape[0], triangles.shape[0])]
+        if grid is not None:
+            shapes.append((points.shape[0], grid.capacity))
+        if occlusion.shape not in shapes:
             raise VlmfitError(f"occlusion has shape {tuple(occlusion.shape)}; expected "
-                              f"({points.shape[0]}, {triangles.shape[0]}) (receivers, faces)")
+                              f"({points.shape[0]}, {triangles.shape[0]}) (receivers, faces)"
+                              + (f" or ({points.shape[0]}, {grid.capacity}) (receivers, "
+                                 "grid slots)" if grid is not None else ""))
         arrays = arrays + (occlusion,)
     return _map_chunks(fn, int(chunk_size), *arrays)
