@@ -92,8 +92,7 @@ class FaceSamples:
     (`face (S,)`, `bary (S, 3)`), on the real surface lifted by the shadow epsilon."""
 
     def __init__(self, scene, lights, orders):
-        from vlmfit._face_samples import SHADOW_EPS, ragged_samples
-        from vlmfit._visibility import shadow_ray_visibility
+        from vlmfit import SHADOW_EPS, ragged_samples, shadow_ray_visibility
 
         self.face, self.bary = ragged_samples(orders)
         tri = scene.triangles.astype(np.float64)
@@ -110,7 +109,7 @@ class Phase1Table:
     cell holds none)."""
 
     def __init__(self, samples, sub):
-        from vlmfit._face_samples import lattice_cell
+        from vlmfit import lattice_cell
 
         self.sub = np.asarray(sub, np.int64)
         face, bary, e = samples.face, samples.bary, samples.e
@@ -128,7 +127,7 @@ class Phase1Table:
         self.samples = len(face)
 
     def lookup(self, faces, u, v):
-        from vlmfit._face_samples import lattice_cell
+        from vlmfit import lattice_cell
 
         m = self.sub[faces]
         cell = np.where(m > 1, lattice_cell(u, v, m), 0)
@@ -168,9 +167,7 @@ def gather(scene, gb, lights, tables, rows, spp, seed=7, batch_rays=1 << 20, thr
     `rows`: `{name: (table name or "ref", exclusion by id, face mask or None)}`."""
     from tqdm import tqdm
 
-    from vlmfit._face_samples import SHADOW_EPS
-    from vlmfit._reference import cosine_directions, hemisphere_uniforms
-    from vlmfit._visibility import shadow_ray_visibility
+    from vlmfit import SHADOW_EPS, cosine_directions, hemisphere_uniforms, shadow_ray_visibility
 
     reps = 4
     n = -(-spp // reps) * reps
@@ -266,7 +263,7 @@ def occlusion_chunks(scene, vlm, p, n, quadrature=1, rows=16):
     """:func:`vlmfit.vlm_occlusion` in receiver chunks, with progress."""
     from tqdm import tqdm
 
-    from vlmfit._visibility import vlm_occlusion
+    from vlmfit import vlm_occlusion
 
     out = np.empty((len(p), vlm.num_faces), np.float32)
     for s in tqdm(range(0, len(p), rows), desc=f"occlusion ({vlm.num_faces} faces)",
@@ -279,10 +276,7 @@ def run_ff(key, scene, gb, lights, stride, imgs, ref):
     """The form-factor rows (module docstring) on every `stride`-th pixel."""
     import jax
 
-    from vlmfit._render import vlm_face_radiance
-    from vlmfit._shading import shade_indirect
-    from vlmfit._shading_model import REAL_SCENE_MODEL
-    from vlmfit._vlm_build import vlm_from_scene
+    from vlmfit import REAL_SCENE_MODEL, shade_indirect, vlm_face_radiance, vlm_from_scene
 
     sg, sl = strided(gb, stride)
     p, n, a, ids = sg.covered()
@@ -358,8 +352,7 @@ BOUND = "bound: exact phase 1, exact visibility, no exclusion"
 def run_scene(key, spp, size, stride, ff, out_dir, view=0):
     import optim
     import vlmfit
-    from vlmfit._face_samples import face_orders
-    from vlmfit._gbuffer import render_gbuffer
+    from vlmfit import face_orders, render_gbuffer
 
     folder, scale, spec = SCENES[key]
     t0 = time.perf_counter()
@@ -441,8 +434,7 @@ def save_images(out_dir, key, imgs, scores):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from vlmfit import atomic_path
-    from vlmfit._images import tonemap
+    from vlmfit import atomic_path, tonemap
 
     names = list(imgs)
     cols = 4

@@ -14,6 +14,11 @@ from ._atomic import atomic_write_text as atomic_write_text
 from ._camera import Camera as Camera
 from ._cornell import cornell_box as cornell_box
 from ._errors import VlmfitError as VlmfitError
+from ._face_samples import SHADOW_EPS as SHADOW_EPS
+from ._face_samples import face_orders as face_orders
+from ._face_samples import lattice_barycentrics as lattice_barycentrics
+from ._face_samples import lattice_cell as lattice_cell
+from ._face_samples import ragged_samples as ragged_samples
 from ._face_samples import sample_barycentrics as sample_barycentrics
 from ._face_samples import sample_points as sample_points
 from ._face_samples import surface_points as surface_points
@@ -44,6 +49,8 @@ from ._lights import lights_irradiance as lights_irradiance
 from ._loader import load_scene as load_scene
 from ._raycast import RayCaster as RayCaster
 from ._reference import ReferenceResult as ReferenceResult
+from ._reference import cosine_directions as cosine_directions
+from ._reference import hemisphere_uniforms as hemisphere_uniforms
 from ._reference import render_reference as render_reference
 from ._reference_files import check_reference_paths as check_reference_paths
 from ._reference_files import relative_mc_error as relative_mc_error
@@ -58,6 +65,7 @@ from ._shading import face_irradiance as face_irradiance
 from ._shading import shade_direct as shade_direct
 from ._shading import shade_indirect as shade_indirect
 from ._shading import vlm_radiance as vlm_radiance
+from ._shading_model import REAL_SCENE_MODEL as REAL_SCENE_MODEL
 from ._shading_model import SEED_MODEL as SEED_MODEL
 from ._shading_model import SHADOWED_MODEL as SHADOWED_MODEL
 from ._shading_model import ShadingModel as ShadingModel
@@ -70,12 +78,15 @@ from ._views import parse_view as parse_view
 from ._views import save_views as save_views
 from ._views import scene_view as scene_view
 from ._visibility import light_visibility as light_visibility
+from ._visibility import shadow_ray_visibility as shadow_ray_visibility
 from ._visibility import vlm_light_visibility as vlm_light_visibility
 from ._visibility import vlm_occlusion as vlm_occlusion
+from ._visibility import vlm_occlusion_pairs as vlm_occlusion_pairs
 from ._vlm import VLM as VLM
 from ._vlm import unit_normals as unit_normals
 from ._vlm_build import concat_vlms as concat_vlms
 from ._vlm_build import cornell_vlm as cornell_vlm
+from ._vlm_build import lattice_subdivide as lattice_subdivide
 from ._vlm_build import subdivide_triangles as subdivide_triangles
 from ._vlm_build import vlm_from_scene as vlm_from_scene
 from ._vlm_build import weld as weld
