@@ -1,15 +1,18 @@
 """Benchmark of the candidate grid builders (seed Table 5.2 shape).
 
 Build time of `vlmfit.build_grid` versus grid size (10^3 ... 100^3 cells) and number of
-lights (10,000 ... 100,000 VLM faces made from the Sponza scene's real triangles,
-decimated with fast-simplification, or split along their longest edges to reach the
-count exactly), for the fast builder and the seed's brute-force builder, in one run.
+lights (10,000 ... 100,000 VLM faces made from a scene's real triangles, decimated with
+fast-simplification, or split along their longest edges to reach the count exactly),
+for the fast builder and the seed's brute-force builder, in one run. The seed's table is
+Sponza's; Sibenik and Conference (scaled to metres) give rows of other real geometry
+(`--scenes`). Scenes are read in place from `vlmfit.scenes_dir()` (`VLMFIT_SCENES`).
 Each entry is the median of `--repeats` builds after one untimed warm-up build (which
 compiles). Where the seed builder would take too long it is timed on a subset of the
 cells (`--seed-max-pairs`): its cost is linear in cells x lights by construction, so the
 whole-grid time is extrapolated from the subset and labelled `extrapolated`.
 
-    python -m experiments.bench_grid [--quick] [--out out/bench_grid]
+    python -m experiments.bench_grid [--quick] [--scenes sponza sibenik conference]
+        [--out out/bench_grid]
 """
 
 from __future__ import annotations
@@ -24,9 +27,23 @@ import time
 
 import numpy as np
 
-# ../shared beside the checkout, read in place
-SPONZA = os.path.abspath(os.path.join(os.path.dirname(__file__), "..", "..", "shared", "scenes",
-                                      "sponza-dabrovic", "sponza.obj"))
+# the benchmark's scenes: folder and file in vlmfit.scenes_dir(), and the scale to metres
+SCENES = {"sponza": ("sponza-dabrovic", "sponza.obj", 1.0),
+          "sibenik": ("sibenik", "sibenik.obj", 1.0),
+          "conference": ("conference", "conference.obj", 0.003)}
+
+
+def load_bench_scene(scene: str):
+    """A scene of :data:`SCENES` by name, or any name or path `vlmfit.load_scene` takes
+    (at its own scale)."""
+    import vlmfit
+
+    if scene in SCENES:
+        folder, name, scale = SCENES[scene]
+        return vlmfit.load_scene(vlmfit.scene_path(folder, name, must_exist=True),
+                                 scale=scale)
+    return vlmfit.load_scene(scene)
+
 
 
 def split_longest(tri: np.ndarray, count: int) -> np.ndarray:
@@ -60,11 +77,10 @@ def make_vlm(scene, count: int):
     from scipy.spatial import cKDTree
 
     import vlmfit
-    from vlmfit._vlm_build import weld
 
     tri = scene.triangles.astype(np.float64)
     if count < tri.shape[0]:
-        verts, faces = weld(tri, np.zeros(tri.shape[0], np.int32), decimals=5)
+        verts, faces = vlmfit.weld(tri, np.zeros(tri.shape[0], np.int32), decimals=5)
         target = 1.0 - 0.97 * count / tri.shape[0]
         v2, f2 = fast_simplification.simplify(verts, faces, target_reduction=target)
         tri = v2[f2].astype(np.float64)
@@ -109,7 +125,7 @@ def time_seed_full(vlm, res, capacity, rng, bounds):
 
     lo = np.asarray(bounds[0], np.float32)
     h = ((np.asarray(bounds[1]) - lo) / np.asarray(res, np.float32)).astype(np.float32)
-    compiled = gb._seed_jit.lower(*gb.seed_args(gb.light_params(vlm, rng), lo, h, res,
+    compiled = gb.seed_jit.lower(*gb.seed_args(gb.light_params(vlm, rng), lo, h, res,
                                                 capacity)).compile()
     t0 = time.perf_counter()
     a = gb.seed_args(gb.light_params(vlm, rng), lo, h, res, capacity)
@@ -142,17 +158,20 @@ def time_seed(vlm, res, capacity, rng, bounds, repeats, max_pairs, full=False):
     args = gb.seed_args(params, lo, h, res, capacity, chunk, n_chunks)
 
     def run():
-        jax.block_until_ready(gb._seed_jit(*args))
+        jax.block_until_ready(gb.seed_jit(*args))
 
     sub = time_build(run, repeats)
     return sub * cells / (chunk * n_chunks), True
 
 
 def bench(sizes, counts, capacity=32, rng=2.5, repeats=3, seed_max_pairs=1e8,
-          scene_path=SPONZA, log=print, seed_full=()):
+          scene_path="sponza", log=print, seed_full=()):
+    """Rows of fast and seed build times on one scene (`scene_path`: a name of
+    :data:`SCENES` or what `vlmfit.load_scene` takes), one per (lights, grid)."""
     import vlmfit
 
-    scene = vlmfit.load_scene(scene_path)
+    scene = load_bench_scene(scene_path)
+    name = os.path.splitext(os.path.basename(str(scene_path)))[0]
     bounds = scene.bounds
     rows = []
     for count in counts:
@@ -162,22 +181,22 @@ def bench(sizes, counts, capacity=32, rng=2.5, repeats=3, seed_max_pairs=1e8,
             f"({time.perf_counter() - t:.1f} s)")
         for n in sizes:
             res = (n, n, n)
-            # every repeat for the fast builder: its warm-up call is mostly compilation
-            # (13-16 s at 100^3), which says nothing of a build's length
+            # every repeat for the fast builder: its warm-up call is mostly compilation,
+            # which says nothing of a build's length
             runs = time_runs(lambda: vlmfit.build_grid(vlm, res, capacity, rng, "fast", bounds),
                              repeats, long_s=math.inf)
-            # the spread of the repeats beside the median: this machine's speed moves
-            # in phases (the same build 1.8-2.8 s at 100^3 x 100k within an hour)
+            # the spread of the repeats beside the median: a shared machine's speed moves
+            # in phases
             tf, tf_min, tf_max = statistics.median(runs), min(runs), max(runs)
             g = vlmfit.build_grid(vlm, res, capacity, rng, "fast", bounds)
             ts, extrap = time_seed(vlm, res, capacity, rng, bounds, repeats, seed_max_pairs,
                                    full=(n, count) in seed_full)
-            row = dict(grid=n, lights=count, fast_s=tf, fast_min_s=tf_min, fast_max_s=tf_max,
-                       seed_s=ts, seed_extrapolated=extrap, speedup=ts / tf,
+            row = dict(scene=name, grid=n, lights=count, fast_s=tf, fast_min_s=tf_min,
+                       fast_max_s=tf_max, seed_s=ts, seed_extrapolated=extrap, speedup=ts / tf,
                        overflow_cells=g.num_overflow, max_count=g.max_count,
                        total_candidates=g.total_candidates, memory_mb=g.memory_bytes / 2**20)
             rows.append(row)
-            log(f"{n:4d}^3 x {count:7d}: fast {tf * 1e3:10.1f} ms "
+            log(f"{name} {n:4d}^3 x {count:7d}: fast {tf * 1e3:10.1f} ms "
                 f"({tf_min * 1e3:.0f}-{tf_max * 1e3:.0f})  seed {ts * 1e3:12.1f} ms"
                 f"{' (extrapolated)' if extrap else ''}  speedup {ts / tf:7.1f}x  "
                 f"overflow {g.num_overflow}/{n ** 3} (worst {g.max_count})  "
@@ -186,9 +205,10 @@ def bench(sizes, counts, capacity=32, rng=2.5, repeats=3, seed_max_pairs=1e8,
 
 
 def write_outputs(rows, out):
-    os.makedirs(out, exist_ok=True)
+    import vlmfit
+
     path = os.path.join(out, "bench_grid.csv")
-    with open(path, "w", newline="") as f:
+    with vlmfit.atomic_path(path) as tmp, open(tmp, "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
         w.writeheader()
         w.writerows(rows)
@@ -198,37 +218,50 @@ def write_outputs(rows, out):
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(1, 2, figsize=(11, 4.2))
+    scenes = list(dict.fromkeys(r.get("scene", "") for r in rows))
     counts = sorted({r["lights"] for r in rows})
     sizes = sorted({r["grid"] for r in rows})
-    for count in counts:
-        rr = [r for r in rows if r["lights"] == count]
-        x = [r["grid"] ** 3 for r in rr]
-        ax[0].plot(x, [r["fast_s"] for r in rr], "o-", label=f"fast, {count:,} lights")
-        ax[0].plot(x, [r["seed_s"] for r in rr], "x--", label=f"seed, {count:,} lights")
+    for scene in scenes:
+        for count in counts:
+            rr = [r for r in rows if r["lights"] == count and r.get("scene", "") == scene]
+            if not rr:
+                continue
+            x = [r["grid"] ** 3 for r in rr]
+            label = f"{scene}, {count:,} lights"
+            ax[0].plot(x, [r["fast_s"] for r in rr], "o-", label=f"fast, {label}")
+            if scene == scenes[0]:
+                ax[0].plot(x, [r["seed_s"] for r in rr], "x--", label=f"seed, {label}")
     ax[0].set(xscale="log", yscale="log", xlabel="cells", ylabel="build time (s)",
               title="Grid build time (median)")
     ax[0].legend(fontsize=7)
     for n in sizes:
-        rr = [r for r in rows if r["grid"] == n]
-        ax[1].plot([r["lights"] for r in rr], [r["speedup"] for r in rr], "o-", label=f"{n}^3")
+        rr = [r for r in rows if r["grid"] == n and r.get("scene", "") == scenes[0]]
+        ax[1].plot([r["lights"] for r in rr], [r["speedup"] for r in rr], "o-",
+                   label=f"{scenes[0]}, {n}^3")
     ax[1].set(yscale="log", xlabel="lights", ylabel="seed / fast", title="Speed-up")
     ax[1].legend(fontsize=7)
     fig.suptitle(f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs; "
                  "x = seed timed on a subset where marked in the CSV", fontsize=8)
     fig.tight_layout()
-    fig.savefig(os.path.join(out, "bench_grid.png"), dpi=120)
+    with vlmfit.atomic_path(os.path.join(out, "bench_grid.png")) as tmp:
+        fig.savefig(tmp, dpi=120, format="png")
     plt.close(fig)
     return path
 
 
 def print_table(rows):
-    """The seed's Table 5.2 layout: grid sizes down, light counts across (ms)."""
+    """The seed's Table 5.2 layout per scene: grid sizes down, light counts across (ms)."""
+    for scene in dict.fromkeys(r.get("scene", "") for r in rows):
+        _print_scene_table([r for r in rows if r.get("scene", "") == scene], scene)
+
+
+def _print_scene_table(rows, scene):
     counts = sorted({r["lights"] for r in rows})
     sizes = sorted({r["grid"] for r in rows})
     by = {(r["grid"], r["lights"]): r for r in rows}
     for name, key in (("fast builder", "fast_s"), ("seed builder (* = extrapolated)", "seed_s"),
                       ("speed-up seed / fast", "speedup")):
-        print(f"\n{name}" + ("" if key == "speedup" else ", ms"))
+        print(f"\n{scene}: {name}" + ("" if key == "speedup" else ", ms"))
         print(f"{'grid':>10}" + "".join(f"{c:>14,}" for c in counts))
         for n in sizes:
             cells = []
@@ -258,7 +291,9 @@ def main(argv=None):
     p.add_argument("--seed-max-pairs", type=float, default=1e8,
                    help="time the seed builder on a subset of cells beyond this many "
                         "cell-light tests and extrapolate")
-    p.add_argument("--scene", default=SPONZA)
+    p.add_argument("--scenes", nargs="*", default=["sponza"],
+                   help=f"scenes of {sorted(SCENES)} or paths (default sponza: the seed's "
+                        "table)")
     a = p.parse_args(argv)
     if a.quick:
         sizes, counts, repeats, maxp = [10, 20, 30], [10000, 20000], 1, 2e7
@@ -274,7 +309,10 @@ def main(argv=None):
           f"median of {repeats} after a warm-up build; load average "
           f"{os.getloadavg()[0]:.1f} at start")
     full = {tuple(int(v) for v in s.split("x")) for s in a.seed_full}
-    rows = bench(sizes, counts, a.capacity, a.range, repeats, maxp, a.scene, seed_full=full)
+    rows = []
+    for scene in a.scenes:
+        rows += bench(sizes, counts, a.capacity, a.range, repeats, maxp, scene,
+                      seed_full=full if scene == "sponza" else ())
     path = write_outputs(rows, a.out)
     print_table(rows)
     print(f"wrote {path} and bench_grid.png")

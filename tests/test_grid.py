@@ -3,7 +3,6 @@ static + dynamic grids, shading with a grid and the energy-loss measure."""
 
 from __future__ import annotations
 
-import collections
 import concurrent.futures
 import logging
 
@@ -14,6 +13,16 @@ import pytest
 
 import vlmfit
 from vlmfit import _grid_build as gb
+from vlmfit._grid_build import (
+    _counts,
+    _exact,
+    _host_sort,
+    _lights,
+    _nodes,
+    _seed,
+    _subtiles,
+    _tiles,
+)
 
 from .conftest import scene_path
 
@@ -75,7 +84,7 @@ def test_halfball_box_matches_qp_and_sampling():
     hi = lo + rng.uniform(0.05, 1.5, size=(m, 3))
     big_r = rng.uniform(0.2, 2.5, size=m)
     f32 = lambda x: tuple(jnp.asarray(x[:, a], jnp.float32) for a in range(3))  # noqa: E731
-    hit, _ = gb.halfball_box(f32(c), f32(n), jnp.asarray(big_r, jnp.float32), f32(lo), f32(hi))
+    hit, _ = _exact.halfball_box(f32(c), f32(n), jnp.asarray(big_r, jnp.float32), f32(lo), f32(hi))
     hit = np.asarray(hit)
     # Monte Carlo: a sampled point of the box inside the half ball proves a hit
     s = rng.random((m, 4000, 3))
@@ -122,15 +131,15 @@ def test_box_in_ball_shortcut_agrees_with_plane_search():
     big_r = rng.uniform(0.5, 3.0, size=m)
     f32 = lambda x: tuple(jnp.asarray(x[:, a], jnp.float32) for a in range(3))  # noqa: E731
     args = f32(c), f32(n), jnp.asarray(big_r, jnp.float32), f32(lo), f32(hi)
-    ball, front, _, _, zmax = (np.asarray(x) for x in gb.cell_terms(*args))
-    in_ball = np.asarray(gb.box_in_ball(args[0], args[2], args[3], args[4]))
+    ball, front, _, _, zmax = (np.asarray(x) for x in _exact.cell_terms(*args))
+    in_ball = np.asarray(_exact.box_in_ball(args[0], args[2], args[3], args[4]))
     case4 = ball & ~front & (zmax >= 0) & in_ball
     assert case4.sum() > 500
-    assert np.asarray(gb.plane_hit(*args))[case4].all()
+    assert np.asarray(_exact.plane_hit(*args))[case4].all()
     # float64 check of "wholly in the ball": the farthest corner
     far = np.maximum(c - lo, hi - c)
     assert ((far ** 2).sum(1) <= big_r ** 2 * (1 + 1e-5))[in_ball].all()
-    hit, _ = gb.halfball_box(*args)
+    hit, _ = _exact.halfball_box(*args)
     assert np.asarray(hit)[case4].all()
 
 
@@ -225,30 +234,30 @@ def test_in_front_ball_test_shortcut_is_exact(cornell):
     params = gb.light_params(vlm, rng_)
     lo = np.asarray(scene.bounds[0], np.float32)
     h = ((np.asarray(scene.bounds[1]) - lo) / np.asarray(res, np.float32)).astype(np.float32)
-    margin = float(gb._MARGIN_REL * np.max(h))
-    jpn = gb._device_params(params)
+    margin = float(_nodes.MARGIN_REL * np.max(h))
+    jpn = _lights.device_params(params)
     lo_j, h_j = jnp.asarray(lo), jnp.asarray(h)
-    t0, ext = gb._tile_plan(params, lo, h, res, tile, margin)
+    t0, ext = _tiles.tile_plan(params, lo, h, res, tile, margin)
     per = ext.prod(axis=1)
     starts = np.concatenate([[0], np.cumsum(per)[:-1]]).astype(np.int32)
     pl = np.repeat(np.arange(vlm.num_faces, dtype=np.int32), per)
-    tl, word = (np.asarray(x) for x in gb._tile_pairs_jit(
+    tl, word = (np.asarray(x) for x in _tiles._tile_pairs_jit(
         jpn, tuple(jnp.asarray(t0[:, a], jnp.int32) for a in range(3)),
         tuple(jnp.asarray(ext[:, a], jnp.int32) for a in range(3)), jnp.asarray(starts),
         jnp.asarray(pl), np.int32(0), np.int32(pl.size), lo_j, h_j, res, tile, margin))
     num_tiles = int(np.prod([-(-r // tile) for r in res]))
-    _, _, full, front = gb.unpack_bounds(word)
+    _, _, full, front = _nodes.unpack_bounds(word)
     partial = (word != 0) & ~full
 
     def counts(mask, front):
         acc = jnp.zeros((num_tiles, tile ** 3), jnp.int32)
         if front:  # the shortcut: the ball test alone
-            return np.asarray(gb._pair_counts_jit(jpn, pl[mask], tl[mask], acc, lo_j, h_j,
+            return np.asarray(_counts._pair_counts_jit(jpn, pl[mask], tl[mask], acc, lo_j, h_j,
                                                   res, tile))
-        ijk, inside = gb._pair_cells(jnp.asarray(tl[mask]), res, tile)
-        blo, bhi = gb._cell_boxes(ijk, gb._split3(lo_j), gb._split3(h_j))
-        c, n, big_r, _, _, _ = gb._gather(jpn, jnp.asarray(pl[mask]), lambda x: x[:, None])
-        hit, _ = gb.halfball_box(c, n, big_r, blo, bhi)
+        ijk, inside = _counts._pair_cells(jnp.asarray(tl[mask]), res, tile)
+        blo, bhi = _exact.cell_boxes(ijk, _exact.split3(lo_j), _exact.split3(h_j))
+        c, n, big_r, _, _, _ = _lights.gather(jpn, jnp.asarray(pl[mask]), lambda x: x[:, None])
+        hit, _ = _exact.halfball_box(c, n, big_r, blo, bhi)
         return np.asarray(acc.at[tl[mask]].add((hit & inside).astype(jnp.int32)))
 
     flagged = partial & front
@@ -268,7 +277,7 @@ def test_plane_test_only_where_needed(cornell):
     params = gb.light_params(vlm, rng_)
     lo = np.asarray(scene.bounds[0], np.float32)
     h = ((np.asarray(scene.bounds[1]) - lo) / np.asarray(res, np.float32)).astype(np.float32)
-    jpn = gb._device_params(params)
+    jpn = _lights.device_params(params)
     lo_j, h_j = jnp.asarray(lo), jnp.asarray(h)
     ngrid = tuple(-(-r // edge) for r in res)
     num = int(np.prod(ngrid))
@@ -277,20 +286,20 @@ def test_plane_test_only_where_needed(cornell):
     pt = np.tile(np.arange(num, dtype=np.int32), vlm.num_faces)
     counts = np.zeros(int(np.prod(res)), np.int32)
 
-    work = collections.deque()
     with concurrent.futures.ThreadPoolExecutor(2) as host:
-        finish = gb._count_stage(pl, pt, counts, jpn, lo_j, h_j, res, edge, vlm.num_faces,
-                                 num, ngrid, 1 << 9, host, work, front=False)
-        assert len(work) > 1  # several chunks
-        finish()
+        ctx = gb.BuildContext.create(params, lo, h, res, 64, edge, host, -1)
+        pending = _counts.dispatch_counts(ctx, _counts.CountPairs(pl, pt, edge, False),
+                                          chunk=1 << 9)
+        assert len(pending.states) > 1  # several chunks
+        _counts.add_counts(ctx, pending, counts)
     cell = np.arange(counts.size)
-    ijk = tuple(jnp.asarray(x[None, :]) for x in gb._cell_ijk(cell, res))
-    blo, bhi = gb._cell_boxes(ijk, gb._split3(lo_j), gb._split3(h_j))
-    c, n, big_r, _, _, _ = gb._gather(jpn, jnp.arange(vlm.num_faces), lambda x: x[:, None])
-    hit, _ = gb.halfball_box(c, n, big_r, blo, bhi)
+    ijk = tuple(jnp.asarray(x[None, :]) for x in _seed.cell_ijk(cell, res))
+    blo, bhi = _exact.cell_boxes(ijk, _exact.split3(lo_j), _exact.split3(h_j))
+    c, n, big_r, _, _, _ = _lights.gather(jpn, jnp.arange(vlm.num_faces), lambda x: x[:, None])
+    hit, _ = _exact.halfball_box(c, n, big_r, blo, bhi)
     np.testing.assert_array_equal(counts, np.asarray(hit).sum(0))
-    ball, front, _, _, zmax = gb.cell_terms(c, n, big_r, blo, bhi)
-    in_ball = gb.box_in_ball(c, big_r, blo, bhi)
+    ball, front, _, _, zmax = _exact.cell_terms(c, n, big_r, blo, bhi)
+    in_ball = _exact.box_in_ball(c, big_r, blo, bhi)
     cross = np.asarray(ball & ~front & (zmax >= 0))
     need = cross & ~np.asarray(in_ball)
     assert need.sum() > 20 and (cross & ~need).sum() > 20
@@ -307,9 +316,9 @@ def test_packed_bounds_stay_bounds():
     ub = (lb * (1 + rng.random(n) * 4) + 1e-30).astype(np.float32)
     lb[:50] = 0.0  # lb may be exactly 0; ub > 0 for every hit
     hit, fa, fb = (rng.random(n) < p for p in (0.8, 0.5, 0.5))
-    word = np.asarray(gb.pack_bounds(*(jnp.asarray(x) for x in (hit, lb, ub, fa, fb))))
+    word = np.asarray(_nodes.pack_bounds(*(jnp.asarray(x) for x in (hit, lb, ub, fa, fb))))
     assert ((word == 0) == ~hit).all()
-    lq, uq, qa, qb = gb.unpack_bounds(word[hit])
+    lq, uq, qa, qb = _nodes.unpack_bounds(word[hit])
     assert (lq <= lb[hit]).all() and (uq >= ub[hit]).all()
     assert (lq >= lb[hit] * (1 - 2.0 ** -7)).all() and (uq <= ub[hit] * (1 + 2.0 ** -7)).all()
     assert (qa == fa[hit]).all() and (qb == fb[hit]).all()
@@ -318,14 +327,14 @@ def test_packed_bounds_stay_bounds():
 def test_exact_test_products_are_rounded_alone():
     """XLA CPU fuses a product and the addition that uses it into one multiply-add where
     they share a loop, so the same expression could round differently from kernel to
-    kernel (measured: a light 2e-8 outside a cell's ball counted by one kernel and not
+    kernel (a light just outside a cell's ball could be counted by one kernel and not
     by the seed's). The exact test's sums of products round each product first, as
     numpy's float32 arithmetic does, in any kernel."""
     rng = np.random.default_rng(11)
     u = tuple(rng.normal(size=4096).astype(np.float32) for _ in range(3))
     v = tuple(rng.normal(size=4096).astype(np.float32) for _ in range(3))
     want = (u[0] * v[0] + u[1] * v[1]) + u[2] * v[2]  # numpy: each product rounded
-    got = np.asarray(jax.jit(gb._dot)(u, v))
+    got = np.asarray(jax.jit(_exact.dot)(u, v))
     np.testing.assert_array_equal(got, want)
     # the unguarded sum does fuse where the CPU has FMA (else the test above proves
     # nothing there)
@@ -352,16 +361,16 @@ def test_host_sort_matches_top_k():
     key[0] = -1.0
     key[1] = np.abs(key[1]) + 0.5
     light = np.broadcast_to(np.arange(37, dtype=np.int32), key.shape)
-    hi = np.asarray(gb._sort_hi(jnp.asarray(key)))
+    hi = np.asarray(_host_sort.sort_hi(jnp.asarray(key)))
     for k in (1, 5, 16, 37, 40):
-        got, cnt = gb._take_sorted(hi, light, k)
+        got, cnt = _host_sort.take_sorted(hi, light, k)
         np.testing.assert_array_equal(cnt, (key >= 0).sum(1))
         kk = min(k, 37)
         val, idx = jax.lax.top_k(jnp.asarray(key), kk)
         want = np.where(np.asarray(val) >= 0, np.asarray(idx), -1)
         np.testing.assert_array_equal(got[:, :kk], want)
         assert np.all(got[:, kk:] == -1)
-        got_e, _ = gb._take_sorted(hi, light, k, empty=99)
+        got_e, _ = _host_sort.take_sorted(hi, light, k, empty=99)
         np.testing.assert_array_equal(got_e, np.where(got < 0, 99, got))
 
 
@@ -374,9 +383,9 @@ def test_tile_counts_through_strided_view():
         acc = rng.integers(0, 50, (int(np.prod(nt)), tile ** 3)).astype(np.int32)
         want = rng.integers(0, 5, int(np.prod(res))).astype(np.int32)
         got = want.copy()
-        cell = gb._tile_cell_index(np.arange(acc.shape[0]), nt, tile, res)
+        cell = _counts.tile_cell_index(np.arange(acc.shape[0]), nt, tile, res)
         np.add.at(want, cell[cell >= 0], acc[cell >= 0])
-        gb._add_tile_counts(got, acc, nt, tile, res)
+        _counts.add_tile_counts(got, acc, nt, tile, res)
         np.testing.assert_array_equal(got, want)
 
 
@@ -389,7 +398,7 @@ def test_kth_bits_threshold_is_valid():
     tau0 = np.where(rng.random(64) < 0.5, 0.0, 10.0 ** rng.uniform(-6, 0, 64)).astype(np.float32)
     for k in (1, 8, 30):
         # on the order-preserving int32 bits of the (non-negative) floats
-        tb = gb._kth_bits(jnp.asarray(lb.view(np.int32)), jnp.asarray(mask),
+        tb = _subtiles.kth_bits(jnp.asarray(lb.view(np.int32)), jnp.asarray(mask),
                           jnp.asarray(tau0.view(np.int32)), k, 12)
         t = np.asarray(tb).view(np.float32)
         assert np.all(t >= tau0)

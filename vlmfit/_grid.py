@@ -230,8 +230,10 @@ def build_grid(vlm, resolution=(32, 32, 32), capacity: int = 32, range: float = 
       outside, up to `BOUNDS_TOL` x the largest extent) get the edge cells' lists.
     - `radiance`: optional `(T, 3)` face radiance; its largest channel weights the
       overflow priority (default: the face colours).
-    - `tile`: the fast builder's tile edge in cells (default `2 + cbrt(cells) / 25`,
-      in [2, 4]).
+    - `tile`: the fast builder's tile edge in cells (default
+      :func:`vlmfit._grid_build.default_tile`: 8 from `cbrt(cells) = 95`, 6 from 70,
+      else `2 + cbrt(cells) / 25` rounded, in [2, 4]); even tiles add a level of
+      subtiles of `tile / 2` cells.
 
     **Returns:** a :class:`Grid`. A cell with more candidates than `capacity` keeps the
     highest-priority ones (an upper bound of their contribution, ties to the lower
@@ -271,8 +273,8 @@ def build_grid(vlm, resolution=(32, 32, 32), capacity: int = 32, range: float = 
         logger.warning("build_grid: %d of %d cells have more than %d candidates (worst %d); "
                        "kept the highest-priority ones", num_overflow, counts.size, capacity,
                        max_count)
-    # device_put copies at most once (jnp.asarray took 1.5-2x as long for 100^3 x 32
-    # lists), and not at all for the fast builder's aligned lists
+    # device_put copies at most once (jnp.asarray can copy twice), and not at all for the
+    # fast builder's aligned lists
     return Grid(cells=jax.device_put(cells), counts=jax.device_put(counts.astype(np.int32)),
                 bounds=jnp.asarray(bounds), resolution=resolution, capacity=capacity,
                 sentinel=int(sentinel), range=float(range), method=method,

@@ -1,0 +1,131 @@
+"""The fast builder's build context (what every stage of one build reads) and small
+helpers its stages share."""
+
+from __future__ import annotations
+
+import concurrent.futures
+import dataclasses
+import logging
+import math
+import resource
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ._lights import device_params
+from ._nodes import MARGIN_REL
+
+logger = logging.getLogger("vlmfit._grid_build")
+
+
+def node_grid(res, edge) -> tuple:
+    """Nodes per axis of the grid of nodes of `edge` cells over `res` cells (the last
+    node of an axis may reach past the grid)."""
+    return tuple(-(-int(res[a]) // int(edge)) for a in range(3))
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class BuildContext:
+    """One fast build's fixed inputs.
+
+    - `res`: `(nx, ny, nz)` cells; `lo`, `h`: `(3,)` float32 numpy, the grid's min
+      corner and cell size (metres); `lo_dev`, `h_dev`: the same on the device.
+    - `capacity`: slots per cell.
+    - `tile`: the tile edge in cells; `sub`: the subtile edge (`tile / 2` for even
+      tiles; odd tiles have no second level: `sub = tile`, one subtile per tile).
+    - `margin`: the conservative node tests' safety margin (metres).
+    - `params`: the light parameters (numpy, :func:`light_params`); `lights`: the same
+      on the device with the null light at index `num_lights` (:func:`device_params`).
+    - `host`: the host worker threads (compaction and row sorts; numpy releases the GIL,
+      so they run while the main thread dispatches the next JAX batches).
+    - `empty`: the value of unused list slots.
+    - `clock`: the debug log of the stages' times.
+    """
+
+    res: tuple
+    lo: np.ndarray
+    h: np.ndarray
+    lo_dev: jax.Array
+    h_dev: jax.Array
+    capacity: int
+    tile: int
+    sub: int
+    margin: float
+    params: dict
+    lights: dict
+    host: concurrent.futures.Executor
+    empty: int
+    clock: StageClock
+
+    @classmethod
+    def create(cls, params, lo, h, res, capacity, tile, host, empty) -> BuildContext:
+        tile = int(tile)
+        return cls(res=tuple(int(v) for v in res), lo=lo, h=h,
+                   lo_dev=jnp.asarray(lo, jnp.float32), h_dev=jnp.asarray(h, jnp.float32),
+                   capacity=int(capacity), tile=tile,
+                   sub=tile // 2 if tile % 2 == 0 else tile,
+                   margin=float(MARGIN_REL * np.max(h)), params=params,
+                   lights=device_params(params), host=host, empty=empty, clock=StageClock())
+
+    @property
+    def num_lights(self) -> int:
+        """`T`, also the index of the null light."""
+        return int(self.params["c"].shape[0])
+
+    @property
+    def num_cells(self) -> int:
+        return int(np.prod(self.res))
+
+    @property
+    def ntiles(self) -> tuple:
+        return node_grid(self.res, self.tile)
+
+    @property
+    def num_tiles(self) -> int:
+        return int(np.prod(self.ntiles))
+
+
+class StageClock:
+    """Debug log (`logging.DEBUG` on `vlmfit._grid_build`) of each stage of one build:
+    wall and CPU time since the previous stage, and what `info()` returns (evaluated
+    only when debug logging is on: it may scan large arrays)."""
+
+    def __init__(self):
+        self._last = self._now()
+
+    @staticmethod
+    def _now():
+        ru = resource.getrusage(resource.RUSAGE_SELF)
+        return time.perf_counter(), ru.ru_utime + ru.ru_stime
+
+    def tick(self, what, info=None):
+        if not logger.isEnabledFor(logging.DEBUG):
+            return
+        info = info() if info is not None else ()
+        now = self._now()
+        logger.debug("%s %.3f s cpu %.3f %s", what, now[0] - self._last[0],
+                     now[1] - self._last[1], info)
+        self._last = now
+
+
+def pow2(x, lo=1):
+    """The smallest power of two `>= max(x, 1)`, at least `lo`."""
+    return int(max(lo, 1 << int(math.ceil(math.log2(max(int(x), 1))))))
+
+
+def pow2_array(x):
+    """Elementwise smallest power of two `>= max(x, 1)` (int64 numpy)."""
+    x = np.maximum(np.asarray(x), 1)
+    return 1 << np.ceil(np.log2(x)).astype(np.int64)
+
+
+def aligned_full(shape, value, dtype, align=64):
+    """`np.full(shape, value, dtype)` whose data starts on an `align`-byte boundary."""
+    size = int(np.prod(shape)) * np.dtype(dtype).itemsize
+    raw = np.empty(size + align, np.uint8)
+    off = -raw.ctypes.data % align
+    out = raw[off:off + size].view(dtype).reshape(shape)
+    out.fill(value)
+    return out
