@@ -224,6 +224,38 @@ def test_builders_identical_subtiles(cornell, res, cap, rng_, tile, dup):
                     real == a)[0][0]
 
 
+def test_wide_subtiles_get_calls_of_their_own(cornell, monkeypatch):
+    """Where a key kernel call of whole batches of subtiles would pass the entry budget
+    (the widest subtiles, e.g. one with many times the survivors of the others), the
+    calls hold fewer subtiles, the last one no padding subtiles beyond a power of two;
+    the lists and counts stay the seed's."""
+    from vlmfit._grid_build import _fast, _select
+
+    scene, vlm = cornell
+    res, cap = (11, 9, 10), 6  # 150 subtiles of 8 cells (tile 4)
+    budget = 8 * 8 * 100
+    monkeypatch.setattr(_select, "_ENTRIES_PER_CALL", budget)
+    seen = []
+
+    def spy(*args):
+        seen.append(_select.key_batches(*args))
+        return seen[-1]
+
+    monkeypatch.setattr(_fast, "key_batches", spy)
+    gs = vlmfit.build_grid(vlm, res, cap, 3.0, method="seed", bounds=scene.bounds)
+    gf = vlmfit.build_grid(vlm, res, cap, 3.0, method="fast", bounds=scene.bounds, tile=4)
+    np.testing.assert_array_equal(np.asarray(gs.cells), np.asarray(gf.cells))
+    np.testing.assert_array_equal(np.asarray(gs.counts), np.asarray(gf.counts))
+    (kb,) = seen
+    rows = [r[2] for r in kb.runs]
+    assert min(rows) < max(rows) and all(r[2] * 8 * r[3] <= budget or r[2] == 1
+                                         for r in kb.runs)
+    s0, s1, last, _ = kb.runs[-1]
+    pad = -(-(s1 - s0) // last) * last - (s1 - s0)
+    assert 2 * pad < max(last, 2)  # padding subtiles: under half the last call
+    assert s1 == kb.nodes.size == int(np.count_nonzero(kb.n_surv))
+
+
 def test_in_front_ball_test_shortcut_is_exact(cornell):
     """Tiles flagged wholly in front of a light's plane are counted with the ball test
     alone; on those pairs it gives the exact test's per-cell hits. On the other partial

@@ -31,6 +31,9 @@ _LOOKAHEAD = 8
 # pad more, fewer cost more calls
 _ROWS_PER_CALL = 4096
 _SUBTILES_PER_CALL = 128
+# entries (cells x padded survivors) per key kernel call at most, where a whole call of
+# subtiles would pass it (only the widest subtiles: the normal calls stay below it)
+_ENTRIES_PER_CALL = _ROWS_PER_CALL * 2048
 
 
 def plane_masks(ctx: BuildContext, surv: Survivors) -> list:
@@ -74,14 +77,15 @@ def plane_masks(ctx: BuildContext, surv: Survivors) -> list:
 @dataclasses.dataclass(frozen=True)
 class KeyBatches:
     """The survivors laid out for the key kernel: subtiles in order of their numbers of
-    survivors (so in width order), `step` subtiles per call, each call padded to its
-    widest subtile; `runs` of consecutive calls of the same width are padded at once.
+    survivors (so in width order), in calls of `rows` subtiles padded to the call's
+    widest subtile.
 
     - `light`, `masks`: the survivors and their mask words (:func:`plane_masks`) in that
       order; `pos`: each subtile's first survivor in them.
     - `nodes`, `n_surv`: the subtiles and their numbers of survivors, in that order.
-    - `step`: subtiles per call; `width`: the padded width of each call.
-    - `runs`: `(first call, end call)` of each run of calls of one width.
+    - `runs`: `(s0, s1, rows, width)` per run of consecutive calls of one shape: the
+      subtiles `s0 ... s1 - 1`, `rows` subtiles per call, `width` padded columns (a run
+      is padded at once).
     """
 
     light: np.ndarray
@@ -89,13 +93,15 @@ class KeyBatches:
     pos: np.ndarray
     nodes: np.ndarray
     n_surv: np.ndarray
-    step: int
-    width: np.ndarray
     runs: list
 
 
 def key_batches(ctx: BuildContext, surv: Survivors, masks) -> KeyBatches:
-    """Orders the survivors (and their masks) into the key kernel's calls."""
+    """Orders the survivors (and their masks) into the key kernel's calls: `step`
+    subtiles per call (about `_ROWS_PER_CALL` cells), fewer where that would pass
+    `_ENTRIES_PER_CALL` entries (the widest subtiles, where one subtile can have many
+    times the survivors of the others); the last of those calls holds no padding
+    subtiles beyond a power of two."""
     q3 = ctx.sub ** 3
     widths = _width_buckets(np.maximum(surv.n_surv, 8))
     order = np.argsort(surv.n_surv, kind="stable")
@@ -104,24 +110,34 @@ def key_batches(ctx: BuildContext, surv: Survivors, masks) -> KeyBatches:
     # subtiles per call: a power of two <= rows / q3, at most _SUBTILES_PER_CALL (the
     # more subtiles in a call, the wider their rows are padded)
     step = min(_SUBTILES_PER_CALL, max(1, pow2(_ROWS_PER_CALL // q3 + 1) // 2))
-    starts = np.arange(0, nodes.size, step)
-    bw = np.maximum.reduceat(widths, starts)
-    run_edges = np.flatnonzero(np.diff(bw) != 0) + 1
-    runs = list(zip(np.r_[0, run_edges], np.r_[run_edges, starts.size]))
+    runs, i, total = [], 0, nodes.size
+    while i < total:
+        rows = step
+        end = min(i + rows, total)
+        width = int(widths[i:end].max())
+        while rows > 1 and rows * q3 * width > _ENTRIES_PER_CALL:
+            rows //= 2
+            end = min(i + rows, total)
+            width = int(widths[i:end].max())
+        if rows < step and end - i < rows:
+            rows = pow2(end - i)
+        if runs and runs[-1][1] == i and runs[-1][2:] == (rows, width):
+            runs[-1] = (runs[-1][0], end, rows, width)
+        else:
+            runs.append((i, end, rows, width))
+        i = end
     return KeyBatches(light=light, masks=masks, pos=pos, nodes=nodes, n_surv=n_surv,
-                      step=step, width=bw, runs=runs)
+                      runs=runs)
 
 
 def select_lists(ctx: BuildContext, kb: KeyBatches, cells, counts) -> None:
     """Writes the lists of the survivors' subtiles' cells to `cells` and adds their
     candidates to `counts`: the main thread dispatches the key kernels, the host workers
     sort their rows (at most `_LOOKAHEAD` batches ahead of the sorts)."""
-    t, step, nodes, n_surv = ctx.num_lights, kb.step, kb.nodes, kb.n_surv
+    t, nodes, n_surv = ctx.num_lights, kb.nodes, kb.n_surv
     pending = collections.deque()
-    for r0, r1 in kb.runs:
-        s0, s1 = int(r0) * step, min(int(r1) * step, nodes.size)
-        width = int(kb.width[r0])
-        rows = (r1 - r0) * step
+    for s0, s1, step, width in kb.runs:
+        rows = -(-(s1 - s0) // step) * step
         nrow = np.zeros(rows, np.int32)
         nrow[:s1 - s0] = nodes[s0:s1]
         seg = slice(kb.pos[s0], kb.pos[s0] + n_surv[s0:s1].sum())
