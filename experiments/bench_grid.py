@@ -22,6 +22,7 @@ import csv
 import math
 import os
 import platform
+import resource
 import statistics
 import time
 
@@ -97,19 +98,28 @@ def make_vlm(scene, count: int):
                       colors=colors, ids=np.zeros(count, np.int32))
 
 
-def time_runs(fn, repeats: int, long_s: float = 10.0):
+def time_runs(fn, repeats: int, long_s: float = 10.0, cpu_times=None):
     """Seconds of `repeats` timed calls after one untimed warm-up call (which compiles);
-    a single timed call when the warm-up took longer than `long_s`."""
+    a single timed call when the warm-up took longer than `long_s`. `cpu_times`: a list
+    that gets each timed call's process CPU seconds (all threads), steadier than wall
+    time on a shared machine."""
     t = time.perf_counter()
     fn()
     if time.perf_counter() - t > long_s:
         repeats = 1
     times = []
     for _ in range(repeats):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), _cpu_seconds()
         fn()
         times.append(time.perf_counter() - t)
+        if cpu_times is not None:
+            cpu_times.append(_cpu_seconds() - c)
     return times
+
+
+def _cpu_seconds():
+    ru = resource.getrusage(resource.RUSAGE_SELF)
+    return ru.ru_utime + ru.ru_stime
 
 
 def time_build(fn, repeats: int, long_s: float = 10.0):
@@ -183,21 +193,25 @@ def bench(sizes, counts, capacity=32, rng=2.5, repeats=3, seed_max_pairs=1e8,
             res = (n, n, n)
             # every repeat for the fast builder: its warm-up call is mostly compilation,
             # which says nothing of a build's length
+            cpu = []
             runs = time_runs(lambda: vlmfit.build_grid(vlm, res, capacity, rng, "fast", bounds),
-                             repeats, long_s=math.inf)
+                             repeats, long_s=math.inf, cpu_times=cpu)
             # the spread of the repeats beside the median: a shared machine's speed moves
             # in phases
             tf, tf_min, tf_max = statistics.median(runs), min(runs), max(runs)
             g = vlmfit.build_grid(vlm, res, capacity, rng, "fast", bounds)
             ts, extrap = time_seed(vlm, res, capacity, rng, bounds, repeats, seed_max_pairs,
                                    full=(n, count) in seed_full)
+            tc = statistics.median(cpu)
             row = dict(scene=name, grid=n, lights=count, fast_s=tf, fast_min_s=tf_min,
-                       fast_max_s=tf_max, seed_s=ts, seed_extrapolated=extrap, speedup=ts / tf,
+                       fast_max_s=tf_max, fast_cpu_s=tc, seed_s=ts, seed_extrapolated=extrap,
+                       speedup=ts / tf,
                        overflow_cells=g.num_overflow, max_count=g.max_count,
                        total_candidates=g.total_candidates, memory_mb=g.memory_bytes / 2**20)
             rows.append(row)
             log(f"{name} {n:4d}^3 x {count:7d}: fast {tf * 1e3:10.1f} ms "
-                f"({tf_min * 1e3:.0f}-{tf_max * 1e3:.0f})  seed {ts * 1e3:12.1f} ms"
+                f"({tf_min * 1e3:.0f}-{tf_max * 1e3:.0f}, CPU {tc:.2f} s)  "
+                f"seed {ts * 1e3:12.1f} ms"
                 f"{' (extrapolated)' if extrap else ''}  speedup {ts / tf:7.1f}x  "
                 f"overflow {g.num_overflow}/{n ** 3} (worst {g.max_count})  "
                 f"mem {g.memory_bytes / 2**20:.1f} MiB")
