@@ -131,16 +131,11 @@ def time_seed_full(vlm, res, capacity, rng, bounds):
     """One whole-grid run of the seed builder, its kernel compiled ahead (untimed, as
     the fast builder's warm-up build is): what `build_grid(method="seed")` does, timed
     from its light parameters to its numpy lists."""
-    from vlmfit import _grid_build as gb
+    from vlmfit import seed_grid_kernel
 
-    lo = np.asarray(bounds[0], np.float32)
-    h = ((np.asarray(bounds[1]) - lo) / np.asarray(res, np.float32)).astype(np.float32)
-    compiled = gb.seed_jit.lower(*gb.seed_args(gb.light_params(vlm, rng), lo, h, res,
-                                                capacity)).compile()
+    run, _ = seed_grid_kernel(vlm, res, capacity, rng, bounds)
     t0 = time.perf_counter()
-    a = gb.seed_args(gb.light_params(vlm, rng), lo, h, res, capacity)
-    out_cells, out_counts = compiled(*a[:3])
-    np.asarray(out_cells), np.asarray(out_counts)
+    run()
     return time.perf_counter() - t0
 
 
@@ -148,7 +143,6 @@ def time_seed(vlm, res, capacity, rng, bounds, repeats, max_pairs, full=False):
     """Seed builder time; on a subset of the cells when cells x lights > max_pairs
     (unless `full`), extrapolated linearly. Returns `(seconds, extrapolated)`."""
     import vlmfit
-    from vlmfit import _grid_build as gb
 
     cells = int(np.prod(res))
     t = vlm.num_faces
@@ -158,20 +152,11 @@ def time_seed(vlm, res, capacity, rng, bounds, repeats, max_pairs, full=False):
         return time_build(lambda: vlmfit.build_grid(vlm, res, capacity, rng, "seed", bounds),
                           repeats), False
     # time the seed kernel on the first `sub` cells (whole cell chunks) and scale
-    params = gb.light_params(vlm, rng)
-    lo = np.asarray(bounds[0], np.float32)
-    h = ((np.asarray(bounds[1]) - lo) / np.asarray(res, np.float32)).astype(np.float32)
-    chunk = gb.seed_args(params, lo, h, res, capacity)[5]
-    n_chunks = max(1, int(max_pairs // (chunk * t)))
-    import jax
+    from vlmfit import seed_grid_kernel
 
-    args = gb.seed_args(params, lo, h, res, capacity, chunk, n_chunks)
-
-    def run():
-        jax.block_until_ready(gb.seed_jit(*args))
-
+    run, sub_cells = seed_grid_kernel(vlm, res, capacity, rng, bounds, max_pairs=max_pairs)
     sub = time_build(run, repeats)
-    return sub * cells / (chunk * n_chunks), True
+    return sub * cells / sub_cells, True
 
 
 def bench(sizes, counts, capacity=32, rng=2.5, repeats=3, seed_max_pairs=1e8,

@@ -33,9 +33,14 @@ def main(argv=None):
     from tqdm import tqdm
 
     import vlmfit
-    from vlmfit._render import render_view, vlm_face_radiance
-    from vlmfit._shading import shade_direct, shade_indirect
-    from vlmfit._visibility import light_visibility, vlm_occlusion_pairs
+    from vlmfit import (
+        light_visibility,
+        render_view,
+        shade_direct,
+        shade_indirect,
+        vlm_face_radiance,
+        vlm_occlusion_pairs,
+    )
 
     from .bench_render import bench_camera, make_sponza_vlm, padded_bounds
 

@@ -655,3 +655,26 @@ def test_grid_for_another_vlm_is_rejected():
     rad = vlmfit.vlm_radiance(vlm, scene.lights)
     with pytest.raises(vlmfit.VlmfitError, match="rebuild"):
         vlmfit.shade_indirect(p, n, np.ones((2, 3)), np.zeros(2, np.int32), vlm, rad, grid=grid)
+
+
+def test_seed_grid_kernel_is_the_seed_builder_on_its_first_cells(cornell):
+    """The benchmarks' seed kernel on a subset of cells gives the seed builder's lists
+    and counts for those cells (so extrapolating its time measures the real builder)."""
+    scene, vlm = cornell
+    res, cap, rng = (20, 20, 20), 8, 2.5
+    grid = vlmfit.build_grid(vlm, res, cap, rng, "seed", scene.bounds)
+    run, cells = vlmfit.seed_grid_kernel(vlm, res, cap, rng, scene.bounds,
+                                         max_pairs=1)  # one chunk of cells
+    assert 0 < cells < 20 ** 3
+    lists, counts = run()
+    ref_lists = np.asarray(grid.cells).reshape(-1, cap)[:cells]
+    ref_counts = np.asarray(grid.counts).reshape(-1)[:cells]
+    np.testing.assert_array_equal(counts[:cells], ref_counts)
+    k = min(cap, vlm.num_faces)
+    ref, got = ref_lists[:, :k], lists[:cells, :k]
+    filled = (ref >= 0) & (ref < vlm.num_faces)  # the grid's empty slots hold a sentinel
+    np.testing.assert_array_equal(got >= 0, filled)
+    np.testing.assert_array_equal(got[filled], ref[filled])
+    run_all, all_cells = vlmfit.seed_grid_kernel(vlm, res, cap, rng, scene.bounds)
+    assert all_cells == 20 ** 3
+    np.testing.assert_array_equal(run_all()[1][:all_cells], np.asarray(grid.counts).reshape(-1))

@@ -36,6 +36,7 @@ from ._grid import build_grid as build_grid
 from ._grid import combine_grids as combine_grids
 from ._grid import grid_energy_loss as grid_energy_loss
 from ._grid import suggest_grid as suggest_grid
+from ._grid_seed_kernel import seed_grid_kernel as seed_grid_kernel
 from ._images import read_image as read_image
 from ._images import tonemap as tonemap
 from ._images import write_exr as write_exr
