@@ -17,6 +17,9 @@
 
 from ._checkpoint import load_checkpoint as load_checkpoint
 from ._checkpoint import save_checkpoint as save_checkpoint
+from ._cluster import MERGED_ID as MERGED_ID
+from ._cluster import cluster_faces as cluster_faces
+from ._cluster import merge_clusters as merge_clusters
 from ._colors import fit_colors_linear as fit_colors_linear
 from ._cornell import cornell_views as cornell_views
 from ._demo import run_demo as run_demo
@@ -28,6 +31,7 @@ from ._fit import FitProgress as FitProgress
 from ._fit import FitResult as FitResult
 from ._fit import fit as fit
 from ._generate import GenerateResult as GenerateResult
+from ._generate import check_views as check_views
 from ._generate import default_problem as default_problem
 from ._generate import generate as generate
 from ._generate import generate_vlm as generate_vlm

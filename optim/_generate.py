@@ -30,6 +30,7 @@ import numpy as np
 import vlmfit
 from vlmfit import VLM, VlmfitError, weld
 
+from ._cluster import MERGED_ID, cluster_faces, face_features, merge_clusters
 from ._evaluate import DEFAULT_MODEL, evaluate_vlm
 from ._fit import fit
 from ._params import Parameterisation
@@ -42,9 +43,36 @@ _BARY = np.array([[1 / 3, 1 / 3], [0.1, 0.1], [0.8, 0.1], [0.1, 0.8], [0.45, 0.1
                   [0.1, 0.45], [0.45, 0.45], [0.25, 0.6], [0.6, 0.25], [0.2, 0.2]])
 
 
-def visible_faces(scene, views, eps: float = 1e-4) -> np.ndarray:
+def _bar(total: int, desc: str, progress, unit: str):
+    """A tqdm bar (with ETA); `progress=None` shows it only on a terminal."""
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=desc, unit=unit, leave=False,
+                disable=None if progress is None else not progress)
+
+
+def check_views(scene, views, max_rays: int = 4096, label: str = "training view") -> None:
+    """Raise a one-line :class:`VlmfitError` unless there is a view, some view has a
+    light, and every view's camera sees a scene face (primary rays at up to `max_rays`
+    evenly spread pixels). `label` names the views in the message."""
+    if not views:
+        raise VlmfitError(f"generation needs at least one {label}")
+    if not any(len(v.lights) for v in views):
+        raise VlmfitError(f"no {label} has a light: the VLM is lit by the views' lights "
+                          "(add a light to the views JSON)")
+    for k, v in enumerate(views):
+        o, d = v.camera.rays()
+        step = max(1, len(o) // max_rays)
+        _, prim = scene.ray_caster.intersect(o[::step], d[::step])
+        if not np.any(np.asarray(prim) >= 0):
+            raise VlmfitError(f"{label} {k}: the camera sees no scene face "
+                              f"(eye {np.round(np.asarray(v.camera.eye), 3).tolist()})")
+
+
+def visible_faces(scene, views, eps: float = 1e-4, progress=False) -> np.ndarray:
     """`(T_scene,)` bool: faces that some view's camera sees or some view's light reaches
-    (front side, unoccluded) at one of a few points on the face."""
+    (front side, unoccluded) at one of a few points on the face. `progress`: a bar over
+    the cameras and lights (`None`: on a terminal only)."""
     tri = scene.triangles.astype(np.float64)
     n = scene.normals.astype(np.float64)
     u, v = _BARY[:, 0], _BARY[:, 1]
@@ -58,15 +86,18 @@ def visible_faces(scene, views, eps: float = 1e-4) -> np.ndarray:
         targets.append(np.asarray(view.camera.eye, np.float64))
         for light in view.lights:
             targets.append(np.asarray(vlmfit.light_position(light), np.float64))
-    for q in targets:
-        d = q[None] - p
-        dist = np.linalg.norm(d, axis=1)
-        d /= np.maximum(dist, 1e-30)[:, None]
-        front = np.sum(d * nn, 1) > 0
-        todo = front & ~seen
-        if todo.any():
-            occ = scene.ray_caster.occluded(p[todo], d[todo], np.maximum(dist[todo] - eps, 0))
-            seen[np.flatnonzero(todo)[~occ]] = True
+    with _bar(len(targets), "visible faces", progress, "eye/light") as bar:
+        for q in targets:
+            d = q[None] - p
+            dist = np.linalg.norm(d, axis=1)
+            d /= np.maximum(dist, 1e-30)[:, None]
+            front = np.sum(d * nn, 1) > 0
+            todo = front & ~seen
+            if todo.any():
+                occ = scene.ray_caster.occluded(p[todo], d[todo],
+                                                np.maximum(dist[todo] - eps, 0))
+                seen[np.flatnonzero(todo)[~occ]] = True
+            bar.update(1)
     return seen.reshape(len(tri), len(u)).any(1)
 
 
@@ -98,10 +129,11 @@ def _face_irradiance_samples(tri, lights):
 
 
 def refine(tri, ids, albedo, budget, lights=(), energy_power: float = 0.0,
-           variation: float = 0.0):
+           variation: float = 0.0, progress=False):
     """Longest-edge bisection until `budget` faces: the highest `area * priority` face is
     split at its longest edge's midpoint, together with the face of the same object
-    that shares that edge (so the mesh stays conforming), if the budget allows."""
+    that shares that edge (so the mesh stays conforming), if the budget allows.
+    Faces of :data:`MERGED_ID` (soup) are split alone. `progress`: a tqdm bar."""
     tri = [t for t in np.asarray(tri, np.float64)]
     ids = list(ids)
     albedo = list(albedo)
@@ -124,6 +156,8 @@ def refine(tri, ids, albedo, budget, lights=(), energy_power: float = 0.0,
         return area, cen, e.max(1) - e.min(1)
 
     area_c, cen_c, rng_c = (list(x) for x in face_terms(tri))
+    bar = _bar(budget, "refine", progress, "face")
+    bar.update(len(tri))
     while len(tri) < budget:
         area = np.asarray(area_c)
         if use_e:
@@ -142,7 +176,7 @@ def refine(tri, ids, albedo, budget, lights=(), energy_power: float = 0.0,
         a, b = key(t[i]), key(t[(i + 1) % 3])
         m = 0.5 * (t[i] + t[(i + 1) % 3])
         partner = None
-        if len(tri) + 2 <= budget:
+        if len(tri) + 2 <= budget and ids[k] != MERGED_ID:
             for j, s in enumerate(tri):
                 if j == k or ids[j] != ids[k]:
                     continue
@@ -169,12 +203,23 @@ def refine(tri, ids, albedo, budget, lights=(), energy_power: float = 0.0,
             changed += [idx, len(tri) - 1]
         for j, a_, c_, r_ in zip(changed, *face_terms([tri[j] for j in changed])):
             area_c[j], cen_c[j], rng_c[j] = float(a_), float(c_), float(r_)
+        bar.update(len(tri) - bar.n)
+    bar.close()
     return np.array(tri), np.array(ids, np.int32), np.array(albedo, np.float32)
 
 
-def decimate(tri, ids, albedo, budget):
+def _iter_bar(objs, want, desc, progress):
+    with _bar(len(objs), desc, progress, "object") as bar:
+        for w in want:
+            yield w
+            bar.update(1)
+
+
+def decimate(tri, ids, albedo, budget, progress=False):
     """Per object quadric decimation (fast-simplification) to about `budget` faces in all,
-    shared by area (at least 2 per object). Albedo: the object's area-weighted mean."""
+    shared by area (at least 2 per object). Albedo: the object's area-weighted mean.
+    The result can exceed `budget` (the minimum per object; meshes that decimation
+    cannot reduce). `progress`: a tqdm bar over the objects."""
     import fast_simplification
 
     tri = np.asarray(tri, np.float64)
@@ -183,7 +228,7 @@ def decimate(tri, ids, albedo, budget):
     share = np.array([area[ids == o].sum() for o in objs])
     want = np.maximum(2, np.floor(budget * share / share.sum())).astype(int)
     out_t, out_i, out_a = [], [], []
-    for o, w in zip(objs, want):
+    for o, w in zip(objs, _iter_bar(objs, want, "decimate", progress)):
         sel = ids == o
         verts, faces = weld(tri[sel], ids[sel])
         alb = np.average(albedo[sel], axis=0, weights=area[sel] + 1e-12)
@@ -200,12 +245,26 @@ def decimate(tri, ids, albedo, budget):
 
 
 def generate_vlm(scene, views, budget: int, offset: float = 0.01,
-                 energy_power: float = 0.0, variation: float = DEFAULT_VARIATION) -> VLM:
-    """A start VLM of about `budget` faces (exactly `budget` when refining) from the
-    faces of `scene` that the `views` see or light (see the module docstring)."""
-    if budget < 1:
-        raise VlmfitError(f"budget must be at least 1, got {budget}")
-    keep = visible_faces(scene, views)
+                 energy_power: float = 0.0, variation: float = DEFAULT_VARIATION,
+                 progress=None) -> VLM:
+    """A start VLM of exactly `budget` faces from the faces of `scene` that the `views`
+    see or light (see the module docstring), for any `budget >= 1`.
+
+    More visible faces than `budget`: per-object decimation; where that cannot get down
+    to `budget` (at least 2 faces per object, meshes that quadric decimation cannot
+    reduce further), the faces are clustered across objects (:mod:`optim._cluster`) to
+    exactly `budget`, one planar face per cluster. Self-exclusion: a face from a single
+    object keeps its id (that object's receivers skip it); a face standing for several
+    objects has id :data:`optim.MERGED_ID` (-1) and excludes no receiver. Fewer faces
+    than `budget`: refinement to exactly `budget`. `progress`: tqdm bars with ETA for
+    the long loops (`None`: on a terminal only). Raises a one-line
+    :class:`VlmfitError` for a budget below 1, views without lights or a view whose
+    camera sees no face (:func:`check_views`)."""
+    if isinstance(budget, bool) or int(budget) != budget or budget < 1:
+        raise VlmfitError(f"budget must be a whole number of faces >= 1, got {budget}")
+    budget = int(budget)
+    check_views(scene, views)
+    keep = visible_faces(scene, views, progress=progress)
     if not keep.any():
         raise VlmfitError("no scene face is seen by a training camera or lit by a light")
     tri = scene.triangles[keep].astype(np.float64)
@@ -213,9 +272,20 @@ def generate_vlm(scene, views, budget: int, offset: float = 0.01,
     alb = scene.albedo[keep]
     lights = tuple(light for v in views for light in v.lights)
     if len(tri) > budget:
-        tri, ids, alb = decimate(tri, ids, alb, budget)
-    elif len(tri) < budget:
-        tri, ids, alb = refine(tri, ids, alb, budget, lights, energy_power, variation)
+        tri, ids, alb = decimate(tri, ids, alb, budget, progress=progress)
+    if len(tri) > budget:
+        area, feat = face_features(tri, alb)
+        with _bar(budget, "clusters", progress, "face") as bar:
+            def tick(done, total):
+                bar.n = done
+                if done % 256 == 0 or done == total:
+                    bar.refresh()
+
+            labels = cluster_faces(area, feat, budget, progress=tick)
+        tri, ids, alb = merge_clusters(tri, ids, alb, labels)
+    if len(tri) < budget:
+        tri, ids, alb = refine(tri, ids, alb, budget, lights, energy_power, variation,
+                               progress=progress)
     nrm = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
     nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-30)
     tri = tri - offset * nrm[:, None, :]

@@ -61,8 +61,9 @@ def sample_points(triangles, order: int = 1):
 def surface_points(scene, vlm, order: int = 1, max_offset: float = 0.05,
                    eps: float = SHADOW_EPS) -> np.ndarray:
     """`(T, S, 3)` float64: the real surface point in front of each sample of each VLM
-    face (same object id, within `max_offset` metres along the face normal), lifted by
-    `eps`; the sample lifted by `eps` where no such surface is found."""
+    face (same object id, any object for a merged face's id -1, within `max_offset`
+    metres along the face normal), lifted by `eps`; the sample lifted by `eps` where no
+    such surface is found."""
     q = np.asarray(sample_points(vlm.triangles, order), np.float64)
     t_faces, s = q.shape[:2]
     n = np.repeat(np.asarray(vlm.normals, np.float64), s, axis=0)
@@ -72,7 +73,7 @@ def surface_points(scene, vlm, order: int = 1, max_offset: float = 0.05,
         return q
     t, prim = scene.ray_caster.intersect(c - 1e-6 * n, n)
     own = (prim >= 0) & (t <= max_offset)
-    own &= scene.ids[np.maximum(prim, 0)] == ids
+    own &= (scene.ids[np.maximum(prim, 0)] == ids) | (ids == -1)  # -1: merged, any object
     t_own = np.where(own, t, 1e-6)  # t is inf for misses: keep inf * 0 out
     start = np.where(own[:, None], c + (t_own[:, None] - 1e-6) * n, c)
     return (start + eps * n).reshape(t_faces, s, 3)

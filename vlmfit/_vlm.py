@@ -98,7 +98,8 @@ class VLM(eqx.Module):
 
     def validate(self, source: str = "VLM", num_objects: int | None = None) -> VLM:
         """Check values (outside jit): finite vertices and colours, faces in range, at
-        least one face, non-negative colours, ids in `[0, num_objects)` if given.
+        least one face, non-negative colours, ids in `[-1, num_objects)` if given (-1: a
+        face that stands for several objects and excludes no receiver).
         Raises :class:`VlmfitError` with one line naming `source`; returns `self`."""
         v = np.asarray(self.vertices)
         f = np.asarray(self.faces)
@@ -116,7 +117,7 @@ class VLM(eqx.Module):
             raise VlmfitError(f"{source}: face colours are not finite")
         if np.any(c < 0):
             raise VlmfitError(f"{source}: face colours must be non-negative")
-        if i.min() < 0 or (num_objects is not None and i.max() >= num_objects):
+        if i.min() < -1 or (num_objects is not None and i.max() >= num_objects):
             hi = "" if num_objects is None else f", the scene has {num_objects} objects"
             raise VlmfitError(f"{source}: object ids out of range [{i.min()}, {i.max()}]{hi}")
         return self

@@ -13,15 +13,18 @@ def register(sub):
 
     p = sub.add_parser(
         "generate", help="generate a VLM from a scene and fit it to references",
-        description="Per object, reduce the visible scene mesh to a triangle budget "
-                    "(quadric decimation, or refinement when the scene has fewer faces), "
-                    "move it behind the surfaces, colour it by albedo, then fit it to "
+        description="Reduce the visible scene mesh to exactly the triangle budget (per "
+                    "object quadric decimation; below what that reaches, faces clustered "
+                    "across objects by position, normal and albedo, one face per cluster; "
+                    "refinement when the scene has fewer faces), move it behind the "
+                    "surfaces, colour it by albedo, then fit it to "
                     "reference images of the training views. With --tolerance, search the "
                     "smallest budget whose held-out error is within it. Writes DIR/vlm.ply.")
     add_scene_argument(p)
     p.add_argument("--views", required=True, help="training views JSON")
     p.add_argument("--budget", type=int, required=True,
-                   help="triangle budget (with --tolerance: the largest budget tried)")
+                   help="triangle budget, any N >= 1: the VLM has exactly N faces (with "
+                        "--tolerance: the largest budget tried)")
     p.add_argument("--tolerance", type=float,
                    help="held-out relative L2 to reach; needs --heldout")
     p.add_argument("--heldout", help="held-out views JSON (evaluation, --tolerance)")
@@ -41,9 +44,13 @@ def run(args) -> int:
     check_positive("--budget", args.budget)
     settings = fit_settings(args)
     scene = load_scene_arg(args)
-    out = ensure_dir(args.out)
     views = load_views(args.views)
     held = load_views(args.heldout) if args.heldout else []
+    # before the references are rendered: no lights, a camera that sees nothing
+    optim.check_views(scene, views)
+    if held:
+        optim.check_views(scene, held, label="held-out view")
+    out = ensure_dir(args.out)
     summary, res = optim.run_generate(scene, views, args.budget, out, settings, heldout=held,
                                       tolerance=args.tolerance, offset=args.offset)
     msg = ""

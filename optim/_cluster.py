@@ -1,0 +1,158 @@
+"""Cross-object face clustering: reach any triangle budget by merging faces.
+
+:func:`cluster_faces` splits `T` faces into exactly `N <= T` clusters by a top-down
+area-weighted k-d split of a feature vector (centroid position over the scene's
+diagonal, normal times `normal_weight`, albedo times `albedo_weight`): the cluster with
+the largest area-weighted squared spread is split at the area-weighted mean of its
+widest feature axis, until there are `N` clusters. :func:`merge_clusters` makes one
+planar triangle per cluster (a cluster of one face keeps that face as it is).
+
+Self-exclusion: a face from a single object keeps that object's id (receivers of that
+object skip it); a face that stands for several objects gets :data:`MERGED_ID` (-1),
+which no receiver has, so it excludes nothing.
+"""
+
+from __future__ import annotations
+
+import heapq
+
+import numpy as np
+
+MERGED_ID = -1
+
+# feature weights: a unit of normal difference (about 60 degrees) counts like a tenth
+# of the scene's diagonal; albedo differences count like a twentieth per unit
+NORMAL_WEIGHT = 0.1
+ALBEDO_WEIGHT = 0.05
+
+# the unit-circumradius equilateral triangle (centroid 0) and its per-axis variance as a
+# uniform area distribution: R^2 / 8
+_UNIT_TRI = np.array([[np.cos(a), np.sin(a)] for a in np.radians([90.0, 210.0, 330.0])])
+_UNIT_VAR = 1.0 / 8.0
+
+
+def face_features(tri, albedo, normal_weight: float = NORMAL_WEIGHT,
+                  albedo_weight: float = ALBEDO_WEIGHT):
+    """`(areas (T,), features (T, 9))` of triangles `(T, 3, 3)` metres and albedo
+    `(T, 3)`: centroid / diagonal, unit normal * `normal_weight`, albedo *
+    `albedo_weight`."""
+    tri = np.asarray(tri, np.float64)
+    cr = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    area2 = np.linalg.norm(cr, axis=1)
+    n = cr / np.maximum(area2, 1e-30)[:, None]
+    c = tri.mean(1)
+    diag = max(float(np.linalg.norm(c.max(0) - c.min(0))), 1e-9)
+    feat = np.concatenate([c / diag, normal_weight * n,
+                           albedo_weight * np.asarray(albedo, np.float64)], 1)
+    return 0.5 * area2, feat
+
+
+def _spread(w, f):
+    """Area-weighted squared spread `sum w |f - mean|^2` and the widest axis."""
+    ws = w.sum()
+    if len(w) < 2 or ws <= 0:
+        return 0.0, 0
+    mu = (w[:, None] * f).sum(0) / ws
+    var = (w[:, None] * (f - mu) ** 2).sum(0)
+    return float(var.sum()), int(np.argmax(var))
+
+
+def cluster_faces(areas, features, n: int, progress=None) -> np.ndarray:
+    """`(T,)` int cluster labels in `[0, min(n, T))`: the top-down split of the module
+    docstring. Zero-area faces get a tiny weight so that they still split off.
+    `progress(done, total)` is called after each split."""
+    areas = np.asarray(areas, np.float64)
+    w = np.maximum(areas, 1e-12 * max(float(areas.max(initial=0.0)), 1e-30))
+    f = np.asarray(features, np.float64)
+    t = len(w)
+    n = int(min(max(n, 1), t))
+    labels = np.zeros(t, np.int64)
+    members = [np.arange(t)]
+    s, ax = _spread(w, f)
+    # largest spread first; among equal spreads the larger cluster (never a single face)
+    heap = [(-s, -t, 0, ax)]
+    while len(members) < n:
+        _, _, k, ax = heapq.heappop(heap)
+        idx = members[k]
+        x = f[idx, ax]
+        split = float(np.average(x, weights=w[idx]))
+        left = x < split
+        if left.all() or not left.any():  # all on one value along the widest axis
+            order = np.argsort(x, kind="stable")
+            left = np.zeros(len(idx), bool)
+            left[order[: len(idx) // 2]] = True
+        a, b = idx[left], idx[~left]
+        members[k] = a
+        members.append(b)
+        labels[b] = len(members) - 1
+        for j, sel in ((k, a), (len(members) - 1, b)):
+            s, axj = _spread(w[sel], f[sel])
+            heapq.heappush(heap, (-s, -len(sel), j, axj))
+        if progress is not None:
+            progress(len(members), n)
+    return labels
+
+
+def merge_clusters(tri, ids, albedo, labels):
+    """One triangle per cluster: `(tri (N, 3, 3), ids (N,), albedo (N, 3))`.
+
+    A cluster of one face keeps it. Otherwise the triangle lies in the cluster's plane
+    (through the area-weighted centroid, normal = the area-weighted mean normal, or the
+    largest face's where those cancel), has the cluster's area-weighted footprint
+    covariance in that plane and the cluster's total area (so it emits the cluster's
+    power), and is wound to face the mean normal. Albedo: area-weighted mean; id: the
+    object's if all faces share one, else :data:`MERGED_ID`."""
+    tri = np.asarray(tri, np.float64)
+    ids = np.asarray(ids)
+    albedo = np.asarray(albedo, np.float64)
+    labels = np.asarray(labels)
+    order = np.argsort(labels, kind="stable")
+    bounds = np.flatnonzero(np.diff(labels[order])) + 1
+    groups = np.split(order, bounds)
+    cr = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    area = 0.5 * np.linalg.norm(cr, axis=1)
+    out_t = np.empty((len(groups), 3, 3))
+    out_i = np.empty(len(groups), np.int32)
+    out_a = np.empty((len(groups), 3))
+    for g, idx in enumerate(groups):
+        if len(idx) == 1:
+            out_t[g], out_i[g], out_a[g] = tri[idx[0]], ids[idx[0]], albedo[idx[0]]
+            continue
+        a = area[idx]
+        wsum = max(float(a.sum()), 1e-30)
+        out_a[g] = (a[:, None] * albedo[idx]).sum(0) / wsum if a.sum() > 0 else \
+            albedo[idx].mean(0)
+        out_i[g] = ids[idx[0]] if np.all(ids[idx] == ids[idx[0]]) else MERGED_ID
+        out_t[g] = _fit_triangle(tri[idx], a, cr[idx])
+    return out_t, out_i, out_a.astype(np.float32)
+
+
+def _fit_triangle(tri, area, cross):
+    """The triangle of :func:`merge_clusters` for faces `tri (M, 3, 3)`."""
+    n = cross.sum(0)
+    if np.linalg.norm(n) < 1e-9 * max(float(np.abs(cross).sum()), 1e-30):
+        n = cross[int(np.argmax(area))]
+    n = n / max(float(np.linalg.norm(n)), 1e-30)
+    wsum = max(float(area.sum()), 1e-30)
+    c = (area[:, None] * tri.mean(1)).sum(0) / wsum
+    # an in-plane basis
+    e1 = np.cross(n, [1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0])
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(n, e1)
+    # area-weighted second moment of the faces (uniform over each triangle)
+    d = tri - c  # (M, 3, 3)
+    p = np.stack([d @ e1, d @ e2], -1)  # (M, 3, 2)
+    s = p.sum(1)
+    m2 = (np.einsum("mvi,mvj->mij", p, p) + np.einsum("mi,mj->mij", s, s)) / 12.0
+    cov = (area[:, None, None] * m2).sum(0) / wsum
+    vals, vecs = np.linalg.eigh(cov)
+    vals = np.maximum(vals, 1e-6 * max(float(vals.max()), 1e-30))
+    lin = vecs * np.sqrt(vals / _UNIT_VAR)  # maps the unit triangle to the footprint
+    q = _UNIT_TRI @ lin.T  # (3, 2)
+    e, f = q[1] - q[0], q[2] - q[0]
+    tri_area = 0.5 * abs(e[0] * f[1] - e[1] * f[0])
+    q *= np.sqrt(wsum / max(tri_area, 1e-30))
+    out = c + q[:, :1] * e1 + q[:, 1:] * e2
+    if np.dot(np.cross(out[1] - out[0], out[2] - out[0]), n) < 0:
+        out = out[[0, 2, 1]]
+    return out
