@@ -162,3 +162,23 @@ def test_cli_errors_before_rendering(tmp_path, views, case, capsys):
     assert err.startswith("error:") and "\n" not in err
     assert {"budget": "budget", "lights": "light", "blind": "sees no"}[case] in err
     assert not out.exists()
+
+
+@pytest.mark.slow
+def test_sponza_any_budget_is_exact():
+    """Sponza (38 objects; per-object decimation alone gives 4,729-7,799 faces for any
+    budget up to 8,000): exactly N faces for N from 1 to 8,000, valid ids, finite
+    positive area."""
+    from experiments._report_large import views as large_views
+
+    from .conftest import scene_path
+
+    scene = vlmfit.load_scene(scene_path("sponza-dabrovic", "sponza.obj"))
+    train, _, _ = large_views("sponza", scene, 32, 18)
+    for n in (1, 10, 100, 2000, 8000):
+        vlm = optim.generate_vlm(scene, train, n, progress=False)
+        assert vlm.num_faces == n, n
+        ids = np.asarray(vlm.ids)
+        assert np.all((ids == optim.MERGED_ID) | ((ids >= 0) & (ids < len(scene.names))))
+        area = np.asarray(vlm.areas)
+        assert np.all(np.isfinite(area)) and area.sum() > 0
