@@ -1,9 +1,12 @@
 """Semi-automatic VLM generation (subtractive creation, seed 3.7) and the budget search.
 
 :func:`generate_vlm`: from a scene, keep the faces that any training camera sees or any
-training light reaches (ray-cast at a few points per face), then per object reach the
-triangle budget: quadric decimation (fast-simplification; it drops materials, so ids
-and albedo are carried per object here) when there are too many faces, conforming
+training light reaches (ray-cast at a few points per face), then reach exactly the
+triangle budget: per-object quadric decimation (fast-simplification; it drops
+materials, so ids and albedo are carried per object here) when there are too many faces,
+followed, where that stays above the budget, by clustering across objects
+(:mod:`optim._cluster`: one planar face per cluster; a face standing for several
+objects has id -1 and excludes no receiver); conforming
 longest-edge bisection of the highest-priority faces when there are too few (the
 Cornell box has 30 such faces: 'simplifying' it to 64 means refining it). Priority is
 `area * ((E_centroid / mean) ** energy_power + variation * range(E) / mean)`, summed
@@ -16,7 +19,8 @@ as colours.
 :func:`render_references` renders the targets with the project's reference renderer
 (:func:`vlmfit.render_reference`). :func:`generate` = references, start VLM, colours by
 bounded linear least squares, then a nonlinear fit of positions and colours.
-:func:`search_budget` walks budgets upwards until the held-out error is `<= tolerance`.
+:func:`search_budget` walks budgets upwards until the held-out error is `<= tolerance`
+(`vlmfit generate --tolerance`: about x1.5 steps, the references rendered once).
 """
 
 from __future__ import annotations
