@@ -5,7 +5,13 @@ Receiver-triangle pairs per second of `vlmfit.form_factor` (float32, CPU):
 - `fwd`: the `(N, T)` form factors;
 - `fwd_sum`: `form_factor(...).sum(1)` (what the shader computes);
 - `fwd_grad`: value and gradient of `sum(F @ L)` w.r.t. the triangles' vertices and the
-  points (`L` a `(T, 3)` radiance).
+  points (`L` a `(T, 3)` radiance), the default path (on CPU, float32: the compiled
+  kernel of vlmfit/_form_factor_native.py);
+- `fwd_grad_jax`: the same through the JAX adjoint sweep (the path without a C++
+  compiler, and off the CPU).
+
+The `grad/fwd` column is the forward's time over the mode's (the goal for `fwd_grad`:
+>= 0.25).
 
 In the same run, the same formula in a GLSL fragment shader through moderngl's headless
 EGL context (Mesa llvmpipe here): one fragment per point, points and normals in float
@@ -14,10 +20,9 @@ back after `ctx.finish()`). The shader includes `render/shaders/form_factor.glsl
 (`vlm_form_factor(p, n, a, b, c)`), the renderer's own include. Its output is checked
 against JAX (max abs difference).
 
-Run: `python -m experiments.bench_kernel [--runs 7] [--out out/bench_kernel]`
-(`--xla-legacy-emitters` sets `XLA_FLAGS=--xla_cpu_use_fusion_emitters=false` before JAX
-starts: the fused custom VJP of the gradient then applies, see vlmfit/_form_factor.py).
-Medians of `--runs` timed runs after a warm-up; machine and load are printed.
+Run: `python -m experiments.bench_kernel [--runs 7] [--out out/bench_kernel]`. Medians
+of `--runs` timed runs after a warm-up, the JAX modes interleaved run by run; machine
+and load are printed.
 """
 
 from __future__ import annotations
@@ -61,11 +66,27 @@ def _median_time(fn, runs: int) -> tuple[float, float]:
     return statistics.median(wall), statistics.median(cpu)
 
 
+def _median_times(fns: dict, runs: int) -> dict:
+    """Per name, median wall and process-CPU seconds; the functions interleaved."""
+    for fn in fns.values():
+        fn()  # warm-up (compile)
+    wall = {k: [] for k in fns}
+    cpu = {k: [] for k in fns}
+    for _ in range(runs):
+        for k, fn in fns.items():
+            c0, t0 = time.process_time(), time.perf_counter()
+            fn()
+            wall[k].append(time.perf_counter() - t0)
+            cpu[k].append(time.process_time() - c0)
+    return {k: (statistics.median(wall[k]), statistics.median(cpu[k])) for k in fns}
+
+
 def bench_jax(points, normals, triangles, radiance, runs: int):
     import jax
     import jax.numpy as jnp
 
     import vlmfit
+    from vlmfit import _form_factor
 
     fwd = jax.jit(vlmfit.form_factor)
     fwd_sum = jax.jit(lambda p, n, t: jnp.sum(vlmfit.form_factor(p, n, t), axis=1))
@@ -73,14 +94,19 @@ def bench_jax(points, normals, triangles, radiance, runs: int):
     def loss(t, p, n, rad):
         return jnp.sum(vlmfit.form_factor(p, n, t) @ rad)
 
+    def loss_jax(t, p, n, rad):
+        return jnp.sum(_form_factor._dense(p, n, t, False) @ rad)
+
     grad = jax.jit(jax.value_and_grad(loss, argnums=(0, 1)))
+    grad_jax = jax.jit(jax.value_and_grad(loss_jax, argnums=(0, 1)))
     args = tuple(jax.device_put(x) for x in (points, normals, triangles, radiance))
     p, n, t, rad = args
-    out = {
-        "fwd": _median_time(lambda: fwd(p, n, t).block_until_ready(), runs),
-        "fwd_sum": _median_time(lambda: fwd_sum(p, n, t).block_until_ready(), runs),
-        "fwd_grad": _median_time(lambda: jax.block_until_ready(grad(t, p, n, rad)), runs),
-    }
+    out = _median_times({
+        "fwd": lambda: fwd(p, n, t).block_until_ready(),
+        "fwd_sum": lambda: fwd_sum(p, n, t).block_until_ready(),
+        "fwd_grad": lambda: jax.block_until_ready(grad(t, p, n, rad)),
+        "fwd_grad_jax": lambda: jax.block_until_ready(grad_jax(t, p, n, rad)),
+    }, runs)
     sums = np.asarray(fwd_sum(p, n, t), np.float64)
     return out, sums
 
@@ -174,13 +200,14 @@ def run_benchmark(shapes=SHAPES, runs: int = 7, out_dir: str = "out/bench_kernel
                   glsl: bool = True):
     import jax
 
-    from vlmfit import _form_factor
+    from vlmfit import _form_factor_native
 
+    grad_path = "compiled CPU kernel" if _form_factor_native.available() else "JAX sweep"
     rows = []
     print(f"machine: {platform.platform()}, {platform.processor() or platform.machine()}, "
           f"os.cpu_count()={os.cpu_count()}, load average {os.getloadavg()}")
     print(f"jax {jax.__version__} on {jax.devices()[0].platform}; XLA_FLAGS="
-          f"{os.environ.get('XLA_FLAGS', '')!r}; gradient mode {_form_factor._GRAD_MODE!r}")
+          f"{os.environ.get('XLA_FLAGS', '')!r}; gradient: {grad_path}")
     for n_pts, n_tri in shapes:
         points, normals, triangles, radiance = make_inputs(n_pts, n_tri)
         pairs = n_pts * n_tri
@@ -188,7 +215,7 @@ def run_benchmark(shapes=SHAPES, runs: int = 7, out_dir: str = "out/bench_kernel
         for mode, (sec, cpu) in times.items():
             rows.append(dict(backend="jax-cpu", N=n_pts, T=n_tri, mode=mode, median_s=sec,
                              pairs_per_s=pairs / sec, pairs_per_cpu_s=pairs / cpu,
-                             max_abs_diff_vs_jax=""))
+                             grad_over_fwd=times["fwd"][0] / sec, max_abs_diff_vs_jax=""))
         if glsl:
             try:
                 (sec, cpu), gl_sums, renderer, source = bench_glsl(points, normals, triangles,
@@ -199,15 +226,18 @@ def run_benchmark(shapes=SHAPES, runs: int = 7, out_dir: str = "out/bench_kernel
                 diff = float(np.abs(gl_sums - jax_sums).max())
                 rows.append(dict(backend=f"glsl ({renderer}; {source})", N=n_pts, T=n_tri,
                                  mode="fwd_sum", median_s=sec, pairs_per_s=pairs / sec,
-                                 pairs_per_cpu_s=pairs / cpu, max_abs_diff_vs_jax=diff))
+                                 pairs_per_cpu_s=pairs / cpu, grad_over_fwd="",
+                                 max_abs_diff_vs_jax=diff))
     # table
-    print(f"\n{'backend':<14} {'N x T':>14} {'mode':<9} {'median s':>10} {'M pairs/s':>10} "
-          f"{'M/cpu-s':>8} {'max|GL-JAX|':>12}")
+    print(f"\n{'backend':<14} {'N x T':>14} {'mode':<12} {'median s':>10} {'M pairs/s':>10} "
+          f"{'M/cpu-s':>8} {'grad/fwd':>8} {'max|GL-JAX|':>12}")
     for r in rows:
         name = r["backend"].split(" ")[0]
         diff = r["max_abs_diff_vs_jax"]
-        print(f"{name:<14} {r['N']:>7}x{r['T']:<6} {r['mode']:<9} {r['median_s']:>10.4f} "
+        ratio = r["grad_over_fwd"]
+        print(f"{name:<14} {r['N']:>7}x{r['T']:<6} {r['mode']:<12} {r['median_s']:>10.4f} "
               f"{r['pairs_per_s'] / 1e6:>10.2f} {r['pairs_per_cpu_s'] / 1e6:>8.2f} "
+              f"{ratio if ratio == '' else f'{ratio:.3f}':>8} "
               f"{diff if diff == '' else f'{diff:.2e}':>12}")
     for n_pts, n_tri in shapes:
         sel = {(r["backend"].split(" ")[0], r["mode"]): r["pairs_per_s"] for r in rows
@@ -221,12 +251,12 @@ def run_benchmark(shapes=SHAPES, runs: int = 7, out_dir: str = "out/bench_kernel
     out.mkdir(parents=True, exist_ok=True)
     with open(out / "bench_kernel.csv", "w", newline="") as fh:
         writer = csv.DictWriter(fh, fieldnames=list(rows[0]) + ["machine", "cpu_count",
-                                                               "xla_flags", "grad_mode"])
+                                                               "xla_flags", "grad_path"])
         writer.writeheader()
         for r in rows:
             writer.writerow(dict(r, machine=platform.platform(), cpu_count=os.cpu_count(),
                                  xla_flags=os.environ.get("XLA_FLAGS", ""),
-                                 grad_mode=_form_factor._GRAD_MODE))
+                                 grad_path=grad_path))
     print(f"wrote {out / 'bench_kernel.csv'}")
     return rows
 
@@ -238,14 +268,7 @@ def main(argv=None):
     parser.add_argument("--shapes", default=",".join(f"{n}x{t}" for n, t in SHAPES),
                         help="comma-separated NxT, default %(default)s")
     parser.add_argument("--no-glsl", action="store_true")
-    parser.add_argument("--xla-legacy-emitters", action="store_true",
-                        help="set XLA_FLAGS=--xla_cpu_use_fusion_emitters=false first")
     args = parser.parse_args(argv)
-    if args.xla_legacy_emitters:
-        if "jax" in __import__("sys").modules:
-            parser.error("--xla-legacy-emitters must be set before JAX is imported")
-        os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "")
-                                   + " --xla_cpu_use_fusion_emitters=false").strip()
     shapes = [tuple(int(v) for v in s.split("x")) for s in args.shapes.split(",")]
     run_benchmark(shapes, args.runs, args.out, glsl=not args.no_glsl)
 

@@ -265,25 +265,44 @@ def _loss(fn):
     return loss
 
 
-GRAD_FNS = {
-    "dense_autodiff": lambda p, n, t: ff._dense_forward(p, n, t),
-    "dense_fused_vjp": lambda p, n, t: ff._dense_fused(p, n, t),
-    "dense_recompute_vjp": lambda p, n, t: ff._dense_recompute(p, n, t),
-    "pairs": lambda p, n, t: vlmfit.form_factor_pairs(
+def _pairs(p, n, t):
+    return vlmfit.form_factor_pairs(
         jnp.broadcast_to(p[:, None], (p.shape[0], t.shape[0], 3)),
         jnp.broadcast_to(n[:, None], (p.shape[0], t.shape[0], 3)),
-        jnp.broadcast_to(t[None], (p.shape[0],) + t.shape)),
+        jnp.broadcast_to(t[None], (p.shape[0],) + t.shape))
+
+
+# The derivative paths: the public custom VJP and the components' custom JVP (dense
+# and matched pairs), each with the compiled CPU kernel (float32) and with the JAX
+# adjoint sweep ("_jax": the kernel not allowed); "dense_autodiff" is JAX's
+# own reverse mode of the kernel formula, the reference.
+GRAD_FNS = {
+    "dense_autodiff": lambda p, n, t: ff._dense_autodiff(p, n, t),
+    "dense_public": lambda p, n, t: vlmfit.form_factor(p, n, t),
+    "dense_components": lambda p, n, t: ff._dense_forward(p, n, t),
+    "pairs": _pairs,
+    "dense_public_jax": lambda p, n, t: ff._dense(p, n, t, False),
+    "dense_components_jax": lambda p, n, t: ff._dense_forward(p, n, t, native=False),
+    "pairs_jax": lambda p, n, t: ff._pairs(
+        jnp.broadcast_to(p[:, None], (p.shape[0], t.shape[0], 3)),
+        jnp.broadcast_to(n[:, None], (p.shape[0], t.shape[0], 3)),
+        jnp.broadcast_to(t[None], (p.shape[0],) + t.shape), native=False),
 }
+CUSTOM_FNS = tuple(k for k in GRAD_FNS if k != "dense_autodiff")
 
 
 _GRAD_JIT = {name: jax.jit(jax.grad(_loss(fn), argnums=(0, 1, 2))) for name, fn in GRAD_FNS.items()}
 _VALUE_JIT = {name: jax.jit(fn) for name, fn in GRAD_FNS.items()}
 
 
-def _grads(fn, p, n, t, dtype=np.float32):
+def _grads(fn, p, n, t, dtype=np.float32, w=None):
     p, n, t = (np.asarray(x, dtype) for x in (p, n, t))
-    w = np.ones((p.shape[0], t.shape[0]), dtype)
+    w = np.ones((p.shape[0], t.shape[0]), dtype) if w is None else np.asarray(w, dtype)
     return [np.asarray(g) for g in _GRAD_JIT[fn](p, n, t, w)]
+
+
+def _values(fn, p, n, t, dtype):
+    return np.asarray(_VALUE_JIT[fn](*(np.asarray(x, dtype) for x in (p, n, t))))
 
 
 @pytest.mark.parametrize("fn", list(GRAD_FNS), ids=list(GRAD_FNS))
@@ -292,8 +311,7 @@ def test_gradients_finite_in_degenerate_configurations(case, fn):
     name, p, n, t = case
     for dtype in (np.float32, np.float64):
         with jax.enable_x64(dtype == np.float64):
-            f = np.asarray(_VALUE_JIT[fn](*(np.asarray(x, dtype) for x in (p[None], n[None],
-                                                                               t[None]))))
+            f = _values(fn, p[None], n[None], t[None], dtype)
             assert np.all(np.isfinite(f)) and np.all(f >= 0) and np.all(f <= 1), (name, f)
             for g in _grads(fn, p[None], n[None], t[None], dtype):
                 assert np.all(np.isfinite(g)), (name, dtype, g)
@@ -323,8 +341,7 @@ def central_difference(args, eps):
     return [g[0:3].reshape(1, 3), g[3:6].reshape(1, 3), g[6:15].reshape(1, 3, 3)]
 
 
-def check_gradient_matches(p, n, t, fns=("dense_autodiff", "dense_fused_vjp",
-                                          "dense_recompute_vjp")):
+def check_gradient_matches(p, n, t, fns=GRAD_FNS):
     """Where the function is smooth at (p, n, t), analytic gradients (float64 and
     float32) match float64 central differences. Returns False if not smooth there."""
     with jax.enable_x64(True):
@@ -376,8 +393,8 @@ vec = st.tuples(coord, coord, coord)
 def test_hypothesis_grid_configurations_finite(p, n, a, b, c):
     """Lattice points: coplanar, collinear, coincident and on-horizon cases abound."""
     args = (np.array([p]), np.array([n]), np.array([[a, b, c]]))
-    for fn in ("dense_autodiff", "dense_fused_vjp", "dense_recompute_vjp", "pairs"):
-        f = np.asarray(_VALUE_JIT[fn](*(np.asarray(x, np.float32) for x in args)))
+    for fn in GRAD_FNS:
+        f = _values(fn, *args, np.float32)
         assert np.all(np.isfinite(f)) and np.all(f >= 0) and np.all(f <= 1)
         for g in _grads(fn, *args):
             assert np.all(np.isfinite(g)), (fn, args, g)
@@ -405,22 +422,26 @@ def test_hypothesis_continuous_configurations(v):
     assert abs(got - ref.form_factor_one(p[0].astype(np.float32), n[0].astype(np.float32),
                                          *t[0].astype(np.float32))) <= 1e-6
     if got > 1e-4:
-        check_gradient_matches(p, n, t, fns=("dense_autodiff",))
+        check_gradient_matches(p, n, t)
 
 
 def test_public_gradient_modes_agree():
-    """`form_factor`'s custom VJP (whatever the mode) equals plain reverse mode, also when
-    only the triangles (or only the normals) need a gradient."""
+    """Every derivative path equals plain reverse mode, also when only the triangles or
+    only the normals need a gradient."""
     rng = np.random.default_rng(13)
     p = rng.uniform(-1, 1, (30, 3)).astype(np.float32)
     n = rng.normal(size=(30, 3))
     n = (n / np.linalg.norm(n, axis=1, keepdims=True)).astype(np.float32)
     t = rng.uniform(-1, 1, (12, 3, 3)).astype(np.float32)
     w = rng.uniform(0, 1, (30, 12)).astype(np.float32)
-    for argnums in ((2,),):  # all three: check_gradient_matches (central differences)
+    cases = 0
+    for argnums in ((2,), (1,)):
         want = jax.jit(jax.grad(_loss(GRAD_FNS["dense_autodiff"]), argnums=argnums))(p, n, t, w)
-        for fn in (vlmfit.form_factor, ff._dense_fused):  # the public one: recompute VJP
-            got = jax.jit(jax.grad(_loss(fn), argnums=argnums))(p, n, t, w)
+        for name in CUSTOM_FNS:
+            got = jax.jit(jax.grad(_loss(GRAD_FNS[name]), argnums=argnums))(p, n, t, w)
             for a, b in zip(got, want):
+                assert np.abs(np.asarray(b)).max() > 1e-3  # a gradient that is not all zero
                 np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-4,
                                            atol=1e-5 * float(np.abs(np.asarray(b)).max()))
+                cases += 1
+    assert cases == 2 * len(CUSTOM_FNS)

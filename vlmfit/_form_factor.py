@@ -33,8 +33,17 @@ How the kernel is made cheap (it is evaluated ~1e9 times per image):
   will not duplicate a `divide`/`sqrt`/`rsqrt` into several consumers, and split the
   kernel into ~15 loops that stored and re-read `(N, T)` intermediates; with plain
   arithmetic the forward is one loop fusion.
-- The gradient: see :func:`_default_grad_mode` (XLA CPU emits one backward loop per
-  output coordinate, each recomputing the pair: ~13x the forward's work).
+- Derivatives: :func:`form_factor_components` has a `custom_jvp` whose rule gets the
+  nine vertex partials `dF/dv` of every pair from one hand-derived adjoint sweep
+  (:mod:`vlmfit._form_factor_grad`) and the receiver's partials from invariances of
+  `F`, then contracts them with the tangents (forward mode, `jax.linearize`, vmapped
+  coordinate tangents and, by transposition, reverse mode). :func:`form_factor` has a
+  `custom_vjp` whose backward pass returns all cotangents directly. XLA CPU fuses no
+  loops with several outputs, so in JAX the nine partials would be nine loops that
+  each recompute the pair; on CPU (float32) both rules therefore call a compiled
+  kernel (:mod:`vlmfit._form_factor_native`) that computes them in one pass per lit
+  pair (pairs with `F = 0` have zero partials and are skipped). Elsewhere, or without
+  a C++ compiler, the same sweep runs in JAX.
 
 Every division and square root is guarded by the double-where idiom, so values and
 gradients stay finite for points on the triangle's plane, on an edge or a vertex,
@@ -43,187 +52,95 @@ edge-on and zero-area triangles, and triangles crossing or below the horizon.
 
 from __future__ import annotations
 
-import math
-import os
+import functools
 
 import jax
 import jax.numpy as jnp
 
-_INV_2PI = 1.0 / (2.0 * math.pi)
-_HALF_PI = 0.5 * math.pi
-# Below these (metres^2 x metres^2 and metres), the sine of an edge's angle and the
-# horizon crossing are treated as degenerate; the term they guard vanishes there.
-_TINY_CROSS = 1e-24
-_TINY_HEIGHT = 1e-12
+from . import _form_factor_native as _native
+from ._form_factor_grad import receiver_partials, vertex_partials
+from ._form_factor_kernel import _INV_2PI, _cross, _kernel, _norm, _sub
 
-# atan(t) = t * P(t^2) on [0, 1]: minimax-weighted fit, max error 4e-8 (1.3e-7 in f32).
-_ATAN_COEF = (
-    0.9999993354510336,
-    -0.33329860288074475,
-    0.19946560107609826,
-    -0.13908602414790047,
-    0.0964212944376376,
-    -0.05591142016988283,
-    0.021862342748786734,
-    -0.004054400575642328,
-)
+_SymbolicZero = jax.custom_derivatives.SymbolicZero
 
 
-def _dot(u, v):
-    return u[0] * v[0] + u[1] * v[1] + u[2] * v[2]
+def _forward(p, n, a, b, c):
+    return _kernel(p, n, _norm(n), a, b, c, _cross(_sub(b, a), _sub(c, a)))
 
 
-def _cross(u, v):
-    return (u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0])
+def _use_native(f, native):
+    """Whether the compiled kernel serves this trace (asked for, float32; chosen per
+    platform at lowering by `platform_dependent`)."""
+    return native and f.dtype == jnp.float32 and _native.available()
 
 
-def _sub(u, v):
-    return (u[0] - v[0], u[1] - v[1], u[2] - v[2])
+def _jax_partials(p, n, a, b, c, f):
+    w = jnp.where(f > 0.0, -_INV_2PI, 0.0).astype(f.dtype)
+    g = vertex_partials(p, n, _norm(n), a, b, c, w)
+    return [jnp.broadcast_to(gk, f.shape) for gv in g for gk in gv]
 
 
-def _select(cond, u, v):
-    return tuple(jnp.where(cond, ui, vi) for ui, vi in zip(u, v))
+def _native_partials(p, n, a, b, c, f):
+    shape = f.shape
+    dense = (len(shape) == 2 and all(x.shape == (shape[0], 1) for x in p + n)
+             and all(x.shape == (1, shape[1]) for x in a + b + c))
+    if dense:
+        points = jnp.concatenate(p, axis=1)
+        normals = jnp.concatenate(n, axis=1)
+        tri9 = jnp.concatenate(a + b + c, axis=0)
+        g = _native.dense_partials(points, normals, tri9, f)
+    else:
+        x15 = jnp.stack([jnp.broadcast_to(x, shape).reshape(-1) for x in p + n + a + b + c])
+        g = _native.pairs_partials(x15, f.reshape(-1)).reshape((9,) + shape)
+    return [g[k] for k in range(9)]
 
 
-@jax.custom_jvp
-def _recip(x):
-    """`1 / x` for normal floats `x != 0` (float32: 2.5 ulp, from mul/add/bit ops).
-
-    XLA's CPU fusion pass will not duplicate a division into several consumers and
-    splits the kernel at every one; a Newton iteration from a bit-trick guess is plain
-    arithmetic and fuses. Three steps from the guess reach float32 precision."""
-    if x.dtype != jnp.float32:
-        return 1.0 / x
-    i = jax.lax.bitcast_convert_type(x, jnp.int32)
-    r = jax.lax.bitcast_convert_type(jnp.int32(0x7EF311C3) - i, x.dtype)
-    for _ in range(3):
-        r = r * (2.0 - x * r)
-    return r
+def _partials(p, n, a, b, c, f, native):
+    """`dF/dv` for `v = a, b, c` (3-tuples of arrays of `f`'s shape) from the value `f`:
+    the compiled kernel on CPU (float32, when it builds), else the JAX adjoint sweep."""
+    if _use_native(f, native):
+        flat = jax.lax.platform_dependent(
+            p, n, a, b, c, f, cpu=_native_partials, default=_jax_partials)
+    else:
+        flat = _jax_partials(p, n, a, b, c, f)
+    return tuple(tuple(flat[3 * v:3 * v + 3]) for v in range(3))
 
 
-@_recip.defjvp
-def _recip_jvp(primals, tangents):
-    r = _recip(primals[0])
-    return r, -r * r * tangents[0]
+def _is_zero(t):
+    return isinstance(t, _SymbolicZero)
 
 
-@jax.custom_jvp
-def _rsqrt(x):
-    """`1 / sqrt(x)` for normal floats `x > 0` (float32: 2.5 ulp, mul/add/bit ops)."""
-    if x.dtype != jnp.float32:
-        return jax.lax.rsqrt(x)
-    i = jax.lax.bitcast_convert_type(x, jnp.int32)
-    y = jax.lax.bitcast_convert_type(jnp.int32(0x5F375A86) - (i >> 1), x.dtype)
-    for _ in range(3):
-        y = y * (1.5 - 0.5 * x * y * y)
-    return y
+def _contract(acc, partial, tangent):
+    for pk, tk in zip(partial, tangent):
+        if not _is_zero(tk):
+            acc = pk * tk if acc is None else acc + pk * tk
+    return acc
 
 
-@_rsqrt.defjvp
-def _rsqrt_jvp(primals, tangents):
-    y = _rsqrt(primals[0])
-    return y, -0.5 * y * y * y * tangents[0]
+@functools.partial(jax.custom_jvp, nondiff_argnums=(5,))
+def _form_factor_soa(p, n, a, b, c, native):
+    """The kernel with the hand-derived JVP; `native` (static): may the compiled CPU
+    kernel compute the partials."""
+    return _forward(p, n, a, b, c)
 
 
-def _atan_poly(y, x):
-    """`atan2(y, x)` in `[0, pi]` for `y >= 0` (exact `arctan2` beyond float32)."""
-    if y.dtype != jnp.float32:
-        return jnp.arctan2(y, x)
-    ax = jnp.abs(x)
-    hi = jnp.maximum(y, ax)
-    lo = jnp.minimum(y, ax)
-    t = lo * _recip(jnp.where(hi > 1e-30, hi, 1.0))
-    z = t * t
-    p = jnp.asarray(_ATAN_COEF[-1], t.dtype)
-    for coef in _ATAN_COEF[-2::-1]:
-        p = p * z + coef
-    r = t * p
-    r = jnp.where(y > ax, _HALF_PI - r, r)
-    return jnp.where(x < 0.0, math.pi - r, r)
+def _form_factor_soa_jvp(native, primals, tangents):
+    p, n, a, b, c = primals
+    f = _forward(p, n, a, b, c)
+    if all(_is_zero(t) for tv in tangents for t in tv):
+        return f, jnp.zeros_like(f)
+    ga, gb, gc = _partials(p, n, a, b, c, f, native)
+    dp, dn, da, db, dc = tangents
+    df = None
+    for gv, dv in ((ga, da), (gb, db), (gc, dc)):
+        df = _contract(df, gv, dv)
+    if not all(_is_zero(t) for t in dp + dn):
+        gp, gn = receiver_partials(p, n, f, a, b, c, ga, gb, gc)
+        df = _contract(_contract(df, gp, dp), gn, dn)
+    return f, jnp.broadcast_to(df, f.shape).astype(f.dtype)
 
 
-def _atan2_tangent(y, x, dy, dx):
-    r2 = x * x + y * y
-    ok = r2 > 1e-30
-    return jnp.where(ok, (x * dy - y * dx) * _recip(jnp.where(ok, r2, 1.0)), 0.0)
-
-
-@jax.custom_jvp
-def _atan2_nonneg(y, x):
-    """`atan2(y, x)` for `y >= 0` (float32 polynomial, finite derivative at 0, 0)."""
-    return _atan_poly(y, x)
-
-
-@jax.custom_jvp
-def _atan2(y, x):
-    """`atan2(y, x)` (float32 polynomial, finite derivative at the origin)."""
-    r = _atan_poly(jnp.abs(y), x)
-    return jnp.where(y < 0.0, -r, r)
-
-
-@_atan2_nonneg.defjvp
-def _atan2_nonneg_jvp(primals, tangents):
-    (y, x), (dy, dx) = primals, tangents
-    return _atan2_nonneg(y, x), _atan2_tangent(y, x, dy, dx)
-
-
-@_atan2.defjvp
-def _atan2_jvp(primals, tangents):
-    (y, x), (dy, dx) = primals, tangents
-    return _atan2(y, x), _atan2_tangent(y, x, dy, dx)
-
-
-def _kernel(p, n, n_len, a, b, c, tri_n):
-    """Form factor from SoA tuples; `n_len = |n|`, `tri_n = (b - a) x (c - a)`."""
-    r = (_sub(a, p), _sub(b, p), _sub(c, p))
-    front = _dot(r[0], tri_n) < 0.0  # x lies on the emitting side of the plane
-    h = tuple(_dot(n, ri) for ri in r)
-    above = tuple(hi > 0.0 for hi in h)
-    sq = tuple(_dot(ri, ri) for ri in r)
-
-    total = 0.0
-    exit_pt = (0.0, 0.0, 0.0)
-    entry_pt = (0.0, 0.0, 0.0)
-    clipped = False
-    for i, j in ((0, 1), (1, 2), (2, 0)):
-        cr = _cross(r[i], r[j])
-        q = _dot(cr, cr)
-        m = _dot(n, cr)
-        dij = _dot(r[i], r[j])
-        ok = q > _TINY_CROSS * sq[i] * sq[j] + 1e-38
-        inv = _rsqrt(jnp.where(ok, q, 1.0))
-        # Clip: s = r_i + sigma (r_j - r_i), e = r_i + tau (r_j - r_i).
-        crosses = above[i] != above[j]
-        den = h[i] - h[j]
-        ok_t = crosses & (jnp.abs(den) > _TINY_HEIGHT)
-        t = jnp.where(ok_t, h[i] * _recip(jnp.where(ok_t, den, 1.0)), 0.5)
-        s = 1.0 - t
-        lam = jnp.where(above[i], jnp.where(above[j], 1.0, t), s)
-        se = jnp.where(above[i], jnp.where(above[j], dij, s * sq[i] + t * dij),
-                       s * dij + t * sq[j])
-        angle = _atan2_nonneg(lam * (q * inv), se)
-        live = ok & (above[i] | above[j])
-        total = total + jnp.where(live, m * inv * angle, 0.0)
-        leaves = above[i] & ~above[j]
-        enters = ~above[i] & above[j]
-        x_ij = tuple(r[i][k] + t * (r[j][k] - r[i][k]) for k in range(3))
-        exit_pt = _select(leaves, x_ij, exit_pt)
-        entry_pt = _select(enters, x_ij, entry_pt)
-        clipped = clipped | leaves
-    # The closing segment lies in the horizon plane: its cross product is parallel to n.
-    m_h = _dot(n, _cross(exit_pt, entry_pt))
-    d_h = _dot(exit_pt, entry_pt)
-    total = total + jnp.where(clipped, n_len * _atan2(m_h, n_len * d_h), 0.0)
-    # where, not maximum: the JVP of maximum divides (its tie rule), which XLA will not fuse
-    return jnp.where(front & (total < 0.0), -total * _INV_2PI, 0.0)
-
-
-def _norm(n):
-    """`|n|` (0 for a zero vector, finite gradient); fusible (no `sqrt`)."""
-    q = _dot(n, n)
-    ok = q > 1e-30
-    qs = jnp.where(ok, q, 1.0)
-    return jnp.where(ok, qs * _rsqrt(qs), 0.0)
+_form_factor_soa.defjvp(_form_factor_soa_jvp, symbolic_zeros=True)
 
 
 def form_factor_components(p, n, a, b, c):
@@ -234,9 +151,17 @@ def form_factor_components(p, n, a, b, c):
     broadcast together, e.g. `(N, 1)` receivers against `(1, T)` triangles.
 
     **Returns:** the form factor, an array of the broadcast shape, `>= 0`.
+    Differentiable (forward and reverse mode) in every input, through the hand-derived
+    partials of :mod:`vlmfit._form_factor_grad`.
     """
-    tri_n = _cross(_sub(b, a), _sub(c, a))
-    return _kernel(p, n, _norm(n), a, b, c, tri_n)
+    args = tuple(tuple(jnp.asarray(x) for x in v) for v in (p, n, a, b, c))
+    return _form_factor_soa(*args, _native.available())
+
+
+def form_factor_components_autodiff(p, n, a, b, c):
+    """:func:`form_factor_components` without the custom derivative (JAX's own autodiff
+    of the kernel), for tests and benchmarks."""
+    return _forward(p, n, a, b, c)
 
 
 def _split(x, axis_shape):
@@ -252,110 +177,52 @@ def _dense_inputs(points, normals, triangles):
     return p, n, tri
 
 
-def _dense_forward(points, normals, triangles):
+def _dense_forward(points, normals, triangles, native=True):
+    """All pairs through the custom JVP (`native`: may the compiled kernel serve)."""
     p, n, (a, b, c) = _dense_inputs(points, normals, triangles)
-    n_len = _norm(n)  # per point, outside the pair loop
-    return _kernel(p, n, n_len, a, b, c, _cross(_sub(b, a), _sub(c, a)))
+    return _form_factor_soa(p, n, a, b, c, native and _native.available())
 
 
-def _sum_tuple(x, y):
-    return tuple(xi + yi for xi, yi in zip(x, y))
+def _dense_vjp_jax(points, normals, triangles, f, g):
+    del f
+    fn = functools.partial(_dense_forward, native=False)
+    return jax.vjp(fn, points, normals, triangles)[1](g)
 
 
-@jax.custom_vjp
-def _dense_fused(points, normals, triangles):
-    return _dense_forward(points, normals, triangles)
+def _dense_vjp_native(points, normals, triangles, f, g):
+    tri9 = triangles.reshape(-1, 9).T
+    gp, gn, gt = _native.dense_vjp(points, normals, tri9, f, g)
+    return gp, gn, gt.T.reshape(triangles.shape)
 
 
-def _dense_fused_fwd(points, normals, triangles):
-    return _dense_forward(points, normals, triangles), (points, normals, triangles)
+@functools.partial(jax.custom_vjp, nondiff_argnums=(3,))
+def _dense(points, normals, triangles, native):
+    """All pairs with the hand-derived VJP; `native` (static) as in `_form_factor_soa`."""
+    return _dense_autodiff(points, normals, triangles)
 
 
-def _dense_fused_bwd(res, g):
-    """Recompute each pair and contract its partials with `g` in two variadic reductions
-    (over triangles for the receivers, over receivers for the triangles): every pair's
-    partials are computed inside one fused loop and never stored."""
-    points, normals, triangles = res
-    shape = g.shape
-    p, n, tri = _dense_inputs(points, normals, triangles)
-    n_len = _norm(n)
-    grid = lambda u: tuple(jnp.broadcast_to(ui, shape) for ui in u)  # noqa: E731
-    p, n = grid(p), grid(n)
-    n_len = jnp.broadcast_to(n_len, shape)
-    a, b, c = (grid(v) for v in tri)
-
-    def pair(n, n_len, a, b, c):
-        return _kernel(p, n, n_len, a, b, c, _cross(_sub(b, a), _sub(c, a)))
-
-    _, vjp = jax.vjp(pair, n, n_len, a, b, c)
-    gn, gl, ga, gb, gc = vjp(g)
-    gp = tuple(-(ga[k] + gb[k] + gc[k]) for k in range(3))  # F depends on p via v - p
-    zero = jnp.zeros((), g.dtype)
-    g_tri = jax.lax.reduce(ga + gb + gc, (zero,) * 9, _sum_tuple, (0,))
-    g_pt = jax.lax.reduce(gp + gn + (gl,), (zero,) * 7, _sum_tuple, (1,))
-    g_points = jnp.stack(g_pt[0:3], axis=-1)
-    _, norm_vjp = jax.vjp(lambda nn: _norm(_split(nn, (nn.shape[0],))), normals)
-    g_normals = jnp.stack(g_pt[3:6], axis=-1) + norm_vjp(g_pt[6])[0]
-    g_triangles = jnp.stack(g_tri, axis=-1).reshape(triangles.shape)
-    return g_points, g_normals, g_triangles
+def _dense_fwd(points, normals, triangles, native):
+    f = _dense_autodiff(points, normals, triangles)
+    return f, (points, normals, triangles, f)
 
 
-_dense_fused.defvjp(_dense_fused_fwd, _dense_fused_bwd)
+def _dense_bwd(native, res, g):
+    """All cotangents in one pass per lit pair (compiled CPU kernel), else JAX's reverse
+    mode of :func:`form_factor_components` with the JAX partials."""
+    points, normals, triangles, f = res
+    if _use_native(f, native):
+        return jax.lax.platform_dependent(points, normals, triangles, f, g,
+                                          cpu=_dense_vjp_native, default=_dense_vjp_jax)
+    return _dense_vjp_jax(points, normals, triangles, f, g)
 
 
-
-@jax.custom_vjp
-def _dense_recompute(points, normals, triangles):
-    return _dense_forward(points, normals, triangles)
+_dense.defvjp(_dense_fwd, _dense_bwd)
 
 
-def _dense_recompute_fwd(points, normals, triangles):
-    return _dense_forward(points, normals, triangles), (points, normals, triangles)
-
-
-def _dense_recompute_bwd(res, g):
-    """JAX's reverse mode of the recomputed kernel w.r.t. all three inputs.
-
-    Saving only the inputs costs one more forward evaluation, and asking for every
-    cotangent keeps XLA's fusion of the backward intact: when only the triangles need a
-    gradient, XLA CPU otherwise splits the backward into ~100 unfused loops (3x slower).
-    """
-    _, vjp = jax.vjp(_dense_forward, *res)
-    g_points, g_normals, g_triangles = vjp(g)
-    # Keep the receivers' cotangent alive (XLA does not fold a float `0 * x`).
-    keep = jnp.zeros((), g.dtype) * jnp.sum(g_points)
-    return g_points, g_normals, g_triangles + keep
-
-
-_dense_recompute.defvjp(_dense_recompute_fwd, _dense_recompute_bwd)
-
-
-def _default_grad_mode() -> str:
-    """How `form_factor` is differentiated (environment `VLMFIT_FF_GRAD` overrides).
-
-    - `"recompute"` (default): a custom VJP that saves only the inputs and runs JAX's
-      reverse mode of the kernel w.r.t. all of them (the receivers' cotangent kept
-      alive). XLA CPU splits the backward into one loop per output (9 vertex
-      coordinates), each recomputing the pair; without the receivers' cotangent it
-      splits it much further (~100 unfused loops, 2-3x slower), which is what a fit
-      that differentiates only the VLM would otherwise get.
-    - `"autodiff"`: plain JAX reverse mode of the fused kernel.
-    - `"fused"`: the pair's partials are computed once per pair inside two variadic
-      reductions (`_dense_fused`). XLA CPU's default (MLIR) fusion emitters emit
-      reduction fusions as scalar loops, so this is faster only with the legacy
-      emitters (`XLA_FLAGS=--xla_cpu_use_fusion_emitters=false`): ~2.5x there, ~0.5x
-      otherwise; it is picked automatically when that flag is set.
-    """
-    mode = os.environ.get("VLMFIT_FF_GRAD", "")
-    if mode in ("autodiff", "fused", "recompute"):
-        return mode
-    flags = os.environ.get("XLA_FLAGS", "").replace(" ", "").lower()
-    legacy = ("--xla_cpu_use_fusion_emitters=false" in flags
-              or "--xla_cpu_use_fusion_emitters=0" in flags)
-    return "fused" if legacy else "recompute"
-
-
-_GRAD_MODE = _default_grad_mode()
+def _dense_autodiff(points, normals, triangles):
+    """All pairs, JAX's own autodiff of the kernel (the reference for the custom rule)."""
+    p, n, (a, b, c) = _dense_inputs(points, normals, triangles)
+    return _forward(p, n, a, b, c)
 
 
 @jax.jit
@@ -375,11 +242,7 @@ def form_factor(points, normals, triangles):
     points = jnp.asarray(points)
     normals = jnp.asarray(normals, points.dtype)
     triangles = jnp.asarray(triangles, points.dtype)
-    if _GRAD_MODE == "fused":
-        return _dense_fused(points, normals, triangles)
-    if _GRAD_MODE == "recompute":
-        return _dense_recompute(points, normals, triangles)
-    return _dense_forward(points, normals, triangles)
+    return _dense(points, normals, triangles, _native.available())
 
 
 @jax.jit
@@ -395,3 +258,11 @@ def form_factor_pairs(points, normals, triangles):
     b = _split(triangles[..., 1, :], shape)
     c = _split(triangles[..., 2, :], shape)
     return form_factor_components(p, n, a, b, c)
+
+
+def _pairs(points, normals, triangles, native=True):
+    """:func:`form_factor_pairs`, unjitted, with `native` as in `_form_factor_soa`."""
+    shape = points.shape[:-1]
+    args = [_split(x, shape) for x in (points, normals, triangles[..., 0, :],
+                                       triangles[..., 1, :], triangles[..., 2, :])]
+    return _form_factor_soa(*args, native and _native.available())

@@ -1,0 +1,132 @@
+"""The form factor's vertex partials as a compiled CPU kernel (XLA FFI custom call).
+
+XLA CPU fuses no loops with several outputs: the nine partials `dF/d(vertex
+coordinate)` of a pair, written in JAX (:mod:`vlmfit._form_factor_grad`), become nine
+loops that each recompute the pair. `_form_factor_cpu.cc` computes all nine in one pass
+per pair (eight pairs per SIMD step). It is compiled on first use with the system C++
+compiler (`CXX`, else `c++`/`g++`/`clang++`) against jaxlib's FFI headers into a cache
+folder (`VLMFIT_NATIVE_CACHE`, default `~/.cache/vlmfit`), keyed by the source, the
+compiler and jaxlib; when no compiler works, or `VLMFIT_NATIVE=0`, :func:`available` is
+False and callers use the JAX partials.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import functools
+import hashlib
+import os
+import platform
+import shutil
+import subprocess
+import tempfile
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+
+_SOURCE = Path(__file__).with_name("_form_factor_cpu.cc")
+_DENSE = "vlmfit_form_factor_partials_dense"
+_PAIRS = "vlmfit_form_factor_partials_pairs"
+_VJP = "vlmfit_form_factor_vjp_dense"
+
+
+def _compiler() -> str | None:
+    for name in (os.environ.get("CXX"), "c++", "g++", "clang++"):
+        if name and shutil.which(name):
+            return shutil.which(name)
+    return None
+
+
+def _cache_dir() -> Path:
+    root = os.environ.get("VLMFIT_NATIVE_CACHE")
+    return Path(root) if root else Path.home() / ".cache" / "vlmfit"
+
+
+def _build(cxx: str) -> Path:
+    """Compile the kernel (once per source, compiler and jaxlib) and return the library."""
+    flags = ["-O3", "-ffp-contract=fast", "-std=c++17", "-shared", "-fPIC", "-pthread",
+             f"-I{jax.ffi.include_dir()}"]
+    if platform.machine().lower() in ("x86_64", "amd64", "i386", "i686"):
+        flags.append("-march=native")
+    source = _SOURCE.read_bytes()
+    key = hashlib.sha256(source + " ".join([cxx, *flags, jax.__version__,
+                                            platform.machine()]).encode()).hexdigest()[:16]
+    lib = _cache_dir() / f"form_factor_cpu-{key}.so"
+    if lib.exists():
+        return lib
+    lib.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(suffix=".so", dir=lib.parent)
+    os.close(fd)
+    try:
+        subprocess.run([cxx, *flags, str(_SOURCE), "-o", tmp], check=True,
+                       capture_output=True, timeout=300)
+        os.replace(tmp, lib)  # atomic: a concurrent build writes the same bytes
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+    return lib
+
+
+_DISABLED = [os.environ.get("VLMFIT_NATIVE", "1") == "0"]
+
+
+def available() -> bool:
+    """Whether the compiled kernel is built, registered with XLA (CPU) and enabled.
+    Read when a function is traced: jitted functions keep what they were traced with."""
+    return not _DISABLED[0] and _load()
+
+
+@contextlib.contextmanager
+def disabled():
+    """Trace with the JAX partials instead of the compiled kernel (benchmarks; affects
+    functions first traced inside the block)."""
+    before = _DISABLED[0]
+    _DISABLED[0] = True
+    try:
+        yield
+    finally:
+        _DISABLED[0] = before
+
+
+@functools.cache
+def _load() -> bool:
+    cxx = _compiler()
+    if cxx is None:
+        return False
+    try:
+        lib = ctypes.cdll.LoadLibrary(str(_build(cxx)))
+        jax.ffi.register_ffi_target(_DENSE, jax.ffi.pycapsule(lib.VlmfitFormFactorPartialsDense),
+                                    platform="cpu")
+        jax.ffi.register_ffi_target(_PAIRS, jax.ffi.pycapsule(lib.VlmfitFormFactorPartialsPairs),
+                                    platform="cpu")
+        jax.ffi.register_ffi_target(_VJP, jax.ffi.pycapsule(lib.VlmfitFormFactorVjpDense),
+                                    platform="cpu")
+    except (OSError, subprocess.SubprocessError, AttributeError):
+        return False
+    return True
+
+
+def dense_partials(points, normals, tri9, f):
+    """`(9, N, T)` partials `dF/d(tri coordinate)`: `points`, `normals` `(N, 3)`, `tri9`
+    `(9, T)` (vertex-major coordinates `a.x, a.y, ..., c.z`), `f` `(N, T)` float32."""
+    out = jax.ShapeDtypeStruct((9,) + f.shape, jnp.float32)
+    return jax.ffi.ffi_call(_DENSE, out, vmap_method="sequential")(points, normals, tri9, f)
+
+
+def pairs_partials(x15, f):
+    """`(9, M)` partials of matched pairs: `x15` `(15, M)` = the coordinates of `p, n, a,
+    b, c`, `f` `(M,)` float32."""
+    out = jax.ShapeDtypeStruct((9,) + f.shape, jnp.float32)
+    return jax.ffi.ffi_call(_PAIRS, out, vmap_method="sequential")(x15, f)
+
+
+def dense_vjp(points, normals, tri9, f, g):
+    """Cotangents `(points (N, 3), normals (N, 3), tri9 (9, T))` of all-pairs form
+    factors `f (N, T)` for their cotangent `g (N, T)`, one pass per lit pair."""
+    n_pts, n_tri = f.shape
+    outs = (jax.ShapeDtypeStruct((n_pts, 3), jnp.float32),
+            jax.ShapeDtypeStruct((n_pts, 3), jnp.float32),
+            jax.ShapeDtypeStruct((9, n_tri), jnp.float32))
+    return jax.ffi.ffi_call(_VJP, outs, vmap_method="sequential")(points, normals, tri9, f, g)
