@@ -62,7 +62,8 @@ def test_float64_custom_rules_equal_autodiff():
     w = rng.uniform(size=(40, 30))
     want = reference_grads(points, normals, tri, w)
     with jax.enable_x64(True):
-        for fn in (vlmfit.form_factor, ff._dense_forward):
+        sweep_vjp = lambda p, n, t: ff._dense(p, n, t, False)  # noqa: E731
+        for fn in (vlmfit.form_factor, ff._dense_forward, sweep_vjp):
             loss = lambda p, n, t, fn=fn: jnp.sum(fn(p, n, t) * w)  # noqa: E731
             got = jax.grad(loss, argnums=(0, 1, 2))(points, normals, tri)
             for g, r in zip(got, want):
@@ -199,7 +200,7 @@ finite = st.floats(-2.0, 2.0, allow_nan=False, width=32)
 def test_hypothesis_gradients_finite_and_exact(v, lattice):
     """Batches of 8 pairs (continuous, or snapped to a coarse lattice where coplanar,
     collinear, coincident and on-horizon cases abound): the kernel's and the JAX
-    sweep's float32 gradients are finite, and the custom rule in float64 equals float64
+    sweep's float32 gradients are finite, and the sweep in float64 equals float64
     autodiff of the formula."""
     v = np.asarray(v, np.float64).reshape(8, 15)
     if lattice:
@@ -212,7 +213,7 @@ def test_hypothesis_gradients_finite_and_exact(v, lattice):
     with jax.enable_x64(True):
         args = [x.astype(np.float32).astype(np.float64) for x in (p, n, t)]
         want = _GRAD_PAIRS_REF(*args)
-        got = _GRAD_PAIRS(*args)
+        got = _GRAD_PAIRS_JAX(*args)
     for g, r in zip(got, want):
         g, r = np.asarray(g), np.asarray(r)
         assert g.dtype == np.float64

@@ -42,8 +42,10 @@ How the kernel is made cheap (it is evaluated ~1e9 times per image):
   loops with several outputs, so in JAX the nine partials would be nine loops that
   each recompute the pair; on CPU (float32) both rules therefore call a compiled
   kernel (:mod:`vlmfit._form_factor_native`) that computes them in one pass per lit
-  pair (pairs with `F = 0` have zero partials and are skipped). Elsewhere, or without
-  a C++ compiler, the same sweep runs in JAX.
+  pair (pairs with `F = 0` have zero partials and are skipped). Elsewhere (float64,
+  other platforms, no C++ compiler) derivatives are JAX's autodiff of the kernel (for
+  `form_factor` a VJP that recomputes it); the JAX sweep stays as the kernel's
+  reference (`native=False` in the private entry points).
 
 Every division and square root is guarded by the double-where idiom, so values and
 gradients stay finite for points on the triangle's plane, on an edge or a vertex,
@@ -151,11 +153,13 @@ def form_factor_components(p, n, a, b, c):
     broadcast together, e.g. `(N, 1)` receivers against `(1, T)` triangles.
 
     **Returns:** the form factor, an array of the broadcast shape, `>= 0`.
-    Differentiable (forward and reverse mode) in every input, through the hand-derived
-    partials of :mod:`vlmfit._form_factor_grad`.
+    Differentiable (forward and reverse mode) in every input: float32 on CPU through the
+    compiled kernel's partials (custom JVP), otherwise JAX's autodiff of the kernel.
     """
     args = tuple(tuple(jnp.asarray(x) for x in v) for v in (p, n, a, b, c))
-    return _form_factor_soa(*args, _native.available())
+    if _native.available() and jnp.result_type(*(x for v in args for x in v)) == jnp.float32:
+        return _form_factor_soa(*args, True)
+    return _forward(*args)
 
 
 def form_factor_components_autodiff(p, n, a, b, c):
@@ -184,6 +188,20 @@ def _dense_forward(points, normals, triangles, native=True):
 
 
 def _dense_vjp_jax(points, normals, triangles, f, g):
+    """JAX's reverse mode of the kernel w.r.t. all inputs, recomputing it. XLA CPU emits
+    one backward loop per output coordinate, each recomputing the pair; asking for every
+    cotangent keeps that fusion intact (with only the triangles' cotangent XLA splits
+    the backward into ~100 unfused loops, 2-3x slower), so the receivers' cotangent is
+    kept alive (XLA does not fold a float `0 * x`)."""
+    del f
+    g_points, g_normals, g_triangles = jax.vjp(_dense_autodiff, points, normals,
+                                               triangles)[1](g)
+    keep = jnp.zeros((), g.dtype) * jnp.sum(g_points)
+    return g_points, g_normals, g_triangles + keep
+
+
+def _dense_vjp_sweep(points, normals, triangles, f, g):
+    """Reverse mode through the custom JVP with the JAX adjoint sweep (tests, bench)."""
     del f
     fn = functools.partial(_dense_forward, native=False)
     return jax.vjp(fn, points, normals, triangles)[1](g)
@@ -197,7 +215,7 @@ def _dense_vjp_native(points, normals, triangles, f, g):
 
 @functools.partial(jax.custom_vjp, nondiff_argnums=(3,))
 def _dense(points, normals, triangles, native):
-    """All pairs with the hand-derived VJP; `native` (static) as in `_form_factor_soa`."""
+    """All pairs with a custom VJP; `native` (static): see `_dense_bwd`."""
     return _dense_autodiff(points, normals, triangles)
 
 
@@ -207,9 +225,12 @@ def _dense_fwd(points, normals, triangles, native):
 
 
 def _dense_bwd(native, res, g):
-    """All cotangents in one pass per lit pair (compiled CPU kernel), else JAX's reverse
-    mode of :func:`form_factor_components` with the JAX partials."""
+    """All cotangents in one pass per lit pair (compiled CPU kernel, `native=True`),
+    JAX's recomputing reverse mode (`None`), or through the JAX adjoint sweep
+    (`False`)."""
     points, normals, triangles, f = res
+    if native is False:
+        return _dense_vjp_sweep(points, normals, triangles, f, g)
     if _use_native(f, native):
         return jax.lax.platform_dependent(points, normals, triangles, f, g,
                                           cpu=_dense_vjp_native, default=_dense_vjp_jax)
@@ -242,7 +263,7 @@ def form_factor(points, normals, triangles):
     points = jnp.asarray(points)
     normals = jnp.asarray(normals, points.dtype)
     triangles = jnp.asarray(triangles, points.dtype)
-    return _dense(points, normals, triangles, _native.available())
+    return _dense(points, normals, triangles, True if _native.available() else None)
 
 
 @jax.jit
