@@ -70,10 +70,11 @@ def _forward(p, n, a, b, c):
     return _kernel(p, n, _norm(n), a, b, c, _cross(_sub(b, a), _sub(c, a)))
 
 
-def _use_native(f, native):
-    """Whether the compiled kernel serves this trace (asked for, float32; chosen per
-    platform at lowering by `platform_dependent`)."""
-    return native and f.dtype == jnp.float32 and _native.available()
+def _use_native(f):
+    """Whether the compiled kernel can serve this trace (float32, it builds; used on the
+    CPU, chosen per platform at lowering by `platform_dependent`). Asked only when
+    differentiating, so the kernel is built on the first derivative, not on import."""
+    return f.dtype == jnp.float32 and _native.available()
 
 
 def _jax_partials(p, n, a, b, c, f):
@@ -99,8 +100,8 @@ def _native_partials(p, n, a, b, c, f):
 
 def _partials(p, n, a, b, c, f, native):
     """`dF/dv` for `v = a, b, c` (3-tuples of arrays of `f`'s shape) from the value `f`:
-    the compiled kernel on CPU (float32, when it builds), else the JAX adjoint sweep."""
-    if _use_native(f, native):
+    the compiled kernel on CPU (`native`), else the JAX adjoint sweep."""
+    if native:
         flat = jax.lax.platform_dependent(
             p, n, a, b, c, f, cpu=_native_partials, default=_jax_partials)
     else:
@@ -119,18 +120,26 @@ def _contract(acc, partial, tangent):
     return acc
 
 
+def _instantiate(tangents, primals):
+    return tuple(tuple(jnp.zeros_like(x) if _is_zero(t) else t for t, x in zip(tv, pv))
+                 for tv, pv in zip(tangents, primals))
+
+
 @functools.partial(jax.custom_jvp, nondiff_argnums=(5,))
-def _form_factor_soa(p, n, a, b, c, native):
-    """The kernel with the hand-derived JVP; `native` (static): may the compiled CPU
-    kernel compute the partials."""
+def _form_factor_soa(p, n, a, b, c, mode):
+    """The kernel with a custom JVP; `mode` (static): `"auto"` the compiled kernel's
+    partials where it serves, else JAX's autodiff; `"sweep"` the JAX adjoint sweep."""
     return _forward(p, n, a, b, c)
 
 
-def _form_factor_soa_jvp(native, primals, tangents):
+def _form_factor_soa_jvp(mode, primals, tangents):
     p, n, a, b, c = primals
     f = _forward(p, n, a, b, c)
     if all(_is_zero(t) for tv in tangents for t in tv):
         return f, jnp.zeros_like(f)
+    native = mode == "auto" and _use_native(f)
+    if mode == "auto" and not native:
+        return jax.jvp(_forward, primals, _instantiate(tangents, primals))
     ga, gb, gc = _partials(p, n, a, b, c, f, native)
     dp, dn, da, db, dc = tangents
     df = None
@@ -157,9 +166,7 @@ def form_factor_components(p, n, a, b, c):
     compiled kernel's partials (custom JVP), otherwise JAX's autodiff of the kernel.
     """
     args = tuple(tuple(jnp.asarray(x) for x in v) for v in (p, n, a, b, c))
-    if _native.available() and jnp.result_type(*(x for v in args for x in v)) == jnp.float32:
-        return _form_factor_soa(*args, True)
-    return _forward(*args)
+    return _form_factor_soa(*args, "auto")
 
 
 def form_factor_components_autodiff(p, n, a, b, c):
@@ -182,9 +189,11 @@ def _dense_inputs(points, normals, triangles):
 
 
 def _dense_forward(points, normals, triangles, native=True):
-    """All pairs through the custom JVP (`native`: may the compiled kernel serve)."""
+    """All pairs through the custom JVP (`native`: the compiled kernel where it serves,
+    else the JAX sweep)."""
     p, n, (a, b, c) = _dense_inputs(points, normals, triangles)
-    return _form_factor_soa(p, n, a, b, c, native and _native.available())
+    mode = "auto" if native else "sweep"
+    return _form_factor_soa(p, n, a, b, c, mode)
 
 
 def _dense_vjp_jax(points, normals, triangles, f, g):
@@ -225,13 +234,13 @@ def _dense_fwd(points, normals, triangles, native):
 
 
 def _dense_bwd(native, res, g):
-    """All cotangents in one pass per lit pair (compiled CPU kernel, `native=True`),
-    JAX's recomputing reverse mode (`None`), or through the JAX adjoint sweep
-    (`False`)."""
+    """All cotangents in one pass per lit pair (`native=True` and the compiled CPU
+    kernel serves), else JAX's recomputing reverse mode; `native=False`: through the
+    JAX adjoint sweep."""
     points, normals, triangles, f = res
-    if native is False:
+    if not native:
         return _dense_vjp_sweep(points, normals, triangles, f, g)
-    if _use_native(f, native):
+    if _use_native(f):
         return jax.lax.platform_dependent(points, normals, triangles, f, g,
                                           cpu=_dense_vjp_native, default=_dense_vjp_jax)
     return _dense_vjp_jax(points, normals, triangles, f, g)
@@ -263,7 +272,7 @@ def form_factor(points, normals, triangles):
     points = jnp.asarray(points)
     normals = jnp.asarray(normals, points.dtype)
     triangles = jnp.asarray(triangles, points.dtype)
-    return _dense(points, normals, triangles, True if _native.available() else None)
+    return _dense(points, normals, triangles, True)
 
 
 @jax.jit
@@ -286,4 +295,4 @@ def _pairs(points, normals, triangles, native=True):
     shape = points.shape[:-1]
     args = [_split(x, shape) for x in (points, normals, triangles[..., 0, :],
                                        triangles[..., 1, :], triangles[..., 2, :])]
-    return _form_factor_soa(*args, native and _native.available())
+    return _form_factor_soa(*args, "auto" if native else "sweep")
