@@ -6,8 +6,9 @@ loops that each recompute the pair. `_form_factor_cpu.cc` computes all nine in o
 per pair (eight pairs per SIMD step). It is compiled on first use with the system C++
 compiler (`CXX`, else `c++`/`g++`/`clang++`) against jaxlib's FFI headers into a cache
 folder (`VLMFIT_NATIVE_CACHE`, default `~/.cache/vlmfit`), keyed by the source, the
-compiler and jaxlib; when no compiler works, or `VLMFIT_NATIVE=0`, :func:`available` is
-False and callers use the JAX partials.
+compiler, jaxlib and the CPU (`-march=native`); the first derivative pays the build (a
+few seconds). When no compiler works, the source is missing, or `VLMFIT_NATIVE=0`,
+:func:`available` is False and the form factor uses JAX's autodiff.
 """
 
 from __future__ import annotations
@@ -44,6 +45,18 @@ def _cache_dir() -> Path:
     return Path(root) if root else Path.home() / ".cache" / "vlmfit"
 
 
+def _cpu_id() -> str:
+    """The CPU's feature flags (Linux) or name: `-march=native` builds are per CPU."""
+    try:
+        with open("/proc/cpuinfo") as fh:
+            for line in fh:
+                if line.startswith(("flags", "Features")):
+                    return line
+    except OSError:
+        pass
+    return platform.processor()
+
+
 def _build(cxx: str) -> Path:
     """Compile the kernel (once per source, compiler and jaxlib) and return the library."""
     flags = ["-O3", "-ffp-contract=fast", "-std=c++17", "-shared", "-fPIC", "-pthread",
@@ -51,8 +64,8 @@ def _build(cxx: str) -> Path:
     if platform.machine().lower() in ("x86_64", "amd64", "i386", "i686"):
         flags.append("-march=native")
     source = _SOURCE.read_bytes()
-    key = hashlib.sha256(source + " ".join([cxx, *flags, jax.__version__,
-                                            platform.machine()]).encode()).hexdigest()[:16]
+    key = hashlib.sha256(source + " ".join([cxx, *flags, jax.__version__, platform.machine(),
+                                            _cpu_id()]).encode()).hexdigest()[:16]
     lib = _cache_dir() / f"form_factor_cpu-{key}.so"
     if lib.exists():
         return lib
