@@ -1,10 +1,14 @@
-// Vertex partials dF/da, dF/db, dF/dc of the clipped form factor, one pass per pair (CPU).
+// Vertex partials dF/da, dF/db, dF/dc of the clipped form factor in one pass per pair (CPU).
 //
 // The same adjoint sweep as vlmfit/_form_factor_grad.py (vertex_partials), written out
-// per pair so that a compiler keeps every intermediate in registers: XLA CPU fuses no
+// per pair so that the compiler keeps every intermediate in registers: XLA CPU fuses no
 // loops with several outputs, so in JAX each of the nine partials is its own loop that
-// recomputes the pair. Float32, branch-free (selects), guards as in the JAX kernel.
-// Built and loaded by vlmfit/_form_factor_native.py; an XLA FFI custom call.
+// recomputes the pair. Float32, branch-free within a SIMD step (selects), guards as in
+// the JAX kernel. Only lit pairs (f > 0) are evaluated: the partials vanish elsewhere.
+// Three XLA FFI custom calls (built and registered by vlmfit/_form_factor_native.py):
+// dense partials (9, N, T), matched-pair partials (9, M), and the dense VJP, which
+// contracts the partials with the cotangent in the same pass (receivers' cotangents from
+// the invariances of F, triangles' accumulated per thread in float64).
 #include <algorithm>
 #include <cmath>
 #include <cstdint>
