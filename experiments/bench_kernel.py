@@ -7,7 +7,8 @@ Receiver-triangle pairs per second of `vlmfit.form_factor` (float32, CPU):
 - `fwd_grad`: value and gradient of `sum(F @ L)` w.r.t. the triangles' vertices and the
   points (`L` a `(T, 3)` radiance), the default path (on CPU, float32: the compiled
   kernel of vlmfit/_form_factor_native.py);
-- `fwd_grad_jax`: the same through the JAX adjoint sweep (the path without a C++
+- `fwd_grad_autodiff`: the same through JAX's own autodiff of the kernel
+  (`vlmfit.form_factor_autodiff`: what the derivatives fall back to without a C++
   compiler, and off the CPU).
 
 The `grad/fwd` column is the forward's time over the mode's (the goal for `fwd_grad`:
@@ -86,7 +87,6 @@ def bench_jax(points, normals, triangles, radiance, runs: int):
     import jax.numpy as jnp
 
     import vlmfit
-    from vlmfit import _form_factor
 
     fwd = jax.jit(vlmfit.form_factor)
     fwd_sum = jax.jit(lambda p, n, t: jnp.sum(vlmfit.form_factor(p, n, t), axis=1))
@@ -95,7 +95,7 @@ def bench_jax(points, normals, triangles, radiance, runs: int):
         return jnp.sum(vlmfit.form_factor(p, n, t) @ rad)
 
     def loss_jax(t, p, n, rad):
-        return jnp.sum(_form_factor._dense(p, n, t, False) @ rad)
+        return jnp.sum(vlmfit.form_factor_autodiff(p, n, t) @ rad)
 
     grad = jax.jit(jax.value_and_grad(loss, argnums=(0, 1)))
     grad_jax = jax.jit(jax.value_and_grad(loss_jax, argnums=(0, 1)))
@@ -105,7 +105,7 @@ def bench_jax(points, normals, triangles, radiance, runs: int):
         "fwd": lambda: fwd(p, n, t).block_until_ready(),
         "fwd_sum": lambda: fwd_sum(p, n, t).block_until_ready(),
         "fwd_grad": lambda: jax.block_until_ready(grad(t, p, n, rad)),
-        "fwd_grad_jax": lambda: jax.block_until_ready(grad_jax(t, p, n, rad)),
+        "fwd_grad_autodiff": lambda: jax.block_until_ready(grad_jax(t, p, n, rad)),
     }, runs)
     sums = np.asarray(fwd_sum(p, n, t), np.float64)
     return out, sums
@@ -200,9 +200,10 @@ def run_benchmark(shapes=SHAPES, runs: int = 7, out_dir: str = "out/bench_kernel
                   glsl: bool = True):
     import jax
 
-    from vlmfit import _form_factor_native
+    import vlmfit
 
-    grad_path = "compiled CPU kernel" if _form_factor_native.available() else "JAX sweep"
+    grad_path = ("compiled CPU kernel" if vlmfit.compiled_gradients_available()
+                 else "JAX autodiff")
     rows = []
     print(f"machine: {platform.platform()}, {platform.processor() or platform.machine()}, "
           f"os.cpu_count()={os.cpu_count()}, load average {os.getloadavg()}")

@@ -219,3 +219,22 @@ def test_hypothesis_gradients_finite_and_exact(v, lattice):
         assert g.dtype == np.float64
         scale = np.abs(r).max(axis=tuple(range(1, r.ndim)), keepdims=True)
         assert np.all(np.abs(g - r) <= 1e-9 * np.maximum(scale, 1.0))
+
+
+def test_public_autodiff_reference_and_availability():
+    """`vlmfit.form_factor_autodiff` is the form factor with JAX's own derivatives (no
+    custom call), equal in value and gradient to the one-pass rule;
+    `compiled_gradients_available` says which path the derivatives take."""
+    assert vlmfit.compiled_gradients_available() == native.available()
+    rng = np.random.default_rng(3)
+    p = rng.uniform(-1, 1, (64, 3)).astype(np.float32)
+    n = np.tile(np.float32([0, 0, 1]), (64, 1))
+    t = (rng.uniform(-1, 1, (16, 3, 3)) + np.float32([0, 0, 1.5])).astype(np.float32)
+    np.testing.assert_array_equal(np.asarray(vlmfit.form_factor_autodiff(p, n, t)),
+                                  np.asarray(vlmfit.form_factor(p, n, t)))
+    hlo = jax.jit(jax.grad(lambda t: vlmfit.form_factor_autodiff(p, n, t).sum())).lower(
+        t).as_text()
+    assert "vlmfit_form_factor" not in hlo
+    g_ref = jax.grad(lambda t: vlmfit.form_factor_autodiff(p, n, t).sum())(t)
+    g = jax.grad(lambda t: vlmfit.form_factor(p, n, t).sum())(t)
+    assert rel_err(g, g_ref) <= 1e-5

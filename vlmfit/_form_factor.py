@@ -256,6 +256,23 @@ def _dense_autodiff(points, normals, triangles):
 
 
 @jax.jit
+def form_factor_autodiff(points, normals, triangles):
+    """:func:`form_factor` (same values, same shapes) differentiated by JAX's own
+    autodiff of the kernel instead of the one-pass rule: the reference that tests and
+    benchmarks compare the custom derivatives against."""
+    points = jnp.asarray(points)
+    return _dense_autodiff(points, jnp.asarray(normals, points.dtype),
+                           jnp.asarray(triangles, points.dtype))
+
+
+def compiled_gradients_available() -> bool:
+    """Whether the form factor's derivatives run in the compiled CPU kernel (float32 on
+    CPU; built with the system C++ compiler on first use), rather than through JAX's
+    autodiff (no compiler, other platforms, or `VLMFIT_NATIVE=0`)."""
+    return _native.available()
+
+
+@jax.jit
 def form_factor(points, normals, triangles):
     """Point-to-triangle form factors for all pairs.
 

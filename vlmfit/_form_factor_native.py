@@ -17,6 +17,7 @@ import contextlib
 import ctypes
 import functools
 import hashlib
+import logging
 import os
 import platform
 import shutil
@@ -116,7 +117,14 @@ def _load() -> bool:
                                     platform="cpu")
         jax.ffi.register_ffi_target(_VJP, jax.ffi.pycapsule(lib.VlmfitFormFactorVjpDense),
                                     platform="cpu")
-    except (OSError, subprocess.SubprocessError, AttributeError):
+    except (OSError, subprocess.SubprocessError, AttributeError) as err:
+        detail = getattr(err, "stderr", b"") or b""
+        if isinstance(detail, bytes):
+            detail = detail.decode(errors="replace")
+        reason = detail.strip().splitlines()[-1] if detail.strip() else str(err)
+        logging.getLogger("vlmfit").warning(
+            "form factor: the compiled gradient kernel could not be built or loaded (%s); "
+            "gradients use JAX's autodiff (slower)", reason)
         return False
     return True
 
