@@ -31,7 +31,7 @@ def render_image(scene, vlm, view, *, backend: str = "jax", model=None, grid=Non
     - `shadows`: shadow rays (JAX) / shadow maps (GL) for direct light and phase 1.
     - `supersample`: `k` for `k x k` samples per pixel (JAX only).
     - `gl_phase1`: GL only: phase 1 on the GPU with shadow maps instead of uploading the
-      JAX model's.
+      JAX model's (refused for a model with `phase1_spacing`, e.g. `"real"`).
     - `vlm_shadow_method`: GL only, the shadowed model's indirect shadows
       (:class:`Renderer`).
 
@@ -50,8 +50,12 @@ def render_image(scene, vlm, view, *, backend: str = "jax", model=None, grid=Non
             raise VlmfitError("supersampling needs the jax backend (gl samples pixel centres)")
         from ._renderer import render_frame
 
+        if gl_phase1 and model.phase1_spacing is not None:
+            raise VlmfitError(f"--gl-phase1: the GPU phase 1 has no per-face sample orders "
+                              f"(the {model.name} model's phase1_spacing); leave it off")
         radiance = None if gl_phase1 else vlm_face_radiance(
-            scene, vlm, tuple(view.lights), shadows=shadows, quadrature=model.quadrature)
+            scene, vlm, tuple(view.lights), shadows, model.quadrature,
+            model.phase1_orders(vlm.triangles))
         img = render_frame(scene, vlm, view.camera, view.lights, grid=grid,
                            indirect_only=indirect_only, shadows=shadows, radiance=radiance,
                            model=model, vlm_shadow_method=vlm_shadow_method)

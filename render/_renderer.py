@@ -16,15 +16,19 @@ One frame of :class:`Renderer`:
    model's :func:`vlmfit.vlm_face_radiance`, for parity) or computed on the GPU
    (`phase1.glsl`: the mean over the model's `quadrature^2` samples per face of the
    irradiance, shadow-map lookups from the real surface point in front of each sample).
+   A model with `phase1_spacing` (per-face sample orders, e.g. `"real"`) has no GPU
+   phase 1: the renderer computes the JAX model's once per VLM, lights and `shadows`.
 5. **Lighting** (`lighting.glsl`): direct light `albedo / pi * E` and indirect light
-   `albedo * sum_v L_v F_v` (clipped form factor, id exclusion, all faces or the grid
+   `albedo * sum_v L_v F_v` (clipped form factor, the model's exclusion by id or none
+   (by visibility: the horizon and the indirect shadows), all faces or the grid
    cell's candidates; the shadowed model multiplies each `F_v` by the fraction `V_v` of
    the face's samples that the receiver sees: exact rays against the scene's triangles
    or hemicube lookups).
 
 The shading model (:class:`vlmfit.ShadingModel`, default the seed's) picks the number of
-phase-1 samples and whether indirect shadows are on; with them off, frames run exactly
-the seed's passes and shaders.
+phase-1 samples, whether indirect shadows are on and whether receivers skip their own
+object's VLM faces; for the seed's model, frames run exactly the seed's passes and
+shaders.
 
 VLM triangles, radiance, ids, grid candidate lists, lights and shadow views live in
 SSBOs (bindings in `shaders/irradiance.glsl`, `shaders/face_samples.glsl` and
@@ -74,8 +78,8 @@ class Renderer:
     - `lights`: real lights (default: the scene's).
     - `ctx`: a moderngl context (default: a new headless one, released with the renderer).
     - `shadow_size`: shadow-map tile size in texels.
-    - `model`: the :class:`vlmfit.ShadingModel` or its name (`"seed"`, `"shadowed"`);
-      `None` = the seed's. Change with :meth:`set_model`.
+    - `model`: the :class:`vlmfit.ShadingModel` or its name (`"seed"`, `"shadowed"`,
+      `"real"`); `None` = the seed's. Change with :meth:`set_model`.
     - `vlm_shadow_size`: hemicube tile size `R` in texels (indirect shadows; even);
       `None`: the first of `VLM_SHADOW_SIZES` (128, 64, 32) whose hemicubes fit
       `max_vlm_shadow_bytes` (`self.hemi_size` is the one in use).
@@ -110,6 +114,7 @@ class Renderer:
         self.vlm_upload = 0
         self.grid = None
         self._uploaded_radiance = None
+        self._jax_phase1 = None  # (shadows, radiance) of the JAX model's phase 1, or None
         self.num_faces = 0
         self.num_samples = 1
         self.timings = {}
@@ -228,6 +233,7 @@ class Renderer:
     def set_lights(self, lights):
         """Upload real lights (point, spot, directional) and lay out their shadow tiles."""
         self._atlas.set_lights(lights)
+        self._jax_phase1 = None
 
     def set_vlm(self, vlm, grid=None, radiance=None):
         """Upload a VLM (triangles, ids, colours, the model's face samples and the real
@@ -250,6 +256,7 @@ class Renderer:
         self.vlm_upload = next(_UPLOADS)
         self.num_faces = t
         self.vlm_triangles = tri
+        self._jax_phase1 = None
         self._hemicubes.size = hemi_size
         self._upload_samples()
         self.set_grid(grid)
@@ -269,6 +276,7 @@ class Renderer:
         if self.vlm is not None:
             self._hemicubes.size = self._choose_hemi_size(self.num_faces, model)
         old, self.model = self.model, model
+        self._jax_phase1 = None
         if self.vlm is not None and old.quadrature != model.quadrature:
             self._upload_samples()
         self._hemicubes.valid = False
@@ -307,6 +315,20 @@ class Renderer:
         self._write("rad", r4)
         self._uploaded_radiance = r
 
+    def _write_jax_phase1(self, shadows: bool):
+        """Phase 1 of the JAX model (per-face sample orders, shadow rays) into binding 1,
+        computed again only when the VLM, lights, model or `shadows` changed."""
+        if self._jax_phase1 is None or self._jax_phase1[0] != shadows:
+            from vlmfit import vlm_face_radiance
+
+            rad = np.asarray(vlm_face_radiance(
+                self.scene, self.vlm, tuple(self.lights), shadows, self.model.quadrature,
+                self.model.phase1_orders(self.vlm.triangles)), np.float32)
+            r4 = np.zeros((max(self.num_faces, 1), 4), np.float32)
+            r4[: self.num_faces, :3] = rad
+            self._jax_phase1 = (shadows, r4)
+        self._write("rad", self._jax_phase1[1])  # each frame: set_radiance may clear it
+
     def set_grid(self, grid=None):
         """Upload a :class:`vlmfit.Grid` (its candidate lists), or `None` for all faces."""
         self.grid = grid
@@ -328,6 +350,7 @@ class Renderer:
         set_uniform(prog, "num_faces", self.num_faces)
         set_uniform(prog, "num_samples", self.num_samples)
         set_uniform(prog, "use_shadows", int(bool(shadows)))
+        set_uniform(prog, "exclude_ids", int(self.model.exclusion == "id"))
         grid_on = use_grid and self.grid is not None
         set_uniform(prog, "grid_enabled", int(grid_on))
         if grid_on:
@@ -414,7 +437,9 @@ class Renderer:
         mark("gbuffer")
         atlas = self._atlas.texture
         atlas.use(_ATLAS_UNIT)
-        if indirect and self._uploaded_radiance is None:
+        if indirect and self._uploaded_radiance is None and self.model.phase1_spacing:
+            self._write_jax_phase1(bool(shadows))
+        elif indirect and self._uploaded_radiance is None:
             prog = self.prog_phase1
             self._light_uniforms(prog, shadows, use_grid)
             prog.run(max(1, -(-self.num_faces // 64)))
@@ -516,9 +541,10 @@ def render_frame(scene, vlm, camera, lights, grid=None, indirect_only: bool = Fa
     - `radiance`: phase-1 VLM radiance `(T, 3)` to upload (e.g. from
       :func:`vlmfit.vlm_face_radiance`); `None` computes it on the GPU.
     - `ctx`: a moderngl context to use (default: a new headless one, released after).
-    - `model`: the :class:`vlmfit.ShadingModel` or its name (`"seed"`, `"shadowed"`);
-      `None` = the seed's. Uploaded `radiance` should come from the same model
-      (`vlm_face_radiance(..., quadrature=model.quadrature)`).
+    - `model`: the :class:`vlmfit.ShadingModel` or its name (`"seed"`, `"shadowed"`,
+      `"real"`); `None` = the seed's. Uploaded `radiance` should come from the same
+      model (`vlm_face_radiance(..., model.quadrature,
+      model.phase1_orders(vlm.triangles))`).
     - `vlm_shadow_method`: as for :class:`Renderer`.
 
     **Returns:** `(H, W, 3)` float32 linear radiance, row 0 at the top.

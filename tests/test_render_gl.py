@@ -508,7 +508,7 @@ def test_no_lights_and_light_updates(ctx, cornell_setup):
     np.testing.assert_array_equal(again, fresh)
 
 
-def test_cli_backends_agree(tmp_path, cornell_setup, parity_out):
+def test_cli_backends_agree(tmp_path, cornell_setup, parity_out, capsys):
     """`vlmfit render --backend gl` vs `--backend jax`, indirect only, dense and grid."""
     from vlmfit.cli import main
 
@@ -521,7 +521,9 @@ def test_cli_backends_agree(tmp_path, cornell_setup, parity_out):
     runs = ((["--model", "seed"], 1e-4),
             (["--model", "seed", "--grid", "4", "4", "4", "--capacity", "40"], 1e-4),
             ([], 1e-4),  # the default, shadowed: exact rays in a small scene ("auto")
-            (["--vlm-shadows", "hemicube"], 1e-2))  # hemicubes vs shadow rays
+            (["--model", "real"], 1e-4),  # phase 1 by face size, no id test
+            (["--model", "real", "--grid", "4", "4", "4", "--capacity", "40"], 1e-4),
+            (["--vlm-shadows", "hemicube"], 1e-2))  # hemicubes vs shadow rays (5)
     gl = {}
     for k, (extra, tol) in enumerate(runs):
         imgs = {}
@@ -534,7 +536,11 @@ def test_cli_backends_agree(tmp_path, cornell_setup, parity_out):
                       rel_l2=(rel_l2(imgs["gl"], imgs["jax"], keep), tol))
         gl[k] = imgs["gl"]
     # --vlm-shadows reaches the renderer: hemicubes give another (close) image
-    assert rel_l2(gl[3], gl[2], keep) > 1e-4
+    assert rel_l2(gl[5], gl[2], keep) > 1e-4
+    # the GPU phase 1 has no per-face orders: --gl-phase1 with the real model is refused
+    assert main(["render", "--view", view_path, "--out", str(tmp_path / "p1.exr"),
+                 "--backend", "gl", "--gl-phase1", "--model", "real"]) == 2
+    assert "--gl-phase1" in capsys.readouterr().err
 
 
 def _count_objects(ctx):
@@ -623,3 +629,77 @@ def test_large_scene_renders(ctx, parity_out):
     agree = gb["ids"][keep] == ids[keep]
     assert_parity(parity_out, "ids", gb["ids"].astype(np.float32), ids.astype(np.float32),
                   keep, mismatched=(1.0 - agree.mean(), 0.01))
+
+
+# the real-scene model, and one with finer phase-1 spacing: ragged per-face orders (2 and
+# 3) on the Cornell box, whose faces are all order 1 at the real model's 0.5 m
+RAGGED_MODEL = vlmfit.ShadingModel(quadrature=1, indirect_shadows=True, phase1_spacing=0.15,
+                                   exclusion="visibility")
+
+
+@pytest.mark.parametrize("model", [vlmfit.REAL_SCENE_MODEL, RAGGED_MODEL],
+                         ids=["real", "ragged"])
+def test_real_model_parity_exact(ctx, cornell_setup, parity_out, model):
+    """The real-scene model in GL (exact rays, no id test, phase 1 of per-face sample
+    orders computed by the renderer with the JAX model) vs the JAX model, dense and
+    grid: the shadowed exact parity's tolerance (1e-5 relative L2 away from edges)."""
+    from render import Renderer
+
+    scene, vlm, view, res = cornell_setup
+    orders = model.phase1_orders(vlm.triangles)
+    assert model is vlmfit.REAL_SCENE_MODEL or len(np.unique(orders)) > 1
+    keep = ~res.gbuffer.edge_mask()
+    grid = vlmfit.build_grid(vlm, resolution=(6, 6, 6), capacity=48, range=4.0,
+                             bounds=_padded_bounds(scene))
+    with Renderer(scene, view.camera, view.lights, ctx=ctx, model=model) as r:
+        assert r.vlm_shadow_method == "exact"
+        for name, g in (("dense", None), ("grid", grid)):
+            ref = vlmfit.render_view(scene, vlm, view.camera, view.lights, grid=g,
+                                     gbuffer=res.gbuffer, indirect_only=True, model=model)
+            r.set_vlm(vlm, grid=g)  # phase 1 not uploaded: the renderer computes it
+            r.render(indirect_only=True)
+            np.testing.assert_allclose(r.radiance(), ref.radiance, rtol=1e-5, atol=1e-7)
+            img = r.read("indirect")
+            l2, p99 = _robust_errors(img, ref.indirect, keep)
+            print(f"{model.name} indirect (exact), {name}: rel L2 {l2:.2e}, p99 {p99:.2e}")
+            assert_parity(parity_out, f"real_{name}", img, ref.indirect, keep,
+                          rel_l2=(l2, 1e-5), p99=(p99, 1e-5))
+    if model is RAGGED_MODEL:  # the orders matter: centroid phase 1 is another image
+        centroid = vlmfit.ShadingModel(quadrature=1, indirect_shadows=True,
+                                       exclusion="visibility")
+        other = vlmfit.render_view(scene, vlm, view.camera, view.lights, gbuffer=res.gbuffer,
+                                   indirect_only=True, model=centroid)
+        assert rel_l2(other.indirect, ref.indirect, keep) > 1e-3
+
+
+def test_exclusion_by_visibility_turns_the_id_test_off(ctx, cornell_setup, parity_out):
+    """The Cornell box as one object (one id for every scene face and VLM face): with
+    exclusion by id no receiver gets VLM light, by visibility the image is the real
+    model's on the seven-object box. GL matches JAX for both."""
+    import dataclasses
+
+    from render import render_frame
+
+    scene, vlm, view, res = cornell_setup
+    room = dataclasses.replace(scene, ids=np.zeros(scene.num_triangles, np.int32),
+                               names=("room",))
+    one_id = vlmfit.VLM(vlm.vertices, vlm.faces, vlm.colors, np.zeros(vlm.num_faces))
+    by_id = vlmfit.ShadingModel(quadrature=1, indirect_shadows=True, phase1_spacing=0.5,
+                                exclusion="id")
+    keep = ~res.gbuffer.edge_mask()
+    imgs = {}
+    for model in (by_id, vlmfit.REAL_SCENE_MODEL):
+        ref = vlmfit.render_view(room, one_id, view.camera, view.lights, indirect_only=True,
+                                 model=model)
+        img = render_frame(room, one_id, view.camera, view.lights, indirect_only=True,
+                           radiance=ref.radiance, ctx=ctx, model=model)
+        if model is by_id:
+            assert np.all(img[keep] == 0.0) and np.all(ref.indirect[keep] == 0.0)
+        else:
+            assert_parity(parity_out, "exclusion_visibility", img, ref.indirect, keep,
+                          rel_l2=(rel_l2(img, ref.indirect, keep), 1e-5))
+        imgs[model.exclusion] = img
+    seven = vlmfit.render_view(scene, vlm, view.camera, view.lights, gbuffer=res.gbuffer,
+                               indirect_only=True, model=vlmfit.REAL_SCENE_MODEL).indirect
+    print(f"one object vs seven: rel L2 {rel_l2(imgs['visibility'], seven, keep):.2e}")
+    assert rel_l2(imgs["visibility"], seven, keep) < 1e-5

@@ -14,7 +14,7 @@ import numpy as np
 
 from ._gbuffer import GBuffer, render_gbuffer
 from ._shading import shade_direct, shade_indirect, vlm_radiance
-from ._shading_model import shading_model
+from ._shading_model import no_shared_id, shading_model
 from ._visibility import (
     light_visibility,
     vlm_light_visibility,
@@ -62,7 +62,7 @@ def render_view(scene, vlm, camera, lights=None, grid=None, shadows: bool = True
     - `supersample`: `k` for `k x k` jittered samples per pixel (1 = pixel centres).
     - `gbuffer`: reuse a G-buffer made by :func:`render_gbuffer`.
     - `indirect_only`: skip the direct light (`direct` is then zeros).
-    - `model`: the :class:`ShadingModel` (or its name, "seed" / "shadowed"); `None`
+    - `model`: the :class:`ShadingModel` (or its name, "seed" / "shadowed" / "real"); `None`
       = the seed's (centroid phase 1, no indirect shadows). Its `exclusion =
       "visibility"` turns the receivers' id test off; `phase1_spacing` sets phase-1
       samples by face size. With a grid, indirect shadows are cast for each
@@ -75,7 +75,7 @@ def render_view(scene, vlm, camera, lights=None, grid=None, shadows: bool = True
     gb = render_gbuffer(scene, camera, supersample) if gbuffer is None else gbuffer
     p, n, a, i = gb.covered()
     if model.exclusion == "visibility":  # no receiver shares an id with a VLM face
-        i = np.full_like(i, -1)
+        i = np.full_like(i, no_shared_id(vlm.ids))
     radiance = vlm_face_radiance(scene, vlm, lights, shadows, model.quadrature,
                                  model.phase1_orders(vlm.triangles))
     occ = None

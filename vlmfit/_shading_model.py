@@ -95,15 +95,21 @@ class ShadingModel:
 
 SEED_MODEL = ShadingModel()
 SHADOWED_MODEL = ShadingModel(quadrature=2, indirect_shadows=True)
-# the model for real scenes: samples by face size, self-exclusion by visibility (not in
-# MODELS: the GL renderer does not implement its two options)
+# the model for real scenes: phase-1 samples by face size, self-exclusion by visibility
 REAL_SCENE_MODEL = ShadingModel(quadrature=1, indirect_shadows=True, phase1_spacing=0.5,
                                 exclusion="visibility")
-MODELS = {"seed": SEED_MODEL, "shadowed": SHADOWED_MODEL}
+MODELS = {"seed": SEED_MODEL, "shadowed": SHADOWED_MODEL, "real": REAL_SCENE_MODEL}
+
+
+def no_shared_id(vlm_ids) -> int:
+    """A receiver id that no VLM face has (below the merged faces' -1): what exclusion by
+    visibility gives every receiver so that the id test removes nothing."""
+    return min(int(np.min(np.asarray(vlm_ids), initial=0)), -1) - 1
 
 
 def shading_model(name_or_model) -> ShadingModel:
-    """A :class:`ShadingModel` from itself, `None` (the seed's) or a name in `MODELS`."""
+    """A :class:`ShadingModel` from itself, `None` (the seed's) or a name in `MODELS`
+    (`"seed"`, `"shadowed"`, `"real"`)."""
     if name_or_model is None:
         return SEED_MODEL
     if isinstance(name_or_model, ShadingModel):

@@ -60,6 +60,7 @@ uniform int num_lights;
 uniform int num_faces;
 uniform int use_shadows;      // 0: every light reaches every point
 uniform sampler2D shadow_atlas;  // r = distance to the light (or depth along a directional)
+uniform int exclude_ids;       // 1: the id test of the model's exclusion "id"
 uniform int grid_enabled;
 uniform ivec3 grid_resolution;
 uniform vec3 grid_lo;
@@ -169,7 +170,8 @@ vec3 vlm_face_contribution(int t, vec3 p, vec3 n) {
 }
 
 // Phase 2: sum_v L_v F_v(p) over VLM faces whose id differs from `id` (all faces, or the
-// candidates of p's grid cell). Multiply by the albedo for outgoing radiance.
+// candidates of p's grid cell; exclude_ids == 0: no id test, the model's exclusion by
+// visibility). Multiply by the albedo for outgoing radiance.
 vec3 vlm_indirect_irradiance_over_pi(vec3 p, vec3 n, int id) {
     vec3 sum = vec3(0.0);
     if (grid_enabled != 0) {
@@ -179,12 +181,12 @@ vec3 vlm_indirect_irradiance_over_pi(vec3 p, vec3 n, int id) {
         for (int k = 0; k < grid_capacity; ++k) {
             int t = grid_cand[base + k];
             if (t < 0 || t >= num_faces) continue;  // sentinel slot
-            if (vlm_ids[t] == id) continue;
+            if (exclude_ids != 0 && vlm_ids[t] == id) continue;
             sum += vlm_face_contribution(t, p, n);
         }
     } else {
         for (int t = 0; t < num_faces; ++t) {
-            if (vlm_ids[t] == id) continue;
+            if (exclude_ids != 0 && vlm_ids[t] == id) continue;
             sum += vlm_face_contribution(t, p, n);
         }
     }

@@ -9,8 +9,10 @@ Controls: left drag orbits, right drag pans, wheel zooms; `1` direct only, `2` i
 only, `3` both; `W` VLM wireframe overlay; `G` grid on / off (when `--grid` is given);
 `S` shadows on / off; `+` / `-` exposure; `R` reload the VLM now; `Esc` / `Q` quit.
 
-`--model seed|shadowed` (default shadowed) picks the shading model (vlmfit.ShadingModel);
-the shadowed model's indirect-shadow hemicubes are re-rendered on each VLM reload.
+`--model seed|shadowed|real` (default shadowed) picks the shading model
+(vlmfit.ShadingModel); indirect-shadow hemicubes are re-rendered on each VLM reload, and
+the real model's phase 1 (per-face sample orders, which the GPU pass does not have) is
+computed with the JAX model on each reload.
 
 `--screenshot PATH --frames N` renders N frames, saves the window's contents as a PNG
 and exits (for tests, e.g. under `xvfb-run`).
