@@ -27,6 +27,7 @@ import numpy as np
 
 import vlmfit
 from vlmfit import VlmfitError
+from vlmfit._shading_model import no_shared_id
 
 from ._model import Receivers, color_design, vlm_indirect
 from ._params import Parameterisation
@@ -40,6 +41,27 @@ from ._priors import (
     ridge_residuals,
     smoothness_residuals,
 )
+
+
+def check_fit_model(model):
+    """The :class:`vlmfit.ShadingModel` of `model` (itself, a name or `None`), if the
+    fitter implements it: a one-line :class:`vlmfit.VlmfitError` for `phase1_spacing`
+    (per-face phase-1 orders change with the geometry the fit moves; the fitter's
+    phase 1 has a fixed `quadrature`), e.g. the `"real"` model."""
+    model = vlmfit.shading_model(model)
+    if model.phase1_spacing is not None:
+        raise VlmfitError(f"the {model.name} model's phase1_spacing (phase-1 samples by face "
+                          f"size) is not in the fitter; fit with --model shadowed or seed "
+                          f"(render and evaluate take --model {model.name})")
+    return model
+
+
+def receiver_ids(model, vlm_ids, ids):
+    """The receivers' ids `ids (N,)` for phase 2's id test: as given for exclusion by id,
+    one that no VLM face (`vlm_ids`) has for exclusion by visibility."""
+    if model.exclusion == "visibility":
+        return np.full_like(np.asarray(ids), no_shared_id(vlm_ids))
+    return np.asarray(ids)
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -108,9 +130,11 @@ class FitProblem:
     - `exclude_edges`: drop pixels at object edges (pixel-centre G-buffer vs filtered
       targets differ there).
     - `shadows`: shadow rays in phase 1.
-    - `model`: the :class:`vlmfit.ShadingModel` (or its name): phase-1 quadrature and
-      indirect shadows; `None` = the seed's model. Its shadow rays (phase 1 per face
+    - `model`: the :class:`vlmfit.ShadingModel` (or its name): phase-1 quadrature,
+      indirect shadows and the exclusion (by id, or by visibility: no receiver skips a
+      face by its id); `None` = the seed's model. Its shadow rays (phase 1 per face
       sample, receivers to face samples) are fixed inputs, recomputed by :meth:`refresh`.
+      A model with `phase1_spacing` (`"real"`) is refused (:func:`check_fit_model`).
     - `refresh_tolerance`: metres a vertex may move before visibility is recomputed.
     - `grid_builder`: optional `vlm -> Grid` (e.g. `functools.partial(vlmfit.build_grid,
       resolution=..., capacity=..., range=..., bounds=...)`); then phase 2 uses the grid
@@ -130,7 +154,7 @@ class FitProblem:
         self.param = param
         self.priors = priors
         self.shadows = shadows
-        self.model = vlmfit.shading_model(model)
+        self.model = check_fit_model(model)
         self.refresh_tolerance = float(refresh_tolerance)
         self.grid_builder = grid_builder
         self.grid_every = int(grid_every)
@@ -175,7 +199,8 @@ class FitProblem:
         rec = Receivers(jnp.asarray(cat([gb.position[idx] for gb, idx, _, _ in raw])),
                         jnp.asarray(cat([gb.normal[idx] for gb, idx, _, _ in raw])),
                         jnp.asarray(cat([gb.albedo[idx] for gb, idx, _, _ in raw])),
-                        jnp.asarray(cat([gb.ids[idx] for gb, idx, _, _ in raw])))
+                        jnp.asarray(receiver_ids(self.model, start.ids,
+                                                 cat([gb.ids[idx] for gb, idx, _, _ in raw]))))
         self.data = ProblemData(
             rec, jnp.asarray(cat([t for _, _, t, _ in raw])),
             jnp.asarray(cat([np.sqrt(wv) for _, _, _, wv in raw]) * self.data_scale,

@@ -523,7 +523,8 @@ def test_cli_backends_agree(tmp_path, cornell_setup, parity_out, capsys):
             ([], 1e-4),  # the default, shadowed: exact rays in a small scene ("auto")
             (["--model", "real"], 1e-4),  # phase 1 by face size, no id test
             (["--model", "real", "--grid", "4", "4", "4", "--capacity", "40"], 1e-4),
-            (["--vlm-shadows", "hemicube"], 1e-2))  # hemicubes vs shadow rays (5)
+            (["--vlm-shadows", "hemicube"], 1e-2),  # hemicubes vs shadow rays (5)
+            (["--model", "real", "--vlm-shadows", "hemicube"], 1e-2))
     gl = {}
     for k, (extra, tol) in enumerate(runs):
         imgs = {}

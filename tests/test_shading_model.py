@@ -183,3 +183,36 @@ def test_shadowed_model_beats_the_seed_model_on_the_cornell_box():
     assert model_err["seed"] > 0.18
     assert model_err["shadowed"] < 0.1
     assert err["shadowed"] < 0.5 * err["seed"]
+
+
+def test_every_named_model_is_found_by_its_name_and_round_trips():
+    """`MODELS` ("seed", "shadowed", "real"): each model's `name` is its key,
+    `shading_model(name)` gives it back, and `to_dict` carries every field (a summary's
+    record rebuilds the model); an unknown name lists the three."""
+    from vlmfit._shading_model import MODELS
+
+    assert set(MODELS) == {"seed", "shadowed", "real"}
+    assert vlmfit.shading_model("real") is vlmfit.REAL_SCENE_MODEL
+    for name, model in MODELS.items():
+        assert model.name == name and vlmfit.shading_model(name) is model
+        d = model.to_dict()
+        assert d["name"] == name
+        assert vlmfit.ShadingModel(**{k: v for k, v in d.items() if k != "name"}) == model
+    with pytest.raises(VlmfitError, match="seed, shadowed, real"):
+        vlmfit.shading_model("nope")
+
+
+def test_exclusion_by_visibility_keeps_merged_faces():
+    """Merged VLM faces carry id -1, which no scene receiver has: exclusion by id removes
+    none of their light, and neither may exclusion by visibility (whose receivers get an
+    id that no VLM face has)."""
+    scene = vlmfit.load_scene("cornell", width=24, height=24)
+    vlm = vlmfit.cornell_vlm(scene)
+    merged = vlmfit.VLM(vlm.vertices, vlm.faces, vlm.colors, np.full(vlm.num_faces, -1))
+    images = {}
+    for exclusion in ("id", "visibility"):
+        model = vlmfit.ShadingModel(quadrature=1, indirect_shadows=True, exclusion=exclusion)
+        images[exclusion] = vlmfit.render_view(scene, merged, scene.camera,
+                                               indirect_only=True, model=model).indirect
+    assert images["id"].max() > 0
+    np.testing.assert_array_equal(images["visibility"], images["id"])
