@@ -47,7 +47,6 @@ from ._params import softplus as softplus
 from ._priors import Priors as Priors
 from ._problem import FitProblem as FitProblem
 from ._problem import TrainingView as TrainingView
-from ._problem import check_fit_model as check_fit_model
 from ._solvers import SOLVERS as SOLVERS
 from ._solvers import make_solver as make_solver
 from ._workflow import FitSettings as FitSettings

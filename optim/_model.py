@@ -1,9 +1,11 @@
 """The differentiable VLM image at receiver samples, with a structured Jacobian.
 
 The indirect light at receiver `x` (albedo `rho`, object id `i`) is
-`I(x) = rho * sum_t F(x, t) * colors_t * E_t / pi` (vlmfit phase 1 at the face centroid
-with fixed shadow visibility, then phase 2 with id exclusion): the same model as
-:func:`vlmfit.vlm_radiance` + :func:`vlmfit.shade_indirect`.
+`I(x) = rho * sum_t F(x, t) * colors_t * E_t / pi` (vlmfit phase 1 over the model's
+face samples, a `quadrature` lattice or per-face orders (:class:`RaggedPhase1`), with
+fixed shadow visibility, then phase 2 with id exclusion; exclusion by visibility gives
+the receivers an id no face has): the same model as :func:`vlmfit.vlm_radiance` +
+:func:`vlmfit.shade_indirect`.
 
 `F(x, t)` and `E_t` depend only on the 9 vertex coordinates of face `t`. So instead of
 letting JAX push one tangent per parameter through the form-factor kernel (hundreds of
@@ -22,9 +24,11 @@ import math
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from vlmfit import face_irradiance as vlmfit_face_irradiance
-from vlmfit import form_factor_components, unit_normals
+from vlmfit import form_factor_components, lights_irradiance, unit_normals
+from vlmfit._face_samples import ragged_samples
 
 
 class Receivers(eqx.Module):
@@ -37,10 +41,41 @@ class Receivers(eqx.Module):
     ids: jax.Array
 
 
+class RaggedPhase1(eqx.Module):
+    """Phase-1 samples of per-face lattice orders (:meth:`vlmfit.ShadingModel.phase1_orders`,
+    fixed between refreshes like the shadow rays) with their light visibility: `face
+    (S,)` int32 and `bary (S, 3)` float32 (:func:`vlmfit._face_samples.ragged_samples`),
+    `inv_count (T,)` float32 (1 / samples of each face), `visibility (S, L)` in [0, 1].
+    Arrays, not static data: other orders after a refresh need no new trace."""
+
+    face: jax.Array
+    bary: jax.Array
+    inv_count: jax.Array
+    visibility: jax.Array
+
+    @classmethod
+    def of(cls, orders, visibility=None, num_lights: int = 0):
+        """From `orders (T,)` and `visibility (S, L)` (`None`: all lit)."""
+        face, bary = ragged_samples(orders)
+        t = len(orders)
+        count = np.bincount(face, minlength=t).astype(np.float32)
+        vis = (np.ones((len(face), num_lights), np.float32) if visibility is None
+               else np.asarray(visibility, np.float32))
+        return cls(jnp.asarray(face, jnp.int32), jnp.asarray(bary, jnp.float32),
+                   jnp.asarray(1.0 / np.maximum(count, 1.0)), jnp.asarray(vis))
+
+
 def face_irradiance(tri, lights, visibility, quadrature: int = 1):
     """Phase-1 irradiance `(T, 3)` of faces `tri (T, 3, 3)`: :func:`vlmfit.face_irradiance`
     (mean over `quadrature^2` lattice samples per face; 1 = the centroid) with the
-    normals of the (moving) vertices. `visibility`: `None`, `(T, L)` or `(T, S, L)`."""
+    normals of the (moving) vertices. `visibility`: `None`, `(T, L)` or `(T, S, L)`, or a
+    :class:`RaggedPhase1` (its samples instead of `quadrature`'s)."""
+    if isinstance(visibility, RaggedPhase1):
+        r = visibility
+        q = jnp.einsum("sv,svk->sk", r.bary.astype(tri.dtype), tri[r.face])
+        e = lights_irradiance(lights, q, unit_normals(tri)[r.face], r.visibility)
+        total = jax.ops.segment_sum(e, r.face, num_segments=tri.shape[0])
+        return total * r.inv_count[:, None]
     return vlmfit_face_irradiance(tri, unit_normals(tri), lights, visibility, quadrature)
 
 

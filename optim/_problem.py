@@ -29,7 +29,7 @@ import vlmfit
 from vlmfit import VlmfitError
 from vlmfit._shading_model import no_shared_id
 
-from ._model import Receivers, color_design, vlm_indirect
+from ._model import RaggedPhase1, Receivers, color_design, face_irradiance, vlm_indirect
 from ._params import Parameterisation
 from ._priors import (
     Priors,
@@ -41,19 +41,6 @@ from ._priors import (
     ridge_residuals,
     smoothness_residuals,
 )
-
-
-def check_fit_model(model):
-    """The :class:`vlmfit.ShadingModel` of `model` (itself, a name or `None`), if the
-    fitter implements it: a one-line :class:`vlmfit.VlmfitError` for `phase1_spacing`
-    (per-face phase-1 orders change with the geometry the fit moves; the fitter's
-    phase 1 has a fixed `quadrature`), e.g. the `"real"` model."""
-    model = vlmfit.shading_model(model)
-    if model.phase1_spacing is not None:
-        raise VlmfitError(f"the {model.name} model's phase1_spacing (phase-1 samples by face "
-                          f"size) is not in the fitter; fit with --model shadowed or seed "
-                          f"(render and evaluate take --model {model.name})")
-    return model
 
 
 def receiver_ids(model, vlm_ids, ids):
@@ -133,8 +120,9 @@ class FitProblem:
     - `model`: the :class:`vlmfit.ShadingModel` (or its name): phase-1 quadrature,
       indirect shadows and the exclusion (by id, or by visibility: no receiver skips a
       face by its id); `None` = the seed's model. Its shadow rays (phase 1 per face
-      sample, receivers to face samples) are fixed inputs, recomputed by :meth:`refresh`.
-      A model with `phase1_spacing` (`"real"`) is refused (:func:`check_fit_model`).
+      sample, receivers to face samples) are fixed inputs, recomputed by :meth:`refresh`,
+      and so are a `phase1_spacing` model's per-face phase-1 orders (those of the
+      geometry at the last refresh, :class:`optim._model.RaggedPhase1`).
     - `refresh_tolerance`: metres a vertex may move before visibility is recomputed.
     - `grid_builder`: optional `vlm -> Grid` (e.g. `functools.partial(vlmfit.build_grid,
       resolution=..., capacity=..., range=..., bounds=...)`); then phase 2 uses the grid
@@ -154,7 +142,7 @@ class FitProblem:
         self.param = param
         self.priors = priors
         self.shadows = shadows
-        self.model = check_fit_model(model)
+        self.model = vlmfit.shading_model(model)
         self.refresh_tolerance = float(refresh_tolerance)
         self.grid_builder = grid_builder
         self.grid_every = int(grid_every)
@@ -229,9 +217,14 @@ class FitProblem:
                 return False
         vlm = self.param.numpy_vlm(params)
         q = self.model.quadrature
+        orders = self.model.phase1_orders(vlm.triangles)
         vis = []
         for v in self.views:
-            if self.shadows and v.lights:
+            if orders is not None:
+                lit = (vlmfit.vlm_light_visibility(self.scene, vlm, v.lights, orders=orders)
+                       if self.shadows and v.lights else None)
+                vis.append(RaggedPhase1.of(orders, lit, len(v.lights)))
+            elif self.shadows and v.lights:
                 vis.append(jnp.asarray(vlmfit.vlm_light_visibility(self.scene, vlm, v.lights,
                                                                    quadrature=q)))
             else:
@@ -276,7 +269,8 @@ class FitProblem:
                                 data.lights, vis, occ, self.segments, q)
         out = []
         for (a, b), lt, v in zip(self.segments, data.lights, vis):
-            rad = vlmfit.vlm_radiance(vlm, lt, v, q)
+            rad = (vlm.colors * face_irradiance(vlm.triangles, lt, v) / np.pi
+                   if isinstance(v, RaggedPhase1) else vlmfit.vlm_radiance(vlm, lt, v, q))
             out.append(vlmfit.shade_indirect(rec.points[a:b], rec.normals[a:b],
                                              rec.albedo[a:b], rec.ids[a:b], vlm, rad,
                                              grid=grid,

@@ -5,7 +5,9 @@ for the real lights, phase 1 (VLM face radiance, uploaded or on the GPU) and a l
 pass with direct light and the VLM's indirect light (exact clipped form factor, id
 exclusion, optional candidate grid). Shaders are `.glsl` files in `render/shaders/`.
 The shading model (`model=`, :class:`vlmfit.ShadingModel`, default the seed's) adds
-phase-1 quadrature and, for the shadowed model, indirect shadows: in small scenes the
+phase-1 quadrature (or, for the real model, per-face sample orders, its phase 1 then
+from the JAX model), exclusion by visibility (no id test) and, for the shadowed and
+real models, indirect shadows: in small scenes the
 ray-cast model's own rays against the scene's triangles (a one-level BVH in SSBOs), in
 large ones one hemicube distance map per VLM face sample (rendered once per VLM upload).
 

@@ -21,9 +21,9 @@ One frame of :class:`Renderer`:
 5. **Lighting** (`lighting.glsl`): direct light `albedo / pi * E` and indirect light
    `albedo * sum_v L_v F_v` (clipped form factor, the model's exclusion by id or none
    (by visibility: the horizon and the indirect shadows), all faces or the grid
-   cell's candidates; the shadowed model multiplies each `F_v` by the fraction `V_v` of
-   the face's samples that the receiver sees: exact rays against the scene's triangles
-   or hemicube lookups).
+   cell's candidates; with indirect shadows (the shadowed and real models) each `F_v`
+   is multiplied by the fraction `V_v` of the face's samples that the receiver sees:
+   exact rays against the scene's triangles or hemicube lookups).
 
 The shading model (:class:`vlmfit.ShadingModel`, default the seed's) picks the number of
 phase-1 samples, whether indirect shadows are on and whether receivers skip their own
@@ -85,7 +85,7 @@ class Renderer:
       `max_vlm_shadow_bytes` (`self.hemi_size` is the one in use).
     - `max_vlm_shadow_bytes`: refuse (:class:`vlmfit.VlmfitError`) a VLM whose hemicubes
       (:func:`hemicube_bytes`) would need more GPU memory than this.
-    - `vlm_shadow_method`: how the shadowed model's indirect shadows are found:
+    - `vlm_shadow_method`: how indirect shadows (shadowed, real model) are found:
       `"exact"` (the ray-cast model's own rays, against the scene's triangles),
       `"hemicube"` (distance maps, for large scenes) or `"auto"` (exact up to
       `EXACT_MAX_TRIANGLES` scene triangles, else hemicube; :mod:`render._scene_rays`).

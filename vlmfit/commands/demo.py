@@ -32,7 +32,6 @@ def register(sub):
 def run(args) -> int:
     import optim
 
-    optim.check_fit_model(args.model)  # the demo fits: before its references
     summary, res = optim.run_demo(
         args.out, size=args.size, budget=args.budget, steps=args.steps, solver=args.solver,
         positions=args.positions, pixels=args.pixels, spp=args.spp,

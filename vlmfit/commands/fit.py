@@ -42,11 +42,9 @@ def add_fit_options(p):
 
 def fit_settings(args):
     """The :class:`optim.FitSettings` of the options :func:`add_fit_options` adds (the
-    priors built from `--behind`, `--ridge`, `--smooth`); a one-line error for a
-    `--model` the fitter does not implement (`real`)."""
+    priors built from `--behind`, `--ridge`, `--smooth`)."""
     import optim
 
-    optim.check_fit_model(args.model)  # before references are rendered
     positions = "frozen" if getattr(args, "colors_only", False) else args.positions
     return optim.FitSettings(
         solver=args.solver, steps=args.steps, tol=args.tol, positions=positions,

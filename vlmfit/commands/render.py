@@ -27,7 +27,8 @@ def register(sub):
     add_model_argument(p)
     p.add_argument("--no-shadows", action="store_true", help="skip shadow rays")
     p.add_argument("--gl-phase1", action="store_true",
-                   help="gl backend: compute phase 1 on the GPU with shadow maps (default: "
+                   help="gl backend: compute phase 1 on the GPU with shadow maps (not for "
+                        "--model real, whose per-face sample orders it lacks; default: "
                         "upload the JAX model's, as the jax backend computes it)")
     add_vlm_shadows_argument(p)
     p.add_argument("--supersample", type=int, default=1, help="k for k x k samples per pixel")
