@@ -27,8 +27,9 @@ import numpy as np
 
 import vlmfit
 from vlmfit import VlmfitError
+from vlmfit._shading_model import no_shared_id
 
-from ._model import Receivers, color_design, vlm_indirect
+from ._model import RaggedPhase1, Receivers, color_design, face_irradiance, vlm_indirect
 from ._params import Parameterisation
 from ._priors import (
     Priors,
@@ -40,6 +41,14 @@ from ._priors import (
     ridge_residuals,
     smoothness_residuals,
 )
+
+
+def receiver_ids(model, vlm_ids, ids):
+    """The receivers' ids `ids (N,)` for phase 2's id test: as given for exclusion by id,
+    one that no VLM face (`vlm_ids`) has for exclusion by visibility."""
+    if model.exclusion == "visibility":
+        return np.full_like(np.asarray(ids), no_shared_id(vlm_ids))
+    return np.asarray(ids)
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -108,9 +117,12 @@ class FitProblem:
     - `exclude_edges`: drop pixels at object edges (pixel-centre G-buffer vs filtered
       targets differ there).
     - `shadows`: shadow rays in phase 1.
-    - `model`: the :class:`vlmfit.ShadingModel` (or its name): phase-1 quadrature and
-      indirect shadows; `None` = the seed's model. Its shadow rays (phase 1 per face
-      sample, receivers to face samples) are fixed inputs, recomputed by :meth:`refresh`.
+    - `model`: the :class:`vlmfit.ShadingModel` (or its name): phase-1 quadrature,
+      indirect shadows and the exclusion (by id, or by visibility: no receiver skips a
+      face by its id); `None` = the seed's model. Its shadow rays (phase 1 per face
+      sample, receivers to face samples) are fixed inputs, recomputed by :meth:`refresh`,
+      and so are a `phase1_spacing` model's per-face phase-1 orders (those of the
+      geometry at the last refresh, :class:`optim._model.RaggedPhase1`).
     - `refresh_tolerance`: metres a vertex may move before visibility is recomputed.
     - `grid_builder`: optional `vlm -> Grid` (e.g. `functools.partial(vlmfit.build_grid,
       resolution=..., capacity=..., range=..., bounds=...)`); then phase 2 uses the grid
@@ -175,7 +187,8 @@ class FitProblem:
         rec = Receivers(jnp.asarray(cat([gb.position[idx] for gb, idx, _, _ in raw])),
                         jnp.asarray(cat([gb.normal[idx] for gb, idx, _, _ in raw])),
                         jnp.asarray(cat([gb.albedo[idx] for gb, idx, _, _ in raw])),
-                        jnp.asarray(cat([gb.ids[idx] for gb, idx, _, _ in raw])))
+                        jnp.asarray(receiver_ids(self.model, start.ids,
+                                                 cat([gb.ids[idx] for gb, idx, _, _ in raw]))))
         self.data = ProblemData(
             rec, jnp.asarray(cat([t for _, _, t, _ in raw])),
             jnp.asarray(cat([np.sqrt(wv) for _, _, _, wv in raw]) * self.data_scale,
@@ -204,9 +217,14 @@ class FitProblem:
                 return False
         vlm = self.param.numpy_vlm(params)
         q = self.model.quadrature
+        orders = self.model.phase1_orders(vlm.triangles)
         vis = []
         for v in self.views:
-            if self.shadows and v.lights:
+            if orders is not None:
+                lit = (vlmfit.vlm_light_visibility(self.scene, vlm, v.lights, orders=orders)
+                       if self.shadows and v.lights else None)
+                vis.append(RaggedPhase1.of(orders, lit, len(v.lights)))
+            elif self.shadows and v.lights:
                 vis.append(jnp.asarray(vlmfit.vlm_light_visibility(self.scene, vlm, v.lights,
                                                                    quadrature=q)))
             else:
@@ -251,7 +269,8 @@ class FitProblem:
                                 data.lights, vis, occ, self.segments, q)
         out = []
         for (a, b), lt, v in zip(self.segments, data.lights, vis):
-            rad = vlmfit.vlm_radiance(vlm, lt, v, q)
+            rad = (vlm.colors * face_irradiance(vlm.triangles, lt, v) / np.pi
+                   if isinstance(v, RaggedPhase1) else vlmfit.vlm_radiance(vlm, lt, v, q))
             out.append(vlmfit.shade_indirect(rec.points[a:b], rec.normals[a:b],
                                              rec.albedo[a:b], rec.ids[a:b], vlm, rad,
                                              grid=grid,
