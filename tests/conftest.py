@@ -46,3 +46,52 @@ def pytest_configure(config):
         settings.load_profile("vlmfit")
     except ImportError:  # pragma: no cover
         pass
+
+
+# GL tests (test_render_gl*.py): one headless context per module, checked for GL errors
+# around each test; where failing parity checks write their images; the Cornell box at
+# GL_SIZE^2 with its JAX seed-model render.
+
+GL_SIZE = 64
+
+
+@pytest.fixture(scope="module")
+def gl_context():
+    import vlmfit
+    from render import create_context
+
+    try:
+        ctx = create_context()
+    except vlmfit.VlmfitError as exc:
+        pytest.skip(f"no OpenGL 4.3 context: {exc}")
+    yield ctx
+    ctx.release()
+
+
+@pytest.fixture
+def ctx(gl_context):
+    """The shared context, checked for GL errors before and after each test."""
+    assert gl_context.error == "GL_NO_ERROR"
+    yield gl_context
+    assert gl_context.error == "GL_NO_ERROR"
+
+
+@pytest.fixture
+def parity_out(request, tmp_path):
+    """Where failing parity checks write their images: `$VLMFIT_TEST_OUT/<test name>`,
+    else the test's `tmp_path`."""
+    root = os.environ.get("VLMFIT_TEST_OUT")
+    if not root:
+        return str(tmp_path)
+    return os.path.join(root, request.node.name.replace("/", "_"))
+
+
+@pytest.fixture(scope="module")
+def cornell_setup():
+    import vlmfit
+
+    scene = vlmfit.load_scene("cornell", width=GL_SIZE, height=GL_SIZE)
+    vlm = vlmfit.cornell_vlm(scene)
+    view = vlmfit.scene_view(scene)
+    res = vlmfit.render_view(scene, vlm, view.camera, view.lights)
+    return scene, vlm, view, res

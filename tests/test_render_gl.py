@@ -24,41 +24,11 @@ import pytest
 
 import vlmfit
 
+from ._gl_helpers import count_objects, padded_bounds, released
 from ._parity import allclose_excess, assert_parity, rel_l2
+from .conftest import GL_SIZE
 
 pytestmark = pytest.mark.gl
-
-SIZE = 64
-
-
-@pytest.fixture(scope="module")
-def gl_context():
-    from render import create_context
-
-    try:
-        ctx = create_context()
-    except vlmfit.VlmfitError as exc:
-        pytest.skip(f"no OpenGL 4.3 context: {exc}")
-    yield ctx
-    ctx.release()
-
-
-@pytest.fixture
-def ctx(gl_context):
-    """The shared context, checked for GL errors before and after each test."""
-    assert gl_context.error == "GL_NO_ERROR"
-    yield gl_context
-    assert gl_context.error == "GL_NO_ERROR"
-
-
-@pytest.fixture
-def parity_out(request, tmp_path):
-    """Where failing parity checks write their images: `$VLMFIT_TEST_OUT/<test name>`,
-    else the test's `tmp_path`."""
-    root = os.environ.get("VLMFIT_TEST_OUT")
-    if not root:
-        return str(tmp_path)
-    return os.path.join(root, request.node.name.replace("/", "_"))
 
 
 def test_parity_failure_writes_images(tmp_path):
@@ -78,21 +48,6 @@ def test_parity_failure_writes_images(tmp_path):
             assert os.path.isfile(os.path.join(out, f"broken_{label}.{ext}"))
     err = vlmfit.read_image(os.path.join(out, "broken_error.exr"))
     assert err[1, 2, 0] == 1.0 and err[1, 2, 1] > 1e38 and err[0, 0].max() == 0.0
-
-
-@pytest.fixture(scope="module")
-def cornell_setup():
-    scene = vlmfit.load_scene("cornell", width=SIZE, height=SIZE)
-    vlm = vlmfit.cornell_vlm(scene)
-    view = vlmfit.scene_view(scene)
-    res = vlmfit.render_view(scene, vlm, view.camera, view.lights)
-    return scene, vlm, view, res
-
-
-def _padded_bounds(scene):
-    lo, hi = scene.bounds
-    pad = 1e-3 * float((hi - lo).max()) + 1e-6
-    return np.stack([lo - pad, hi + pad])
 
 
 def test_context_error_names_what_to_install():
@@ -166,8 +121,8 @@ def test_gbuffer_matches_ray_cast(ctx, cornell_setup, parity_out):
         r.set_vlm(vlm, radiance=res.radiance)
         r.render(indirect_only=True)
         g = r.read_gbuffer()
-    shape = (SIZE, SIZE, 3)
-    ids = gb.ids.reshape(SIZE, SIZE)
+    shape = (GL_SIZE, GL_SIZE, 3)
+    ids = gb.ids.reshape(GL_SIZE, GL_SIZE)
     assert_parity(parity_out, "ids", g["ids"].astype(np.float32), ids.astype(np.float32),
                   keep, mismatched=(int((g["ids"] != ids)[keep].sum()), 0))
     for name, tol in (("position", 2e-6), ("normal", 1e-6), ("albedo", 1e-7)):
@@ -183,7 +138,7 @@ def test_indirect_parity_dense(ctx, cornell_setup, parity_out):
     keep = ~res.gbuffer.edge_mask()
     img = render_frame(scene, vlm, view.camera, view.lights, indirect_only=True,
                        radiance=res.radiance, ctx=ctx)
-    assert img.shape == (SIZE, SIZE, 3) and img.dtype == np.float32
+    assert img.shape == (GL_SIZE, GL_SIZE, 3) and img.dtype == np.float32
     assert_parity(parity_out, "indirect", img, res.indirect, keep,
                   rel_l2=(rel_l2(img, res.indirect, keep), 1e-4))
 
@@ -193,7 +148,7 @@ def test_indirect_parity_grid(ctx, cornell_setup, parity_out):
 
     scene, vlm, view, res = cornell_setup
     grid = vlmfit.build_grid(vlm, resolution=(6, 6, 6), capacity=48, range=4.0,
-                             bounds=_padded_bounds(scene))
+                             bounds=padded_bounds(scene))
     ref = vlmfit.render_view(scene, vlm, view.camera, view.lights, grid=grid,
                              gbuffer=res.gbuffer, indirect_only=True)
     keep = ~res.gbuffer.edge_mask()
@@ -228,179 +183,6 @@ def test_gpu_phase1_matches_jax(ctx, cornell_setup, parity_out):
                   rel_l2=(rel_l2(shadowed, want, np.ones(len(want), bool)), 0.05))
 
 
-@pytest.fixture(scope="module")
-def shadowed_setup(cornell_setup):
-    """The JAX shadowed model (phase-1 quadrature 2, ray-traced indirect shadows),
-    indirect only, on the seed setup's G-buffer."""
-    scene, vlm, view, res = cornell_setup
-    ref = vlmfit.render_view(scene, vlm, view.camera, view.lights, gbuffer=res.gbuffer,
-                             indirect_only=True, model="shadowed")
-    return scene, vlm, view, ref
-
-
-def _robust_errors(img, ref, mask):
-    """Relative L2 over `mask`, and the 99th percentile of the per-pixel max-channel
-    error relative to the image's maximum."""
-    err = np.abs(img - ref).max(-1)[mask] / np.abs(ref).max()
-    return rel_l2(img, ref, mask), float(np.percentile(err, 99))
-
-
-# measured on llvmpipe (Cornell box, 64^2): exact rays rel L2 1.4e-6, p99 1.4e-6;
-# hemicubes (R = 128) rel L2 5.1e-3, p99 9.0e-3
-SHADOWED_TOLERANCES = {"exact": (1e-5, 1e-5), "hemicube": (1e-2, 2e-2)}
-
-
-@pytest.mark.parametrize("method", ["exact", "hemicube"])
-def test_shadowed_indirect_parity_dense_and_grid(ctx, shadowed_setup, parity_out, method):
-    """Indirect shadows in GL vs ray casting (vlmfit.vlm_occlusion), with the JAX model's
-    phase 1 uploaded, on the Cornell box (60 faces x 4 samples, 64^2 pixels away from
-    edges), dense and grid alike: relative L2 and the 99th-percentile pixel error (of
-    the image maximum). `exact` casts the same rays on the GPU, so it matches to float32
-    round-off; `hemicube` (distance maps) differs where a ray passes within about a
-    texel of an occluder's silhouette, with tolerances well below the seed model's gap
-    to the shadowed one (checked too)."""
-    from render import render_frame
-
-    l2_tol, p99_tol = SHADOWED_TOLERANCES[method]
-    scene, vlm, view, ref = shadowed_setup
-    keep = ~ref.gbuffer.edge_mask()
-    img = render_frame(scene, vlm, view.camera, view.lights, indirect_only=True,
-                       radiance=ref.radiance, ctx=ctx, model="shadowed",
-                       vlm_shadow_method=method)
-    l2, p99 = _robust_errors(img, ref.indirect, keep)
-    print(f"shadowed indirect ({method}), dense: rel L2 {l2:.2e}, p99 {p99:.2e}")
-    assert_parity(parity_out, f"shadowed_{method}", img, ref.indirect, keep,
-                  rel_l2=(l2, l2_tol), p99=(p99, p99_tol))
-    seed = render_frame(scene, vlm, view.camera, view.lights, indirect_only=True,
-                        radiance=ref.radiance, ctx=ctx)
-    assert rel_l2(seed, ref.indirect, keep) > 0.1  # the shadows matter here
-    grid = vlmfit.build_grid(vlm, resolution=(6, 6, 6), capacity=48, range=4.0,
-                             bounds=_padded_bounds(scene))
-    ref_g = vlmfit.render_view(scene, vlm, view.camera, view.lights, grid=grid,
-                               gbuffer=ref.gbuffer, indirect_only=True, model="shadowed")
-    img_g = render_frame(scene, vlm, view.camera, view.lights, grid=grid,
-                         indirect_only=True, radiance=ref_g.radiance, ctx=ctx,
-                         model="shadowed", vlm_shadow_method=method)
-    l2, p99 = _robust_errors(img_g, ref_g.indirect, keep)
-    print(f"shadowed indirect ({method}), grid: rel L2 {l2:.2e}, p99 {p99:.2e}")
-    assert_parity(parity_out, f"shadowed_grid_{method}", img_g, ref_g.indirect, keep,
-                  rel_l2=(l2, l2_tol), p99=(p99, p99_tol))
-
-
-def test_exact_shadows_by_default_for_small_scenes(ctx, cornell_setup):
-    """`auto` traces exact rays for a small scene (no hemicube pass, no atlas) and
-    hemicubes beyond EXACT_MAX_TRIANGLES; an unknown method is a one-line error."""
-    from render import Renderer
-    from render._scene_rays import EXACT_MAX_TRIANGLES, resolve_method, scene_ray_rows
-
-    scene, vlm, view, res = cornell_setup
-    with Renderer(scene, view.camera, view.lights, ctx=ctx, model="shadowed") as r:
-        assert r.vlm_shadow_method == "exact"
-        r.set_vlm(vlm, radiance=res.radiance)
-        r.render(indirect_only=True, timings=True)
-        assert "vlm_shadows" not in r.timings and r.vlm_shadow_bytes == 0
-        assert not r.hemicubes_compiled
-    assert resolve_method("auto", EXACT_MAX_TRIANGLES + 1) == "hemicube"
-    with pytest.raises(vlmfit.VlmfitError, match="vlm_shadow_method must be one of") as exc:
-        Renderer(scene, view.camera, view.lights, ctx=ctx, vlm_shadow_method="bvh")
-    assert "\n" not in str(exc.value)
-    # the BVH's boxes hold every triangle once, each inside its box
-    rows, boxes, origin = scene_ray_rows(scene.triangles, scene.ids)
-    v0 = rows.reshape(-1, 3, 4)[:, 0, :3]
-    tri = np.stack([v0, v0 + rows.reshape(-1, 3, 4)[:, 1, :3],
-                    v0 + rows.reshape(-1, 3, 4)[:, 2, :3]], 1)
-    boxes = boxes.reshape(-1, 2, 4)
-    counts = boxes[:, 1, 3].astype(int)
-    firsts = boxes[:, 0, 3].astype(int)
-    assert counts.sum() == len(scene.triangles)
-    assert np.array_equal(np.sort(np.concatenate([np.arange(f, f + c)
-                                                  for f, c in zip(firsts, counts)])),
-                          np.arange(len(scene.triangles)))
-    for (lo, hi), f, c in zip(boxes[:, :, :3], firsts, counts):
-        pts = tri[f:f + c].reshape(-1, 3)
-        assert np.all(pts >= lo) and np.all(pts <= hi)
-    want = np.sort((np.asarray(scene.triangles, np.float64) - origin).reshape(-1, 9), 0)
-    np.testing.assert_allclose(np.sort(tri.reshape(-1, 9), 0), want, atol=1e-6)
-
-
-def test_gpu_phase1_quadrature_matches_jax(ctx, shadowed_setup, parity_out):
-    """Phase 1 averaged over 4 samples per face on the GPU vs
-    vlmfit.vlm_face_radiance(quadrature=2): exact without shadows; with shadow maps
-    (vs shadow rays) most faces agree to 1e-4, the rest differ where a sample sits near
-    a shadow boundary."""
-    from render import Renderer
-
-    scene, vlm, view, ref = shadowed_setup
-    with Renderer(scene, view.camera, view.lights, ctx=ctx, model="shadowed") as r:
-        r.set_vlm(vlm)
-        r.render(indirect_only=True, shadows=False)
-        unshadowed = r.radiance()
-        r.render(indirect_only=True, shadows=True)
-        shadowed = r.radiance()
-    want = np.asarray(vlmfit.vlm_face_radiance(scene, vlm, view.lights, shadows=False,
-                                               quadrature=2))
-    assert_parity(parity_out, "radiance_unshadowed", unshadowed[None], want[None],
-                  allclose_excess=(allclose_excess(unshadowed, want, rtol=1e-5), 1e-7))
-    want = ref.radiance
-    agree = np.all(np.isclose(shadowed, want, rtol=1e-4, atol=1e-6), axis=1)
-    assert_parity(parity_out, "radiance_shadowed", shadowed[None], want[None],
-                  faces_disagreeing=(1.0 - agree.mean(), 0.1),
-                  rel_l2=(rel_l2(shadowed, want, np.ones(len(want), bool)), 0.03))
-
-
-def test_model_switch_memory_limit_and_release(ctx, cornell_setup):
-    """The seed model runs no hemicube pass; set_model / set_vlm switch and re-render
-    the hemicubes; the memory limit picks a smaller hemicube, then refuses in one line;
-    every GL object is released."""
-    from render import Renderer, hemicube_bytes, render_frame
-
-    scene, vlm, view, res = cornell_setup
-    seed = render_frame(scene, vlm, view.camera, view.lights, radiance=res.radiance, ctx=ctx)
-    made, names = _count_objects(ctx)
-    try:
-        with Renderer(scene, view.camera, view.lights, ctx=ctx,
-                      vlm_shadow_method="hemicube") as r:
-            r.set_vlm(vlm, radiance=res.radiance)
-            r.render(timings=True)
-            assert "vlm_shadows" not in r.timings and not r.hemicubes_compiled
-            np.testing.assert_array_equal(r.read(), seed)
-            r.set_model("shadowed")
-            r.set_radiance(res.radiance)
-            r.render(timings=True)
-            assert "vlm_shadows" in r.timings
-            assert r.vlm_shadow_bytes == hemicube_bytes(vlm.num_faces, 4, 128)
-            shadowed = r.read()
-            ind = r.read("indirect")
-            assert rel_l2(ind, r.read("combined") - r.read("direct"), ind.sum(-1) >= 0) < 1e-6
-            assert np.abs(shadowed - seed).max() > 0.01
-            r.render()  # cached hemicubes: same image
-            np.testing.assert_array_equal(r.read(), shadowed)
-            r.set_vlm(vlm, radiance=res.radiance)  # a new VLM upload re-renders them
-            r.render(timings=True)
-            assert "vlm_shadows" in r.timings
-            np.testing.assert_array_equal(r.read(), shadowed)
-            r.set_model("seed")
-            r.set_radiance(res.radiance)
-            r.render()
-            np.testing.assert_array_equal(r.read(), seed)
-        live = [o for o in made if not _released(o)]
-        assert not live, f"{len(live)} GL objects not released: {live[:5]}"
-    finally:
-        for name in names:
-            delattr(ctx, name)
-    # a budget of the 64^2 hemicubes' bytes: 128^2 does not fit, 64^2 does
-    budget = hemicube_bytes(vlm.num_faces, 4, 64)
-    with Renderer(scene, view.camera, view.lights, ctx=ctx, model="shadowed",
-                  max_vlm_shadow_bytes=budget, vlm_shadow_method="hemicube") as r:
-        r.set_vlm(vlm)
-        assert r.hemi_size == 64
-    with Renderer(scene, view.camera, view.lights, ctx=ctx, model="shadowed",
-                  max_vlm_shadow_bytes=budget // 8, vlm_shadow_method="hemicube") as r:
-        with pytest.raises(vlmfit.VlmfitError, match="use the seed model") as exc:
-            r.set_vlm(vlm)
-        assert "\n" not in str(exc.value)
-
-
 def test_display_wireframe_follows_each_upload(ctx, cornell_setup):
     """The wireframe overlay shows the VLM uploaded last, also when that VLM has the id
     of the one drawn before (a reloaded VLM can take a freed one's place in memory):
@@ -410,7 +192,7 @@ def test_display_wireframe_follows_each_upload(ctx, cornell_setup):
     scene, vlm, view, res = cornell_setup
     held = vlmfit.VLM(vlm.vertices, vlm.faces, vlm.colors, vlm.ids)
     bound = ctx.fbo if ctx.fbo is not None else ctx.detect_framebuffer(0)
-    tex = ctx.texture((SIZE, SIZE), 4, dtype="f4")
+    tex = ctx.texture((GL_SIZE, GL_SIZE), 4, dtype="f4")
     fbo = ctx.framebuffer([tex])
     displays = [Display(ctx), Display(ctx)]
 
@@ -418,7 +200,7 @@ def test_display_wireframe_follows_each_upload(ctx, cornell_setup):
         fbo.clear(0.0, 0.0, 0.0, 0.0)
         display.draw_wireframe(r, fbo)
         return np.frombuffer(fbo.read(components=4, dtype="f4"), np.float32).reshape(
-            SIZE, SIZE, 4)[..., 3] > 0
+            GL_SIZE, GL_SIZE, 4)[..., 3] > 0
 
     try:
         with Renderer(scene, view.camera, view.lights, ctx=ctx) as r:
@@ -544,36 +326,11 @@ def test_cli_backends_agree(tmp_path, cornell_setup, parity_out, capsys):
     assert "--gl-phase1" in capsys.readouterr().err
 
 
-def _count_objects(ctx):
-    """Wrap the context's factories so that every GL object made is recorded."""
-    made = []
-    names = ("buffer", "texture", "depth_texture", "renderbuffer", "depth_renderbuffer",
-             "framebuffer", "program", "compute_shader", "vertex_array", "sampler", "query")
-
-    def wrap(name):
-        orig = getattr(type(ctx), name)
-
-        def factory(*args, **kwargs):
-            obj = orig(ctx, *args, **kwargs)
-            made.append(obj)
-            return obj
-
-        return factory
-
-    for name in names:
-        setattr(ctx, name, wrap(name))
-    return made, names
-
-
-def _released(obj):
-    return type(obj.mglo).__name__ == "InvalidObject"
-
-
 def test_no_leaks_over_100_renders(ctx, cornell_setup):
     from render import Renderer, render_frame
 
     scene, vlm, view, res = cornell_setup
-    made, names = _count_objects(ctx)
+    made, names = count_objects(ctx)
     try:
         rss = []
         r = Renderer(scene, view.camera, view.lights, ctx=ctx, shadow_size=128)
@@ -593,7 +350,7 @@ def test_no_leaks_over_100_renders(ctx, cornell_setup):
         r.release()
         for _ in range(3):
             render_frame(scene, vlm, view.camera, view.lights, radiance=res.radiance, ctx=ctx)
-        live = [o for o in made if not _released(o)]
+        live = [o for o in made if not released(o)]
         assert not live, f"{len(live)} GL objects not released: {live[:5]}"
         assert rss[1] - rss[0] < 64 * 1024, f"max RSS grew by {(rss[1] - rss[0]) / 1024} MB"
     finally:
@@ -615,7 +372,7 @@ def test_large_scene_renders(ctx, parity_out):
     scene = vlmfit.load_scene(SPONZA, width=96, height=54)
     vlm = make_sponza_vlm(scene, 200)
     grid = vlmfit.build_grid(vlm, resolution=(10, 10, 10), capacity=16, range=2.5,
-                             bounds=_padded_bounds(scene))
+                             bounds=padded_bounds(scene))
     cam = bench_camera(96, 54)  # inside the atrium
     with Renderer(scene, cam, scene.lights, ctx=ctx) as r:
         r.set_vlm(vlm, grid=grid)
@@ -634,73 +391,3 @@ def test_large_scene_renders(ctx, parity_out):
 
 # the real-scene model, and one with finer phase-1 spacing: ragged per-face orders (2 and
 # 3) on the Cornell box, whose faces are all order 1 at the real model's 0.5 m
-RAGGED_MODEL = vlmfit.ShadingModel(quadrature=1, indirect_shadows=True, phase1_spacing=0.15,
-                                   exclusion="visibility")
-
-
-@pytest.mark.parametrize("model", [vlmfit.REAL_SCENE_MODEL, RAGGED_MODEL],
-                         ids=["real", "ragged"])
-def test_real_model_parity_exact(ctx, cornell_setup, parity_out, model):
-    """The real-scene model in GL (exact rays, no id test, phase 1 of per-face sample
-    orders computed by the renderer with the JAX model) vs the JAX model, dense and
-    grid: the shadowed exact parity's tolerance (1e-5 relative L2 away from edges)."""
-    from render import Renderer
-
-    scene, vlm, view, res = cornell_setup
-    orders = model.phase1_orders(vlm.triangles)
-    assert model is vlmfit.REAL_SCENE_MODEL or len(np.unique(orders)) > 1
-    keep = ~res.gbuffer.edge_mask()
-    grid = vlmfit.build_grid(vlm, resolution=(6, 6, 6), capacity=48, range=4.0,
-                             bounds=_padded_bounds(scene))
-    with Renderer(scene, view.camera, view.lights, ctx=ctx, model=model) as r:
-        assert r.vlm_shadow_method == "exact"
-        for name, g in (("dense", None), ("grid", grid)):
-            ref = vlmfit.render_view(scene, vlm, view.camera, view.lights, grid=g,
-                                     gbuffer=res.gbuffer, indirect_only=True, model=model)
-            r.set_vlm(vlm, grid=g)  # phase 1 not uploaded: the renderer computes it
-            r.render(indirect_only=True)
-            np.testing.assert_allclose(r.radiance(), ref.radiance, rtol=1e-5, atol=1e-7)
-            img = r.read("indirect")
-            l2, p99 = _robust_errors(img, ref.indirect, keep)
-            print(f"{model.name} indirect (exact), {name}: rel L2 {l2:.2e}, p99 {p99:.2e}")
-            assert_parity(parity_out, f"real_{name}", img, ref.indirect, keep,
-                          rel_l2=(l2, 1e-5), p99=(p99, 1e-5))
-    if model is RAGGED_MODEL:  # the orders matter: centroid phase 1 is another image
-        centroid = vlmfit.ShadingModel(quadrature=1, indirect_shadows=True,
-                                       exclusion="visibility")
-        other = vlmfit.render_view(scene, vlm, view.camera, view.lights, gbuffer=res.gbuffer,
-                                   indirect_only=True, model=centroid)
-        assert rel_l2(other.indirect, ref.indirect, keep) > 1e-3
-
-
-def test_exclusion_by_visibility_turns_the_id_test_off(ctx, cornell_setup, parity_out):
-    """The Cornell box as one object (one id for every scene face and VLM face): with
-    exclusion by id no receiver gets VLM light, by visibility the image is the real
-    model's on the seven-object box. GL matches JAX for both."""
-    import dataclasses
-
-    from render import render_frame
-
-    scene, vlm, view, res = cornell_setup
-    room = dataclasses.replace(scene, ids=np.zeros(scene.num_triangles, np.int32),
-                               names=("room",))
-    one_id = vlmfit.VLM(vlm.vertices, vlm.faces, vlm.colors, np.zeros(vlm.num_faces))
-    by_id = vlmfit.ShadingModel(quadrature=1, indirect_shadows=True, phase1_spacing=0.5,
-                                exclusion="id")
-    keep = ~res.gbuffer.edge_mask()
-    imgs = {}
-    for model in (by_id, vlmfit.REAL_SCENE_MODEL):
-        ref = vlmfit.render_view(room, one_id, view.camera, view.lights, indirect_only=True,
-                                 model=model)
-        img = render_frame(room, one_id, view.camera, view.lights, indirect_only=True,
-                           radiance=ref.radiance, ctx=ctx, model=model)
-        if model is by_id:
-            assert np.all(img[keep] == 0.0) and np.all(ref.indirect[keep] == 0.0)
-        else:
-            assert_parity(parity_out, "exclusion_visibility", img, ref.indirect, keep,
-                          rel_l2=(rel_l2(img, ref.indirect, keep), 1e-5))
-        imgs[model.exclusion] = img
-    seven = vlmfit.render_view(scene, vlm, view.camera, view.lights, gbuffer=res.gbuffer,
-                               indirect_only=True, model=vlmfit.REAL_SCENE_MODEL).indirect
-    print(f"one object vs seven: rel L2 {rel_l2(imgs['visibility'], seven, keep):.2e}")
-    assert rel_l2(imgs["visibility"], seven, keep) < 1e-5
