@@ -27,8 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from vlmfit import face_irradiance as vlmfit_face_irradiance
-from vlmfit import form_factor_components, lights_irradiance, unit_normals
-from vlmfit._face_samples import ragged_samples
+from vlmfit import form_factor_components, lights_irradiance, ragged_samples, unit_normals
 
 
 class Receivers(eqx.Module):

@@ -26,8 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import vlmfit
-from vlmfit import VlmfitError
-from vlmfit._shading_model import no_shared_id
+from vlmfit import VlmfitError, no_shared_id
 
 from ._model import RaggedPhase1, Receivers, color_design, face_irradiance, vlm_indirect
 from ._params import Parameterisation
