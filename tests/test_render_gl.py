@@ -24,7 +24,7 @@ import pytest
 
 import vlmfit
 
-from ._gl_helpers import count_objects, padded_bounds, released
+from ._gl_helpers import assert_phase1_parity, count_objects, padded_bounds, released
 from ._parity import allclose_excess, assert_parity, rel_l2
 from .conftest import GL_SIZE
 
@@ -173,14 +173,7 @@ def test_gpu_phase1_matches_jax(ctx, cornell_setup, parity_out):
         r.render(indirect_only=True, shadows=True)
         shadowed = r.radiance()
     want = np.asarray(vlmfit.vlm_face_radiance(scene, vlm, view.lights, shadows=False))
-    assert_parity(parity_out, "radiance_unshadowed", unshadowed[None], want[None],
-                  allclose_excess=(allclose_excess(unshadowed, want, rtol=1e-5), 1e-7))
-    want = res.radiance
-    # shadow maps vs shadow rays: the same faces are lit except near shadow boundaries
-    agree = np.all(np.isclose(shadowed, want, rtol=1e-4, atol=1e-6), axis=1)
-    assert_parity(parity_out, "radiance_shadowed", shadowed[None], want[None],
-                  faces_disagreeing=(1.0 - agree.mean(), 0.1),
-                  rel_l2=(rel_l2(shadowed, want, np.ones(len(want), bool)), 0.05))
+    assert_phase1_parity(parity_out, unshadowed, shadowed, want, res.radiance, 0.05)
 
 
 def test_display_wireframe_follows_each_upload(ctx, cornell_setup):

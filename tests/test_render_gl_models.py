@@ -11,8 +11,8 @@ import pytest
 
 import vlmfit
 
-from ._gl_helpers import count_objects, padded_bounds, released
-from ._parity import allclose_excess, assert_parity, rel_l2
+from ._gl_helpers import assert_phase1_parity, count_objects, padded_bounds, released
+from ._parity import assert_parity, rel_l2
 
 pytestmark = pytest.mark.gl
 
@@ -127,13 +127,7 @@ def test_gpu_phase1_quadrature_matches_jax(ctx, shadowed_setup, parity_out):
         shadowed = r.radiance()
     want = np.asarray(vlmfit.vlm_face_radiance(scene, vlm, view.lights, shadows=False,
                                                quadrature=2))
-    assert_parity(parity_out, "radiance_unshadowed", unshadowed[None], want[None],
-                  allclose_excess=(allclose_excess(unshadowed, want, rtol=1e-5), 1e-7))
-    want = ref.radiance
-    agree = np.all(np.isclose(shadowed, want, rtol=1e-4, atol=1e-6), axis=1)
-    assert_parity(parity_out, "radiance_shadowed", shadowed[None], want[None],
-                  faces_disagreeing=(1.0 - agree.mean(), 0.1),
-                  rel_l2=(rel_l2(shadowed, want, np.ones(len(want), bool)), 0.03))
+    assert_phase1_parity(parity_out, unshadowed, shadowed, want, ref.radiance, 0.03)
 
 
 def test_model_switch_memory_limit_and_release(ctx, cornell_setup):
