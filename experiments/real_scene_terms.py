@@ -276,11 +276,17 @@ def run_ff(key, scene, gb, lights, stride, imgs, ref):
     """The form-factor rows (module docstring) on every `stride`-th pixel."""
     import jax
 
-    from vlmfit import REAL_SCENE_MODEL, shade_indirect, vlm_face_radiance, vlm_from_scene
+    from vlmfit import (
+        REAL_SCENE_MODEL,
+        no_shared_id,
+        shade_indirect,
+        vlm_face_radiance,
+        vlm_from_scene,
+    )
 
     sg, sl = strided(gb, stride)
     p, n, a, ids = sg.covered()
-    none = np.full_like(ids, -1)
+    none = np.full_like(ids, no_shared_id(ids))  # an id no VLM face has: nothing excluded
     shade = jax.jit(shade_indirect)
     ref_s = ref[sl]
     rows = []

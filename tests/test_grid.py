@@ -237,3 +237,19 @@ def test_grid_for_another_vlm_is_rejected():
     rad = vlmfit.vlm_radiance(vlm, scene.lights)
     with pytest.raises(vlmfit.VlmfitError, match="rebuild"):
         vlmfit.shade_indirect(p, n, np.ones((2, 3)), np.zeros(2, np.int32), vlm, rad, grid=grid)
+
+
+def test_energy_loss_counts_merged_faces(cornell):
+    """With no receiver ids given nothing is excluded, also faces merged across objects
+    (id -1, from generation): relabelling every face -1 leaves the
+    losses as they were (the old default, -1 for every receiver, excluded them all)."""
+    scene, vlm = cornell
+    p, nrm, _, _ = _receivers(scene, 1, seed=2)
+    g = vlmfit.build_grid(vlm, (6, 6, 6), 16, 2.0, bounds=scene.bounds)
+    merged = vlmfit.VLM(vlm.vertices, vlm.faces, vlm.colors,
+                        jnp.full_like(vlm.ids, -1))
+    a = vlmfit.grid_energy_loss(vlm, g, p, nrm)
+    b = vlmfit.grid_energy_loss(merged, g, p, nrm)
+    assert 0 < a.relative < 1
+    np.testing.assert_allclose(b.relative, a.relative, rtol=1e-5, atol=1e-7)
+    np.testing.assert_allclose(b.per_point, a.per_point, rtol=1e-5, atol=1e-6)

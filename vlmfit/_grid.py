@@ -33,6 +33,7 @@ import numpy as np
 
 from . import _grid_build as gb
 from ._errors import VlmfitError
+from ._shading_model import no_shared_id
 
 logger = logging.getLogger(__name__)
 
@@ -324,7 +325,9 @@ def grid_energy_loss(vlm, grid, points, normals, radiance=None, ids=None,
     points = jnp.asarray(points, jnp.float32)
     normals = jnp.asarray(normals, jnp.float32)
     radiance = vlm.colors if radiance is None else jnp.asarray(radiance, jnp.float32)
-    ids = jnp.full((points.shape[0],), -1, jnp.int32) if ids is None else jnp.asarray(ids)
+    if ids is None:  # an id no VLM face has (merged faces have -1): nothing excluded
+        ids = jnp.full((points.shape[0],), no_shared_id(vlm.ids), jnp.int32)
+    ids = jnp.asarray(ids)
     dense = _dense_energy(vlm, points, normals, radiance, ids) if _dense is None else _dense
     ones = jnp.ones((points.shape[0], 3), jnp.float32)
     got = np.asarray(shade_indirect(points, normals, ones, ids, vlm, radiance, grid=grid))
@@ -364,7 +367,8 @@ def suggest_grid(vlm, points, normals, tolerance: float = 0.01, resolution=(32, 
     points = jnp.asarray(points, jnp.float32)
     normals = jnp.asarray(normals, jnp.float32)
     rad = vlm.colors if radiance is None else jnp.asarray(radiance, jnp.float32)
-    ids_j = jnp.full((points.shape[0],), -1, jnp.int32) if ids is None else jnp.asarray(ids)
+    ids_j = jnp.asarray(ids) if ids is not None else jnp.full(
+        (points.shape[0],), no_shared_id(vlm.ids), jnp.int32)  # nothing excluded
     dense = _dense_energy(vlm, points, normals, rad, ids_j)
     caps = sorted(int(c) for c in capacities)
     curve, best = [], None
