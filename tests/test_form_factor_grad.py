@@ -3,7 +3,8 @@
 Paths: `vlmfit.form_factor`'s custom VJP and `form_factor_components`' custom JVP
 (forward mode, `linearize`, vmapped coordinate tangents as optim/_model.py uses them,
 reverse mode by transposition), each through the compiled CPU kernel (float32) and
-the JAX adjoint sweep (float64, or float32 with the kernel disabled). Truth: JAX's own
+the JAX adjoint sweep (float64 and float32, called by its mode: without the kernel the public
+functions fall back to plain autodiff). Truth: JAX's own
 autodiff of the same kernel formula in float64 (`_dense_autodiff`,
 `form_factor_components_autodiff`); finite differences and the singular configurations
 are in tests/test_form_factor.py.
@@ -140,10 +141,13 @@ def test_forward_mode_linearize_and_coordinate_jvp(dtype, use_kernel):
         pp = tuple(p32[:, k:k + 1] for k in range(3))
         nn = tuple(n32[:, k:k + 1] for k in range(3))
         a, b, c = (tuple(t[None, :, v, k] for k in range(3)) for v in range(3))
-        return vlmfit.form_factor_components(pp, nn, a, b, c)
+        if use_kernel:
+            return vlmfit.form_factor_components(pp, nn, a, b, c)
+        # the custom JVP through the JAX adjoint sweep (the public path falls back to
+        # plain autodiff without the kernel, which would compare autodiff with itself)
+        return ff._form_factor_soa(pp, nn, a, b, c, "sweep")
 
-    ctx = native.disabled() if not use_kernel else jax.enable_x64(dtype == np.float64)
-    with ctx, jax.enable_x64(dtype == np.float64):
+    with jax.enable_x64(dtype == np.float64):
         f, d = jax.jit(lambda t: coordinate_jvp(comps, t))(t32)
         y, lin = jax.linearize(comps, t32)
         dt = rng.normal(size=tri.shape).astype(dtype)
