@@ -128,15 +128,16 @@ def time_build(fn, repeats: int, long_s: float = 10.0):
 
 
 def time_seed_full(vlm, res, capacity, rng, bounds):
-    """One whole-grid run of the seed builder, its kernel compiled ahead (untimed, as
-    the fast builder's warm-up build is): what `build_grid(method="seed")` does, timed
-    from its light parameters to its numpy lists."""
+    """One whole-grid run of the seed builder's kernel, compiled ahead (untimed, as the
+    fast builder's warm-up build is), to its numpy lists; the light parameters, prepared
+    once per build, are timed on their own and added."""
     from vlmfit import seed_grid_kernel
 
-    run, _ = seed_grid_kernel(vlm, res, capacity, rng, bounds)
+    run, _, setup = seed_grid_kernel(vlm, res, capacity, rng, bounds)
     t0 = time.perf_counter()
     run()
-    return time.perf_counter() - t0
+    return time.perf_counter() - t0 + setup
+
 
 
 def time_seed(vlm, res, capacity, rng, bounds, repeats, max_pairs, full=False):
@@ -154,9 +155,11 @@ def time_seed(vlm, res, capacity, rng, bounds, repeats, max_pairs, full=False):
     # time the seed kernel on the first `sub` cells (whole cell chunks) and scale
     from vlmfit import seed_grid_kernel
 
-    run, sub_cells = seed_grid_kernel(vlm, res, capacity, rng, bounds, max_pairs=max_pairs)
+    # the kernel scales with the cells; the per-build setup is added once
+    run, sub_cells, setup = seed_grid_kernel(vlm, res, capacity, rng, bounds,
+                                             max_pairs=max_pairs)
     sub = time_build(run, repeats)
-    return sub * cells / sub_cells, True
+    return sub * cells / sub_cells + setup, True
 
 
 def bench(sizes, counts, capacity=32, rng=2.5, repeats=3, seed_max_pairs=1e8,
