@@ -206,8 +206,7 @@ def run_generate(scene, views, budget: int, out: str, settings: FitSettings, hel
                                "fit_rel_l2": b["rel_l2"], "start_psnr": a["psnr"],
                                "fit_psnr": b["psnr"]} for a, b in zip(hs, hf)]
     write_summary(os.path.join(out, "summary.json"), summary)
-    vlmfit.save_vlm(res.vlm, os.path.join(out, "vlm.ply"))
-    return summary, res
+    return summary, res  # run_fit's fit wrote the VLM to out/vlm.ply
 
 
 def run_evaluate(scene, vlm, views, spp: int = 1024, seed: int = 1000, model=DEFAULT_MODEL,

@@ -108,7 +108,7 @@ class ViewerResult:
     screenshot: str | None = None
 
 
-def _open_window(width: int, height: int, visible: bool = True):
+def _open_window(width: int, height: int):
     """`(glfw, window)`: a window with a current OpenGL 4.3 core context."""
     try:
         import glfw
@@ -122,7 +122,6 @@ def _open_window(width: int, height: int, visible: bool = True):
     glfw.window_hint(glfw.CONTEXT_VERSION_MINOR, 3)
     glfw.window_hint(glfw.OPENGL_PROFILE, glfw.OPENGL_CORE_PROFILE)
     glfw.window_hint(glfw.OPENGL_FORWARD_COMPAT, True)
-    glfw.window_hint(glfw.VISIBLE, visible)
     window = glfw.create_window(width, height, "vlmfit view", None, None)
     if not window:
         glfw.terminate()

@@ -156,7 +156,7 @@ def test_real_scene_model_is_named_and_serialised():
 def test_dense_vlm_meets_the_reference_on_sponza_with_the_real_scene_model():
     """Sponza, a small held-out view: the dense VLM (every face, split to 1 m, albedo
     colours, unfitted) under the real-scene model is within 0.10 of the one-bounce
-    reference; the seed's model is not (measured at 96x54: 0.059 and 0.37)."""
+    reference; the seed's model is not (above 0.25)."""
     import os
 
     path = vlmfit.scene_path("sponza-dabrovic", "sponza.obj")

@@ -42,10 +42,12 @@ How the kernel is made cheap (it is evaluated ~1e9 times per image):
   loops with several outputs, so in JAX the nine partials would be nine loops that
   each recompute the pair; on CPU (float32) both rules therefore call a compiled
   kernel (:mod:`vlmfit._form_factor_native`) that computes them in one pass per lit
-  pair (pairs with `F = 0` have zero partials and are skipped). Elsewhere (float64,
-  other platforms, no C++ compiler) derivatives are JAX's autodiff of the kernel (for
-  `form_factor` a VJP that recomputes it); the JAX sweep stays as the kernel's
-  reference (`native=False` in the private entry points).
+  pair (pairs with `F = 0` have zero partials and are skipped). Where the kernel was
+  built but the computation runs off the CPU, the partials come from the same
+  derivation written in JAX (the adjoint sweep); where it was not built (float64, no C++
+  compiler, `VLMFIT_NATIVE=0`), derivatives are JAX's autodiff of the kernel (for
+  `form_factor` a VJP that recomputes it). The sweep can also be asked for by its mode
+  (`native=False` in the private entry points), which the tests do.
 
 Every division and square root is guarded by the double-where idiom, so values and
 gradients stay finite for points on the triangle's plane, on an edge or a vertex,

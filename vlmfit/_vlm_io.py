@@ -1,4 +1,5 @@
-"""Reading and writing VLMs as PLY (Blender, MeshLab and Houdini open it).
+"""Reading and writing VLMs: PLY (Blender, MeshLab and Houdini open it), or glTF 2.0
+by extension (`.glb`/`.gltf`; the layout is in :mod:`vlmfit._vlm_gltf`).
 
 PLY layout (little-endian binary)::
 
