@@ -77,7 +77,8 @@ def main(argv=None):
     bar.close()
     rays = int(((idx < vlm.num_faces).sum()) * model.quadrature ** 2)
     ind = stage("phase 2", lambda: np.asarray(shade_indirect(p, n, a, i, vlm, rad,
-                                                             grid=grid, occlusion=occ)))
+                                                             grid=grid, occlusion=occ,
+                                                             occlusion_slots=True)))
     stage("direct", lambda: np.asarray(shade_direct(p, n, a, lights,
                                                     light_visibility(scene, p, n, lights))))
     total = sum(v for k, v in times.items() if k != "grid build")

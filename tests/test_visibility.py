@@ -154,7 +154,7 @@ def test_occlusion_for_candidate_pairs_matches_the_dense_occlusion():
     rad = vlmfit.vlm_face_radiance(s, vlm, s.lights, quadrature=2)  # the shadowed model's
     by_dense = vlmfit.shade_indirect(p, n, a, i, vlm, rad, grid=grid, occlusion=dense)
     by_pairs = vlmfit.shade_indirect(p, n, a, i, vlm, rad, grid=grid,
-                                     occlusion=jnp.asarray(pairs))
+                                     occlusion=jnp.asarray(pairs), occlusion_slots=True)
     np.testing.assert_allclose(np.asarray(by_pairs), np.asarray(by_dense), rtol=1e-5,
                                atol=1e-9)
     # render_view with a grid and the shadowed model casts only the candidates' rays
@@ -162,3 +162,26 @@ def test_occlusion_for_candidate_pairs_matches_the_dense_occlusion():
                            model="shadowed")
     np.testing.assert_allclose(r.indirect, gb.resolve(gb.scatter(np.asarray(by_dense))),
                                rtol=1e-5, atol=1e-9)
+
+
+def test_slot_occlusion_when_the_capacity_equals_the_face_count():
+    """A grid whose capacity equals the VLM's face count: per-slot occlusion (said so
+    with `occlusion_slots`) and per-face occlusion give the same image, though both are
+    (N, T) arrays."""
+    import jax.numpy as jnp
+
+    s = vlmfit.load_scene("cornell", width=10, height=10)
+    vlm = vlmfit.cornell_vlm(s)
+    p, n, a, i = vlmfit.render_gbuffer(s, s.camera).covered()
+    t = vlm.num_faces
+    grid = vlmfit.build_grid(vlm, resolution=(3, 3, 3), capacity=t, range=2.0,
+                             bounds=np.asarray(s.bounds, np.float32) + [[-1e-3], [1e-3]])
+    dense = vlmfit.vlm_occlusion(s, vlm, p, n)
+    slots = vlmfit.vlm_occlusion_pairs(s, vlm, p, n, np.asarray(grid.query(p)))
+    assert slots.shape == dense.shape and not np.array_equal(slots, dense)
+    rad = vlmfit.vlm_face_radiance(s, vlm, s.lights)
+    by_face = vlmfit.shade_indirect(p, n, a, i, vlm, rad, grid=grid, occlusion=dense)
+    by_slot = vlmfit.shade_indirect(p, n, a, i, vlm, rad, grid=grid,
+                                    occlusion=jnp.asarray(slots), occlusion_slots=True)
+    np.testing.assert_allclose(np.asarray(by_slot), np.asarray(by_face), rtol=1e-5,
+                               atol=1e-9)

@@ -45,7 +45,7 @@ def vlm_face_radiance(scene, vlm, lights, shadows: bool = True, quadrature: int 
     return vlm_radiance(vlm, lights, vis, quadrature, orders)
 
 
-_shade_indirect_jit = jax.jit(shade_indirect, static_argnames=("chunk_size",))
+_shade_indirect_jit = jax.jit(shade_indirect, static_argnames=("chunk_size", "occlusion_slots"))
 
 
 def render_view(scene, vlm, camera, lights=None, grid=None, shadows: bool = True,
@@ -78,15 +78,15 @@ def render_view(scene, vlm, camera, lights=None, grid=None, shadows: bool = True
         i = np.full_like(i, no_shared_id(vlm.ids))
     radiance = vlm_face_radiance(scene, vlm, lights, shadows, model.quadrature,
                                  model.phase1_orders(vlm.triangles))
-    occ = None
-    if model.indirect_shadows and grid is not None and grid.capacity < vlm.num_faces:
+    occ, slots = None, False
+    if model.indirect_shadows and grid is not None:
         # rays only for the receivers' candidates: N x K, not N x T
-        occ = vlm_occlusion_pairs(scene, vlm, p, n, np.asarray(grid.query(p)),
-                                  model.quadrature, progress=progress)
+        occ, slots = vlm_occlusion_pairs(scene, vlm, p, n, np.asarray(grid.query(p)),
+                                         model.quadrature, progress=progress), True
     elif model.indirect_shadows:
         occ = vlm_occlusion(scene, vlm, p, n, model.quadrature)
     ind = np.asarray(_shade_indirect_jit(p, n, a, i, vlm, radiance, grid=grid,
-                                         occlusion=occ))
+                                         occlusion=occ, occlusion_slots=slots))
     if indirect_only or not lights:
         d = np.zeros_like(ind)
     else:

@@ -169,7 +169,7 @@ def _grid_chunk(grid, triangles, radiance, vlm_ids, per_slot=False):
 
 
 def shade_indirect(points, normals, albedo, ids, vlm, radiance, grid=None, chunk_size=None,
-                   occlusion=None):
+                   occlusion=None, occlusion_slots: bool = False):
     """Phase 2: indirect diffuse light from the VLM at receivers.
 
     **Arguments:**
@@ -185,9 +185,10 @@ def shade_indirect(points, normals, albedo, ids, vlm, radiance, grid=None, chunk
     - `chunk_size`: receivers per chunk (default: about 2M receiver-light pairs).
     - `occlusion`: optional `(N, T)` in `[0, 1]` multiplying each form factor: the
       indirect shadows of :func:`vlmfit.vlm_occlusion` (`None`: the seed's model, VLM
-      light is not occluded). With a grid it may instead be `(N, capacity)`, one value
-      per candidate slot of `grid.query(points)`
-      (:func:`vlmfit._visibility.vlm_occlusion_pairs`: N x K rays, not N x T).
+      light is not occluded).
+    - `occlusion_slots`: with a grid, `occlusion` is `(N, capacity)` instead, one value
+      per candidate slot of `grid.query(points)` (:func:`vlmfit.vlm_occlusion_pairs`:
+      N x K rays, not N x T).
 
     **Returns:** `(N, 3)` outgoing radiance `albedo * sum_v L_v F_v(x)`, W/m^2/sr.
     """
@@ -205,21 +206,20 @@ def shade_indirect(points, normals, albedo, ids, vlm, radiance, grid=None, chunk
             raise VlmfitError(f"the grid was built for a VLM of {grid.sentinel} faces, this VLM "
                               f"has {triangles.shape[0]}: rebuild it (or combine_grids)")
         width = grid.capacity
-        per_slot = (occlusion is not None and np.shape(occlusion)[1:] == (grid.capacity,)
-                    and grid.capacity != triangles.shape[0])
-        fn = _grid_chunk(grid, triangles, radiance, vlm.ids, per_slot)
+        fn = _grid_chunk(grid, triangles, radiance, vlm.ids,
+                         occlusion is not None and occlusion_slots)
     if chunk_size is None:
         chunk_size = max(256, DEFAULT_PAIR_BUDGET // max(width, 1))
     arrays = (points, normals, albedo, ids)
     if occlusion is not None:
         occlusion = jnp.asarray(occlusion, jnp.float32)
-        shapes = [(points.shape[0], triangles.shape[0])]
-        if grid is not None:
-            shapes.append((points.shape[0], grid.capacity))
-        if occlusion.shape not in shapes:
+        if occlusion_slots and grid is None:
+            raise VlmfitError("occlusion_slots needs a grid (one value per candidate slot)")
+        want, what = (((points.shape[0], grid.capacity), "receivers, grid slots")
+                      if occlusion_slots else
+                      ((points.shape[0], triangles.shape[0]), "receivers, faces"))
+        if occlusion.shape != want:
             raise VlmfitError(f"occlusion has shape {tuple(occlusion.shape)}; expected "
-                              f"({points.shape[0]}, {triangles.shape[0]}) (receivers, faces)"
-                              + (f" or ({points.shape[0]}, {grid.capacity}) (receivers, "
-                                 "grid slots)" if grid is not None else ""))
+                              f"{want} ({what})")
         arrays = arrays + (occlusion,)
     return _map_chunks(fn, int(chunk_size), *arrays)
