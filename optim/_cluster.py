@@ -18,7 +18,7 @@ import heapq
 
 import numpy as np
 
-MERGED_ID = -1
+from vlmfit import MERGED_ID
 
 # feature weights: a unit of normal difference (about 60 degrees) counts like a tenth
 # of the scene's diagonal; albedo differences count like a twentieth per unit

@@ -86,6 +86,7 @@ from ._visibility import shadow_ray_visibility as shadow_ray_visibility
 from ._visibility import vlm_light_visibility as vlm_light_visibility
 from ._visibility import vlm_occlusion as vlm_occlusion
 from ._visibility import vlm_occlusion_pairs as vlm_occlusion_pairs
+from ._vlm import MERGED_ID as MERGED_ID
 from ._vlm import VLM as VLM
 from ._vlm import unit_normals as unit_normals
 from ._vlm_build import concat_vlms as concat_vlms

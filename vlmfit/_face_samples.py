@@ -27,6 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._errors import VlmfitError
+from ._vlm import MERGED_ID
 
 SHADOW_EPS = 1e-4  # metres: the lift of every shadow ray's start (vlmfit._visibility too)
 MAX_ORDER = 8
@@ -39,14 +40,7 @@ def sample_barycentrics(order: int) -> np.ndarray:
     m = int(order)
     if m < 1 or m > MAX_ORDER or m != order:
         raise VlmfitError(f"quadrature order must be an integer in 1..{MAX_ORDER}, got {order}")
-    pts = []
-    for i in range(m):
-        for j in range(m - i):
-            pts.append(((i + 1 / 3) / m, (j + 1 / 3) / m))
-            if i + j <= m - 2:
-                pts.append(((i + 2 / 3) / m, (j + 2 / 3) / m))
-    b = np.asarray(pts, np.float64)
-    out = np.stack([b[:, 0], b[:, 1], 1.0 - b[:, 0] - b[:, 1]], 1).astype(np.float32)
+    out = lattice_barycentrics(m).astype(np.float32)
     out.setflags(write=False)
     return out
 
@@ -90,7 +84,7 @@ def ragged_surface_points(scene, vlm, orders, max_offset: float = 0.05,
 def _lift_to_surface(scene, c, n, ids, max_offset, eps):
     t, prim = scene.ray_caster.intersect(c - 1e-6 * n, n)
     own = (prim >= 0) & (t <= max_offset)
-    own &= (scene.ids[np.maximum(prim, 0)] == ids) | (ids == -1)  # -1: merged, any object
+    own &= (scene.ids[np.maximum(prim, 0)] == ids) | (ids == MERGED_ID)  # any object
     t_own = np.where(own, t, 1e-6)  # t is inf for misses: keep inf * 0 out
     start = np.where(own[:, None], c + (t_own[:, None] - 1e-6) * n, c)
     return start + eps * n
@@ -99,7 +93,7 @@ def _lift_to_surface(scene, c, n, ids, max_offset, eps):
 @functools.cache
 def lattice_barycentrics(order: int) -> np.ndarray:
     """`(order^2, 3)` float64 barycentrics of the order-`order` lattice, any order >= 1
-    (the same points and ordering as :func:`sample_barycentrics`, without its cap)."""
+    (what :func:`sample_barycentrics` returns in float32 for orders up to its cap)."""
     m = int(order)
     if m < 1 or m != order:
         raise VlmfitError(f"lattice order must be a positive integer, got {order}")

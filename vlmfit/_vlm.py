@@ -19,6 +19,8 @@ import numpy as np
 
 from ._errors import VlmfitError
 
+MERGED_ID = -1  # the object id of a face that stands for several objects: excludes nothing
+
 
 def unit_normals(triangles):
     """`(T, 3)` unit emitting-side normals of `triangles (T, 3, 3)` (`(b - a) x (c - a)`
@@ -117,7 +119,7 @@ class VLM(eqx.Module):
             raise VlmfitError(f"{source}: face colours are not finite")
         if np.any(c < 0):
             raise VlmfitError(f"{source}: face colours must be non-negative")
-        if i.min() < -1 or (num_objects is not None and i.max() >= num_objects):
+        if i.min() < MERGED_ID or (num_objects is not None and i.max() >= num_objects):
             hi = "" if num_objects is None else f", the scene has {num_objects} objects"
             raise VlmfitError(f"{source}: object ids out of range [{i.min()}, {i.max()}]{hi}")
         return self
