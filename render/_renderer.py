@@ -114,7 +114,7 @@ class Renderer:
         self.vlm_upload = 0
         self.grid = None
         self._uploaded_radiance = None
-        self._jax_phase1 = None  # (shadows, radiance) of the JAX model's phase 1, or None
+        self._jax_phase1 = {}  # shadows -> radiance (T, 4) of the JAX model's phase 1
         self.num_faces = 0
         self.num_samples = 1
         self.timings = {}
@@ -233,7 +233,7 @@ class Renderer:
     def set_lights(self, lights):
         """Upload real lights (point, spot, directional) and lay out their shadow tiles."""
         self._atlas.set_lights(lights)
-        self._jax_phase1 = None
+        self._jax_phase1 = {}
 
     def set_vlm(self, vlm, grid=None, radiance=None):
         """Upload a VLM (triangles, ids, colours, the model's face samples and the real
@@ -256,7 +256,7 @@ class Renderer:
         self.vlm_upload = next(_UPLOADS)
         self.num_faces = t
         self.vlm_triangles = tri
-        self._jax_phase1 = None
+        self._jax_phase1 = {}
         self._hemicubes.size = hemi_size
         self._upload_samples()
         self.set_grid(grid)
@@ -276,7 +276,7 @@ class Renderer:
         if self.vlm is not None:
             self._hemicubes.size = self._choose_hemi_size(self.num_faces, model)
         old, self.model = self.model, model
-        self._jax_phase1 = None
+        self._jax_phase1 = {}
         if self.vlm is not None and old.quadrature != model.quadrature:
             self._upload_samples()
         self._hemicubes.valid = False
@@ -317,8 +317,9 @@ class Renderer:
 
     def _write_jax_phase1(self, shadows: bool):
         """Phase 1 of the JAX model (per-face sample orders, shadow rays) into binding 1,
-        computed again only when the VLM, lights, model or `shadows` changed."""
-        if self._jax_phase1 is None or self._jax_phase1[0] != shadows:
+        computed again only when the VLM, lights or model changed (kept for both values of
+        `shadows`, which the viewer toggles)."""
+        if shadows not in self._jax_phase1:
             from vlmfit import vlm_face_radiance
 
             rad = np.asarray(vlm_face_radiance(
@@ -326,8 +327,8 @@ class Renderer:
                 self.model.phase1_orders(self.vlm.triangles)), np.float32)
             r4 = np.zeros((max(self.num_faces, 1), 4), np.float32)
             r4[: self.num_faces, :3] = rad
-            self._jax_phase1 = (shadows, r4)
-        self._write("rad", self._jax_phase1[1])  # each frame: set_radiance may clear it
+            self._jax_phase1[shadows] = r4
+        self._write("rad", self._jax_phase1[shadows])  # each frame: set_radiance may clear it
 
     def set_grid(self, grid=None):
         """Upload a :class:`vlmfit.Grid` (its candidate lists), or `None` for all faces."""
@@ -403,8 +404,9 @@ class Renderer:
             raise VlmfitError("renderer: no VLM set (call set_vlm first)")
         ctx = self.ctx
         direct = direct and not indirect_only
-        need_shadows = shadows and self.lights and (
-            direct or (indirect and self._uploaded_radiance is None))
+        gpu_phase1 = (indirect and self._uploaded_radiance is None
+                      and not self.model.phase1_spacing)
+        need_shadows = shadows and self.lights and (direct or gpu_phase1)
         marks = [time.perf_counter()]
 
         def mark(name):
@@ -439,7 +441,7 @@ class Renderer:
         atlas.use(_ATLAS_UNIT)
         if indirect and self._uploaded_radiance is None and self.model.phase1_spacing:
             self._write_jax_phase1(bool(shadows))
-        elif indirect and self._uploaded_radiance is None:
+        elif gpu_phase1:
             prog = self.prog_phase1
             self._light_uniforms(prog, shadows, use_grid)
             prog.run(max(1, -(-self.num_faces // 64)))
