@@ -4,7 +4,7 @@
   frozen, colours through a softplus, frozen objects).
 - :class:`FitProblem`, :class:`TrainingView`, :class:`Priors`: residuals of the VLM's
   indirect light against targets in several views, plus priors.
-- :func:`fit`: optimistix Levenberg-Marquardt, Gauss-Newton, BFGS or Adam (optax),
+- :func:`fit`: optimistix Levenberg-Marquardt, Gauss-Newton, BFGS, L-BFGS or Adam (optax),
   driven step by step (per-step loss, checkpoints, resume, fallback, Ctrl-C safe).
 - :func:`fit_colors_linear`: the exact bounded linear colours-only stage.
 - :func:`generate_vlm`, :func:`render_references`, :func:`generate`: semi-automatic
@@ -38,6 +38,12 @@ from ._generate import generate_vlm as generate_vlm
 from ._generate import render_references as render_references
 from ._generate import search_budget as search_budget
 from ._generate import visible_faces as visible_faces
+from ._memory import MemoryEstimate as MemoryEstimate
+from ._memory import available_memory as available_memory
+from ._memory import check_fit_memory as check_fit_memory
+from ._memory import check_memory as check_memory
+from ._memory import estimate_fit_bytes as estimate_fit_bytes
+from ._memory import fit_memory_estimate as fit_memory_estimate
 from ._outputs import write_loss_curve as write_loss_curve
 from ._outputs import write_summary as write_summary
 from ._outputs import write_view_images as write_view_images
@@ -49,9 +55,11 @@ from ._problem import FitProblem as FitProblem
 from ._problem import TrainingView as TrainingView
 from ._solvers import SOLVERS as SOLVERS
 from ._solvers import make_solver as make_solver
+from ._solvers import scalable_solver as scalable_solver
 from ._workflow import FitSettings as FitSettings
 from ._workflow import fit_to_folder as fit_to_folder
 from ._workflow import load_targets as load_targets
+from ._workflow import preflight_generate as preflight_generate
 from ._workflow import run_evaluate as run_evaluate
 from ._workflow import run_fit as run_fit
 from ._workflow import run_generate as run_generate

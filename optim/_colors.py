@@ -1,12 +1,60 @@
 """The exact colours-only stage: for fixed geometry the VLM image is linear in the face
 colours, so the data term plus the colour priors (ridge towards the start colours,
 neighbour smoothness) is a bounded linear least-squares problem per colour channel,
-solved with `scipy.optimize.lsq_linear` under `colors >= 0`."""
+solved with `scipy.optimize.lsq_linear` under `colors >= 0`.
+
+The priors' rows are sparse (one entry per face for the ridge, two per neighbour pair
+for the smoothness), so the system is a sparse matrix of `N + T + pairs` rows: nothing
+`T x T` is built. Up to :data:`BVLS_MAX_FACES` free faces it is solved exactly by
+bounded-variable least squares (an active-set method on a dense copy); above, by
+scipy's trust-region reflective method with LSMR inner solves on the sparse matrix,
+whose memory is that of the matrix (`8 (N + 3 T) T`-ish bytes for a dense data block).
+"""
 
 from __future__ import annotations
 
 import numpy as np
+import scipy.sparse as sp
 from scipy.optimize import lsq_linear
+
+# up to this many free faces the bounded problem is solved by BVLS on a dense matrix
+BVLS_MAX_FACES = 400
+
+
+def color_system(a, b, c0, free, pairs, ridge: float, smooth: float):
+    """The bounded least-squares system of one channel: `(M, rhs)` with `M` a sparse
+    CSR matrix `(N + F + P, F)` over the `F` free faces and `rhs` its right side.
+
+    `a (N, T)`: the channel's data design (weighted), `b (N,)` its weighted target,
+    `c0 (T,)`: start colours (the ridge's pull, and the fixed faces' colours),
+    `free (T,)` bool, `pairs (P, 2)` int: neighbour faces, `ridge`, `smooth`: weights."""
+    a = np.asarray(a, np.float64)
+    t = len(c0)
+    fidx = np.flatnonzero(free)
+    rows = [sp.csr_matrix(a[:, free])]
+    rhs = [b - a[:, ~free] @ c0[~free]]
+    if ridge > 0:
+        rows.append(np.sqrt(ridge) * sp.identity(len(fidx), format="csr"))
+        rhs.append(np.sqrt(ridge) * c0[free])
+    if smooth > 0 and len(pairs):
+        pairs = np.asarray(pairs)
+        k = len(pairs)
+        d = sp.csr_matrix((np.r_[np.ones(k), -np.ones(k)],
+                           (np.r_[np.arange(k), np.arange(k)], np.r_[pairs[:, 0], pairs[:, 1]])),
+                          shape=(k, t))
+        rows.append(np.sqrt(smooth) * d[:, fidx])
+        rhs.append(-np.sqrt(smooth) * (d[:, ~free] @ c0[~free]))
+    return sp.vstack(rows, format="csr"), np.concatenate(rhs)
+
+
+def solve_bounded(m, rhs, max_color: float = np.inf, tol: float = 1e-10):
+    """`argmin |m x - rhs|^2` subject to `0 <= x <= max_color` (`m` sparse): BVLS on a
+    dense copy for up to :data:`BVLS_MAX_FACES` columns, else trust-region reflective
+    with LSMR. Returns scipy's `OptimizeResult`."""
+    if m.shape[1] <= BVLS_MAX_FACES:
+        return lsq_linear(m.toarray(), rhs, bounds=(0.0, max_color), method="bvls")
+    return lsq_linear(m, rhs, bounds=(0.0, max_color), method="trf", lsq_solver="lsmr",
+                      tol=tol, max_iter=200)
 
 
 def fit_colors_linear(problem, params, ridge: float | None = None, max_color: float = np.inf):
@@ -21,8 +69,10 @@ def fit_colors_linear(problem, params, ridge: float | None = None, max_color: fl
     - `max_color`: optional upper bound.
 
     **Returns:** `(params, info)`: parameters with the new raw colours, and a dict with
-    the data loss before/after and the solver status per channel.
+    the solver status per channel (`status`) and the method (`method`).
     """
+    import jax.numpy as jnp
+
     from ._params import inverse_softplus
 
     param = problem.param
@@ -35,28 +85,14 @@ def fit_colors_linear(problem, params, ridge: float | None = None, max_color: fl
     free = np.asarray(param._face_free)
     cur = np.asarray(param.face_colors(params), np.float64)
     pairs = np.asarray(problem._pairs)
-    t = c0.shape[0]
     out = cur.copy()
     status = []
     for c in range(3):
-        ac = a[:, c, :].astype(np.float64)
-        rows, rhs = [ac[:, free]], [b[:, c] - ac[:, ~free] @ c0[~free, c]]
-        if ridge > 0:
-            rows.append(np.sqrt(ridge) * np.eye(t)[free][:, free])
-            rhs.append(np.sqrt(ridge) * c0[free, c])
-        if smooth > 0 and len(pairs):
-            d = np.zeros((len(pairs), t))
-            d[np.arange(len(pairs)), pairs[:, 0]] = 1.0
-            d[np.arange(len(pairs)), pairs[:, 1]] = -1.0
-            rows.append(np.sqrt(smooth) * d[:, free])
-            rhs.append(-np.sqrt(smooth) * d[:, ~free] @ c0[~free, c])
-        res = lsq_linear(np.concatenate(rows), np.concatenate(rhs), bounds=(0.0, max_color),
-                         method="bvls" if free.sum() <= 400 else "trf")
-        out[free, c] = res.x
+        m, rhs = color_system(a[:, c, :], b[:, c], c0[:, c], free, pairs, ridge, smooth)
+        res = solve_bounded(m, rhs, max_color)
+        out[free, c] = np.clip(res.x, 0.0, max_color)
         status.append(int(res.status))
     new = dict(params)
-    new["colors"] = np.asarray(inverse_softplus(out))
-    import jax.numpy as jnp
-
-    new["colors"] = jnp.asarray(new["colors"])
-    return new, {"status": status}
+    new["colors"] = jnp.asarray(np.asarray(inverse_softplus(out)))
+    method = "bvls" if free.sum() <= BVLS_MAX_FACES else "trf-lsmr"
+    return new, {"status": status, "method": method}

@@ -36,7 +36,8 @@ import optimistix as optx
 import vlmfit
 
 from ._checkpoint import load_checkpoint, save_checkpoint
-from ._solvers import SOLVERS, make_solver
+from ._memory import check_fit_memory
+from ._solvers import SOLVERS, make_solver, scalable_solver
 
 log = logging.getLogger(__name__)
 
@@ -150,7 +151,7 @@ def fit(problem, solver: str = "bfgs", max_steps: int = 100, tol: float = 1e-5, 
         checkpoint_path: str | None = None, checkpoint_every: int = 10, resume: bool = False,
         fallback: str | None = "adam", learning_rate: float = 0.01, params: dict | None = None,
         vlm_path: str | None = None, colors_linear: bool = False,
-        divergence: float = 10.0) -> FitResult:
+        divergence: float = 10.0, check_memory: bool = True) -> FitResult:
     """Fit the problem's parameters.
 
     **Arguments:**
@@ -173,6 +174,12 @@ def fit(problem, solver: str = "bfgs", max_steps: int = 100, tol: float = 1e-5, 
       for the start geometry.
     - `divergence`: a loss above `divergence` x the best so far is a failure
       ("diverged"), e.g. a Gauss-Newton step far too large.
+    - `check_memory`: before the first step, estimate the bytes the fit needs
+      (:func:`optim.fit_memory_estimate`) and raise a one-line :class:`VlmfitError`
+      naming them if they exceed the memory available (:func:`optim.check_fit_memory`).
+
+    `bfgs` on more than :data:`optim._solvers.BFGS_MAX_PARAMS` parameters runs `lbfgs`
+    (:func:`optim._solvers.scalable_solver`); the result's `solvers` names it.
 
     **Returns:** a :class:`FitResult`.
     """
@@ -193,13 +200,20 @@ def fit(problem, solver: str = "bfgs", max_steps: int = 100, tol: float = 1e-5, 
         times = list(meta.get("times", []))
         t0 -= times[-1] if times else 0.0
     problem.refresh(y, force=True)
+    n_params = sum(int(np.size(v)) for v in y.values())
+    n_res = int(jax.eval_shape(problem.residuals, y, problem.args).shape[0])
+    asked, solver = solver, scalable_solver(solver, n_params)
+    if solver != asked:
+        log.info("%s: %d parameters; running %s (no dense P x P matrix)", asked, n_params,
+                 solver)
+    if check_memory:
+        check_fit_memory(problem, solver, n_params, n_res,
+                         colors_linear=colors_linear and not losses)
     if colors_linear and not losses:
         from ._colors import fit_colors_linear
 
         y, _ = fit_colors_linear(problem, y)
         y = _to_jax(y)
-    n_params = sum(int(np.size(v)) for v in y.values())
-    n_res = int(jax.eval_shape(problem.residuals, y, problem.args).shape[0])
     first = float(problem.loss(y, problem.args))
     if not math.isfinite(first):
         raise vlmfit.VlmfitError("the loss of the start parameters is not finite")

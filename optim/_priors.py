@@ -39,7 +39,9 @@ def real_surface_planes(scene, vlm, max_distance: float = 0.1):
     """The real surface in front of each start VLM face: `(points (T, 3), normals (T, 3),
     found (T,) bool)`. A ray from the face centroid along its normal that meets a scene
     face of the same object id within `max_distance` gives the plane; otherwise the
-    nearest scene face of that id (by centroid) whose normal agrees; otherwise none."""
+    nearest scene face of that id (by centroid) whose normal agrees; otherwise none. A
+    plane that the start face already lies partly in front of is moved forward to the
+    face's front-most corner (the prior then keeps it from moving further forward)."""
     c = np.asarray(vlm.centroids, np.float64)
     n = np.asarray(vlm.normals, np.float64)
     ids = np.asarray(vlm.ids)
@@ -60,6 +62,13 @@ def real_surface_planes(scene, vlm, max_distance: float = 0.1):
     # orient the real normal towards the VLM's emitting side
     flip = np.sum(nrm * n, 1) < 0
     nrm[flip] *= -1
+    # a start face already in front of its plane (a decimated or merged face, whose plane
+    # came from the nearest parallel scene face) may not move further forward: its plane
+    # moves up to its front-most corner, so the start itself costs nothing
+    tri = np.asarray(vlm.triangles, np.float64)
+    ahead = np.max(np.einsum("tkj,tj->tk", tri - pts[:, None, :], nrm), axis=1)
+    shift = np.where(found, np.maximum(ahead, 0.0), 0.0)
+    pts = pts + shift[:, None] * nrm
     return pts.astype(np.float32), nrm.astype(np.float32), found
 
 

@@ -18,11 +18,12 @@ from vlmfit import VlmfitError
 from ._evaluate import DEFAULT_MODEL, evaluate_vlm, psnr, relative_l2
 from ._fit import fit
 from ._generate import generate_vlm, render_references, search_budget
+from ._memory import check_memory, estimate_fit_bytes, gib
 from ._outputs import write_loss_curve, write_summary, write_view_images
 from ._params import Parameterisation
 from ._priors import Priors
 from ._problem import FitProblem, TrainingView
-from ._solvers import SOLVERS
+from ._solvers import SOLVERS, scalable_solver
 
 # the budgets `run_generate` walks (below the largest) when it searches for a tolerance
 SEARCH_BUDGETS = (8, 12, 16, 24, 32, 48, 64, 96, 128, 192, 256, 384, 512)
@@ -156,24 +157,54 @@ def fit_to_folder(scene, start, views, out: str, settings: FitSettings, targets=
     return run_fit(scene, start, views, images, weights, out, settings)
 
 
+def preflight_generate(views, budget: int, settings: FitSettings, available=None):
+    """Before any reference is rendered: the :class:`optim.MemoryEstimate` of fitting a
+    `budget`-face VLM to `views` with `settings` (receivers: `settings.pixels` per view
+    at most; parameters: free vertices bounded by `3 x budget`), or a one-line
+    :class:`VlmfitError` if it exceeds the available memory (:func:`optim.check_memory`).
+    The fit checks again with the exact sizes."""
+    n = sum(min(settings.pixels, v.camera.width * v.camera.height) for v in views)
+    t = int(budget)
+    verts = 0 if settings.positions == "frozen" else 3 * t
+    params = 3 * verts + 3 * t
+    model = vlmfit.shading_model(settings.model)
+    est = estimate_fit_bytes(n, t, params, 3 * n + 12 * t,
+                             scalable_solver(settings.solver, params),
+                             model.indirect_shadows, settings.colors_linear)
+    return check_memory(est, available)
+
+
 def run_generate(scene, views, budget: int, out: str, settings: FitSettings, heldout=(),
-                 tolerance: float | None = None, offset: float = 0.01, log=print):
+                 tolerance: float | None = None, offset: float = 0.01, log=print,
+                 heldout_spp: int | None = None):
     """`vlmfit generate`: a VLM of `budget` faces from `scene` (see
     :func:`optim.generate_vlm`), fitted to references of `views`, written to `out`.
 
     With `tolerance`, first search the smallest budget up to `budget` whose fitted VLM
-    reaches that worst held-out relative L2 (needs `heldout` views). Returns
-    `(summary, result)`; the summary adds `budget`, the search's `budget_curve` and,
-    with held-out views, their start and fit errors."""
+    reaches that worst held-out relative L2 (needs `heldout` views). `heldout_spp`: the
+    held-out references' samples per pixel (default `max(settings.spp, 1024)`: their
+    noise is part of the error they measure). A fit that would not fit in memory is
+    refused before the references are rendered (:func:`preflight_generate`). Returns
+    `(summary, result)`; the summary adds `budget`, the search's `budget_curve`, the
+    memory estimate, timings and, with held-out views, their start and fit errors."""
     s = settings
     if budget is None or budget < 1:
         raise VlmfitError(f"--budget must be at least 1, got {budget}")
     if tolerance is not None and not heldout:
         raise VlmfitError("--tolerance needs --heldout views")
-    log(f"rendering {len(views) + len(heldout)} reference(s) at {s.spp} spp ...")
+    hspp = max(s.spp, 1024) if heldout_spp is None else int(heldout_spp)
+    if hspp < 1:
+        raise VlmfitError(f"--heldout-spp must be at least 1, got {hspp}")
+    est = preflight_generate(views, budget, s)
+    log(f"memory: about {gib(est.total)} for {est.receivers:,} receivers x {budget:,} faces")
+    times = {}
+    t0 = time.perf_counter()
+    log(f"rendering {len(views)} reference(s) at {s.spp} spp"
+        + (f" and {len(heldout)} held-out at {hspp} spp" if heldout else "") + " ...")
     targets, _ = render_references(scene, views, spp=s.spp, seed=s.seed)
-    hrefs = render_references(scene, heldout, spp=s.spp, seed=s.seed + 1000)[0] \
+    hrefs = render_references(scene, heldout, spp=hspp, seed=s.seed + 1000)[0] \
         if heldout else []
+    times["references_s"] = time.perf_counter() - t0
     curve = None
     if tolerance is not None:
         def report(row):
@@ -192,10 +223,18 @@ def run_generate(scene, views, budget: int, out: str, settings: FitSettings, hel
                 "fitting the largest")
         else:
             budget = best.vlm.num_faces
+    t0 = time.perf_counter()
     start = generate_vlm(scene, views, budget, offset=offset)
+    times["generation_s"] = time.perf_counter() - t0
+    log(f"generated {start.num_faces} faces in {times['generation_s']:.1f} s; fitting ...")
+    t0 = time.perf_counter()
     summary, res = run_fit(scene, start, views, targets, [None] * len(views), out, s,
                            label="generate")
+    times["fit_s"] = time.perf_counter() - t0
     summary["budget"] = budget
+    summary["memory_estimate_bytes"] = est.total
+    summary["times"] = times
+    summary["heldout_spp"] = hspp
     if curve is not None:
         summary["budget_curve"] = curve
         summary["tolerance"] = tolerance

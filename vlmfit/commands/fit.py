@@ -8,7 +8,7 @@ from ._common import add_model_argument, add_scene_argument, ensure_dir, load_sc
 
 # `optim.SOLVERS`, written out so that `vlmfit --help` does not import optim (and JAX);
 # tests/test_cli.py checks that the two agree
-SOLVERS = ("lm", "gn", "gn-cg", "bfgs", "adam")
+SOLVERS = ("lm", "gn", "gn-cg", "bfgs", "lbfgs", "adam")
 
 
 def add_solver_argument(p, default="bfgs"):

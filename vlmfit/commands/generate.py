@@ -28,6 +28,9 @@ def register(sub):
     p.add_argument("--tolerance", type=float,
                    help="held-out relative L2 to reach; needs --heldout")
     p.add_argument("--heldout", help="held-out views JSON (evaluation, --tolerance)")
+    p.add_argument("--heldout-spp", type=int, default=None,
+                   help="samples per pixel of the held-out references (default: the "
+                        "larger of --spp and 1024)")
     p.add_argument("--offset", type=float, default=0.01, help="metres behind the surface")
     add_fit_options(p)
     p.add_argument("--out", required=True, help="output folder")
@@ -52,7 +55,8 @@ def run(args) -> int:
         optim.check_views(scene, held, label="held-out view")
     out = ensure_dir(args.out)
     summary, res = optim.run_generate(scene, views, args.budget, out, settings, heldout=held,
-                                      tolerance=args.tolerance, offset=args.offset)
+                                      tolerance=args.tolerance, offset=args.offset,
+                                      heldout_spp=args.heldout_spp)
     msg = ""
     if held:
         h = summary["heldout"]
