@@ -33,8 +33,9 @@ from ._solvers import DENSE_JACOBIAN_LIMIT, LBFGS_HISTORY
 BYTES_PER_PAIR = 96
 OCCLUSION_BYTES_PER_PAIR = 4
 BFGS_MATRICES = 4
-# the process itself: JAX, XLA's compiled kernels, the scene and its ray caster
-BASE_BYTES = 1 << 30
+# the process itself: JAX, XLA's compiled kernels, the scene and its ray caster (a Sponza
+# generate at 2,000 faces peaked at 1.56 GiB resident with 0.2 GiB of pairs)
+BASE_BYTES = 3 << 29  # 1.5 GiB
 # refuse when the estimate exceeds this fraction of the available memory
 HEADROOM = 0.85
 

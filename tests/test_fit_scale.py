@@ -169,3 +169,10 @@ def test_generate_cli_refuses_before_rendering(tmp_path, views, monkeypatch, cap
     err = capsys.readouterr().err.strip()
     assert err.startswith("error:") and "\n" not in err and "GiB" in err
     assert not (out / "vlm.ply").exists()
+
+
+def test_generate_picks_the_model_by_scene_size():
+    from vlmfit.commands.generate import LARGE_SCENE_TRIANGLES, default_model
+
+    assert default_model(34) == "shadowed"
+    assert default_model(LARGE_SCENE_TRIANGLES + 1) == "seed"

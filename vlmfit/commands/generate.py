@@ -7,6 +7,18 @@ from __future__ import annotations
 
 from ._common import add_scene_argument, ensure_dir, load_scene_arg
 
+# generate's default model on large scenes: at 2,000 faces on Sponza (4 training views,
+# colours and positions fitted, 100 L-BFGS steps) the seed's model was nearer the
+# held-out reference than the real-scene one (0.413 against 0.436) at half the step
+# cost, and the shadowed model's unfitted start was the farthest (0.49)
+LARGE_SCENE_TRIANGLES = 10_000
+LARGE_SCENE_MODEL = "seed"
+
+
+def default_model(num_triangles: int) -> str:
+    """The model `vlmfit generate` uses when `--model` is not given."""
+    return LARGE_SCENE_MODEL if num_triangles > LARGE_SCENE_TRIANGLES else "shadowed"
+
 
 def register(sub):
     from .fit import add_fit_options
@@ -33,6 +45,13 @@ def register(sub):
                         "larger of --spp and 1024)")
     p.add_argument("--offset", type=float, default=0.01, help="metres behind the surface")
     add_fit_options(p)
+    # --model without a value picks by the scene's size (LARGE_SCENE_TRIANGLES)
+    p.set_defaults(model=None)
+    for action in p._actions:
+        if action.dest == "model":
+            action.help = (action.help.split(" (default")[0]
+                           + f" (default: '{LARGE_SCENE_MODEL}' for scenes of more than "
+                             f"{LARGE_SCENE_TRIANGLES:,} triangles, else 'shadowed')")
     p.add_argument("--out", required=True, help="output folder")
     p.set_defaults(func=run)
 
@@ -45,8 +64,10 @@ def run(args) -> int:
     from .fit import fit_settings
 
     check_positive("--budget", args.budget)
-    settings = fit_settings(args)
     scene = load_scene_arg(args)
+    if args.model is None:
+        args.model = default_model(scene.num_triangles)
+    settings = fit_settings(args)
     views = load_views(args.views)
     held = load_views(args.heldout) if args.heldout else []
     # before the references are rendered: no lights, a camera that sees nothing
