@@ -27,6 +27,16 @@ import vlmfit
 HERE = os.path.dirname(os.path.abspath(__file__))
 
 
+def write_csv(rows, path):
+    """`rows` (dicts of one set of keys) to the CSV `path`, atomically."""
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    with vlmfit.atomic_path(path) as tmp:
+        with open(tmp, "w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=list(rows[0]))
+            w.writeheader()
+            w.writerows(rows)
+
+
 def run(sizes, steps, model, spp, heldout_spp, pixels, out, log=print):
     scene = vlmfit.load_scene(vlmfit.scene_path("sponza-dabrovic", "sponza.obj"))
     train = vlmfit.load_views(os.path.join(HERE, "views", "sponza_train.json"))
@@ -46,12 +56,7 @@ def run(sizes, steps, model, spp, heldout_spp, pixels, out, log=print):
                "load": os.getloadavg()[0]}
         rows.append(row)
         log(", ".join(f"{k} {v:.4g}" for k, v in row.items()))
-    os.makedirs(out, exist_ok=True)
-    with vlmfit.atomic_path(os.path.join(out, "size_curve.csv")) as tmp:
-        with open(tmp, "w", newline="") as f:
-            w = csv.DictWriter(f, fieldnames=list(rows[0]))
-            w.writeheader()
-            w.writerows(rows)
+        write_csv(rows, os.path.join(out, "size_curve.csv"))  # after every size
     import matplotlib
 
     matplotlib.use("Agg")

@@ -157,7 +157,8 @@ def fit(problem, solver: str = "bfgs", max_steps: int = 100, tol: float = 1e-5, 
     **Arguments:**
 
     - `problem`: the :class:`FitProblem`.
-    - `solver`: `"lm"`, `"gn"`, `"gn-cg"`, `"bfgs"` or `"adam"` (see `optim._solvers`).
+    - `solver`: `"lm"`, `"gn"`, `"gn-cg"`, `"bfgs"`, `"lbfgs"` or `"adam"` (see
+      `optim._solvers`).
       Default BFGS: on the Cornell fit it reaches the lowest loss and held-out error, with
       steps far cheaper than LM's (`python -m experiments.fit_solvers` compares them).
     - `max_steps`: solver steps in all (fallback included).

@@ -127,3 +127,49 @@ def test_fit_and_generate_run_with_the_real_model(tmp_path, capsys):
     s = json.loads((fit / "summary.json").read_text())
     assert s["model"]["name"] == "real" and s["model"]["exclusion"] == "visibility"
     assert "fit:" in capsys.readouterr().out
+
+
+SPONZA = vlmfit.scene_path("sponza-dabrovic", "sponza.obj")
+SPONZA_HELDOUT = 0.5
+SPONZA_FIT_SLACK = 0.05
+
+
+def _reduced_views(path, out, width, height):
+    views = [vlmfit.View(dataclasses.replace(v.camera, width=width, height=height), v.lights)
+             for v in vlmfit.load_views(path)]
+    vlmfit.save_views(views, str(out))
+    return str(out)
+
+
+@pytest.mark.slow
+def test_sponza_generate_fits_a_thousand_faces_within_memory(tmp_path, capsys):
+    """Sponza, reduced (the 4 training views of `experiments/views/sponza_train.json` at
+    64 x 36 px, 128 spp; 1,000 faces; 40 steps; the default model for a large scene):
+    `vlmfit generate` runs L-BFGS and the sparse colour stage, writes the VLM, and the
+    held-out camera + light stays within the measured range. Measured: this reduced run
+    0.431 unfitted, 0.459 fitted; the full run (128 x 72, 2,000 faces, 100 steps) 0.398
+    and 0.403 against a 1,024-spp reference. The fit does not yet improve the held-out
+    error on Sponza (the issue's goal is 0.15), so the bounds guard against regressions:
+    at most SPONZA_HELDOUT, and at most SPONZA_FIT_SLACK above the unfitted start."""
+    import os
+
+    from vlmfit.cli import main
+
+    if not os.path.isfile(SPONZA):
+        pytest.skip(f"Sponza is missing ({SPONZA})")
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    train = _reduced_views(os.path.join(root, "experiments/views/sponza_train.json"),
+                           tmp_path / "train.json", 64, 36)
+    held = _reduced_views(os.path.join(root, "experiments/views/sponza_heldout.json"),
+                          tmp_path / "held.json", 64, 36)
+    out = tmp_path / "out"
+    rc = main(["generate", "--scene", SPONZA, "--views", train, "--heldout", held,
+               "--budget", "1000", "--spp", "128", "--steps", "40", "--out", str(out)])
+    assert rc == 0
+    s = json.loads((out / "summary.json").read_text())
+    assert s["faces"] == 1000 and s["fit"]["solvers"][0] == "lbfgs"
+    assert vlmfit.load_vlm(str(out / "vlm.ply")).num_faces == 1000
+    h = s["heldout"][0]
+    assert h["fit_rel_l2"] <= h["start_rel_l2"] + SPONZA_FIT_SLACK
+    assert h["fit_rel_l2"] <= SPONZA_HELDOUT
+    assert s["memory_estimate_bytes"] > 0 and s["model"]["name"] == "seed"

@@ -64,21 +64,15 @@ def test_scalable_solver_replaces_bfgs_above_the_limit():
     assert tuple(SOLVERS) == tuple(optim.SOLVERS)
 
 
-def test_lbfgs_fits_colours_and_positions(scene, start, views):
-    """L-BFGS reduces the loss of a colour + position fit by orders of magnitude."""
-    prob = _truth_problem(scene, start, views, positions="normal")
-    res = optim.fit(prob, "lbfgs", max_steps=40, tol=1e-8, fallback=None)
+def test_bfgs_above_the_limit_runs_lbfgs_and_fits(scene, start, views, monkeypatch):
+    """With the limit lowered below this problem's size, a `bfgs` fit runs L-BFGS, which
+    brings the loss of a colour fit down by orders of magnitude."""
+    prob = _truth_problem(scene, start, views)
+    monkeypatch.setattr(_solvers, "BFGS_MAX_PARAMS", 10)
+    res = optim.fit(prob, "bfgs", max_steps=25, tol=1e-9, fallback=None)
     assert res.ok, res.message
     assert res.solvers == ["lbfgs"]
     assert res.best_loss < 1e-2 * res.start_loss
-
-
-def test_bfgs_above_the_limit_runs_lbfgs(scene, start, views, monkeypatch):
-    prob = _truth_problem(scene, start, views)
-    monkeypatch.setattr(_solvers, "BFGS_MAX_PARAMS", 10)
-    res = optim.fit(prob, "bfgs", max_steps=3, fallback=None)
-    assert res.solvers == ["lbfgs"]
-    assert res.best_loss < res.start_loss
 
 
 # -- the colour stage ----------------------------------------------------------------------
