@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 from ._common import add_model_argument, add_scene_argument, load_scene_arg
+from .generate import model_by_scene_size, resolve_model
 
 
 def register(sub):
@@ -18,6 +19,7 @@ def register(sub):
     p.add_argument("--seed", type=int, default=1000, help="reference seed")
     p.add_argument("--json", help="also write the rows to this JSON file")
     add_model_argument(p)
+    model_by_scene_size(p)  # the model generate fitted with
     p.set_defaults(func=run)
 
 
@@ -26,6 +28,7 @@ def run(args) -> int:
     from vlmfit import load_views, load_vlm
 
     scene = load_scene_arg(args)
+    resolve_model(args, scene)
     vlm = load_vlm(args.vlm).validate(args.vlm, len(scene.names))
     views = load_views(args.views)
     rows = optim.run_evaluate(scene, vlm, views, spp=args.spp, seed=args.seed,

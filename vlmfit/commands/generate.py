@@ -20,6 +20,23 @@ def default_model(num_triangles: int) -> str:
     return LARGE_SCENE_MODEL if num_triangles > LARGE_SCENE_TRIANGLES else "shadowed"
 
 
+def model_by_scene_size(p):
+    """Make parser `p`'s `--model` default to :func:`default_model` of the scene (resolved
+    by :func:`resolve_model` once the scene is loaded)."""
+    p.set_defaults(model=None)
+    for action in p._actions:
+        if action.dest == "model":
+            action.help = (action.help.split(" (default")[0]
+                           + f" (default: '{LARGE_SCENE_MODEL}' for scenes of more than "
+                             f"{LARGE_SCENE_TRIANGLES:,} triangles, else 'shadowed')")
+
+
+def resolve_model(args, scene) -> None:
+    """Set `args.model` to :func:`default_model` of `scene` where it was not given."""
+    if args.model is None:
+        args.model = default_model(scene.num_triangles)
+
+
 def register(sub):
     from .fit import add_fit_options
 
@@ -45,13 +62,7 @@ def register(sub):
                         "larger of --spp and 1024)")
     p.add_argument("--offset", type=float, default=0.01, help="metres behind the surface")
     add_fit_options(p)
-    # --model without a value picks by the scene's size (LARGE_SCENE_TRIANGLES)
-    p.set_defaults(model=None)
-    for action in p._actions:
-        if action.dest == "model":
-            action.help = (action.help.split(" (default")[0]
-                           + f" (default: '{LARGE_SCENE_MODEL}' for scenes of more than "
-                             f"{LARGE_SCENE_TRIANGLES:,} triangles, else 'shadowed')")
+    model_by_scene_size(p)
     p.add_argument("--out", required=True, help="output folder")
     p.set_defaults(func=run)
 
@@ -65,8 +76,7 @@ def run(args) -> int:
 
     check_positive("--budget", args.budget)
     scene = load_scene_arg(args)
-    if args.model is None:
-        args.model = default_model(scene.num_triangles)
+    resolve_model(args, scene)
     settings = fit_settings(args)
     views = load_views(args.views)
     held = load_views(args.heldout) if args.heldout else []
