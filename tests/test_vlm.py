@@ -159,3 +159,46 @@ def test_subdivision_preserves_area_and_orientation(cornell):
     np.testing.assert_allclose(float(v2.areas.sum()), float(v0.areas.sum()), rtol=1e-5)
     n0 = np.repeat(np.asarray(v0.normals), 16, axis=0)
     np.testing.assert_allclose(np.asarray(v2.normals), n0, atol=1e-5)
+
+
+NAMES = ("floor", "red wall", 'quote " and \\ back', "caf\u00e9", "", "x", "y", "z")
+
+
+@pytest.mark.parametrize("ext", [".ply", ".glb", ".gltf"])
+def test_object_names_round_trip_exactly(tmp_path, ext):
+    v = _tiny().with_names(NAMES)
+    path = str(tmp_path / f"v{ext}")
+    vlmfit.save_vlm(v, path)
+    w = vlmfit.load_vlm(path)
+    assert w.names == NAMES
+    for name in ("vertices", "faces", "colors", "ids"):
+        np.testing.assert_array_equal(np.asarray(getattr(w, name)), np.asarray(getattr(v, name)))
+
+
+def test_files_without_names_still_load(tmp_path):
+    path = str(tmp_path / "old.ply")
+    vlmfit.save_vlm(_tiny(), path)  # no names: the header the format had before
+    assert b"vlmfit_object_name" not in pathlib.Path(path).read_bytes()
+    assert vlmfit.load_vlm(path).names == ()
+
+
+def test_bad_names_are_one_line_errors(tmp_path):
+    with pytest.raises(VlmfitError, match="distinct"):
+        _tiny().with_names(("a", "a"))
+    with pytest.raises(VlmfitError, match="object id 7 has no name"):
+        _tiny().with_names(("a", "b")).validate()
+    path = tmp_path / "v.ply"
+    vlmfit.save_vlm(_tiny().with_names(NAMES), str(path))
+    data = path.read_bytes().replace(b'comment vlmfit_object_name 1 "red wall"',
+                                     b'comment vlmfit_object_name 1 "red wal')
+    path.write_bytes(data)
+    with pytest.raises(VlmfitError, match="malformed object name") as exc:
+        vlmfit.load_vlm(str(path))
+    assert "\n" not in str(exc.value)
+
+
+def test_names_survive_jit_and_grad():
+    v = _tiny().with_names(NAMES)
+    g = eqx.filter_grad(lambda m: jnp.sum(m.colors * m.areas[:, None]))(v)
+    assert g.names == NAMES
+    assert eqx.filter_jit(lambda m: m)(v).names == NAMES

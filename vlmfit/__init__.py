@@ -13,6 +13,9 @@ from ._atomic import atomic_write_bytes as atomic_write_bytes
 from ._atomic import atomic_write_text as atomic_write_text
 from ._camera import Camera as Camera
 from ._cornell import cornell_box as cornell_box
+from ._edit import edit_factors as edit_factors
+from ._edit import edit_objects as edit_objects
+from ._edit import object_ids as object_ids
 from ._errors import VlmfitError as VlmfitError
 from ._face_samples import SHADOW_EPS as SHADOW_EPS
 from ._face_samples import face_orders as face_orders
@@ -50,6 +53,11 @@ from ._lights import light_irradiance as light_irradiance
 from ._lights import light_position as light_position
 from ._lights import lights_irradiance as lights_irradiance
 from ._loader import load_scene as load_scene
+from ._paint import PAINT_FILE as PAINT_FILE
+from ._paint import export_paint_images as export_paint_images
+from ._paint import load_paint_exposures as load_paint_exposures
+from ._paint import paint_decode as paint_decode
+from ._paint import paint_encode as paint_encode
 from ._raycast import RayCaster as RayCaster
 from ._reference import ReferenceResult as ReferenceResult
 from ._reference import cosine_directions as cosine_directions

@@ -9,6 +9,8 @@ Face `(a, b, c)` emits on the side of `(b - a) x (c - a)`. `colors` is the seed'
 *light colour*: HDR linear RGB that plays the reflectance of the virtual light (phase 1
 gives it radiance `colors * E / pi`); it may exceed 1. `ids[t]` is the object id of the
 real geometry face `t` stands for: receivers with the same id ignore it (seed 3.4).
+`names` (static, optional) names the objects: `names[i]` is the scene's name of object
+id `i` (`Scene.names`), so an artist can pick an object by name; `()` when unknown.
 """
 
 from __future__ import annotations
@@ -41,18 +43,21 @@ class VLM(eqx.Module):
     - `faces`: `(T, 3)` int vertex indices.
     - `colors`: `(T, 3)` float HDR linear RGB light colour per face.
     - `ids`: `(T,)` int object id per face.
+    - `names`: optional tuple of object names indexed by id (`()`: unknown).
     """
 
     vertices: jnp.ndarray
     faces: jnp.ndarray
     colors: jnp.ndarray
     ids: jnp.ndarray
+    names: tuple = eqx.field(static=True, default=())
 
-    def __init__(self, vertices, faces, colors, ids):
+    def __init__(self, vertices, faces, colors, ids, names=()):
         self.vertices = jnp.asarray(vertices, jnp.float32)
         self.faces = jnp.asarray(faces, jnp.int32)
         self.colors = jnp.asarray(colors, jnp.float32)
         self.ids = jnp.asarray(ids, jnp.int32)
+        self.names = tuple(str(n) for n in (names or ()))
 
     def __check_init__(self):
         if self.vertices.ndim != 2 or self.vertices.shape[1] != 3:
@@ -64,6 +69,16 @@ class VLM(eqx.Module):
             raise VlmfitError(f"VLM colors must be ({t}, 3), got {self.colors.shape}")
         if self.ids.shape != (t,):
             raise VlmfitError(f"VLM ids must be ({t},), got {self.ids.shape}")
+        if len(set(self.names)) != len(self.names):
+            raise VlmfitError(f"VLM object names must be distinct, got {list(self.names)}")
+
+    def with_names(self, names) -> VLM:
+        """This VLM with object names `names` (indexed by id, e.g. `Scene.names`)."""
+        return VLM(self.vertices, self.faces, self.colors, self.ids, names)
+
+    def with_colors(self, colors) -> VLM:
+        """This VLM with face colours `colors (T, 3)` (names kept)."""
+        return VLM(self.vertices, self.faces, colors, self.ids, self.names)
 
     @property
     def num_faces(self) -> int:
@@ -101,7 +116,8 @@ class VLM(eqx.Module):
     def validate(self, source: str = "VLM", num_objects: int | None = None) -> VLM:
         """Check values (outside jit): finite vertices and colours, faces in range, at
         least one face, non-negative colours, ids in `[-1, num_objects)` if given (-1: a
-        face that stands for several objects and excludes no receiver).
+        face that stands for several objects and excludes no receiver), a name for every
+        id when the VLM has names.
         Raises :class:`VlmfitError` with one line naming `source`; returns `self`."""
         v = np.asarray(self.vertices)
         f = np.asarray(self.faces)
@@ -122,4 +138,7 @@ class VLM(eqx.Module):
         if i.min() < MERGED_ID or (num_objects is not None and i.max() >= num_objects):
             hi = "" if num_objects is None else f", the scene has {num_objects} objects"
             raise VlmfitError(f"{source}: object ids out of range [{i.min()}, {i.max()}]{hi}")
+        if self.names and i.max() >= len(self.names):
+            raise VlmfitError(f"{source}: object id {i.max()} has no name (the VLM names "
+                              f"{len(self.names)} objects)")
         return self

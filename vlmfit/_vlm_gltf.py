@@ -14,8 +14,9 @@ show in DCC tools and engines:
   "object_ids": [...]}` where `A` is the index of a float32 VEC3 accessor holding the
   VLM's shared `(V, 3)` vertices, `faces` the `(T, 3)` vertex indices flattened, and
   `object_ids` the `(T,)` object ids, as JSON integers (glTF has no int32 accessor). With
-  these a save/load round trip is exact. Other keys may be added to this dict (object
-  names, for one); readers ignore the ones they do not know.
+  these a save/load round trip is exact. `"object_names"` (present when the VLM names
+  its objects) is the list of object names indexed by id (`VLM.names`). Other keys may be
+  added to this dict; readers ignore the ones they do not know.
 
 Reading also accepts glTF written by other tools: every triangle primitive of the default
 scene, in world space (node transforms applied); the face colour is the first corner's
@@ -78,6 +79,10 @@ def _gltf_document(vlm: VLM) -> tuple[dict, bytes]:
     a_idx = add(index, "SCALAR", 5125, 34963)
     a_vert = add(np.ascontiguousarray(v), "VEC3", 5126, None, bounds=True)
     buffer = b"".join(blobs)
+    extras = {"version": 1, "vertices": a_vert, "faces": f.reshape(-1).tolist(),
+              "object_ids": ids.tolist()}
+    if vlm.names:
+        extras["object_names"] = list(vlm.names)
     doc = {
         "asset": {"version": "2.0", "generator": "vlmfit"},
         "extensionsUsed": ["KHR_materials_unlit"],
@@ -93,9 +98,7 @@ def _gltf_document(vlm: VLM) -> tuple[dict, bytes]:
         "meshes": [{"name": "vlm", "primitives": [{
             "attributes": {"POSITION": a_pos, "COLOR_0": a_col, "_LIGHT_COLOR": a_light},
             "indices": a_idx, "material": 0, "mode": 4,
-            "extras": {"vlmfit": {"version": 1, "vertices": a_vert,
-                                  "faces": f.reshape(-1).tolist(),
-                                  "object_ids": ids.tolist()}},
+            "extras": {"vlmfit": extras},
         }]}],
         "buffers": [{"byteLength": len(buffer)}],
         "bufferViews": views,
@@ -254,7 +257,10 @@ def _vlmfit_extras(doc, buffers, prim, positions, path) -> VLM | None:
     attrs = prim["attributes"]
     key = "_LIGHT_COLOR" if "_LIGHT_COLOR" in attrs else "COLOR_0"
     colors = _accessor(doc, buffers, attrs[key], path)[0::3, :3].astype(np.float32)
-    return VLM(vertices=verts, faces=faces, colors=colors, ids=ids)
+    names = ex.get("object_names", [])
+    if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
+        raise VlmfitError(f"{path}: vlmfit object_names must be a list of strings")
+    return VLM(vertices=verts, faces=faces, colors=colors, ids=ids, names=names)
 
 
 def _parse_gltf(doc: dict, binary: bytes | None, path: str) -> VLM:
@@ -262,7 +268,7 @@ def _parse_gltf(doc: dict, binary: bytes | None, path: str) -> VLM:
             "2"):
         raise VlmfitError(f"{path}: not a glTF 2.0 file (asset.version must be 2.x)")
     buffers = _buffers(doc, binary, path)
-    parts = []
+    parts, names = [], []
     for mesh, world in _mesh_instances(doc, path):
         for prim in doc["meshes"][mesh].get("primitives", []):
             if int(prim.get("mode", 4)) != 4:
@@ -273,6 +279,7 @@ def _parse_gltf(doc: dict, binary: bytes | None, path: str) -> VLM:
                 exact = _vlmfit_extras(doc, buffers, prim, pos, path)
                 if exact is not None:
                     parts.append((exact.vertices, exact.faces, exact.colors, exact.ids))
+                    names.append(exact.names)
                     continue
             else:
                 pos = (pos.astype(np.float64) @ world[:3, :3].T + world[:3, 3]).astype(
@@ -302,8 +309,10 @@ def _parse_gltf(doc: dict, binary: bytes | None, path: str) -> VLM:
         cols.append(np.asarray(c, np.float32))
         ids.append(np.asarray(i, np.int64))
         base += len(v)
+    # names only when one vlmfit primitive is the whole file (ids of several would clash)
     vlm = VLM(vertices=np.concatenate(verts), faces=np.concatenate(faces),
-              colors=np.concatenate(cols), ids=np.concatenate(ids))
+              colors=np.concatenate(cols), ids=np.concatenate(ids),
+              names=names[0] if len(parts) == 1 and names else ())
     return vlm.validate(path)
 
 

@@ -8,6 +8,10 @@ PLY layout (little-endian binary)::
                        property float red, green, blue   (HDR linear light colour)
                        property int object_id
 
+Object names (`VLM.names`), when the VLM has them, are header comments, one per id in
+id order: `comment vlmfit_object_name <id> <name as a JSON string>` (PLY readers skip
+comments; JSON keeps any name exact). A file without them loads with no names.
+
 Floats are stored as float32, so a save/load round trip is exact. Files are written
 atomically (a temporary file renamed into place).
 """
@@ -15,6 +19,7 @@ atomically (a temporary file renamed into place).
 from __future__ import annotations
 
 import io
+import json
 import os
 
 import numpy as np
@@ -24,6 +29,27 @@ from ._errors import VlmfitError
 from ._vlm import VLM
 from ._vlm_gltf import vlm_from_gltf_bytes, vlm_to_glb_bytes, vlm_to_gltf_bytes
 
+NAME_COMMENT = "comment vlmfit_object_name"
+
+
+def _header_names(header: str, path: str) -> tuple:
+    """The object names of a PLY header's name comments (`()` without any)."""
+    found = {}
+    for line in header.splitlines():
+        if not line.startswith(NAME_COMMENT + " "):
+            continue
+        try:
+            key, text = line[len(NAME_COMMENT) + 1:].split(" ", 1)
+            found[int(key)] = json.loads(text)
+        except ValueError as exc:
+            raise VlmfitError(f"{path}: malformed object name comment {line!r}") from exc
+        if not isinstance(found[int(key)], str):
+            raise VlmfitError(f"{path}: object name of id {key} is not a string")
+    if sorted(found) != list(range(len(found))):
+        raise VlmfitError(f"{path}: object name comments must number ids 0 .. "
+                          f"{len(found) - 1}, got {sorted(found)}")
+    return tuple(found[k] for k in range(len(found)))
+
 
 def vlm_to_ply_bytes(vlm: VLM) -> bytes:
     """The binary little-endian PLY of `vlm` (the layout in the module docstring)."""
@@ -31,10 +57,11 @@ def vlm_to_ply_bytes(vlm: VLM) -> bytes:
     f = np.asarray(vlm.faces, "<i4")
     c = np.asarray(vlm.colors, "<f4")
     i = np.asarray(vlm.ids, "<i4")
+    names = "".join(f"{NAME_COMMENT} {k} {json.dumps(n)}\n" for k, n in enumerate(vlm.names))
     header = (
         "ply\nformat binary_little_endian 1.0\ncomment vlmfit virtual light mesh: face "
         "red/green/blue = HDR linear light colour, object_id = receiver exclusion id\n"
-        f"element vertex {len(v)}\nproperty float x\nproperty float y\nproperty float z\n"
+        f"{names}element vertex {len(v)}\nproperty float x\nproperty float y\nproperty float z\n"
         f"element face {len(f)}\nproperty list uchar int vertex_indices\n"
         "property float red\nproperty float green\nproperty float blue\n"
         "property int object_id\nend_header\n"
@@ -65,7 +92,9 @@ def _parse_ply(data: bytes, path: str) -> VLM:
 
     if not data.startswith(b"ply") or b"end_header" not in data:
         raise VlmfitError(f"{path}: not a PLY file")
-    header = data[:data.index(b"end_header")].decode("ascii", "replace").split()
+    header_text = data[:data.index(b"end_header")].decode("ascii", "replace")
+    names = _header_names(header_text, path)
+    header = header_text.split()
     if any(header[k:k + 3] == ["element", "face", "0"] for k in range(len(header))):
         # checked here: trimesh fails on an empty face element that has colours
         raise VlmfitError(f"{path}: the VLM has no faces")
@@ -104,7 +133,7 @@ def _parse_ply(data: bytes, path: str) -> VLM:
         raise VlmfitError(f"{path}: face indices must lie in [0, {len(verts)}), got "
                           f"[{faces.min()}, {faces.max()}]")
     vlm = VLM(vertices=verts, faces=faces.astype(np.int32), colors=cols,
-              ids=ids_f.astype(np.int32))
+              ids=ids_f.astype(np.int32), names=names)
     return vlm.validate(path)
 
 

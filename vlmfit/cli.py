@@ -19,7 +19,8 @@ import argparse
 import importlib
 import sys
 
-COMMANDS = ("demo", "render", "reference", "view", "report", "fit", "generate", "evaluate")
+COMMANDS = ("demo", "render", "reference", "view", "report", "fit", "generate", "evaluate",
+            "edit")
 
 
 def build_parser() -> argparse.ArgumentParser:
