@@ -137,3 +137,38 @@ def test_missing_and_unreadable_files(tmp_path):
     good = oiio_write(tmp_path / "g.exr", np.ones((4, 6, 3), np.float32))
     with pytest.raises(VlmfitError, match="not found"):
         load_target(good, CAM, str(tmp_path / "nomask.png"))
+
+
+def test_painted_png_is_linearised_back_exactly(tmp_path, rng):
+    from vlmfit import export_paint_images, load_paint_exposures, paint_decode, paint_encode
+    from vlmfit._paint import Y_MAX
+
+    cam = Camera((0, 0, -1), (0, 0, 0), (0, 1, 0), np.radians(40), width=16, height=12)
+    img = (rng.gamma(0.7, size=(12, 16, 3)) * 0.3).astype(np.float32)
+    img[0, 0] = 0.0
+    img[0, 1] = 50.0  # far above the exposure: Reinhard does not clip
+    path = export_paint_images([img, 2 * img], str(tmp_path))
+    exposures = load_paint_exposures(path)
+    assert exposures[0] == pytest.approx(2 * exposures[1])
+    png = str(tmp_path / "paint_0.png")
+    target, _ = load_target(png, cam, exposure=exposures[0])
+    # the decode inverts the export: encoding the linearised PNG gives its bytes back
+    raw = np.round(oiio.ImageBuf(png).get_pixels(oiio.FLOAT) * 255).astype(np.uint8)
+    np.testing.assert_array_equal(paint_encode(target, exposures[0]), raw)
+    # unpainted pixels come back within their 8-bit step: between the decodes of the
+    # code's lower and upper half-step bounds
+    e = exposures[0]
+    lo = paint_decode(srgb_to_linear(np.maximum(raw - 0.5, 0) / 255.0), e)
+    hi = paint_decode(srgb_to_linear(np.minimum(raw + 0.5, 255) / 255.0), e)
+    ok = np.ones(img.shape[:2], bool)
+    ok[0, 1] = False  # brighter than the brightest code: comes back as the brightest value
+    assert np.all((lo[ok] <= img[ok] * (1 + 1e-5)) & (img[ok] <= hi[ok] * (1 + 1e-5)))
+    assert target[0, 0].max() == 0.0
+    np.testing.assert_allclose(target[0, 1], paint_decode(np.full(3, Y_MAX), e), rtol=1e-6)
+    # an EXR target is taken as stored even with an exposure
+    exr, _ = load_target(str(tmp_path / "paint_0.exr"), cam, exposure=exposures[0])
+    np.testing.assert_array_equal(exr, img)
+    (tmp_path / "bad.json").write_text('{"tonemap": "other", "views": []}')
+    with pytest.raises(VlmfitError, match="unknown tonemap"):
+        load_paint_exposures(str(tmp_path / "bad.json"))
+

@@ -5,7 +5,9 @@ format) taken as it is, or an 8/16-bit PNG/TIFF/JPEG taken as sRGB and linearise
 alpha channel is ignored. An optional weight image of the same size says how much each
 pixel counts (0 = ignore it): a one-channel image, or the mean of the colour channels
 of an RGB(A) one; its values are used as stored (a PNG's 255 is weight 1, no sRGB
-decoding). Every problem is one :class:`VlmfitError` naming the file.
+decoding). A PNG painted over an image of :func:`vlmfit.export_paint_images` is
+linearised with the exposure recorded for it (`exposure`, :mod:`vlmfit._paint`) instead
+of as plain sRGB. Every problem is one :class:`VlmfitError` naming the file.
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ import numpy as np
 
 from ._errors import VlmfitError
 from ._images import read_image
+from ._paint import paint_decode
 
 
 def _check_size(path, img, camera, what):
@@ -21,6 +24,12 @@ def _check_size(path, img, camera, what):
     if (h, w) != (camera.height, camera.width):
         raise VlmfitError(f"{what} {path} is {w}x{h} pixels but the view's camera is "
                           f"{camera.width}x{camera.height}")
+
+
+def _is_float_file(path: str) -> bool:
+    import os
+
+    return os.path.splitext(path)[1].lower() in (".exr", ".hdr", ".pfm")
 
 
 def load_weight(path: str, camera) -> np.ndarray:
@@ -38,7 +47,8 @@ def load_weight(path: str, camera) -> np.ndarray:
     return np.ascontiguousarray(weight, np.float32)
 
 
-def load_target(path: str, camera, mask_path: str | None = None):
+def load_target(path: str, camera, mask_path: str | None = None,
+                exposure: float | None = None):
     """Read an artist target for a view.
 
     **Arguments:**
@@ -46,6 +56,9 @@ def load_target(path: str, camera, mask_path: str | None = None):
     - `path`: the target image (EXR, or PNG linearised from sRGB), RGB or RGBA.
     - `camera`: the view's :class:`Camera`; the image must have its width and height.
     - `mask_path`: optional weight/mask image of the same size (0 = ignore the pixel).
+    - `exposure`: for a painted 8/16-bit image, the exposure it was exported with
+      (`paint.json`): it is linearised with the inverse of the export's tonemap. A float
+      image (EXR) is linear and taken as it is.
 
     **Returns:** `(image (H, W, 3) float32 linear RGB, weight (H, W) float32)`; the weight
     is all ones without a mask.
@@ -60,6 +73,8 @@ def load_target(path: str, camera, mask_path: str | None = None):
         raise VlmfitError(f"target {path} has {c} channel{'s' if c > 1 else ''}; a target "
                           f"needs R, G and B")
     img = img[:, :, :3]
+    if exposure is not None and not _is_float_file(path):
+        img = paint_decode(img, exposure)
     _check_size(path, img, camera, "target")
     if np.any(img < 0):
         n = int((img < 0).any(axis=2).sum())
