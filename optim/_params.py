@@ -64,6 +64,9 @@ class Parameterisation:
     - `colors`: fit colours (`False` freezes them all).
     - `frozen_objects`: object ids whose faces (colours) and vertices (positions) stay
       at the start.
+    - `free_objects`: if not empty, only the faces of these object ids move (every
+      other face, and every vertex one of them uses, stays at the start; an artist's
+      edit of some objects). An id in both lists is frozen.
     - `position_scale`: metres per unit of position parameter.
     """
 
@@ -71,6 +74,7 @@ class Parameterisation:
     positions: str = "free"
     colors: bool = True
     frozen_objects: tuple = ()
+    free_objects: tuple = ()
     position_scale: float = 0.05
 
     def __post_init__(self):
@@ -82,6 +86,12 @@ class Parameterisation:
         ids = np.asarray(self.start.ids)
         faces = np.asarray(self.start.faces)
         frozen_face = np.isin(ids, np.asarray(self.frozen_objects, np.int64))
+        if len(self.free_objects):
+            frozen_face |= ~np.isin(ids, np.asarray(self.free_objects, np.int64))
+        if frozen_face.all():
+            raise VlmfitError(f"nothing to fit: no VLM face has a free object id "
+                              f"(free {list(self.free_objects)}, frozen "
+                              f"{list(self.frozen_objects)})")
         vmask = np.ones(self.start.vertices.shape[0], np.float32)
         vmask[np.unique(faces[frozen_face])] = 0.0
         object.__setattr__(self, "_face_free", ~frozen_face)
@@ -140,10 +150,11 @@ class Parameterisation:
     def vlm(self, params: dict) -> VLM:
         """The :class:`vlmfit.VLM` for `params` (differentiable in them)."""
         return VLM(self.vertices(params), self.start.faces, self.face_colors(params),
-                   self.start.ids)
+                   self.start.ids, names=self.start.names)
 
     def numpy_vlm(self, params: dict) -> VLM:
         """As :meth:`vlm`, evaluated to concrete arrays (outside jit)."""
         v = np.asarray(self.vertices(params))
         c = np.maximum(np.asarray(self.face_colors(params)), 0.0)
-        return VLM(v, np.asarray(self.start.faces), c, np.asarray(self.start.ids))
+        return VLM(v, np.asarray(self.start.faces), c, np.asarray(self.start.ids),
+                   names=self.start.names)

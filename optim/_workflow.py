@@ -36,7 +36,8 @@ class FitSettings:
     `positions`: `"free"`, `"normal"` or `"frozen"`; `pixels`: random pixels per view in
     the residual; `relative`: divide residuals by `target + eps`; `colors_linear`: the
     exact bounded linear colour stage first; `spp`: reference samples per pixel;
-    `fallback`: solver after a failure (`None`: stop); `model`: the shading model."""
+    `fallback`: solver after a failure (`None`: stop); `model`: the shading model;
+    `free_objects`: object ids whose faces alone move (empty: all; `vlmfit fit --objects`)."""
 
     solver: str = "bfgs"
     steps: int = 100
@@ -53,6 +54,7 @@ class FitSettings:
     resume: bool = False
     seed: int = 0
     model: object = DEFAULT_MODEL
+    free_objects: tuple = ()
 
     def __post_init__(self):
         if self.solver not in SOLVERS:
@@ -86,7 +88,7 @@ def run_fit(scene, start, views, targets, weights, out: str, settings: FitSettin
     and PSNR of start and fit, over the weighted pixels) and the :class:`FitResult`."""
     s = settings
     os.makedirs(out, exist_ok=True)
-    param = Parameterisation(start, positions=s.positions)
+    param = Parameterisation(start, positions=s.positions, free_objects=s.free_objects)
     tviews = [TrainingView(v.camera, v.lights, t, w, name=f"view {k}")
               for k, (v, t, w) in enumerate(zip(views, targets, weights))]
     prob = FitProblem(scene, param, tviews, priors=s.priors, pixels_per_view=s.pixels,
@@ -124,9 +126,10 @@ def run_fit(scene, start, views, targets, weights, out: str, settings: FitSettin
     return summary, res
 
 
-def load_targets(views, targets, masks=None):
+def load_targets(views, targets, masks=None, exposures=None):
     """Artist targets for `views`: `(images, weights)` from the image paths `targets`
-    and optional mask paths `masks` (one per target; see :func:`vlmfit.load_target`)."""
+    and optional mask paths `masks` (one per target; see :func:`vlmfit.load_target`);
+    `exposures`: per target, the paint exposure of a painted PNG (`paint.json`)."""
     if masks and not targets:
         raise VlmfitError("--masks needs --targets")
     if len(targets) != len(views):
@@ -135,8 +138,8 @@ def load_targets(views, targets, masks=None):
     if len(masks) != len(views):
         raise VlmfitError(f"--masks: {len(masks)} images for {len(views)} targets")
     images, weights = [], []
-    for v, t, m in zip(views, targets, masks):
-        img, w = vlmfit.load_target(t, v.camera, m)
+    for v, t, m, e in zip(views, targets, masks, exposures or [None] * len(views)):
+        img, w = vlmfit.load_target(t, v.camera, m, exposure=e)
         images.append(img)
         weights.append(None if m is None else w)
     return images, weights

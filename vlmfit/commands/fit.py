@@ -1,6 +1,9 @@
 """`vlmfit fit`: fit an existing VLM to references or artist targets for given views.
 
-The work is :func:`optim.fit_to_folder` (fit, render, metrics, the output folder)."""
+The work is :func:`optim.fit_to_folder` (fit, render, metrics, the output folder).
+`--objects` frees only those objects' VLM faces (an artist's edit of some objects: the
+rest of the VLM stays exactly where it was); `--paint paint.json` linearises PNG targets
+painted over `vlmfit edit --export` images with their recorded exposures."""
 
 from __future__ import annotations
 
@@ -28,7 +31,9 @@ def add_fit_options(p):
                    help="relative weighting: divide residuals by target + eps")
     p.add_argument("--no-linear", action="store_true",
                    help="skip the exact bounded linear colour stage before the solver")
-    p.add_argument("--ridge", type=float, default=1e-2, help="pull towards start colours")
+    p.add_argument("--ridge", type=float, default=None,
+                   help="pull towards start colours (default 0.01; 0 with fit --objects, "
+                        "whose edit must move those objects' colours away from the start)")
     p.add_argument("--smooth", type=float, default=0.0, help="neighbour colour smoothness")
     p.add_argument("--behind", type=float, default=1.0, help="stay-behind-surface weight")
     p.add_argument("--spp", type=int, default=256, help="reference samples per pixel")
@@ -46,10 +51,13 @@ def fit_settings(args):
     import optim
 
     positions = "frozen" if getattr(args, "colors_only", False) else args.positions
+    ridge = args.ridge
+    if ridge is None:
+        ridge = 0.0 if getattr(args, "objects", None) else 1e-2
     return optim.FitSettings(
         solver=args.solver, steps=args.steps, tol=args.tol, positions=positions,
         pixels=args.pixels, relative=args.relative, colors_linear=not args.no_linear,
-        priors=optim.Priors(behind=args.behind, ridge=args.ridge, smooth=args.smooth),
+        priors=optim.Priors(behind=args.behind, ridge=ridge, smooth=args.smooth),
         spp=args.spp, learning_rate=args.learning_rate,
         fallback=None if args.fallback in ("none", "") else args.fallback,
         checkpoint_every=args.checkpoint_every, resume=args.resume, seed=args.seed,
@@ -69,22 +77,50 @@ def register(sub):
     p.add_argument("--masks", nargs="+", help="mask/weight images, one per target")
     p.add_argument("--colors-only", action="store_true",
                    help="freeze positions (same as --positions frozen)")
+    p.add_argument("--objects", nargs="+", metavar="NAME",
+                   help="fit only these objects' VLM faces (scene names or ids); every "
+                        "other face stays exactly as it is")
+    p.add_argument("--paint", metavar="PAINT_JSON",
+                   help="the paint.json of `vlmfit edit --export`: PNG targets painted over "
+                        "its images are linearised with the exposures it records")
     add_fit_options(p)
     p.add_argument("--out", required=True, help="output folder")
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
+    import dataclasses
+
+    import numpy as np
+
     import optim
-    from vlmfit import load_views, load_vlm
+    from vlmfit import VlmfitError, load_paint_exposures, load_views, load_vlm, object_ids
 
     settings = fit_settings(args)
     scene = load_scene_arg(args)
-    out = ensure_dir(args.out)
     start = load_vlm(args.vlm).validate(args.vlm, len(scene.names))
+    if not start.names:
+        start = start.with_names(scene.names)  # so the fitted file names its objects
+    if args.objects:
+        ids = object_ids(start, args.objects, scene.names)
+        settings = dataclasses.replace(settings, free_objects=ids)
+        print(f"fit: only {', '.join(map(str, args.objects))} (ids {list(ids)}, "
+              f"{int(np.isin(np.asarray(start.ids), ids).sum())} of {start.num_faces} faces)")
     views = load_views(args.views)
-    summary, res = optim.fit_to_folder(scene, start, views, out, settings,
-                                       targets=args.targets, masks=args.masks)
+    if args.paint and not args.targets:
+        raise VlmfitError("--paint needs --targets (the painted images)")
+    out = ensure_dir(args.out)
+    if args.paint:
+        exposures = load_paint_exposures(args.paint)
+        if len(exposures) != len(views):
+            raise VlmfitError(f"--paint: {args.paint} records {len(exposures)} views, the "
+                              f"views file has {len(views)}")
+        images, weights = optim.load_targets(views, args.targets, args.masks,
+                                             exposures=exposures)
+        summary, res = optim.run_fit(scene, start, views, images, weights, out, settings)
+    else:
+        summary, res = optim.fit_to_folder(scene, start, views, out, settings,
+                                           targets=args.targets, masks=args.masks)
     worst = max(r["fit_rel_l2"] for r in summary["views"])
     worst0 = max(r["start_rel_l2"] for r in summary["views"])
     print(f"fit: {res.vlm.num_faces} faces, {res.status} ({res.message}); worst view "
