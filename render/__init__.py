@@ -27,10 +27,15 @@ from ._context import create_context as create_context
 from ._display import Display as Display
 from ._hemicubes import hemicube_bytes as hemicube_bytes
 from ._orbit import OrbitCamera as OrbitCamera
+from ._recolor import recolor as recolor
 from ._render_image import render_image as render_image
 from ._renderer import Renderer as Renderer
 from ._renderer import render_frame as render_frame
 from ._viewer import ViewerResult as ViewerResult
 from ._viewer import ViewerState as ViewerState
+from ._viewer import pick_object as pick_object
+from ._viewer import press_keys as press_keys
 from ._viewer import run_viewer as run_viewer
+from ._viewer_edit import EDIT_KEYS as EDIT_KEYS
+from ._viewer_edit import ViewerEdit as ViewerEdit
 from ._watcher import VlmWatcher as VlmWatcher

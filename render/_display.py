@@ -1,5 +1,6 @@
-"""Drawing a :class:`Renderer`'s frame to a window: exposure + sRGB, and the VLM as a
-wireframe overlay (used by `vlmfit view`)."""
+"""Drawing a :class:`Renderer`'s frame to a window: exposure + sRGB, the VLM as a
+wireframe overlay (all faces, or a selected object's), and the edit panel's colour
+swatch (used by `vlmfit view`)."""
 
 from __future__ import annotations
 
@@ -38,11 +39,18 @@ class Display:
         renderer.out_indirect.use(1)
         self._vao.render(ctx.TRIANGLES, vertices=3)
 
-    def draw_wireframe(self, renderer, fbo, color=(1.0, 0.75, 0.1, 1.0)):
-        """Draw the renderer's VLM edges over `fbo` (no depth test: an overlay)."""
+    def draw_wireframe(self, renderer, fbo, color=(1.0, 0.75, 0.1, 1.0), faces=None):
+        """Draw the renderer's VLM edges over `fbo` (no depth test: an overlay); `faces`
+        `(T,)` bool draws only those faces' edges."""
         ctx = self.ctx
         tri = renderer.vlm_triangles
         key = renderer.vlm_upload  # unique per upload; an id() could be reused
+        if faces is not None:
+            faces = np.asarray(faces, bool)
+            tri = tri[faces]
+            key = (key, faces.tobytes())
+            if len(tri) == 0:
+                return
         if key != self._wire_key:
             self._release_wire()
             self._wire_vbo = ctx.buffer(np.ascontiguousarray(tri, np.float32).tobytes())
@@ -59,6 +67,15 @@ class Display:
             self._wire_vao.render(ctx.TRIANGLES)
         finally:
             ctx.wireframe = False
+
+    def draw_swatch(self, fbo, color, exposure: float = 1.0, size: int = 24):
+        """A `size`-pixel square of linear `color (3,)` (times `exposure`, sRGB, clipped)
+        in `fbo`'s lower left corner, on a white border: the edit panel."""
+        c = np.clip(np.asarray(color, np.float64) * exposure, 0.0, 1.0)
+        srgb = np.where(c <= 0.0031308, 12.92 * c, 1.055 * c ** (1 / 2.4) - 0.055)
+        fbo.use()
+        fbo.clear(1.0, 1.0, 1.0, 1.0, viewport=(4, 4, size + 4, size + 4))
+        fbo.clear(*(float(v) for v in srgb), 1.0, viewport=(6, 6, size, size))
 
     def _release_wire(self):
         for obj in (self._wire_vao, self._wire_vbo):

@@ -10,6 +10,13 @@ Controls: left drag orbits, right drag pans, wheel zooms (:class:`OrbitCamera`);
 (:class:`ViewerState`) `1` direct only, `2` indirect only, `3` both, `W` the VLM
 wireframe, `G` the grid on / off (when one is built), `S` shadows on / off, `+` / `-`
 exposure, `R` reload the VLM now, `Esc` / `Q` quit.
+
+Artist controls (:class:`render.ViewerEdit`): a left click (or `O` / Tab) selects an
+object, whose VLM faces are then outlined in cyan, with a swatch of its bounce colour in
+the lower left corner and its gain and tint in the title bar; `]` / `[` gain, `4` `5`
+`6` / `7` `8` `9` red, green, blue tint up / down, `0` reset, `P` save to the VLM file
+(or `save_path`). An edit re-colours the renderer's VLM (:func:`render.recolor`): no
+phase-1 irradiance, visibility or hemicube is recomputed.
 """
 
 from __future__ import annotations
@@ -26,7 +33,9 @@ from vlmfit import VlmfitError, build_grid, scene_view, write_png
 from ._context import check_context
 from ._display import Display
 from ._orbit import OrbitCamera
+from ._recolor import recolor
 from ._renderer import Renderer
+from ._viewer_edit import EDIT_KEYS, ViewerEdit
 from ._watcher import VlmWatcher
 
 log = logging.getLogger(__name__)
@@ -88,12 +97,24 @@ class ViewerState:
         for key in keys:
             self.press(key)
 
-    def title(self, renderer, frame_ms: float) -> str:
+    def title(self, renderer, frame_ms: float, edit: str = "") -> str:
         mode = ("direct+indirect" if self.direct and self.indirect else
                 "direct" if self.direct else "indirect")
         grid = "grid" if self.grid else "no grid"
+        edit = f" | {edit}" if edit else ""
         return (f"vlmfit view - {mode}, {grid}, {renderer.model.name} model, "
-                f"{renderer.num_faces} VLM faces, {frame_ms:.1f} ms")
+                f"{renderer.num_faces} VLM faces, {frame_ms:.1f} ms{edit}")
+
+
+def press_keys(state: ViewerState, edit: ViewerEdit, keys: str):
+    """Apply `keys` (spaces ignored) in order: edit keys (`EDIT_KEYS`) to `edit`, the rest
+    to `state`; all are checked first."""
+    keys = "".join(keys.split()).upper()
+    for key in keys:
+        if key not in KEYS + EDIT_KEYS + "Q":
+            raise VlmfitError(f"viewer: unknown key {key!r} (use {' '.join(KEYS + EDIT_KEYS)})")
+    for key in keys:
+        (edit if key in EDIT_KEYS else state).press(key)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -106,6 +127,7 @@ class ViewerResult:
     frame_ms: float
     size: tuple[int, int]
     screenshot: str | None = None
+    saved: str | None = None
 
 
 def _open_window(width: int, height: int):
@@ -134,30 +156,48 @@ def _open_window(width: int, height: int):
 
 def _key_names(glfw) -> dict:
     """glfw key codes to :meth:`ViewerState.press` keys."""
-    names = {getattr(glfw, f"KEY_{c}"): c for c in "123WGSRQ"}
+    names = {getattr(glfw, f"KEY_{c}"): c for c in "123WGSRQ" + "O4567890P"}
     names.update({glfw.KEY_ESCAPE: "Q", glfw.KEY_EQUAL: "+", glfw.KEY_KP_ADD: "+",
-                  glfw.KEY_MINUS: "-", glfw.KEY_KP_SUBTRACT: "-"})
+                  glfw.KEY_MINUS: "-", glfw.KEY_KP_SUBTRACT: "-", glfw.KEY_TAB: "O",
+                  glfw.KEY_LEFT_BRACKET: "[", glfw.KEY_RIGHT_BRACKET: "]"})
     return names
 
 
-def _input_callbacks(glfw, window, state, orbit, renderer):
-    """Keys to `state`, mouse drags and the wheel to `orbit`."""
+def pick_object(renderer, x: float, y: float, window_size, edit: ViewerEdit) -> bool:
+    """Select the object under window position `(x, y)` (pixels from the top left of a
+    window of `window_size` `(w, h)`) from the renderer's last G-buffer."""
+    ids = renderer.read_gbuffer()["ids"]
+    h, w = ids.shape
+    px = min(max(int(x * w / max(window_size[0], 1)), 0), w - 1)
+    py = min(max(int(y * h / max(window_size[1], 1)), 0), h - 1)
+    return edit.select(int(ids[py, px]))
+
+
+def _input_callbacks(glfw, window, state, orbit, renderer, edit):
+    """Keys to `state` and `edit`, mouse drags and the wheel to `orbit`, a left click
+    (press and release without moving) to :func:`pick_object`."""
     names = _key_names(glfw)
-    drag = {"button": None, "last": None}
+    drag = {"button": None, "last": None, "moved": 0.0}
 
     def on_key(win, key, scancode, action, mods):
         if action == glfw.PRESS and key in names:
-            state.press(names[key])
+            press_keys(state, edit, names[key])
 
     def on_button(win, button, action, mods):
+        pos = glfw.get_cursor_pos(win)
+        if (action == glfw.RELEASE and button == glfw.MOUSE_BUTTON_LEFT
+                and drag["moved"] < 3.0):
+            pick_object(renderer, pos[0], pos[1], glfw.get_window_size(win), edit)
         drag["button"] = button if action == glfw.PRESS else None
-        drag["last"] = glfw.get_cursor_pos(win)
+        drag["last"] = pos
+        drag["moved"] = 0.0
 
     def on_cursor(win, x, y):
         if drag["button"] is None or drag["last"] is None:
             return
         dx, dy = x - drag["last"][0], y - drag["last"][1]
         drag["last"] = (x, y)
+        drag["moved"] += abs(dx) + abs(dy)
         if drag["button"] == glfw.MOUSE_BUTTON_LEFT:
             orbit.orbit(dx, dy)
         else:
@@ -177,11 +217,28 @@ def _save_screenshot(screen, size, path):
     write_png(path, img.astype(np.float32) / 255.0, linear=False)
 
 
+def _save_edit(edit: ViewerEdit, path, watcher, progress):
+    """Write the edited VLM to `path` (atomic) and make it the base; the watcher is told
+    so the viewer does not reload its own file. Returns the path, or `None`."""
+    from vlmfit import save_vlm
+
+    if path is None:
+        progress("not saved: the VLM has no file (pass save_path / --save)")
+        return None
+    save_vlm(edit.vlm(), path)
+    edit.commit()
+    if watcher is not None and os.path.abspath(watcher.path) == os.path.abspath(path):
+        watcher.mark_current()
+    progress(f"saved the edited VLM to {path}")
+    return path
+
+
 def run_viewer(scene, vlm, view=None, *, width: int = 960, height: int = 720,
                model=None, grid_resolution=None, grid_capacity: int = 32,
                grid_range: float = 2.5, mode: str = "both", wireframe: bool = False,
                exposure: float = 1.0, keys: str = "", screenshot: str | None = None,
-               frames: int = 1, progress=None, vlm_shadow_method: str = "auto") -> ViewerResult:
+               frames: int = 1, progress=None, vlm_shadow_method: str = "auto",
+               save_path: str | None = None) -> ViewerResult:
     """Open the viewer window and run it until it is closed (or the screenshot is taken).
 
     **Arguments:**
@@ -197,12 +254,15 @@ def run_viewer(scene, vlm, view=None, *, width: int = 960, height: int = 720,
       slots per cell, active-hemisphere range `grid_range`) for each VLM, toggled with
       `G`; `None`: no grid.
     - `mode`, `wireframe`, `exposure`: what to show first (:class:`ViewerState`).
-    - `keys`: keys pressed before the first frame (for scripts and tests), from `KEYS`.
+    - `keys`: keys pressed before the first frame (for scripts and tests), from `KEYS`
+      and the edit keys `EDIT_KEYS` (:class:`ViewerEdit`).
     - `screenshot`: a PNG path: render `frames` frames, save the window there and return.
     - `progress`: called with one line per event (a reload); default: logging.
     - `vlm_shadow_method`: the shadowed model's indirect shadows, as for
       :class:`render.Renderer` (`"auto"`: exact rays in small scenes; `"hemicube"` is
       faster on a software rasteriser).
+    - `save_path`: where `P` saves the edited VLM (default: the watched VLM file; a VLM
+      given as an object has no file, so `P` then says so).
 
     **Returns:** a :class:`ViewerResult`. Raises :class:`vlmfit.VlmfitError` when no
     window or OpenGL 4.3 context can be had.
@@ -219,7 +279,10 @@ def run_viewer(scene, vlm, view=None, *, width: int = 960, height: int = 720,
         watcher = VlmWatcher(os.fspath(vlm), len(scene.names))
         vlm = watcher.load()
     state = ViewerState(mode, wireframe, exposure, grid=grid_resolution is not None)
-    state.press_all(keys)
+    edit = ViewerEdit(vlm, scene.names)
+    press_keys(state, edit, keys)
+    save_path = save_path or (watcher.path if watcher is not None else None)
+    saved = None
 
     def make_grid(v):
         if grid_resolution is None:
@@ -236,19 +299,26 @@ def run_viewer(scene, vlm, view=None, *, width: int = 960, height: int = 720,
         fw, fh = glfw.get_framebuffer_size(window)
         renderer = Renderer(scene, orbit.camera(fw, fh), view.lights, ctx=ctx, model=model,
                             vlm_shadow_method=vlm_shadow_method)
-        renderer.set_vlm(vlm, grid=make_grid(vlm))
+        renderer.set_vlm(edit.base, grid=make_grid(vlm))
         display = Display(ctx)
-        _input_callbacks(glfw, window, state, orbit, renderer)
+        _input_callbacks(glfw, window, state, orbit, renderer, edit)
         count, frame_ms, next_poll, next_title = 0, 0.0, 0.0, 0.0
         while not (state.quit or glfw.window_should_close(window)):
             now = time.perf_counter()
             if watcher is not None and (now >= next_poll or state.reload):
                 new = watcher.poll(force=state.reload)
                 if new is not None:
-                    renderer.set_vlm(new, grid=make_grid(new))
+                    edit.rebase(new)
+                    renderer.set_vlm(edit.base, grid=make_grid(new))
                     progress(f"reloaded {watcher.path} ({new.num_faces} faces)")
                 next_poll = now + _POLL_S
             state.reload = False
+            if edit.changed:
+                recolor(renderer, np.asarray(edit.vlm().colors))
+                edit.changed = False
+            if edit.save:
+                edit.save = False
+                saved = _save_edit(edit, save_path, watcher, progress) or saved
             fw, fh = glfw.get_framebuffer_size(window)
             if fw < 1 or fh < 1:  # minimised
                 glfw.wait_events()
@@ -261,19 +331,23 @@ def run_viewer(scene, vlm, view=None, *, width: int = 960, height: int = 720,
             display.draw(renderer, screen, state.direct, state.indirect, state.exposure)
             if state.wire:
                 display.draw_wireframe(renderer, screen)
+            if edit.selected is not None:
+                display.draw_wireframe(renderer, screen, (0.1, 0.9, 1.0, 1.0),
+                                       faces=edit.selected_faces())
+                display.draw_swatch(screen, edit.swatch(), state.exposure)
             ctx.finish()
             ms = 1e3 * (time.perf_counter() - t0)
             frame_ms = 0.9 * frame_ms + 0.1 * ms if count else ms
             count += 1
             if screenshot and count >= frames:
                 _save_screenshot(screen, (fw, fh), screenshot)
-                return ViewerResult(count, frame_ms, (fw, fh), screenshot)
+                return ViewerResult(count, frame_ms, (fw, fh), screenshot, saved)
             glfw.swap_buffers(window)
             glfw.poll_events()
             if now >= next_title:
-                glfw.set_window_title(window, state.title(renderer, frame_ms))
+                glfw.set_window_title(window, state.title(renderer, frame_ms, edit.label()))
                 next_title = now + _POLL_S
-        return ViewerResult(count, frame_ms, (fw, fh))
+        return ViewerResult(count, frame_ms, (fw, fh), None, saved)
     finally:
         if display is not None:
             display.release()

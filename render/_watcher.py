@@ -32,6 +32,10 @@ class VlmWatcher:
             return None
         return (st.st_mtime_ns, st.st_size)
 
+    def mark_current(self):
+        """Take the file as it is now as seen (the viewer wrote it itself)."""
+        self._stamp = self._stat()
+
     def load(self):
         """Read and validate the file now (raises :class:`vlmfit.VlmfitError`)."""
         return load_vlm(self.path).validate(self.path, self.num_objects)

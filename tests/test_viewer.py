@@ -135,3 +135,81 @@ def test_view_screenshot_under_xvfb(tmp_path, xvfb_display, cornell):
     assert keys[~orange(keys)].mean() < plain[~orange(keys)].mean()
     # --model reaches the renderer: the default (shadowed) image differs from the seed's
     assert np.abs(shots["seed"] - plain).max() > 0.05
+
+
+@pytest.mark.gl
+@pytest.mark.parametrize("model", ["shadowed", "real"])
+def test_viewer_edit_recolours_without_recomputing_phase1(ctx, model, monkeypatch, tmp_path):
+    """The viewer's edit path on a headless context: select the red wall by a click on
+    its pixels, make its bounce blue with the keys, re-colour the renderer; the frame
+    equals a fresh upload of the edited VLM, and no phase 1 (the real model's JAX one),
+    hemicube or face-sample upload ran again."""
+    from render import Renderer, ViewerEdit, ViewerState, pick_object, press_keys, recolor
+    from render._viewer import _save_edit
+
+    scene = vlmfit.load_scene("cornell", width=48, height=48)
+    vlm = vlmfit.cornell_vlm(scene)
+    view = vlmfit.scene_view(scene)
+    r = Renderer(scene, view.camera, view.lights, ctx=ctx, model=model)
+    fresh = Renderer(scene, view.camera, view.lights, ctx=ctx, model=model)
+    try:
+        r.set_vlm(vlm)
+        before = r.frame(indirect_only=True)
+        edit = ViewerEdit(vlm, scene.names)
+        red = scene.names.index("red_wall")
+        ids = r.read_gbuffer()["ids"]
+        y, x = np.argwhere(ids == red)[len(np.argwhere(ids == red)) // 2]
+        assert pick_object(r, x + 0.5, y + 0.5, (48, 48), edit)  # window = frame size here
+        assert edit.selected == red and "red_wall" in edit.label()
+        state = ViewerState()
+        press_keys(state, edit, "7777 666 ]")  # less red, more blue, brighter
+        assert edit.changed and edit.gain[red] == pytest.approx(1.25)
+        calls = []
+        import vlmfit as vf
+
+        real_radiance = vf.vlm_face_radiance
+        monkeypatch.setattr(vf, "vlm_face_radiance",
+                            lambda *a, **k: calls.append(1) or real_radiance(*a, **k))
+        upload, hemi_valid = r.vlm_upload, r._hemicubes.valid
+        recolor(r, np.asarray(edit.vlm().colors))
+        after = r.frame(indirect_only=True)
+        assert calls == [] and r.vlm_upload == upload and r._hemicubes.valid == hemi_valid
+        fresh.set_vlm(edit.vlm())
+        expect = fresh.frame(indirect_only=True)
+        scale = float(expect.max())
+        np.testing.assert_allclose(after, expect, atol=1e-5 * scale)
+        # the edit shows: less red bounce, more blue
+        assert after[..., 2].sum() > 1.02 * before[..., 2].sum()
+        assert after[..., 0].sum() < 0.95 * before[..., 0].sum()
+        # P saves the edited VLM with its names; the base becomes the edited VLM
+        path = str(tmp_path / "edited.ply")
+        assert _save_edit(edit, path, None, lambda line: None) == path
+        saved = vlmfit.load_vlm(path)
+        assert saved.names == scene.names
+        np.testing.assert_array_equal(np.asarray(saved.colors), np.asarray(edit.base.colors))
+        assert edit.gain[red] == 1.0 and not edit.changed
+    finally:
+        r.release()
+        fresh.release()
+
+
+def test_viewer_edit_keys():
+    from render import ViewerEdit
+
+    vlm = vlmfit.VLM([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0]], [[0, 1, 2], [1, 3, 2]],
+                     [[1.0, 0.5, 0.25], [2.0, 2.0, 2.0]], [0, 1])
+    e = ViewerEdit(vlm, ("a", "b"))
+    e.press("]")  # nothing selected: no change
+    assert not e.changed and e.swatch() is None
+    for key in "OOO":
+        e.press(key)
+    assert e.selected == 0  # wrapped around the two objects
+    e.press("4")
+    e.press("[")
+    np.testing.assert_allclose(np.asarray(e.vlm().colors),
+                               [[1.0, 0.5 / 1.25, 0.25 / 1.25], [2.0, 2.0, 2.0]], rtol=1e-6)
+    e.press("0")
+    np.testing.assert_array_equal(np.asarray(e.vlm().colors), np.asarray(vlm.colors))
+    assert not e.select(7) and e.selected == 0
+    with pytest.raises(vlmfit.VlmfitError, match="unknown edit key"):
+        e.press("X")

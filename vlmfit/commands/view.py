@@ -14,6 +14,13 @@ only, `3` both; `W` VLM wireframe overlay; `G` grid on / off (when `--grid` is g
 the real model's phase 1 (per-face sample orders, which the GPU pass does not have) is
 computed with the JAX model on each reload.
 
+Artist controls: a left click (or `O` / Tab) selects an object (its VLM faces outlined in
+cyan, a swatch of its bounce colour in the lower left corner, its gain and tint in the
+title bar); `]` / `[` gain up / down, `4` `5` `6` / `7` `8` `9` red / green / blue tint
+up / down, `0` reset the object, `P` save the edited VLM to the file (or `--save`). The
+frame changes at once: colours enter the image linearly, so an edit recomputes no
+phase 1 or visibility.
+
 `--screenshot PATH --frames N` renders N frames, saves the window's contents as a PNG
 and exits (for tests, e.g. under `xvfb-run`).
 """
@@ -28,8 +35,10 @@ from ._common import (
     load_views_arg,
 )
 
-HELP = ("mouse: left drag orbit, right drag pan, wheel zoom | keys: 1 direct, 2 indirect, "
-        "3 both, W wireframe, G grid, S shadows, +/- exposure, R reload, Esc quit")
+HELP = ("mouse: left drag orbit, right drag pan, wheel zoom, click select an object | keys: "
+        "1 direct, 2 indirect, 3 both, W wireframe, G grid, S shadows, +/- exposure, "
+        "R reload, Esc quit | edit: O/Tab next object, ]/[ gain, 4 5 6 / 7 8 9 tint R G B "
+        "up / down, 0 reset, P save")
 
 
 def register(sub):
@@ -56,7 +65,8 @@ def register(sub):
     p.add_argument("--wireframe", action="store_true", help="start with the VLM wireframe on")
     p.add_argument("--keys", default="",
                    help="keys to press before the first frame, e.g. 'W2' (for scripts and "
-                        "tests): 1 2 3 W G S + - R")
+                        "tests): 1 2 3 W G S + - R, and the edit keys O [ ] 4-9 0 P")
+    p.add_argument("--save", help="where P saves the edited VLM (default: the --vlm file)")
     p.add_argument("--screenshot", help="save the window as this PNG after --frames frames, "
                                         "then exit")
     p.add_argument("--frames", type=int, default=1, help="frames to render before "
@@ -88,9 +98,11 @@ def run(args) -> int:
         grid_resolution=args.grid, grid_capacity=args.capacity, grid_range=args.range,
         mode=args.mode, wireframe=args.wireframe, exposure=args.exposure, keys=args.keys,
         screenshot=args.screenshot, frames=args.frames, progress=print,
-        vlm_shadow_method=args.vlm_shadows)
+        vlm_shadow_method=args.vlm_shadows, save_path=args.save)
     if result.screenshot:
         w, h = result.size
         print(f"saved {result.screenshot} ({w}x{h}, {result.frames} frames, "
               f"{result.frame_ms:.1f} ms/frame)")
+    if result.saved:
+        print(f"saved the edited VLM to {result.saved}")
     return 0
