@@ -107,7 +107,8 @@ def test_view_screenshot_under_xvfb(tmp_path, xvfb_display, cornell):
     runs = (("plain", []),
             ("wire_grid", ["--wireframe", "--grid", "4", "4", "4", "--mode", "indirect"]),
             ("keys", ["--keys", "W1"]),  # the key callbacks: wireframe on, direct only
-            ("seed", ["--model", "seed"]))  # the default is the shadowed model
+            ("seed", ["--model", "seed"]),  # the default is the shadowed model
+            ("edit", ["--keys", "OOOO 666 P", "--save", str(tmp_path / "saved.ply")]))
     for name, extra in runs:
         out = str(tmp_path / f"{name}.png")
         env = dict(os.environ, DISPLAY=xvfb_display)
@@ -135,6 +136,22 @@ def test_view_screenshot_under_xvfb(tmp_path, xvfb_display, cornell):
     assert keys[~orange(keys)].mean() < plain[~orange(keys)].mean()
     # --model reaches the renderer: the default (shadowed) image differs from the seed's
     assert np.abs(shots["seed"] - plain).max() > 0.05
+    # the edit keys: the 4th object (red_wall) selected and tinted bluer, outlined in cyan,
+    # its swatch in the lower left corner on a white border, and P saved the edited VLM
+    edit = shots["edit"]
+    cyan = (edit[..., 0] < 0.3) & (edit[..., 1] > 0.6) & (edit[..., 2] > 0.7)
+    assert cyan.sum() > 20
+    assert np.all(edit[-5, 4:30] > 0.99)  # the swatch's white border (row 0 is the top)
+    # inside it: the red wall's mean edited light colour (read_image undoes the sRGB)
+    np.testing.assert_allclose(edit[-15, 15], [0.63, 0.065, 0.05 * 1.25 ** 3], atol=0.01)
+    saved = vlmfit.load_vlm(str(tmp_path / "saved.ply"))
+    assert saved.names == cornell.names
+    red = np.asarray(saved.ids) == cornell.names.index("red_wall")
+    start = vlmfit.cornell_vlm(cornell)
+    np.testing.assert_allclose(np.asarray(saved.colors)[red],
+                               np.asarray(start.colors)[red] * [1, 1, 1.25 ** 3], rtol=1e-5)
+    np.testing.assert_array_equal(np.asarray(saved.colors)[~red],
+                                  np.asarray(start.colors)[~red])
 
 
 @pytest.mark.gl
