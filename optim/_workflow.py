@@ -195,7 +195,7 @@ def run_generate(scene, views, budget: int, out: str, settings: FitSettings, hel
                 "fitting the largest")
         else:
             budget = best.vlm.num_faces
-    start = generate_vlm(scene, views, budget, offset=offset)
+    start = generate_vlm(scene, views, budget, offset=offset).with_names(scene.names)
     summary, res = run_fit(scene, start, views, targets, [None] * len(views), out, s,
                            label="generate")
     summary["budget"] = budget
