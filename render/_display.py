@@ -22,9 +22,7 @@ class Display:
         self.prog["direct_image"].value = 0
         self.prog["indirect_image"].value = 1
         self._vao = ctx.vertex_array(self.prog, [])
-        self._wire_vbo = None
-        self._wire_vao = None
-        self._wire_key = None
+        self._wires = {}  # "all" / "selected" -> (key, vbo, vao): both overlays stay cached
 
     def draw(self, renderer, fbo, direct: bool = True, indirect: bool = True,
              exposure: float = 1.0):
@@ -45,18 +43,19 @@ class Display:
         ctx = self.ctx
         tri = renderer.vlm_triangles
         key = renderer.vlm_upload  # unique per upload; an id() could be reused
+        slot = "all"
         if faces is not None:
             faces = np.asarray(faces, bool)
             tri = tri[faces]
-            key = (key, faces.tobytes())
+            key, slot = (key, faces.tobytes()), "selected"
             if len(tri) == 0:
                 return
-        if key != self._wire_key:
-            self._release_wire()
-            self._wire_vbo = ctx.buffer(np.ascontiguousarray(tri, np.float32).tobytes())
-            self._wire_vao = ctx.vertex_array(self.prog_wire,
-                                              [(self._wire_vbo, "3f", "in_position")])
-            self._wire_key = key
+        if slot not in self._wires or self._wires[slot][0] != key:
+            self._release_wire(slot)
+            vbo = ctx.buffer(np.ascontiguousarray(tri, np.float32).tobytes())
+            vao = ctx.vertex_array(self.prog_wire, [(vbo, "3f", "in_position")])
+            self._wires[slot] = (key, vbo, vao)
+        vao = self._wires[slot][2]
         fbo.use()
         ctx.disable(ctx.DEPTH_TEST)
         self.prog_wire["view_proj"].write(np.ascontiguousarray(renderer.view_proj.T,
@@ -64,7 +63,7 @@ class Display:
         self.prog_wire["color"].value = tuple(float(c) for c in color)
         ctx.wireframe = True
         try:
-            self._wire_vao.render(ctx.TRIANGLES)
+            vao.render(ctx.TRIANGLES)
         finally:
             ctx.wireframe = False
 
@@ -77,13 +76,14 @@ class Display:
         fbo.clear(1.0, 1.0, 1.0, 1.0, viewport=(4, 4, size + 4, size + 4))
         fbo.clear(*(float(v) for v in srgb), 1.0, viewport=(6, 6, size, size))
 
-    def _release_wire(self):
-        for obj in (self._wire_vao, self._wire_vbo):
-            if obj is not None:
-                obj.release()
-        self._wire_vao = self._wire_vbo = self._wire_key = None
+    def _release_wire(self, slot):
+        if slot in self._wires:
+            _, vbo, vao = self._wires.pop(slot)
+            vao.release()
+            vbo.release()
 
     def release(self):
-        self._release_wire()
+        for slot in list(self._wires):
+            self._release_wire(slot)
         for obj in (self._vao, self.prog, self.prog_wire):
             obj.release()
