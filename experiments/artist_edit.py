@@ -39,8 +39,8 @@ import numpy as np
 
 import optim
 import vlmfit
-from optim._demo import HELDOUT_NAMES
-from vlmfit._paint import paint_exposure
+from optim import HELDOUT_NAMES
+from vlmfit import paint_exposure
 
 EDIT_VIEWS = (0, 4, 8, 2)  # of optim.cornell_views' 9 training views: all 3 cameras and lights
 OBJECT = "red_wall"

@@ -22,6 +22,7 @@ from ._cluster import cluster_faces as cluster_faces
 from ._cluster import merge_clusters as merge_clusters
 from ._colors import fit_colors_linear as fit_colors_linear
 from ._cornell import cornell_views as cornell_views
+from ._demo import HELDOUT_NAMES as HELDOUT_NAMES
 from ._demo import run_demo as run_demo
 from ._evaluate import DEFAULT_MODEL as DEFAULT_MODEL
 from ._evaluate import evaluate_vlm as evaluate_vlm

@@ -58,6 +58,7 @@ from ._paint import export_paint_images as export_paint_images
 from ._paint import load_paint_exposures as load_paint_exposures
 from ._paint import paint_decode as paint_decode
 from ._paint import paint_encode as paint_encode
+from ._paint import paint_exposure as paint_exposure
 from ._raycast import RayCaster as RayCaster
 from ._reference import ReferenceResult as ReferenceResult
 from ._reference import cosine_directions as cosine_directions
