@@ -10,8 +10,8 @@ One frame of :class:`Renderer`:
    of square tiles for the real lights.
 3. **Hemicubes** (:class:`render._hemicubes.Hemicubes`, the shadowed model's indirect
    shadows by `vlm_shadow_method="hemicube"` only): one distance map per VLM face
-   sample; rendered once per VLM. Small scenes skip them: exact rays
-   (:mod:`render._scene_rays`).
+   sample; rendered once per VLM. By default no hemicubes: exact rays through a BVH
+   of the scene (:mod:`render._scene_rays`).
 4. **Phase 1**: VLM face radiance `colors * E / pi`, either uploaded (e.g. the JAX
    model's :func:`vlmfit.vlm_face_radiance`, for parity) or computed on the GPU
    (`phase1.glsl`: the mean over the model's `quadrature^2` samples per face of the
@@ -87,8 +87,8 @@ class Renderer:
       (:func:`hemicube_bytes`) would need more GPU memory than this.
     - `vlm_shadow_method`: how indirect shadows (shadowed, real model) are found:
       `"exact"` (the ray-cast model's own rays, against the scene's triangles),
-      `"hemicube"` (distance maps, for large scenes) or `"auto"` (exact up to
-      `EXACT_MAX_TRIANGLES` scene triangles, else hemicube; :mod:`render._scene_rays`).
+      `"hemicube"` (distance maps) or `"auto"` (exact, through a BVH of the scene's
+      triangles; :mod:`render._scene_rays`).
       The one in use is `self.vlm_shadow_method`.
 
     Set the VLM with :meth:`set_vlm`, then :meth:`render` and :meth:`read`. Call
@@ -127,7 +127,7 @@ class Renderer:
             self._hemicubes = Hemicubes(self.ctx, self._objects, self._scene_vbo,
                                         scene.triangles.shape[0], vlm_shadow_size,
                                         max_vlm_shadow_bytes)
-            self._scene_rays = (SceneRays(self._objects, scene.triangles, scene.ids)
+            self._scene_rays = (SceneRays(self._objects, scene.triangles)
                                 if self.vlm_shadow_method == "exact" else None)
             self._ssbo = {name: self._objects.buffer(size) for name, size in
                           (("tri", 16), ("rad", 16), ("ids", 16), ("grid", 16),

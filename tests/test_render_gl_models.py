@@ -75,11 +75,12 @@ def test_shadowed_indirect_parity_dense_and_grid(ctx, shadowed_setup, parity_out
                   rel_l2=(l2, l2_tol), p99=(p99, p99_tol))
 
 
-def test_exact_shadows_by_default_for_small_scenes(ctx, cornell_setup):
-    """`auto` traces exact rays for a small scene (no hemicube pass, no atlas) and
-    hemicubes beyond EXACT_MAX_TRIANGLES; an unknown method is a one-line error."""
+def test_exact_shadows_by_default(ctx, cornell_setup):
+    """`auto` traces exact rays for any scene size (no hemicube pass, no atlas); the
+    rows hold every scene triangle once, shifted by the origin; an unknown method is a
+    one-line error."""
     from render import Renderer
-    from render._scene_rays import EXACT_MAX_TRIANGLES, resolve_method, scene_ray_rows
+    from render._scene_rays import resolve_method, scene_ray_rows
 
     scene, vlm, view, res = cornell_setup
     with Renderer(scene, view.camera, view.lights, ctx=ctx, model="shadowed") as r:
@@ -88,27 +89,63 @@ def test_exact_shadows_by_default_for_small_scenes(ctx, cornell_setup):
         r.render(indirect_only=True, timings=True)
         assert "vlm_shadows" not in r.timings and r.vlm_shadow_bytes == 0
         assert not r.hemicubes_compiled
-    assert resolve_method("auto", EXACT_MAX_TRIANGLES + 1) == "hemicube"
+    assert resolve_method("auto", 10 ** 6) == "exact"
     with pytest.raises(vlmfit.VlmfitError, match="vlm_shadow_method must be one of") as exc:
         Renderer(scene, view.camera, view.lights, ctx=ctx, vlm_shadow_method="bvh")
     assert "\n" not in str(exc.value)
-    # the BVH's boxes hold every triangle once, each inside its box
-    rows, boxes, origin = scene_ray_rows(scene.triangles, scene.ids)
-    v0 = rows.reshape(-1, 3, 4)[:, 0, :3]
-    tri = np.stack([v0, v0 + rows.reshape(-1, 3, 4)[:, 1, :3],
-                    v0 + rows.reshape(-1, 3, 4)[:, 2, :3]], 1)
-    boxes = boxes.reshape(-1, 2, 4)
-    counts = boxes[:, 1, 3].astype(int)
-    firsts = boxes[:, 0, 3].astype(int)
-    assert counts.sum() == len(scene.triangles)
-    assert np.array_equal(np.sort(np.concatenate([np.arange(f, f + c)
-                                                  for f, c in zip(firsts, counts)])),
-                          np.arange(len(scene.triangles)))
-    for (lo, hi), f, c in zip(boxes[:, :, :3], firsts, counts):
-        pts = tri[f:f + c].reshape(-1, 3)
-        assert np.all(pts >= lo) and np.all(pts <= hi)
+    rows, nodes, origin, depth = scene_ray_rows(scene.triangles)
+    r3 = rows.reshape(-1, 3, 4)
+    tri = np.stack([r3[:, 0, :3], r3[:, 0, :3] + r3[:, 1, :3], r3[:, 0, :3] + r3[:, 2, :3]], 1)
     want = np.sort((np.asarray(scene.triangles, np.float64) - origin).reshape(-1, 9), 0)
     np.testing.assert_allclose(np.sort(tri.reshape(-1, 9), 0), want, atol=1e-6)
+    assert scene_ray_rows(scene.triangles)[1] is nodes  # built once per scene
+
+
+def _dusty_cornell(scene, count, rng):
+    """The Cornell box with `count` small random triangles ("dust", an object of its
+    own) floating inside: a scene whose BVH is many levels deep."""
+    import dataclasses
+
+    lo, hi = scene.bounds
+    centres = rng.uniform(lo + 0.05 * (hi - lo), hi - 0.05 * (hi - lo), (count, 1, 3))
+    dust = (centres + rng.normal(0.0, 0.012, (count, 3, 3))).astype(np.float32)
+    return dataclasses.replace(
+        scene, triangles=np.concatenate([scene.triangles, dust]),
+        albedo=np.concatenate([scene.albedo, np.full((count, 3), 0.5, np.float32)]),
+        ids=np.concatenate([scene.ids, np.full(count, len(scene.names), np.int32)]),
+        names=scene.names + ("dust",))
+
+
+def test_exact_shadows_through_a_deep_bvh(ctx, cornell_setup, parity_out):
+    """4,000 dust triangles in the Cornell box (a BVH of depth >= 10): GL's exact rays
+    against vlmfit.vlm_occlusion's (embree), shadowed and real models with a grid, to
+    the small-scene tolerance; the dust's shadows change the image."""
+    from render import Renderer
+
+    scene, vlm, view, _ = cornell_setup
+    dusty = _dusty_cornell(scene, 4000, np.random.default_rng(7))
+    grid = vlmfit.build_grid(vlm, resolution=(6, 6, 6), capacity=48, range=4.0,
+                             bounds=padded_bounds(scene))
+    keep_shape = (view.camera.height, view.camera.width)
+    for model in ("shadowed", vlmfit.REAL_SCENE_MODEL):
+        m = vlmfit.shading_model(model)
+        ref = vlmfit.render_view(dusty, vlm, view.camera, view.lights, grid=grid,
+                                 indirect_only=True, model=m)
+        with Renderer(dusty, view.camera, view.lights, ctx=ctx, model=m) as r:
+            assert r._scene_rays.depth >= 10
+            r.set_vlm(vlm, grid=grid, radiance=ref.radiance)
+            r.render(indirect_only=True)
+            img = r.read("indirect")
+        # receivers on the box (the dust occludes only: its own pixels, small
+        # intersecting triangles, differ in GL by 0.09 already in the seed model)
+        keep = ~ref.gbuffer.edge_mask() & (ref.gbuffer.ids.reshape(keep_shape) < len(scene.names))
+        l2, p99 = _robust_errors(img, ref.indirect, keep)
+        print(f"{m.name} indirect, 4,000 dust triangles: rel L2 {l2:.2e}, p99 {p99:.2e}")
+        assert_parity(parity_out, f"dust_{m.name}", img, ref.indirect, keep,
+                      rel_l2=(l2, 2e-3), p99=(p99, 1e-5))
+        clean = vlmfit.render_view(scene, vlm, view.camera, view.lights, grid=grid,
+                                   gbuffer=ref.gbuffer, indirect_only=True, model=m)
+        assert rel_l2(clean.indirect, ref.indirect, keep) > 0.01
 
 
 def test_gpu_phase1_quadrature_matches_jax(ctx, shadowed_setup, parity_out):

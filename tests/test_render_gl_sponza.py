@@ -1,0 +1,77 @@
+"""The GL renderer on Sponza (66,450 triangles) against the JAX model: exact indirect
+shadows through the scene BVH for the shadowed and real models, with a candidate grid,
+at 96 x 54. Skipped without the scene (`VLMFIT_SCENES`)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import vlmfit
+
+from ._gl_helpers import padded_bounds
+from ._parity import assert_parity, rel_l2
+from .conftest import scene_path
+
+pytestmark = [pytest.mark.gl, pytest.mark.slow]  # about 40 s (Sponza, JAX compiles)
+
+W, H = 96, 54
+# G-buffer points farther apart than this (metres) are different receivers (the
+# rasteriser and the ray caster picked different triangles at a crease), not a shading
+# difference: one pixel of the 5,184 here, 0.4 mm apart
+SAME_RECEIVER = 1e-5
+# the goal is 2e-3; measured (llvmpipe): 3.0e-6 interior, 8.8e-6 / 9.5e-6 with edges
+TOL = 1e-4
+
+
+@pytest.fixture(scope="module")
+def sponza_setup():
+    """Sponza at 96 x 54 from inside the atrium, a generated 500-face VLM and an 8^3
+    grid of 32 candidates (every cell overflows: the candidates are the grid's)."""
+    import optim
+    from experiments._report_large import views
+
+    scene = vlmfit.load_scene(scene_path("sponza-dabrovic", "sponza.obj"), width=W, height=H)
+    train, _, _ = views("sponza", scene, 32, 18)
+    vlm = optim.generate_vlm(scene, train, 500, progress=False)
+    grid = vlmfit.build_grid(vlm, resolution=(8, 8, 8), capacity=32, range=8.0,
+                             bounds=padded_bounds(scene))
+    cam = train[0].camera
+    view = vlmfit.View(vlmfit.Camera(cam.eye, cam.target, cam.up, cam.fov_y, W, H),
+                       train[0].lights)
+    return scene, vlm, grid, view
+
+
+@pytest.mark.parametrize("model", ["shadowed", "real"])
+def test_sponza_exact_shadows_parity_with_grid(ctx, sponza_setup, parity_out, model):
+    """GL (exact rays through the BVH, the JAX model's phase 1 uploaded) vs
+    `render_view(grid=...)`: relative L2 within `TOL` over interior pixels whose
+    G-buffer points agree and over every pixel whose point agrees; far from the seed
+    model's image (the shadows matter)."""
+    from render import Renderer
+
+    scene, vlm, grid, view = sponza_setup
+    m = vlmfit.shading_model(model)
+    ref = vlmfit.render_view(scene, vlm, view.camera, view.lights, grid=grid,
+                             indirect_only=True, model=m)
+    with Renderer(scene, view.camera, view.lights, ctx=ctx, model=m) as r:
+        assert r.vlm_shadow_method == "exact"
+        r.set_vlm(vlm, grid=grid, radiance=ref.radiance)
+        r.render(indirect_only=True, timings=True)
+        assert "vlm_shadows" not in r.timings and r.vlm_shadow_bytes == 0
+        img = r.read("indirect")
+        gb = r.read_gbuffer()
+        r.set_model("seed")
+        r.set_radiance(ref.radiance)
+        r.render(indirect_only=True)
+        seed = r.read("indirect")
+    same = (np.abs(gb["position"] - ref.gbuffer.position.reshape(H, W, 3)).max(-1)
+            <= SAME_RECEIVER)
+    keep = ~ref.gbuffer.edge_mask().reshape(H, W) & same
+    assert keep.mean() > 0.4 and same.mean() > 0.99
+    l2, l2_all = rel_l2(img, ref.indirect, keep), rel_l2(img, ref.indirect, same)
+    print(f"Sponza {m.name} (exact, grid): rel L2 {l2:.2e} over {keep.sum()} interior pixels, "
+          f"{l2_all:.2e} over all {same.sum()} with the same receiver")
+    assert_parity(parity_out, f"sponza_{m.name}", img, ref.indirect, keep,
+                  rel_l2=(l2, TOL), rel_l2_edges_too=(l2_all, TOL))
+    assert rel_l2(seed, ref.indirect, keep) > 0.05
