@@ -11,6 +11,15 @@ inside the atrium, its point light (6 shadow-map tiles); VLMs made by decimating
 scene with fast-simplification (largest faces kept to reach the count exactly), 5 cm
 behind the real surfaces, colours and ids from the nearest scene face.
 
+- **Shading models** (`--tables models`): 1280x720 frames of the seed model against the
+  models with exact indirect shadows (rays through the scene's BVH): Sponza with a
+  generated 2,000-face VLM and a 16^3 grid of 32 candidates, seed against real model;
+  the Cornell box's 60-face VLM (no grid), seed against shadowed model. Frames of the
+  models interleaved (one of each per round), medians of `--repeats` rounds; the real
+  model's phase 1 comes from the JAX model, computed once per VLM and lights (not in
+  the frame times). Writes `table_models.csv` and a preview of the Sponza real-model
+  frame (`sponza_real.png`).
+
 A GL frame is the whole pipeline: shadow maps, G-buffer, phase 1 on the GPU (shadow-map
 lookups), lighting (direct + indirect). Each time is the median of `--repeats` frames
 after one warm-up frame, wall clock around `render()` + `ctx.finish()`; GL timer
@@ -235,6 +244,99 @@ def table_5_3(scene, renderer, lists=LISTS_5_3, resolution=50, vlm_faces=10000,
     return rows
 
 
+def _model_setups(ctx, width, height, shadow_size, progress=print):
+    """`[(label, renderer)]` for the shading-model table (see the module docstring)."""
+    import optim
+    from render import Renderer
+
+    from ._report_large import views
+
+    setups = []
+    sponza = vlmfit.load_scene(SPONZA, width=width, height=height)
+    train, _, _ = views("sponza", sponza, 64, 36)
+    t0 = time.perf_counter()
+    vlm = optim.generate_vlm(sponza, train, 2000, progress=False)
+    grid = vlmfit.build_grid(vlm, resolution=(16, 16, 16), capacity=32, range=8.0,
+                             bounds=padded_bounds(sponza))
+    progress(f"  models: Sponza VLM of {vlm.num_faces} faces and its 16^3 x 32 grid in "
+             f"{time.perf_counter() - t0:.1f} s")
+    cam = bench_camera(width, height)
+    for model in ("seed", "real"):
+        r = Renderer(sponza, cam, train[0].lights, ctx=ctx, model=model,
+                     shadow_size=shadow_size)
+        r.set_vlm(vlm, grid=grid)
+        setups.append((f"sponza {model}", r))
+    cornell = vlmfit.load_scene("cornell", width=width, height=height)
+    c = cornell.camera
+    ccam = vlmfit.Camera(c.eye, c.target, c.up, c.fov_y, width, height)
+    for model in ("seed", "shadowed"):
+        r = Renderer(cornell, ccam, cornell.lights, ctx=ctx, model=model,
+                     shadow_size=shadow_size)
+        r.set_vlm(vlmfit.cornell_vlm(cornell))
+        setups.append((f"cornell {model}", r))
+    return setups
+
+
+def table_models(ctx, width=1280, height=720, repeats=3, shadow_size=1024,
+                 out_dir=None, progress=print) -> list[dict]:
+    """Frame times of the shading models (see the module docstring). Rows: `setup`,
+    `model`, `vlm_faces`, `scene_triangles`, `gl_ms` (median), `gl_ms_spread`, the
+    frames' times `frames_ms`, `bvh_depth`, `load_start` / `load_end` (1-minute load
+    average), `ratio_to_seed` (against the same scene's seed frame)."""
+    load_start = os.getloadavg()[0]
+    setups = _model_setups(ctx, width, height, shadow_size, progress)
+    times = {label: [] for label, _ in setups}
+    try:
+        for label, r in setups:  # warm-up at a small size: shaders, BVH, JAX phase 1
+            cam = r.camera
+            r.set_camera(vlmfit.Camera(cam.eye, cam.target, cam.up, cam.fov_y, 64, 36))
+            r.render(update_shadows=True)
+            ctx.finish()
+            r.set_camera(cam)
+        for k in range(repeats):
+            for label, r in setups:
+                t0 = time.perf_counter()
+                r.render(update_shadows=True)
+                ctx.finish()
+                times[label].append(1e3 * (time.perf_counter() - t0))
+                progress(f"  models: round {k + 1}/{repeats} {label}: "
+                         f"{times[label][-1]:.0f} ms")
+                if k == 0 and label == "sponza real" and out_dir:
+                    vlmfit.write_png(os.path.join(out_dir, "sponza_real.png"), r.read())
+        rows = []
+        for label, r in setups:
+            med, spread = _median_spread(times[label])
+            rays = r._scene_rays
+            rows.append({"setup": label, "model": r.model.name, "vlm_faces": r.num_faces,
+                         "scene_triangles": r.scene.num_triangles,
+                         "grid": "16^3 x 32" if r.grid is not None else "none",
+                         "width": width, "height": height, "gl_ms": med,
+                         "gl_ms_spread": spread,
+                         "frames_ms": " ".join(f"{t:.0f}" for t in times[label]),
+                         "bvh_depth": rays.depth if rays is not None and
+                         r.model.indirect_shadows else ""})
+    finally:
+        for _, r in setups:
+            r.release()
+    load_end = os.getloadavg()[0]
+    seed = {row["setup"].split()[0]: row["gl_ms"] for row in rows if row["model"] == "seed"}
+    for row in rows:
+        row["ratio_to_seed"] = row["gl_ms"] / seed[row["setup"].split()[0]]
+        row["load_start"], row["load_end"] = load_start, load_end
+    return rows
+
+
+def _print_models(rows):
+    r0 = rows[0]
+    print(f"\nShading models, {int(r0['width'])}x{int(r0['height'])}, medians of interleaved "
+          f"frames (load average {r0['load_start']:.1f} at start, {r0['load_end']:.1f} at end)")
+    print(f"{'setup':>16s} {'faces':>6s} {'grid':>10s} {'GL ms':>9s} {'+-':>8s} "
+          f"{'x seed':>7s}  frames (ms)")
+    for r in rows:
+        print(f"{r['setup']:>16s} {int(r['vlm_faces']):6d} {r['grid']:>10s} {r['gl_ms']:9.0f} "
+              f"{r['gl_ms_spread']:8.0f} {r['ratio_to_seed']:7.2f}  {r['frames_ms']}")
+
+
 def _write_csv(path, rows):
     keys = []
     for r in rows:
@@ -338,13 +440,16 @@ def bench_render(out_dir: str = "out/bench_render", quick: bool = False, repeats
         small = f", JAX and GL@small at {jax_size[0]}x{jax_size[1]}" if jax_size else ""
         print(f"scene: {scene_path} ({scene.num_triangles} triangles); GL at "
               f"{width}x{height}{small}")
-        out = {"machine": machine, "5.1": [], "5.3": []}
+        out = {"machine": machine, "5.1": [], "5.3": [], "models": []}
         if "5.1" in tables:
             out["5.1"] = table_5_1(scene, renderer, sizes, width, height, jax_size, repeats,
                                    jax_repeats)
         if "5.3" in tables:
             out["5.3"] = table_5_3(scene, renderer, lists, 50, grid_faces, grid_range, width,
                                    height, jax_size, repeats, jax_repeats)
+        if "models" in tables:
+            out["models"] = table_models(renderer.ctx, width, height, repeats, shadow_size,
+                                         out_dir)
     finally:
         renderer.release()
     size = f"{width}x{height}"
@@ -358,11 +463,17 @@ def bench_render(out_dir: str = "out/bench_render", quick: bool = False, repeats
         _print_table(f"Table 5.3: frame time vs list size, 50^3 grid, "
                      f"{out['5.3'][0]['faces']} faces (GL at {size})", "list_size",
                      out["5.3"], small)
-    _plot(os.path.join(out_dir, "bench_render.png"), out["5.1"], out["5.3"], machine, size,
-          small)
+    if out["models"]:
+        _write_csv(os.path.join(out_dir, "table_models.csv"), out["models"])
+        _print_models(out["models"])
+    if out["5.1"] or out["5.3"]:
+        _plot(os.path.join(out_dir, "bench_render.png"), out["5.1"], out["5.3"], machine,
+              size, small)
     with open(os.path.join(out_dir, "machine.txt"), "w") as f:
         f.write(machine + "\n")
-    written = [f"table_5_{k[-1]}.csv" for k in ("5.1", "5.3") if out[k]] + ["bench_render.png"]
+    written = [f"table_5_{k[-1]}.csv" for k in ("5.1", "5.3") if out[k]]
+    written += ["bench_render.png"] if out["5.1"] or out["5.3"] else []
+    written += ["table_models.csv", "sponza_real.png"] if out["models"] else []
     print(f"\nwrote {', '.join(os.path.join(out_dir, w) for w in written)}")
     return out
 
@@ -406,7 +517,7 @@ def main(argv=None):
     p.add_argument("--no-jax", action="store_true", help="GL only")
     p.add_argument("--grid-faces", type=int, default=10000, help="VLM faces for Table 5.3")
     p.add_argument("--grid-range", type=float, default=8.0)
-    p.add_argument("--tables", nargs="+", default=["5.1", "5.3"], choices=["5.1", "5.3"])
+    p.add_argument("--tables", nargs="+", default=["5.1", "5.3"], choices=["5.1", "5.3", "models"])
     p.add_argument("--scene", default=SPONZA)
     p.add_argument("--shadow-size", type=int, default=1024, help="shadow-map tile size")
     p.add_argument("--replot", action="store_true",

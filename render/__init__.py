@@ -7,14 +7,16 @@ exclusion, optional candidate grid). Shaders are `.glsl` files in `render/shader
 The shading model (`model=`, :class:`vlmfit.ShadingModel`, default the seed's) adds
 phase-1 quadrature (or, for the real model, per-face sample orders, its phase 1 then
 from the JAX model), exclusion by visibility (no id test) and, for the shadowed and
-real models, indirect shadows: in small scenes the
-ray-cast model's own rays against the scene's triangles (a one-level BVH in SSBOs), in
-large ones one hemicube distance map per VLM face sample (rendered once per VLM upload).
+real models, indirect shadows: the ray-cast model's own rays against the scene's
+triangles through a SAH BVH in SSBOs (any scene size; `vlm_shadow_method="exact"` or
+`"auto"`), or one hemicube distance map per VLM face sample (`"hemicube"`, rendered once
+per VLM upload).
 
 - :func:`render_frame`: one frame, `(H, W, 3)` float32.
 - :func:`render_image`: one image from either backend (JAX model or GL), `vlmfit render`.
 - :class:`Renderer`: GL resources for repeated frames (benchmark, viewer).
 - :func:`hemicube_bytes`: GPU memory of the shadowed model's hemicubes.
+- :func:`build_bvh`: the flat BVH of the exact indirect shadows (numpy, on the host).
 - :func:`create_context`: a headless context, or one clear error saying what to install.
 - :class:`Display`: tone-mapped output and the VLM wireframe for a window (the viewer).
 - :func:`run_viewer`: the interactive viewer (`vlmfit view`), with its parts
@@ -22,6 +24,7 @@ large ones one hemicube distance map per VLM face sample (rendered once per VLM 
   (live reload of a VLM file); :class:`ViewerResult` is what a session returns.
 """
 
+from ._bvh import build_bvh as build_bvh
 from ._context import check_context as check_context
 from ._context import create_context as create_context
 from ._display import Display as Display

@@ -75,3 +75,28 @@ def test_sponza_exact_shadows_parity_with_grid(ctx, sponza_setup, parity_out, mo
     assert_parity(parity_out, f"sponza_{m.name}", img, ref.indirect, keep,
                   rel_l2=(l2, TOL), rel_l2_edges_too=(l2_all, TOL))
     assert rel_l2(seed, ref.indirect, keep) > 0.05
+
+
+def test_render_command_takes_a_sponza_vlm_with_its_grid(sponza_setup, tmp_path):
+    """`vlmfit render --backend gl --model real --grid ...` on Sponza with a VLM file
+    writes the image the jax backend writes (same grid options), to the parity above."""
+    from vlmfit.cli import main
+
+    scene, vlm, _, view = sponza_setup
+    from vlmfit._images import read_image
+
+    vlm_path = vlmfit.save_vlm(vlm, str(tmp_path / "sponza.ply"))
+    small = vlmfit.View(vlmfit.Camera(view.camera.eye, view.camera.target, view.camera.up,
+                                      view.camera.fov_y, 48, 27), view.lights)
+    views_path = vlmfit.save_views([small], str(tmp_path / "view.json"))
+    imgs = {}
+    for backend in ("gl", "jax"):
+        out = str(tmp_path / f"{backend}.exr")
+        assert main(["render", "--scene", scene.source, "--vlm", vlm_path, "--view",
+                     views_path, "--out", out, "--backend", backend, "--model", "real",
+                     "--indirect-only", "--grid", "8", "8", "8", "--capacity", "32",
+                     "--range", "8"]) == 0
+        imgs[backend] = read_image(out)
+    keep = ~vlmfit.render_gbuffer(scene, small.camera).edge_mask()
+    assert imgs["jax"][keep].max() > 0
+    assert rel_l2(imgs["gl"], imgs["jax"], keep) <= TOL

@@ -46,8 +46,8 @@ def add_vlm_shadows_argument(p):
     p.add_argument("--vlm-shadows", default="auto", choices=("auto", "exact", "hemicube"),
                    help="GL, shadowed model: indirect shadows from exact rays against the "
                         "scene's triangles ('exact'), hemicube depth maps ('hemicube', "
-                        "faster on a software rasteriser) or exact up to 256 scene "
-                        "triangles ('auto', the default)")
+                        "faster on a software rasteriser) or 'auto' (the default: exact, "
+                        "through a BVH of the scene)")
 
 
 def add_model_argument(p, default="shadowed"):
