@@ -1,21 +1,24 @@
 """A bounding volume hierarchy over triangles, built on the host in numpy and flattened
-for a stack traversal in GLSL (`shaders/scene_rays.glsl`).
+for a stackless traversal in GLSL (`shaders/scene_rays.glsl`).
 
 Top-down, each node split where the surface area heuristic (SAH) is lowest over a full
 sweep of the triangles sorted by centroid along each axis (exact sweep, not binned);
 nodes of at most `leaf_size` triangles are leaves. Below `SAH_DEPTH` levels (rare: long
-degenerate chains) a node is split at the median instead, so the depth stays within the
-shader's `VLM_BVH_STACK`.
+degenerate chains) a node is split at the median instead, so the depth stays bounded
+(`MAX_DEPTH`).
 
-Flat layout, two `vec4` rows per node in depth-first order (a node's left child is the
-next node):
+Flat layout for a stackless traversal, 32 bytes per node in depth-first order (a
+node's left child is the next node), as the shader's `struct { vec3 lo; int skip; vec3
+hi; int code; }` (std430):
 
-- `lo.xyz`, `hi.xyz`: the node's box (padded so it only ever errs larger);
-- inner node: `lo.w` = index of the right child, `hi.w = -(axis + 1)` (the split axis:
-  the left child holds the lower centroids, so a ray with `d[axis] >= 0` visits it first);
-- leaf: `lo.w` = first triangle (in the reordered triangles), `hi.w` = count (>= 1).
+- `lo`, `hi`: the node's box (float32, padded so it only ever errs larger);
+- `skip`: the node to visit when the ray misses this one or has finished its subtree
+  (the next node after the subtree; `M`, the node count, ends the traversal);
+- `code`: `-1` for an inner node; for a leaf `(first << 3) | count`, its triangles
+  `[first, first + count)` of the reordered triangles (`1 <= count <= 7`).
 
-All indices are exact in float32 (below 2^24).
+:func:`build_bvh` returns the nodes as a `(2 M, 4)` float32 array whose `w` column holds
+the int32 bit patterns of `skip` and `code` (`nodes.view(np.int32)[:, 3]`).
 """
 
 from __future__ import annotations
@@ -27,10 +30,11 @@ import numpy as np
 from vlmfit import VlmfitError
 
 LEAF_SIZE = 4
-STACK_SIZE = 64  # the shader's VLM_BVH_STACK: the most nodes waiting on its stack
+MAX_DEPTH = 64  # the most levels of a tree (SAH_DEPTH + log2(N / leaf) stays below)
 SAH_DEPTH = 40  # deeper nodes split at the median (depth <= 40 + log2(N))
 SAH_MIN = 12  # nodes of fewer triangles split at the median (cheaper to build, near-equal)
-MAX_TRIANGLES = 1 << 24  # float32 rows hold indices exactly below 2^24
+MAX_TRIANGLES = 1 << 28  # a leaf's code holds first << 3 in an int32
+MAX_LEAF = 7  # a leaf's count takes the code's low 3 bits
 PROGRESS_AFTER_S = 1.0  # builds longer than this report their progress
 
 
@@ -85,10 +89,11 @@ def build_bvh(triangles, leaf_size: int = LEAF_SIZE, progress=None):
         raise VlmfitError(f"bvh: at most {MAX_TRIANGLES - 1} triangles, got {n}")
     if not np.all(np.isfinite(tri)):
         raise VlmfitError("bvh: the triangles hold NaN or infinite coordinates")
-    if int(leaf_size) < 1:
-        raise VlmfitError(f"bvh: leaf_size must be >= 1, got {leaf_size}")
+    if not 1 <= int(leaf_size) <= MAX_LEAF:
+        raise VlmfitError(f"bvh: leaf_size must be in 1..{MAX_LEAF}, got {leaf_size}")
     if n == 0:
-        return np.zeros((2, 4), np.float32), np.zeros(0, np.int64), 1
+        return _pack(np.zeros((2, 4)), np.zeros(1, np.int32), np.zeros(1, np.int32)), \
+            np.zeros(0, np.int64), 1
     lo, hi, cen = tri.min(1), tri.max(1), tri.mean(1)
     pad = 1e-6 * float(np.abs(tri).max()) + 1e-7
     rows, order = [], np.empty(n, np.int64)
@@ -127,6 +132,25 @@ def build_bvh(triangles, leaf_size: int = LEAF_SIZE, progress=None):
         stack.append((idx[perm[:k]], depth + 1, -1))
     if bar is not None:
         bar.close()
-    if depth_max > STACK_SIZE:  # cannot happen: SAH_DEPTH + log2(N / leaf) < 64
-        raise VlmfitError(f"bvh: depth {depth_max} exceeds the shader's stack of {STACK_SIZE}")
-    return np.asarray(rows, np.float32), order, depth_max
+    if depth_max > MAX_DEPTH:  # cannot happen: SAH_DEPTH + log2(N / leaf) < 64
+        raise VlmfitError(f"bvh: depth {depth_max} exceeds {MAX_DEPTH} levels")
+    rows = np.asarray(rows, np.float64)
+    m = len(rows) // 2
+    inner = rows[1::2, 3] < 0
+    right = rows[0::2, 3].astype(np.int64)
+    skip = np.empty(m, np.int64)
+    skip[0] = m
+    for i in np.flatnonzero(inner):  # parents come before their children
+        skip[i + 1] = right[i]
+        skip[right[i]] = skip[i]
+    code = np.where(inner, -1, (right << 3) | rows[1::2, 3].astype(np.int64))
+    return _pack(rows, skip, code), order, depth_max
+
+
+def _pack(rows, skip, code):
+    """`(2 M, 4)` float32 rows: boxes from `rows`, int32 bits of `skip` and `code` in w."""
+    out = np.asarray(rows, np.float32).copy()
+    bits = out.view(np.int32)
+    bits[0::2, 3] = skip
+    bits[1::2, 3] = code
+    return out

@@ -5,9 +5,9 @@ The shadowed model's visibility `V_t(p)` is, in JAX (:func:`vlmfit.vlm_occlusion
 embree occlusion ray per (receiver, face sample). With :class:`render.Renderer`'s
 `vlm_shadow_method="exact"` (and `"auto"`, the default) the lighting pass casts those
 same rays, for every (pixel, face or grid candidate, sample), against the scene's
-triangles through a SAH BVH built on the host (:mod:`render._bvh`) and traversed with a
-stack: no hemicube pass and no atlas memory, a cost per ray that grows with the log of
-the scene's size. `"hemicube"` uses distance maps instead (:mod:`render._hemicubes`).
+triangles through a SAH BVH built on the host (:mod:`render._bvh`) and walked without a
+stack (skip links): no hemicube pass and no atlas memory, a cost per ray that grows with
+the log of the scene's size. `"hemicube"` uses distance maps instead (:mod:`render._hemicubes`).
 """
 
 from __future__ import annotations

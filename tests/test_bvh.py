@@ -1,6 +1,7 @@
 """The scene BVH of the GL renderer's exact indirect shadows (`render._bvh`): its flat
-layout holds every triangle once inside nested boxes, and a traversal of that layout as
-`shaders/scene_rays.glsl` does it finds the same occlusions as testing every triangle."""
+layout holds every triangle once inside nested boxes with skip links past each subtree,
+and the stackless walk of that layout as `shaders/scene_rays.glsl` does it finds the same
+occlusions as testing every triangle."""
 
 from __future__ import annotations
 
@@ -8,7 +9,7 @@ import numpy as np
 import pytest
 
 import vlmfit
-from render._bvh import STACK_SIZE, build_bvh
+from render._bvh import MAX_DEPTH, build_bvh
 
 
 def _soup(rng, n, size=0.05):
@@ -16,31 +17,44 @@ def _soup(rng, n, size=0.05):
     return centres + rng.normal(0.0, size, (n, 3, 3))
 
 
+def _fields(nodes):
+    """`(lo (M, 3), hi (M, 3), skip (M,), code (M,))` of the flat layout."""
+    nd = nodes.reshape(-1, 2, 4)
+    bits = nodes.view(np.int32).reshape(-1, 2, 4)
+    return (nd[:, 0, :3].astype(np.float64), nd[:, 1, :3].astype(np.float64),
+            bits[:, 0, 3], bits[:, 1, 3])
+
+
 def _check_layout(nodes, order, depth, tri):
     """Every triangle in exactly one leaf, inside the leaf's box; every child box inside
-    its parent's; returns the number of nodes reached."""
-    nd = nodes.reshape(-1, 2, 4).astype(np.float64)
+    its parent's; each node's skip is the node after its subtree; returns the number of
+    nodes reached from the root."""
+    lo, hi, skip, code = _fields(nodes)
+    m = len(lo)
     seen = np.zeros(len(tri), int)
-    reached, stack = 0, [(0, 1)]
-    while stack:
-        node, d = stack.pop()
-        reached += 1
+
+    def walk(node, d):  # returns the node after the subtree
         assert d <= depth
-        lo, hi = nd[node, 0, :3], nd[node, 1, :3]
-        w = nd[node, 1, 3]
-        if w > 0:
-            first, count = int(nd[node, 0, 3]), int(w)
+        if code[node] >= 0:
+            first, count = int(code[node]) >> 3, int(code[node]) & 7
+            assert count >= 1
             pts = tri[order[first:first + count]].reshape(-1, 3)
-            assert np.all(pts >= lo) and np.all(pts <= hi)
+            assert np.all(pts >= lo[node]) and np.all(pts <= hi[node])
             seen[first:first + count] += 1
-            continue
-        assert w in (-1.0, -2.0, -3.0)
-        for child in (node + 1, int(nd[node, 0, 3])):
-            assert np.all(nd[child, 0, :3] >= lo) and np.all(nd[child, 1, :3] <= hi)
-            stack.append((child, d + 1))
+            end = node + 1
+        else:
+            assert code[node] == -1
+            right = walk(node + 1, d + 1)
+            end = walk(right, d + 1)
+            for child in (node + 1, right):
+                assert np.all(lo[child] >= lo[node]) and np.all(hi[child] <= hi[node])
+        assert skip[node] == end
+        return end
+
+    assert walk(0, 1) == m
     assert np.all(seen == 1)
     assert np.array_equal(np.sort(order), np.arange(len(tri)))
-    return reached
+    return m
 
 
 def _hits(tri, o, d, tmax):
@@ -59,43 +73,23 @@ def _hits(tri, o, d, tmax):
 
 
 def _traverse(nodes, tri_sorted, o, d, tmax):
-    """`vlm_ray_occluded` of scene_rays.glsl in numpy (same layout, stack and order)."""
-    nd = nodes.reshape(-1, 2, 4).astype(np.float64)
+    """`vlm_ray_occluded` of scene_rays.glsl in numpy (same layout and walk)."""
+    lo, hi, skip, code = _fields(nodes)
     inv_d = np.where(d >= 0, 1.0, -1.0) / np.maximum(np.abs(d), 1e-20)
-
-    def enters(node):
-        t0, t1 = (nd[node, 0, :3] - o) * inv_d, (nd[node, 1, :3] - o) * inv_d
-        t_in = max(np.minimum(t0, t1).max(), 0.0)
-        t_out = min(np.maximum(t0, t1).min(), tmax)
-        return t_in <= t_out
-
-    if not enters(0):
-        return False
-    stack, node = [], 0
-    while True:
-        w = nd[node, 1, 3]
-        if w > 0:
-            first = int(nd[node, 0, 3])
-            if _hits(tri_sorted[first:first + int(w)], o, d, tmax).any():
-                return True
-        else:
-            axis = int(-w) - 1
-            near, far = node + 1, int(nd[node, 0, 3])
-            if d[axis] < 0:
-                near, far = far, near
-            a, b = enters(near), enters(far)
-            assert len(stack) < STACK_SIZE
-            if a:
-                if b:
-                    stack.append(far)
-                node = near
-                continue
-            if b:
-                node = far
-                continue
-        if not stack:
-            return False
-        node = stack.pop()
+    node = 0
+    while node < len(lo):
+        t0, t1 = (lo[node] - o) * inv_d, (hi[node] - o) * inv_d
+        if max(np.minimum(t0, t1).max(), 0.0) > min(np.maximum(t0, t1).min(), tmax):
+            node = skip[node]
+            continue
+        if code[node] < 0:
+            node += 1
+            continue
+        first, count = int(code[node]) >> 3, int(code[node]) & 7
+        if _hits(tri_sorted[first:first + count], o, d, tmax).any():
+            return True
+        node = skip[node]
+    return False
 
 
 def test_layout_and_traversal_match_brute_force(rng):
@@ -103,7 +97,8 @@ def test_layout_and_traversal_match_brute_force(rng):
     nodes, order, depth = build_bvh(tri, progress=False)
     assert nodes.dtype == np.float32 and nodes.shape[1] == 4
     assert 2 * _check_layout(nodes, order, depth, tri) == len(nodes)
-    assert np.log2(3000 / 4) <= depth <= STACK_SIZE
+    assert _check_layout(nodes, order, depth, tri) > 1000
+    assert np.log2(3000 / 4) <= depth <= MAX_DEPTH
     ts = tri[order]
     hits = 0
     for _ in range(300):
@@ -126,10 +121,12 @@ def test_degenerate_inputs(rng):
         nodes, order, depth = build_bvh(tri, progress=False)
         _check_layout(nodes, order, depth, tri)
     nodes, order, depth = build_bvh(np.zeros((0, 3, 3)), progress=False)
-    assert nodes.shape == (2, 4) and nodes[1, 3] == 0 and len(order) == 0
+    assert nodes.shape == (2, 4) and len(order) == 0
     with pytest.raises(vlmfit.VlmfitError, match="NaN") as exc:
         build_bvh(np.full((2, 3, 3), np.nan))
     assert "\n" not in str(exc.value)
+    with pytest.raises(vlmfit.VlmfitError, match="leaf_size"):
+        build_bvh(fan, leaf_size=8)
 
 
 def test_progress_callback(rng):

@@ -1,15 +1,15 @@
 // Exact indirect shadows: occlusion rays against the scene's triangles through a BVH
-// (stack traversal), the same rays as vlmfit.vlm_occlusion casts with embree.
+// (stackless traversal: skip links), the same rays as vlmfit.vlm_occlusion casts with embree.
 //
 // Storage (std430, see render/_scene_rays.py and render/_bvh.py):
 //   binding 8  SceneTriangles  vec4 scene_tri[3 N]: per triangle v0, e1 = v1 - v0 and
 //              e2 = v2 - v0, positions relative to scene_origin (the scene's minimum
 //              corner, as vlmfit.RayCaster shifts them before going to float32), in the
 //              BVH's leaf order.
-//   binding 9  SceneNodes      vec4 scene_node[2 M]: the BVH in depth-first order (a
-//              node's left child is the next node): lo.xyz, hi.xyz its box; inner node:
-//              lo.w = right child, hi.w = -(split axis + 1); leaf: lo.w = first
-//              triangle, hi.w = count (exact floats).
+//   binding 9  SceneNodes      BvhNode scene_node[M]: the BVH in depth-first order (a
+//              node's left child is the next node): lo, hi its box; skip, the node
+//              after its subtree (M: the end); code -1 for an inner node, for a leaf
+//              (first triangle << 3) | count.
 //
 // VLM_SCENE_RAYS compiles the rays. With VLM_EXACT_SHADOWS also defined,
 // vlm_face_visibility(t, p, n) gives V_t(p) of the shadowed model from them: the
@@ -26,11 +26,16 @@
 #define VLM_RAY_EPS 1e-4  // metres: vlmfit.vlm_occlusion's lift off the receiver (SHADOW_EPS)
 
 layout(std430, binding = 8) readonly buffer SceneTriangles { vec4 scene_tri[]; };
-layout(std430, binding = 9) readonly buffer SceneNodes { vec4 scene_node[]; };
+struct BvhNode {
+    vec3 lo;
+    int skip;
+    vec3 hi;
+    int code;
+};
+
+layout(std430, binding = 9) readonly buffer SceneNodes { BvhNode scene_node[]; };
 uniform int num_scene_nodes;
 uniform vec3 scene_origin;
-
-#define VLM_BVH_STACK 64  // render._bvh.STACK_SIZE: the tree's depth is at most this
 
 // Does any triangle of [first, first + count) cross the ray o + t d, 0 < t < tmax?
 // Moller-Trumbore (both sides), like embree's occlusion query.
@@ -57,8 +62,8 @@ bool vlm_ray_hits_triangles(vec3 o, vec3 d, float tmax, int first, int count) {
 
 // Does the ray o + t d, 0 <= t <= tmax, enter node's box (slab test)?
 bool vlm_ray_enters(int node, vec3 o, vec3 inv_d, float tmax) {
-    vec3 t0 = (scene_node[2 * node].xyz - o) * inv_d;
-    vec3 t1 = (scene_node[2 * node + 1].xyz - o) * inv_d;
+    vec3 t0 = (scene_node[node].lo - o) * inv_d;
+    vec3 t1 = (scene_node[node].hi - o) * inv_d;
     vec3 tn = min(t0, t1);
     vec3 tf = max(t0, t1);
     float t_in = max(max(tn.x, tn.y), max(tn.z, 0.0));
@@ -67,41 +72,25 @@ bool vlm_ray_enters(int node, vec3 o, vec3 inv_d, float tmax) {
 }
 
 // Does any scene triangle cross the ray o + t d, 0 < t < tmax (o relative to
-// scene_origin, d unit)? Depth-first through the BVH, the child on the ray's side of
-// the split first; any hit ends the search.
+// scene_origin, d unit)? Stackless depth-first walk of the BVH: into a node's subtree
+// (the next node) where the ray enters its box, else on to its skip node; any hit ends
+// the search.
 bool vlm_ray_occluded(vec3 o, vec3 d, float tmax) {
     // finite reciprocals (an axis-parallel ray would give 0 * inf = NaN in the slabs)
     vec3 inv_d = (2.0 * vec3(greaterThanEqual(d, vec3(0.0))) - 1.0) / max(abs(d), vec3(1e-20));
-    if (num_scene_nodes == 0 || !vlm_ray_enters(0, o, inv_d, tmax)) return false;
-    int stack[VLM_BVH_STACK];
-    int sp = 0;
-    int node = 0;  // entered: its box is crossed
-    while (true) {
-        vec4 lo = scene_node[2 * node];
-        float w = scene_node[2 * node + 1].w;
-        if (w > 0.0) {  // leaf
-            if (vlm_ray_hits_triangles(o, d, tmax, int(lo.w), int(w))) return true;
-        } else {
-            int axis = int(-w) - 1;
-            int left = node + 1;
-            int right = int(lo.w);
-            bool left_first = d[axis] >= 0.0;
-            int near = left_first ? left : right;
-            int far = left_first ? right : left;
-            bool in_near = vlm_ray_enters(near, o, inv_d, tmax);
-            bool in_far = vlm_ray_enters(far, o, inv_d, tmax);
-            if (in_near) {
-                if (in_far) stack[sp++] = far;
-                node = near;
-                continue;
-            }
-            if (in_far) {
-                node = far;
-                continue;
-            }
+    int node = 0;
+    while (node < num_scene_nodes) {
+        if (!vlm_ray_enters(node, o, inv_d, tmax)) {
+            node = scene_node[node].skip;
+            continue;
         }
-        if (sp == 0) return false;
-        node = stack[--sp];
+        int code = scene_node[node].code;
+        if (code < 0) {  // inner: its left child next
+            ++node;
+            continue;
+        }
+        if (vlm_ray_hits_triangles(o, d, tmax, code >> 3, code & 7)) return true;
+        node = scene_node[node].skip;
     }
     return false;
 }
