@@ -1,14 +1,15 @@
-// Exact indirect shadows for small scenes: occlusion rays against the scene's triangles
-// (a one-level BVH: a loop over boxes), the same rays as vlmfit.vlm_occlusion casts with
-// embree.
+// Exact indirect shadows: occlusion rays against the scene's triangles through a BVH
+// (stackless traversal: skip links), the same rays as vlmfit.vlm_occlusion casts with embree.
 //
-// Storage (std430, see render/_scene_rays.py):
+// Storage (std430, see render/_scene_rays.py and render/_bvh.py):
 //   binding 8  SceneTriangles  vec4 scene_tri[3 N]: per triangle v0, e1 = v1 - v0 and
 //              e2 = v2 - v0, positions relative to scene_origin (the scene's minimum
-//              corner, as vlmfit.RayCaster shifts them before going to float32).
-//   binding 9  SceneBoxes      vec4 scene_box[2 C]: a one-level BVH, C clusters of up
-//              to a few triangles of one object (contiguous in scene_tri): lo.xyz,
-//              lo.w = first triangle; hi.xyz, hi.w = triangle count (exact floats).
+//              corner, as vlmfit.RayCaster shifts them before going to float32), in the
+//              BVH's leaf order.
+//   binding 9  SceneNodes      BvhNode scene_node[M]: the BVH in depth-first order (a
+//              node's left child is the next node): lo, hi its box; skip, the node
+//              after its subtree (M: the end); code -1 for an inner node, for a leaf
+//              (first triangle << 3) | count.
 //
 // VLM_SCENE_RAYS compiles the rays. With VLM_EXACT_SHADOWS also defined,
 // vlm_face_visibility(t, p, n) gives V_t(p) of the shadowed model from them: the
@@ -25,8 +26,15 @@
 #define VLM_RAY_EPS 1e-4  // metres: vlmfit.vlm_occlusion's lift off the receiver (SHADOW_EPS)
 
 layout(std430, binding = 8) readonly buffer SceneTriangles { vec4 scene_tri[]; };
-layout(std430, binding = 9) readonly buffer SceneBoxes { vec4 scene_box[]; };
-uniform int num_scene_boxes;
+struct BvhNode {
+    vec3 lo;
+    int skip;
+    vec3 hi;
+    int code;
+};
+
+layout(std430, binding = 9) readonly buffer SceneNodes { BvhNode scene_node[]; };
+uniform int num_scene_nodes;
 uniform vec3 scene_origin;
 
 // Does any triangle of [first, first + count) cross the ray o + t d, 0 < t < tmax?
@@ -52,22 +60,37 @@ bool vlm_ray_hits_triangles(vec3 o, vec3 d, float tmax, int first, int count) {
     return false;
 }
 
+// Does the ray o + t d, 0 <= t <= tmax, enter node's box (slab test)?
+bool vlm_ray_enters(int node, vec3 o, vec3 inv_d, float tmax) {
+    vec3 t0 = (scene_node[node].lo - o) * inv_d;
+    vec3 t1 = (scene_node[node].hi - o) * inv_d;
+    vec3 tn = min(t0, t1);
+    vec3 tf = max(t0, t1);
+    float t_in = max(max(tn.x, tn.y), max(tn.z, 0.0));
+    float t_out = min(min(tf.x, tf.y), min(tf.z, tmax));
+    return t_in <= t_out;
+}
+
 // Does any scene triangle cross the ray o + t d, 0 < t < tmax (o relative to
-// scene_origin, d unit)? Clusters whose box the ray misses (slab test) are skipped.
+// scene_origin, d unit)? Stackless depth-first walk of the BVH: into a node's subtree
+// (the next node) where the ray enters its box, else on to its skip node; any hit ends
+// the search.
 bool vlm_ray_occluded(vec3 o, vec3 d, float tmax) {
     // finite reciprocals (an axis-parallel ray would give 0 * inf = NaN in the slabs)
     vec3 inv_d = (2.0 * vec3(greaterThanEqual(d, vec3(0.0))) - 1.0) / max(abs(d), vec3(1e-20));
-    for (int c = 0; c < num_scene_boxes; ++c) {
-        vec4 lo = scene_box[2 * c];
-        vec4 hi = scene_box[2 * c + 1];
-        vec3 t0 = (lo.xyz - o) * inv_d;
-        vec3 t1 = (hi.xyz - o) * inv_d;
-        vec3 tn = min(t0, t1);
-        vec3 tf = max(t0, t1);
-        float t_in = max(max(tn.x, tn.y), max(tn.z, 0.0));
-        float t_out = min(min(tf.x, tf.y), min(tf.z, tmax));
-        if (t_in <= t_out && vlm_ray_hits_triangles(o, d, tmax, int(lo.w), int(hi.w)))
-            return true;
+    int node = 0;
+    while (node < num_scene_nodes) {
+        if (!vlm_ray_enters(node, o, inv_d, tmax)) {
+            node = scene_node[node].skip;
+            continue;
+        }
+        int code = scene_node[node].code;
+        if (code < 0) {  // inner: its left child next
+            ++node;
+            continue;
+        }
+        if (vlm_ray_hits_triangles(o, d, tmax, code >> 3, code & 7)) return true;
+        node = scene_node[node].skip;
     }
     return false;
 }
