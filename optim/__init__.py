@@ -19,6 +19,7 @@ from ._checkpoint import load_checkpoint as load_checkpoint
 from ._checkpoint import save_checkpoint as save_checkpoint
 from ._cluster import MERGED_ID as MERGED_ID
 from ._cluster import cluster_faces as cluster_faces
+from ._cluster import face_features as face_features
 from ._cluster import merge_clusters as merge_clusters
 from ._colors import fit_colors_linear as fit_colors_linear
 from ._cornell import cornell_views as cornell_views

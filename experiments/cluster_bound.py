@@ -1,0 +1,221 @@
+"""How few VLM faces can a real scene have? The piecewise-constant bound per cluster.
+
+A VLM face has one radiance. If the scene's faces are grouped into `N` clusters and each
+cluster re-emits the exact area-weighted mean of its faces' one-bounce radiance
+`albedo E / pi` (for the judged view's own light: as if colours and phase 1 were
+perfect), with exact visibility and no exclusion, what remains is the error of
+representing the radiance by `N` constants. No VLM of `N` faces whose footprints are
+these clusters does better under that light, whatever its fit: it is a lower bound of
+the held-out error at budget `N` (for clusters of this shape), independent of the
+shading model's approximations (form factor, occlusion, offset).
+
+Clusters: :func:`optim.cluster_faces` over every scene face (position, normal and
+albedo features, as generation uses), and as a variant position-heavy features. Rays:
+the paired hemisphere gather of :mod:`experiments.real_scene_terms` (same rays for
+every row; a ray that hits face `f` brings back `f`'s cluster's mean radiance).
+
+    python -m experiments.cluster_bound [--scenes sponza] [--views 0 1] [--spp 1024]
+        [--size 96 54] [--budgets 250 500 1000 2000 4000 8000 16000 32000]
+        [--out out/cluster_bound]
+
+Writes `OUT/cluster_bound.csv` and `OUT/cluster_bound.png` (error against N per view),
+atomically, and prints the table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import os
+import time
+
+import numpy as np
+
+from .real_scene_terms import (
+    EXACT_SPACING,
+    MAX_ORDER,
+    SCENES,
+    FaceSamples,
+    Phase1Table,
+    gather,
+    log,
+    make_views,
+    metrics,
+)
+
+SPLIT = 1.0  # metres: the cells that clusters are made of
+BUDGETS = (250, 500, 1000, 2000, 4000, 8000, 16000, 32000)
+
+
+class ClusterTable:
+    """Looks up a ray hit's cluster's area-weighted mean radiance, expressed per unit of
+    the hit face's own albedo (the gather multiplies by it). The units clustered are the
+    cells of `cells` (a :class:`Phase1Table`: each scene face split into lattice cells
+    of at most `SPLIT` metres, each with its exact mean irradiance); `labels (C,)`, one
+    cluster per cell."""
+
+    def __init__(self, cells: Phase1Table, face_of_cell, cell_area, albedo, labels):
+        alb = np.asarray(albedo, np.float64)[face_of_cell]  # (C, 3)
+        rad = alb * cells.e
+        n = int(labels.max()) + 1
+        w = np.bincount(labels, cell_area, n)
+        mean = np.stack([np.bincount(labels, cell_area * rad[:, c], n) for c in range(3)], 1)
+        mean /= np.maximum(w, 1e-30)[:, None]
+        self.cells = cells
+        self.e = np.where(alb > 1e-6, mean[labels] / np.maximum(alb, 1e-6), 0.0)
+        # cells with zero albedo in a channel cannot carry their cluster's light there
+        self.lost = float((cell_area[:, None] * (alb <= 1e-6)).sum() / (3 * cell_area.sum()))
+
+    def lookup(self, faces, u, v):
+        from vlmfit import lattice_cell
+
+        m = self.cells.sub[faces]
+        cell = np.where(m > 1, lattice_cell(u, v, m), 0)
+        return self.e[self.cells.offset[faces] + cell]
+
+
+def cell_units(scene, fine: FaceSamples, sub):
+    """The clustering units: every face's lattice cells. Returns `(cells, face_of_cell
+    (C,), area (C,), centroid (C, 3))`; a cell's centroid is the mean of its phase-1
+    samples (its face's centroid where it holds none)."""
+    from vlmfit import lattice_cell
+
+    tri = scene.triangles.astype(np.float64)
+    cells = Phase1Table(fine, sub)
+    count = int((cells.sub ** 2).sum())
+    face_of_cell = np.repeat(np.arange(len(tri)), cells.sub ** 2)
+    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    cell_area = area[face_of_cell] / cells.sub[face_of_cell] ** 2
+    pts = np.einsum("sv,svk->sk", fine.bary, tri[fine.face])
+    idx = cells.offset[fine.face] + lattice_cell(fine.bary[:, 0], fine.bary[:, 1],
+                                                 cells.sub[fine.face])
+    cnt = np.bincount(idx, minlength=count)
+    cen = np.stack([np.bincount(idx, pts[:, c], count) for c in range(3)], 1)
+    cen = np.where(cnt[:, None] > 0, cen / np.maximum(cnt, 1)[:, None],
+                   tri.mean(1)[face_of_cell])
+    return cells, face_of_cell, cell_area, cen
+
+
+def _features(scene, face_of_cell, cell_area, cen, **weights):
+    """`optim.face_features` of the cells: small triangles at their centroids that keep
+    their face's normal, so position, normal and albedo weigh as in generation."""
+    import optim
+
+    tri = scene.triangles.astype(np.float64)[face_of_cell]
+    tri = tri - tri.mean(1, keepdims=True) + cen[:, None]
+    _, feat = optim.face_features(tri, scene.albedo[face_of_cell], **weights)
+    return cell_area, feat
+
+
+def run(key, view, spp, size, budgets):
+    import optim
+    import vlmfit
+    from vlmfit import face_orders, render_gbuffer
+
+    folder, scale, spec = SCENES[key]
+    scene = vlmfit.load_scene(vlmfit.scene_path(*folder), scale=scale)
+    views = make_views(scene, spec, *size)
+    held = views[view]
+    gb = render_gbuffer(scene, held.camera)
+    t0 = time.perf_counter()
+    fine = FaceSamples(scene, held.lights,
+                       face_orders(scene.triangles, EXACT_SPACING, 1, MAX_ORDER))
+    one = np.ones(scene.num_triangles, np.int64)
+    tables = {"exact": Phase1Table(fine, one)}
+    cells, face_of_cell, cell_area, cen = cell_units(
+        scene, fine, face_orders(scene.triangles, SPLIT, 1, MAX_ORDER))
+    tables["split"] = cells
+    log(f"{key} view {view}: phase 1 and {len(cell_area)} cells of <= {SPLIT:g} m in "
+        f"{time.perf_counter() - t0:.1f} s")
+    rows = {"reference": ("ref", False, None), "every face": ("exact", False, None),
+            f"every face split to {SPLIT:g} m": ("split", False, None)}
+    features = {
+        "generation's features": _features(scene, face_of_cell, cell_area, cen),
+        # normals and albedo count a tenth as much against position as in generation
+        "position-heavy features": _features(scene, face_of_cell, cell_area, cen,
+                                             normal_weight=0.01, albedo_weight=0.005)}
+    lost = {}
+    for fname, (a, feat) in features.items():
+        for n in budgets:
+            if n >= len(a):
+                continue
+            t0 = time.perf_counter()
+            labels = optim.cluster_faces(a, feat, n)
+            name = f"{fname}, {n} clusters"
+            tables[name] = ClusterTable(cells, face_of_cell, cell_area, scene.albedo, labels)
+            lost[name] = tables[name].lost
+            rows[name] = (name, False, None)
+            log(f"  {name}: clustered in {time.perf_counter() - t0:.1f} s")
+    imgs, noise, nrays = gather(scene, gb, held.lights, tables, rows, spp)
+    ref = imgs["reference"]
+    out = []
+    for name in rows:
+        if name == "reference":
+            continue
+        err, energy = metrics(imgs[name], ref)
+        fname, _, n = name.rpartition(", ")
+        faces = int(n.split()[0]) if fname else (
+            scene.num_triangles if name == "every face" else len(cell_area))
+        out.append({"scene": key, "view": view, "features": fname or name,
+                    "clusters": faces, "rel_l2": err, "energy": energy,
+                    "noise": noise["reference"], "zero_albedo_area": lost.get(name, 0.0),
+                    "spp": nrays})
+    return out
+
+
+def write(out_dir, rows):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    import vlmfit
+
+    os.makedirs(out_dir, exist_ok=True)
+    with vlmfit.atomic_path(os.path.join(out_dir, "cluster_bound.csv")) as tmp:
+        with open(tmp, "w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=list(rows[0]))
+            w.writeheader()
+            w.writerows(rows)
+    fig, ax = plt.subplots(figsize=(6.4, 4.0))
+    keys = sorted({(r["scene"], r["view"], r["features"]) for r in rows
+                   if not r["features"].startswith("every face")})
+    for s, v, fname in keys:
+        pts = sorted((r["clusters"], r["rel_l2"]) for r in rows
+                     if (r["scene"], r["view"], r["features"]) == (s, v, fname))
+        ax.plot(*zip(*pts), marker="o", label=f"{s} view {v}, {fname}")
+    ax.axhline(0.15, color="grey", ls="--", lw=0.8, label="issue 22's goal (0.15)")
+    ax.set_xscale("log")
+    ax.set_xlabel("VLM faces (clusters)")
+    ax.set_ylabel("rel. L2, piecewise-constant bound")
+    ax.legend(fontsize=7)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    with vlmfit.atomic_path(os.path.join(out_dir, "cluster_bound.png")) as tmp:
+        fig.savefig(tmp, format="png", dpi=120)
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--scenes", nargs="+", default=["sponza"], choices=sorted(SCENES))
+    p.add_argument("--views", nargs="+", type=int, default=[0, 1])
+    p.add_argument("--spp", type=int, default=1024)
+    p.add_argument("--size", nargs=2, type=int, default=(96, 54))
+    p.add_argument("--budgets", nargs="+", type=int, default=list(BUDGETS))
+    p.add_argument("--out", default="out/cluster_bound")
+    a = p.parse_args(argv)
+    rows = []
+    for key in a.scenes:
+        for v in a.views:
+            rows += run(key, v, a.spp, a.size, a.budgets)
+    print(f"{'scene':8} {'view':>4} {'features':28} {'faces':>7} {'rel L2':>7} {'energy':>6}")
+    for r in rows:
+        print(f"{r['scene']:8} {r['view']:4d} {r['features']:28} {r['clusters']:7d} "
+              f"{r['rel_l2']:7.3f} {r['energy']:6.2f}")
+    print(f"reference noise: {', '.join(f'{r:.3f}' for r in sorted({x['noise'] for x in rows}))}")
+    write(a.out, rows)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
