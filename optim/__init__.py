@@ -6,6 +6,8 @@
   indirect light against targets in several views, plus priors.
 - :func:`fit`: optimistix Levenberg-Marquardt, Gauss-Newton, BFGS or Adam (optax),
   driven step by step (per-step loss, checkpoints, resume, fallback, Ctrl-C safe).
+- :class:`ShardedProblem`, :func:`sharded_fit_problem`: the same problem with its
+  receivers split over a device mesh (several devices and processes).
 - :func:`fit_colors_linear`: the exact bounded linear colours-only stage.
 - :func:`generate_vlm`, :func:`render_references`, :func:`generate`: semi-automatic
   VLM generation from a scene; :func:`evaluate_vlm`: held-out relative L2 and PSNR.
@@ -47,6 +49,8 @@ from ._params import softplus as softplus
 from ._priors import Priors as Priors
 from ._problem import FitProblem as FitProblem
 from ._problem import TrainingView as TrainingView
+from ._sharding import ShardedProblem as ShardedProblem
+from ._sharding import sharded_fit_problem as sharded_fit_problem
 from ._solvers import SOLVERS as SOLVERS
 from ._solvers import make_solver as make_solver
 from ._workflow import FitSettings as FitSettings

@@ -12,9 +12,11 @@ import dataclasses
 import jax
 import numpy as np
 
+from ._distributed import gather_rows, global_rows, padded_rows, process_rows
 from ._gbuffer import GBuffer, render_gbuffer
 from ._shading import shade_direct, shade_indirect, vlm_radiance
 from ._shading_model import no_shared_id, shading_model
+from ._sharded_shading import shade_rows
 from ._visibility import (
     light_visibility,
     vlm_light_visibility,
@@ -50,7 +52,8 @@ _shade_indirect_jit = jax.jit(shade_indirect, static_argnames=("chunk_size", "oc
 
 def render_view(scene, vlm, camera, lights=None, grid=None, shadows: bool = True,
                 supersample: int = 1, gbuffer: GBuffer | None = None,
-                indirect_only: bool = False, model=None, progress=None) -> RenderResult:
+                indirect_only: bool = False, model=None, progress=None,
+                mesh=None) -> RenderResult:
     """Render a view with the JAX model.
 
     **Arguments:**
@@ -69,6 +72,10 @@ def render_view(scene, vlm, camera, lights=None, grid=None, shadows: bool = True
       receiver's candidates only.
     - `progress`: optional `progress(done, total)` callback (receivers) for the
       grid's occlusion rays.
+    - `mesh`: optional receiver mesh (:func:`vlmfit.receiver_mesh`): phase 2 is split
+      over its devices by pixel, and with several processes each one casts the indirect
+      shadow rays of its own pixels only; every process gets the whole image. The
+      G-buffer, phase 1 and direct light are computed whole by each process.
     """
     model = shading_model(model)
     lights = tuple(scene.lights if lights is None else lights)
@@ -78,15 +85,10 @@ def render_view(scene, vlm, camera, lights=None, grid=None, shadows: bool = True
         i = np.full_like(i, no_shared_id(vlm.ids))
     radiance = vlm_face_radiance(scene, vlm, lights, shadows, model.quadrature,
                                  model.phase1_orders(vlm.triangles))
-    occ, slots = None, False
-    if model.indirect_shadows and grid is not None:
-        # rays only for the receivers' candidates: N x K, not N x T
-        occ, slots = vlm_occlusion_pairs(scene, vlm, p, n, np.asarray(grid.query(p)),
-                                         model.quadrature, progress=progress), True
-    elif model.indirect_shadows:
-        occ = vlm_occlusion(scene, vlm, p, n, model.quadrature)
-    ind = np.asarray(_shade_indirect_jit(p, n, a, i, vlm, radiance, grid=grid,
-                                         occlusion=occ, occlusion_slots=slots))
+    if mesh is not None and len(p):
+        ind = _sharded_indirect(scene, vlm, p, n, a, i, radiance, grid, model, mesh, progress)
+    else:
+        ind = _indirect(scene, vlm, p, n, a, i, radiance, grid, model, progress)
     if indirect_only or not lights:
         d = np.zeros_like(ind)
     else:
@@ -95,3 +97,37 @@ def render_view(scene, vlm, camera, lights=None, grid=None, shadows: bool = True
     direct = gb.resolve(gb.scatter(d))
     indirect = gb.resolve(gb.scatter(ind))
     return RenderResult(direct, indirect, direct + indirect, gb, np.asarray(radiance))
+
+
+def _occlusion(scene, vlm, p, n, grid, model, progress):
+    """Indirect-shadow factors of receivers `p, n`: `(occlusion or None, per_slot)`."""
+    if model.indirect_shadows and grid is not None:
+        # rays only for the receivers' candidates: N x K, not N x T
+        return vlm_occlusion_pairs(scene, vlm, p, n, np.asarray(grid.query(p)),
+                                   model.quadrature, progress=progress), True
+    if model.indirect_shadows:
+        return vlm_occlusion(scene, vlm, p, n, model.quadrature), False
+    return None, False
+
+
+def _indirect(scene, vlm, p, n, a, i, radiance, grid, model, progress):
+    occ, slots = _occlusion(scene, vlm, p, n, grid, model, progress)
+    return np.asarray(_shade_indirect_jit(p, n, a, i, vlm, radiance, grid=grid,
+                                          occlusion=occ, occlusion_slots=slots))
+
+
+def _sharded_indirect(scene, vlm, p, n, a, i, radiance, grid, model, mesh, progress):
+    """Phase 2 over the mesh: this process ray-casts its own rows' shadows only."""
+    rows = padded_rows(len(p), mesh)
+    pad = rows - len(p)
+    p, n, a, i = (np.concatenate([x, np.repeat(x[:1], pad, 0)]) if pad else x
+                  for x in (p, n, a, i))
+    start, stop = process_rows(rows, mesh)
+    occ, slots = _occlusion(scene, vlm, p[start:stop], n[start:stop], grid, model, progress)
+    glob = [global_rows(x[start:stop], rows, mesh) for x in
+            (p.astype(np.float32), n.astype(np.float32), a.astype(np.float32),
+             i.astype(np.int32))]
+    occ = None if occ is None else global_rows(occ.astype(np.float32), rows, mesh)
+    out = shade_rows(*glob, vlm, jax.numpy.asarray(radiance), grid, occ, mesh=mesh,
+                     chunk_size=None, occlusion_slots=slots)
+    return gather_rows(out)[:rows - pad]

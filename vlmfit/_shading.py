@@ -169,7 +169,7 @@ def _grid_chunk(grid, triangles, radiance, vlm_ids, per_slot=False):
 
 
 def shade_indirect(points, normals, albedo, ids, vlm, radiance, grid=None, chunk_size=None,
-                   occlusion=None, occlusion_slots: bool = False):
+                   occlusion=None, occlusion_slots: bool = False, mesh=None):
     """Phase 2: indirect diffuse light from the VLM at receivers.
 
     **Arguments:**
@@ -189,9 +189,17 @@ def shade_indirect(points, normals, albedo, ids, vlm, radiance, grid=None, chunk
     - `occlusion_slots`: with a grid, `occlusion` is `(N, capacity)` instead, one value
       per candidate slot of `grid.query(points)` (:func:`vlmfit.vlm_occlusion_pairs`:
       N x K rays, not N x T).
+    - `mesh`: optional receiver mesh (:func:`vlmfit.receiver_mesh`): the receivers are
+      split over its devices under `shard_map` (VLM, radiance and grid replicated); the
+      same values as without it.
 
     **Returns:** `(N, 3)` outgoing radiance `albedo * sum_v L_v F_v(x)`, W/m^2/sr.
     """
+    if mesh is not None:
+        from ._sharded_shading import shade_indirect_sharded
+
+        return shade_indirect_sharded(points, normals, albedo, ids, vlm, radiance, grid,
+                                      chunk_size, occlusion, occlusion_slots, mesh=mesh)
     points = jnp.asarray(points, jnp.float32)
     normals = jnp.asarray(normals, jnp.float32)
     albedo = jnp.asarray(albedo, jnp.float32)

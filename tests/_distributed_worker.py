@@ -1,0 +1,166 @@
+"""Subprocess side of tests/test_distributed.py: a small Cornell fit on a device mesh.
+
+Run as `python -m tests._distributed_worker MODE OUT` with `XLA_FLAGS` forcing host
+devices (and, for several processes, `JAX_COORDINATOR_ADDRESS`, `JAX_NUM_PROCESSES`,
+`JAX_PROCESS_ID`). Modes:
+
+- `grad`: in one process, the plain problem and the sharded one on 1 and on all
+  devices: loss, gradient, the colour design's normal equations, and whether the
+  sharded gradient still calls the form factor's C++ kernel inside `shard_map`; `OUT`
+  (.npz) gets them.
+- `compare`: the plain problem and the sharded one on all devices, as `grad` plus a
+  10-step BFGS fit of each.
+- `plain`: the 10-step fit on the plain problem; `OUT` gets the fitted VLM.
+- `sharded`: the same fit on a :class:`optim.ShardedProblem` over all devices of all
+  processes (`jax.distributed` when the environment says so); process 0 writes `OUT`,
+  and every process passes `OUT`'s folder/checkpoint_<id>.npz as its checkpoint.
+- `die`: two processes; process 1 exits after the first loss, process 0 keeps
+  evaluating the loss (it must stop with an error, not hang).
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+
+SIZE = 16
+PIXELS = 50  # not a multiple of the shards: padding rows are exercised
+STEPS = 10
+WALLS = ("floor", "ceiling", "back_wall", "red_wall", "green_wall")
+
+
+def build(sharded: bool, mesh=None):
+    """`(problem, params)`: two Cornell views, a walls VLM, shadowed model, targets
+    rendered by the same VLM with other colours (positions and colours free)."""
+    import numpy as np
+
+    import optim
+    import vlmfit
+
+    scene = vlmfit.load_scene("cornell", width=SIZE, height=SIZE)
+    mask = np.isin(np.array(scene.names)[scene.ids], WALLS)
+    start = vlmfit.vlm_from_scene(scene, 0, offset=0.01, mask=mask)
+    truth = vlmfit.VLM(vertices=start.vertices, faces=start.faces,
+                       colors=np.asarray(start.colors) * 1.4 + 0.05, ids=start.ids)
+    train, _ = optim.cornell_views(SIZE)
+    views = [train[0], train[4]]
+    targets = [vlmfit.render_view(scene, truth, v.camera, v.lights, indirect_only=True,
+                                  model="shadowed").indirect for v in views]
+    param = optim.Parameterisation(start, positions="free")
+    tv = [optim.TrainingView(v.camera, v.lights, t) for v, t in zip(views, targets)]
+    kw = dict(pixels_per_view=PIXELS, priors=optim.Priors(ridge=1e-3), model="shadowed")
+    if sharded:
+        return optim.sharded_fit_problem(scene, param, tv, mesh=mesh, **kw)
+    return optim.FitProblem(scene, param, tv, **kw)
+
+
+def loss_and_grad(problem):
+    import equinox as eqx
+    import jax
+    import numpy as np
+
+    y = problem.param.init()
+    loss, grad = eqx.filter_jit(jax.value_and_grad(problem.loss))(y, problem.args)
+    return float(loss), {k: np.asarray(v) for k, v in grad.items()}
+
+
+def run_fit(problem, checkpoint=None):
+    import numpy as np
+
+    import optim
+
+    res = optim.fit(problem, solver="bfgs", max_steps=STEPS, tol=0.0, fallback=None,
+                    checkpoint_path=checkpoint, checkpoint_every=5)
+    return {"vertices": np.asarray(res.vlm.vertices), "colors": np.asarray(res.vlm.colors),
+            "losses": np.asarray(res.losses)}
+
+
+def custom_call_inside(problem) -> tuple[bool, bool]:
+    """`(inside, outside)`: whether the sharded gradient's jaxpr calls the form factor's
+    C++ kernel inside a `shard_map`, and whether it calls it anywhere else."""
+    import jax
+
+    y = problem.param.init()
+    eqns = jax.make_jaxpr(jax.grad(problem.loss))(y, problem.args).jaxpr.eqns
+    name = "vlmfit_form_factor_"
+    inside = any(name in str(e.params["jaxpr"]) for e in eqns
+                 if e.primitive.name == "shard_map")
+    outside = any(name in str(e) for e in eqns if e.primitive.name != "shard_map")
+    return inside, outside
+
+
+def normal_equations(problem):
+
+    a, b = problem.color_design(problem.param.init())
+    a = a.reshape(-1, a.shape[-1])
+    return a.T @ a, a.T @ b.reshape(-1)
+
+
+def main(mode: str, out: str) -> int:
+    import numpy as np
+
+    import vlmfit
+
+    if mode in ("sharded", "die") and vlmfit.distributed_environment():
+        vlmfit.initialize_distributed()
+    import jax
+
+
+    if mode in ("grad", "compare"):
+        plain = build(False)
+        res = {}
+        l0, g0 = loss_and_grad(plain)
+        ata0, atb0 = normal_equations(plain)
+        res.update(plain_loss=l0, plain_ata=ata0, plain_atb=atb0,
+                   **{f"plain_grad_{k}": v for k, v in g0.items()})
+        if mode == "compare":
+            res.update({f"plain_fit_{k}": v for k, v in run_fit(plain).items()})
+        for name, devices in (("one", jax.devices()[:1]), ("all", jax.devices())):
+            if mode == "compare" and name == "one":
+                continue
+            sp = build(True, vlmfit.receiver_mesh(devices))
+            lo, g = loss_and_grad(sp)
+            ata, atb = normal_equations(sp)
+            res.update({f"{name}_loss": lo, f"{name}_ata": ata, f"{name}_atb": atb,
+                        f"{name}_devices": len(devices),
+                        **{f"{name}_grad_{k}": v for k, v in g.items()}})
+            if mode == "compare":
+                res.update({f"{name}_fit_{k}": v for k, v in run_fit(sp).items()})
+            if name == "all":
+                res["custom_call"] = custom_call_inside(sp)
+                res["kernel_built"] = vlmfit.compiled_gradients_available()
+        with vlmfit.atomic_path(out) as tmp:
+            np.savez(tmp, **res)
+        return 0
+    if mode == "plain":
+        fitted = run_fit(build(False))
+        with vlmfit.atomic_path(out) as tmp:
+            np.savez(tmp, **fitted)
+        return 0
+    if mode == "sharded":
+        problem = build(True)
+        ckpt = os.path.join(os.path.dirname(out), f"checkpoint_{jax.process_index()}.npz")
+        fitted = run_fit(problem, checkpoint=ckpt)
+        if vlmfit.is_writer():
+            with vlmfit.atomic_path(out) as tmp:
+                np.savez(tmp, processes=jax.process_count(), devices=len(jax.devices()),
+                         **fitted)
+        return 0
+    if mode == "die":
+        import equinox as eqx
+
+        problem = build(True)
+        loss = eqx.filter_jit(problem.loss)
+        y = problem.param.init()
+        print(f"process {jax.process_index()}: loss {float(loss(y, problem.args))}",
+              flush=True)
+        if jax.process_index() == 1:
+            os._exit(3)
+        for _ in range(1000):
+            float(loss(y, problem.args))
+        return 0
+    raise SystemExit(f"unknown mode {mode!r}")
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1], sys.argv[2]))

@@ -1,0 +1,154 @@
+"""Scale-out: a fit and a render over a device mesh agree with one device.
+
+Several host devices come from `XLA_FLAGS=--xla_force_host_platform_device_count=N`,
+which must be set before JAX starts, so the comparisons run in subprocesses
+(tests/_distributed_worker.py); several processes join through `jax.distributed` on
+localhost with gloo CPU collectives."""
+
+from __future__ import annotations
+
+import os
+import socket
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+import vlmfit
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+RTOL = 1e-5
+
+
+def _env(devices: int, **extra):
+    env = dict(os.environ)
+    env["XLA_FLAGS"] = f"--xla_force_host_platform_device_count={devices}"
+    env["PYTHONPATH"] = ROOT + os.pathsep + env.get("PYTHONPATH", "")
+    for key in ("JAX_COORDINATOR_ADDRESS", "JAX_NUM_PROCESSES", "JAX_PROCESS_ID"):
+        env.pop(key, None)
+    env.update({k: str(v) for k, v in extra.items()})
+    return env
+
+
+def _worker(mode, out, env):
+    return subprocess.Popen([sys.executable, "-m", "tests._distributed_worker", mode, str(out)],
+                            cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            text=True)
+
+
+def _run(mode, out, devices, timeout=900):
+    proc = _worker(mode, out, _env(devices))
+    text, _ = proc.communicate(timeout=timeout)
+    assert proc.returncode == 0, text[-4000:]
+    return np.load(out)
+
+
+def _free_port():
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _rel(a, b):
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    return float(np.max(np.abs(a - b)) / max(float(np.max(np.abs(b))), 1e-30))
+
+
+def _assert_close(z, name, keys):
+    for key in keys:
+        err = _rel(z[f"{name}_{key}"], z[f"plain_{key}"])
+        assert err <= RTOL, f"{name} devices, {key}: relative difference {err:.2e}"
+
+
+def test_loss_and_gradient_on_one_and_four_devices(tmp_path):
+    z = _run("grad", tmp_path / "grad.npz", devices=4)
+    assert int(z["one_devices"]) == 1 and int(z["all_devices"]) == 4
+    keys = ["loss", "grad_positions", "grad_colors", "ata", "atb"]
+    _assert_close(z, "one", keys)
+    _assert_close(z, "all", keys)
+    assert float(z["plain_loss"]) > 0 and np.abs(z["plain_grad_positions"]).max() > 0
+    if bool(z["kernel_built"]):
+        inside, outside = z["custom_call"]
+        assert inside, "the form factor's C++ kernel is not inside the shard_map"
+        assert not outside, "the form factor's C++ kernel runs outside the shard_map"
+
+
+@pytest.mark.slow
+def test_ten_step_fit_on_one_and_four_devices(tmp_path):
+    z = _run("compare", tmp_path / "fit.npz", devices=4)
+    _assert_close(z, "all", ["loss", "grad_positions", "grad_colors", "fit_losses",
+                             "fit_vertices", "fit_colors"])
+    assert z["plain_fit_losses"][-1] < z["plain_fit_losses"][0]
+
+
+def _launch(mode, out, processes, devices, port, **extra):
+    return [_worker(mode, out, _env(devices, JAX_COORDINATOR_ADDRESS=f"127.0.0.1:{port}",
+                                    JAX_NUM_PROCESSES=processes, JAX_PROCESS_ID=k, **extra))
+            for k in range(processes)]
+
+
+@pytest.mark.slow
+def test_two_processes_fit_the_same_vlm_as_one(tmp_path):
+    ref = _run("plain", tmp_path / "plain.npz", devices=1)
+    procs = _launch("sharded", tmp_path / "sharded.npz", 2, 2, _free_port())
+    texts = [p.communicate(timeout=900)[0] for p in procs]
+    for k, (p, text) in enumerate(zip(procs, texts)):
+        assert p.returncode == 0, f"process {k}:\n{text[-4000:]}"
+    z = np.load(tmp_path / "sharded.npz")
+    assert int(z["processes"]) == 2 and int(z["devices"]) == 4
+    for key in ("vertices", "colors", "losses"):
+        err = _rel(z[key], ref[key])
+        assert err <= RTOL, f"{key}: relative difference {err:.2e}"
+    # only process 0 writes checkpoints
+    assert (tmp_path / "checkpoint_0.npz").is_file()
+    assert not (tmp_path / "checkpoint_1.npz").exists()
+
+
+@pytest.mark.slow
+def test_a_dead_process_stops_the_others_with_an_error(tmp_path):
+    procs = _launch("die", tmp_path / "die.npz", 2, 1, _free_port(),
+                    VLMFIT_DISTRIBUTED_TIMEOUT=10)
+    t0 = time.monotonic()
+    text0 = procs[0].communicate(timeout=300)[0]
+    waited = time.monotonic() - t0
+    procs[1].communicate(timeout=60)
+    assert procs[1].returncode == 3
+    assert procs[0].returncode != 0, text0[-4000:]
+    assert "another task died" in text0 or "stopped sending heartbeats" in text0, text0[-4000:]
+    assert waited < 240
+
+
+# -- in this process: one device, the mesh API ---------------------------------------------
+def test_sharded_shading_equals_plain_on_one_device():
+    scene = vlmfit.load_scene("cornell", width=12, height=12)
+    vlm = vlmfit.vlm_from_scene(scene, 0, offset=0.01)
+    mesh = vlmfit.receiver_mesh()
+    plain = vlmfit.render_view(scene, vlm, scene.camera, indirect_only=True, model="shadowed")
+    sharded = vlmfit.render_view(scene, vlm, scene.camera, indirect_only=True,
+                                 model="shadowed", mesh=mesh)
+    np.testing.assert_allclose(sharded.indirect, plain.indirect, rtol=1e-6, atol=1e-9)
+    p, n, a, i = plain.gbuffer.covered()
+    one = vlmfit.shade_indirect(p[:7], n[:7], a[:7], i[:7], vlm, plain.radiance)
+    two = vlmfit.shade_indirect(p[:7], n[:7], a[:7], i[:7], vlm, plain.radiance, mesh=mesh)
+    np.testing.assert_allclose(np.asarray(two), np.asarray(one), rtol=1e-6, atol=1e-9)
+
+
+def test_process_rows_and_environment(monkeypatch):
+    mesh = vlmfit.receiver_mesh()
+    d = vlmfit.mesh_size(mesh)
+    assert vlmfit.padded_rows(5, mesh) % d == 0
+    assert vlmfit.process_rows(4 * d, mesh) == (0, 4 * d)
+    with pytest.raises(vlmfit.VlmfitError, match="this process holds rows"):
+        vlmfit.global_rows(np.zeros((3, 2)), 4 * d, mesh)
+    monkeypatch.delenv("JAX_COORDINATOR_ADDRESS", raising=False)
+    assert vlmfit.distributed_environment() is None
+    monkeypatch.setenv("JAX_COORDINATOR_ADDRESS", "10.0.0.1:1234")
+    monkeypatch.setenv("JAX_NUM_PROCESSES", "4")
+    monkeypatch.setenv("JAX_PROCESS_ID", "two")
+    with pytest.raises(vlmfit.VlmfitError, match="JAX_PROCESS_ID must be an integer"):
+        vlmfit.distributed_environment()
+    monkeypatch.setenv("JAX_PROCESS_ID", "2")
+    assert vlmfit.distributed_environment() == {"coordinator_address": "10.0.0.1:1234",
+                                                "num_processes": 4, "process_id": 2}
