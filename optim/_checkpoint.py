@@ -10,11 +10,14 @@ import os
 
 import numpy as np
 
-from vlmfit import VlmfitError, atomic_write_bytes
+from vlmfit import VlmfitError, atomic_write_bytes, is_writer
 
 
 def save_checkpoint(path: str, params: dict, meta: dict) -> str:
-    """Write `params` (dict of arrays) and `meta` (JSON-able dict) to `path`."""
+    """Write `params` (dict of arrays) and `meta` (JSON-able dict) to `path` (only on
+    process 0 when several processes fit together: :func:`vlmfit.is_writer`)."""
+    if not is_writer():
+        return path
     buf = io.BytesIO()
     arrays = {f"param__{k}": np.asarray(v) for k, v in params.items()}
     np.savez(buf, __meta__=np.frombuffer(json.dumps(meta).encode(), np.uint8), **arrays)

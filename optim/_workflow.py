@@ -22,6 +22,7 @@ from ._outputs import write_loss_curve, write_summary, write_view_images
 from ._params import Parameterisation
 from ._priors import Priors
 from ._problem import FitProblem, TrainingView
+from ._sharding import sharded_fit_problem
 from ._solvers import SOLVERS
 
 # the budgets `run_generate` walks (below the largest) when it searches for a tolerance
@@ -36,7 +37,9 @@ class FitSettings:
     `positions`: `"free"`, `"normal"` or `"frozen"`; `pixels`: random pixels per view in
     the residual; `relative`: divide residuals by `target + eps`; `colors_linear`: the
     exact bounded linear colour stage first; `spp`: reference samples per pixel;
-    `fallback`: solver after a failure (`None`: stop); `model`: the shading model."""
+    `fallback`: solver after a failure (`None`: stop); `model`: the shading model;
+    `distributed`: split the receivers over all devices of all processes
+    (:func:`optim.sharded_fit_problem`; process 0 writes the outputs)."""
 
     solver: str = "bfgs"
     steps: int = 100
@@ -53,6 +56,7 @@ class FitSettings:
     resume: bool = False
     seed: int = 0
     model: object = DEFAULT_MODEL
+    distributed: bool = False
 
     def __post_init__(self):
         if self.solver not in SOLVERS:
@@ -89,16 +93,21 @@ def run_fit(scene, start, views, targets, weights, out: str, settings: FitSettin
     param = Parameterisation(start, positions=s.positions)
     tviews = [TrainingView(v.camera, v.lights, t, w, name=f"view {k}")
               for k, (v, t, w) in enumerate(zip(views, targets, weights))]
-    prob = FitProblem(scene, param, tviews, priors=s.priors, pixels_per_view=s.pixels,
-                      relative=s.relative, seed=s.seed, model=s.model)
+    make = sharded_fit_problem if s.distributed else FitProblem
+    prob = make(scene, param, tviews, priors=s.priors, pixels_per_view=s.pixels,
+                relative=s.relative, seed=s.seed, model=s.model)
+    mesh = prob.mesh if s.distributed else None
+    writer = vlmfit.is_writer()  # one process writes the outputs
     bar, callback = progress_bar(s.steps, label)
-    vlmfit.save_vlm(start, os.path.join(out, "start.ply"))
+    if writer:
+        vlmfit.save_vlm(start, os.path.join(out, "start.ply"))
     t0 = time.perf_counter()
     try:
         res = fit(prob, solver=s.solver, max_steps=s.steps, tol=s.tol, callback=callback,
                   checkpoint_path=os.path.join(out, "checkpoint.npz"),
                   checkpoint_every=s.checkpoint_every, resume=s.resume, fallback=s.fallback,
-                  learning_rate=s.learning_rate, vlm_path=os.path.join(out, "vlm.ply"),
+                  learning_rate=s.learning_rate,
+                  vlm_path=os.path.join(out, "vlm.ply") if writer else None,
                   colors_linear=s.colors_linear and param.colors)
     finally:
         bar.close()
@@ -106,21 +115,24 @@ def run_fit(scene, start, views, targets, weights, out: str, settings: FitSettin
     rows = []
     for k, (v, t, w) in enumerate(zip(views, targets, weights)):
         s_img = vlmfit.render_view(scene, start, v.camera, v.lights, indirect_only=True,
-                                   model=s.model).indirect
+                                   model=s.model, mesh=mesh).indirect
         f_img = vlmfit.render_view(scene, res.vlm, v.camera, v.lights, indirect_only=True,
-                                   model=s.model).indirect
-        write_view_images(out, k, t, s_img, f_img)
+                                   model=s.model, mesh=mesh).indirect
+        if writer:
+            write_view_images(out, k, t, s_img, f_img)
         m = None if w is None else (w.reshape(w.shape[0], w.shape[1], -1).max(-1) > 0)
         tt, ss, ff = (t, s_img, f_img) if m is None else (t[m], s_img[m], f_img[m])
         rows.append({"view": k, "start_rel_l2": relative_l2(ss, tt),
                      "fit_rel_l2": relative_l2(ff, tt),
                      "start_psnr": psnr(ss, tt), "fit_psnr": psnr(ff, tt)})
-    write_loss_curve(os.path.join(out, "loss.png"), res.losses, res.times,
-                     title=f"{label}: {res.solvers[-1] if res.solvers else ''}")
+    if writer:
+        write_loss_curve(os.path.join(out, "loss.png"), res.losses, res.times,
+                         title=f"{label}: {res.solvers[-1] if res.solvers else ''}")
     summary = {"command": label, "faces": res.vlm.num_faces, "positions": s.positions,
                "model": vlmfit.shading_model(s.model).to_dict(), "solver": s.solver,
                "fit": res.summary(), "fit_wall_s": wall, "views": rows, "losses": res.losses}
-    write_summary(os.path.join(out, "summary.json"), summary)
+    if writer:
+        write_summary(os.path.join(out, "summary.json"), summary)
     return summary, res
 
 
@@ -205,7 +217,8 @@ def run_generate(scene, views, budget: int, out: str, settings: FitSettings, hel
         summary["heldout"] = [{"view": a["view"], "start_rel_l2": a["rel_l2"],
                                "fit_rel_l2": b["rel_l2"], "start_psnr": a["psnr"],
                                "fit_psnr": b["psnr"]} for a, b in zip(hs, hf)]
-    write_summary(os.path.join(out, "summary.json"), summary)
+    if vlmfit.is_writer():
+        write_summary(os.path.join(out, "summary.json"), summary)
     return summary, res  # run_fit's fit wrote the VLM to out/vlm.ply
 
 

@@ -60,3 +60,27 @@ def add_model_argument(p, default="shadowed"):
                         "shadows, phase-1 samples every 0.5 m of a face's longest edge, "
                         "and an object lights its own other parts (no id exclusion; "
                         f"occlusion removes a surface's own faces) (default: {default})")
+
+
+def add_distributed_argument(p):
+    """`--distributed`: split the fit's receivers over all devices of all processes."""
+    p.add_argument("--distributed", action="store_true",
+                   help="split the fit over all devices, and over several hosts when "
+                        "JAX_COORDINATOR_ADDRESS=host:port, JAX_NUM_PROCESSES and "
+                        "JAX_PROCESS_ID are set (or a cluster JAX detects: SLURM, Open "
+                        "MPI); run the same command on every host; process 0 writes the "
+                        "outputs. VLMFIT_DISTRIBUTED_TIMEOUT: seconds before the others "
+                        "stop when a process dies (default 100)")
+
+
+def start_distributed(args) -> bool:
+    """With `--distributed`, join the other processes (:func:`vlmfit.initialize_distributed`,
+    when the environment names a coordinator) before any JAX work. Returns whether the fit
+    is to be split over the devices."""
+    if not getattr(args, "distributed", False):
+        return False
+    from vlmfit import distributed_environment, initialize_distributed
+
+    if distributed_environment() is not None:
+        initialize_distributed()
+    return True

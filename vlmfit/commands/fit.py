@@ -4,7 +4,14 @@ The work is :func:`optim.fit_to_folder` (fit, render, metrics, the output folder
 
 from __future__ import annotations
 
-from ._common import add_model_argument, add_scene_argument, ensure_dir, load_scene_arg
+from ._common import (
+    add_distributed_argument,
+    add_model_argument,
+    add_scene_argument,
+    ensure_dir,
+    load_scene_arg,
+    start_distributed,
+)
 
 # `optim.SOLVERS`, written out so that `vlmfit --help` does not import optim (and JAX);
 # tests/test_cli.py checks that the two agree
@@ -38,11 +45,13 @@ def add_fit_options(p):
     p.add_argument("--resume", action="store_true", help="continue from DIR/checkpoint.npz")
     p.add_argument("--seed", type=int, default=0, help="pixel subset and reference seed")
     add_model_argument(p)
+    add_distributed_argument(p)
 
 
 def fit_settings(args):
     """The :class:`optim.FitSettings` of the options :func:`add_fit_options` adds (the
     priors built from `--behind`, `--ridge`, `--smooth`)."""
+    distributed = start_distributed(args)  # before any JAX work
     import optim
 
     positions = "frozen" if getattr(args, "colors_only", False) else args.positions
@@ -53,7 +62,7 @@ def fit_settings(args):
         spp=args.spp, learning_rate=args.learning_rate,
         fallback=None if args.fallback in ("none", "") else args.fallback,
         checkpoint_every=args.checkpoint_every, resume=args.resume, seed=args.seed,
-        model=args.model)
+        model=args.model, distributed=distributed)
 
 
 def register(sub):
