@@ -244,3 +244,16 @@ class ShardedProblem:
 
         return (np.asarray(multihost_utils.process_allgather(a, tiled=True)),
                 np.asarray(multihost_utils.process_allgather(b, tiled=True)))
+
+
+def check_same_everywhere(value: int, what: str) -> None:
+    """Raise a one-line :class:`VlmfitError` unless every process passes the same
+    integer `value` (e.g. whether its resume checkpoint exists)."""
+    if jax.process_count() == 1:
+        return
+    from jax.experimental import multihost_utils
+
+    seen = np.asarray(multihost_utils.process_allgather(np.asarray([int(value)]))).ravel()
+    if np.any(seen != seen[0]):
+        raise VlmfitError(f"{what} differs between processes ({seen.tolist()}); put the "
+                          "output folder on a file system all hosts share")

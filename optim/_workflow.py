@@ -22,7 +22,7 @@ from ._outputs import write_loss_curve, write_summary, write_view_images
 from ._params import Parameterisation
 from ._priors import Priors
 from ._problem import FitProblem, TrainingView
-from ._sharding import sharded_fit_problem
+from ._sharding import check_same_everywhere, sharded_fit_problem
 from ._solvers import SOLVERS
 
 # the budgets `run_generate` walks (below the largest) when it searches for a tolerance
@@ -97,6 +97,9 @@ def run_fit(scene, start, views, targets, weights, out: str, settings: FitSettin
     prob = make(scene, param, tviews, priors=s.priors, pixels_per_view=s.pixels,
                 relative=s.relative, seed=s.seed, model=s.model)
     mesh = prob.mesh if s.distributed else None
+    if s.distributed and s.resume:
+        check_same_everywhere(os.path.isfile(os.path.join(out, "checkpoint.npz")),
+                              "--resume: whether DIR/checkpoint.npz exists")
     writer = vlmfit.is_writer()  # one process writes the outputs
     bar, callback = progress_bar(s.steps, label)
     if writer:

@@ -51,7 +51,6 @@ def add_fit_options(p):
 def fit_settings(args):
     """The :class:`optim.FitSettings` of the options :func:`add_fit_options` adds (the
     priors built from `--behind`, `--ridge`, `--smooth`)."""
-    distributed = start_distributed(args)  # before any JAX work
     import optim
 
     positions = "frozen" if getattr(args, "colors_only", False) else args.positions
@@ -62,7 +61,7 @@ def fit_settings(args):
         spp=args.spp, learning_rate=args.learning_rate,
         fallback=None if args.fallback in ("none", "") else args.fallback,
         checkpoint_every=args.checkpoint_every, resume=args.resume, seed=args.seed,
-        model=args.model, distributed=distributed)
+        model=args.model, distributed=getattr(args, "distributed", False))
 
 
 def register(sub):
@@ -84,6 +83,7 @@ def register(sub):
 
 
 def run(args) -> int:
+    start_distributed(args)  # before any JAX work (importing optim is some)
     import optim
     from vlmfit import load_views, load_vlm
 

@@ -5,7 +5,7 @@ fit and the output folder)."""
 
 from __future__ import annotations
 
-from ._common import add_scene_argument, ensure_dir, load_scene_arg
+from ._common import add_scene_argument, ensure_dir, load_scene_arg, start_distributed
 
 
 def register(sub):
@@ -35,6 +35,7 @@ def register(sub):
 
 
 def run(args) -> int:
+    start_distributed(args)  # before any JAX work (importing optim is some)
     import optim
     from vlmfit import load_views
 
