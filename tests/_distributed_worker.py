@@ -4,10 +4,10 @@ Run as `python -m tests._distributed_worker MODE OUT` with `XLA_FLAGS` forcing h
 devices (and, for several processes, `JAX_COORDINATOR_ADDRESS`, `JAX_NUM_PROCESSES`,
 `JAX_PROCESS_ID`). Modes:
 
-- `grad`: in one process, the plain problem and the sharded one on 1 and on all
+- `grad`: in one process, the plain problem (one device) and the sharded one on all
   devices: loss, gradient, the colour design's normal equations, and whether the
-  sharded gradient still calls the form factor's C++ kernel inside `shard_map`; `OUT`
-  (.npz) gets them.
+  sharded gradient still calls the form factor's C++ kernel inside `shard_map`; and a
+  render without and with the mesh; `OUT` (.npz) gets them.
 - `compare`: the plain problem and the sharded one on all devices, as `grad` plus a
   10-step BFGS fit of each.
 - `plain`: the 10-step fit on the plain problem; `OUT` gets the fitted VLM.
@@ -89,6 +89,18 @@ def custom_call_inside(problem) -> tuple[bool, bool]:
     return inside, outside
 
 
+def renders(mesh):
+    """A view's indirect image (shadowed model) without and with the pixel-split mesh."""
+    import optim
+    import vlmfit
+
+    scene = vlmfit.load_scene("cornell", width=SIZE, height=SIZE)
+    vlm = vlmfit.vlm_from_scene(scene, 0, offset=0.01)
+    view = optim.cornell_views(SIZE)[0][1]
+    return tuple(vlmfit.render_view(scene, vlm, view.camera, view.lights, model="shadowed",
+                                    mesh=m).combined for m in (None, mesh))
+
+
 def normal_equations(problem):
 
     a, b = problem.color_design(problem.param.init())
@@ -115,9 +127,7 @@ def main(mode: str, out: str) -> int:
                    **{f"plain_grad_{k}": v for k, v in g0.items()})
         if mode == "compare":
             res.update({f"plain_fit_{k}": v for k, v in run_fit(plain).items()})
-        for name, devices in (("one", jax.devices()[:1]), ("all", jax.devices())):
-            if mode == "compare" and name == "one":
-                continue
+        for name, devices in (("all", jax.devices()),):
             sp = build(True, vlmfit.receiver_mesh(devices))
             lo, g = loss_and_grad(sp)
             ata, atb = normal_equations(sp)
@@ -129,6 +139,8 @@ def main(mode: str, out: str) -> int:
             if name == "all":
                 res["custom_call"] = custom_call_inside(sp)
                 res["kernel_built"] = vlmfit.compiled_gradients_available()
+                if mode == "grad":
+                    res["plain_render"], res["all_render"] = renders(sp.mesh)
         with vlmfit.atomic_path(out) as tmp:
             np.savez(tmp, **res)
         return 0

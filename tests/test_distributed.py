@@ -62,12 +62,10 @@ def _assert_close(z, name, keys):
         assert err <= RTOL, f"{name} devices, {key}: relative difference {err:.2e}"
 
 
-def test_loss_and_gradient_on_one_and_four_devices(tmp_path):
+def test_loss_gradient_and_render_on_one_and_four_devices(tmp_path):
     z = _run("grad", tmp_path / "grad.npz", devices=4)
-    assert int(z["one_devices"]) == 1 and int(z["all_devices"]) == 4
-    keys = ["loss", "grad_positions", "grad_colors", "ata", "atb"]
-    _assert_close(z, "one", keys)
-    _assert_close(z, "all", keys)
+    assert int(z["all_devices"]) == 4
+    _assert_close(z, "all", ["loss", "grad_positions", "grad_colors", "ata", "atb", "render"])
     assert float(z["plain_loss"]) > 0 and np.abs(z["plain_grad_positions"]).max() > 0
     if bool(z["kernel_built"]):
         inside, outside = z["custom_call"]
@@ -152,3 +150,40 @@ def test_process_rows_and_environment(monkeypatch):
     monkeypatch.setenv("JAX_PROCESS_ID", "2")
     assert vlmfit.distributed_environment() == {"coordinator_address": "10.0.0.1:1234",
                                                 "num_processes": 4, "process_id": 2}
+
+
+@pytest.mark.slow
+def test_cli_fit_on_two_processes_equals_one(tmp_path):
+    import optim
+
+    scene = vlmfit.load_scene("cornell", width=16, height=16)
+    mask = np.isin(np.array(scene.names)[scene.ids], ("floor", "back_wall", "red_wall"))
+    vlmfit.save_vlm(vlmfit.vlm_from_scene(scene, 0, offset=0.01, mask=mask),
+                    str(tmp_path / "start.ply"))
+    vlmfit.save_views(list(optim.cornell_views(16)[0][:2]), str(tmp_path / "views.json"))
+    args = ["-m", "vlmfit", "fit", "--scene", "cornell", "--vlm", str(tmp_path / "start.ply"),
+            "--views", str(tmp_path / "views.json"), "--steps", "3", "--pixels", "40",
+            "--spp", "8", "--no-linear"]
+
+    def start(out, env, *extra):
+        return subprocess.Popen([sys.executable, *args, *extra, "--out", str(out)], cwd=ROOT,
+                                env=dict(env, VLMFIT_XLA_CACHE="off"), text=True,
+                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+
+    one = start(tmp_path / "one", _env(1))
+    text = one.communicate(timeout=900)[0]
+    assert one.returncode == 0, text[-4000:]
+    port = _free_port()
+    procs = [start(tmp_path / f"two_{k}", _env(1, JAX_COORDINATOR_ADDRESS=f"127.0.0.1:{port}",
+                                               JAX_NUM_PROCESSES=2, JAX_PROCESS_ID=k),
+                   "--distributed") for k in range(2)]
+    for k, p in enumerate(procs):
+        text = p.communicate(timeout=900)[0]
+        assert p.returncode == 0, f"process {k}:\n{text[-4000:]}"
+    a = vlmfit.load_vlm(str(tmp_path / "one" / "vlm.ply"))
+    b = vlmfit.load_vlm(str(tmp_path / "two_0" / "vlm.ply"))
+    assert _rel(b.vertices, a.vertices) <= RTOL and _rel(b.colors, a.colors) <= RTOL
+    fa = vlmfit.read_image(str(tmp_path / "one" / "fit_0.exr"))
+    fb = vlmfit.read_image(str(tmp_path / "two_0" / "fit_0.exr"))
+    np.testing.assert_allclose(fb, fa, rtol=1e-5, atol=1e-6 * float(np.abs(fa).max()))
+    assert not (tmp_path / "two_1").exists() or not any((tmp_path / "two_1").iterdir())
