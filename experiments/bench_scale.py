@@ -42,7 +42,9 @@ def _step_stats(problem, repeats: int) -> dict:
 
     params, args = problem.param.init(), problem.args
     step = jax.jit(jax.value_and_grad(problem.loss))
+    t0 = time.perf_counter()
     compiled = step.lower(params, args).compile()
+    compile_s = time.perf_counter() - t0
     mem = compiled.memory_analysis()
     per_device = None if mem is None else int(
         mem.argument_size_in_bytes + mem.output_size_in_bytes + mem.temp_size_in_bytes)
@@ -50,6 +52,7 @@ def _step_stats(problem, repeats: int) -> dict:
     jax.block_until_ready(step(params, args))
     first = time.perf_counter() - t0
     return {"step": step, "params": params, "args": args, "first_s": first,
+            "compile_s": compile_s,
             "device_bytes": per_device, "times": []}
 
 
@@ -97,6 +100,7 @@ def run_case(scene_key: str, repeats: int) -> dict | None:
     for name, stats in runs.items():
         row[f"{name}_median_s"] = statistics.median(stats["times"])
         row[f"{name}_first_s"] = stats["first_s"]
+        row[f"{name}_compile_s"] = stats["compile_s"]
         row[f"{name}_device_mb"] = (None if stats["device_bytes"] is None
                                     else stats["device_bytes"] / 2**20)
     return row
@@ -163,7 +167,7 @@ def main(argv=None) -> int:
             mb = row["sharded_device_mb"]
             print(f"{key:8s} {row['faces']:5d} faces {procs} proc x {devs} dev "
                   f"({row['devices']} devices): step {1e3 * row['sharded_median_s']:8.1f} ms "
-                  f"(first {row['sharded_first_s']:.1f} s){plain}; per device "
+                  f"(compile {row['sharded_compile_s']:.1f} s){plain}; per device "
                   f"{'n/a' if mb is None else f'{mb:.1f} MB'}, process 0 peak RSS "
                   f"{row['peak_rss_mb_process0']:.0f} MB", flush=True)
     path = os.path.join(a.out, "bench_scale.csv")
