@@ -236,7 +236,6 @@ class ShardedProblem:
         loc.data = ProblemData(loc.data.receivers, loc.data.target, loc.data.sqrt_weight,
                                tuple(loc.data.lights) * shards)
         loc.visibility = tuple(loc.visibility) * shards
-        loc.views = list(loc.views) * shards
         a, b = loc.color_design(params)
         if jax.process_count() == 1:
             return a, b
