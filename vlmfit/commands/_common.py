@@ -67,10 +67,9 @@ def add_distributed_argument(p):
     p.add_argument("--distributed", action="store_true",
                    help="split the fit over all devices, and over several hosts when "
                         "JAX_COORDINATOR_ADDRESS=host:port, JAX_NUM_PROCESSES and "
-                        "JAX_PROCESS_ID are set (or a cluster JAX detects: SLURM, Open "
-                        "MPI); run the same command on every host; process 0 writes the "
-                        "outputs. VLMFIT_DISTRIBUTED_TIMEOUT: seconds before the others "
-                        "stop when a process dies (default 100)")
+                        "JAX_PROCESS_ID are set; run the same command on every host; "
+                        "process 0 writes the outputs. VLMFIT_DISTRIBUTED_TIMEOUT: seconds "
+                        "before the others stop when a process dies (default 100)")
 
 
 def start_distributed(args) -> bool:
