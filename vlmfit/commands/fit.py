@@ -7,7 +7,14 @@ painted over `vlmfit edit --export` images with their recorded exposures."""
 
 from __future__ import annotations
 
-from ._common import add_model_argument, add_scene_argument, ensure_dir, load_scene_arg
+from ._common import (
+    add_distributed_argument,
+    add_model_argument,
+    add_scene_argument,
+    ensure_dir,
+    load_scene_arg,
+    start_distributed,
+)
 
 # `optim.SOLVERS`, written out so that `vlmfit --help` does not import optim (and JAX);
 # tests/test_cli.py checks that the two agree
@@ -43,6 +50,7 @@ def add_fit_options(p):
     p.add_argument("--resume", action="store_true", help="continue from DIR/checkpoint.npz")
     p.add_argument("--seed", type=int, default=0, help="pixel subset and reference seed")
     add_model_argument(p)
+    add_distributed_argument(p)
 
 
 def fit_settings(args):
@@ -61,7 +69,7 @@ def fit_settings(args):
         spp=args.spp, learning_rate=args.learning_rate,
         fallback=None if args.fallback in ("none", "") else args.fallback,
         checkpoint_every=args.checkpoint_every, resume=args.resume, seed=args.seed,
-        model=args.model)
+        model=args.model, distributed=getattr(args, "distributed", False))
 
 
 def register(sub):
@@ -89,6 +97,7 @@ def register(sub):
 
 
 def run(args) -> int:
+    start_distributed(args)  # before any JAX work (importing optim is some)
     import dataclasses
 
     import numpy as np

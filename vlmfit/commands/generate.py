@@ -5,7 +5,7 @@ fit and the output folder)."""
 
 from __future__ import annotations
 
-from ._common import add_scene_argument, ensure_dir, load_scene_arg
+from ._common import add_scene_argument, ensure_dir, load_scene_arg, start_distributed
 
 # generate's default model on large scenes: at 2,000 faces on Sponza (4 training views,
 # colours and positions fitted, 100 L-BFGS steps) the seed's model was nearer the
@@ -68,6 +68,7 @@ def register(sub):
 
 
 def run(args) -> int:
+    start_distributed(args)  # before any JAX work (importing optim is some)
     import optim
     from vlmfit import load_views
 
