@@ -36,7 +36,6 @@ from ._generate import default_problem as default_problem
 from ._generate import generate as generate
 from ._generate import generate_vlm as generate_vlm
 from ._generate import render_references as render_references
-from ._generate import search_budget as search_budget
 from ._generate import visible_faces as visible_faces
 from ._outputs import write_loss_curve as write_loss_curve
 from ._outputs import write_summary as write_summary
@@ -47,6 +46,7 @@ from ._params import softplus as softplus
 from ._priors import Priors as Priors
 from ._problem import FitProblem as FitProblem
 from ._problem import TrainingView as TrainingView
+from ._search import search_budget as search_budget
 from ._solvers import SOLVERS as SOLVERS
 from ._solvers import make_solver as make_solver
 from ._workflow import FitSettings as FitSettings

@@ -19,8 +19,8 @@ as colours.
 :func:`render_references` renders the targets with the project's reference renderer
 (:func:`vlmfit.render_reference`). :func:`generate` = references, start VLM, colours by
 bounded linear least squares, then a nonlinear fit of positions and colours.
-:func:`search_budget` walks budgets upwards until the held-out error is `<= tolerance`
-(`vlmfit generate --tolerance`: about x1.5 steps, the references rendered once).
+:func:`optim.search_budget` (:mod:`optim._search`) finds the smallest budget meeting a
+held-out tolerance.
 """
 
 from __future__ import annotations
@@ -364,34 +364,3 @@ def generate(scene, train_views, budget: int, targets=None, heldout_views=(),
         hs, _ = evaluate_vlm(scene, start, heldout_views, heldout_refs, model=model)
         hf, _ = evaluate_vlm(scene, res.vlm, heldout_views, heldout_refs, model=model)
     return GenerateResult(start, res.vlm, res, hs, hf, times)
-
-
-def search_budget(scene, train_views, heldout_views, tolerance: float,
-                  budgets=(16, 24, 32, 48, 64, 96, 128, 192, 256), targets=None,
-                  heldout_refs=None, spp: int = 256, callback=None, **kwargs):
-    """Smallest budget whose fitted VLM has worst held-out relative L2 `<= tolerance`.
-
-    Returns `(best GenerateResult or None, curve)` where `curve` lists
-    `{"budget", "faces", "heldout_rel_l2" (worst view), "start_rel_l2", "fit_s"}` for
-    every budget walked. (For VLMs small enough to shade densely no grid is used, so no
-    grid range/capacity is searched.)"""
-    if not heldout_views:
-        raise VlmfitError("--tolerance needs held-out views")
-    if targets is None:
-        targets, _ = render_references(scene, train_views, spp=spp)
-    if heldout_refs is None:
-        heldout_refs, _ = render_references(scene, heldout_views, spp=spp, seed=1000)
-    curve = []
-    for b in budgets:
-        r = generate(scene, train_views, b, targets=targets, heldout_views=heldout_views,
-                     heldout_refs=heldout_refs, **kwargs)
-        row = {"budget": int(b), "faces": r.vlm.num_faces,
-               "heldout_rel_l2": max(x["rel_l2"] for x in r.heldout_fit),
-               "start_rel_l2": max(x["rel_l2"] for x in r.heldout_start),
-               "fit_s": r.times["fit_s"]}
-        curve.append(row)
-        if callback is not None:
-            callback(row)
-        if row["heldout_rel_l2"] <= tolerance:
-            return r, curve
-    return None, curve

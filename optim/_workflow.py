@@ -17,11 +17,12 @@ from vlmfit import VlmfitError
 
 from ._evaluate import DEFAULT_MODEL, evaluate_vlm, psnr, relative_l2
 from ._fit import fit
-from ._generate import generate_vlm, render_references, search_budget
+from ._generate import generate_vlm, render_references
 from ._outputs import write_loss_curve, write_summary, write_view_images
 from ._params import Parameterisation
 from ._priors import Priors
 from ._problem import FitProblem, TrainingView
+from ._search import search_budget
 from ._solvers import SOLVERS
 
 # the budgets `run_generate` walks (below the largest) when it searches for a tolerance
