@@ -253,3 +253,22 @@ def test_energy_loss_counts_merged_faces(cornell):
     assert 0 < a.relative < 1
     np.testing.assert_allclose(b.relative, a.relative, rtol=1e-5, atol=1e-7)
     np.testing.assert_allclose(b.per_point, a.per_point, rtol=1e-5, atol=1e-6)
+
+
+def test_fast_build_reports_progress(cornell):
+    """The fast builder reports its stages and selection batches; the last call is
+    (total, total); the seed builder reports one step."""
+    scene, vlm = cornell
+    calls = []
+    g = vlmfit.build_grid(vlm, resolution=(12, 12, 12), capacity=8, bounds=scene.bounds,
+                          tile=4, progress=lambda d, t: calls.append((d, t)))
+    ref = vlmfit.build_grid(vlm, resolution=(12, 12, 12), capacity=8, bounds=scene.bounds,
+                            tile=4)
+    np.testing.assert_array_equal(np.asarray(g.cells), np.asarray(ref.cells))
+    assert calls[0] == (0, 1) and calls[-1][0] == calls[-1][1] > 7  # stages + batches
+    assert all(d2 >= d1 for (d1, _), (d2, _) in zip(calls[1:], calls[2:]))
+    assert all(d <= t for d, t in calls)
+    calls.clear()
+    vlmfit.build_grid(vlm, resolution=(4, 4, 4), capacity=8, bounds=scene.bounds,
+                      method="seed", progress=lambda d, t: calls.append((d, t)))
+    assert calls == [(0, 1), (1, 1)]

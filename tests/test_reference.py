@@ -229,3 +229,16 @@ def test_single_lattice_uses_the_iid_error_estimate():
     assert one.stderr.mean() > four.stderr.mean()  # conservative for a lattice
     single = render_reference(scene, scene.camera, spp=1)
     assert single.spp == 1 and np.all(np.isnan(single.stderr[single.gbuffer.pixel_coverage > 0]))
+
+
+def test_reference_command_shows_a_bar_with_an_eta(tmp_path, capsys):
+    from vlmfit.cli import main
+
+    out = str(tmp_path / "ref.exr")
+    args = ["reference", "--scene", "cornell", "--size", "8", "8", "--spp", "4",
+            "--out", out]
+    assert main(args) in (0, None)
+    err = capsys.readouterr().err
+    assert "reference:" in err and "<" in err  # tqdm's "elapsed<remaining"
+    assert main([*args, "--quiet"]) in (0, None)
+    assert "reference:" not in capsys.readouterr().err

@@ -185,3 +185,16 @@ def test_slot_occlusion_when_the_capacity_equals_the_face_count():
                                     occlusion=jnp.asarray(slots), occlusion_slots=True)
     np.testing.assert_allclose(np.asarray(by_slot), np.asarray(by_face), rtol=1e-5,
                                atol=1e-9)
+
+
+def test_occlusion_reports_progress_in_receivers():
+    s = vlmfit.load_scene("cornell", width=6, height=6)
+    vlm = vlmfit.cornell_vlm(s)
+    p, n, _, _ = vlmfit.render_gbuffer(s, s.camera).covered()
+    calls = []
+    occ = vlmfit.vlm_occlusion(s, vlm, p, n, ray_budget=5 * vlm.num_faces,
+                               progress=lambda d, t: calls.append((d, t)))
+    assert occ.shape == (len(p), vlm.num_faces)
+    assert len(calls) == -(-len(p) // 5) > 2
+    assert calls[-1] == (len(p), len(p))
+    assert all(d2 > d1 for (d1, _), (d2, _) in zip(calls, calls[1:]))

@@ -213,7 +213,8 @@ def default_bounds(vlm, pad: float = 1e-3):
 
 
 def build_grid(vlm, resolution=(32, 32, 32), capacity: int = 32, range: float = 2.5,  # noqa: A002
-               method: str = "fast", bounds=None, radiance=None, tile=None) -> Grid:
+               method: str = "fast", bounds=None, radiance=None, tile=None,
+               progress=None) -> Grid:
     """Build the candidate grid of a VLM (seed 4.2).
 
     **Arguments:**
@@ -235,6 +236,9 @@ def build_grid(vlm, resolution=(32, 32, 32), capacity: int = 32, range: float = 
       :func:`vlmfit._grid_build.default_tile`: 8 from `cbrt(cells) = 95`, 6 from 70,
       else `2 + cbrt(cells) / 25` rounded, in [2, 4]); even tiles add a level of
       subtiles of `tile / 2` cells.
+    - `progress`: optional `progress(done, total)` callback in build steps (the fast
+      builder's stages and list-selection batches, whose number is known only after
+      the first stages, so `total` may grow; the seed builder: one step).
 
     **Returns:** a :class:`Grid`. A cell with more candidates than `capacity` keeps the
     highest-priority ones (an upper bound of their contribution, ties to the lower
@@ -261,12 +265,25 @@ def build_grid(vlm, resolution=(32, 32, 32), capacity: int = 32, range: float = 
     h = ((bounds[1] - bounds[0]) / np.asarray(resolution, np.float32)).astype(np.float32)
     small = np.prod(resolution) * vlm.num_faces <= SMALL_PAIRS and tile is None
     sentinel = vlm.num_faces
+    if progress is not None:
+        progress(0, 1)
     if method == "seed" or small:
         cells, counts = gb.build_seed(params, lo, h, resolution, capacity, empty=sentinel)
+        done = 1
     else:
         # aligned lists, which jax.device_put takes without a copy
+        steps = []
+
+        def tick(d, t):
+            steps[:] = [t]
+            if progress is not None:
+                progress(d, t)
+
         cells, counts = gb.build_fast(params, lo, h, resolution, capacity, tile=tile,
-                                      empty=sentinel)
+                                      empty=sentinel, progress=tick)
+        done = steps[0] if steps else 1
+    if progress is not None:  # skipped stages: the build is done
+        progress(done, done)
     seconds = time.perf_counter() - t0
     num_overflow = int((counts > capacity).sum())
     max_count = int(counts.max()) if counts.size else 0

@@ -68,7 +68,7 @@ def render_view(scene, vlm, camera, lights=None, grid=None, shadows: bool = True
       samples by face size. With a grid, indirect shadows are cast for each
       receiver's candidates only.
     - `progress`: optional `progress(done, total)` callback (receivers) for the
-      grid's occlusion rays.
+      occlusion rays (the grid's candidates' or every pair's).
     """
     model = shading_model(model)
     lights = tuple(scene.lights if lights is None else lights)
@@ -84,7 +84,7 @@ def render_view(scene, vlm, camera, lights=None, grid=None, shadows: bool = True
         occ, slots = vlm_occlusion_pairs(scene, vlm, p, n, np.asarray(grid.query(p)),
                                          model.quadrature, progress=progress), True
     elif model.indirect_shadows:
-        occ = vlm_occlusion(scene, vlm, p, n, model.quadrature)
+        occ = vlm_occlusion(scene, vlm, p, n, model.quadrature, progress=progress)
     ind = np.asarray(_shade_indirect_jit(p, n, a, i, vlm, radiance, grid=grid,
                                          occlusion=occ, occlusion_slots=slots))
     if indirect_only or not lights:

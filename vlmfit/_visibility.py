@@ -86,7 +86,7 @@ def vlm_light_visibility(scene, vlm, lights, max_offset: float = 0.05,
 
 def vlm_occlusion(scene, vlm, points, normals, quadrature: int = 1,
                   max_offset: float = 0.05, eps: float = SHADOW_EPS,
-                  ray_budget: int = 1 << 22) -> np.ndarray:
+                  ray_budget: int = 1 << 22, progress=None) -> np.ndarray:
     """Indirect shadows: `(N, T)` float32 in `[0, 1]`, the fraction of face `t`'s
     `quadrature^2` surface points (:func:`vlmfit._face_samples.surface_points`) that
     receiver `n` sees unoccluded.
@@ -94,7 +94,8 @@ def vlm_occlusion(scene, vlm, points, normals, quadrature: int = 1,
     One ray per (receiver, face sample) from `points + eps * normals` towards the sample,
     stopped `eps` short of it. A receiver behind a face's plane gets 1 without a ray (the
     form factor that shading multiplies in is zero there). `points, normals (N, 3)`;
-    memory is bounded by `ray_budget` rays at a time."""
+    memory is bounded by `ray_budget` rays at a time. `progress(done, total)`: an
+    optional callback in receivers, after each batch of about `ray_budget` rays."""
     p = np.asarray(points, np.float64) + eps * np.asarray(normals, np.float64)
     q = surface_points(scene, vlm, quadrature, max_offset, eps)  # (T, S, 3)
     t_faces, s = q.shape[:2]
@@ -118,6 +119,8 @@ def vlm_occlusion(scene, vlm, points, normals, quadrature: int = 1,
                                             np.maximum(dist - eps, 0.0))
             vis[front] = ~occ
         out[base:base + rows] = vis.reshape(pc.shape[0], t_faces, s).mean(axis=2)
+        if progress is not None:
+            progress(min(base + rows, p.shape[0]), p.shape[0])
     return out
 
 

@@ -41,7 +41,7 @@ class BuildContext:
     - `host`: the host worker threads (compaction and row sorts; numpy releases the GIL,
       so they run while the main thread dispatches the next JAX batches).
     - `empty`: the value of unused list slots.
-    - `clock`: the debug log of the stages' times.
+    - `clock`: the debug log of the stages' times, and the build's progress.
     """
 
     res: tuple
@@ -60,14 +60,16 @@ class BuildContext:
     clock: StageClock
 
     @classmethod
-    def create(cls, params, lo, h, res, capacity, tile, host, empty) -> BuildContext:
+    def create(cls, params, lo, h, res, capacity, tile, host, empty,
+               progress=None) -> BuildContext:
         tile = int(tile)
         return cls(res=tuple(int(v) for v in res), lo=lo, h=h,
                    lo_dev=jnp.asarray(lo, jnp.float32), h_dev=jnp.asarray(h, jnp.float32),
                    capacity=int(capacity), tile=tile,
                    sub=tile // 2 if tile % 2 == 0 else tile,
                    margin=float(MARGIN_REL * np.max(h)), params=params,
-                   lights=device_params(params), host=host, empty=empty, clock=StageClock())
+                   lights=device_params(params), host=host, empty=empty,
+                   clock=StageClock(progress, FAST_STAGES))
 
     @property
     def num_lights(self) -> int:
@@ -87,13 +89,33 @@ class BuildContext:
         return int(np.prod(self.ntiles))
 
 
+FAST_STAGES = 7  # the fast builder's ticks: pairs ... select-count (some may be skipped)
+
+
 class StageClock:
     """Debug log (`logging.DEBUG` on `vlmfit._grid_build`) of each stage of one build:
     wall and CPU time since the previous stage, and what `info()` returns (evaluated
-    only when debug logging is on: it may scan large arrays)."""
+    only when debug logging is on: it may scan large arrays).
 
-    def __init__(self):
+    Also the build's progress: `progress(done, total)` (optional) after each stage and
+    each batch of the list selection, in steps; `total` starts at `stages` and grows by
+    the selection's batches once they are known (:meth:`add_steps`)."""
+
+    def __init__(self, progress=None, stages: int = 0):
         self._last = self._now()
+        self._progress = progress
+        self.done = 0
+        self.total = int(stages)
+
+    def add_steps(self, n: int) -> None:
+        """`n` more steps to come (the selection's batches)."""
+        self.total += int(n)
+
+    def step(self, n: int = 1) -> None:
+        """`n` steps done: report progress."""
+        self.done = min(self.done + int(n), self.total)
+        if self._progress is not None:
+            self._progress(self.done, self.total)
 
     @staticmethod
     def _now():
@@ -101,6 +123,7 @@ class StageClock:
         return time.perf_counter(), ru.ru_utime + ru.ru_stime
 
     def tick(self, what, info=None):
+        self.step()
         if not logger.isEnabledFor(logging.DEBUG):
             return
         info = info() if info is not None else ()

@@ -49,14 +49,16 @@ def default_tile(res) -> int:
     return int(min(4, max(2, round(2 + m / 25))))
 
 
-def build_fast(params, lo, h, res, capacity, tile=None, pair_chunk=1 << 22, empty=-1):
+def build_fast(params, lo, h, res, capacity, tile=None, pair_chunk=1 << 22, empty=-1,
+               progress=None):
     """Tiled builder; same output as :func:`build_seed`, with `empty` in the unused
     slots (-1 like :func:`build_seed`, or the grid's sentinel).
 
     **Arguments:** `params` from :func:`light_params`; `lo`, `h`: `(3,)` float32 numpy,
     the grid's min corner and cell size; `res`: `(nx, ny, nz)`; `capacity`; `tile`: tile
     edge in cells (default :func:`default_tile`); `pair_chunk`: (light, tile) pairs per
-    kernel call of stage 1.
+    kernel call of stage 1; `progress`: optional `progress(done, total)` callback in
+    steps (stages and selection batches; `total` grows once the batches are known).
 
     **Returns:** `(cells (C, capacity) int32, counts (C,) int32)`; `cells` is 64-byte
     aligned, so `jax.device_put` takes it without a copy.
@@ -65,7 +67,7 @@ def build_fast(params, lo, h, res, capacity, tile=None, pair_chunk=1 << 22, empt
     tile = default_tile(res) if tile is None else int(tile)
     with concurrent.futures.ThreadPoolExecutor(_HOST_WORKERS,
                                                thread_name_prefix="grid-host") as host:
-        ctx = BuildContext.create(params, lo, h, res, capacity, tile, host, empty)
+        ctx = BuildContext.create(params, lo, h, res, capacity, tile, host, empty, progress)
         return _build(ctx, int(pair_chunk))
 
 

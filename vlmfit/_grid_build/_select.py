@@ -136,6 +136,7 @@ def select_lists(ctx: BuildContext, kb: KeyBatches, cells, counts) -> None:
     sort their rows (at most `_LOOKAHEAD` batches ahead of the sorts)."""
     t, nodes, n_surv = ctx.num_lights, kb.nodes, kb.n_surv
     pending = collections.deque()
+    ctx.clock.add_steps(sum(-(-(s1 - s0) // step) for s0, s1, step, _ in kb.runs))
     for s0, s1, step, width in kb.runs:
         rows = -(-(s1 - s0) // step) * step
         nrow = np.zeros(rows, np.int32)
@@ -157,8 +158,10 @@ def select_lists(ctx: BuildContext, kb: KeyBatches, cells, counts) -> None:
                                            lid[i:i + m, :used], nrow[i:i + m]))
             if len(pending) > _LOOKAHEAD:
                 pending.popleft().result()
+                ctx.clock.step()
     while pending:
         pending.popleft().result()
+        ctx.clock.step()
 
 
 def _width_buckets(m):

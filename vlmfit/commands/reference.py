@@ -48,6 +48,7 @@ def run(args) -> int:
     )
 
     from ._common import check_positive
+    from ._progress import progress_bar
 
     if args.spp is None or args.spp < 1:
         raise VlmfitError(f"--spp must be at least 1, got {args.spp}")
@@ -65,26 +66,11 @@ def run(args) -> int:
                           f"{args.view} has {len(views)} view(s)")
     view = views[args.view_index]
 
-    bar = None
-    progress = None
-    if not args.quiet:
-        from tqdm import tqdm
-
-        def progress(done, total):
-            nonlocal bar
-            if bar is None:
-                bar = tqdm(total=total, unit="ray", unit_scale=True, desc="reference",
-                           leave=False)
-            bar.update(done - bar.n)
-
-    try:
+    with progress_bar("reference", "ray", args.quiet, unit_scale=True) as progress:
         res = render_reference(scene, view.camera, view.lights, spp=args.spp, seed=args.seed,
                                progress=progress, supersample=args.supersample,
                                sampler=args.sampler, replicates=args.replicates,
                                threads=args.threads)
-    finally:
-        if bar is not None:
-            bar.close()
     written = write_reference(res, args.out, args.direct_out, args.stderr_out,
                               args.gbuffer_out)
     h, w = res.indirect.shape[:2]

@@ -57,10 +57,13 @@ def run(args) -> int:
     if args.grid:
         from vlmfit import build_grid
 
+        from ._progress import progress_bar
+
         # receivers on the outermost walls, a rounding error outside scene.bounds, still
         # get the edge cells (Grid.cell_index's BOUNDS_TOL)
-        grid = build_grid(vlm, resolution=tuple(args.grid), capacity=args.capacity,
-                          range=args.range, bounds=scene.bounds)
+        with progress_bar("grid build", "step") as progress:
+            grid = build_grid(vlm, resolution=tuple(args.grid), capacity=args.capacity,
+                              range=args.range, bounds=scene.bounds, progress=progress)
     from render import render_image
 
     img, dt = render_image(scene, vlm, view, backend=args.backend, model=model, grid=grid,
