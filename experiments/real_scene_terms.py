@@ -18,25 +18,32 @@ Two estimators, both over the same G-buffer (pixel centres) of a held-out view:
   here: these rows isolate phase 1, exclusion, missing faces and the piecewise-constant
   bound.
 - **form-factor rows** (`ff:`): the project's model (`vlmfit.shade_indirect` over a
-  dense VLM 1 cm behind the surface, exact clipped form factors) on every `stride`-th
-  pixel, with the indirect shadows of `vlmfit.vlm_occlusion` variants. These isolate
-  occlusion (no occlusion, samples per face, self-exclusion by id or by visibility).
-  They are compared with the reference on the same pixels.
+  dense VLM 1 cm behind the surface, exact clipped form factors, `REAL_SCENE_MODEL`'s
+  phase 1 and indirect shadows) on **every pixel**, for the VLM split to 1 m and the
+  same split further near the view's lights (`vlm_from_scene(lights=, light_ratio=)`).
+  Every pair's form factor is exact; the indirect-shadow rays are cast for `--tail`
+  pairs per pixel drawn in proportion to each pair's unoccluded contribution
+  (stratified; unbiased; `sampled_indirect`), not for all N x T pairs (60-250 s per
+  configuration at every 4th pixel). `--check-stride N` scores that sampling against
+  every pair's ray on every N-th pixel. `--stride N` adds the older rows of every model
+  variant with every pair's ray on every N-th pixel.
 
 Error = relative L2 of the indirect image; energy = the image's indirect energy over
 the reference's; added = the row's squared error minus the bound's (in units of the
 reference's squared norm); share = added over the sum of the bound's squared error and
 every single-term row's added error of that estimator.
 
-Views: per scene three cameras with a point light each (`SCENES`), chosen by looking at
-their direct-light G-buffers only (they see the lit interior); view 0 is judged, views
-1 and 2 make the "copy" (`optim.visible_faces`); `--view 1` judges another view.
-Outputs: `OUT/terms.csv` (all scenes), `OUT/terms_SCENE.csv` and `OUT/terms_SCENE.png`
-(every row's image; the ff rows are upsampled from their pixels), written atomically.
+Views: per scene five cameras with a point light each (`SCENES`), chosen by looking at
+their direct-light G-buffers only (they see the lit interior). Views 0-2 are where the
+model's choices were made (view 0 of the first tables; Sponza's view 1, a light 0.57 m
+from a wall, chose the light split); views 3 and 4 were added afterwards and tuned
+nothing. The "copy" is what views 0-2 see (`optim.visible_faces`), less the judged
+view. Outputs: `OUT/terms.csv` (all rows), `OUT/terms_SCENE_viewV.csv` and
+`OUT/terms_SCENE_viewV.png` (every row's image), written atomically.
 
     python -m experiments.real_scene_terms [--scenes sponza sibenik conference]
-        [--spp 4096] [--size 96 54] [--stride 4] [--view 0] [--no-ff]
-        [--out out/real_scene_terms]
+        [--views 3 4] [--spp 4096] [--size 96 54] [--ratio 0.25] [--tail 2048]
+        [--check-stride 6] [--stride 4] [--no-full] [--out out/real_scene_terms]
 """
 
 from __future__ import annotations
@@ -58,20 +65,29 @@ SCENES = {
     "sponza": (("sponza-dabrovic", "sponza.obj"), 1.0, (
         ((11.0, 2.0, -0.5), (-6.0, 4.5, 0.5), (0.0, 8.0, 0.0)),
         ((-11.0, 2.5, 0.5), (6.0, 5.0, -0.5), (3.0, 8.0, -2.0)),
-        ((2.0, 1.5, 2.5), (-4.0, 8.0, -3.0), (-6.0, 5.0, 1.0)))),
+        ((2.0, 1.5, 2.5), (-4.0, 8.0, -3.0), (-6.0, 5.0, 1.0)),
+        ((-8.0, 1.8, 3.5), (8.0, 3.0, -3.0), (-2.0, 3.0, 4.0)),
+        ((6.0, 7.0, -4.0), (-6.0, 3.0, 4.0), (5.0, 2.0, 3.0)))),
     "sibenik": (("sibenik", "sibenik.obj"), 1.0, (
         ((-16.0, -11.0, 0.0), (10.0, -9.0, 0.0), (0.0, -6.0, 0.0)),
         ((14.0, -12.0, 1.0), (-10.0, -6.0, -1.0), (-8.0, -8.0, 2.0)),
-        ((0.0, -13.0, 5.0), (-5.0, -5.0, -6.0), (6.0, -4.0, -2.0)))),
+        ((0.0, -13.0, 5.0), (-5.0, -5.0, -6.0), (6.0, -4.0, -2.0)),
+        ((8.0, -10.0, -4.0), (-12.0, -7.0, 4.0), (-4.0, -10.0, 3.0)),
+        ((-6.0, -12.0, 5.0), (12.0, -5.0, -3.0), (10.0, -9.0, -4.0)))),
     "conference": (("conference", "conference.obj"), 0.003, (
         ((4.6, 1.5, 1.6), (-2.0, 0.6, -2.0), (1.0, 1.7, -0.5)),
         ((-2.6, 1.6, -2.7), (3.0, 0.5, 1.0), (2.5, 1.6, 0.5)),
-        ((3.0, 1.4, -2.5), (-1.5, 0.5, 1.0), (0.0, 1.6, 0.5)))),
+        ((3.0, 1.4, -2.5), (-1.5, 0.5, 1.0), (0.0, 1.6, 0.5)),
+        ((-2.5, 1.2, 1.5), (4.0, 0.6, -2.5), (-1.0, 1.7, -2.0)),
+        ((4.5, 1.7, -2.8), (-2.0, 0.4, 1.5), (3.5, 1.5, 1.2)))),
 }
 EXACT_SPACING = 0.2  # metres between phase-1 samples of the "exact" face means
 AREA_SPACING = 0.5  # the samples-grow-with-the-face rule under test
 SUB_SPACING = (2.0, 1.0, 0.5)  # VLM face sizes of the subdivided bounds
 FF_MAX_EDGE = 1.0  # the subdivided dense VLM of the form-factor rows
+LIGHT_RATIOS = (0.5, 0.25, 0.125)  # cell size / distance to the light of the light splits
+LIGHT_RATIO = 0.25  # the full-resolution rows' light split (+3-11% faces; 0.125: about 2x)
+TRAIN_VIEWS = (0, 1, 2)  # the views whose seen faces make the copy; 3 and 4: held out
 MAX_ORDER = 64
 
 
@@ -347,6 +363,126 @@ def run_ff(key, scene, gb, lights, stride, imgs, ref):
     return rows
 
 
+def sampled_indirect(scene, vlm, radiance, gb, top=0, tail=2048, seed=0, chunk=64):
+    """Phase 2 of the project's model with indirect shadows (`shade_indirect` with
+    `vlm_occlusion`, no id exclusion) on every covered sample of `gb`, with occlusion
+    rays for a subset of pairs: `(H, W, 3)` float64 and the number of rays.
+
+    Per receiver, the `top` faces of largest unoccluded contribution `F L` (luminance)
+    get their exact visibility ray; the other faces' shadowed sum is estimated from
+    `tail` stratified samples drawn in proportion to `F L` (unbiased: each sample stands
+    for `sum(F L) / tail` of the rest, so a face with a share `> 1 / tail` gets about
+    `tail * share` rays). With `top >= T` it is the dense model exactly."""
+    import jax
+    from tqdm import tqdm
+
+    from vlmfit import form_factor, vlm_occlusion_pairs
+
+    p, n, a, _ = gb.covered()
+    rad = np.asarray(radiance, np.float64)
+    lum = rad.sum(1)
+    tri = vlm.triangles
+    t_faces = vlm.num_faces
+    k = min(top, t_faces)
+    s_tail = tail if t_faces > k else 0
+    ff = jax.jit(form_factor)
+    picks = np.zeros((len(p), k + s_tail), np.int64)
+    weight = np.zeros((len(p), k + s_tail, 3))
+    rng = np.random.default_rng(seed)
+    for s in tqdm(range(0, len(p), chunk), desc=f"form factors ({t_faces} faces)",
+                  unit="chunk", file=sys.stderr):
+        e = min(s + chunk, len(p))
+        pc = np.zeros((chunk, 3), np.float32)
+        nc = np.zeros((chunk, 3), np.float32)
+        nc[:, 1] = 1.0
+        pc[:e - s], nc[:e - s] = p[s:e], n[s:e]
+        f = np.asarray(ff(pc, nc, tri))[:e - s]  # (c, T) float32
+        w = f * lum[None].astype(np.float32)
+        if k:
+            idx = np.argpartition(-w, k - 1, axis=1)[:, :k] if k < t_faces else \
+                np.broadcast_to(np.arange(t_faces), (e - s, t_faces))
+            picks[s:e, :k] = idx
+            weight[s:e, :k] = np.take_along_axis(f, idx, 1)[..., None] * rad[idx]
+            np.put_along_axis(w, idx, 0.0, 1)
+        if not s_tail:
+            continue
+        cdf = np.cumsum(w, axis=1, dtype=np.float64)
+        total = cdf[:, -1]
+        u = (rng.random((e - s, s_tail)) + np.arange(s_tail)) / s_tail * total[:, None]
+        for r in range(e - s):
+            if total[r] <= 0:
+                continue
+            j = np.minimum(np.searchsorted(cdf[r], u[r]), t_faces - 1)
+            picks[s + r, k:] = j
+            weight[s + r, k:] = total[r] / s_tail * rad[j] / np.maximum(lum[j], 1e-30)[:, None]
+    bar = tqdm(total=len(p), desc="occlusion rays", unit="px", file=sys.stderr)
+
+    def progress(done, total):
+        bar.update(done - bar.n)
+
+    occ = vlm_occlusion_pairs(scene, vlm, p, n, picks, progress=progress)
+    bar.close()
+    ind = a * (weight * occ[..., None]).sum(1)
+    return gb.resolve(gb.scatter(ind)).astype(np.float64), int(picks.size)
+
+
+def dense_indirect(scene, vlm, radiance, gb):
+    """The same model with every pair's ray (`vlm_occlusion`): `(H, W, 3)` float64."""
+    from vlmfit import no_shared_id, shade_indirect
+
+    p, n, a, ids = gb.covered()
+    occ = occlusion_chunks(scene, vlm, p, n)
+    v = np.asarray(shade_indirect(p, n, a, np.full_like(ids, no_shared_id(vlm.ids)), vlm,
+                                  radiance, occlusion=occ))
+    return gb.resolve(gb.scatter(v)).astype(np.float64)
+
+
+def run_full(key, scene, gb, lights, imgs, ref, ratio, check_stride, top, tail):
+    """The full-resolution form-factor rows: the dense VLM split to `FF_MAX_EDGE` m, with
+    and without the split near the view's lights (`ratio`), `REAL_SCENE_MODEL`, scored on
+    every pixel with :func:`sampled_indirect`; `check_stride > 0` also scores the
+    sampling itself against every pair's ray on every `check_stride`-th pixel."""
+    from vlmfit import REAL_SCENE_MODEL, vlm_face_radiance, vlm_from_scene
+
+    est = f"ff (every pixel, {top} + {tail} sampled occlusion rays)"
+    vlms = {f"split to {FF_MAX_EDGE:g} m": vlm_from_scene(scene, max_edge=FF_MAX_EDGE),
+            f"split to {FF_MAX_EDGE:g} m and near the light (ratio {ratio:g})":
+                vlm_from_scene(scene, max_edge=FF_MAX_EDGE, lights=lights, light_ratio=ratio)}
+    rows = []
+    for vname, vlm in vlms.items():
+        t0 = time.perf_counter()
+        rad = vlm_face_radiance(scene, vlm, lights, True, 1,
+                                REAL_SCENE_MODEL.phase1_orders(vlm.triangles))
+        img, rays = sampled_indirect(scene, vlm, rad, gb, top, tail)
+        sec = time.perf_counter() - t0
+        err, energy = metrics(img, ref)
+        term = f"{vname} ({vlm.num_faces} faces), REAL_SCENE_MODEL"
+        rows.append({"scene": key, "estimator": est, "term": term, "rel_l2": err,
+                     "energy": energy, "added": float("nan"), "share": float("nan"),
+                     "seconds": sec})
+        imgs["ff: " + term] = img
+        log(f"  {term}: {err:.3f} (energy {energy:.3f}), {rays} rays, {sec:.1f} s")
+        if check_stride:
+            sg, sl = strided(gb, check_stride)
+            t0 = time.perf_counter()
+            dense = dense_indirect(scene, vlm, rad, sg)
+            sec = time.perf_counter() - t0
+            samp, _ = sampled_indirect(scene, vlm, rad, sg, top, tail)
+            for what, im in (("every pair's ray", dense), ("sampled pairs", samp)):
+                e, en = metrics(im, ref[sl])
+                rows.append({"scene": key, "estimator": f"ff (every {check_stride}th px)",
+                             "term": f"{vname}: {what}", "rel_l2": e, "energy": en,
+                             "added": float("nan"), "share": float("nan"), "seconds": sec})
+            e, en = metrics(samp, dense)
+            rows.append({"scene": key, "estimator": f"ff (every {check_stride}th px)",
+                         "term": f"{vname}: sampled pairs against every pair's ray",
+                         "rel_l2": e, "energy": en, "added": float("nan"),
+                         "share": float("nan"), "seconds": float("nan")})
+            log(f"  check every {check_stride}th px: sampled vs every ray {e:.4f} (energy "
+                f"{en:.4f}); dense {sec:.1f} s")
+    return rows
+
+
 def metrics(img, ref):
     err = float(np.linalg.norm(img - ref) / max(np.linalg.norm(ref), 1e-30))
     return err, float(img.sum() / max(ref.sum(), 1e-30))
@@ -355,24 +491,44 @@ def metrics(img, ref):
 BOUND = "bound: exact phase 1, exact visibility, no exclusion"
 
 
-def run_scene(key, spp, size, stride, ff, out_dir, view=0):
-    import optim
+def run_scene(key, spp, size, stride, full, out_dir, views=(0,), ratio=0.25,
+              check_stride=0, top=0, tail=2048):
+    """Every row for each of `views` of scene `key`: `[(view, table, extra)]`."""
     import vlmfit
-    from vlmfit import face_orders, render_gbuffer
 
     folder, scale, spec = SCENES[key]
     t0 = time.perf_counter()
     scene = vlmfit.load_scene(vlmfit.scene_path(*folder), scale=scale)
     log(f"{key}: {scene.num_triangles} faces, {len(scene.names)} objects, loaded in "
         f"{time.perf_counter() - t0:.1f} s")
+    out = []
+    for view in views:
+        table, extra = run_view(key, scene, spec, view, spp, size, stride, full, out_dir,
+                                ratio, check_stride, top, tail)
+        out.append((view, table, extra))
+    return out
+
+
+def run_view(key, scene, spec, view, spp, size, stride, full, out_dir, ratio, check_stride,
+             top, tail):
+    import optim
+    from vlmfit import face_orders, light_orders, render_gbuffer
+
     views = make_views(scene, spec, *size)
-    held, train = views[view], views[:view] + views[view + 1:]
+    held = views[view]
+    train = [v for i, v in enumerate(views) if i in TRAIN_VIEWS and i != view]
     lights = held.lights
     gb = render_gbuffer(scene, held.camera)
     copy = optim.visible_faces(scene, train)
     tri = scene.triangles
     one = np.ones(scene.num_triangles, np.int64)
-    exact = face_orders(tri, EXACT_SPACING, 1, MAX_ORDER)
+    subs = {f"sub{h:g}": face_orders(tri, h, 1, MAX_ORDER) for h in SUB_SPACING}
+    base = face_orders(tri, FF_MAX_EDGE, 1, MAX_ORDER)
+    for r in LIGHT_RATIOS:
+        subs[f"light{r:g}"] = np.maximum(base, light_orders(tri, lights, r, MAX_ORDER))
+    # the "exact" face means: 0.2 m apart, and at least 4 samples in every sub-face cell
+    exact = np.maximum(face_orders(tri, EXACT_SPACING, 1, MAX_ORDER),
+                       2 * np.max(np.stack(list(subs.values())), 0))
     t0 = time.perf_counter()
     fine = FaceSamples(scene, lights, exact)
     tables = {"centroid": Phase1Table(FaceSamples(scene, lights, one), one),
@@ -380,15 +536,18 @@ def run_scene(key, spp, size, stride, ff, out_dir, view=0):
               "area": Phase1Table(FaceSamples(scene, lights,
                                               face_orders(tri, AREA_SPACING, 1, 32)), one),
               "exact": Phase1Table(fine, one)}
-    for h in SUB_SPACING:
-        tables[f"sub{h:g}"] = Phase1Table(fine, face_orders(tri, h, 1, MAX_ORDER))
-    log(f"{key}: phase-1 tables in {time.perf_counter() - t0:.1f} s (exact: "
+    for name, sub in subs.items():
+        tables[name] = Phase1Table(fine, sub)
+    log(f"{key} view {view}: phase-1 tables in {time.perf_counter() - t0:.1f} s (exact: "
         f"{len(fine.face)} samples; sub-faces "
-        + ", ".join(f"{h:g} m: {int((face_orders(tri, h, 1, MAX_ORDER) ** 2).sum())}"
-                    for h in SUB_SPACING) + ")")
+        + ", ".join(f"{name}: {int((sub ** 2).sum())}" for name, sub in subs.items()) + ")")
     rows = {"reference": ("ref", False, None), BOUND: ("exact", False, None)}
     for h in SUB_SPACING:
         rows[f"bound, VLM faces subdivided to {h:g} m"] = (f"sub{h:g}", False, None)
+    for r in LIGHT_RATIOS:
+        rows[f"bound, VLM faces subdivided to {FF_MAX_EDGE:g} m and near the light "
+             f"(ratio {r:g}, {int((subs[f'light{r:g}'] ** 2).sum())} faces)"] = \
+            (f"light{r:g}", False, None)
     rows.update({
         "phase 1 at the centroid": ("centroid", False, None),
         "phase 1 on the 2x2 lattice (shadowed model)": ("q2", False, None),
@@ -400,7 +559,7 @@ def run_scene(key, spp, size, stride, ff, out_dir, view=0):
     })
     t0 = time.perf_counter()
     imgs, noise, n = gather(scene, gb, lights, tables, rows, spp)
-    log(f"{key}: gather ({n} rays per pixel, {len(rows)} rows) in "
+    log(f"{key} view {view}: gather ({n} rays per pixel, {len(rows)} rows) in "
         f"{time.perf_counter() - t0:.1f} s; reference noise {noise['reference']:.4f}")
     ref = imgs["reference"]
     table = []
@@ -418,19 +577,23 @@ def run_scene(key, spp, size, stride, ff, out_dir, view=0):
             share = e_bound ** 2 / denom
         elif r in single:
             share = added[r] / denom
-        table.append({"scene": key, "estimator": "gather", "term": r, "rel_l2": err,
-                      "energy": energy, "added": added[r], "share": share,
+        table.append({"scene": key, "view": view, "estimator": "gather", "term": r,
+                      "rel_l2": err, "energy": energy, "added": added[r], "share": share,
                       "seconds": float("nan")})
-    extra = {"noise": noise["reference"], "faces": scene.num_triangles,
+    extra = {"noise": noise["reference"], "faces": scene.num_triangles, "view": view,
              "copy": int(copy.sum()), "spp": n}
     print_table(table, extra)
-    if ff:
-        table += run_ff(key, scene, gb, lights, stride, imgs, ref)
-    write_csv(os.path.join(out_dir, f"terms_{key}.csv"), table)
+    more = []
+    if stride:
+        more += run_ff(key, scene, gb, lights, stride, imgs, ref)
+    if full:
+        more += run_full(key, scene, gb, lights, imgs, ref, ratio, check_stride, top, tail)
+    table += [{"view": view, **r} for r in more]
+    write_csv(os.path.join(out_dir, f"terms_{key}_view{view}.csv"), table)
     # the ff rows are scored on their own pixels (their images are upsampled for show)
     scores = {("ff: " + r["term"] if r["estimator"] != "gather" else r["term"]):
               (r["rel_l2"], r["energy"]) for r in table}
-    save_images(out_dir, key, imgs, scores)
+    save_images(out_dir, f"{key}_view{view}", imgs, scores)
     return table, extra
 
 
@@ -473,8 +636,8 @@ def print_table(rows, extra):
     if not rows:
         return
     key = rows[0]["scene"]
-    print(f"\n{key}: {extra['faces']} faces (copy {extra['copy']}), reference {extra['spp']} "
-          f"rays/px, noise {extra['noise']:.4f}")
+    print(f"\n{key} view {extra['view']}: {extra['faces']} faces (copy {extra['copy']}), "
+          f"reference {extra['spp']} rays/px, noise {extra['noise']:.4f}")
     print(f"| {'term':64s} | rel L2 | energy | added  | share |")
     print(f"|{'-' * 66}|--------|--------|--------|-------|")
     for r in rows:
@@ -489,20 +652,32 @@ def main(argv=None):
     ap.add_argument("--scenes", nargs="+", default=list(SCENES), choices=list(SCENES))
     ap.add_argument("--spp", type=int, default=4096)
     ap.add_argument("--size", type=int, nargs=2, default=(96, 54))
-    ap.add_argument("--stride", type=int, default=4, help="pixel stride of the ff rows")
-    ap.add_argument("--no-ff", action="store_true", help="gather rows only")
-    ap.add_argument("--view", type=int, default=0, choices=(0, 1, 2),
-                    help="the view to judge (0: held out; 1, 2: where choices were checked)")
+    ap.add_argument("--views", type=int, nargs="+", default=[3, 4], choices=range(5),
+                    help="views to judge (3, 4: held out, untuned; 0-2: where choices "
+                         "were made)")
+    ap.add_argument("--stride", type=int, default=0,
+                    help="also the every-stride-th-pixel ff rows of every model variant")
+    ap.add_argument("--no-full", action="store_true", help="no full-resolution ff rows")
+    ap.add_argument("--ratio", type=float, default=LIGHT_RATIO,
+                    help="light split of the full-resolution rows (vlm_from_scene)")
+    ap.add_argument("--top", type=int, default=0,
+                    help="occlusion rays for each pixel's largest pairs")
+    ap.add_argument("--tail", type=int, default=2048,
+                    help="occlusion rays per pixel for pairs sampled by contribution")
+    ap.add_argument("--check-stride", type=int, default=0,
+                    help="score the sampled occlusion against every pair's ray on every "
+                         "N-th pixel")
     ap.add_argument("--out", default="out/real_scene_terms")
     args = ap.parse_args(argv)
     os.makedirs(args.out, exist_ok=True)
     all_rows = []
     for key in args.scenes:
-        rows, extra = run_scene(key, args.spp, tuple(args.size), args.stride,
-                                not args.no_ff, args.out, args.view)
-        print_table([r for r in rows if r["estimator"] != "gather"], extra)
-        all_rows += rows
-        write_csv(os.path.join(args.out, "terms.csv"), all_rows)
+        for _, rows, extra in run_scene(key, args.spp, tuple(args.size), args.stride,
+                                        not args.no_full, args.out, args.views, args.ratio,
+                                        args.check_stride, args.top, args.tail):
+            print_table([r for r in rows if r["estimator"] != "gather"], extra)
+            all_rows += rows
+            write_csv(os.path.join(args.out, "terms.csv"), all_rows)
 
 
 if __name__ == "__main__":

@@ -176,3 +176,56 @@ def test_dense_vlm_meets_the_reference_on_sponza_with_the_real_scene_model():
     real, seed = err(REAL_SCENE_MODEL), err(SEED_MODEL)
     assert real < 0.10, real
     assert seed > 0.25, seed
+
+
+def test_point_triangle_distance_against_dense_sampling():
+    rng = np.random.default_rng(3)
+    tri = rng.normal(size=(40, 3, 3))
+    p = rng.normal(size=3) * 0.5
+    d = vlmfit.point_triangle_distance(p, tri)
+    w = lattice_barycentrics(40)  # 1,600 points on each triangle
+    sampled = np.linalg.norm(np.einsum("sv,tvk->tsk", w, tri) - p, axis=2).min(1)
+    assert np.all(d <= sampled + 1e-12)
+    assert np.all(sampled - d < 0.05 * np.linalg.norm(tri - np.roll(tri, 1, 1), axis=2).max(1))
+    flat = np.array([[[-1.0, 0, -1], [1, 0, -1], [0, 0, 1]]])
+    np.testing.assert_allclose(vlmfit.point_triangle_distance([0, 2.0, 0], flat), [2.0])
+    np.testing.assert_allclose(vlmfit.point_triangle_distance([0, 2.0, -3], flat), [np.hypot(2, 2)])
+
+
+def test_vlm_from_scene_splits_near_the_light_only():
+    s = vlmfit.load_scene("cornell")
+    light = s.lights[0]
+    v = vlm_from_scene(s, max_edge=1.0, lights=[light], light_ratio=0.25)
+    base = vlm_from_scene(s, max_edge=1.0)
+    assert v.num_faces > base.num_faces
+    tri = np.asarray(v.triangles, np.float64)
+    edges = np.linalg.norm(tri - np.roll(tri, 1, 1), axis=2).max(1)
+    d = vlmfit.point_triangle_distance(light.position, tri)
+    # a cell is no closer to the light than its parent face, so it obeys the ratio where
+    # the lattice order is not capped (64: a parent's longest edge / 64)
+    cap = np.linalg.norm(s.triangles - np.roll(s.triangles, 1, 1), axis=2).max() / 64
+    assert np.all(edges <= np.maximum(0.25 * np.maximum(d, 0.01), cap) + 1e-6)
+    assert (edges < 0.1).any()
+    np.testing.assert_allclose(np.asarray(v.areas).sum(), s.areas.sum(), rtol=1e-4)
+    far = PointLight((0.0, 1e4, 0.0), (1.0, 1.0, 1.0))
+    assert vlm_from_scene(s, max_edge=1.0, lights=[far]).num_faces == base.num_faces
+    with pytest.raises(VlmfitError, match="ratio"):
+        vlm_from_scene(s, lights=[light], light_ratio=0.0)
+
+
+def test_sampled_occlusion_of_the_experiment_matches_every_pair_s_ray():
+    """real_scene_terms' full-resolution estimator: with every pair exact it is the
+    dense model; with rays for sampled pairs only it stays close to it."""
+    from experiments.real_scene_terms import dense_indirect, sampled_indirect
+
+    s = vlmfit.load_scene("cornell", width=8, height=8)
+    vlm = vlm_from_scene(s, max_edge=0.1)
+    gb = vlmfit.render_gbuffer(s, s.camera)
+    rad = vlmfit.vlm_face_radiance(s, vlm, s.lights)
+    dense = dense_indirect(s, vlm, rad, gb)
+    exact, _ = sampled_indirect(s, vlm, rad, gb, top=vlm.num_faces, tail=0)
+    np.testing.assert_allclose(exact, dense, rtol=1e-4, atol=1e-7)
+    approx, rays = sampled_indirect(s, vlm, rad, gb, top=0, tail=256)
+    assert rays == 256 * gb.coverage.sum() and vlm.num_faces > 256
+    err = np.linalg.norm(approx - dense) / np.linalg.norm(dense)
+    assert 0 < err < 0.03

@@ -18,6 +18,8 @@ from ._face_samples import SHADOW_EPS as SHADOW_EPS
 from ._face_samples import face_orders as face_orders
 from ._face_samples import lattice_barycentrics as lattice_barycentrics
 from ._face_samples import lattice_cell as lattice_cell
+from ._face_samples import light_orders as light_orders
+from ._face_samples import point_triangle_distance as point_triangle_distance
 from ._face_samples import ragged_samples as ragged_samples
 from ._face_samples import sample_barycentrics as sample_barycentrics
 from ._face_samples import sample_points as sample_points

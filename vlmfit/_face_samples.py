@@ -155,3 +155,47 @@ def ragged_samples(orders):
     b = np.concatenate(bary)
     order = np.argsort(face, kind="stable")
     return face[order], b[order]
+
+
+def point_triangle_distance(point, triangles) -> np.ndarray:
+    """`(T,)` float64 metres from `point (3,)` to the nearest point of each of
+    `triangles (T, 3, 3)` (the closest point on the solid triangle, not its plane)."""
+    p = np.asarray(point, np.float64)
+    tri = np.asarray(triangles, np.float64)
+    a, b, c = tri[:, 0], tri[:, 1], tri[:, 2]
+    ab, ac, ap = b - a, c - a, p - a
+    n = np.cross(ab, ac)
+    nn = np.einsum("ij,ij->i", n, n)
+    # inside the prism over the face: the distance to its plane
+    inside = np.ones(len(tri), bool)
+    for u, v in ((a, b), (b, c), (c, a)):
+        inside &= np.einsum("ij,ij->i", np.cross(v - u, p - u), n) >= 0
+    plane = np.abs(np.einsum("ij,ij->i", ap, n)) / np.sqrt(np.where(nn > 0, nn, 1.0))
+    best = np.full(len(tri), np.inf)
+    for u, v in ((a, b), (b, c), (c, a)):  # else the nearest of the three edges
+        e = v - u
+        ee = np.einsum("ij,ij->i", e, e)
+        t = np.clip(np.einsum("ij,ij->i", p - u, e) / np.where(ee > 0, ee, 1.0), 0.0, 1.0)
+        best = np.minimum(best, np.linalg.norm(u + t[:, None] * e - p, axis=1))
+    return np.where(inside & (nn > 0), plane, best)
+
+
+def light_orders(triangles, lights, ratio: float, max_order: int = 64,
+                 min_distance: float = 0.01) -> np.ndarray:
+    """`(T,)` int lattice orders that grow near point lights: `ceil(longest edge / (ratio
+    * d))`, `d` = the face's distance to the nearest positional light (at least
+    `min_distance` metres), clipped to `[1, max_order]`; directional lights split
+    nothing. A point light's irradiance changes by about `2 h / d` across a cell of size
+    `h` at distance `d`, so `ratio` bounds that change where it is largest."""
+    from ._lights import DirectionalLight
+
+    if not ratio > 0:
+        raise VlmfitError(f"light split ratio must be positive, got {ratio!r}")
+    tri = np.asarray(triangles, np.float64)
+    d = np.full(len(tri), np.inf)
+    for light in lights:
+        if not isinstance(light, DirectionalLight):
+            d = np.minimum(d, point_triangle_distance(light.position, tri))
+    edges = np.linalg.norm(tri - np.roll(tri, 1, axis=1), axis=2).max(1)
+    m = np.ceil(edges / (ratio * np.maximum(d, min_distance)))
+    return np.clip(np.nan_to_num(m, nan=1.0, posinf=1.0), 1, max_order).astype(np.int64)

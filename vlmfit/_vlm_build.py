@@ -71,7 +71,8 @@ def weld(tri: np.ndarray, ids: np.ndarray, decimals: int = 7):
 
 
 def vlm_from_scene(scene, subdivisions: int = 0, offset: float = 0.01, mask=None,
-                   colors=None, max_edge: float | None = None) -> VLM:
+                   colors=None, max_edge: float | None = None, lights=None,
+                   light_ratio: float = 0.25) -> VLM:
     """A VLM that copies the scene's faces.
 
     **Arguments:**
@@ -84,6 +85,13 @@ def vlm_from_scene(scene, subdivisions: int = 0, offset: float = 0.01, mask=None
     - `max_edge`: optional metres: after `subdivisions`, a face whose longest edge
       exceeds it is split into the `m^2` cells of its order-`m` lattice, `m = ceil(longest
       edge / max_edge)` (at most 64), so large faces get their own radiance per cell.
+    - `lights`: optional real lights: faces near a point light are split too, into the
+      cells of the lattice of order `ceil(longest edge / (light_ratio * d))` (`d`: the
+      face's distance to the nearest point light, metres; at most 64), where a point
+      light's irradiance varies fastest (:func:`vlmfit.light_orders`). A face gets the
+      larger of this order and `max_edge`'s.
+    - `light_ratio`: cell size over distance to the light for `lights` (0.25: the
+      irradiance changes by about 50% across a cell at most).
 
     **Returns:** a :class:`VLM`, vertices welded within each object.
     """
@@ -97,10 +105,15 @@ def vlm_from_scene(scene, subdivisions: int = 0, offset: float = 0.01, mask=None
     cols = scene.albedo if colors is None else np.asarray(colors, np.float32)
     cols = np.repeat(cols[mask], n, axis=0)
     ids = np.repeat(scene.ids[mask], n)
-    if max_edge is not None:
-        from ._face_samples import face_orders
+    if max_edge is not None or lights is not None:
+        from ._face_samples import face_orders, light_orders
 
-        tri, parent = lattice_subdivide(tri, face_orders(tri, float(max_edge), 1, 64))
+        orders = np.ones(len(tri), np.int64)
+        if max_edge is not None:
+            orders = face_orders(tri, float(max_edge), 1, 64)
+        if lights is not None:
+            orders = np.maximum(orders, light_orders(tri, tuple(lights), light_ratio, 64))
+        tri, parent = lattice_subdivide(tri, orders)
         cols, ids = cols[parent], ids[parent]
     verts, faces = weld(tri, ids)
     return VLM(vertices=verts, faces=faces, colors=cols, ids=ids)
