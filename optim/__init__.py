@@ -40,7 +40,6 @@ from ._generate import default_problem as default_problem
 from ._generate import generate as generate
 from ._generate import generate_vlm as generate_vlm
 from ._generate import render_references as render_references
-from ._generate import search_budget as search_budget
 from ._generate import visible_faces as visible_faces
 from ._memory import MemoryEstimate as MemoryEstimate
 from ._memory import available_memory as available_memory
@@ -57,6 +56,7 @@ from ._params import softplus as softplus
 from ._priors import Priors as Priors
 from ._problem import FitProblem as FitProblem
 from ._problem import TrainingView as TrainingView
+from ._search import search_budget as search_budget
 from ._sharding import ShardedProblem as ShardedProblem
 from ._sharding import sharded_fit_problem as sharded_fit_problem
 from ._solvers import SOLVERS as SOLVERS

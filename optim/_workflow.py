@@ -17,12 +17,13 @@ from vlmfit import VlmfitError
 
 from ._evaluate import DEFAULT_MODEL, evaluate_vlm, psnr, relative_l2
 from ._fit import fit
-from ._generate import generate_vlm, render_references, search_budget
+from ._generate import generate_vlm, render_references
 from ._memory import check_memory, estimate_fit_bytes, gib
 from ._outputs import write_loss_curve, write_summary, write_view_images
 from ._params import Parameterisation
 from ._priors import Priors
 from ._problem import FitProblem, TrainingView
+from ._search import search_budget
 from ._sharding import check_same_everywhere, sharded_fit_problem
 from ._solvers import SOLVERS, scalable_solver
 

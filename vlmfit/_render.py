@@ -71,7 +71,7 @@ def render_view(scene, vlm, camera, lights=None, grid=None, shadows: bool = True
       samples by face size. With a grid, indirect shadows are cast for each
       receiver's candidates only.
     - `progress`: optional `progress(done, total)` callback (receivers) for the
-      grid's occlusion rays.
+      occlusion rays (the grid's candidates' or every pair's).
     - `mesh`: optional receiver mesh (:func:`vlmfit.receiver_mesh`): phase 2 is split
       over its devices by pixel, and with several processes each one casts the indirect
       shadow rays of its own pixels only; every process gets the whole image. The
@@ -106,7 +106,7 @@ def _occlusion(scene, vlm, p, n, grid, model, progress):
         return vlm_occlusion_pairs(scene, vlm, p, n, np.asarray(grid.query(p)),
                                    model.quadrature, progress=progress), True
     if model.indirect_shadows:
-        return vlm_occlusion(scene, vlm, p, n, model.quadrature), False
+        return vlm_occlusion(scene, vlm, p, n, model.quadrature, progress=progress), False
     return None, False
 
 
