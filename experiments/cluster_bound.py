@@ -9,8 +9,10 @@ these clusters does better under that light, whatever its fit: it is a lower bou
 the held-out error at budget `N` (for clusters of this shape), independent of the
 shading model's approximations (form factor, occlusion, offset).
 
-Clusters: :func:`optim.cluster_faces` over every scene face (position, normal and
-albedo features, as generation uses), and as a variant position-heavy features. Rays:
+Clusters: :func:`optim.cluster_faces` over the ≤ 1 m cells of every scene face
+(position, normal and albedo features, as generation uses); variants: position-heavy
+features, clusters energy-weighted by the radiance under the *other* views' lights, and
+that radiance as an extra feature (the judged light never chooses a cluster). Rays:
 the paired hemisphere gather of :mod:`experiments.real_scene_terms` (same rays for
 every row; a ray that hits face `f` brings back `f`'s cluster's mean radiance).
 
@@ -134,6 +136,17 @@ def run(key, view, spp, size, budgets):
         # normals and albedo count a tenth as much against position as in generation
         "position-heavy features": _features(scene, face_of_cell, cell_area, cen,
                                              normal_weight=0.01, albedo_weight=0.005)}
+    # footprints that follow the light: the radiance of every cell under the *other*
+    # views' lights (the judged light is never used to choose clusters)
+    train = tuple(light for k, v in enumerate(views) if k != view for light in v.lights)
+    lit = Phase1Table(FaceSamples(scene, train, face_orders(scene.triangles, EXACT_SPACING, 1,
+                                                            MAX_ORDER)), cells.sub)
+    rad = (np.asarray(scene.albedo, np.float64)[face_of_cell] * lit.e).mean(1)
+    rel = rad / max(float(np.average(rad, weights=cell_area)), 1e-30)
+    a0, f0 = features["generation's features"]
+    features["energy-weighted (training lights)"] = (cell_area * (rel + 0.05), f0)
+    features["radiance feature (training lights)"] = (
+        a0, np.concatenate([f0, 0.1 * np.log1p(rel)[:, None]], 1))
     lost = {}
     for fname, (a, feat) in features.items():
         for n in budgets:
