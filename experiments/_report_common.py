@@ -127,6 +127,19 @@ def write_csv(path: str, rows) -> str:
     return path
 
 
+def write_records(path: str, rows) -> str:
+    """Rows (list of dicts) to CSV at full precision, atomically (the folder is made):
+    the columns are every key in first-seen order; a missing cell is empty."""
+    import vlmfit
+
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    with vlmfit.atomic_path(path) as tmp, open(tmp, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=columns(rows))
+        w.writeheader()
+        w.writerows(rows)
+    return path
+
+
 def markdown_table(rows, max_rows: int | None = None) -> str:
     """Rows as a GitHub markdown table (cells formatted as in the CSV)."""
     if not rows:

@@ -20,7 +20,6 @@ Prints a table (median of `--repeats` after one compiling call) and writes
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import os
 import platform
@@ -28,6 +27,8 @@ import statistics
 import subprocess
 import sys
 import time
+
+from ._report_common import write_records
 
 CASES = {"cornell": {"budget": 64, "model": "shadowed", "pixels": 512},
          "sponza": {"budget": 2000, "model": "seed", "pixels": 256}}
@@ -119,10 +120,7 @@ def main(argv=None) -> int:
         print(f"{key:8s} speed-up of the compiled kernel: "
               f"{pair[1]['median_s'] / pair[0]['median_s']:.2f}x")
     path = os.path.join(a.out, "bench_fit_step.csv")
-    with vlmfit.atomic_path(path) as tmp, open(tmp, "w", newline="") as fh:
-        writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
-        writer.writeheader()
-        writer.writerows(rows)
+    write_records(path, rows)
     print(f"wrote {path}")
     return 0
 

@@ -18,7 +18,6 @@ whole-grid time is extrapolated from the subset and labelled `extrapolated`.
 from __future__ import annotations
 
 import argparse
-import csv
 import math
 import os
 import platform
@@ -27,6 +26,8 @@ import statistics
 import time
 
 import numpy as np
+
+from ._report_common import write_records
 
 # the benchmark's scenes: folder and file in vlmfit.scenes_dir(), and the scale to metres
 SCENES = {"sponza": ("sponza-dabrovic", "sponza.obj", 1.0),
@@ -210,10 +211,7 @@ def write_outputs(rows, out):
     import vlmfit
 
     path = os.path.join(out, "bench_grid.csv")
-    with vlmfit.atomic_path(path) as tmp, open(tmp, "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows(rows)
+    write_records(path, rows)
     import matplotlib
 
     matplotlib.use("Agg")

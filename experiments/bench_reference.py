@@ -17,13 +17,14 @@ beside the reference's own relative Monte Carlo error.
 from __future__ import annotations
 
 import argparse
-import csv
 import os
 import platform
 import statistics
 import time
 
 import numpy as np
+
+from ._report_common import write_records
 
 
 def bench_speed(size: int, spp: int, repeats: int, threads_list):
@@ -74,13 +75,6 @@ def _table(rows, keys):
                         for k in keys))
 
 
-def _csv(path, rows):
-    with open(path, "w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows(rows)
-
-
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--quick", action="store_true", help="small sizes (a smoke test)")
@@ -95,13 +89,13 @@ def main(argv=None):
     speed = bench_speed(size, spp, 1 if args.quick else args.repeats, sorted({1, cpus}))
     print(f"\nreference speed, Cornell box {size}x{size}, {spp} spp")
     _table(speed, list(speed[0]))
-    _csv(os.path.join(args.out, "speed.csv"), speed)
+    write_records(os.path.join(args.out, "speed.csv"), speed)
     asize, aspp, subs = (16, 256, (2, 3)) if args.quick else (64, 4096, (1, 2, 3, 4, 5))
     agree = bench_agreement(asize, aspp, subs)
     print(f"\nreference vs VLM shading, empty Cornell box {asize}x{asize}, {aspp} spp, "
           f"edges excluded")
     _table(agree, list(agree[0]))
-    _csv(os.path.join(args.out, "agreement.csv"), agree)
+    write_records(os.path.join(args.out, "agreement.csv"), agree)
     print(f"\n-> {args.out}/speed.csv, {args.out}/agreement.csv")
 
 

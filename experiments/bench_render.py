@@ -47,6 +47,8 @@ import numpy as np
 
 import vlmfit
 
+from ._report_common import write_records
+
 SPONZA = vlmfit.scene_path("sponza-dabrovic", "sponza.obj")
 SIZES_5_1 = tuple(range(20, 241, 20))
 LISTS_5_3 = tuple(range(10, 121, 10))
@@ -337,16 +339,6 @@ def _print_models(rows):
               f"{r['gl_ms_spread']:8.0f} {r['ratio_to_seed']:7.2f}  {r['frames_ms']}")
 
 
-def _write_csv(path, rows):
-    keys = []
-    for r in rows:
-        keys += [k for k in r if k not in keys]
-    with open(path, "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=keys)
-        w.writeheader()
-        w.writerows(rows)
-
-
 def _print_table(title, key, rows, small):
     print(f"\n{title}")
     print(f"{key:>10s} {'GL ms':>9s} {'+-':>7s} {'FPS':>6s} {'timerq':>8s} {'shadow':>7s} "
@@ -455,16 +447,16 @@ def bench_render(out_dir: str = "out/bench_render", quick: bool = False, repeats
     size = f"{width}x{height}"
     small = f"{jax_size[0]}x{jax_size[1]}" if jax_size else "-"
     if out["5.1"]:
-        _write_csv(os.path.join(out_dir, "table_5_1.csv"), out["5.1"])
+        write_records(os.path.join(out_dir, "table_5_1.csv"), out["5.1"])
         _print_table(f"Table 5.1: frame time vs VLM size, no grid (GL at {size})", "lights",
                      out["5.1"], small)
     if out["5.3"]:
-        _write_csv(os.path.join(out_dir, "table_5_3.csv"), out["5.3"])
+        write_records(os.path.join(out_dir, "table_5_3.csv"), out["5.3"])
         _print_table(f"Table 5.3: frame time vs list size, 50^3 grid, "
                      f"{out['5.3'][0]['faces']} faces (GL at {size})", "list_size",
                      out["5.3"], small)
     if out["models"]:
-        _write_csv(os.path.join(out_dir, "table_models.csv"), out["models"])
+        write_records(os.path.join(out_dir, "table_models.csv"), out["models"])
         _print_models(out["models"])
     if out["5.1"] or out["5.3"]:
         _plot(os.path.join(out_dir, "bench_render.png"), out["5.1"], out["5.3"], machine,

@@ -23,7 +23,6 @@ on a small CPU machine this shows correctness and overhead, not speed-up.
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import os
 import platform
@@ -33,6 +32,8 @@ import statistics
 import subprocess
 import sys
 import time
+
+from ._report_common import write_records
 
 CONFIGS = ((1, 1), (1, 2), (1, 4), (2, 1), (2, 2))  # (processes, devices per process)
 
@@ -152,7 +153,6 @@ def main(argv=None) -> int:
         if row is not None:
             print(json.dumps(row))
         return 0
-    import vlmfit
 
     print(f"machine: {platform.platform()}, os.cpu_count()={os.cpu_count()}, "
           f"load average {os.getloadavg()}; forced host devices share these cores")
@@ -171,11 +171,7 @@ def main(argv=None) -> int:
                   f"{'n/a' if mb is None else f'{mb:.1f} MB'}, process 0 peak RSS "
                   f"{row['peak_rss_mb_process0']:.0f} MB", flush=True)
     path = os.path.join(a.out, "bench_scale.csv")
-    fields = sorted({k for r in rows for k in r})
-    with vlmfit.atomic_path(path) as tmp, open(tmp, "w", newline="") as fh:
-        writer = csv.DictWriter(fh, fieldnames=fields)
-        writer.writeheader()
-        writer.writerows(rows)
+    write_records(path, rows)
     print(f"wrote {path}")
     return 0
 

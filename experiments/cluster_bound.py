@@ -27,12 +27,12 @@ atomically, and prints the table.
 from __future__ import annotations
 
 import argparse
-import csv
 import os
 import time
 
 import numpy as np
 
+from ._report_common import write_records
 from .real_scene_terms import (
     EXACT_SPACING,
     MAX_ORDER,
@@ -184,12 +184,7 @@ def write(out_dir, rows):
 
     import vlmfit
 
-    os.makedirs(out_dir, exist_ok=True)
-    with vlmfit.atomic_path(os.path.join(out_dir, "cluster_bound.csv")) as tmp:
-        with open(tmp, "w", newline="") as f:
-            w = csv.DictWriter(f, fieldnames=list(rows[0]))
-            w.writeheader()
-            w.writerows(rows)
+    write_records(os.path.join(out_dir, "cluster_bound.csv"), rows)
     fig, ax = plt.subplots(figsize=(6.4, 4.0))
     keys = sorted({(r["scene"], r["view"], r["features"]) for r in rows
                    if not r["features"].startswith("every face")})

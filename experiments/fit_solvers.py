@@ -16,7 +16,6 @@ rows, so another report can call them. `main()` runs all three (`--quick`: small
 from __future__ import annotations
 
 import argparse
-import csv
 import os
 import platform
 import time
@@ -25,6 +24,8 @@ import numpy as np
 
 import optim
 import vlmfit
+
+from ._report_common import write_records
 
 SOLVERS = ("lm", "gn", "bfgs", "adam")
 
@@ -58,17 +59,6 @@ def cornell_setup(size: int = 48, spp: int = 256, heldout_spp: int = 1024, seed:
 def heldout_errors(setup, vlm):
     rows, _ = optim.evaluate_vlm(setup["scene"], vlm, setup["held"], setup["hrefs"])
     return [r["rel_l2"] for r in rows], [r["psnr"] for r in rows]
-
-
-def _write_csv(path, rows):
-    if not rows:
-        return
-    keys = list(rows[0])
-    with vlmfit.atomic_path(path) as tmp:
-        with open(tmp, "w", newline="") as fh:
-            w = csv.DictWriter(fh, keys)
-            w.writeheader()
-            w.writerows(rows)
 
 
 def _plt():
@@ -105,8 +95,8 @@ def solver_comparison(setup, budget: int = 64, steps: int = 20, pixels: int = 25
                         "best_loss": res.best_loss, "status": res.status,
                         "heldout_rel_l2_worst": max(rel), "heldout_rel_l2_mean": np.mean(rel),
                         "heldout_psnr_mean": np.mean(ps)})
-    _write_csv(os.path.join(out_dir, "solvers_curve.csv"), curve)
-    _write_csv(os.path.join(out_dir, "solvers.csv"), summary)
+    write_records(os.path.join(out_dir, "solvers_curve.csv"), curve)
+    write_records(os.path.join(out_dir, "solvers.csv"), summary)
     plt = _plt()
     fig, ax = plt.subplots(figsize=(5.5, 3.5))
     for name in solvers:
@@ -146,7 +136,7 @@ def size_sweep(setup, budgets=(32, 64, 128), steps: int = 20, pixels: int = 256,
                          "rel_l2_both": rel[2], "rel_l2_worst": max(rel),
                          "psnr_camera": ps[0], "psnr_light": ps[1], "psnr_both": ps[2],
                          "fit_seconds": wall if label == "fitted" else 0.0})
-    _write_csv(os.path.join(out_dir, "sizes.csv"), rows)
+    write_records(os.path.join(out_dir, "sizes.csv"), rows)
     plt = _plt()
     fig, ax = plt.subplots(figsize=(5.5, 3.5))
     for label in ("unfitted", "colours", "fitted"):
@@ -198,7 +188,7 @@ def stability(setup, budget: int = 64, starts: int = 4, steps: int = 20, pixels:
     for r in runs:
         r["converged"] = bool(r["status"] in ("converged", "max_steps")
                               and r["best_loss"] <= 1.1 * best)
-    _write_csv(os.path.join(out_dir, "stability.csv"), runs)
+    write_records(os.path.join(out_dir, "stability.csv"), runs)
     counts = {n: sum(r["converged"] for r in runs if r["solver"] == n) for n in solvers}
     plt = _plt()
     fig, ax = plt.subplots(figsize=(4.5, 3))

@@ -49,7 +49,6 @@ view. Outputs: `OUT/terms.csv` (all rows), `OUT/terms_SCENE_viewV.csv` and
 from __future__ import annotations
 
 import argparse
-import csv
 import math
 import os
 import sys
@@ -57,6 +56,8 @@ import time
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
+
+from ._report_common import write_records
 
 # (scene folder, file), scale, views: (eye, target, point light) per view; view 0 is
 # the held-out view the table judges, views 1 and 2 are the "training" views whose seen
@@ -589,7 +590,7 @@ def run_view(key, scene, spec, view, spp, size, stride, full, out_dir, ratio, ch
     if full:
         more += run_full(key, scene, gb, lights, imgs, ref, ratio, check_stride, top, tail)
     table += [{"view": view, **r} for r in more]
-    write_csv(os.path.join(out_dir, f"terms_{key}_view{view}.csv"), table)
+    write_records(os.path.join(out_dir, f"terms_{key}_view{view}.csv"), table)
     # the ff rows are scored on their own pixels (their images are upsampled for show)
     scores = {("ff: " + r["term"] if r["estimator"] != "gather" else r["term"]):
               (r["rel_l2"], r["energy"]) for r in table}
@@ -621,15 +622,6 @@ def save_images(out_dir, key, imgs, scores):
     with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=80, format="png")
     plt.close(fig)
-
-
-def write_csv(path, rows):
-    from vlmfit import atomic_path
-
-    with atomic_path(path) as tmp, open(tmp, "w", newline="") as fh:
-        wr = csv.DictWriter(fh, fieldnames=list(rows[0]))
-        wr.writeheader()
-        wr.writerows(rows)
 
 
 def print_table(rows, extra):
@@ -677,7 +669,7 @@ def main(argv=None):
                                         args.check_stride, args.top, args.tail):
             print_table([r for r in rows if r["estimator"] != "gather"], extra)
             all_rows += rows
-            write_csv(os.path.join(args.out, "terms.csv"), all_rows)
+            write_records(os.path.join(args.out, "terms.csv"), all_rows)
 
 
 if __name__ == "__main__":

@@ -15,7 +15,6 @@ timings.
 from __future__ import annotations
 
 import argparse
-import csv
 import os
 import time
 
@@ -24,17 +23,9 @@ import numpy as np
 import optim
 import vlmfit
 
+from ._report_common import write_records
+
 HERE = os.path.dirname(os.path.abspath(__file__))
-
-
-def write_csv(rows, path):
-    """`rows` (dicts of one set of keys) to the CSV `path`, atomically."""
-    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    with vlmfit.atomic_path(path) as tmp:
-        with open(tmp, "w", newline="") as f:
-            w = csv.DictWriter(f, fieldnames=list(rows[0]))
-            w.writeheader()
-            w.writerows(rows)
 
 
 def run(sizes, steps, model, spp, heldout_spp, pixels, out, log=print):
@@ -56,7 +47,7 @@ def run(sizes, steps, model, spp, heldout_spp, pixels, out, log=print):
                "load": os.getloadavg()[0]}
         rows.append(row)
         log(", ".join(f"{k} {v:.4g}" for k, v in row.items()))
-        write_csv(rows, os.path.join(out, "size_curve.csv"))  # after every size
+        write_records(os.path.join(out, "size_curve.csv"), rows)  # after every size
     import matplotlib
 
     matplotlib.use("Agg")
