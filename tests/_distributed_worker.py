@@ -23,10 +23,10 @@ from __future__ import annotations
 import os
 import sys
 
-SIZE = 16
+from tests._cornell_walls import SIZE, walls_setup  # run as -m tests._distributed_worker
+
 PIXELS = 50  # not a multiple of the shards: padding rows are exercised
 STEPS = 10
-WALLS = ("floor", "ceiling", "back_wall", "red_wall", "green_wall")
 
 
 def build(sharded: bool, mesh=None):
@@ -37,13 +37,9 @@ def build(sharded: bool, mesh=None):
     import optim
     import vlmfit
 
-    scene = vlmfit.load_scene("cornell", width=SIZE, height=SIZE)
-    mask = np.isin(np.array(scene.names)[scene.ids], WALLS)
-    start = vlmfit.vlm_from_scene(scene, 0, offset=0.01, mask=mask)
+    scene, start, views = walls_setup()
     truth = vlmfit.VLM(vertices=start.vertices, faces=start.faces,
                        colors=np.asarray(start.colors) * 1.4 + 0.05, ids=start.ids)
-    train, _ = optim.cornell_views(SIZE)
-    views = [train[0], train[4]]
     targets = [vlmfit.render_view(scene, truth, v.camera, v.lights, indirect_only=True,
                                   model="shadowed").indirect for v in views]
     param = optim.Parameterisation(start, positions="free")

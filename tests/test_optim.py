@@ -21,25 +21,27 @@ from optim._priors import (
     smoothness_residuals,
 )
 
-SIZE = 16
-WALLS = ("floor", "ceiling", "back_wall", "red_wall", "green_wall")
+from ._cornell_walls import SIZE, walls_setup
 
 
 @pytest.fixture(scope="module")
-def scene():
-    return vlmfit.load_scene("cornell", width=SIZE, height=SIZE)
+def setup():
+    return walls_setup()
 
 
 @pytest.fixture(scope="module")
-def start(scene):
-    mask = np.isin(np.array(scene.names)[scene.ids], WALLS)
-    return vlmfit.vlm_from_scene(scene, 0, offset=0.01, mask=mask)
+def scene(setup):
+    return setup[0]
 
 
 @pytest.fixture(scope="module")
-def views(scene):
-    train, _ = optim.cornell_views(SIZE)
-    return [train[0], train[4]]
+def start(setup):
+    return setup[1]
+
+
+@pytest.fixture(scope="module")
+def views(setup):
+    return setup[2]
 
 
 def model_images(scene, vlm, views):
