@@ -128,13 +128,16 @@ class FitProblem:
       (plain autodiff) and the grid is rebuilt in :meth:`refresh` and every
       `grid_every` steps.
     - `seed`: pixel subset seed.
+    - `defer_fixed_inputs`: cast no shadow rays in the constructor; the first
+      :meth:`refresh` computes them (a sharded fit refreshes a copy holding one
+      process's rows, :func:`optim.sharded_fit_problem`).
     """
 
     def __init__(self, scene, param: Parameterisation, views, priors: Priors = Priors(),
                  pixels_per_view: int = 1024, relative: bool = False, eps: float = 0.05,
                  exclude_edges: bool = True, shadows: bool = True,
                  refresh_tolerance: float = 0.01, grid_builder=None, grid_every: int = 10,
-                 seed: int = 0, model=None):
+                 seed: int = 0, model=None, defer_fixed_inputs: bool = False):
         if not views:
             raise VlmfitError("a fit needs at least one training view")
         self.scene = scene
@@ -203,7 +206,8 @@ class FitProblem:
         self._start_colors = jnp.asarray(start.colors)
         self.num_data = int(self.data.target.size)
         self.steps_since_grid = 0
-        self.refresh(param.init(), force=True)
+        if not defer_fixed_inputs:
+            self.refresh(param.init(), force=True)
 
     # -- fixed inputs outside the gradient ------------------------------------------
     def refresh(self, params, force: bool = False) -> bool:

@@ -38,21 +38,12 @@ _ROW = PartitionSpec(RECEIVER_AXIS)
 _ALL = PartitionSpec()
 
 
-class _DeferredProblem(FitProblem):
-    """A :class:`FitProblem` whose first refresh (the constructor's) casts no rays: the
-    shadow inputs are computed later for this process's rows only."""
-
-    def refresh(self, params, force: bool = False) -> bool:
-        if not self.__dict__.get("_rows_ready", False):
-            return True
-        return super().refresh(params, force)
-
-
 def sharded_fit_problem(scene, param, views, mesh=None, **kwargs) -> ShardedProblem:
     """A :class:`ShardedProblem` built from :class:`FitProblem`'s arguments (`kwargs`),
     whose shadow rays are cast only for this process's rows. `mesh`: default
     :func:`vlmfit.receiver_mesh` (all devices of all processes)."""
-    return ShardedProblem(_DeferredProblem(scene, param, views, **kwargs), mesh)
+    return ShardedProblem(FitProblem(scene, param, views, defer_fixed_inputs=True, **kwargs),
+                          mesh)
 
 
 class ShardedProblem:
@@ -96,7 +87,6 @@ class ShardedProblem:
         self.rows = vlmfit.process_rows(self.num_rows, self.mesh)
         lo, hi = self.rows
         self.local = self._rows_problem(source[lo:hi], valid[lo:hi])
-        self.local.__dict__["_rows_ready"] = True
         # the problem a shard sees inside shard_map: the same views, the shard's rows
         self._shard_view = copy.copy(problem)
         self._shard_view.segments = self.shard_segments
