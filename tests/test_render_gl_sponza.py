@@ -1,6 +1,6 @@
-"""The GL renderer on Sponza (66,450 triangles) against the JAX model: exact indirect
-shadows through the scene BVH for the shadowed and real models, with a candidate grid,
-at 96 x 54. Skipped without the scene (`VLMFIT_SCENES`)."""
+"""The GL renderer on Sponza (66,450 triangles) and Sibenik (75,284) against the JAX model:
+exact indirect shadows through the scene BVH for the shadowed and real models, with a
+candidate grid, at 96 x 54. Skipped without the scenes (`VLMFIT_SCENES`)."""
 
 from __future__ import annotations
 
@@ -42,15 +42,41 @@ def sponza_setup():
     return scene, vlm, grid, view
 
 
+@pytest.fixture(scope="module")
+def sibenik_setup():
+    """Sibenik at 96 x 54 (the held-out view 0 of `experiments.real_scene_terms`), a 500-face
+    VLM generated from its views 1 and 2, and an 8^3 grid of 32 candidates."""
+    import optim
+    from experiments.real_scene_terms import SCENES, make_views
+
+    folder, scale, spec = SCENES["sibenik"]
+    scene = vlmfit.load_scene(scene_path(*folder), scale=scale)
+    views = make_views(scene, spec, W, H)
+    vlm = optim.generate_vlm(scene, views[1:3], 500, progress=False)
+    grid = vlmfit.build_grid(vlm, resolution=(8, 8, 8), capacity=32, range=8.0,
+                             bounds=padded_bounds(scene))
+    return scene, vlm, grid, views[0]
+
+
 @pytest.mark.parametrize("model", ["shadowed", "real"])
 def test_sponza_exact_shadows_parity_with_grid(ctx, sponza_setup, parity_out, model):
     """GL (exact rays through the BVH, the JAX model's phase 1 uploaded) vs
     `render_view(grid=...)`: relative L2 within `TOL` over interior pixels whose
     G-buffer points agree and over every pixel whose point agrees; far from the seed
     model's image (the shadows matter)."""
+    _check_parity(ctx, "sponza", sponza_setup, parity_out, model)
+
+
+@pytest.mark.parametrize("model", ["shadowed", "real"])
+def test_sibenik_exact_shadows_parity_with_grid(ctx, sibenik_setup, parity_out, model):
+    """The same on another scene and view."""
+    _check_parity(ctx, "sibenik", sibenik_setup, parity_out, model)
+
+
+def _check_parity(ctx, key, setup, parity_out, model):
     from render import Renderer
 
-    scene, vlm, grid, view = sponza_setup
+    scene, vlm, grid, view = setup
     m = vlmfit.shading_model(model)
     ref = vlmfit.render_view(scene, vlm, view.camera, view.lights, grid=grid,
                              indirect_only=True, model=m)
@@ -70,9 +96,9 @@ def test_sponza_exact_shadows_parity_with_grid(ctx, sponza_setup, parity_out, mo
     keep = ~ref.gbuffer.edge_mask().reshape(H, W) & same
     assert keep.mean() > 0.4 and same.mean() > 0.99
     l2, l2_all = rel_l2(img, ref.indirect, keep), rel_l2(img, ref.indirect, same)
-    print(f"Sponza {m.name} (exact, grid): rel L2 {l2:.2e} over {keep.sum()} interior pixels, "
+    print(f"{key} {m.name} (exact, grid): rel L2 {l2:.2e} over {keep.sum()} interior pixels, "
           f"{l2_all:.2e} over all {same.sum()} with the same receiver")
-    assert_parity(parity_out, f"sponza_{m.name}", img, ref.indirect, keep,
+    assert_parity(parity_out, f"{key}_{m.name}", img, ref.indirect, keep,
                   rel_l2=(l2, TOL), rel_l2_edges_too=(l2_all, TOL))
     assert rel_l2(seed, ref.indirect, keep) > 0.05
 
