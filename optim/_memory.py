@@ -12,7 +12,10 @@ The estimate adds the parts that grow with the problem (all float32):
 - **the solver's state**: `bfgs` a dense `P x P` inverse Hessian and the temporaries of its
   rank-two update (:data:`BFGS_MATRICES` matrices), `lbfgs` `2 x history + 8` vectors of
   `P`, `lm`/`gn` the dense Jacobian `R x P` and `P x P` normal equations (matrix-free
-  `gn-cg`: a few vectors), `adam` 4 vectors;
+  `gn-cg`: a few vectors), `adam` 4 vectors; building the dense Jacobian pushes all `P`
+  tangents through the pairs at once (forward mode), :data:`JACOBIAN_BYTES_PER_PAIR`
+  per parameter and pair (for 6,000 parameters and 384,000 pairs that is 28 GB: two
+  Sponza LM fits of that size were killed by the kernel before this term existed);
 - **the exact colour stage**: the design `N x 3 x T` in float32, and per channel its dense
   float64 copy and its sparse CSR copy (20 bytes per entry).
 
@@ -31,6 +34,10 @@ from vlmfit import VlmfitError
 from ._solvers import DENSE_JACOBIAN_LIMIT, LBFGS_HISTORY
 
 BYTES_PER_PAIR = 96
+# forward-mode Jacobian of the residuals, per parameter and pair: XLA's compiled memory
+# analysis of `jax.jacfwd(residuals)` gives 9.8-9.9 B on a Cornell problem (seed and
+# shadowed models); see tests/test_fit_scale.py
+JACOBIAN_BYTES_PER_PAIR = 12
 OCCLUSION_BYTES_PER_PAIR = 4
 BFGS_MATRICES = 4
 # the process itself: JAX, XLA's compiled kernels, the scene and its ray caster (a Sponza
@@ -74,6 +81,11 @@ def gib(n: float) -> str:
     return f"{n / 2**30:.1f} GiB"
 
 
+def _dense_jacobian(solver: str, params: int, residuals: int) -> bool:
+    """Whether `solver` materialises the `R x P` Jacobian (`lm`, dense `gn`)."""
+    return solver == "lm" or (solver == "gn" and params * residuals <= DENSE_JACOBIAN_LIMIT)
+
+
 def solver_bytes(solver: str, params: int, residuals: int) -> int:
     """Bytes of a solver's state and per-step temporaries for `params` parameters and
     `residuals` residuals (float32)."""
@@ -101,8 +113,11 @@ def estimate_fit_bytes(receivers: int, faces: int, params: int, residuals: int,
     pairs = n * (t if capacity is None else min(t, int(capacity)))
     per_pair = BYTES_PER_PAIR + (OCCLUSION_BYTES_PER_PAIR if indirect_shadows else 0)
     colors = n * t * (3 * 4 + 8 + 20) if colors_linear else 0
+    state = solver_bytes(solver, params, residuals)
+    if _dense_jacobian(solver, int(params), int(residuals)):
+        state += JACOBIAN_BYTES_PER_PAIR * int(params) * pairs
     return MemoryEstimate(n, t, pairs, int(params), int(residuals), pairs * per_pair,
-                          solver_bytes(solver, params, residuals), colors)
+                          state, colors)
 
 
 def fit_memory_estimate(problem, solver: str, num_params: int, num_residuals: int,
@@ -163,7 +178,7 @@ def check_memory(est: MemoryEstimate, available: int | None = None) -> MemoryEst
         return est
     hint = {"receiver x face pairs": "fewer faces (--budget), fewer pixels per view "
                                      "(--pixels) or fewer views",
-            "solver state": "--solver lbfgs (no P x P matrix)",
+            "solver state": "--solver lbfgs (no P x P matrix, no dense Jacobian)",
             "colour stage": "fewer faces or pixels, or --no-linear"}[est.largest()]
     raise VlmfitError(
         f"this fit needs about {gib(est.total)} ({est.receivers:,} receivers x "

@@ -131,6 +131,36 @@ def test_estimate_bounds_xla_memory_of_a_step(scene, start, views):
     assert est.pairs_bytes <= 4 * used  # and not absurdly pessimistic
 
 
+def test_estimate_bounds_xla_memory_of_a_dense_jacobian(scene, start, views):
+    """LM and dense GN build the residuals' Jacobian with all tangents at once: the
+    estimate covers XLA's memory for `jax.jacfwd(residuals)` and is not absurd."""
+    prob = _truth_problem(scene, start, views, positions="free", model="shadowed")
+    y = {k: jnp.asarray(v) for k, v in prob.param.init().items()}
+    compiled = jax.jit(jax.jacfwd(prob.residuals)).lower(y, prob.args).compile()
+    ma = compiled.memory_analysis()
+    if ma is None:
+        pytest.skip("this backend gives no memory analysis")
+    p = sum(int(v.size) for v in y.values())
+    r = int(jax.eval_shape(prob.residuals, y, prob.args).shape[0])
+    used = ma.temp_size_in_bytes + ma.argument_size_in_bytes + ma.output_size_in_bytes
+    lm = optim.fit_memory_estimate(prob, "lm", p, r)
+    assert lm.pairs_bytes + lm.solver_bytes >= used
+    assert lm.pairs_bytes + lm.solver_bytes <= 4 * used
+    # the matrix-free solvers do not pay for it
+    assert optim.fit_memory_estimate(prob, "lbfgs", p, r).solver_bytes < used / 10
+
+
+def test_preflight_refuses_a_dense_jacobian_too_large():
+    """The size of the Sponza LM fit that the kernel killed (500 faces, 3 x 256 pixels,
+    about 6,000 parameters): refused in one line, L-BFGS accepted."""
+    est = optim.estimate_fit_bytes(768, 500, 6000, 2304 + 6000, "lm")
+    with pytest.raises(vlmfit.VlmfitError) as e:
+        optim.check_memory(est, available=16 * 2**30)
+    assert "\n" not in str(e.value) and "lbfgs" in str(e.value)
+    ok = optim.estimate_fit_bytes(768, 500, 6000, 2304 + 6000, "lbfgs")
+    assert optim.check_memory(ok, available=16 * 2**30) is ok
+
+
 def test_solver_state_sizes():
     p = 24_000
     assert _memory.solver_bytes("bfgs", p, 3000) >= 4 * p * p
