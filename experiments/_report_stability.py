@@ -44,13 +44,28 @@ def config(mode):
         # the grid situations (plain autodiff through the grid query: minutes per fit
         # here) and the rest run in the full size
         return {"solvers": ("lm", "adam"), "seeds": 2, "perturb": (0.01,),
-                "situations": ("perturb", "horizon", "bright"), "steps": 4}
+                "situations": ("perturb", "horizon", "bright"), "steps": 4,
+                "sponza": SPONZA["quick"]}
     # full: sized for the 30-minute budget (the grid situations differentiate through
     # the grid query, tens of seconds per fit here: LM and Adam only)
     return {"solvers": ("lm", "gn", "bfgs", "adam"), "seeds": 3,
             "perturb": (0.003, 0.03), "grid_solvers": ("lm", "adam"),
             "situations": ("perturb", "horizon", "grid-range", "grid-overflow",
-                           "impossible", "dark", "bright"), "steps": 10}
+                           "impossible", "dark", "bright"), "steps": 10,
+            "sponza": SPONZA["full"]}
+
+
+# the real-scene row: a generated Sponza VLM of `faces` faces as the truth, synthetic
+# targets at `views` of `experiments/views/sponza_train.json` (`size` pixels), starts
+# perturbed by `perturb` metres (the atrium is 30 m long) and colours x exp(N(0, 0.2));
+# no LM: its dense Jacobian (about 6,000 parameters x 384,000 pairs) needs ~28 GB, which
+# the memory preflight refuses
+SPONZA = {
+    "quick": {"faces": 200, "size": (32, 18), "views": 2, "perturb": (0.03,),
+              "solvers": ("adam",), "seeds": 1, "steps": 4, "pixels": 128},
+    "full": {"faces": 500, "size": (48, 27), "views": 3, "perturb": (0.03, 0.1),
+             "solvers": ("bfgs", "adam"), "seeds": 2, "steps": 10, "pixels": 256},
+}
 
 
 from ._report_cornell import report_model  # noqa: E402
@@ -64,11 +79,12 @@ def _quiet(gbuild):
     return build
 
 
-def _images(scene, vlm, views, grid_builder=None):
+def _images(scene, vlm, views, grid_builder=None, model=None):
     import vlmfit
 
     grid = None if grid_builder is None else _quiet(grid_builder)(vlm)
-    model = report_model()  # the model the fits use (optim.DEFAULT_MODEL)
+    if model is None:
+        model = report_model()  # the model the Cornell fits use (optim.DEFAULT_MODEL)
     return [np.asarray(vlmfit.render_view(scene, vlm, v.camera, v.lights, grid=grid,
                                           indirect_only=True, model=model).indirect)
             for v in views]
@@ -172,6 +188,99 @@ def situations(ctx, cfg, truth):
                    lambda imgs, sc=sc: [i * sc for i in imgs], None, "tol", name)
 
 
+def _map_solvers(ctx, fitter, problem, scene, views, targets, start_fn, gbuild, crit,
+                 name, desc, solvers, cfg, model, rows, worst):
+    """Fit `problem` from `cfg["seeds"]` starts `start_fn(seed)` with each solver and
+    append one row per solver to `rows` (and the worst run to `worst[name]`)."""
+    for solver in solvers:
+        errs, conv, statuses = [], [], []
+        for seed in range(cfg["seeds"]):
+            start = start_fn(seed)
+            params = problem.param.params_from_vlm(start)
+            start_err = _error(_images(scene, start, views, gbuild, model), targets)
+            try:
+                out = fitter.run(problem, solver, "full", cfg["steps"], params=params)
+            except Exception as exc:  # noqa: BLE001 - a crash is a failure to map
+                statuses.append(f"raised {type(exc).__name__}")
+                errs.append(float("nan"))
+                conv.append(False)
+                continue
+            imgs = _images(scene, out.vlm, views, gbuild, model)
+            err = _error(imgs, targets)
+            ctx.get("log", print)(f"    stability {name} {solver} seed {seed}: "
+                                  f"{out.status}, error {err:.4g}, {out.seconds:.1f} s")
+            ok = out.ok and np.isfinite(err) and (
+                err <= TOL if crit == "tol" else err < start_err)
+            errs.append(err)
+            conv.append(bool(ok))
+            statuses.append(out.status)
+            key = (not ok, err if np.isfinite(err) else np.inf)
+            if name not in worst or key > worst[name][0]:
+                worst[name] = (key, solver, seed, targets[0], imgs[0], err, out.status)
+        errs = np.asarray(errs, np.float64)
+        fin = np.isfinite(errs)
+        rows.append({"situation": name, "solver": solver, "seeds": cfg["seeds"],
+                     "converged": float(np.mean(conv)),
+                     "median_error": float(np.median(errs[fin])) if fin.any() else np.nan,
+                     "worst_error": float(np.max(errs[fin])) if fin.any() else np.nan,
+                     "statuses": " ".join(sorted(set(statuses))),
+                     "criterion": f"err<={TOL}" if crit == "tol" else "err<start",
+                     "what": desc})
+
+
+def sponza_views(width, height, count):
+    """The first `count` views of `experiments/views/sponza_train.json` at `width x
+    height` pixels."""
+    import vlmfit
+
+    path = os.path.join(os.path.dirname(__file__), "views", "sponza_train.json")
+    out = []
+    for v in vlmfit.load_views(path)[:count]:
+        c = v.camera
+        out.append(vlmfit.View(vlmfit.Camera(c.eye, c.target, c.up, c.fov_y, width, height),
+                               tuple(v.lights)))
+    return out
+
+
+def _sponza_rows(ctx, scfg, fitter, rows, worst):
+    """The real-scene row (see :data:`SPONZA`): perturbed starts on Sponza. Returns a
+    note for the report (what was mapped, or why it was not run)."""
+    if scfg is None:
+        return None
+    import vlmfit
+    from vlmfit.commands.generate import default_model
+
+    from ._report_common import cached_scene
+    from ._report_large import sponza_path
+
+    path = sponza_path()
+    if not os.path.isfile(path):
+        return f"The Sponza row was not run: the scene is missing ({path})."
+    import optim
+
+    scene = cached_scene(ctx, path)
+    model = vlmfit.shading_model(default_model(scene.num_triangles))
+    views = sponza_views(*scfg["size"], scfg["views"])
+    truth = optim.generate_vlm(scene, views, scfg["faces"], progress=False)
+    targets = _images(scene, truth, views, model=model)
+    tviews = [fitter.TrainingView(v.camera, tuple(v.lights), np.asarray(t, np.float32), None,
+                                  name=f"sponza{k}") for k, (v, t) in enumerate(zip(views,
+                                                                                    targets))]
+    problem = fitter.FitProblem(scene, fitter.Parameterisation(truth), tviews,
+                                pixels_per_view=scfg["pixels"], model=model)
+    for s in scfg["perturb"]:
+        _map_solvers(ctx, fitter, problem, scene, views, targets, _Start(truth, s), None,
+                     "tol", f"sponza-perturb-{s:g}",
+                     f"Sponza, {scfg['faces']}-face generated VLM: vertices +N(0, {s:g} m), "
+                     "colours x exp(N(0, 0.2))", scfg["solvers"], scfg, model, rows, worst)
+    w, h = scfg["size"]
+    return (f"Sponza columns: the truth is a {scfg['faces']}-face VLM generated from "
+            f"{len(views)} views of `experiments/views/sponza_train.json` ({w} x {h}), "
+            f"shaded with the {model.name} model (the large-scene default), "
+            f"{scfg['pixels']} pixels per view, {scfg['steps']} steps per fit, "
+            f"{scfg['seeds']} seed(s).")
+
+
 def run(ctx, out_dir, mode) -> SectionResult:
     from vlmfit import write_png
 
@@ -199,40 +308,9 @@ def run(ctx, out_dir, mode) -> SectionResult:
                 grid_builder=None if gbuild is None else _quiet(gbuild))
         problem = problems[pkey]
         solvers = cfg["solvers"] if gbuild is None else cfg.get("grid_solvers", cfg["solvers"])
-        for solver in solvers:
-            errs, conv, statuses = [], [], []
-            for seed in range(cfg["seeds"]):
-                start = start_fn(seed)
-                params = problem.param.params_from_vlm(start)
-                start_err = _error(_images(scene, start, views, gbuild), targets)
-                try:
-                    out = fitter.run(problem, solver, mode, cfg["steps"], params=params)
-                except Exception as exc:  # noqa: BLE001 - a crash is a failure to map
-                    statuses.append(f"raised {type(exc).__name__}")
-                    errs.append(float("nan"))
-                    conv.append(False)
-                    continue
-                imgs = _images(scene, out.vlm, views, gbuild)
-                err = _error(imgs, targets)
-                ctx.get("log", print)(f"    stability {name} {solver} seed {seed}: "
-                                      f"{out.status}, error {err:.4g}, {out.seconds:.1f} s")
-                ok = out.ok and np.isfinite(err) and (
-                    err <= TOL if crit == "tol" else err < start_err)
-                errs.append(err)
-                conv.append(bool(ok))
-                statuses.append(out.status)
-                key = (not ok, err if np.isfinite(err) else np.inf)
-                if name not in worst or key > worst[name][0]:
-                    worst[name] = (key, solver, seed, targets[0], imgs[0], err, out.status)
-            errs = np.asarray(errs, np.float64)
-            fin = np.isfinite(errs)
-            rows.append({"situation": name, "solver": solver, "seeds": cfg["seeds"],
-                         "converged": float(np.mean(conv)),
-                         "median_error": float(np.median(errs[fin])) if fin.any() else np.nan,
-                         "worst_error": float(np.max(errs[fin])) if fin.any() else np.nan,
-                         "statuses": " ".join(sorted(set(statuses))),
-                         "criterion": f"err<={TOL}" if crit == "tol" else "err<start",
-                         "what": desc})
+        _map_solvers(ctx, fitter, problem, scene, views, targets, start_fn, gbuild, crit,
+                     name, desc, solvers, cfg, None, rows, worst)
+    sponza_note = _sponza_rows(ctx, cfg.get("sponza"), fitter, rows, worst)
     if not rows:
         raise NotRun("no situation could be set up")
     res.tables["stability"] = rows
@@ -258,7 +336,10 @@ def run(ctx, out_dir, mode) -> SectionResult:
     ax.set_yticks(range(len(solvers)), solvers)
     ax.set_title(f"fraction of {cfg['seeds']} seed(s) converged, median final error "
                  "(worst seed)\n"
-                 f"{cfg['steps']} steps per fit, truth VLM {truth.num_faces} faces",
+                 f"{cfg['steps']} steps per fit, truth VLM {truth.num_faces} faces"
+                 + (f"; sponza-*: {cfg['sponza']['faces']} faces, {cfg['sponza']['seeds']} "
+                    f"seed(s), {cfg['sponza']['steps']} steps" if sponza_note and
+                    "not run" not in sponza_note else ""),
                  fontsize=9)
     fig.colorbar(im, ax=ax, fraction=0.03)
     save_figure(fig, os.path.join(out_dir, "stability_map.png"), ctx["machine_line"],
@@ -289,4 +370,6 @@ def run(ctx, out_dir, mode) -> SectionResult:
                 "target's 99th percentile)")
     res.figures.append("stability_failures.png")
     res.text.append("Converged: " + __doc__.split("Converged means: ")[1].strip())
+    if sponza_note:
+        res.text.append(sponza_note)
     return res
