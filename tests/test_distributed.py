@@ -113,9 +113,13 @@ def test_a_dead_process_stops_the_others_with_an_error(tmp_path):
     waited = time.monotonic() - t0
     procs[1].communicate(timeout=60)
     assert procs[1].returncode == 3
-    assert procs[0].returncode != 0, text0[-4000:]
-    assert "another task died" in text0 or "stopped sending heartbeats" in text0, text0[-4000:]
-    assert waited < 240
+    assert procs[0].returncode == vlmfit.LOST_PROCESS_STATUS, text0[-4000:]
+    errors = [line for line in text0.splitlines() if line.startswith("error:")]
+    assert errors == [errors[-1]] and errors[0].startswith("error: lost process 1 of 2 "), \
+        text0[-4000:]
+    assert text0.rstrip().endswith(errors[0]), text0[-4000:]
+    assert "Traceback" not in text0 and "another task died" not in text0, text0[-4000:]
+    assert waited < 120
 
 
 # -- in this process: one device, the mesh API ---------------------------------------------

@@ -10,8 +10,9 @@ Several processes (hosts) join with :func:`initialize_distributed`, which wraps
 `jax.distributed.initialize` and reads the standard environment: `JAX_COORDINATOR_ADDRESS`
 (`host:port` of process 0), `JAX_NUM_PROCESSES`, `JAX_PROCESS_ID` (or a cluster JAX
 detects itself: SLURM, Open MPI, ...). On the CPU the collectives run over gloo. If a
-process dies, the others stop after `VLMFIT_DISTRIBUTED_TIMEOUT` seconds (default 100)
-with JAX's "another task died" error instead of waiting forever.
+process dies, the others stop `VLMFIT_DISTRIBUTED_TIMEOUT` seconds (default 100) after
+its last heartbeat with one line, `error: lost process K of N ...`, and exit status
+:data:`LOST_PROCESS_STATUS` (:mod:`vlmfit._lost_process`).
 
 Rows are laid out so that each device's block is contiguous and the devices of a process
 are adjacent in the mesh (`jax.devices()` order), so a process owns one contiguous range
@@ -27,6 +28,7 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from ._errors import VlmfitError
+from ._lost_process import LostProcessWatch
 
 RECEIVER_AXIS = "receivers"
 ENV_TIMEOUT = "VLMFIT_DISTRIBUTED_TIMEOUT"
@@ -84,7 +86,10 @@ def initialize_distributed(coordinator_address: str | None = None,
     Arguments left `None` come from :func:`distributed_environment` (else JAX's cluster
     detection). `timeout_s` (default `$VLMFIT_DISTRIBUTED_TIMEOUT` or 100): how long
     process start-up may wait for the others, and how long a silent (dead) process is
-    tolerated before every other process stops with an error. A second call is a no-op.
+    tolerated before every other process writes `error: lost process K of N ...` to
+    stderr and exits with :data:`LOST_PROCESS_STATUS` (a collective that fails on the
+    way waits for that verdict instead of printing a traceback). A second call is a
+    no-op.
 
     **Returns:** the number of processes.
     """
@@ -98,6 +103,8 @@ def initialize_distributed(coordinator_address: str | None = None,
     timeout = _timeout() if timeout_s is None else int(timeout_s)
     if jax.config.jax_platforms in (None, "", "cpu") or "cpu" in str(jax.config.jax_platforms):
         jax.config.update("jax_cpu_collectives_implementation", "gloo")
+    # a dead process is marked dead, not fatal to the others: the watch reports it
+    jax.config.update("jax_enable_recoverability", True)
     try:
         jax.distributed.initialize(**kwargs, initialization_timeout=timeout,
                                    heartbeat_timeout_seconds=timeout)
@@ -106,7 +113,16 @@ def initialize_distributed(coordinator_address: str | None = None,
         raise VlmfitError(f"jax.distributed.initialize failed ({first}); set "
                           "JAX_COORDINATOR_ADDRESS=host:port, JAX_NUM_PROCESSES and "
                           "JAX_PROCESS_ID on every host") from exc
+    global _watch
+    if jax.process_count() > 1:
+        from jax._src import distributed
+
+        _watch = LostProcessWatch(distributed.global_state.client, jax.process_index(),
+                                  jax.process_count(), timeout).start()
     return jax.process_count()
+
+
+_watch = None
 
 
 def _initialized() -> bool:

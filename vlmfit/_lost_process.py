@@ -1,0 +1,139 @@
+"""A lost process stops the others with one `error:` line, not JAX's abort.
+
+With several processes (:func:`vlmfit.initialize_distributed`), JAX's coordination
+service runs in *recoverable* mode (`jax_enable_recoverability`): a process that stops
+sending heartbeats for the timeout is marked dead instead of aborting every other
+process. A :class:`LostProcessWatch` thread in each process polls the service's live
+processes (`get_live_nodes`) twice a second; when one is missing it writes
+
+    error: lost process K of N (no heartbeat for T s: it died, was killed or its host
+    is unreachable); stopping       (one line)
+
+to stderr and ends the process with :data:`LOST_PROCESS_STATUS`. A collective that
+fails first (gloo raises as soon as a peer's socket closes) reaches `sys.excepthook`,
+which waits for the watch's verdict so that the same line, and no traceback, ends the
+process. At a normal exit the watch stops and every process meets at a barrier, so
+that none leaves while another still needs the service.
+
+The coordinator's own death (process 0, which hosts the service) is seen by JAX's
+client thread as a failed RPC, and JAX aborts at once with its own message (no Python
+hook runs there); the watch names process 0 only when its poll fails first.
+"""
+
+from __future__ import annotations
+
+import atexit
+import os
+import re
+import sys
+import threading
+
+LOST_PROCESS_STATUS = 75  # sysexits' EX_TEMPFAIL: the run may succeed if started again
+_POLL_S = 0.5
+# text of the exceptions a collective raises when a peer has gone (gloo, NCCL, MPI, gRPC)
+_COLLECTIVE_FAILURE = re.compile(
+    r"gloo|nccl|mpi|connection (closed|reset|refused)|peer|unavailable|socket closed",
+    re.IGNORECASE)
+
+
+class LostProcessWatch:
+    """Watch the other processes of a `jax.distributed` run (see the module docstring).
+
+    **Arguments:**
+
+    - `client`: JAX's `DistributedRuntimeClient` (`get_live_nodes`, `wait_at_barrier`).
+    - `process_id`, `num_processes`: this process and the run's size.
+    - `timeout_s`: the coordination service's heartbeat timeout (named in the line, and
+      how long the excepthook and the exit barrier wait).
+    - `stream`: where the line goes (default `sys.stderr`); `exit`: `status -> None`
+      (default `os._exit`: the main thread may be blocked in a collective).
+    """
+
+    def __init__(self, client, process_id: int, num_processes: int, timeout_s: int,
+                 stream=None, exit=os._exit):
+        self.client = client
+        self.process_id = int(process_id)
+        self.num_processes = int(num_processes)
+        self.timeout_s = int(timeout_s)
+        self.stream = stream
+        self.exit = exit
+        self.lost: list[int] | None = None
+        self._found = threading.Event()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="vlmfit-lost-process-watch",
+                                        daemon=True)
+
+    def start(self) -> LostProcessWatch:
+        """Start polling, hook `sys.excepthook` and register the exit barrier."""
+        self._previous_hook = sys.excepthook
+        sys.excepthook = self._excepthook
+        atexit.register(self.close)
+        self._thread.start()
+        return self
+
+    def missing(self) -> list[int]:
+        """The processes the coordination service no longer counts as live (raises when
+        the service cannot be reached)."""
+        live = self.client.get_live_nodes(list(range(self.num_processes)))
+        return [k for k in range(self.num_processes) if k not in live]
+
+    def message(self, lost) -> str:
+        """The one-line error for the processes `lost` (a list of process ids)."""
+        names = ", ".join(map(str, lost))
+        what = "process" if len(lost) == 1 else "processes"
+        return (f"error: lost {what} {names} of {self.num_processes} (no heartbeat for "
+                f"{self.timeout_s} s: it died, was killed or its host is unreachable); "
+                "stopping")
+
+    def report(self, line: str) -> None:
+        """Write `line` and end the process with :data:`LOST_PROCESS_STATUS`."""
+        stream = self.stream or sys.stderr
+        stream.write(line + "\n")
+        stream.flush()
+        self.exit(LOST_PROCESS_STATUS)
+
+    def _run(self):
+        while not self._stop.wait(_POLL_S):
+            try:
+                lost = self.missing()
+            except Exception as exc:  # the service (process 0) is gone  # noqa: BLE001
+                if self._stop.is_set():
+                    return
+                first = str(exc).strip().splitlines()[0][:120] if str(exc).strip() else ""
+                self._verdict([0], f"error: lost process 0 of {self.num_processes}, the "
+                                   f"coordinator ({first}); stopping")
+                return
+            if lost and not self._stop.is_set():
+                self._verdict(lost, self.message(lost))
+                return
+
+    def _verdict(self, lost, line):
+        self.lost = lost
+        self._found.set()
+        self.report(line)
+
+    def wait(self, timeout_s: float) -> list[int] | None:
+        """Block until the watch finds a lost process (its list) or `timeout_s` passes
+        (`None`)."""
+        self._found.wait(timeout_s)
+        return self.lost
+
+    def _excepthook(self, kind, value, tb):
+        # a collective that failed because a peer went away: let the watch name it
+        if not self._stop.is_set() and _COLLECTIVE_FAILURE.search(f"{kind.__name__} {value}"):
+            self.wait(self.timeout_s + 5 * _POLL_S + 5)
+        self._previous_hook(kind, value, tb)
+
+    def close(self, barrier: bool = True) -> None:
+        """Stop watching; with `barrier`, wait (up to the timeout) until every process
+        has stopped too, so that none leaves while another still needs the service."""
+        if self._stop.is_set():
+            return
+        self._stop.set()
+        if sys.excepthook == self._excepthook:
+            sys.excepthook = self._previous_hook
+        if barrier and self.lost is None:
+            try:
+                self.client.wait_at_barrier("vlmfit_exit", self.timeout_s * 1000)
+            except Exception:  # noqa: BLE001 (at exit: a peer that left early is no error)
+                pass
