@@ -59,6 +59,7 @@ from ._problem import TrainingView as TrainingView
 from ._search import search_budget as search_budget
 from ._sharding import ShardedProblem as ShardedProblem
 from ._sharding import sharded_fit_problem as sharded_fit_problem
+from ._sharding import shared_references as shared_references
 from ._solvers import SOLVERS as SOLVERS
 from ._solvers import make_solver as make_solver
 from ._solvers import scalable_solver as scalable_solver

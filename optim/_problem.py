@@ -131,13 +131,18 @@ class FitProblem:
     - `defer_fixed_inputs`: cast no shadow rays in the constructor; the first
       :meth:`refresh` computes them (a sharded fit refreshes a copy holding one
       process's rows, :func:`optim.sharded_fit_problem`).
+    - `gbuffers`: the views' pixel-centre G-buffers if already cast (default: cast here).
     """
+
+    # phase-1 shadow rays (a sharded fit splits them over processes)
+    light_visibility = staticmethod(vlmfit.vlm_light_visibility)
 
     def __init__(self, scene, param: Parameterisation, views, priors: Priors = Priors(),
                  pixels_per_view: int = 1024, relative: bool = False, eps: float = 0.05,
                  exclude_edges: bool = True, shadows: bool = True,
                  refresh_tolerance: float = 0.01, grid_builder=None, grid_every: int = 10,
-                 seed: int = 0, model=None, defer_fixed_inputs: bool = False):
+                 seed: int = 0, model=None, defer_fixed_inputs: bool = False,
+                 gbuffers=None):
         if not views:
             raise VlmfitError("a fit needs at least one training view")
         self.scene = scene
@@ -157,7 +162,7 @@ class FitProblem:
         raw = []
         for k, view in enumerate(self.views):
             target, wt = check_target(k, view)
-            gb = vlmfit.render_gbuffer(scene, view.camera)
+            gb = vlmfit.render_gbuffer(scene, view.camera) if gbuffers is None else gbuffers[k]
             h, w = gb.height, gb.width
             wimg = np.ones((h, w, 3), np.float32) if wt is None else \
                 np.broadcast_to(wt.reshape(h, w, -1), (h, w, 3)).astype(np.float32)
@@ -224,12 +229,12 @@ class FitProblem:
         vis = []
         for v in self.views:
             if orders is not None:
-                lit = (vlmfit.vlm_light_visibility(self.scene, vlm, v.lights, orders=orders)
+                lit = (self.light_visibility(self.scene, vlm, v.lights, orders=orders)
                        if self.shadows and v.lights else None)
                 vis.append(RaggedPhase1.of(orders, lit, len(v.lights)))
             elif self.shadows and v.lights:
-                vis.append(jnp.asarray(vlmfit.vlm_light_visibility(self.scene, vlm, v.lights,
-                                                                   quadrature=q)))
+                vis.append(jnp.asarray(self.light_visibility(self.scene, vlm, v.lights,
+                                                             quadrature=q)))
             else:
                 vis.append(None)
         self.visibility = tuple(vis)

@@ -12,11 +12,15 @@ The per-shard data loss is reduced by `psum` over :data:`vlmfit.RECEIVER_AXIS`; 
 priors (functions of the replicated parameters) are added once outside. Opaque custom
 calls (the form factor's C++ derivative kernel) therefore run inside every shard.
 
-Several processes (:func:`vlmfit.initialize_distributed`): every process builds the
-same pixel selection and G-buffers (cheap: one ray per pixel), but the indirect shadow
-rays (`vlm_occlusion`, `receivers x faces x samples`) are cast by each process for its
-own rows only (:func:`sharded_fit_problem`), and phase-1 visibility (per face) by
-every process. Parameters, losses and the fitted VLM are the same on all processes.
+Several processes (:func:`vlmfit.initialize_distributed`): each process does only its
+share of the host work (:func:`sharded_fit_problem`). It ray-casts its band of every
+view's G-buffer rows (:func:`vlmfit.shared_gbuffer`; the bands are all-gathered, so
+every process picks the same pixels), the indirect shadow rays (`vlm_occlusion`,
+`receivers x faces x samples`, the bulk) of its own rows of the sharded arrays only,
+and the phase-1 shadow rays of its share of the VLM faces
+(:func:`vlmfit.shared_light_visibility`, all-gathered: every shard needs every face's
+radiance). :func:`shared_references` path-traces each process's band of the
+references' rows. Parameters, losses and the fitted VLM are the same on all processes.
 """
 
 from __future__ import annotations
@@ -40,10 +44,26 @@ _ALL = PartitionSpec()
 
 def sharded_fit_problem(scene, param, views, mesh=None, **kwargs) -> ShardedProblem:
     """A :class:`ShardedProblem` built from :class:`FitProblem`'s arguments (`kwargs`),
-    whose shadow rays are cast only for this process's rows. `mesh`: default
-    :func:`vlmfit.receiver_mesh` (all devices of all processes)."""
-    return ShardedProblem(FitProblem(scene, param, views, defer_fixed_inputs=True, **kwargs),
-                          mesh)
+    each process casting its share of the G-buffer rows and of the phase-1 rays and the
+    indirect shadow rays of its own rows (a collective: every process calls it alike).
+    `mesh`: default :func:`vlmfit.receiver_mesh` (all devices of all processes)."""
+    gbuffers = [vlmfit.shared_gbuffer(scene, v.camera) for v in views]
+    return ShardedProblem(FitProblem(scene, param, views, defer_fixed_inputs=True,
+                                     gbuffers=gbuffers, **kwargs), mesh)
+
+
+def shared_references(scene, views, spp: int = 256, seed: int = 0, progress=None):
+    """:func:`optim.render_references` (same arguments and result on every process) with
+    each process path-tracing its band of every view's rows (:func:`vlmfit.shared_reference`;
+    a collective)."""
+    images, errs = [], []
+    for k, v in enumerate(views):
+        r = vlmfit.shared_reference(scene, v.camera, v.lights, spp=spp, seed=seed + k)
+        images.append(np.asarray(r.indirect, np.float32))
+        errs.append(np.asarray(r.stderr, np.float32))
+        if progress is not None:
+            progress(k + 1, len(views))
+    return images, errs
 
 
 class ShardedProblem:
@@ -102,6 +122,7 @@ class ShardedProblem:
         `valid`): the process's share, whose refresh casts shadow rays for those rows."""
         p = copy.copy(self.problem)
         p.__dict__.pop("_fit_jit_cache", None)
+        p.light_visibility = vlmfit.shared_light_visibility
         d = self.problem.data
         take = lambda x: jnp.asarray(np.asarray(x)[rows])  # noqa: E731
         sw = np.asarray(d.sqrt_weight)[rows] * valid[:, None]

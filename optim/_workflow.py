@@ -24,7 +24,7 @@ from ._params import Parameterisation
 from ._priors import Priors
 from ._problem import FitProblem, TrainingView
 from ._search import search_budget
-from ._sharding import check_same_everywhere, sharded_fit_problem
+from ._sharding import check_same_everywhere, sharded_fit_problem, shared_references
 from ._solvers import SOLVERS, scalable_solver
 
 # the budgets `run_generate` walks (below the largest) when it searches for a tolerance
@@ -171,7 +171,8 @@ def fit_to_folder(scene, start, views, out: str, settings: FitSettings, targets=
         images, weights = load_targets(views, targets, masks)
     else:
         log(f"rendering {len(views)} reference(s) at {settings.spp} spp ...")
-        images, _ = render_references(scene, views, spp=settings.spp, seed=settings.seed)
+        refs = shared_references if settings.distributed else render_references
+        images, _ = refs(scene, views, spp=settings.spp, seed=settings.seed)
         weights = [None] * len(views)
     return run_fit(scene, start, views, images, weights, out, settings)
 
@@ -220,8 +221,9 @@ def run_generate(scene, views, budget: int, out: str, settings: FitSettings, hel
     t0 = time.perf_counter()
     log(f"rendering {len(views)} reference(s) at {s.spp} spp"
         + (f" and {len(heldout)} held-out at {hspp} spp" if heldout else "") + " ...")
-    targets, _ = render_references(scene, views, spp=s.spp, seed=s.seed)
-    hrefs = render_references(scene, heldout, spp=hspp, seed=s.seed + 1000)[0] \
+    refs = shared_references if s.distributed else render_references
+    targets, _ = refs(scene, views, spp=s.spp, seed=s.seed)
+    hrefs = refs(scene, heldout, spp=hspp, seed=s.seed + 1000)[0] \
         if heldout else []
     times["references_s"] = time.perf_counter() - t0
     curve = None

@@ -10,18 +10,23 @@ devices (and, for several processes, `JAX_COORDINATOR_ADDRESS`, `JAX_NUM_PROCESS
   render without and with the mesh; `OUT` (.npz) gets them.
 - `compare`: the plain problem and the sharded one on all devices, as `grad` plus a
   10-step BFGS fit of each.
-- `plain`: the 10-step fit on the plain problem; `OUT` gets the fitted VLM.
+- `plain`: the 10-step fit on the plain problem; `OUT` gets the fitted VLM and the rays
+  the scene's ray caster cast while the problem was built and fitted, per calling
+  function (`rays_<function>`).
 - `sharded`: the same fit on a :class:`optim.ShardedProblem` over all devices of all
-  processes (`jax.distributed` when the environment says so); process 0 writes `OUT`,
-  and every process passes `OUT`'s folder/checkpoint_<id>.npz as its checkpoint.
+  processes (`jax.distributed` when the environment says so); every process passes
+  `OUT`'s folder/checkpoint_<id>.npz as its checkpoint and writes its rays to
+  `OUT`'s folder/rays_<id>.npz; process 0 writes `OUT`.
 - `die`: two processes; process 1 exits after the first loss, process 0 keeps
   evaluating the loss (it must stop with an error, not hang).
 """
 
 from __future__ import annotations
 
+import collections
 import os
 import sys
+import threading
 
 from tests._cornell_walls import SIZE, walls_setup  # run as -m tests._distributed_worker
 
@@ -29,9 +34,46 @@ PIXELS = 50  # not a multiple of the shards: padding rows are exercised
 STEPS = 10
 
 
-def build(sharded: bool, mesh=None):
-    """`(problem, params)`: two Cornell views, a walls VLM, shadowed model, targets
-    rendered by the same VLM with other colours (positions and colours free)."""
+class CountingCaster:
+    """A scene's ray caster that counts the rays of each function calling it."""
+
+    def __init__(self, caster):
+        self.caster = caster
+        self.counts = collections.Counter()
+        self._lock = threading.Lock()
+
+    def _count(self, rays):
+        caller = sys._getframe(2).f_code.co_name
+        with self._lock:
+            self.counts[caller] += int(rays)
+
+    def intersect(self, origins, directions):
+        self._count(len(origins))
+        return self.caster.intersect(origins, directions)
+
+    def occluded(self, origins, directions, tmax):
+        self._count(len(origins))
+        return self.caster.occluded(origins, directions, tmax)
+
+    def __getattr__(self, name):
+        return getattr(self.caster, name)
+
+
+def count_rays(scene) -> CountingCaster:
+    """Count the rays `scene` casts from now on (its cached ray caster replaced)."""
+    counter = CountingCaster(scene.ray_caster)
+    scene.__dict__["ray_caster"] = counter
+    return counter
+
+
+def ray_counts(counter) -> dict:
+    return {f"rays_{k}": v for k, v in counter.counts.items()}
+
+
+def build(sharded: bool, mesh=None, counted: bool = False):
+    """The problem: two Cornell views, a walls VLM, shadowed model, targets rendered by
+    the same VLM with other colours (positions and colours free). With `counted`,
+    `(problem, counter)`: the rays cast from the problem's construction on."""
     import numpy as np
 
     import optim
@@ -45,9 +87,12 @@ def build(sharded: bool, mesh=None):
     param = optim.Parameterisation(start, positions="free")
     tv = [optim.TrainingView(v.camera, v.lights, t) for v, t in zip(views, targets)]
     kw = dict(pixels_per_view=PIXELS, priors=optim.Priors(ridge=1e-3), model="shadowed")
+    counter = count_rays(scene) if counted else None
     if sharded:
-        return optim.sharded_fit_problem(scene, param, tv, mesh=mesh, **kw)
-    return optim.FitProblem(scene, param, tv, **kw)
+        problem = optim.sharded_fit_problem(scene, param, tv, mesh=mesh, **kw)
+    else:
+        problem = optim.FitProblem(scene, param, tv, **kw)
+    return (problem, counter) if counted else problem
 
 
 def loss_and_grad(problem):
@@ -141,14 +186,18 @@ def main(mode: str, out: str) -> int:
             np.savez(tmp, **res)
         return 0
     if mode == "plain":
-        fitted = run_fit(build(False))
+        problem, counter = build(False, counted=True)
+        fitted = run_fit(problem)
         with vlmfit.atomic_path(out) as tmp:
-            np.savez(tmp, **fitted)
+            np.savez(tmp, **fitted, **ray_counts(counter))
         return 0
     if mode == "sharded":
-        problem = build(True)
+        problem, counter = build(True, counted=True)
         ckpt = os.path.join(os.path.dirname(out), f"checkpoint_{jax.process_index()}.npz")
         fitted = run_fit(problem, checkpoint=ckpt)
+        rays = os.path.join(os.path.dirname(out), f"rays_{jax.process_index()}.npz")
+        with vlmfit.atomic_path(rays) as tmp:
+            np.savez(tmp, **ray_counts(counter))
         if vlmfit.is_writer():
             with vlmfit.atomic_path(out) as tmp:
                 np.savez(tmp, processes=jax.process_count(), devices=len(jax.devices()),

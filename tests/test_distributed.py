@@ -99,6 +99,21 @@ def test_two_processes_fit_the_same_vlm_as_one(tmp_path):
     for key in ("vertices", "colors", "losses"):
         err = _rel(z[key], ref[key])
         assert err <= RTOL, f"{key}: relative difference {err:.2e}"
+    # host work: each process casts about half of the G-buffer rays, the indirect shadow
+    # rays and the phase-1 shadow rays that one process casts (the faces' sample points,
+    # `_lift_to_surface`, T x S rays, stay whole: every receiver's rays aim at every face)
+    whole = {k[5:]: int(ref[k]) for k in ref.files if k.startswith("rays_")}
+    shares = [np.load(tmp_path / f"rays_{k}.npz") for k in range(2)]
+    table = {kind: (n, [int(s[f"rays_{kind}"]) if f"rays_{kind}" in s.files else 0
+                        for s in shares]) for kind, n in whole.items()}
+    (tmp_path / "rays.txt").write_text(repr(table))
+    for kind in ("render_gbuffer", "vlm_occlusion", "shadow_ray_visibility"):
+        n, parts = table[kind]
+        assert sum(parts) >= n and all(0.35 * n <= p <= 0.65 * n for p in parts), \
+            f"{kind}: 1 process {n} rays, 2 processes {parts}"
+    total = sum(n for n, _ in table.values())
+    assert all(0.35 * total <= sum(p[k] for _, p in table.values()) <= 0.6 * total
+               for k in range(2)), table
     # only process 0 writes checkpoints
     assert (tmp_path / "checkpoint_0.npz").is_file()
     assert not (tmp_path / "checkpoint_1.npz").exists()

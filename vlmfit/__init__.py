@@ -75,6 +75,11 @@ from ._paint import load_paint_exposures as load_paint_exposures
 from ._paint import paint_decode as paint_decode
 from ._paint import paint_encode as paint_encode
 from ._paint import paint_exposure as paint_exposure
+from ._process_share import gather_shares as gather_shares
+from ._process_share import process_share as process_share
+from ._process_share import shared_gbuffer as shared_gbuffer
+from ._process_share import shared_light_visibility as shared_light_visibility
+from ._process_share import shared_reference as shared_reference
 from ._raycast import RayCaster as RayCaster
 from ._reference import ReferenceResult as ReferenceResult
 from ._reference import cosine_directions as cosine_directions

@@ -72,7 +72,8 @@ class GBuffer:
         return edge | (ids < 0)
 
 
-def render_gbuffer(scene, camera: Camera, supersample: int = 1, seed: int = 0) -> GBuffer:
+def render_gbuffer(scene, camera: Camera, supersample: int = 1, seed: int = 0,
+                   rows: tuple[int, int] | None = None) -> GBuffer:
     """Ray-cast a G-buffer.
 
     **Arguments:**
@@ -82,12 +83,18 @@ def render_gbuffer(scene, camera: Camera, supersample: int = 1, seed: int = 0) -
     - `supersample`: `k` for `k x k` jittered (stratified) samples per pixel; 1 samples
       pixel centres.
     - `seed`: jitter seed.
+    - `rows`: `(start, stop)`: cast only these image rows (row 0 at the top); the others
+      are left uncovered. Their samples equal the whole G-buffer's (a process's share of
+      a view, :func:`vlmfit.shared_gbuffer`).
     """
     if isinstance(supersample, bool) or not isinstance(supersample, (int, np.integer)) \
             or supersample < 1:
         raise VlmfitError(f"supersample must be a positive integer, got {supersample!r}")
     k = int(supersample)
     h, w = camera.height, camera.width
+    y0, y1 = (0, h) if rows is None else (int(rows[0]), int(rows[1]))
+    if not 0 <= y0 <= y1 <= h:
+        raise VlmfitError(f"rows must lie within 0..{h} in order, got {rows!r}")
     if k == 1:
         o, d = camera.rays()
     else:
@@ -102,7 +109,13 @@ def render_gbuffer(scene, camera: Camera, supersample: int = 1, seed: int = 0) -
             ds_.append(d_s)
         o = np.stack(os_, 1).reshape(-1, 3)
         d = np.stack(ds_, 1).reshape(-1, 3)
-    t, prim = scene.ray_caster.intersect(o, d)
+    if (y0, y1) == (0, h):
+        t, prim = scene.ray_caster.intersect(o, d)
+    else:  # samples are pixel-major, so a band of rows is one slice
+        a, b = y0 * w * k * k, y1 * w * k * k
+        t = np.full(len(o), np.inf, np.float32)
+        prim = np.full(len(o), -1, np.int32)
+        t[a:b], prim[a:b] = scene.ray_caster.intersect(o[a:b], d[a:b])
     hit = prim >= 0
     safe = np.maximum(prim, 0)
     pos = np.where(hit[:, None], o + np.where(hit, t, 0.0)[:, None] * d, 0.0)

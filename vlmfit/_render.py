@@ -14,6 +14,7 @@ import numpy as np
 
 from ._distributed import gather_rows, global_rows, padded_rows, process_rows
 from ._gbuffer import GBuffer, render_gbuffer
+from ._process_share import shared_gbuffer, shared_light_visibility
 from ._shading import shade_direct, shade_indirect, vlm_radiance
 from ._shading_model import no_shared_id, shading_model
 from ._sharded_shading import shade_rows
@@ -38,11 +39,13 @@ class RenderResult:
 
 
 def vlm_face_radiance(scene, vlm, lights, shadows: bool = True, quadrature: int = 1,
-                      orders=None):
+                      orders=None, shared: bool = False):
     """Phase 1 with shadow rays from the real surface points: `(T, 3)` radiance
     (`quadrature = m`: averaged over `m^2` samples per face; `orders (T,)`: a lattice
-    order per face instead, :meth:`ShadingModel.phase1_orders`)."""
-    vis = (vlm_light_visibility(scene, vlm, lights, quadrature=quadrature, orders=orders)
+    order per face instead, :meth:`ShadingModel.phase1_orders`; `shared`: each process
+    casts its share of the faces' rays, :func:`vlmfit.shared_light_visibility`)."""
+    visibility = shared_light_visibility if shared else vlm_light_visibility
+    vis = (visibility(scene, vlm, lights, quadrature=quadrature, orders=orders)
            if shadows and lights else None)
     return vlm_radiance(vlm, lights, vis, quadrature, orders)
 
@@ -74,17 +77,23 @@ def render_view(scene, vlm, camera, lights=None, grid=None, shadows: bool = True
       occlusion rays (the grid's candidates' or every pair's).
     - `mesh`: optional receiver mesh (:func:`vlmfit.receiver_mesh`): phase 2 is split
       over its devices by pixel, and with several processes each one casts the indirect
-      shadow rays of its own pixels only; every process gets the whole image. The
-      G-buffer, phase 1 and direct light are computed whole by each process.
+      shadow rays of its own pixels only, its band of the G-buffer's rows and its share
+      of the phase-1 rays (:mod:`vlmfit._process_share`); every process gets the whole
+      image. The direct light is computed whole by each process.
     """
     model = shading_model(model)
     lights = tuple(scene.lights if lights is None else lights)
-    gb = render_gbuffer(scene, camera, supersample) if gbuffer is None else gbuffer
+    if gbuffer is not None:
+        gb = gbuffer
+    elif mesh is not None:
+        gb = shared_gbuffer(scene, camera, supersample)
+    else:
+        gb = render_gbuffer(scene, camera, supersample)
     p, n, a, i = gb.covered()
     if model.exclusion == "visibility":  # no receiver shares an id with a VLM face
         i = np.full_like(i, no_shared_id(vlm.ids))
     radiance = vlm_face_radiance(scene, vlm, lights, shadows, model.quadrature,
-                                 model.phase1_orders(vlm.triangles))
+                                 model.phase1_orders(vlm.triangles), shared=mesh is not None)
     if mesh is not None and len(p):
         ind = _sharded_indirect(scene, vlm, p, n, a, i, radiance, grid, model, mesh, progress)
     else:
