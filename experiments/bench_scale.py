@@ -17,6 +17,12 @@ temporaries on one device, `Compiled.memory_analysis()`); the peak resident memo
 each process is printed beside it. Forced host devices share the machine's cores, so
 on a small CPU machine this shows correctness and overhead, not speed-up.
 
+Host work per process (`--host`): the CPU seconds (all threads) and wall seconds each
+process spends on the references (`optim.shared_references`, `--spp` samples) and on
+building the sharded problem (`optim.sharded_fit_problem`: G-buffers, phase-1 and
+indirect shadow rays); the table gives the largest share of any process. Processes on
+one machine share its cores, so CPU seconds per process, not wall time, show the split.
+
     python -m experiments.bench_scale [--scenes cornell sponza] [--out out/bench_scale]
 """
 
@@ -65,7 +71,33 @@ def _time_once(stats) -> None:
     stats["times"].append(time.perf_counter() - t0)
 
 
-def run_case(scene_key: str, repeats: int) -> dict | None:
+def _host_work(plain, case: dict, spp: int) -> dict:
+    """CPU and wall seconds of this process's references and sharded problem build for
+    the views and start VLM of the problem `plain`, the largest over the processes (a
+    collective)."""
+    import numpy as np
+
+    import optim
+    import vlmfit
+
+    scene, views, vlm = plain.scene, plain.views, plain.param.start
+    out = {}
+    c0, w0 = time.process_time(), time.perf_counter()
+    targets, _ = optim.shared_references(scene, views, spp=spp)
+    out["references"] = (time.process_time() - c0, time.perf_counter() - w0)
+    tv = [optim.TrainingView(v.camera, v.lights, t) for v, t in zip(views, targets)]
+    c0, w0 = time.process_time(), time.perf_counter()
+    optim.sharded_fit_problem(scene, optim.Parameterisation(vlm, positions="free"), tv,
+                              pixels_per_view=case["pixels"], model=case["model"])
+    out["problem"] = (time.process_time() - c0, time.perf_counter() - w0)
+    mine = np.asarray([[*out["references"], *out["problem"]]], np.float64)
+    worst = vlmfit.gather_shares(mine).max(0)
+    return {"host_references_cpu_s": worst[0], "host_references_wall_s": worst[1],
+            "host_problem_cpu_s": worst[2], "host_problem_wall_s": worst[3],
+            "host_spp": spp}
+
+
+def run_case(scene_key: str, repeats: int, host_spp: int = 0) -> dict | None:
     """One configuration in this process (and its peers); the row on process 0."""
     import vlmfit
 
@@ -89,6 +121,7 @@ def run_case(scene_key: str, repeats: int) -> dict | None:
     for _ in range(repeats):  # interleaved, so load changes hit both alike
         for stats in runs.values():
             _time_once(stats)
+    host = _host_work(plain, case, host_spp) if host_spp else {}
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     if not vlmfit.is_writer():
         return None
@@ -97,7 +130,7 @@ def run_case(scene_key: str, repeats: int) -> dict | None:
            "processes": jax.process_count(), "devices": len(jax.devices()),
            "receiver_rows": sharded.num_rows, "build_s": build_s,
            "gradient": ("compiled kernel" if vlmfit.compiled_gradients_available()
-                        else "JAX autodiff"), "peak_rss_mb_process0": rss}
+                        else "JAX autodiff"), "peak_rss_mb_process0": rss, **host}
     for name, stats in runs.items():
         row[f"{name}_median_s"] = statistics.median(stats["times"])
         row[f"{name}_first_s"] = stats["first_s"]
@@ -113,7 +146,7 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def _launch(scene_key, processes, devices, repeats) -> dict:
+def _launch(scene_key, processes, devices, repeats, host_spp=0) -> dict:
     import vlmfit
 
     port = _free_port()
@@ -127,7 +160,8 @@ def _launch(scene_key, processes, devices, repeats) -> dict:
                        JAX_NUM_PROCESSES=str(processes), JAX_PROCESS_ID=str(k))
         procs.append(subprocess.Popen(
             [sys.executable, "-m", "experiments.bench_scale", "--case", scene_key,
-             "--repeats", str(repeats)], env=env, stdout=subprocess.PIPE,
+             "--repeats", str(repeats), "--host-spp", str(host_spp)], env=env,
+            stdout=subprocess.PIPE,
             stderr=subprocess.PIPE, text=True))
     outs = [p.communicate() for p in procs]
     for k, (p, (_, err)) in enumerate(zip(procs, outs)):
@@ -146,10 +180,14 @@ def main(argv=None) -> int:
                     help="processes x devices per process, e.g. 1x4 2x2")
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--out", default="out/bench_scale")
+    ap.add_argument("--host", action="store_true",
+                    help="also time each process's host work (references, problem build)")
+    ap.add_argument("--spp", type=int, default=64, help="reference samples with --host")
     ap.add_argument("--case", help=argparse.SUPPRESS)  # internal: one configuration
+    ap.add_argument("--host-spp", type=int, default=0, help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
     if a.case:
-        row = run_case(a.case, a.repeats)
+        row = run_case(a.case, a.repeats, a.host_spp)
         if row is not None:
             print(json.dumps(row))
         return 0
@@ -160,7 +198,7 @@ def main(argv=None) -> int:
     for key in a.scenes:
         for cfg in a.configs:
             procs, devs = (int(x) for x in cfg.split("x"))
-            row = _launch(key, procs, devs, a.repeats)
+            row = _launch(key, procs, devs, a.repeats, a.spp if a.host else 0)
             rows.append(row)
             plain = (f"  plain {1e3 * row['plain_median_s']:8.1f} ms"
                      if "plain_median_s" in row else "")
@@ -170,6 +208,12 @@ def main(argv=None) -> int:
                   f"(compile {row['sharded_compile_s']:.1f} s){plain}; per device "
                   f"{'n/a' if mb is None else f'{mb:.1f} MB'}, process 0 peak RSS "
                   f"{row['peak_rss_mb_process0']:.0f} MB", flush=True)
+            if a.host:
+                print(f"{'':8s} host work, largest process share: references "
+                      f"{row['host_references_cpu_s']:.1f} s CPU "
+                      f"({row['host_references_wall_s']:.1f} s wall), problem build "
+                      f"{row['host_problem_cpu_s']:.1f} s CPU "
+                      f"({row['host_problem_wall_s']:.1f} s wall)", flush=True)
     path = os.path.join(a.out, "bench_scale.csv")
     write_records(path, rows)
     print(f"wrote {path}")

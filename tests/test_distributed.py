@@ -202,6 +202,9 @@ def test_cli_fit_on_two_processes_equals_one(tmp_path):
     a = vlmfit.load_vlm(str(tmp_path / "one" / "vlm.ply"))
     b = vlmfit.load_vlm(str(tmp_path / "two_0" / "vlm.ply"))
     assert _rel(b.vertices, a.vertices) <= RTOL and _rel(b.colors, a.colors) <= RTOL
+    # the references: each process traced its band of rows; the gathered image is exact
+    np.testing.assert_array_equal(vlmfit.read_image(str(tmp_path / "two_0" / "target_1.exr")),
+                                  vlmfit.read_image(str(tmp_path / "one" / "target_1.exr")))
     fa = vlmfit.read_image(str(tmp_path / "one" / "fit_0.exr"))
     fb = vlmfit.read_image(str(tmp_path / "two_0" / "fit_0.exr"))
     np.testing.assert_allclose(fb, fa, rtol=1e-5, atol=1e-6 * float(np.abs(fa).max()))

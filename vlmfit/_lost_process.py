@@ -12,8 +12,9 @@ processes (`get_live_nodes`) twice a second; when one is missing it writes
 to stderr and ends the process with :data:`LOST_PROCESS_STATUS`. A collective that
 fails first (gloo raises as soon as a peer's socket closes) reaches `sys.excepthook`,
 which waits for the watch's verdict so that the same line, and no traceback, ends the
-process. At a normal exit the watch stops and every process meets at a barrier, so
-that none leaves while another still needs the service.
+process. At a normal exit a process marks itself done in the service's key-value store
+before it disconnects (so that the others do not count it lost), and process 0, whose
+service the others need until they disconnect, waits for them.
 
 The coordinator's own death (process 0, which hosts the service) is seen by JAX's
 client thread as a failed RPC, and JAX aborts at once with its own message (no Python
@@ -27,6 +28,7 @@ import os
 import re
 import sys
 import threading
+import time
 
 LOST_PROCESS_STATUS = 75  # sysexits' EX_TEMPFAIL: the run may succeed if started again
 _POLL_S = 0.5
@@ -41,10 +43,11 @@ class LostProcessWatch:
 
     **Arguments:**
 
-    - `client`: JAX's `DistributedRuntimeClient` (`get_live_nodes`, `wait_at_barrier`).
+    - `client`: JAX's `DistributedRuntimeClient` (`get_live_nodes`, `key_value_set`,
+      `key_value_try_get`).
     - `process_id`, `num_processes`: this process and the run's size.
     - `timeout_s`: the coordination service's heartbeat timeout (named in the line, and
-      how long the excepthook and the exit barrier wait).
+      how long the excepthook and process 0's exit wait).
     - `stream`: where the line goes (default `sys.stderr`); `exit`: `status -> None`
       (default `os._exit`: the main thread may be blocked in a collective).
     """
@@ -64,7 +67,7 @@ class LostProcessWatch:
                                         daemon=True)
 
     def start(self) -> LostProcessWatch:
-        """Start polling, hook `sys.excepthook` and register the exit barrier."""
+        """Start polling, hook `sys.excepthook` and register :meth:`close` at exit."""
         self._previous_hook = sys.excepthook
         sys.excepthook = self._excepthook
         atexit.register(self.close)
@@ -72,10 +75,21 @@ class LostProcessWatch:
         return self
 
     def missing(self) -> list[int]:
-        """The processes the coordination service no longer counts as live (raises when
-        the service cannot be reached)."""
+        """The processes the coordination service no longer counts as live, left done or
+        not (raises when the service cannot be reached)."""
         live = self.client.get_live_nodes(list(range(self.num_processes)))
         return [k for k in range(self.num_processes) if k not in live]
+
+    def _done(self, k: int) -> bool:
+        try:
+            self.client.key_value_try_get(_done_key(k))
+        except Exception:  # NOT_FOUND  # noqa: BLE001
+            return False
+        return True
+
+    def lost_processes(self) -> list[int]:
+        """The processes that are not live and did not leave done."""
+        return [k for k in self.missing() if not self._done(k)]
 
     def message(self, lost) -> str:
         """The one-line error for the processes `lost` (a list of process ids)."""
@@ -95,7 +109,7 @@ class LostProcessWatch:
     def _run(self):
         while not self._stop.wait(_POLL_S):
             try:
-                lost = self.missing()
+                lost = self.lost_processes()
             except Exception as exc:  # the service (process 0) is gone  # noqa: BLE001
                 if self._stop.is_set():
                     return
@@ -124,16 +138,27 @@ class LostProcessWatch:
             self.wait(self.timeout_s + 5 * _POLL_S + 5)
         self._previous_hook(kind, value, tb)
 
-    def close(self, barrier: bool = True) -> None:
-        """Stop watching; with `barrier`, wait (up to the timeout) until every process
-        has stopped too, so that none leaves while another still needs the service."""
+    def close(self) -> None:
+        """Stop watching and mark this process done; process 0 (the service's host) then
+        waits, up to the timeout, until the others have disconnected."""
         if self._stop.is_set():
             return
         self._stop.set()
         if sys.excepthook == self._excepthook:
             sys.excepthook = self._previous_hook
-        if barrier and self.lost is None:
-            try:
-                self.client.wait_at_barrier("vlmfit_exit", self.timeout_s * 1000)
-            except Exception:  # noqa: BLE001 (at exit: a peer that left early is no error)
-                pass
+        if self.lost is not None:
+            return
+        try:
+            self.client.key_value_set(_done_key(self.process_id), "1")
+            if self.process_id != 0:
+                return
+            others = self.num_processes - 1
+            end = time.monotonic() + self.timeout_s
+            while len(self.missing()) < others and time.monotonic() < end:
+                time.sleep(_POLL_S / 5)
+        except Exception:  # noqa: BLE001 (at exit: the service may be gone already)
+            pass
+
+
+def _done_key(process_id: int) -> str:
+    return f"vlmfit/done/{int(process_id)}"
