@@ -171,8 +171,8 @@ def test_process_rows_and_environment(monkeypatch):
                                                 "num_processes": 4, "process_id": 2}
 
 
-@pytest.mark.slow
-def test_cli_fit_on_two_processes_equals_one(tmp_path):
+def _cli_fit_args(tmp_path, steps=3):
+    """`python` arguments of a small `vlmfit fit` of three Cornell walls to two views."""
     import optim
 
     scene = vlmfit.load_scene("cornell", width=16, height=16)
@@ -180,9 +180,51 @@ def test_cli_fit_on_two_processes_equals_one(tmp_path):
     vlmfit.save_vlm(vlmfit.vlm_from_scene(scene, 0, offset=0.01, mask=mask),
                     str(tmp_path / "start.ply"))
     vlmfit.save_views(list(optim.cornell_views(16)[0][:2]), str(tmp_path / "views.json"))
-    args = ["-m", "vlmfit", "fit", "--scene", "cornell", "--vlm", str(tmp_path / "start.ply"),
-            "--views", str(tmp_path / "views.json"), "--steps", "3", "--pixels", "40",
+    return ["-m", "vlmfit", "fit", "--scene", "cornell", "--vlm", str(tmp_path / "start.ply"),
+            "--views", str(tmp_path / "views.json"), "--steps", str(steps), "--pixels", "40",
             "--spp", "8", "--no-linear"]
+
+
+@pytest.mark.slow
+def test_a_dead_coordinator_stops_the_cli_with_one_line(tmp_path):
+    import signal
+    import threading
+
+    args = _cli_fit_args(tmp_path, steps=100000) + ["--tol", "0", "--distributed"]
+    port = _free_port()
+    procs = [subprocess.Popen(
+        [sys.executable, *args, "--out", str(tmp_path / f"out_{k}")], cwd=ROOT,
+        env=_env(1, JAX_COORDINATOR_ADDRESS=f"127.0.0.1:{port}", JAX_NUM_PROCESSES=2,
+                 JAX_PROCESS_ID=k, VLMFIT_DISTRIBUTED_TIMEOUT=10, VLMFIT_XLA_CACHE="off"),
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True)
+        for k in range(2)]
+    fitting = threading.Event()
+
+    def watch_coordinator():  # the fit has started once the progress bar counts steps
+        seen = b""
+        while chunk := procs[0].stdout.read1(4096):
+            seen = (seen + chunk)[-4096:]
+            if b"/100000 [" in seen:
+                fitting.set()
+
+    threading.Thread(target=watch_coordinator, daemon=True).start()
+    assert fitting.wait(600), "process 0 never started fitting"
+    os.killpg(procs[0].pid, signal.SIGKILL)  # the supervisor and its child
+    t0 = time.monotonic()
+    text = procs[1].communicate(timeout=300)[0].decode(errors="replace")
+    procs[0].wait(timeout=60)
+    assert procs[1].returncode == vlmfit.LOST_PROCESS_STATUS, text[-4000:]
+    errors = [line for line in text.splitlines() if line.startswith("error:")]
+    assert len(errors) == 1 and errors[0].startswith("error: lost process 0 of 2, the "
+                                                     "coordinator"), text[-4000:]
+    assert text.rstrip().endswith(errors[0]), text[-4000:]
+    assert "Check failure" not in text and "Traceback" not in text, text[-4000:]
+    assert time.monotonic() - t0 < 120
+
+
+@pytest.mark.slow
+def test_cli_fit_on_two_processes_equals_one(tmp_path):
+    args = _cli_fit_args(tmp_path)
 
     def start(out, env, *extra):
         return subprocess.Popen([sys.executable, *args, *extra, "--out", str(out)], cwd=ROOT,

@@ -110,12 +110,10 @@ class LostProcessWatch:
         while not self._stop.wait(_POLL_S):
             try:
                 lost = self.lost_processes()
-            except Exception as exc:  # the service (process 0) is gone  # noqa: BLE001
+            except Exception:  # the service (process 0) is gone  # noqa: BLE001
                 if self._stop.is_set():
                     return
-                first = str(exc).strip().splitlines()[0][:120] if str(exc).strip() else ""
-                self._verdict([0], f"error: lost process 0 of {self.num_processes}, the "
-                                   f"coordinator ({first}); stopping")
+                self._verdict([0], coordinator_lost_line(self.num_processes))
                 return
             if lost and not self._stop.is_set():
                 self._verdict(lost, self.message(lost))
@@ -158,6 +156,14 @@ class LostProcessWatch:
                 time.sleep(_POLL_S / 5)
         except Exception:  # noqa: BLE001 (at exit: the service may be gone already)
             pass
+
+
+def coordinator_lost_line(num_processes) -> str:
+    """The one-line error when process 0, which hosts the coordination service, is
+    lost."""
+    return (f"error: lost process 0 of {num_processes}, the coordinator (it hosts JAX's "
+            "coordination service: it died, was killed or its host is unreachable); "
+            "stopping")
 
 
 def _done_key(process_id: int) -> str:

@@ -6,7 +6,8 @@ moderngl, optim) happen inside `func`, so `vlmfit --help` stays fast and core-on
 use never loads moderngl.
 
 Errors: a :class:`VlmfitError` (bad input) prints `error: <one line>` and exits 2;
-Ctrl-C exits 130.
+Ctrl-C exits 130. A `--distributed` command of several processes runs in a supervised
+child (:mod:`vlmfit._supervise`): a lost process is one `error:` line and status 75.
 
 Compiled kernels are kept on disk between runs (:mod:`vlmfit._xla_cache`; a command
 opts out with `set_defaults(xla_cache=False)`); `VLMFIT_XLA_CACHE=off` turns that off,
@@ -47,6 +48,11 @@ def main(argv=None) -> int:
         return 2
     from vlmfit._errors import VlmfitError
 
+    if getattr(args, "distributed", False):  # one of several processes: JAX may abort it
+        from vlmfit._supervise import needs_supervisor, supervise
+
+        if needs_supervisor():
+            return supervise(sys.argv[1:] if argv is None else list(argv))
     if getattr(args, "xla_cache", True):
         from vlmfit._xla_cache import enable_compilation_cache
 
