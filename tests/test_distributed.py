@@ -207,12 +207,15 @@ def test_a_dead_coordinator_stops_the_cli_with_one_line(tmp_path):
             if b"/100000 [" in seen:
                 fitting.set()
 
-    threading.Thread(target=watch_coordinator, daemon=True).start()
+    reader = threading.Thread(target=watch_coordinator, daemon=True)
+    reader.start()
     assert fitting.wait(600), "process 0 never started fitting"
     os.killpg(procs[0].pid, signal.SIGKILL)  # the supervisor and its child
     t0 = time.monotonic()
     text = procs[1].communicate(timeout=300)[0].decode(errors="replace")
     procs[0].wait(timeout=60)
+    reader.join(60)
+    procs[0].stdout.close()
     assert procs[1].returncode == vlmfit.LOST_PROCESS_STATUS, text[-4000:]
     errors = [line for line in text.splitlines() if line.startswith("error:")]
     assert len(errors) == 1 and errors[0].startswith("error: lost process 0 of 2, the "
