@@ -102,6 +102,10 @@ class LostProcessWatch:
     def report(self, line: str) -> None:
         """Write `line` and end the process with :data:`LOST_PROCESS_STATUS`."""
         stream = self.stream or sys.stderr
+        try:
+            sys.stdout.flush()  # os._exit skips Python's own flushing
+        except (OSError, ValueError):
+            pass
         stream.write(line + "\n")
         stream.flush()
         self.exit(LOST_PROCESS_STATUS)

@@ -50,13 +50,14 @@ def _pieces(buffer: bytes):
     return parts[:-1], parts[-1]
 
 
-def supervise(argv, stream=None) -> int:
-    """Run `python -m vlmfit *argv` as a supervised child (see the module docstring);
-    return its exit status."""
+def supervise(argv, stream=None, command=None) -> int:
+    """Run `python -m vlmfit *argv` (or the argument list `command`) as a supervised
+    child (see the module docstring); its stderr goes to `stream` (a binary file;
+    default this process's stderr). Returns its exit status."""
     out = stream or sys.stderr.buffer
     env = dict(os.environ, **{ENV_SUPERVISED: "1"})
-    child = subprocess.Popen([sys.executable, "-m", "vlmfit", *argv], env=env,
-                             stderr=subprocess.PIPE)
+    command = [sys.executable, "-m", "vlmfit", *argv] if command is None else list(command)
+    child = subprocess.Popen(command, env=env, stderr=subprocess.PIPE)
     previous = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
     # Ctrl-C reaches the child through the terminal's process group; a TERM is passed on
     signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -81,6 +82,7 @@ def supervise(argv, stream=None) -> int:
                 out.flush()
         status = child.wait()
     finally:
+        child.stderr.close()
         for s, handler in previous.items():
             signal.signal(s, handler)
     held.append(rest)
