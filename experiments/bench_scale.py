@@ -23,7 +23,8 @@ building the sharded problem (`optim.sharded_fit_problem`: G-buffers, phase-1 an
 indirect shadow rays); the table gives the largest share of any process. Processes on
 one machine share its cores, so CPU seconds per process, not wall time, show the split.
 
-    python -m experiments.bench_scale [--scenes cornell sponza] [--out out/bench_scale]
+    python -m experiments.bench_scale [--scenes cornell sponza] [--configs 1x1 2x1]
+        [--host [--spp N]] [--out out/bench_scale]
 """
 
 from __future__ import annotations
