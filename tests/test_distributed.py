@@ -99,6 +99,21 @@ def test_two_processes_fit_the_same_vlm_as_one(tmp_path):
     for key in ("vertices", "colors", "losses"):
         err = _rel(z[key], ref[key])
         assert err <= RTOL, f"{key}: relative difference {err:.2e}"
+    # host work: each process casts about half of the G-buffer rays, the indirect shadow
+    # rays and the phase-1 shadow rays that one process casts (the faces' sample points,
+    # `_lift_to_surface`, T x S rays, stay whole: every receiver's rays aim at every face)
+    whole = {k[5:]: int(ref[k]) for k in ref.files if k.startswith("rays_")}
+    shares = [np.load(tmp_path / f"rays_{k}.npz") for k in range(2)]
+    table = {kind: (n, [int(s[f"rays_{kind}"]) if f"rays_{kind}" in s.files else 0
+                        for s in shares]) for kind, n in whole.items()}
+    (tmp_path / "rays.txt").write_text(repr(table))
+    for kind in ("render_gbuffer", "vlm_occlusion", "shadow_ray_visibility"):
+        n, parts = table[kind]
+        assert sum(parts) >= n and all(0.35 * n <= p <= 0.65 * n for p in parts), \
+            f"{kind}: 1 process {n} rays, 2 processes {parts}"
+    total = sum(n for n, _ in table.values())
+    assert all(0.35 * total <= sum(p[k] for _, p in table.values()) <= 0.6 * total
+               for k in range(2)), table
     # only process 0 writes checkpoints
     assert (tmp_path / "checkpoint_0.npz").is_file()
     assert not (tmp_path / "checkpoint_1.npz").exists()
@@ -113,9 +128,13 @@ def test_a_dead_process_stops_the_others_with_an_error(tmp_path):
     waited = time.monotonic() - t0
     procs[1].communicate(timeout=60)
     assert procs[1].returncode == 3
-    assert procs[0].returncode != 0, text0[-4000:]
-    assert "another task died" in text0 or "stopped sending heartbeats" in text0, text0[-4000:]
-    assert waited < 240
+    assert procs[0].returncode == vlmfit.LOST_PROCESS_STATUS, text0[-4000:]
+    errors = [line for line in text0.splitlines() if line.startswith("error:")]
+    assert errors == [errors[-1]] and errors[0].startswith("error: lost process 1 of 2 "), \
+        text0[-4000:]
+    assert text0.rstrip().endswith(errors[0]), text0[-4000:]
+    assert "Traceback" not in text0 and "another task died" not in text0, text0[-4000:]
+    assert waited < 120
 
 
 # -- in this process: one device, the mesh API ---------------------------------------------
@@ -152,8 +171,8 @@ def test_process_rows_and_environment(monkeypatch):
                                                 "num_processes": 4, "process_id": 2}
 
 
-@pytest.mark.slow
-def test_cli_fit_on_two_processes_equals_one(tmp_path):
+def _cli_fit_args(tmp_path, steps=3):
+    """`python` arguments of a small `vlmfit fit` of three Cornell walls to two views."""
     import optim
 
     scene = vlmfit.load_scene("cornell", width=16, height=16)
@@ -161,9 +180,54 @@ def test_cli_fit_on_two_processes_equals_one(tmp_path):
     vlmfit.save_vlm(vlmfit.vlm_from_scene(scene, 0, offset=0.01, mask=mask),
                     str(tmp_path / "start.ply"))
     vlmfit.save_views(list(optim.cornell_views(16)[0][:2]), str(tmp_path / "views.json"))
-    args = ["-m", "vlmfit", "fit", "--scene", "cornell", "--vlm", str(tmp_path / "start.ply"),
-            "--views", str(tmp_path / "views.json"), "--steps", "3", "--pixels", "40",
+    return ["-m", "vlmfit", "fit", "--scene", "cornell", "--vlm", str(tmp_path / "start.ply"),
+            "--views", str(tmp_path / "views.json"), "--steps", str(steps), "--pixels", "40",
             "--spp", "8", "--no-linear"]
+
+
+@pytest.mark.slow
+def test_a_dead_coordinator_stops_the_cli_with_one_line(tmp_path):
+    import signal
+    import threading
+
+    args = _cli_fit_args(tmp_path, steps=100000) + ["--tol", "0", "--distributed"]
+    port = _free_port()
+    procs = [subprocess.Popen(
+        [sys.executable, *args, "--out", str(tmp_path / f"out_{k}")], cwd=ROOT,
+        env=_env(1, JAX_COORDINATOR_ADDRESS=f"127.0.0.1:{port}", JAX_NUM_PROCESSES=2,
+                 JAX_PROCESS_ID=k, VLMFIT_DISTRIBUTED_TIMEOUT=10, VLMFIT_XLA_CACHE="off"),
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True)
+        for k in range(2)]
+    fitting = threading.Event()
+
+    def watch_coordinator():  # the fit has started once the progress bar counts steps
+        seen = b""
+        while chunk := procs[0].stdout.read1(4096):
+            seen = (seen + chunk)[-4096:]
+            if b"/100000 [" in seen:
+                fitting.set()
+
+    reader = threading.Thread(target=watch_coordinator, daemon=True)
+    reader.start()
+    assert fitting.wait(600), "process 0 never started fitting"
+    os.killpg(procs[0].pid, signal.SIGKILL)  # the supervisor and its child
+    t0 = time.monotonic()
+    text = procs[1].communicate(timeout=300)[0].decode(errors="replace")
+    procs[0].wait(timeout=60)
+    reader.join(60)
+    procs[0].stdout.close()
+    assert procs[1].returncode == vlmfit.LOST_PROCESS_STATUS, text[-4000:]
+    errors = [line for line in text.splitlines() if line.startswith("error:")]
+    assert len(errors) == 1 and errors[0].startswith("error: lost process 0 of 2, the "
+                                                     "coordinator"), text[-4000:]
+    assert text.rstrip().endswith(errors[0]), text[-4000:]
+    assert "Check failure" not in text and "Traceback" not in text, text[-4000:]
+    assert time.monotonic() - t0 < 120
+
+
+@pytest.mark.slow
+def test_cli_fit_on_two_processes_equals_one(tmp_path):
+    args = _cli_fit_args(tmp_path)
 
     def start(out, env, *extra):
         return subprocess.Popen([sys.executable, *args, *extra, "--out", str(out)], cwd=ROOT,
@@ -183,6 +247,9 @@ def test_cli_fit_on_two_processes_equals_one(tmp_path):
     a = vlmfit.load_vlm(str(tmp_path / "one" / "vlm.ply"))
     b = vlmfit.load_vlm(str(tmp_path / "two_0" / "vlm.ply"))
     assert _rel(b.vertices, a.vertices) <= RTOL and _rel(b.colors, a.colors) <= RTOL
+    # the references: each process traced its band of rows; the gathered image is exact
+    np.testing.assert_array_equal(vlmfit.read_image(str(tmp_path / "two_0" / "target_1.exr")),
+                                  vlmfit.read_image(str(tmp_path / "one" / "target_1.exr")))
     fa = vlmfit.read_image(str(tmp_path / "one" / "fit_0.exr"))
     fb = vlmfit.read_image(str(tmp_path / "two_0" / "fit_0.exr"))
     np.testing.assert_allclose(fb, fa, rtol=1e-5, atol=1e-6 * float(np.abs(fa).max()))
