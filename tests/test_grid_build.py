@@ -15,6 +15,7 @@ import pytest
 import vlmfit
 from vlmfit import _grid_build as gb
 from vlmfit._grid_build import (
+    _context,
     _counts,
     _exact,
     _host_sort,
@@ -366,6 +367,43 @@ def test_host_sort_matches_top_k():
         assert np.all(got[:, kk:] == -1)
         got_e, _ = _host_sort.take_sorted(hi, light, k, empty=99)
         np.testing.assert_array_equal(got_e, np.where(got < 0, 99, got))
+
+
+def test_finish_rows_writes_lists_and_counts_in_place():
+    """The selection's host side writes each cell's `take_sorted` list into the grid's
+    fresh (all-empty) lists and adds its count: rows with fewer candidates than the
+    capacity keep empty slots, widths below the capacity too, cells past the grid's far
+    faces are skipped, and a scratch buffer reused across batches of other shapes
+    changes nothing."""
+    import types
+
+    rng = np.random.default_rng(11)
+    res, sub, empty = (6, 5, 7), 4, 999
+    sgrid = tuple(-(-r // sub) for r in res)
+    scratch = _context.SortScratch()
+    for cap, width, nodes in ((5, 9, [0, 3, 5]), (16, 9, [1, 2]), (4, 40, [6, 7, 4, 0])):
+        ctx = types.SimpleNamespace(res=res, sub=sub, capacity=cap, empty=empty,
+                                    scratch=scratch)
+        nodes = np.asarray(nodes, np.int32)
+        m = nodes.size
+        key = rng.choice(np.float32([-1.0, 0.5, 2.0]), size=(m, sub ** 3, width + 3))
+        key = np.where(rng.random(key.shape) < 0.5, rng.random(key.shape), key)
+        key[0, :7] = -1.0  # rows with no candidate
+        key[..., width:] = -1.0  # padding columns past the batch's lights
+        hi = np.asarray(_host_sort.sort_hi(jnp.asarray(key.astype(np.float32))))
+        lid = np.sort(rng.choice(500, size=(m, width), replace=True), axis=1).astype(np.int32)
+        cells = np.full((int(np.prod(res)), cap), empty, np.int32)
+        counts = rng.integers(0, 3, int(np.prod(res))).astype(np.int32)
+        want_cells, want_counts = cells.copy(), counts.copy()
+        idx, cnt = _host_sort.take_sorted(hi[:, :, :width], lid[:, None, :], cap, empty)
+        cell = _counts.node_cells(nodes, res, sub)
+        ok = cell >= 0
+        assert not ok.all() and sgrid == (2, 2, 2)
+        want_cells[cell[ok]] = idx[ok]
+        want_counts[cell[ok]] += cnt[ok]
+        _host_sort.finish_rows(ctx, cells, counts, hi, lid, nodes)
+        np.testing.assert_array_equal(cells, want_cells)
+        np.testing.assert_array_equal(counts, want_counts)
 
 
 def test_tile_counts_through_strided_view():

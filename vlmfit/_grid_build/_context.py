@@ -8,6 +8,7 @@ import dataclasses
 import logging
 import math
 import resource
+import threading
 import time
 
 import jax
@@ -42,6 +43,7 @@ class BuildContext:
       so they run while the main thread dispatches the next JAX batches).
     - `empty`: the value of unused list slots.
     - `clock`: the debug log of the stages' times, and the build's progress.
+    - `scratch`: the host workers' sort buffers (:class:`SortScratch`).
     """
 
     res: tuple
@@ -58,6 +60,7 @@ class BuildContext:
     host: concurrent.futures.Executor
     empty: int
     clock: StageClock
+    scratch: SortScratch
 
     @classmethod
     def create(cls, params, lo, h, res, capacity, tile, host, empty,
@@ -69,7 +72,7 @@ class BuildContext:
                    sub=tile // 2 if tile % 2 == 0 else tile,
                    margin=float(MARGIN_REL * np.max(h)), params=params,
                    lights=device_params(params), host=host, empty=empty,
-                   clock=StageClock(progress, FAST_STAGES))
+                   clock=StageClock(progress, FAST_STAGES), scratch=SortScratch())
 
     @property
     def num_lights(self) -> int:
@@ -87,6 +90,22 @@ class BuildContext:
     @property
     def num_tiles(self) -> int:
         return int(np.prod(self.ntiles))
+
+
+class SortScratch(threading.local):
+    """Per-thread uint64 buffers for :func:`sort_rows`, grown by powers of two and kept
+    until the object goes (one per build: the build's host workers reuse their own)."""
+
+    def __init__(self):
+        self.buf = np.empty(0, np.uint64)
+
+    def get(self, shape) -> np.ndarray:
+        """A C-contiguous uint64 array of `shape` in this thread's buffer (valid until
+        this thread's next call)."""
+        size = int(np.prod(shape))
+        if self.buf.size < size:
+            self.buf = np.empty(1 << max(int(size - 1).bit_length(), 10), np.uint64)
+        return self.buf[:size].reshape(shape)
 
 
 FAST_STAGES = 7  # the fast builder's ticks: pairs ... select-count (some may be skipped)
