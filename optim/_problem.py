@@ -237,7 +237,8 @@ class FitProblem:
         if self.model.indirect_shadows:
             rec = self.data.receivers
             self.occlusion = jnp.asarray(vlmfit.vlm_occlusion(
-                self.scene, vlm, np.asarray(rec.points), np.asarray(rec.normals), q))
+                self.scene, vlm, np.asarray(rec.points), np.asarray(rec.normals),
+                **self.model.occlusion_kwargs(vlm.triangles)))
         self.grid = None if self.grid_builder is None else self.grid_builder(vlm)
         self.steps_since_grid = 0
         self._vis_vertices = verts

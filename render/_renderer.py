@@ -52,6 +52,15 @@ from ._hemicubes import MAX_VLM_SHADOW_BYTES, Hemicubes
 from ._scene_rays import SceneRays, resolve_method, shadow_defines
 from ._shadow_atlas import ShadowAtlas
 
+
+def _gl_model(model):
+    """`shading_model(model)`, refusing the options the GL renderer does not have."""
+    model = shading_model(model)
+    if model.large_face_occlusion:
+        raise VlmfitError(f"the GL renderer has no occlusion_spacing or form-factor occlusion "
+                          f"weights (the {model.name} model): use the jax backend")
+    return model
+
 # SSBO names in binding order (0 ... 7); "lights" and "views" belong to the shadow atlas
 _BINDINGS = ("tri", "rad", "ids", "grid", "lights", "views", "phase1", "samples")
 _UPLOADS = itertools.count(1)  # VLM upload numbers, unique in the process
@@ -118,7 +127,7 @@ class Renderer:
         self.num_faces = 0
         self.num_samples = 1
         self.timings = {}
-        self.model = shading_model(model)
+        self.model = _gl_model(model)
         self.vlm_shadow_method = resolve_method(vlm_shadow_method, scene.triangles.shape[0])
         self._prog_lighting_shadowed = None
         try:
@@ -270,7 +279,7 @@ class Renderer:
     def set_model(self, model):
         """Use shading model `model` (a :class:`vlmfit.ShadingModel` or its name) for the
         next frames; re-uploads the current VLM's face samples if needed."""
-        model = shading_model(model)
+        model = _gl_model(model)
         if model == self.model:
             return
         if self.vlm is not None:

@@ -104,9 +104,11 @@ def _occlusion(scene, vlm, p, n, grid, model, progress):
     if model.indirect_shadows and grid is not None:
         # rays only for the receivers' candidates: N x K, not N x T
         return vlm_occlusion_pairs(scene, vlm, p, n, np.asarray(grid.query(p)),
-                                   model.quadrature, progress=progress), True
+                                   progress=progress,
+                                   **model.occlusion_kwargs(vlm.triangles)), True
     if model.indirect_shadows:
-        return vlm_occlusion(scene, vlm, p, n, model.quadrature, progress=progress), False
+        return vlm_occlusion(scene, vlm, p, n, progress=progress,
+                             **model.occlusion_kwargs(vlm.triangles)), False
     return None, False
 
 

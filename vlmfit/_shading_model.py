@@ -23,6 +23,21 @@ other):
   `"visibility"` (no id test: a surface's own VLM part lies behind it, so the horizon
   clipping of the form factor and the indirect shadows remove it, and an object still
   lights its own other parts).
+
+Two options for the indirect shadows of large faces (a 2,000-face VLM of a level has
+faces up to 18 m long), where one ray per receiver-face pair says "all" or "nothing" of a
+face that a wall hides in part:
+
+- `occlusion_spacing = h` (metres): occlusion samples grow with the face, a lattice of
+  order `ceil(longest edge / h)` (at least `quadrature`, at most `MAX_OCCLUSION_ORDER`)
+  per face, so a pair casts up to `MAX_OCCLUSION_ORDER^2` rays;
+- `occlusion_weighting`: `"uniform"` (the visible fraction of the face's samples) or
+  `"form_factor"` (each sample weighted by its point-to-point form-factor kernel
+  `cos_r cos_e / r^2` from the receiver, so the part of the face near the receiver and
+  above its horizon counts most, as it does in the form factor it multiplies).
+
+Both are fixed inputs of a fit like the other shadow rays; the GL renderer has neither
+and refuses a model that sets them.
 """
 
 from __future__ import annotations
@@ -37,6 +52,8 @@ from ._face_samples import face_orders
 
 EXCLUSIONS = ("id", "visibility")
 MAX_PHASE1_ORDER = 32  # at most 1,024 phase-1 samples per face
+MAX_OCCLUSION_ORDER = 8  # at most 64 occlusion rays per receiver-face pair
+WEIGHTINGS = ("uniform", "form_factor")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -45,22 +62,29 @@ class ShadingModel:
     and the occlusion samples per face; `indirect_shadows`: occlude VLM light by the
     scene (receiver to face samples); `phase1_spacing`: `None` or metres between phase-1
     samples (the order then grows with the face); `exclusion`: `"id"` or
-    `"visibility"` (see the module docstring)."""
+    `"visibility"`; `occlusion_spacing`: `None` or metres between occlusion samples;
+    `occlusion_weighting`: `"uniform"` or `"form_factor"` (see the module docstring)."""
 
     quadrature: int = 1
     indirect_shadows: bool = False
     phase1_spacing: float | None = None
     exclusion: str = "id"
+    occlusion_spacing: float | None = None
+    occlusion_weighting: str = "uniform"
 
     def __post_init__(self):
         q = self.quadrature
         if not isinstance(q, int) or isinstance(q, bool) or not 1 <= q <= 8:
             raise VlmfitError(f"shading model: quadrature must be an integer in 1..8, got {q!r}")
-        h = self.phase1_spacing
-        if h is not None and not (isinstance(h, (int, float)) and not isinstance(h, bool)
-                                  and math.isfinite(h) and h > 0):
-            raise VlmfitError(f"shading model: phase1_spacing must be None or a positive "
-                              f"number of metres, got {h!r}")
+        for what in ("phase1_spacing", "occlusion_spacing"):
+            h = getattr(self, what)
+            if h is not None and not (isinstance(h, (int, float)) and not isinstance(h, bool)
+                                      and math.isfinite(h) and h > 0):
+                raise VlmfitError(f"shading model: {what} must be None or a positive "
+                                  f"number of metres, got {h!r}")
+        if self.occlusion_weighting not in WEIGHTINGS:
+            raise VlmfitError(f"shading model: occlusion_weighting must be one of "
+                              f"{', '.join(WEIGHTINGS)}, got {self.occlusion_weighting!r}")
         if self.exclusion not in EXCLUSIONS:
             raise VlmfitError(f"shading model: exclusion must be one of "
                               f"{', '.join(EXCLUSIONS)}, got {self.exclusion!r}")
@@ -72,6 +96,27 @@ class ShadingModel:
             return None
         return face_orders(np.asarray(triangles), float(self.phase1_spacing),
                            self.quadrature, MAX_PHASE1_ORDER)
+
+    def occlusion_orders(self, triangles):
+        """`None` (every face uses `quadrature`) or `(T,)` int occlusion lattice orders of
+        the faces `triangles (T, 3, 3)` under `occlusion_spacing`."""
+        if self.occlusion_spacing is None:
+            return None
+        return face_orders(np.asarray(triangles), float(self.occlusion_spacing),
+                           self.quadrature, MAX_OCCLUSION_ORDER)
+
+    @property
+    def large_face_occlusion(self) -> bool:
+        """Whether the indirect shadows use an option the GL renderer does not have
+        (`occlusion_spacing` or form-factor weighting)."""
+        return self.indirect_shadows and (self.occlusion_spacing is not None
+                                          or self.occlusion_weighting != "uniform")
+
+    def occlusion_kwargs(self, triangles) -> dict:
+        """Keyword arguments of :func:`vlmfit.vlm_occlusion` / `vlm_occlusion_pairs` for
+        this model's samples on `triangles (T, 3, 3)`."""
+        return {"quadrature": self.quadrature, "orders": self.occlusion_orders(triangles),
+                "weighting": self.occlusion_weighting}
 
     @property
     def name(self) -> str:
@@ -85,12 +130,18 @@ class ShadingModel:
                 + (", indirect shadows" if self.indirect_shadows else "")
                 + (f", phase-1 spacing {self.phase1_spacing:g} m"
                    if self.phase1_spacing is not None else "")
-                + (f", exclusion by {self.exclusion}" if self.exclusion != "id" else ""))
+                + (f", exclusion by {self.exclusion}" if self.exclusion != "id" else "")
+                + (f", occlusion spacing {self.occlusion_spacing:g} m"
+                   if self.occlusion_spacing is not None else "")
+                + (f", {self.occlusion_weighting} occlusion weights"
+                   if self.occlusion_weighting != "uniform" else ""))
 
     def to_dict(self) -> dict:
         return {"name": self.name, "quadrature": self.quadrature,
                 "indirect_shadows": self.indirect_shadows,
-                "phase1_spacing": self.phase1_spacing, "exclusion": self.exclusion}
+                "phase1_spacing": self.phase1_spacing, "exclusion": self.exclusion,
+                "occlusion_spacing": self.occlusion_spacing,
+                "occlusion_weighting": self.occlusion_weighting}
 
 
 SEED_MODEL = ShadingModel()

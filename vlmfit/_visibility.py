@@ -12,6 +12,14 @@ VLM light passes through walls): the fraction of a face's surface points that a
 receiver sees, which phase 2 multiplies into the form factor. It casts N x T x S rays;
 :func:`vlm_occlusion_pairs` casts them only for given pairs (a grid's candidate lists:
 N x K x S), which is what scales to real scenes.
+
+For faces metres across (a 2,000-face VLM of a level), one ray or a fixed lattice per face
+is a coarse estimate of how much of the face a receiver sees; both functions take
+`orders (T,)`, a lattice order per face (samples that grow with the face,
+:meth:`vlmfit.ShadingModel.occlusion_orders`), and `weighting="form_factor"`, which
+weights each sample by its point-to-point form-factor kernel `cos_r cos_e / r^2` as seen
+from the receiver (the part of a face near the receiver, and above its horizon, is the
+part that carries its light).
 """
 
 from __future__ import annotations
@@ -19,8 +27,10 @@ from __future__ import annotations
 import numpy as np
 
 from ._errors import VlmfitError
-from ._face_samples import SHADOW_EPS, ragged_surface_points, surface_points
+from ._face_samples import SHADOW_EPS, ragged_samples, ragged_surface_points, surface_points
 from ._lights import DirectionalLight
+
+WEIGHTINGS = ("uniform", "form_factor")
 
 
 def shadow_ray_visibility(caster, origins, lights, eps: float = SHADOW_EPS, dtype=np.float64):
@@ -86,7 +96,8 @@ def vlm_light_visibility(scene, vlm, lights, max_offset: float = 0.05,
 
 def vlm_occlusion(scene, vlm, points, normals, quadrature: int = 1,
                   max_offset: float = 0.05, eps: float = SHADOW_EPS,
-                  ray_budget: int = 1 << 22, progress=None) -> np.ndarray:
+                  ray_budget: int = 1 << 22, progress=None, orders=None,
+                  weighting: str = "uniform") -> np.ndarray:
     """Indirect shadows: `(N, T)` float32 in `[0, 1]`, the fraction of face `t`'s
     `quadrature^2` surface points (:func:`vlmfit._face_samples.surface_points`) that
     receiver `n` sees unoccluded.
@@ -95,7 +106,17 @@ def vlm_occlusion(scene, vlm, points, normals, quadrature: int = 1,
     stopped `eps` short of it. A receiver behind a face's plane gets 1 without a ray (the
     form factor that shading multiplies in is zero there). `points, normals (N, 3)`;
     memory is bounded by `ray_budget` rays at a time. `progress(done, total)`: an
-    optional callback in receivers, after each batch of about `ray_budget` rays."""
+    optional callback in receivers, after each batch of about `ray_budget` rays.
+
+    `orders (T,)` ints (a lattice order per face, e.g.
+    :meth:`vlmfit.ShadingModel.occlusion_orders`; `quadrature` is then ignored) and/or
+    `weighting="form_factor"` (each sample weighted by `cos_r cos_e / r^2`, see the module
+    docstring): the ragged estimator of :func:`vlm_occlusion_pairs` over every face."""
+    if orders is not None or weighting != "uniform":
+        t_faces = vlm.num_faces
+        faces = np.broadcast_to(np.arange(t_faces), (len(np.asarray(points)), t_faces))
+        return vlm_occlusion_pairs(scene, vlm, points, normals, faces, quadrature, max_offset,
+                                   eps, ray_budget, progress, orders, weighting)
     p = np.asarray(points, np.float64) + eps * np.asarray(normals, np.float64)
     q = surface_points(scene, vlm, quadrature, max_offset, eps)  # (T, S, 3)
     t_faces, s = q.shape[:2]
@@ -126,7 +147,8 @@ def vlm_occlusion(scene, vlm, points, normals, quadrature: int = 1,
 
 def vlm_occlusion_pairs(scene, vlm, points, normals, faces, quadrature: int = 1,
                         max_offset: float = 0.05, eps: float = SHADOW_EPS,
-                        ray_budget: int = 1 << 22, progress=None) -> np.ndarray:
+                        ray_budget: int = 1 << 22, progress=None, orders=None,
+                        weighting: str = "uniform") -> np.ndarray:
     """Indirect shadows for chosen pairs only: `(N, K)` float32 in `[0, 1]`, the fraction
     of face `faces[n, k]`'s `quadrature^2` surface points that receiver `n` sees.
 
@@ -134,12 +156,26 @@ def vlm_occlusion_pairs(scene, vlm, points, normals, faces, quadrature: int = 1,
     (`grid.query(points)`); entries outside `[0, T)` (the grid's sentinel `T`) get 0
     without a ray. Rays as :func:`vlm_occlusion` (N x K x S of them, not N x T x S); a
     receiver behind a face's plane gets 1 without a ray. `progress(done, total)`: an
-    optional callback in receivers, after each batch of about `ray_budget` rays."""
+    optional callback in receivers, after each batch of about `ray_budget` rays.
+
+    `orders (T,)`: a lattice order per face instead of `quadrature` (then pair `(n, k)`
+    casts `orders[faces[n, k]]^2` rays); `weighting`: `"uniform"` (every sample counts
+    the same) or `"form_factor"` (sample `s` counts `max(0, cos_r) max(0, cos_e) / r^2`
+    from the receiver; a pair whose samples all weigh 0 gets 1, its form factor being 0)."""
     p = np.asarray(points, np.float64) + eps * np.asarray(normals, np.float64)
     faces = np.asarray(faces)
     if faces.ndim != 2 or faces.shape[0] != p.shape[0]:
         raise VlmfitError(f"vlm_occlusion_pairs: faces must be (N, K) with N = {p.shape[0]} "
                           f"receivers, got shape {faces.shape}")
+    if weighting not in WEIGHTINGS:
+        raise VlmfitError(f"occlusion weighting must be one of {', '.join(WEIGHTINGS)}, "
+                          f"got {weighting!r}")
+    if orders is not None or weighting != "uniform":
+        if orders is None:
+            orders = np.full(vlm.num_faces, quadrature, np.int64)
+        return _ragged_pairs(scene, vlm, p, np.asarray(normals, np.float64), faces,
+                             np.asarray(orders, np.int64), weighting == "form_factor",
+                             max_offset, eps, ray_budget, progress)
     q = surface_points(scene, vlm, quadrature, max_offset, eps)  # (T, S, 3)
     t_faces, s = q.shape[:2]
     n_faces = np.asarray(vlm.normals, np.float64)
@@ -169,3 +205,74 @@ def vlm_occlusion_pairs(scene, vlm, points, normals, faces, quadrature: int = 1,
         if progress is not None:
             progress(min(base + rows, p.shape[0]), p.shape[0])
     return out
+
+
+def _ragged_pairs(scene, vlm, p, rn, faces, orders, weighted, max_offset, eps, ray_budget,
+                  progress):
+    """:func:`vlm_occlusion_pairs` with a lattice order per face (`orders (T,)`) and
+    optional form-factor weights; `p (N, 3)` are the lifted receivers, `rn (N, 3)` their
+    normals."""
+    t_faces = vlm.num_faces
+    if orders.shape != (t_faces,) or np.any(orders < 1):
+        raise VlmfitError(f"occlusion orders must be {t_faces} integers >= 1, got shape "
+                          f"{orders.shape}")
+    valid = (faces >= 0) & (faces < t_faces)
+    out = np.where(valid, 1.0, 0.0).astype(np.float32)
+    if p.shape[0] == 0 or t_faces == 0 or faces.shape[1] == 0:
+        return out
+    face_of, _ = ragged_samples(orders)  # samples contiguous per face, in face order
+    q = ragged_surface_points(scene, vlm, orders, max_offset, eps)  # (S_total, 3)
+    count = np.bincount(face_of, minlength=t_faces)
+    first = np.concatenate([[0], np.cumsum(count)[:-1]])
+    n_faces = np.asarray(vlm.normals, np.float64)
+    fs = np.where(valid, faces, 0)
+    per_row = np.where(valid, count[fs], 0).sum(1)  # rays per receiver (at most)
+    base = 0
+    while base < p.shape[0]:
+        stop = base + 1  # rows until about ray_budget rays
+        stop = max(stop, int(np.searchsorted(np.cumsum(per_row[base:]), ray_budget)) + base)
+        stop = min(stop, p.shape[0])
+        _ragged_rows(scene, p, rn, fs, valid, count, first, q, n_faces, weighted, eps,
+                     base, stop, out)
+        base = stop
+        if progress is not None:
+            progress(base, p.shape[0])
+    return out
+
+
+def _ragged_rows(scene, p, rn, fs, valid, count, first, q, n_faces, weighted, eps, a, b, out):
+    """Fill `out[a:b]` (see :func:`_ragged_pairs`): one ray per sample of each valid pair
+    on the face's emitting side (a sample the receiver is behind counts as seen, as in
+    :func:`vlm_occlusion`)."""
+    f = fs[a:b]
+    row = np.broadcast_to(np.arange(a, b)[:, None], f.shape)
+    pair = np.flatnonzero(valid[a:b].ravel())
+    pr, pf = row.ravel()[pair], f.ravel()[pair]  # (P,) valid pairs
+    reps = count[pf]
+    if reps.sum() == 0:
+        return
+    ray_pair = np.repeat(np.arange(len(pf)), reps)
+    within = np.arange(reps.sum()) - np.repeat(np.cumsum(reps) - reps, reps)
+    samp = first[pf][ray_pair] + within
+    o = p[pr][ray_pair]
+    d = q[samp] - o
+    nf = n_faces[pf][ray_pair]
+    front = np.einsum("sj,sj->s", d, nf) < 0
+    dist = np.linalg.norm(d, axis=1)
+    u = d / np.maximum(dist, 1e-30)[:, None]
+    vis = np.ones(len(samp), bool)
+    if front.any():
+        vis[front] = ~scene.ray_caster.occluded(o[front], u[front],
+                                                np.maximum(dist[front] - eps, 0.0))
+    if weighted:
+        cos_r = np.maximum(np.einsum("sj,sj->s", u, rn[pr][ray_pair]), 0.0)
+        cos_e = np.maximum(-np.einsum("sj,sj->s", u, nf), 0.0)
+        w = cos_r * cos_e / np.maximum(dist, 1e-6) ** 2
+    else:
+        w = np.ones(len(samp))
+    num = np.bincount(ray_pair, w * vis, minlength=len(pf))
+    den = np.bincount(ray_pair, w, minlength=len(pf))
+    frac = np.where(den > 0, num / np.where(den > 0, den, 1.0), 1.0)
+    blk = out[a:b].reshape(-1)
+    blk[pair] = frac.astype(np.float32)
+    out[a:b] = blk.reshape(f.shape)
