@@ -13,7 +13,8 @@ held-out view with one choice of the model changed, against a one-bounce referen
   form-factor kernel `cos cos / r^2` from the receiver (`occlusion_weighting`);
 - self-exclusion by object id (merged faces exclude nothing) or by visibility;
 - the phase-1 spacing (centroid, 0.5 m, 0.25 m);
-- the offset of the VLM behind the surface (generation's `offset`).
+- the offset of the VLM behind the surface (generation's `offset`);
+- a slack: occlusion rays that stop short of the face (`occlusion_slack`).
 
 Every `--stride`-th pixel of the view (rows and columns; 1 = every pixel) is a receiver;
 occlusion is exact per pair (every face of the VLM, every sample: no grid, no sampling of
@@ -28,7 +29,7 @@ Views: Sponza trains on `experiments/views/sponza_train.json` and is judged on
 table per case on stdout, written atomically.
 
     python -m experiments.large_face_terms [--scenes sponza sibenik] [--budgets 2000 500]
-        [--size 96 54] [--spp 1024] [--stride 2] [--rows all|core]
+        [--size 96 54] [--spp 1024] [--stride 2] [--rows all|core] [--only WORD ...]
         [--out out/large_face_terms]
 """
 
@@ -75,7 +76,7 @@ def scene_views(key, width, height):
 
 
 # (term, phase-1 spacing or None (centroid) or ("q", m), exclusion, occlusion or None)
-# occlusion: (quadrature, spacing or None, weighting)
+# occlusion: (quadrature, spacing or None, weighting[, slack])
 REAL = 0.5
 CORE_ROWS = [
     ("seed model", None, "id", None),
@@ -98,6 +99,11 @@ MORE_ROWS = [
      (1, 0.5, "form_factor")),
     ("phase 1 0.5 m, id exclusion, no occlusion", REAL, "id", None),
     ("phase 1 0.5 m, visibility exclusion, no occlusion", REAL, "visibility", None),
+    ("real, 1 ray per pair, slack 0.25 m", REAL, "visibility", (1, None, "uniform", 0.25)),
+    ("real, 1 ray per pair, slack 0.5 m", REAL, "visibility", (1, None, "uniform", 0.5)),
+    ("real, 1 ray per pair, slack 1 m", REAL, "visibility", (1, None, "uniform", 1.0)),
+    ("real, occlusion lattice 1 m ff, slack 0.5 m", REAL, "visibility",
+     (1, 1.0, "form_factor", 0.5)),
 ]
 OFFSETS = (0.002, 0.05)  # generation's offset (default 0.01), with the best occlusion row
 OFFSET_ROW = ("offset {:g} m: real, occlusion lattice 0.5 m ff", REAL, "visibility",
@@ -148,9 +154,10 @@ class Case:
         if occ is None:
             return None, 0.0, 0
         if occ not in self._occ:
-            q, h, weighting = occ
+            q, h, weighting, *slack = occ
             model = vlmfit.ShadingModel(quadrature=q, indirect_shadows=True,
-                                        occlusion_spacing=h, occlusion_weighting=weighting)
+                                        occlusion_spacing=h, occlusion_weighting=weighting,
+                                        occlusion_slack=slack[0] if slack else 0.0)
             kw = model.occlusion_kwargs(self.vlm.triangles)
             per_face = (np.full(self.vlm.num_faces, q * q) if kw["orders"] is None
                         else kw["orders"] ** 2)
@@ -198,6 +205,7 @@ def main(argv=None):
     ap.add_argument("--spp", type=int, default=1024)
     ap.add_argument("--stride", type=int, default=2, help="score every N-th pixel")
     ap.add_argument("--rows", choices=["all", "core"], default="all")
+    ap.add_argument("--only", nargs="+", help="only the rows whose term contains one of these")
     ap.add_argument("--out", default="out/large_face_terms")
     args = ap.parse_args(argv)
 
@@ -225,11 +233,13 @@ def main(argv=None):
             log(f"{key} {budget}: {vlm.num_faces} faces, {int(np.sum(vlm.ids == -1))} merged, "
                 f"longest edge median {np.median(edge):.2f} m, max {edge.max():.1f} m")
             spec = CORE_ROWS + (MORE_ROWS if args.rows == "all" else [])
+            if args.only:
+                spec = [r for r in spec if any(w in r[0] for w in args.only)]
             for k, (ref, noise) in enumerate(refs):
                 case = Case(scene, vlm, held[k], ref, args.stride)
                 records += run_case(key, budget, 0.01, k, case, spec, noise, args.stride)
                 del case
-                if args.rows == "all" and b_i == 0 and k == 0:
+                if args.rows == "all" and b_i == 0 and k == 0 and not args.only:
                     for off in OFFSETS:
                         v2 = optim.generate_vlm(scene, train, budget, offset=off)
                         c2 = Case(scene, v2, held[k], ref, args.stride)

@@ -78,6 +78,21 @@ def test_one_ray_says_all_or_nothing_grown_samples_say_the_fraction(half_hidden)
         np.testing.assert_allclose(pairs[0], [got[1], 0.0, got[0]], atol=1e-6)
 
 
+def test_slack_ignores_geometry_near_the_face(half_hidden):
+    """Rays stop `slack` short of the face: the blocker 1 m in front of the face shadows
+    it with a slack of 0.5 m, not with 1.2 m (the rays then end before reaching it)."""
+    scene, vlm = half_hidden
+    one = vlmfit.vlm_occlusion(scene, vlm, RECEIVER, UP_Z)[0]
+    np.testing.assert_array_equal(vlmfit.vlm_occlusion(scene, vlm, RECEIVER, UP_Z,
+                                                       slack=0.5)[0], one)
+    np.testing.assert_array_equal(vlmfit.vlm_occlusion(scene, vlm, RECEIVER, UP_Z,
+                                                       slack=1.2)[0], [1.0, 1.0])
+    with pytest.raises(VlmfitError, match="slack"):
+        vlmfit.vlm_occlusion(scene, vlm, RECEIVER, UP_Z, slack=-1.0)
+    with pytest.raises(VlmfitError, match="occlusion_slack"):
+        vlmfit.ShadingModel(occlusion_slack=float("nan"))
+
+
 def test_form_factor_weights_ignore_the_part_below_the_receivers_horizon():
     """A VLM wall reaching 2 m below a floor: a floor receiver's rays to the samples
     under the floor are blocked by the floor itself, though the clipped form factor has
@@ -120,7 +135,7 @@ def test_options_are_validated_and_default_models_unchanged():
         vlmfit.ShadingModel(occlusion_weighting="solid")
     for m in (vlmfit.SEED_MODEL, vlmfit.SHADOWED_MODEL, vlmfit.REAL_SCENE_MODEL):
         kw = m.occlusion_kwargs(np.zeros((1, 3, 3)))
-        assert kw["orders"] is None and kw["weighting"] == "uniform"
+        assert kw["orders"] is None and kw["weighting"] == "uniform" and kw["slack"] == 0
         assert not m.large_face_occlusion
     big = vlmfit.ShadingModel(indirect_shadows=True, occlusion_spacing=1.0)
     assert big.large_face_occlusion and "occlusion spacing 1 m" in big.name

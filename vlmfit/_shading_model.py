@@ -34,7 +34,10 @@ face that a wall hides in part:
 - `occlusion_weighting`: `"uniform"` (the visible fraction of the face's samples) or
   `"form_factor"` (each sample weighted by its point-to-point form-factor kernel
   `cos_r cos_e / r^2` from the receiver, so the part of the face near the receiver and
-  above its horizon counts most, as it does in the form factor it multiplies).
+  above its horizon counts most, as it does in the form factor it multiplies);
+- `occlusion_slack` (metres): each occlusion ray stops that far short of its sample, so
+  the real geometry that a simplified face cuts through or floats in front of (a
+  decimated column's chord lies inside the column) does not shadow the face.
 
 Both are fixed inputs of a fit like the other shadow rays; the GL renderer has neither
 and refuses a model that sets them.
@@ -63,7 +66,8 @@ class ShadingModel:
     scene (receiver to face samples); `phase1_spacing`: `None` or metres between phase-1
     samples (the order then grows with the face); `exclusion`: `"id"` or
     `"visibility"`; `occlusion_spacing`: `None` or metres between occlusion samples;
-    `occlusion_weighting`: `"uniform"` or `"form_factor"` (see the module docstring)."""
+    `occlusion_weighting`: `"uniform"` or `"form_factor"`; `occlusion_slack`: metres >= 0
+    (see the module docstring)."""
 
     quadrature: int = 1
     indirect_shadows: bool = False
@@ -71,6 +75,7 @@ class ShadingModel:
     exclusion: str = "id"
     occlusion_spacing: float | None = None
     occlusion_weighting: str = "uniform"
+    occlusion_slack: float = 0.0
 
     def __post_init__(self):
         q = self.quadrature
@@ -82,6 +87,11 @@ class ShadingModel:
                                       and math.isfinite(h) and h > 0):
                 raise VlmfitError(f"shading model: {what} must be None or a positive "
                                   f"number of metres, got {h!r}")
+        sl = self.occlusion_slack
+        if not (isinstance(sl, (int, float)) and not isinstance(sl, bool) and math.isfinite(sl)
+                and sl >= 0):
+            raise VlmfitError(f"shading model: occlusion_slack must be a number of metres "
+                              f">= 0, got {sl!r}")
         if self.occlusion_weighting not in WEIGHTINGS:
             raise VlmfitError(f"shading model: occlusion_weighting must be one of "
                               f"{', '.join(WEIGHTINGS)}, got {self.occlusion_weighting!r}")
@@ -108,15 +118,16 @@ class ShadingModel:
     @property
     def large_face_occlusion(self) -> bool:
         """Whether the indirect shadows use an option the GL renderer does not have
-        (`occlusion_spacing` or form-factor weighting)."""
+        (`occlusion_spacing`, form-factor weighting or a slack)."""
         return self.indirect_shadows and (self.occlusion_spacing is not None
-                                          or self.occlusion_weighting != "uniform")
+                                          or self.occlusion_weighting != "uniform"
+                                          or self.occlusion_slack > 0)
 
     def occlusion_kwargs(self, triangles) -> dict:
         """Keyword arguments of :func:`vlmfit.vlm_occlusion` / `vlm_occlusion_pairs` for
         this model's samples on `triangles (T, 3, 3)`."""
         return {"quadrature": self.quadrature, "orders": self.occlusion_orders(triangles),
-                "weighting": self.occlusion_weighting}
+                "weighting": self.occlusion_weighting, "slack": self.occlusion_slack}
 
     @property
     def name(self) -> str:
@@ -134,14 +145,17 @@ class ShadingModel:
                 + (f", occlusion spacing {self.occlusion_spacing:g} m"
                    if self.occlusion_spacing is not None else "")
                 + (f", {self.occlusion_weighting} occlusion weights"
-                   if self.occlusion_weighting != "uniform" else ""))
+                   if self.occlusion_weighting != "uniform" else "")
+                + (f", occlusion slack {self.occlusion_slack:g} m"
+                   if self.occlusion_slack > 0 else ""))
 
     def to_dict(self) -> dict:
         return {"name": self.name, "quadrature": self.quadrature,
                 "indirect_shadows": self.indirect_shadows,
                 "phase1_spacing": self.phase1_spacing, "exclusion": self.exclusion,
                 "occlusion_spacing": self.occlusion_spacing,
-                "occlusion_weighting": self.occlusion_weighting}
+                "occlusion_weighting": self.occlusion_weighting,
+                "occlusion_slack": self.occlusion_slack}
 
 
 SEED_MODEL = ShadingModel()

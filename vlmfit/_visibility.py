@@ -97,7 +97,7 @@ def vlm_light_visibility(scene, vlm, lights, max_offset: float = 0.05,
 def vlm_occlusion(scene, vlm, points, normals, quadrature: int = 1,
                   max_offset: float = 0.05, eps: float = SHADOW_EPS,
                   ray_budget: int = 1 << 22, progress=None, orders=None,
-                  weighting: str = "uniform") -> np.ndarray:
+                  weighting: str = "uniform", slack: float = 0.0) -> np.ndarray:
     """Indirect shadows: `(N, T)` float32 in `[0, 1]`, the fraction of face `t`'s
     `quadrature^2` surface points (:func:`vlmfit._face_samples.surface_points`) that
     receiver `n` sees unoccluded.
@@ -111,12 +111,13 @@ def vlm_occlusion(scene, vlm, points, normals, quadrature: int = 1,
     `orders (T,)` ints (a lattice order per face, e.g.
     :meth:`vlmfit.ShadingModel.occlusion_orders`; `quadrature` is then ignored) and/or
     `weighting="form_factor"` (each sample weighted by `cos_r cos_e / r^2`, see the module
-    docstring): the ragged estimator of :func:`vlm_occlusion_pairs` over every face."""
-    if orders is not None or weighting != "uniform":
+    docstring), `slack` (metres): the ragged estimator of :func:`vlm_occlusion_pairs`
+    over every face."""
+    if orders is not None or weighting != "uniform" or slack:
         t_faces = vlm.num_faces
         faces = np.broadcast_to(np.arange(t_faces), (len(np.asarray(points)), t_faces))
         return vlm_occlusion_pairs(scene, vlm, points, normals, faces, quadrature, max_offset,
-                                   eps, ray_budget, progress, orders, weighting)
+                                   eps, ray_budget, progress, orders, weighting, slack)
     p = np.asarray(points, np.float64) + eps * np.asarray(normals, np.float64)
     q = surface_points(scene, vlm, quadrature, max_offset, eps)  # (T, S, 3)
     t_faces, s = q.shape[:2]
@@ -148,7 +149,7 @@ def vlm_occlusion(scene, vlm, points, normals, quadrature: int = 1,
 def vlm_occlusion_pairs(scene, vlm, points, normals, faces, quadrature: int = 1,
                         max_offset: float = 0.05, eps: float = SHADOW_EPS,
                         ray_budget: int = 1 << 22, progress=None, orders=None,
-                        weighting: str = "uniform") -> np.ndarray:
+                        weighting: str = "uniform", slack: float = 0.0) -> np.ndarray:
     """Indirect shadows for chosen pairs only: `(N, K)` float32 in `[0, 1]`, the fraction
     of face `faces[n, k]`'s `quadrature^2` surface points that receiver `n` sees.
 
@@ -161,7 +162,10 @@ def vlm_occlusion_pairs(scene, vlm, points, normals, faces, quadrature: int = 1,
     `orders (T,)`: a lattice order per face instead of `quadrature` (then pair `(n, k)`
     casts `orders[faces[n, k]]^2` rays); `weighting`: `"uniform"` (every sample counts
     the same) or `"form_factor"` (sample `s` counts `max(0, cos_r) max(0, cos_e) / r^2`
-    from the receiver; a pair whose samples all weigh 0 gets 1, its form factor being 0)."""
+    from the receiver; a pair whose samples all weigh 0 gets 1, its form factor being 0);
+    `slack` (metres, >= 0): each ray stops that much short of its sample, so geometry
+    within `slack` of a face (the real surface that a simplified face cuts through or
+    floats in front of) does not shadow it."""
     p = np.asarray(points, np.float64) + eps * np.asarray(normals, np.float64)
     faces = np.asarray(faces)
     if faces.ndim != 2 or faces.shape[0] != p.shape[0]:
@@ -170,12 +174,15 @@ def vlm_occlusion_pairs(scene, vlm, points, normals, faces, quadrature: int = 1,
     if weighting not in WEIGHTINGS:
         raise VlmfitError(f"occlusion weighting must be one of {', '.join(WEIGHTINGS)}, "
                           f"got {weighting!r}")
-    if orders is not None or weighting != "uniform":
+    if not (np.isfinite(slack) and slack >= 0):
+        raise VlmfitError(f"occlusion slack must be a finite number of metres >= 0, got "
+                          f"{slack!r}")
+    if orders is not None or weighting != "uniform" or slack:
         if orders is None:
             orders = np.full(vlm.num_faces, quadrature, np.int64)
         return _ragged_pairs(scene, vlm, p, np.asarray(normals, np.float64), faces,
                              np.asarray(orders, np.int64), weighting == "form_factor",
-                             max_offset, eps, ray_budget, progress)
+                             max_offset, eps, eps + float(slack), ray_budget, progress)
     q = surface_points(scene, vlm, quadrature, max_offset, eps)  # (T, S, 3)
     t_faces, s = q.shape[:2]
     n_faces = np.asarray(vlm.normals, np.float64)
@@ -207,11 +214,11 @@ def vlm_occlusion_pairs(scene, vlm, points, normals, faces, quadrature: int = 1,
     return out
 
 
-def _ragged_pairs(scene, vlm, p, rn, faces, orders, weighted, max_offset, eps, ray_budget,
-                  progress):
+def _ragged_pairs(scene, vlm, p, rn, faces, orders, weighted, max_offset, eps, stop,
+                  ray_budget, progress):
     """:func:`vlm_occlusion_pairs` with a lattice order per face (`orders (T,)`) and
     optional form-factor weights; `p (N, 3)` are the lifted receivers, `rn (N, 3)` their
-    normals."""
+    normals; rays stop `stop` metres short of their samples."""
     t_faces = vlm.num_faces
     if orders.shape != (t_faces,) or np.any(orders < 1):
         raise VlmfitError(f"occlusion orders must be {t_faces} integers >= 1, got shape "
@@ -229,18 +236,19 @@ def _ragged_pairs(scene, vlm, p, rn, faces, orders, weighted, max_offset, eps, r
     per_row = np.where(valid, count[fs], 0).sum(1)  # rays per receiver (at most)
     base = 0
     while base < p.shape[0]:
-        stop = base + 1  # rows until about ray_budget rays
-        stop = max(stop, int(np.searchsorted(np.cumsum(per_row[base:]), ray_budget)) + base)
-        stop = min(stop, p.shape[0])
-        _ragged_rows(scene, p, rn, fs, valid, count, first, q, n_faces, weighted, eps,
-                     base, stop, out)
-        base = stop
+        # rows until about ray_budget rays
+        end = max(base + 1, int(np.searchsorted(np.cumsum(per_row[base:]), ray_budget)) + base)
+        end = min(end, p.shape[0])
+        _ragged_rows(scene, p, rn, fs, valid, count, first, q, n_faces, weighted, stop,
+                     base, end, out)
+        base = end
         if progress is not None:
             progress(base, p.shape[0])
     return out
 
 
-def _ragged_rows(scene, p, rn, fs, valid, count, first, q, n_faces, weighted, eps, a, b, out):
+def _ragged_rows(scene, p, rn, fs, valid, count, first, q, n_faces, weighted, stop, a, b,
+                 out):
     """Fill `out[a:b]` (see :func:`_ragged_pairs`): one ray per sample of each valid pair
     on the face's emitting side (a sample the receiver is behind counts as seen, as in
     :func:`vlm_occlusion`)."""
@@ -263,7 +271,7 @@ def _ragged_rows(scene, p, rn, fs, valid, count, first, q, n_faces, weighted, ep
     vis = np.ones(len(samp), bool)
     if front.any():
         vis[front] = ~scene.ray_caster.occluded(o[front], u[front],
-                                                np.maximum(dist[front] - eps, 0.0))
+                                                np.maximum(dist[front] - stop, 0.0))
     if weighted:
         cos_r = np.maximum(np.einsum("sj,sj->s", u, rn[pr][ray_pair]), 0.0)
         cos_e = np.maximum(-np.einsum("sj,sj->s", u, nf), 0.0)
