@@ -45,6 +45,12 @@ def rows():
         "seed, ridge 0.1": ("seed", {"priors": optim.Priors(ridge=0.1)}),
         "seed, colours only": ("seed", {"positions": "frozen"}),
         "seed, no fit (colour stage only)": ("seed", {"max_steps": 0}),
+        "seed, ridge towards gain x albedo": ("seed", {"priors": optim.Priors(ridge_gain=True)}),
+        "real, ridge towards gain x albedo": ("real", {"priors": optim.Priors(ridge_gain=True)}),
+        "real, ridge 1 towards gain x albedo": ("real", {"priors": optim.Priors(
+            ridge=1.0, ridge_gain=True)}),
+        "real, colours only, ridge towards gain x albedo": (
+            "real", {"priors": optim.Priors(ridge_gain=True), "positions": "frozen"}),
     }
 
 

@@ -57,6 +57,19 @@ def solve_bounded(m, rhs, max_color: float = np.inf, tol: float = 1e-10):
                       tol=tol, max_iter=200)
 
 
+def start_gain(a, b, c0, free) -> float:
+    """The least-squares scale `g >= 0` of the free faces' start colours: `argmin_g
+    |A (g c0_free + c0_fixed) - b|^2` over all channels (`a (N, 3, T)`, `b (N, 3)`, `c0
+    (T, 3)`, `free (T,)` bool; 1 where the start predicts nothing)."""
+    a = np.asarray(a, np.float64)
+    pf = np.einsum("nct,tc->nc", a[:, :, free], c0[free])
+    px = np.einsum("nct,tc->nc", a[:, :, ~free], c0[~free])
+    den = float(np.sum(pf * pf))
+    if not den > 0:
+        return 1.0
+    return max(float(np.sum(pf * (np.asarray(b, np.float64) - px))) / den, 0.0)
+
+
 def fit_colors_linear(problem, params, ridge: float | None = None, max_color: float = np.inf):
     """Best non-negative colours for the current geometry (and visibility).
 
@@ -83,6 +96,11 @@ def fit_colors_linear(problem, params, ridge: float | None = None, max_color: fl
     a, b = problem.color_design(params)  # (n, 3, T), (n, 3)
     c0 = np.asarray(param.start.colors, np.float64)
     free = np.asarray(param._face_free)
+    gain = None
+    if problem.priors.ridge_gain and ridge > 0:
+        gain = start_gain(a, b, c0, free)
+        c0 = np.where(free[:, None], gain * c0, c0)
+        problem.ridge_anchor = jnp.asarray(c0, jnp.float32)
     cur = np.asarray(param.face_colors(params), np.float64)
     pairs = np.asarray(problem._pairs)
     out = cur.copy()
@@ -95,4 +113,4 @@ def fit_colors_linear(problem, params, ridge: float | None = None, max_color: fl
     new = dict(params)
     new["colors"] = jnp.asarray(np.asarray(inverse_softplus(out)))
     method = "bvls" if free.sum() <= BVLS_MAX_FACES else "trf-lsmr"
-    return new, {"status": status, "method": method}
+    return new, {"status": status, "method": method, "gain": gain}

@@ -7,7 +7,8 @@ the penalty a least-squares solver minimises).
 - :func:`area_residuals`: no collapse: `relu(1 - area / start_area)`.
 - :func:`normal_residuals`: no flipping: `1 - n . n_start` (0 unchanged, 2 flipped).
 - :func:`smoothness_residuals`: colours of edge-neighbouring faces of one object close.
-- :func:`ridge_residuals`: colours close to the start colours.
+- :func:`ridge_residuals`: colours close to the start colours (or to a multiple of them,
+  `Priors.ridge_gain`).
 
 :func:`real_surface_planes` finds the planes from the start geometry by ray casting.
 """
@@ -25,7 +26,13 @@ BEHIND_LENGTH = 0.01  # metres: 1 cm in front of the surface is a residual of 1
 @dataclasses.dataclass(frozen=True)
 class Priors:
     """Prior weights (0 disables one) and the behind-surface `margin` in metres (a
-    positive margin asks the VLM to stay at least that far behind)."""
+    positive margin asks the VLM to stay at least that far behind). `ridge_gain`: the
+    ridge pulls the colours towards `g x` the start colours instead of the start colours,
+    `g` the least-squares scale of the start colours on the training data (found by the
+    exact colour stage, :func:`optim.fit_colors_linear`): a VLM whose faces are smaller
+    than the surfaces they stand for (faces clustered across objects cover about 80 % of
+    Sponza's visible area at 2,000 faces) keeps the start's colour ratios, not its
+    energy deficit."""
 
     behind: float = 1.0
     area: float = 0.05
@@ -33,6 +40,7 @@ class Priors:
     smooth: float = 0.0
     ridge: float = 1e-2
     margin: float = 0.0
+    ridge_gain: bool = False
 
 
 def real_surface_planes(scene, vlm, max_distance: float = 0.1):

@@ -203,7 +203,8 @@ class FitProblem:
         self._start_normals = jnp.asarray(start.normals)
         self._pairs = jnp.asarray(face_neighbours(np.asarray(start.faces),
                                                   np.asarray(start.ids)))
-        self._start_colors = jnp.asarray(start.colors)
+        # what the colour ridge pulls towards (optim.fit_colors_linear may rescale it)
+        self.ridge_anchor = jnp.asarray(start.colors)
         self.num_data = int(self.data.target.size)
         self.steps_since_grid = 0
         if not defer_fixed_inputs:
@@ -304,7 +305,7 @@ class FitProblem:
                              * smoothness_residuals(vlm.colors, self._pairs).ravel())
             if p.ridge > 0:
                 parts.append(np.sqrt(p.ridge)
-                             * ridge_residuals(vlm.colors, self._start_colors).ravel())
+                             * ridge_residuals(vlm.colors, self.ridge_anchor).ravel())
         if not parts:
             return jnp.zeros((0,), jnp.float32)
         return jnp.concatenate(parts)
