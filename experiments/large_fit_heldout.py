@@ -36,6 +36,9 @@ def rows():
                               exclusion="visibility", occlusion_spacing=1.0,
                               occlusion_weighting="form_factor")
     unocc = vlmfit.ShadingModel(phase1_spacing=0.5, exclusion="visibility")
+    slack = vlmfit.ShadingModel(quadrature=1, indirect_shadows=True, phase1_spacing=0.5,
+                                exclusion="visibility", occlusion_spacing=1.0,
+                                occlusion_weighting="form_factor", occlusion_slack=0.5)
     return {
         "seed": ("seed", {}),
         "real": ("real", {}),
@@ -49,6 +52,12 @@ def rows():
         "real, ridge towards gain x albedo": ("real", {"priors": optim.Priors(ridge_gain=True)}),
         "real, ridge 1 towards gain x albedo": ("real", {"priors": optim.Priors(
             ridge=1.0, ridge_gain=True)}),
+        "real, ridge 10 towards gain x albedo": ("real", {"priors": optim.Priors(
+            ridge=10.0, ridge_gain=True)}),
+        "real, ridge 100 towards gain x albedo": ("real", {"priors": optim.Priors(
+            ridge=100.0, ridge_gain=True)}),
+        "real, occlusion 1 m ff slack 0.5 m, ridge towards gain x albedo": (
+            slack, {"priors": optim.Priors(ridge_gain=True)}),
         "real, colours only, ridge towards gain x albedo": (
             "real", {"priors": optim.Priors(ridge_gain=True), "positions": "frozen"}),
     }
@@ -77,6 +86,8 @@ def main(argv=None):
     ap.add_argument("--rows", nargs="+", default=list(table), help=", ".join(table))
     ap.add_argument("--steps", type=int, default=100)
     ap.add_argument("--budget", type=int, default=2000)
+    ap.add_argument("--no-train-eval", action="store_true",
+                    help="skip scoring the training views (every pixel of 4 views)")
     ap.add_argument("--out", default="out/large_fit_heldout")
     args = ap.parse_args(argv)
 
@@ -97,8 +108,10 @@ def main(argv=None):
         res = optim.generate(scene, train, args.budget, targets=tr, heldout_views=held,
                              heldout_refs=hd, model=model, **kw)
         sec = time.perf_counter() - t0
-        tr_start, _ = optim.evaluate_vlm(scene, res.start, train, tr, model=model)
-        tr_fit, _ = optim.evaluate_vlm(scene, res.vlm, train, tr, model=model)
+        nan = [{"rel_l2": float("nan")}]
+        tr_start, tr_fit = (nan, nan) if args.no_train_eval else (
+            optim.evaluate_vlm(scene, res.start, train, tr, model=model)[0],
+            optim.evaluate_vlm(scene, res.vlm, train, tr, model=model)[0])
         rec = {"row": name, "model": vlmfit.shading_model(model).name,
                "heldout_start": res.heldout_start[0]["rel_l2"],
                "heldout_fit": res.heldout_fit[0]["rel_l2"],

@@ -213,7 +213,10 @@ def fit(problem, solver: str = "bfgs", max_steps: int = 100, tol: float = 1e-5, 
     if colors_linear and not losses:
         from ._colors import fit_colors_linear
 
-        y, _ = fit_colors_linear(problem, y)
+        y, info = fit_colors_linear(problem, y)
+        if info.get("gain") is not None:
+            log.info("colour stage: the ridge pulls towards %.3f x the start colours",
+                     info["gain"])
         y = _to_jax(y)
     first = float(problem.loss(y, problem.args))
     if not math.isfinite(first):

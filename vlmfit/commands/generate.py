@@ -7,12 +7,15 @@ from __future__ import annotations
 
 from ._common import add_scene_argument, ensure_dir, load_scene_arg, start_distributed
 
-# generate's default model on large scenes: at 2,000 faces on Sponza (4 training views,
-# colours and positions fitted, 100 L-BFGS steps) the seed's model was nearer the
-# held-out reference than the real-scene one (0.413 against 0.436) at half the step
-# cost, and the shadowed model's unfitted start was the farthest (0.49)
+# generate's defaults on large scenes (experiments/large_fit_heldout: Sponza, 2,000
+# faces, 4 training views, the held-out camera + light, colour stage): the real-scene
+# model with the colour ridge pulled towards the least-squares multiple of the albedo
+# (optim.Priors.ridge_gain) reached 0.387 where the seed model gave 0.403 and the real
+# model with the plain ridge 0.433; the generated faces cover ~80 % of the visible area,
+# so the albedo alone leaves the image too dark
 LARGE_SCENE_TRIANGLES = 10_000
-LARGE_SCENE_MODEL = "seed"
+LARGE_SCENE_MODEL = "real"
+LARGE_SCENE_RIDGE_GAIN = True
 
 
 def default_model(num_triangles: int) -> str:
@@ -20,7 +23,18 @@ def default_model(num_triangles: int) -> str:
     return LARGE_SCENE_MODEL if num_triangles > LARGE_SCENE_TRIANGLES else "shadowed"
 
 
-def model_by_scene_size(p):
+def large_scene_priors(args, scene, priors):
+    """`priors` with `ridge_gain` set where `generate` chose the large-scene model itself
+    (no `--model` on a scene of more than :data:`LARGE_SCENE_TRIANGLES` triangles)."""
+    import dataclasses
+
+    if getattr(args, "model_by_default", False) and \
+            scene.num_triangles > LARGE_SCENE_TRIANGLES:
+        return dataclasses.replace(priors, ridge_gain=LARGE_SCENE_RIDGE_GAIN)
+    return priors
+
+
+def model_by_scene_size(p, note: str = ""):
     """Make parser `p`'s `--model` default to :func:`default_model` of the scene (resolved
     by :func:`resolve_model` once the scene is loaded)."""
     p.set_defaults(model=None)
@@ -28,11 +42,12 @@ def model_by_scene_size(p):
         if action.dest == "model":
             action.help = (action.help.split(" (default")[0]
                            + f" (default: '{LARGE_SCENE_MODEL}' for scenes of more than "
-                             f"{LARGE_SCENE_TRIANGLES:,} triangles, else 'shadowed')")
+                             f"{LARGE_SCENE_TRIANGLES:,} triangles{note}, else 'shadowed')")
 
 
 def resolve_model(args, scene) -> None:
     """Set `args.model` to :func:`default_model` of `scene` where it was not given."""
+    args.model_by_default = args.model is None
     if args.model is None:
         args.model = default_model(scene.num_triangles)
 
@@ -62,12 +77,15 @@ def register(sub):
                         "larger of --spp and 1024)")
     p.add_argument("--offset", type=float, default=0.01, help="metres behind the surface")
     add_fit_options(p)
-    model_by_scene_size(p)
+    model_by_scene_size(p, ", and then the colour ridge pulls towards the least-squares "
+                           "multiple of the albedo")
     p.add_argument("--out", required=True, help="output folder")
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
+    import dataclasses
+
     start_distributed(args)  # before any JAX work (importing optim is some)
     import optim
     from vlmfit import load_views
@@ -79,6 +97,8 @@ def run(args) -> int:
     scene = load_scene_arg(args)
     resolve_model(args, scene)
     settings = fit_settings(args)
+    settings = dataclasses.replace(settings, priors=large_scene_priors(args, scene,
+                                                                       settings.priors))
     views = load_views(args.views)
     held = load_views(args.heldout) if args.heldout else []
     # before the references are rendered: no lights, a camera that sees nothing
