@@ -20,6 +20,19 @@ every row; a ray that hits face `f` brings back `f`'s cluster's mean radiance).
         [--size 96 54] [--budgets 250 500 1000 2000 4000 8000 16000 32000]
         [--out out/cluster_bound]
 
+With `--train-file T.json --views-file H.json` (one scene) the footprints are chosen
+from T's cameras and lights only and the bound is judged on each view of H (its camera
+and light, at `--size` unless `--native-size`); rows: today's generator footprints
+(per-object decimation, then clustering by position, normal and albedo; cells join the
+nearest decimated face of their object), the radiance-driven footprints of
+:func:`optim.radiance_footprints` and their variants (:data:`RULES`, `--rules`), and the
+dense rows. Cells of faces that no training camera sees and no training light reaches
+have no VLM face (they emit nothing). For example, the goal's held-out view:
+
+    python -m experiments.cluster_bound --scenes sponza \
+        --train-file experiments/views/sponza_train.json \
+        --views-file experiments/views/sponza_heldout.json --budgets 2000
+
 Writes `OUT/cluster_bound.csv` and `OUT/cluster_bound.png` (error against N per view),
 atomically, and prints the table.
 """
@@ -59,12 +72,16 @@ class ClusterTable:
     def __init__(self, cells: Phase1Table, face_of_cell, cell_area, albedo, labels):
         alb = np.asarray(albedo, np.float64)[face_of_cell]  # (C, 3)
         rad = alb * cells.e
-        n = int(labels.max()) + 1
-        w = np.bincount(labels, cell_area, n)
-        mean = np.stack([np.bincount(labels, cell_area * rad[:, c], n) for c in range(3)], 1)
+        # label -1: a cell that no VLM face stands for (emits nothing)
+        has = labels >= 0
+        lab = np.maximum(labels, 0)
+        n = int(lab.max()) + 1
+        w = np.bincount(lab, cell_area * has, n)
+        mean = np.stack([np.bincount(lab, cell_area * has * rad[:, c], n) for c in range(3)],
+                        1)
         mean /= np.maximum(w, 1e-30)[:, None]
         self.cells = cells
-        self.e = np.where(alb > 1e-6, mean[labels] / np.maximum(alb, 1e-6), 0.0)
+        self.e = np.where((alb > 1e-6) & has[:, None], mean[lab] / np.maximum(alb, 1e-6), 0.0)
         # cells with zero albedo in a channel cannot carry their cluster's light there
         self.lost = float((cell_area[:, None] * (alb <= 1e-6)).sum() / (3 * cell_area.sum()))
 
@@ -176,6 +193,154 @@ def run(key, view, spp, size, budgets):
     return out
 
 
+# footprint rules of :func:`optim.radiance_footprints` compared by :func:`run_files`:
+# name -> keyword arguments (`power`: the radiance is raised to it before clustering)
+RULES = {
+    "radiance rule (anticipated lights)": {},
+    "radiance rule, training lights only": {"anticipate": False},
+    "radiance rule, max over lights": {"combine": "max"},
+    "radiance rule, sqrt radiance": {"power": 0.5},
+    "radiance rule, geometry 0.1": {"geometry": 0.1},
+    "radiance rule, geometry 1": {"geometry": 1.0},
+    "radiance rule, midpoints weighted 0.25": {"midpoint_weight": 0.25},
+    "radiance rule, midpoints weighted 0.5": {"midpoint_weight": 0.5},
+    "radiance rule, geometry 0.1, midpoints 0.5": {"geometry": 0.1, "midpoint_weight": 0.5},
+    "radiance rule, geometry 0.03": {"geometry": 0.03},
+}
+
+
+def _resized(view, size):
+    import vlmfit
+
+    c = view.camera
+    if size is None:
+        return view
+    return vlmfit.View(vlmfit.Camera(c.eye, c.target, c.up, c.fov_y, *size), view.lights)
+
+
+def generator_labels(scene, train, budget, face_of_cell, cen):
+    """Today's generation footprints (:func:`optim.generate_vlm` before this rule:
+    per-object decimation of the visible faces, then clustering by position, normal and
+    albedo) as labels of the bound's cells: each cell of a visible face joins the
+    decimated face of its object whose centroid is nearest (decimation keeps no
+    correspondence); other cells get -1 (no VLM face)."""
+    from scipy.spatial import cKDTree
+
+    import optim
+    from optim._generate import decimate
+
+    keep = optim.visible_faces(scene, train)
+    tri, ids, alb = decimate(scene.triangles[keep].astype(np.float64), scene.ids[keep],
+                             scene.albedo[keep], budget)
+    if len(tri) > budget:
+        area, feat = optim.face_features(tri, alb)
+        lab = optim.cluster_faces(area, feat, budget)
+    else:
+        lab = np.arange(len(tri))
+    out = np.full(len(face_of_cell), -1, np.int64)
+    cell_obj = scene.ids[face_of_cell]
+    vis = keep[face_of_cell]
+    dcen = tri.mean(1)
+    for o in np.unique(ids):
+        mine = np.flatnonzero(ids == o)
+        sel = np.flatnonzero(vis & (cell_obj == o))
+        if len(sel):
+            _, j = cKDTree(dcen[mine]).query(cen[sel])
+            out[sel] = lab[mine[j]]
+    return out, len(np.unique(lab))
+
+
+def rule_labels(scene, train, budget, cells_table, **kw):
+    """:func:`optim.radiance_footprints` of the visible faces as labels of the bound's
+    cells (the same lattice cells: orders from the same spacing), -1 for cells of faces
+    that no training camera sees and no training light reaches."""
+    import optim
+
+    power = kw.pop("power", 1.0)
+    keep = optim.visible_faces(scene, train)
+    lights = tuple(lt for v in train for lt in v.lights)
+    vis = np.flatnonzero(keep)
+    if power != 1.0:
+        from optim import _cluster, _footprint
+
+        cells, parent = _footprint.footprint_cells(scene.triangles[vis], SPLIT)
+        alb = np.asarray(scene.albedo, np.float64)[vis][parent]
+        lts = _footprint.anticipated_lights(lights) if kw.get("anticipate", True) else lights
+        rad = _footprint.cell_radiance(scene, cells, alb, lts) ** power
+        area, feat = optim.face_features(cells, alb)
+        lab = _cluster.radiance_clusters(area, feat, rad, budget,
+                                         kw.get("geometry", _cluster.GEOMETRY_WEIGHT),
+                                         kw.get("combine", "sum"))
+    else:
+        _, parent, lab = optim.radiance_footprints(scene, scene.triangles[vis],
+                                                   scene.albedo[vis], lights, budget,
+                                                   SPLIT, **kw)
+    out = np.full(int((cells_table.sub ** 2).sum()), -1, np.int64)
+    # the cells of visible face vis[p] are contiguous, in lattice order, in both lists
+    start = cells_table.offset[vis][parent]
+    rank = np.arange(len(parent)) - np.searchsorted(parent, parent)
+    out[start + rank] = lab
+    return out
+
+
+def run_files(key, train, judged, spp, size, budgets, rules):
+    """The bound on each `judged` view (its own camera and light), footprints chosen from
+    the `train` views (their cameras' visibility and their lights only). Rows: today's
+    generator footprints, the `rules` (names of :data:`RULES`) and the dense rows."""
+    import vlmfit
+    from vlmfit import face_orders, render_gbuffer
+
+    folder, scale, _ = SCENES[key]
+    scene = vlmfit.load_scene(vlmfit.scene_path(*folder), scale=scale)
+    out = []
+    for vi, held in enumerate(judged):
+        held = _resized(held, size)
+        gb = render_gbuffer(scene, held.camera)
+        t0 = time.perf_counter()
+        fine = FaceSamples(scene, held.lights,
+                           face_orders(scene.triangles, EXACT_SPACING, 1, MAX_ORDER))
+        one = np.ones(scene.num_triangles, np.int64)
+        tables = {"exact": Phase1Table(fine, one)}
+        cells, face_of_cell, cell_area, cen = cell_units(
+            scene, fine, face_orders(scene.triangles, SPLIT, 1, MAX_ORDER))
+        tables["split"] = cells
+        log(f"{key} judged view {vi}: phase 1 and {len(cell_area)} cells in "
+            f"{time.perf_counter() - t0:.1f} s")
+        rows = {"reference": ("ref", False, None), "every face": ("exact", False, None),
+                f"every face split to {SPLIT:g} m": ("split", False, None)}
+        meta = {}
+        for n in budgets:
+            t0 = time.perf_counter()
+            lab, got = generator_labels(scene, train, n, face_of_cell, cen)
+            name = f"generator (decimate + cluster), {n} clusters"
+            tables[name] = ClusterTable(cells, face_of_cell, cell_area, scene.albedo, lab)
+            rows[name] = (name, False, None)
+            meta[name] = got
+            log(f"  {name}: {got} faces in {time.perf_counter() - t0:.1f} s")
+            for rname in rules:
+                t0 = time.perf_counter()
+                lab = rule_labels(scene, train, n, cells, **dict(RULES[rname]))
+                name = f"{rname}, {n} clusters"
+                tables[name] = ClusterTable(cells, face_of_cell, cell_area, scene.albedo, lab)
+                rows[name] = (name, False, None)
+                meta[name] = int(lab.max()) + 1
+                log(f"  {name}: {time.perf_counter() - t0:.1f} s")
+        imgs, noise, nrays = gather(scene, gb, held.lights, tables, rows, spp)
+        ref = imgs["reference"]
+        for name in rows:
+            if name == "reference":
+                continue
+            err, energy = metrics(imgs[name], ref)
+            fname, _, _ = name.rpartition(", ")
+            faces = meta.get(name, scene.num_triangles if name == "every face"
+                             else len(cell_area))
+            out.append({"scene": key, "view": vi, "features": fname or name,
+                        "clusters": faces, "rel_l2": err, "energy": energy,
+                        "noise": noise["reference"], "spp": nrays,
+                        "size": f"{held.camera.width}x{held.camera.height}"})
+    return out
+
+
 def write(out_dir, rows):
     import matplotlib
 
@@ -211,9 +376,26 @@ def main(argv=None):
     p.add_argument("--size", nargs=2, type=int, default=(96, 54))
     p.add_argument("--budgets", nargs="+", type=int, default=list(BUDGETS))
     p.add_argument("--out", default="out/cluster_bound")
+    p.add_argument("--train-file", help="views JSON whose cameras and lights choose the "
+                   "footprints (with --views-file; one scene)")
+    p.add_argument("--views-file", help="views JSON of the judged (held-out) views")
+    p.add_argument("--native-size", action="store_true",
+                   help="judge --views-file views at their own resolution, not --size")
+    p.add_argument("--rules", nargs="*", default=list(RULES), choices=list(RULES),
+                   help="footprint rules compared with --train-file")
     a = p.parse_args(argv)
     rows = []
-    for key in a.scenes:
+    if bool(a.train_file) != bool(a.views_file):
+        p.error("--train-file and --views-file go together")
+    if a.train_file:
+        import vlmfit
+
+        if len(a.scenes) != 1:
+            p.error("--train-file takes one scene (--scenes KEY)")
+        rows = run_files(a.scenes[0], vlmfit.load_views(a.train_file),
+                         vlmfit.load_views(a.views_file), a.spp,
+                         None if a.native_size else tuple(a.size), a.budgets, a.rules)
+    for key in a.scenes if not a.train_file else ():
         for v in a.views:
             rows += run(key, v, a.spp, a.size, a.budgets)
     print(f"{'scene':8} {'view':>4} {'features':28} {'faces':>7} {'rel L2':>7} {'energy':>6}")

@@ -23,6 +23,7 @@ from ._cluster import MERGED_ID as MERGED_ID
 from ._cluster import cluster_faces as cluster_faces
 from ._cluster import face_features as face_features
 from ._cluster import merge_clusters as merge_clusters
+from ._cluster import radiance_clusters as radiance_clusters
 from ._colors import fit_colors_linear as fit_colors_linear
 from ._cornell import cornell_views as cornell_views
 from ._demo import HELDOUT_NAMES as HELDOUT_NAMES
@@ -34,6 +35,8 @@ from ._evaluate import relative_l2 as relative_l2
 from ._fit import FitProgress as FitProgress
 from ._fit import FitResult as FitResult
 from ._fit import fit as fit
+from ._footprint import anticipated_lights as anticipated_lights
+from ._footprint import radiance_footprints as radiance_footprints
 from ._generate import GenerateResult as GenerateResult
 from ._generate import check_views as check_views
 from ._generate import default_problem as default_problem

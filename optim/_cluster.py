@@ -156,3 +156,113 @@ def _fit_triangle(tri, area, cross):
     if np.dot(np.cross(out[1] - out[0], out[2] - out[0]), n) < 0:
         out = out[[0, 2, 1]]
     return out
+
+
+# weight of the geometric spread against the radiance variation in
+# :func:`radiance_clusters`, both normalised by their value over all faces
+GEOMETRY_WEIGHT = 0.3
+
+
+class _Moments:
+    """Area-weighted sums of one cluster: weight, first and second moments of the
+    radiance columns `r` and of the features `f`."""
+
+    __slots__ = ("w", "r1", "r2", "f1", "f2")
+
+    def __init__(self, w, r1, r2, f1, f2):
+        self.w, self.r1, self.r2, self.f1, self.f2 = w, r1, r2, f1, f2
+
+    @classmethod
+    def of(cls, w, r, f):
+        return cls(w.sum(), w @ r, w @ (r * r), w @ f, w @ (f * f))
+
+
+def _sse(w, s1, s2):
+    """Squared deviation from the mean `sum w x^2 - (sum w x)^2 / sum w`, per column
+    (broadcasts over leading axes of `s1`, `s2` against `w`)."""
+    return np.maximum(s2 - s1 * s1 / np.maximum(w, 1e-300)[..., None], 0.0)
+
+
+def radiance_clusters(areas, features, radiance, n: int, geometry: float = GEOMETRY_WEIGHT,
+                      combine: str = "sum", weights=None, progress=None) -> np.ndarray:
+    """`(T,)` int cluster labels in `[0, min(n, T))`: faces grouped so that radiance
+    varies little inside a cluster.
+
+    `areas (T,)` m^2, `features (T, D)` (:func:`face_features`), `radiance (T, L)` >= 0:
+    each face's radiance under `L` lights (any unit; each column is scaled to an
+    area-weighted mean of 1, a dark column is dropped). A cluster's cost is
+    `V / V_all + geometry * G / G_all`: `V` its area-weighted squared radiance deviation
+    from its mean, summed over lights with `weights (L,)` (default 1;
+    `combine="max"`: the largest light's), `G` the
+    area-weighted squared spread of its features, `V_all`, `G_all` those of all faces.
+    Top-down: the costliest cluster is split at the area-weighted mean of the feature
+    axis whose split gives the cheapest pair of halves (by index halves along the widest
+    axis where no axis separates it), until there are `n` clusters. `geometry` keeps
+    unlit regions from staying one cluster (`radiance` says nothing about them).
+    `progress(done, total)` is called after each split."""
+    if combine not in ("sum", "max"):
+        raise ValueError(f"combine must be 'sum' or 'max', got {combine!r}")
+    areas = np.asarray(areas, np.float64)
+    w = np.maximum(areas, 1e-12 * max(float(areas.max(initial=0.0)), 1e-30))
+    f = np.asarray(features, np.float64)
+    r = np.asarray(radiance, np.float64).reshape(len(w), -1)
+    mean = (w @ r) / w.sum()
+    lw = np.ones(r.shape[1]) if weights is None else np.asarray(weights, np.float64)
+    if lw.shape != (r.shape[1],) or np.any(lw < 0):
+        raise ValueError(f"weights must be {r.shape[1]} values >= 0")
+    # a weight scales a light's squared deviations: its column by the square root
+    r = r[:, mean > 0] * (np.sqrt(lw[mean > 0]) / mean[mean > 0])
+    t = len(w)
+    n = int(min(max(n, 1), t))
+    root = _Moments.of(w, r, f)
+    v_all = max(float(_sse(root.w, root.r1, root.r2).sum()), 1e-300)
+    g_all = max(float(_sse(root.w, root.f1, root.f2).sum()), 1e-300)
+    reduce_v = np.sum if combine == "sum" else np.max
+
+    def cost(m: _Moments):
+        v = _sse(m.w, m.r1, m.r2)
+        v = float(reduce_v(v, axis=-1)) if v.size else 0.0
+        return v / v_all + geometry * float(_sse(m.w, m.f1, m.f2).sum()) / g_all
+
+    labels = np.zeros(t, np.int64)
+    members = [np.arange(t)]
+    heap = [(-cost(root), -t, 0)]
+    while len(members) < n:
+        _, _, k = heapq.heappop(heap)
+        idx = members[k]
+        left = _best_split(w[idx], r[idx], f[idx], v_all, g_all, geometry, combine)
+        a, b = idx[left], idx[~left]
+        members[k] = a
+        members.append(b)
+        labels[b] = len(members) - 1
+        for j, sel in ((k, a), (len(members) - 1, b)):
+            c = cost(_Moments.of(w[sel], r[sel], f[sel])) if len(sel) > 1 else 0.0
+            heapq.heappush(heap, (-c, -len(sel), j))
+        if progress is not None:
+            progress(len(members), n)
+    return labels
+
+
+def _best_split(w, r, f, v_all, g_all, geometry, combine):
+    """`(M,)` bool, the left half of :func:`radiance_clusters`' split of one cluster."""
+    mu = (w @ f) / w.sum()
+    left = f < mu  # (M, D): the split along each feature axis
+    wl = w @ left  # (D,)
+    ok = (wl > 0) & (left.sum(0) < len(w)) & left.any(0)
+    if not ok.any():
+        order = np.argsort(f[:, int(np.argmax(_sse(w.sum(), w @ f, w @ (f * f))))],
+                           kind="stable")
+        out = np.zeros(len(w), bool)
+        out[order[: len(w) // 2]] = True
+        return out
+    wr = w.sum() - wl
+    lw = left.T * w  # (D, M)
+    rw = (~left).T * w
+    total = np.zeros(f.shape[1])
+    for side, ws in ((lw, wl), (rw, wr)):
+        v = _sse(ws, side @ r, side @ (r * r))  # (D, L)
+        v = v.sum(1) if combine == "sum" else v.max(1, initial=0.0)
+        g = _sse(ws, side @ f, side @ (f * f)).sum(1)
+        total += v / v_all + geometry * g / g_all
+    total[~ok] = np.inf
+    return left[:, int(np.argmin(total))]

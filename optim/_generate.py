@@ -2,11 +2,15 @@
 
 :func:`generate_vlm`: from a scene, keep the faces that any training camera sees or any
 training light reaches (ray-cast at a few points per face), then reach exactly the
-triangle budget: per-object quadric decimation (fast-simplification; it drops
-materials, so ids and albedo are carried per object here) when there are too many faces,
-followed, where that stays above the budget, by clustering across objects
-(:mod:`optim._cluster`: one planar face per cluster; a face standing for several
-objects has id -1 and excludes no receiver); conforming
+triangle budget. Too many faces: by default the faces are split into cells of at most
+1 m and the cells clustered where the one-bounce radiance varies, under the training
+lights and the midpoints of every pair of them (:mod:`optim._footprint`; small faces
+where a light's hot spot or a shadow edge falls, large ones where the light is smooth),
+one planar face per cluster (:mod:`optim._cluster`; a face standing for several objects
+has id -1 and excludes no receiver); or (`footprints="geometry"`) per-object quadric
+decimation (fast-simplification; it drops materials, so ids and albedo are carried per
+object here), followed, where that stays above the budget, by clustering across objects
+by position, normal and albedo. Too few faces: conforming
 longest-edge bisection of the highest-priority faces when there are too few (the
 Cornell box has 30 such faces: 'simplifying' it to 64 means refining it). Priority is
 `area * ((E_centroid / mean) ** energy_power + variation * range(E) / mean)`, summed
@@ -37,6 +41,7 @@ from vlmfit import VLM, VlmfitError, weld
 from ._cluster import MERGED_ID, cluster_faces, face_features, merge_clusters
 from ._evaluate import DEFAULT_MODEL, evaluate_vlm
 from ._fit import fit
+from ._footprint import radiance_footprints
 from ._params import Parameterisation
 from ._priors import Priors
 from ._problem import FitProblem, TrainingView
@@ -248,16 +253,53 @@ def decimate(tri, ids, albedo, budget, progress=False):
     return np.concatenate(out_t), np.concatenate(out_i), np.concatenate(out_a).astype(np.float32)
 
 
+FOOTPRINTS = ("radiance", "geometry")  # the rules of :func:`reduce_faces`
+
+
+def reduce_faces(scene, tri, ids, albedo, lights, budget: int, footprints: str = "radiance",
+                 progress=None):
+    """Faces `tri (T, 3, 3)` (ids `(T,)`, albedo `(T, 3)`) of `scene` reduced to exactly
+    `min(budget, ...)` faces: `(tri, ids, albedo)`.
+
+    `footprints="radiance"` (the default): the faces are split into cells of at most
+    1 m and clustered where the radiance under the training `lights` and their pairwise
+    midpoints varies (:mod:`optim._footprint`), one planar face per cluster (exactly
+    `budget` faces whenever `T > budget`). `"geometry"`: per-object quadric decimation,
+    then, where that stays above `budget`, clustering by position, normal and albedo
+    (:func:`decimate`, :func:`optim.cluster_faces`). `progress`: tqdm bars."""
+    if footprints not in FOOTPRINTS:
+        raise VlmfitError(f"footprints must be one of {', '.join(FOOTPRINTS)}, "
+                          f"got {footprints!r}")
+    if footprints == "geometry" and len(tri) > budget:
+        tri, ids, albedo = decimate(tri, ids, albedo, budget, progress=progress)
+    if len(tri) <= budget:
+        return tri, ids, albedo
+    with _bar(budget, "clusters", progress, "face") as bar:
+        def tick(done, total):
+            bar.n = done
+            if done % 256 == 0 or done == total:
+                bar.refresh()
+
+        if footprints == "radiance":
+            cells, parent, labels = radiance_footprints(scene, tri, albedo, lights, budget,
+                                                        progress=tick)
+            return merge_clusters(cells, np.asarray(ids)[parent],
+                                  np.asarray(albedo)[parent], labels)
+        area, feat = face_features(tri, albedo)
+        return merge_clusters(tri, ids, albedo, cluster_faces(area, feat, budget, progress=tick))
+
+
 def generate_vlm(scene, views, budget: int, offset: float = 0.01,
                  energy_power: float = 0.0, variation: float = DEFAULT_VARIATION,
-                 progress=None) -> VLM:
+                 footprints: str = "radiance", progress=None) -> VLM:
     """A start VLM of exactly `budget` faces from the faces of `scene` that the `views`
     see or light (see the module docstring), for any `budget >= 1`.
 
-    More visible faces than `budget`: per-object decimation; where that cannot get down
-    to `budget` (at least 2 faces per object, meshes that quadric decimation cannot
-    reduce further), the faces are clustered across objects (:mod:`optim._cluster`) to
-    exactly `budget`, one planar face per cluster. Self-exclusion: a face from a single
+    More visible faces than `budget`: :func:`reduce_faces` with `footprints` (default
+    `"radiance"`: 1 m cells of the visible faces clustered where the one-bounce radiance
+    under the training lights and their pairwise midpoints varies; `"geometry"`:
+    per-object decimation, then clustering by position, normal and albedo), exactly
+    `budget` faces, one planar face per cluster. Self-exclusion: a face from a single
     object keeps its id (that object's receivers skip it); a face standing for several
     objects has id :data:`optim.MERGED_ID` (-1) and excludes no receiver. Fewer faces
     than `budget`: refinement to exactly `budget`. `progress`: tqdm bars with ETA for
@@ -275,26 +317,27 @@ def generate_vlm(scene, views, budget: int, offset: float = 0.01,
     ids = scene.ids[keep]
     alb = scene.albedo[keep]
     lights = tuple(light for v in views for light in v.lights)
-    if len(tri) > budget:
-        tri, ids, alb = decimate(tri, ids, alb, budget, progress=progress)
-    if len(tri) > budget:
-        area, feat = face_features(tri, alb)
-        with _bar(budget, "clusters", progress, "face") as bar:
-            def tick(done, total):
-                bar.n = done
-                if done % 256 == 0 or done == total:
-                    bar.refresh()
+    return start_from_faces(scene, tri, ids, alb, lights, budget, offset, energy_power,
+                            variation, footprints, progress)
 
-            labels = cluster_faces(area, feat, budget, progress=tick)
-        tri, ids, alb = merge_clusters(tri, ids, alb, labels)
+
+def start_from_faces(scene, tri, ids, albedo, lights, budget: int, offset: float = 0.01,
+                     energy_power: float = 0.0, variation: float = DEFAULT_VARIATION,
+                     footprints: str = "radiance", progress=None) -> VLM:
+    """The steps of :func:`generate_vlm` after the visible faces `tri (T, 3, 3)` (ids,
+    albedo) are known: :func:`reduce_faces` or :func:`refine` to exactly `budget`, moved
+    `offset` metres behind the surface, welded per object."""
+    if len(tri) > budget:
+        tri, ids, albedo = reduce_faces(scene, tri, ids, albedo, lights, budget, footprints,
+                                        progress=progress)
     if len(tri) < budget:
-        tri, ids, alb = refine(tri, ids, alb, budget, lights, energy_power, variation,
-                               progress=progress)
+        tri, ids, albedo = refine(tri, ids, albedo, budget, lights, energy_power, variation,
+                                  progress=progress)
     nrm = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
     nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-30)
     tri = tri - offset * nrm[:, None, :]
     verts, faces = weld(tri, ids)
-    return VLM(verts, faces, alb, ids).validate("generated VLM", len(scene.names))
+    return VLM(verts, faces, albedo, ids).validate("generated VLM", len(scene.names))
 
 
 def render_references(scene, views, spp: int = 256, seed: int = 0, progress=None):

@@ -8,8 +8,7 @@ bisects the candidates inside the bracket on the log scale (their index).
 
 Work shared by every budget is done once: the references (training targets and
 held-out images), the views' check and the set of faces the views see or light
-(:func:`optim.visible_faces`), and the per-object decimation once it has reached its
-floor (budgets below that floor decimate to the same mesh). The start VLM of a budget
+(:func:`optim.visible_faces`). The start VLM of a budget
 is built exactly as :func:`optim.generate_vlm` builds it (same steps, same result).
 """
 
@@ -20,19 +19,17 @@ import time
 
 import numpy as np
 
-from vlmfit import VLM, VlmfitError, weld
+from vlmfit import VLM, VlmfitError
 
-from ._cluster import cluster_faces, face_features, merge_clusters
 from ._evaluate import DEFAULT_MODEL, evaluate_vlm
 from ._fit import fit
 from ._generate import (
     DEFAULT_VARIATION,
     GenerateResult,
     check_views,
-    decimate,
     default_problem,
-    refine,
     render_references,
+    start_from_faces,
     visible_faces,
 )
 
@@ -53,7 +50,7 @@ def search_budgets(max_budget: int, min_budget: int = 8, per_octave: int = 2) ->
 
 class StartBuilder:
     """:func:`optim.generate_vlm` for many budgets of one scene and set of views, with
-    the views' check and visible faces computed once and the decimation's floor kept."""
+    the views' check and visible faces computed once."""
 
     def __init__(self, scene, views, offset: float = 0.01, energy_power: float = 0.0,
                  variation: float = DEFAULT_VARIATION):
@@ -67,36 +64,14 @@ class StartBuilder:
         self.alb = scene.albedo[keep]
         self.lights = tuple(light for v in views for light in v.lights)
         self.offset, self.energy_power, self.variation = offset, energy_power, variation
-        self._floor = None  # (largest budget that reached it, decimated mesh)
 
     @property
     def num_visible(self) -> int:
         return len(self.tri)
 
-    def _decimated(self, budget):
-        if self._floor is not None and budget <= self._floor[0]:
-            return self._floor[1]
-        out = decimate(self.tri, self.ids, self.alb, budget)
-        if len(out[0]) > budget:  # at the floor: smaller budgets decimate to the same
-            if self._floor is None or budget > self._floor[0]:
-                self._floor = (budget, out)
-        return out
-
     def __call__(self, budget: int) -> VLM:
-        tri, ids, alb = self.tri, self.ids, self.alb
-        if len(tri) > budget:
-            tri, ids, alb = self._decimated(budget)
-        if len(tri) > budget:
-            area, feat = face_features(tri, alb)
-            tri, ids, alb = merge_clusters(tri, ids, alb, cluster_faces(area, feat, budget))
-        if len(tri) < budget:
-            tri, ids, alb = refine(tri, ids, alb, budget, self.lights, self.energy_power,
-                                   self.variation)
-        nrm = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-        nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-30)
-        tri = tri - self.offset * nrm[:, None, :]
-        verts, faces = weld(tri, ids)
-        return VLM(verts, faces, alb, ids).validate("generated VLM", len(self.scene.names))
+        return start_from_faces(self.scene, self.tri, self.ids, self.alb, self.lights,
+                                budget, self.offset, self.energy_power, self.variation)
 
 
 def search_budget(scene, train_views, heldout_views, tolerance: float, budgets=None,

@@ -1,0 +1,114 @@
+"""Radiance-driven footprints (optim._footprint, optim.radiance_clusters) on small
+synthetic scenes: exact counts, small faces where the light varies, anticipated lights."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import optim
+import vlmfit
+from optim._cluster import face_features
+from optim._footprint import cell_radiance, footprint_cells
+
+SIDE = 8.0  # metres: the floor's side
+
+
+def _floor_scene():
+    """An 8 m x 8 m floor (two triangles, facing +y, albedo 0.5) as a scene."""
+    s = SIDE
+    tri = np.array([[[0, 0, 0], [0, 0, s], [s, 0, s]], [[0, 0, 0], [s, 0, s], [s, 0, 0]]],
+                   np.float32)
+    cam = vlmfit.Camera((s / 2, 6.0, -6.0), (s / 2, 0.0, s / 2), (0, 1, 0), 1.0, 16, 16)
+    return vlmfit.Scene(tri, np.full((2, 3), 0.5, np.float32), np.zeros(2, np.int32),
+                        ("floor",), cam, ())
+
+
+def _light(x, z, h=0.5):
+    return vlmfit.PointLight((x, h, z), (10.0, 10.0, 10.0))
+
+
+def _near(cells, labels, point, radius):
+    """Clusters whose area-weighted centroid lies within `radius` of `point` (x, z)."""
+    area, _ = face_features(cells, np.ones((len(cells), 3)))
+    n = labels.max() + 1
+    w = np.bincount(labels, area, n)
+    c = np.stack([np.bincount(labels, area * cells.mean(1)[:, k], n) for k in (0, 2)], 1)
+    c /= w[:, None]
+    return int((np.linalg.norm(c - np.asarray(point), axis=1) < radius).sum())
+
+
+@pytest.mark.parametrize("n", [1, 2, 7, 64, 1058])
+def test_radiance_clusters_give_exactly_n_nonempty_clusters(n):
+    scene = _floor_scene()
+    cells, parent = footprint_cells(scene.triangles, 0.5)
+    assert len(cells) == 1058 and np.all(np.bincount(parent) == 529)
+    rad = cell_radiance(scene, cells, np.full((len(cells), 3), 0.5), (_light(1.0, 1.0),))
+    area, feat = face_features(cells, np.full((len(cells), 3), 0.5))
+    labels = optim.radiance_clusters(area, feat, rad, n)
+    assert labels.shape == (len(cells),)
+    assert np.array_equal(np.unique(labels), np.arange(n))
+    # an all-dark radiance (no light) still splits by geometry alone
+    dark = optim.radiance_clusters(area, feat, np.zeros_like(rad), n)
+    assert np.array_equal(np.unique(dark), np.arange(n))
+
+
+def test_clusters_crowd_under_the_light_unlike_geometry_alone():
+    """A light 0.5 m over one corner: the radiance rule puts at least twice as many of its
+    64 clusters within 2 m of the light's foot as position-normal-albedo clustering."""
+    scene = _floor_scene()
+    light = _light(1.0, 1.0)
+    cells, _, labels = optim.radiance_footprints(scene, scene.triangles, scene.albedo,
+                                                 (light,), 64, cell_size=0.5)
+    area, feat = face_features(cells, np.full((len(cells), 3), 0.5))
+    uniform = optim.cluster_faces(area, feat, 64)
+    assert labels.max() + 1 == 64
+    near_rule = _near(cells, labels, (1.0, 1.0), 2.0)
+    near_uniform = _near(cells, uniform, (1.0, 1.0), 2.0)
+    assert near_rule >= 2 * max(near_uniform, 1), (near_rule, near_uniform)
+
+
+def test_anticipated_lights_refine_between_the_training_lights():
+    """Two lights over opposite corners: with their midpoint anticipated, more clusters
+    lie within 1.5 m of the floor's centre than with the training lights alone."""
+    scene = _floor_scene()
+    lights = (_light(0.5, 0.5), _light(SIDE - 0.5, SIDE - 0.5))
+    assert len(optim.anticipated_lights(lights)) == 3
+    mid = optim.anticipated_lights(lights)[2]
+    np.testing.assert_allclose(np.asarray(mid.position), [SIDE / 2, 0.5, SIDE / 2])
+    counts = {}
+    for anticipate in (False, True):
+        cells, _, labels = optim.radiance_footprints(scene, scene.triangles, scene.albedo,
+                                                     lights, 64, cell_size=0.5,
+                                                     anticipate=anticipate)
+        counts[anticipate] = _near(cells, labels, (SIDE / 2, SIDE / 2), 1.5)
+    assert counts[True] > counts[False] + 2, counts
+
+
+def test_anticipated_lights_skip_directional_ones():
+    d = vlmfit.DirectionalLight((0.0, -1.0, 0.0), (1.0, 1.0, 1.0))
+    out = optim.anticipated_lights((_light(0, 0), d, _light(2, 0), _light(0, 2)))
+    assert len(out) == 4 + 3 and out[1] is d
+
+
+def test_generation_on_a_subdivided_floor_is_exact_and_keeps_area():
+    """Generation from the floor split into 128 faces down to fewer faces goes through the
+    radiance footprints: exactly the budget, the floor's area, every face facing up, and
+    more faces near the light than far from it."""
+    base = _floor_scene()
+    tri = vlmfit.subdivide_triangles(base.triangles, 3)
+    scene = vlmfit.Scene(tri, np.full((len(tri), 3), 0.5, np.float32),
+                         np.zeros(len(tri), np.int32), ("floor",), base.camera, ())
+    view = vlmfit.View(scene.camera, (_light(1.0, 1.0),))
+    for n in (1, 17, 100):
+        vlm = optim.generate_vlm(scene, [view], n, progress=False)
+        assert vlm.num_faces == n
+        t = np.asarray(vlm.vertices, np.float64)[np.asarray(vlm.faces)]
+        cr = np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])
+        area = 0.5 * np.linalg.norm(cr, axis=1)
+        np.testing.assert_allclose(area.sum(), SIDE ** 2, rtol=1e-4)
+        assert np.all(cr[:, 1] / (2 * area) > 0.999)
+    c = t.mean(1)[:, [0, 2]]
+    near = np.linalg.norm(c - [1.0, 1.0], axis=1) < 2.0
+    far = np.linalg.norm(c - [SIDE - 1.0, SIDE - 1.0], axis=1) < 2.0
+    assert near.sum() > 2 * far.sum(), (near.sum(), far.sum())
