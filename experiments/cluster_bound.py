@@ -195,17 +195,18 @@ def run(key, view, spp, size, budgets):
 
 # footprint rules of :func:`optim.radiance_footprints` compared by :func:`run_files`:
 # name -> keyword arguments (`power`: the radiance is raised to it before clustering)
+# (the default, geometry 0.1 and midpoints 0.5, was chosen from these rows)
 RULES = {
-    "radiance rule (anticipated lights)": {},
+    "radiance rule (default: geometry 0.1, midpoints 0.5)": {},
     "radiance rule, training lights only": {"anticipate": False},
     "radiance rule, max over lights": {"combine": "max"},
     "radiance rule, sqrt radiance": {"power": 0.5},
-    "radiance rule, geometry 0.1": {"geometry": 0.1},
-    "radiance rule, geometry 1": {"geometry": 1.0},
-    "radiance rule, midpoints weighted 0.25": {"midpoint_weight": 0.25},
-    "radiance rule, midpoints weighted 0.5": {"midpoint_weight": 0.5},
-    "radiance rule, geometry 0.1, midpoints 0.5": {"geometry": 0.1, "midpoint_weight": 0.5},
-    "radiance rule, geometry 0.03": {"geometry": 0.03},
+    "radiance rule, geometry 0.3, midpoints 1": {"geometry": 0.3, "midpoint_weight": 1.0},
+    "radiance rule, geometry 0.1, midpoints 1": {"geometry": 0.1, "midpoint_weight": 1.0},
+    "radiance rule, geometry 1, midpoints 1": {"geometry": 1.0, "midpoint_weight": 1.0},
+    "radiance rule, geometry 0.03, midpoints 1": {"geometry": 0.03, "midpoint_weight": 1.0},
+    "radiance rule, geometry 0.3, midpoints 0.25": {"geometry": 0.3, "midpoint_weight": 0.25},
+    "radiance rule, geometry 0.3, midpoints 0.5": {"geometry": 0.3, "midpoint_weight": 0.5},
 }
 
 
@@ -265,12 +266,15 @@ def rule_labels(scene, train, budget, cells_table, **kw):
 
         cells, parent = _footprint.footprint_cells(scene.triangles[vis], SPLIT)
         alb = np.asarray(scene.albedo, np.float64)[vis][parent]
-        lts = _footprint.anticipated_lights(lights) if kw.get("anticipate", True) else lights
+        anticipate = kw.get("anticipate", True)
+        lts = _footprint.anticipated_lights(lights) if anticipate else lights
         rad = _footprint.cell_radiance(scene, cells, alb, lts) ** power
         area, feat = optim.face_features(cells, alb)
+        weights = np.where(np.arange(len(lts)) < len(lights), 1.0,
+                           kw.get("midpoint_weight", _footprint.MIDPOINT_WEIGHT))
         lab = _cluster.radiance_clusters(area, feat, rad, budget,
                                          kw.get("geometry", _cluster.GEOMETRY_WEIGHT),
-                                         kw.get("combine", "sum"))
+                                         kw.get("combine", "sum"), weights)
     else:
         _, parent, lab = optim.radiance_footprints(scene, scene.triangles[vis],
                                                    scene.albedo[vis], lights, budget,

@@ -4,8 +4,10 @@
 area-weighted k-d split of a feature vector (centroid position over the scene's
 diagonal, normal times `normal_weight`, albedo times `albedo_weight`): the cluster with
 the largest area-weighted squared spread is split at the area-weighted mean of its
-widest feature axis, until there are `N` clusters. :func:`merge_clusters` makes one
-planar triangle per cluster (a cluster of one face keeps that face as it is).
+widest feature axis, until there are `N` clusters. :func:`radiance_clusters` splits
+by where the radiance under given lights varies instead (generation's default
+footprints, :mod:`optim._footprint`). :func:`merge_clusters` makes one planar triangle per cluster
+(a cluster of one face keeps that face as it is).
 
 Self-exclusion: a face from a single object keeps that object's id (receivers of that
 object skip it); a face that stands for several objects gets :data:`MERGED_ID` (-1),
@@ -159,8 +161,9 @@ def _fit_triangle(tri, area, cross):
 
 
 # weight of the geometric spread against the radiance variation in
-# :func:`radiance_clusters`, both normalised by their value over all faces
-GEOMETRY_WEIGHT = 0.3
+# :func:`radiance_clusters`, both normalised by their value over all faces (chosen by
+# the piecewise-constant bound on Sponza, Sibenik and Conference: experiments.cluster_bound)
+GEOMETRY_WEIGHT = 0.1
 
 
 class _Moments:

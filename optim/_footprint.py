@@ -10,24 +10,29 @@ geometry:
    floor is not one indivisible unit.
 2. **Anticipated lights.** The training lights plus the midpoint of every pair of
    positional training lights (:func:`anticipated_lights`): light positions inside the
-   region the training lights span, where a new light is likely to be.
+   region the training lights span, where a new light is likely to be. A midpoint
+   light's radiance variation counts half as much as a training light's.
 3. **Radiance per cell and light.** `luminance(albedo) * E_l / pi` at each cell's
    centroid, shadowed by one ray per light (:func:`cell_radiance`).
 4. **Clusters.** :func:`optim.radiance_clusters`: top-down splits of the cluster whose
    radiance varies most (area-weighted squared deviation from its mean, each light
-   normalised to mean 1, summed over lights) plus a geometric spread term, along the
-   feature axis that lowers that cost most.
+   normalised to mean 1, summed over lights) plus a geometric spread term (weight 0.1),
+   along the feature axis that lowers that cost most.
 """
 
 from __future__ import annotations
 
 import itertools
 
+import jax
 import numpy as np
 
 import vlmfit
 
 CELL_SIZE = 1.0  # metres: the longest edge of a clustering cell
+# share of the radiance variation that each anticipated (midpoint) light counts for,
+# against 1 for a training light (chosen with GEOMETRY_WEIGHT by the bound)
+MIDPOINT_WEIGHT = 0.5
 
 
 def anticipated_lights(lights) -> tuple:
@@ -62,20 +67,30 @@ def cell_radiance(scene, cells, albedo, lights, chunk: int = 1 << 17) -> np.ndar
     cen = cells.mean(1)
     lum = np.asarray(albedo, np.float64).mean(1)
     out = np.zeros((len(cells), len(lights)))
+    chunk = min(chunk, max(len(cells), 1))
     for s in range(0, len(cells), chunk):
         e = min(s + chunk, len(cells))
         vis = vlmfit.shadow_ray_visibility(scene.ray_caster,
                                            cen[s:e] + vlmfit.SHADOW_EPS * nrm[s:e], lights)
+        # every call has the chunk's shape (the last one padded): one compilation
+        pad = chunk - (e - s)
+        p = np.pad(cen[s:e], ((0, pad), (0, 0))).astype(np.float32)
+        q = np.pad(nrm[s:e], ((0, pad), (0, 0))).astype(np.float32)
+        v = np.pad(vis, ((0, pad), (0, 0)))
         for k, light in enumerate(lights):
-            irr = vlmfit.lights_irradiance((light,), cen[s:e].astype(np.float32),
-                                           nrm[s:e].astype(np.float32), vis[:, k:k + 1])
-            out[s:e, k] = np.asarray(irr, np.float64).mean(1)
+            irr = _irradiance((light,), p, q, v[:, k:k + 1])
+            out[s:e, k] = np.asarray(irr, np.float64)[: e - s].mean(1)
     return np.maximum(out, 0.0) * lum[:, None] / np.pi
+
+
+@jax.jit
+def _irradiance(lights, points, normals, visibility):
+    return vlmfit.lights_irradiance(lights, points, normals, visibility)
 
 
 def radiance_footprints(scene, tri, albedo, lights, budget: int, cell_size: float = CELL_SIZE,
                         geometry: float | None = None, combine: str = "sum",
-                        anticipate: bool = True, midpoint_weight: float = 1.0,
+                        anticipate: bool = True, midpoint_weight: float = MIDPOINT_WEIGHT,
                         progress=None):
     """The footprints of the module docstring for faces `tri (T, 3, 3)` (metres) of albedo
     `albedo (T, 3)` of `scene`, lit by the training `lights`.

@@ -256,6 +256,12 @@ def decimate(tri, ids, albedo, budget, progress=False):
 FOOTPRINTS = ("radiance", "geometry")  # the rules of :func:`reduce_faces`
 
 
+def _check_footprints(footprints) -> None:
+    if footprints not in FOOTPRINTS:
+        raise VlmfitError(f"footprints must be one of {', '.join(FOOTPRINTS)}, "
+                          f"got {footprints!r}")
+
+
 def reduce_faces(scene, tri, ids, albedo, lights, budget: int, footprints: str = "radiance",
                  progress=None):
     """Faces `tri (T, 3, 3)` (ids `(T,)`, albedo `(T, 3)`) of `scene` reduced to exactly
@@ -267,9 +273,7 @@ def reduce_faces(scene, tri, ids, albedo, lights, budget: int, footprints: str =
     `budget` faces whenever `T > budget`). `"geometry"`: per-object quadric decimation,
     then, where that stays above `budget`, clustering by position, normal and albedo
     (:func:`decimate`, :func:`optim.cluster_faces`). `progress`: tqdm bars."""
-    if footprints not in FOOTPRINTS:
-        raise VlmfitError(f"footprints must be one of {', '.join(FOOTPRINTS)}, "
-                          f"got {footprints!r}")
+    _check_footprints(footprints)
     if footprints == "geometry" and len(tri) > budget:
         tri, ids, albedo = decimate(tri, ids, albedo, budget, progress=progress)
     if len(tri) <= budget:
@@ -309,6 +313,7 @@ def generate_vlm(scene, views, budget: int, offset: float = 0.01,
     if isinstance(budget, bool) or int(budget) != budget or budget < 1:
         raise VlmfitError(f"budget must be a whole number of faces >= 1, got {budget}")
     budget = int(budget)
+    _check_footprints(footprints)
     check_views(scene, views)
     keep = visible_faces(scene, views, progress=progress)
     if not keep.any():
@@ -327,6 +332,7 @@ def start_from_faces(scene, tri, ids, albedo, lights, budget: int, offset: float
     """The steps of :func:`generate_vlm` after the visible faces `tri (T, 3, 3)` (ids,
     albedo) are known: :func:`reduce_faces` or :func:`refine` to exactly `budget`, moved
     `offset` metres behind the surface, welded per object."""
+    _check_footprints(footprints)
     if len(tri) > budget:
         tri, ids, albedo = reduce_faces(scene, tri, ids, albedo, lights, budget, footprints,
                                         progress=progress)

@@ -88,11 +88,14 @@ def test_cluster_of_coplanar_faces_stays_in_their_plane_and_footprint():
 
 @pytest.mark.parametrize("budget", [1, 2, 5, 13, 20, 30, 64])
 def test_generate_returns_exactly_the_budget(scene, views, budget):
-    """Exactly `budget` faces on the Cornell box (14 faces is what per-object decimation
-    reaches; below it the faces are clustered across objects); valid ids, finite, and
-    one face for budget 1 merges objects."""
+    """Exactly `budget` faces on the Cornell box, with either footprint rule (below the
+    visible faces they are clustered: radiance-driven cells or decimation, then
+    clustering across objects); valid ids, finite, and one face for budget 1 merges
+    objects."""
     vlm = optim.generate_vlm(scene, views, budget, progress=False)
     assert vlm.num_faces == budget
+    geo = optim.generate_vlm(scene, views, budget, footprints="geometry", progress=False)
+    assert geo.num_faces == budget
     ids = np.asarray(vlm.ids)
     assert np.all((ids == optim.MERGED_ID) | ((ids >= 0) & (ids < len(scene.names))))
     assert np.all(np.isfinite(np.asarray(vlm.vertices)))
@@ -124,6 +127,12 @@ def test_merged_id_round_trips(tmp_path, scene, views):
 def test_budget_below_one_is_one_error_line(scene, views, budget):
     with pytest.raises(vlmfit.VlmfitError, match="budget") as e:
         optim.generate_vlm(scene, views, budget)
+    assert "\n" not in str(e.value)
+
+
+def test_unknown_footprint_rule_is_one_error_line(scene, views):
+    with pytest.raises(vlmfit.VlmfitError, match="footprints") as e:
+        optim.generate_vlm(scene, views, 10, footprints="nearest")
     assert "\n" not in str(e.value)
 
 
