@@ -112,3 +112,23 @@ def test_generation_on_a_subdivided_floor_is_exact_and_keeps_area():
     near = np.linalg.norm(c - [1.0, 1.0], axis=1) < 2.0
     far = np.linalg.norm(c - [SIDE - 1.0, SIDE - 1.0], axis=1) < 2.0
     assert near.sum() > 2 * far.sum(), (near.sum(), far.sum())
+
+
+def test_a_light_of_weight_zero_chooses_nothing():
+    """Weights scale each light's share: weight 0 gives the clusters of the other light
+    alone; 'max' combines by the largest light; bad weights and combine are refused."""
+    scene = _floor_scene()
+    cells, _ = footprint_cells(scene.triangles, 0.5)
+    alb = np.full((len(cells), 3), 0.5)
+    rad = cell_radiance(scene, cells, alb, (_light(1.0, 1.0), _light(7.0, 7.0)))
+    area, feat = face_features(cells, alb)
+    alone = optim.radiance_clusters(area, feat, rad[:, :1], 40)
+    zero = optim.radiance_clusters(area, feat, rad, 40, weights=[1.0, 0.0])
+    both = optim.radiance_clusters(area, feat, rad, 40)
+    np.testing.assert_array_equal(alone, zero)
+    assert not np.array_equal(alone, both)
+    assert len(np.unique(optim.radiance_clusters(area, feat, rad, 40, combine="max"))) == 40
+    with pytest.raises(ValueError, match="weights"):
+        optim.radiance_clusters(area, feat, rad, 40, weights=[1.0])
+    with pytest.raises(ValueError, match="combine"):
+        optim.radiance_clusters(area, feat, rad, 40, combine="mean")

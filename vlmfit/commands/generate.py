@@ -42,10 +42,11 @@ def register(sub):
 
     p = sub.add_parser(
         "generate", help="generate a VLM from a scene and fit it to references",
-        description="Reduce the visible scene mesh to exactly the triangle budget (per "
-                    "object quadric decimation; below what that reaches, faces clustered "
-                    "across objects by position, normal and albedo, one face per cluster; "
-                    "refinement when the scene has fewer faces), move it behind the "
+        description="Reduce the visible scene mesh to exactly the triangle budget (its "
+                    "faces split into cells of at most 1 m, clustered where the radiance "
+                    "under the training lights and their pairwise midpoints varies, one "
+                    "face per cluster; refinement when the scene has fewer faces), move "
+                    "it behind the "
                     "surfaces, colour it by albedo, then fit it to "
                     "reference images of the training views. With --tolerance, search the "
                     "smallest budget whose held-out error is within it. Writes DIR/vlm.ply.")
