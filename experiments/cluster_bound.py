@@ -195,13 +195,12 @@ def run(key, view, spp, size, budgets):
 
 # footprint rules of :func:`optim.radiance_footprints` compared by :func:`run_files`:
 # name -> keyword arguments (`power`: the radiance is raised to it before clustering)
-# (the default, geometry 0.1 and midpoints 0.5, was chosen from these rows)
 RULES = {
-    "radiance rule (default: geometry 0.1, midpoints 0.5)": {},
+    "radiance rule (default: geometry 0.3, midpoints 1)": {},
+    "radiance rule, geometry 0.1, midpoints 0.5": {"geometry": 0.1, "midpoint_weight": 0.5},
     "radiance rule, training lights only": {"anticipate": False},
     "radiance rule, max over lights": {"combine": "max"},
     "radiance rule, sqrt radiance": {"power": 0.5},
-    "radiance rule, geometry 0.3, midpoints 1": {"geometry": 0.3, "midpoint_weight": 1.0},
     "radiance rule, geometry 0.1, midpoints 1": {"geometry": 0.1, "midpoint_weight": 1.0},
     "radiance rule, geometry 1, midpoints 1": {"geometry": 1.0, "midpoint_weight": 1.0},
     "radiance rule, geometry 0.03, midpoints 1": {"geometry": 0.03, "midpoint_weight": 1.0},

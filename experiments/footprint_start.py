@@ -24,9 +24,9 @@ from ._report_common import write_records
 
 VARIANTS = {
     "geometry (decimate + cluster)": {"footprints": "geometry"},
-    "radiance (default: geometry 0.1, midpoints 0.5)": {},
+    "radiance (default: geometry 0.3, midpoints 1)": {},
+    "radiance, geometry 0.1, midpoints 0.5": {"geometry": 0.1, "midpoint_weight": 0.5},
     "radiance, geometry 0.1, midpoints 1": {"geometry": 0.1, "midpoint_weight": 1.0},
-    "radiance, geometry 0.3, midpoints 1": {"geometry": 0.3, "midpoint_weight": 1.0},
     "radiance, geometry 1, midpoints 1": {"geometry": 1.0, "midpoint_weight": 1.0},
     "radiance, geometry 3, midpoints 1": {"geometry": 3.0, "midpoint_weight": 1.0},
 }

@@ -161,9 +161,10 @@ def _fit_triangle(tri, area, cross):
 
 
 # weight of the geometric spread against the radiance variation in
-# :func:`radiance_clusters`, both normalised by their value over all faces (chosen by
-# the piecewise-constant bound on Sponza, Sibenik and Conference: experiments.cluster_bound)
-GEOMETRY_WEIGHT = 0.1
+# :func:`radiance_clusters`, both normalised by their value over all faces (0.1 gave a
+# slightly lower piecewise-constant bound, experiments.cluster_bound, but worse fitted
+# VLMs on held-out views of Sponza and Sibenik)
+GEOMETRY_WEIGHT = 0.3
 
 
 class _Moments:

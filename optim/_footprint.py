@@ -10,13 +10,12 @@ geometry:
    floor is not one indivisible unit.
 2. **Anticipated lights.** The training lights plus the midpoint of every pair of
    positional training lights (:func:`anticipated_lights`): light positions inside the
-   region the training lights span, where a new light is likely to be. A midpoint
-   light's radiance variation counts half as much as a training light's.
+   region the training lights span, where a new light is likely to be.
 3. **Radiance per cell and light.** `luminance(albedo) * E_l / pi` at each cell's
    centroid, shadowed by one ray per light (:func:`cell_radiance`).
 4. **Clusters.** :func:`optim.radiance_clusters`: top-down splits of the cluster whose
    radiance varies most (area-weighted squared deviation from its mean, each light
-   normalised to mean 1, summed over lights) plus a geometric spread term (weight 0.1),
+   normalised to mean 1, summed over lights) plus a geometric spread term (weight 0.3),
    along the feature axis that lowers that cost most.
 """
 
@@ -31,8 +30,8 @@ import vlmfit
 
 CELL_SIZE = 1.0  # metres: the longest edge of a clustering cell
 # share of the radiance variation that each anticipated (midpoint) light counts for,
-# against 1 for a training light (chosen with GEOMETRY_WEIGHT by the bound)
-MIDPOINT_WEIGHT = 0.5
+# against 1 for a training light (chosen with GEOMETRY_WEIGHT)
+MIDPOINT_WEIGHT = 1.0
 
 
 def anticipated_lights(lights) -> tuple:
