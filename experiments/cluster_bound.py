@@ -227,7 +227,7 @@ def generator_labels(scene, train, budget, face_of_cell, cen):
     from scipy.spatial import cKDTree
 
     import optim
-    from optim._generate import decimate
+    from optim import decimate
 
     keep = optim.visible_faces(scene, train)
     tri, ids, alb = decimate(scene.triangles[keep].astype(np.float64), scene.ids[keep],
@@ -261,18 +261,16 @@ def rule_labels(scene, train, budget, cells_table, **kw):
     lights = tuple(lt for v in train for lt in v.lights)
     vis = np.flatnonzero(keep)
     if power != 1.0:
-        from optim import _cluster, _footprint
-
-        cells, parent = _footprint.footprint_cells(scene.triangles[vis], SPLIT)
+        cells, parent = optim.footprint_cells(scene.triangles[vis], SPLIT)
         alb = np.asarray(scene.albedo, np.float64)[vis][parent]
         anticipate = kw.get("anticipate", True)
-        lts = _footprint.anticipated_lights(lights) if anticipate else lights
-        rad = _footprint.cell_radiance(scene, cells, alb, lts) ** power
+        lts = optim.anticipated_lights(lights) if anticipate else lights
+        rad = optim.cell_radiance(scene, cells, alb, lts) ** power
         area, feat = optim.face_features(cells, alb)
         weights = np.where(np.arange(len(lts)) < len(lights), 1.0,
-                           kw.get("midpoint_weight", _footprint.MIDPOINT_WEIGHT))
-        lab = _cluster.radiance_clusters(area, feat, rad, budget,
-                                         kw.get("geometry", _cluster.GEOMETRY_WEIGHT),
+                           kw.get("midpoint_weight", optim.MIDPOINT_WEIGHT))
+        lab = optim.radiance_clusters(area, feat, rad, budget,
+                                         kw.get("geometry", optim.GEOMETRY_WEIGHT),
                                          kw.get("combine", "sum"), weights)
     else:
         _, parent, lab = optim.radiance_footprints(scene, scene.triangles[vis],

@@ -38,7 +38,6 @@ def start_vlm(scene, train, budget, **kw):
     import numpy as np
 
     import optim
-    from optim import _generate
 
     if "footprints" in kw or not kw:
         return optim.generate_vlm(scene, train, budget, progress=False, **kw)
@@ -48,7 +47,7 @@ def start_vlm(scene, train, budget, **kw):
                      scene.albedo[keep])
     cells, parent, labels = optim.radiance_footprints(scene, tri, alb, lights, budget, **kw)
     t, i, a = optim.merge_clusters(cells, ids[parent], alb[parent], labels)
-    return _generate.start_from_faces(scene, t, i, a, lights, budget)
+    return optim.start_from_faces(scene, t, i, a, lights, budget)
 
 
 def main(argv=None):

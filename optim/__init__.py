@@ -19,6 +19,7 @@
 
 from ._checkpoint import load_checkpoint as load_checkpoint
 from ._checkpoint import save_checkpoint as save_checkpoint
+from ._cluster import GEOMETRY_WEIGHT as GEOMETRY_WEIGHT
 from ._cluster import MERGED_ID as MERGED_ID
 from ._cluster import cluster_faces as cluster_faces
 from ._cluster import face_features as face_features
@@ -35,14 +36,19 @@ from ._evaluate import relative_l2 as relative_l2
 from ._fit import FitProgress as FitProgress
 from ._fit import FitResult as FitResult
 from ._fit import fit as fit
+from ._footprint import MIDPOINT_WEIGHT as MIDPOINT_WEIGHT
 from ._footprint import anticipated_lights as anticipated_lights
+from ._footprint import cell_radiance as cell_radiance
+from ._footprint import footprint_cells as footprint_cells
 from ._footprint import radiance_footprints as radiance_footprints
 from ._generate import GenerateResult as GenerateResult
 from ._generate import check_views as check_views
+from ._generate import decimate as decimate
 from ._generate import default_problem as default_problem
 from ._generate import generate as generate
 from ._generate import generate_vlm as generate_vlm
 from ._generate import render_references as render_references
+from ._generate import start_from_faces as start_from_faces
 from ._generate import visible_faces as visible_faces
 from ._memory import MemoryEstimate as MemoryEstimate
 from ._memory import available_memory as available_memory
