@@ -19,8 +19,11 @@ Two estimators, both over the same G-buffer (pixel centres) of a held-out view:
   bound.
 - **form-factor rows** (`ff:`): the project's model (`vlmfit.shade_indirect` over a
   dense VLM 1 cm behind the surface, exact clipped form factors, `REAL_SCENE_MODEL`'s
-  phase 1 and indirect shadows) on **every pixel**, for the VLM split to 1 m and the
-  same split further near the view's lights (`vlm_from_scene(lights=, light_ratio=)`).
+  phase 1 and indirect shadows) on **every pixel**, for the VLM split to 1 m, the same
+  split further near the view's lights (`vlm_from_scene(lights=, light_ratio=)`), that
+  VLM 1 mm instead of 1 cm behind the surface, and that one also split where the lights'
+  shadowed irradiance varies across a face (`vlm_from_scene(variation=1.0,
+  variation_levels=3)`: shadow edges; chosen on Sponza's view 1, `--full-vlms` picks).
   Every pair's form factor is exact; the indirect-shadow rays are cast for `--tail`
   pairs per pixel drawn in proportion to each pair's unoccluded contribution
   (stratified; unbiased; `sampled_indirect`), not for all N x T pairs (60-250 s per
@@ -43,7 +46,9 @@ view. Outputs: `OUT/terms.csv` (all rows), `OUT/terms_SCENE_viewV.csv` and
 
     python -m experiments.real_scene_terms [--scenes sponza sibenik conference]
         [--views 3 4] [--spp 4096] [--size 96 54] [--ratio 0.25] [--tail 2048]
-        [--check-stride 6] [--stride 4] [--no-full] [--out out/real_scene_terms]
+        [--check-stride 6] [--stride 4] [--no-full] [--reference-only]
+        [--full-vlms size light offset variation] [--variation 1.0] [--levels 4]
+        [--offset 0.001] [--out out/real_scene_terms]
 """
 
 from __future__ import annotations
@@ -88,6 +93,12 @@ SUB_SPACING = (2.0, 1.0, 0.5)  # VLM face sizes of the subdivided bounds
 FF_MAX_EDGE = 1.0  # the subdivided dense VLM of the form-factor rows
 LIGHT_RATIOS = (0.5, 0.25, 0.125)  # cell size / distance to the light of the light splits
 LIGHT_RATIO = 0.25  # the full-resolution rows' light split (+3-11% faces; 0.125: about 2x)
+# the split by irradiance variation (vlm_from_scene(variation=)) and the offset behind the
+# surface that goes with it; chosen on Sponza's view 1 only
+VARIATION = 1.0
+VARIATION_LEVELS = 3
+NEAR_OFFSET = 0.001  # metres (vlm_from_scene's default: 0.01)
+FULL_VLMS = ("size", "light", "offset", "variation")  # the full-resolution rows' VLMs
 TRAIN_VIEWS = (0, 1, 2)  # the views whose seen faces make the copy; 3 and 4: held out
 MAX_ORDER = 64
 
@@ -438,20 +449,46 @@ def dense_indirect(scene, vlm, radiance, gb):
     return gb.resolve(gb.scatter(v)).astype(np.float64)
 
 
-def run_full(key, scene, gb, lights, imgs, ref, ratio, check_stride, top, tail):
-    """The full-resolution form-factor rows: the dense VLM split to `FF_MAX_EDGE` m, with
-    and without the split near the view's lights (`ratio`), `REAL_SCENE_MODEL`, scored on
-    every pixel with :func:`sampled_indirect`; `check_stride > 0` also scores the
-    sampling itself against every pair's ray on every `check_stride`-th pixel."""
-    from vlmfit import REAL_SCENE_MODEL, vlm_face_radiance, vlm_from_scene
+def full_vlms(scene, lights, ratio, which=FULL_VLMS, variation=VARIATION,
+              levels=VARIATION_LEVELS, offset=NEAR_OFFSET):
+    """The dense VLMs of the full-resolution rows, `{name: (build, seconds)}` with
+    `build()` making the VLM; `which` picks among `"size"` (split to `FF_MAX_EDGE` m),
+    `"light"` (also near the view's lights, `ratio`), `"offset"` (that, `offset` metres
+    behind the surface instead of 1 cm) and `"variation"` (that, also split where the
+    lights' shadowed irradiance varies: `vlm_from_scene(variation=, variation_levels=)`)."""
+    from vlmfit import vlm_from_scene
+
+    light = dict(max_edge=FF_MAX_EDGE, lights=lights, light_ratio=ratio)
+    spec = {
+        "size": (f"split to {FF_MAX_EDGE:g} m", dict(max_edge=FF_MAX_EDGE)),
+        "light": (f"split to {FF_MAX_EDGE:g} m and near the light (ratio {ratio:g})", light),
+        "offset": (f"split to {FF_MAX_EDGE:g} m and near the light (ratio {ratio:g}), "
+                   f"{offset * 1000:g} mm behind", dict(light, offset=offset)),
+        "variation": (f"split to {FF_MAX_EDGE:g} m, near the light (ratio {ratio:g}) and by "
+                      f"irradiance variation ({variation:g}, {levels} levels), "
+                      f"{offset * 1000:g} mm behind",
+                      dict(light, offset=offset, variation=variation,
+                           variation_levels=levels)),
+    }
+    return {spec[k][0]: (lambda kw=spec[k][1]: vlm_from_scene(scene, **kw)) for k in which}
+
+
+def run_full(key, scene, gb, lights, imgs, ref, ratio, check_stride, top, tail,
+             which=FULL_VLMS, variation=VARIATION, levels=VARIATION_LEVELS,
+             offset=NEAR_OFFSET):
+    """The full-resolution form-factor rows: the dense VLMs of :func:`full_vlms`,
+    `REAL_SCENE_MODEL`, scored on every pixel with :func:`sampled_indirect`;
+    `check_stride > 0` also scores the sampling itself against every pair's ray on
+    every `check_stride`-th pixel. A row's seconds include building its VLM."""
+    from vlmfit import REAL_SCENE_MODEL, vlm_face_radiance
 
     est = f"ff (every pixel, {top} + {tail} sampled occlusion rays)"
-    vlms = {f"split to {FF_MAX_EDGE:g} m": vlm_from_scene(scene, max_edge=FF_MAX_EDGE),
-            f"split to {FF_MAX_EDGE:g} m and near the light (ratio {ratio:g})":
-                vlm_from_scene(scene, max_edge=FF_MAX_EDGE, lights=lights, light_ratio=ratio)}
     rows = []
-    for vname, vlm in vlms.items():
+    for vname, build in full_vlms(scene, lights, ratio, which, variation, levels,
+                                  offset).items():
         t0 = time.perf_counter()
+        vlm = build()
+        t_build = time.perf_counter() - t0
         rad = vlm_face_radiance(scene, vlm, lights, True, 1,
                                 REAL_SCENE_MODEL.phase1_orders(vlm.triangles))
         img, rays = sampled_indirect(scene, vlm, rad, gb, top, tail)
@@ -462,7 +499,8 @@ def run_full(key, scene, gb, lights, imgs, ref, ratio, check_stride, top, tail):
                      "energy": energy, "added": float("nan"), "share": float("nan"),
                      "seconds": sec})
         imgs["ff: " + term] = img
-        log(f"  {term}: {err:.3f} (energy {energy:.3f}), {rays} rays, {sec:.1f} s")
+        log(f"  {term}: {err:.3f} (energy {energy:.3f}), {rays} rays, {sec:.1f} s (VLM built "
+            f"in {t_build:.1f} s)")
         if check_stride:
             sg, sl = strided(gb, check_stride)
             t0 = time.perf_counter()
@@ -493,8 +531,10 @@ BOUND = "bound: exact phase 1, exact visibility, no exclusion"
 
 
 def run_scene(key, spp, size, stride, full, out_dir, views=(0,), ratio=0.25,
-              check_stride=0, top=0, tail=2048):
-    """Every row for each of `views` of scene `key`: `[(view, table, extra)]`."""
+              check_stride=0, top=0, tail=2048, full_opts=None, reference_only=False):
+    """Every row for each of `views` of scene `key`: `[(view, table, extra)]`.
+    `full_opts`: keywords of :func:`run_full` (`which`, `variation`, `levels`, `offset`);
+    `reference_only`: the gather computes the reference alone (no gather rows)."""
     import vlmfit
 
     folder, scale, spec = SCENES[key]
@@ -505,15 +545,16 @@ def run_scene(key, spp, size, stride, full, out_dir, views=(0,), ratio=0.25,
     out = []
     for view in views:
         table, extra = run_view(key, scene, spec, view, spp, size, stride, full, out_dir,
-                                ratio, check_stride, top, tail)
+                                ratio, check_stride, top, tail, full_opts or {},
+                                reference_only)
         out.append((view, table, extra))
     return out
 
 
 def run_view(key, scene, spec, view, spp, size, stride, full, out_dir, ratio, check_stride,
-             top, tail):
+             top, tail, full_opts, reference_only):
     import optim
-    from vlmfit import face_orders, light_orders, render_gbuffer
+    from vlmfit import render_gbuffer
 
     views = make_views(scene, spec, *size)
     held = views[view]
@@ -521,6 +562,38 @@ def run_view(key, scene, spec, view, spp, size, stride, full, out_dir, ratio, ch
     lights = held.lights
     gb = render_gbuffer(scene, held.camera)
     copy = optim.visible_faces(scene, train)
+    if reference_only:
+        t0 = time.perf_counter()
+        imgs, noise, n = gather(scene, gb, lights, {}, {"reference": ("ref", False, None)},
+                                spp)
+        log(f"{key} view {view}: reference ({n} rays per pixel) in "
+            f"{time.perf_counter() - t0:.1f} s; noise {noise['reference']:.4f}")
+        table = []
+    else:
+        imgs, noise, n, table = gather_rows(key, scene, gb, lights, view, copy, spp)
+    ref = imgs["reference"]
+    extra = {"noise": noise["reference"], "faces": scene.num_triangles, "view": view,
+             "copy": int(copy.sum()), "spp": n}
+    print_table(table, extra)
+    more = []
+    if stride:
+        more += run_ff(key, scene, gb, lights, stride, imgs, ref)
+    if full:
+        more += run_full(key, scene, gb, lights, imgs, ref, ratio, check_stride, top, tail,
+                         **full_opts)
+    table += [{"view": view, **r} for r in more]
+    write_records(os.path.join(out_dir, f"terms_{key}_view{view}.csv"), table)
+    # the ff rows are scored on their own pixels (their images are upsampled for show)
+    scores = {("ff: " + r["term"] if r["estimator"] != "gather" else r["term"]):
+              (r["rel_l2"], r["energy"]) for r in table}
+    save_images(out_dir, f"{key}_view{view}", imgs, scores)
+    return table, extra
+
+
+def gather_rows(key, scene, gb, lights, view, copy, spp):
+    """The gather rows of one view: `(images, noise, rays per pixel, table rows)`."""
+    from vlmfit import face_orders, light_orders
+
     tri = scene.triangles
     one = np.ones(scene.num_triangles, np.int64)
     subs = {f"sub{h:g}": face_orders(tri, h, 1, MAX_ORDER) for h in SUB_SPACING}
@@ -581,21 +654,7 @@ def run_view(key, scene, spec, view, spp, size, stride, full, out_dir, ratio, ch
         table.append({"scene": key, "view": view, "estimator": "gather", "term": r,
                       "rel_l2": err, "energy": energy, "added": added[r], "share": share,
                       "seconds": float("nan")})
-    extra = {"noise": noise["reference"], "faces": scene.num_triangles, "view": view,
-             "copy": int(copy.sum()), "spp": n}
-    print_table(table, extra)
-    more = []
-    if stride:
-        more += run_ff(key, scene, gb, lights, stride, imgs, ref)
-    if full:
-        more += run_full(key, scene, gb, lights, imgs, ref, ratio, check_stride, top, tail)
-    table += [{"view": view, **r} for r in more]
-    write_records(os.path.join(out_dir, f"terms_{key}_view{view}.csv"), table)
-    # the ff rows are scored on their own pixels (their images are upsampled for show)
-    scores = {("ff: " + r["term"] if r["estimator"] != "gather" else r["term"]):
-              (r["rel_l2"], r["energy"]) for r in table}
-    save_images(out_dir, f"{key}_view{view}", imgs, scores)
-    return table, extra
+    return imgs, noise, n, table
 
 
 def save_images(out_dir, key, imgs, scores):
@@ -659,14 +718,28 @@ def main(argv=None):
     ap.add_argument("--check-stride", type=int, default=0,
                     help="score the sampled occlusion against every pair's ray on every "
                          "N-th pixel")
+    ap.add_argument("--full-vlms", nargs="+", default=list(FULL_VLMS), choices=FULL_VLMS,
+                    help="the dense VLMs of the full-resolution rows (full_vlms)")
+    ap.add_argument("--variation", type=float, default=VARIATION,
+                    help="irradiance range over mean above which the 'variation' VLM "
+                         "splits a face")
+    ap.add_argument("--levels", type=int, default=VARIATION_LEVELS,
+                    help="how often the 'variation' VLM may split a face again")
+    ap.add_argument("--offset", type=float, default=NEAR_OFFSET,
+                    help="metres behind the surface of the 'offset' and 'variation' VLMs")
+    ap.add_argument("--reference-only", action="store_true",
+                    help="no gather rows: the gather computes the reference alone")
     ap.add_argument("--out", default="out/real_scene_terms")
     args = ap.parse_args(argv)
+    full_opts = dict(which=tuple(args.full_vlms), variation=args.variation,
+                     levels=args.levels, offset=args.offset)
     os.makedirs(args.out, exist_ok=True)
     all_rows = []
     for key in args.scenes:
         for _, rows, extra in run_scene(key, args.spp, tuple(args.size), args.stride,
                                         not args.no_full, args.out, args.views, args.ratio,
-                                        args.check_stride, args.top, args.tail):
+                                        args.check_stride, args.top, args.tail, full_opts,
+                                        args.reference_only):
             print_table([r for r in rows if r["estimator"] != "gather"], extra)
             all_rows += rows
             write_records(os.path.join(args.out, "terms.csv"), all_rows)

@@ -117,6 +117,7 @@ from ._vlm_build import concat_vlms as concat_vlms
 from ._vlm_build import cornell_vlm as cornell_vlm
 from ._vlm_build import lattice_subdivide as lattice_subdivide
 from ._vlm_build import subdivide_triangles as subdivide_triangles
+from ._vlm_build import variation_split as variation_split
 from ._vlm_build import vlm_from_scene as vlm_from_scene
 from ._vlm_build import weld as weld
 from ._vlm_io import load_vlm as load_vlm
