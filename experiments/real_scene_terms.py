@@ -39,10 +39,11 @@ every single-term row's added error of that estimator.
 Views: per scene five cameras with a point light each (`SCENES`), chosen by looking at
 their direct-light G-buffers only (they see the lit interior). Views 0-2 are where the
 model's choices were made (view 0 of the first tables; Sponza's view 1, a light 0.57 m
-from a wall, chose the light split); views 3 and 4 were added afterwards and tuned
-nothing. The "copy" is what views 0-2 see (`optim.visible_faces`), less the judged
-view. Outputs: `OUT/terms.csv` (all rows), `OUT/terms_SCENE_viewV.csv` and
-`OUT/terms_SCENE_viewV.png` (every row's image), written atomically.
+from a wall, chose the light split, the variation split and the 1 mm offset); views 3
+and 4 were added afterwards and tuned nothing. The "copy" is what views 0-2 see
+(`optim.visible_faces`), less the judged view. Outputs: `OUT/terms.csv` (all rows),
+`OUT/terms_SCENE_viewV.csv` and `OUT/terms_SCENE_viewV.png` (every row's image), written
+atomically.
 
     python -m experiments.real_scene_terms [--scenes sponza sibenik conference]
         [--views 3 4] [--spp 4096] [--size 96 54] [--ratio 0.25] [--tail 2048]
