@@ -49,7 +49,7 @@ atomically.
         [--views 3 4] [--spp 4096] [--size 96 54] [--ratio 0.25] [--tail 2048]
         [--check-stride 6] [--stride 4] [--no-full] [--reference-only]
         [--full-vlms size light offset variation] [--variation 1.0] [--levels 4]
-        [--offset 0.001] [--out out/real_scene_terms]
+        [--offset 0.001] [--cap-ratio 1.3] [--out out/real_scene_terms]
 """
 
 from __future__ import annotations
@@ -451,12 +451,13 @@ def dense_indirect(scene, vlm, radiance, gb):
 
 
 def full_vlms(scene, lights, ratio, which=FULL_VLMS, variation=VARIATION,
-              levels=VARIATION_LEVELS, offset=NEAR_OFFSET):
+              levels=VARIATION_LEVELS, offset=NEAR_OFFSET, cap_ratio=None):
     """The dense VLMs of the full-resolution rows, `{name: (build, seconds)}` with
     `build()` making the VLM; `which` picks among `"size"` (split to `FF_MAX_EDGE` m),
     `"light"` (also near the view's lights, `ratio`), `"offset"` (that, `offset` metres
     behind the surface instead of 1 cm) and `"variation"` (that, also split where the
-    lights' shadowed irradiance varies: `vlm_from_scene(variation=, variation_levels=)`)."""
+    lights' shadowed irradiance varies: `vlm_from_scene(variation=, variation_levels=)`,
+    at most `cap_ratio` times the faces of `"offset"` when given)."""
     from vlmfit import vlm_from_scene
 
     light = dict(max_edge=FF_MAX_EDGE, lights=lights, light_ratio=ratio)
@@ -471,12 +472,22 @@ def full_vlms(scene, lights, ratio, which=FULL_VLMS, variation=VARIATION,
                       dict(light, offset=offset, variation=variation,
                            variation_levels=levels)),
     }
-    return {spec[k][0]: (lambda kw=spec[k][1]: vlm_from_scene(scene, **kw)) for k in which}
+    if cap_ratio is not None:
+        name, kw = spec["variation"]
+        spec["variation"] = (f"{name}, at most {cap_ratio:g}x the faces",
+                             dict(kw, max_faces=lambda: int(cap_ratio * vlm_from_scene(
+                                 scene, **spec["offset"][1]).num_faces)))
+
+    def build(kw):
+        kw = {k: v() if callable(v) else v for k, v in kw.items()}
+        return vlm_from_scene(scene, **kw)
+
+    return {spec[k][0]: (lambda kw=spec[k][1]: build(kw)) for k in which}
 
 
 def run_full(key, scene, gb, lights, imgs, ref, ratio, check_stride, top, tail,
              which=FULL_VLMS, variation=VARIATION, levels=VARIATION_LEVELS,
-             offset=NEAR_OFFSET):
+             offset=NEAR_OFFSET, cap_ratio=None):
     """The full-resolution form-factor rows: the dense VLMs of :func:`full_vlms`,
     `REAL_SCENE_MODEL`, scored on every pixel with :func:`sampled_indirect`;
     `check_stride > 0` also scores the sampling itself against every pair's ray on
@@ -486,7 +497,7 @@ def run_full(key, scene, gb, lights, imgs, ref, ratio, check_stride, top, tail,
     est = f"ff (every pixel, {top} + {tail} sampled occlusion rays)"
     rows = []
     for vname, build in full_vlms(scene, lights, ratio, which, variation, levels,
-                                  offset).items():
+                                  offset, cap_ratio).items():
         t0 = time.perf_counter()
         vlm = build()
         t_build = time.perf_counter() - t0
@@ -728,12 +739,15 @@ def main(argv=None):
                     help="how often the 'variation' VLM may split a face again")
     ap.add_argument("--offset", type=float, default=NEAR_OFFSET,
                     help="metres behind the surface of the 'offset' and 'variation' VLMs")
+    ap.add_argument("--cap-ratio", type=float, default=None,
+                    help="the 'variation' VLM gets at most this many times the faces of "
+                         "the 'offset' one (vlm_from_scene(max_faces=))")
     ap.add_argument("--reference-only", action="store_true",
                     help="no gather rows: the gather computes the reference alone")
     ap.add_argument("--out", default="out/real_scene_terms")
     args = ap.parse_args(argv)
     full_opts = dict(which=tuple(args.full_vlms), variation=args.variation,
-                     levels=args.levels, offset=args.offset)
+                     levels=args.levels, offset=args.offset, cap_ratio=args.cap_ratio)
     os.makedirs(args.out, exist_ok=True)
     all_rows = []
     for key in args.scenes:
