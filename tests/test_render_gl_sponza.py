@@ -24,22 +24,38 @@ SAME_RECEIVER = 1e-5
 TOL = 1e-4
 
 
-@pytest.fixture(scope="module")
-def sponza_setup():
-    """Sponza at 96 x 54 from inside the atrium, a generated 500-face VLM and an 8^3
-    grid of 32 candidates (every cell overflows: the candidates are the grid's)."""
+# the goal for every pixel whose receiver agrees, edges included (README)
+GOAL = 2e-3
+
+
+def _sponza(footprints):
     import optim
     from experiments._report_large import views
 
     scene = vlmfit.load_scene(scene_path("sponza-dabrovic", "sponza.obj"), width=W, height=H)
     train, _, _ = views("sponza", scene, 32, 18)
-    vlm = optim.generate_vlm(scene, train, 500, progress=False)
+    vlm = optim.generate_vlm(scene, train, 500, footprints=footprints, progress=False)
     grid = vlmfit.build_grid(vlm, resolution=(8, 8, 8), capacity=32, range=8.0,
                              bounds=padded_bounds(scene))
     cam = train[0].camera
     view = vlmfit.View(vlmfit.Camera(cam.eye, cam.target, cam.up, cam.fov_y, W, H),
                        train[0].lights)
     return scene, vlm, grid, view
+
+
+@pytest.fixture(scope="module")
+def sponza_setup():
+    """Sponza at 96 x 54 from inside the atrium, a generated 500-face VLM (per-object
+    decimation: `footprints="geometry"`) and an 8^3 grid of 32 candidates (every cell
+    overflows: the candidates are the grid's)."""
+    return _sponza("geometry")
+
+
+@pytest.fixture(scope="module")
+def sponza_radiance_setup():
+    """The same with generation's default radiance footprints (planar cluster faces that
+    can cross the receivers' horizons)."""
+    return _sponza("radiance")
 
 
 @pytest.fixture(scope="module")
@@ -68,12 +84,23 @@ def test_sponza_exact_shadows_parity_with_grid(ctx, sponza_setup, parity_out, mo
 
 
 @pytest.mark.parametrize("model", ["shadowed", "real"])
+def test_sponza_radiance_footprints_parity_with_grid(ctx, sponza_radiance_setup, parity_out,
+                                                     model):
+    """The same with the default footprints: interior pixels to `TOL`; every pixel whose
+    receiver agrees to the goal (measured, shadowed model: 4.1e-6 interior, 1.2e-3 with the
+    edges; real model 3.9e-6 / 5.2e-6. The shadowed model excludes VLM faces by the
+    receiver's object id, and at a crease the two renderers can pick triangles of
+    different objects at the same point; the real model excludes by visibility)."""
+    _check_parity(ctx, "sponza", sponza_radiance_setup, parity_out, model, edges_tol=GOAL)
+
+
+@pytest.mark.parametrize("model", ["shadowed", "real"])
 def test_sibenik_exact_shadows_parity_with_grid(ctx, sibenik_setup, parity_out, model):
     """The same on another scene and view."""
     _check_parity(ctx, "sibenik", sibenik_setup, parity_out, model)
 
 
-def _check_parity(ctx, key, setup, parity_out, model):
+def _check_parity(ctx, key, setup, parity_out, model, edges_tol=TOL):
     from render import Renderer
 
     scene, vlm, grid, view = setup
@@ -99,7 +126,7 @@ def _check_parity(ctx, key, setup, parity_out, model):
     print(f"{key} {m.name} (exact, grid): rel L2 {l2:.2e} over {keep.sum()} interior pixels, "
           f"{l2_all:.2e} over all {same.sum()} with the same receiver")
     assert_parity(parity_out, f"{key}_{m.name}", img, ref.indirect, keep,
-                  rel_l2=(l2, TOL), rel_l2_edges_too=(l2_all, TOL))
+                  rel_l2=(l2, TOL), rel_l2_edges_too=(l2_all, edges_tol))
     assert rel_l2(seed, ref.indirect, keep) > 0.05
 
 
