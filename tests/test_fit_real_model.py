@@ -130,7 +130,7 @@ def test_fit_and_generate_run_with_the_real_model(tmp_path, capsys):
 
 
 SPONZA = vlmfit.scene_path("sponza-dabrovic", "sponza.obj")
-SPONZA_HELDOUT = 0.5
+SPONZA_HELDOUT = 0.35
 SPONZA_FIT_SLACK = 0.05
 
 
@@ -147,9 +147,10 @@ def test_sponza_generate_fits_a_thousand_faces_within_memory(tmp_path, capsys):
     64 x 36 px, 128 spp; 1,000 faces; 40 steps; the default model for a large scene):
     `vlmfit generate` runs L-BFGS and the sparse colour stage, writes the VLM, and the
     held-out camera + light stays within the measured range. Measured: this reduced run
-    0.431 unfitted, 0.459 fitted; the full run (128 x 72, 2,000 faces, 100 steps) 0.398
-    and 0.403 against a 1,024-spp reference. The fit does not yet improve the held-out
-    error on Sponza (the issue's goal is 0.15), so the bounds guard against regressions:
+    0.262 unfitted, 0.277 fitted (radiance footprints, real model + ridge_gain; 0.431 /
+    0.459 with the seed model and geometry footprints, which SPONZA_HELDOUT now rejects);
+    the full run (128 x 72, 2,000 faces, 100 steps) 0.195 and 0.184 against a 1,024-spp
+    reference. The issue's goal is 0.15, so the bounds guard against regressions:
     at most SPONZA_HELDOUT, and at most SPONZA_FIT_SLACK above the unfitted start."""
     import os
 
@@ -172,4 +173,5 @@ def test_sponza_generate_fits_a_thousand_faces_within_memory(tmp_path, capsys):
     h = s["heldout"][0]
     assert h["fit_rel_l2"] <= h["start_rel_l2"] + SPONZA_FIT_SLACK
     assert h["fit_rel_l2"] <= SPONZA_HELDOUT
-    assert s["memory_estimate_bytes"] > 0 and s["model"]["name"] == "seed"
+    print(f"sponza reduced: held-out {h['start_rel_l2']:.3f} -> {h['fit_rel_l2']:.3f}")
+    assert s["memory_estimate_bytes"] > 0 and s["model"]["name"] == "real"
