@@ -46,8 +46,8 @@ class LostProcessWatch:
     - `client`: JAX's `DistributedRuntimeClient` (`get_live_nodes`, `key_value_set`,
       `key_value_try_get`).
     - `process_id`, `num_processes`: this process and the run's size.
-    - `timeout_s`: the coordination service's heartbeat timeout (named in the line, and
-      how long the excepthook and process 0's exit wait).
+    - `timeout_s`: the coordination service's heartbeat timeout (named in the line; the
+      excepthook waits up to twice it, process 0's exit up to it).
     - `stream`: where the line goes (default `sys.stderr`); `exit`: `status -> None`
       (default `os._exit`: the main thread may be blocked in a collective).
     """
@@ -63,6 +63,8 @@ class LostProcessWatch:
         self.lost: list[int] | None = None
         self._found = threading.Event()
         self._stop = threading.Event()
+        # the line and a traceback never interleave on the stream
+        self._write = threading.Lock()
         self._thread = threading.Thread(target=self._run, name="vlmfit-lost-process-watch",
                                         daemon=True)
 
@@ -106,9 +108,10 @@ class LostProcessWatch:
             sys.stdout.flush()  # os._exit skips Python's own flushing
         except (OSError, ValueError):
             pass
-        stream.write(line + "\n")
-        stream.flush()
-        self.exit(LOST_PROCESS_STATUS)
+        with self._write:
+            stream.write(line + "\n")
+            stream.flush()
+            self.exit(LOST_PROCESS_STATUS)
 
     def _run(self):
         while not self._stop.wait(_POLL_S):
@@ -136,9 +139,12 @@ class LostProcessWatch:
 
     def _excepthook(self, kind, value, tb):
         # a collective that failed because a peer went away: let the watch name it
+        # (the service marks a process dead some time after `timeout_s` without heartbeats:
+        # 17 s after a peer died with a 10 s timeout was measured not to be enough)
         if not self._stop.is_set() and _COLLECTIVE_FAILURE.search(f"{kind.__name__} {value}"):
-            self.wait(self.timeout_s + 5 * _POLL_S + 5)
-        self._previous_hook(kind, value, tb)
+            self.wait(2 * self.timeout_s + 5 * _POLL_S + 10)
+        with self._write:
+            self._previous_hook(kind, value, tb)
 
     def close(self) -> None:
         """Stop watching and mark this process done; process 0 (the service's host) then
