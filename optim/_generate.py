@@ -346,12 +346,15 @@ def start_from_faces(scene, tri, ids, albedo, lights, budget: int, offset: float
     return VLM(verts, faces, albedo, ids).validate("generated VLM", len(scene.names))
 
 
-def render_references(scene, views, spp: int = 256, seed: int = 0, progress=None):
-    """Reference indirect images of `views` with :func:`vlmfit.render_reference`:
-    `(images, stderrs)`, lists of `(H, W, 3)`. View `k` uses seed `seed + k`."""
+def render_references(scene, views, spp: int = 256, seed: int = 0, progress=None,
+                      render=None):
+    """Reference indirect images of `views` with `render` (default
+    :func:`vlmfit.render_reference`; same arguments): `(images, stderrs)`, lists of
+    `(H, W, 3)`. View `k` uses seed `seed + k`."""
+    render = vlmfit.render_reference if render is None else render
     images, errs = [], []
     for k, v in enumerate(views):
-        r = vlmfit.render_reference(scene, v.camera, v.lights, spp=spp, seed=seed + k)
+        r = render(scene, v.camera, v.lights, spp=spp, seed=seed + k)
         images.append(np.asarray(r.indirect, np.float32))
         errs.append(np.asarray(r.stderr, np.float32))
         if progress is not None:

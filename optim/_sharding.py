@@ -35,6 +35,7 @@ from jax.sharding import PartitionSpec
 import vlmfit
 from vlmfit import RECEIVER_AXIS, VlmfitError
 
+from ._generate import render_references
 from ._model import Receivers
 from ._problem import FitProblem, ProblemData
 
@@ -56,14 +57,8 @@ def shared_references(scene, views, spp: int = 256, seed: int = 0, progress=None
     """:func:`optim.render_references` (same arguments and result on every process) with
     each process path-tracing its band of every view's rows (:func:`vlmfit.shared_reference`;
     a collective)."""
-    images, errs = [], []
-    for k, v in enumerate(views):
-        r = vlmfit.shared_reference(scene, v.camera, v.lights, spp=spp, seed=seed + k)
-        images.append(np.asarray(r.indirect, np.float32))
-        errs.append(np.asarray(r.stderr, np.float32))
-        if progress is not None:
-            progress(k + 1, len(views))
-    return images, errs
+    return render_references(scene, views, spp=spp, seed=seed, progress=progress,
+                             render=vlmfit.shared_reference)
 
 
 class ShardedProblem:
