@@ -126,28 +126,38 @@ def _features(scene, face_of_cell, cell_area, cen, **weights):
     return cell_area, feat
 
 
-def run(key, view, spp, size, budgets):
-    import optim
-    import vlmfit
+def _judged_setup(scene, held, label):
+    """For judged view `held`: `(gbuffer, tables, rows, cell units)`, the exact and split
+    phase-1 tables under its lights, the reference / every-face / split rows, and
+    :func:`cell_units` `(cells, face_of_cell, cell_area, centroids)`."""
     from vlmfit import face_orders, render_gbuffer
 
-    folder, scale, spec = SCENES[key]
-    scene = vlmfit.load_scene(vlmfit.scene_path(*folder), scale=scale)
-    views = make_views(scene, spec, *size)
-    held = views[view]
     gb = render_gbuffer(scene, held.camera)
     t0 = time.perf_counter()
     fine = FaceSamples(scene, held.lights,
                        face_orders(scene.triangles, EXACT_SPACING, 1, MAX_ORDER))
     one = np.ones(scene.num_triangles, np.int64)
     tables = {"exact": Phase1Table(fine, one)}
-    cells, face_of_cell, cell_area, cen = cell_units(
-        scene, fine, face_orders(scene.triangles, SPLIT, 1, MAX_ORDER))
-    tables["split"] = cells
-    log(f"{key} view {view}: phase 1 and {len(cell_area)} cells of <= {SPLIT:g} m in "
+    units = cell_units(scene, fine, face_orders(scene.triangles, SPLIT, 1, MAX_ORDER))
+    tables["split"] = units[0]
+    log(f"{label}: phase 1 and {len(units[2])} cells of <= {SPLIT:g} m in "
         f"{time.perf_counter() - t0:.1f} s")
     rows = {"reference": ("ref", False, None), "every face": ("exact", False, None),
             f"every face split to {SPLIT:g} m": ("split", False, None)}
+    return gb, tables, rows, units
+
+
+def run(key, view, spp, size, budgets):
+    import optim
+    import vlmfit
+    from vlmfit import face_orders
+
+    folder, scale, spec = SCENES[key]
+    scene = vlmfit.load_scene(vlmfit.scene_path(*folder), scale=scale)
+    views = make_views(scene, spec, *size)
+    held = views[view]
+    gb, tables, rows, (cells, face_of_cell, cell_area, cen) = _judged_setup(
+        scene, held, f"{key} view {view}")
     features = {
         "generation's features": _features(scene, face_of_cell, cell_area, cen),
         # normals and albedo count a tenth as much against position as in generation
@@ -289,26 +299,14 @@ def run_files(key, train, judged, spp, size, budgets, rules):
     the `train` views (their cameras' visibility and their lights only). Rows: today's
     generator footprints, the `rules` (names of :data:`RULES`) and the dense rows."""
     import vlmfit
-    from vlmfit import face_orders, render_gbuffer
 
     folder, scale, _ = SCENES[key]
     scene = vlmfit.load_scene(vlmfit.scene_path(*folder), scale=scale)
     out = []
     for vi, held in enumerate(judged):
         held = _resized(held, size)
-        gb = render_gbuffer(scene, held.camera)
-        t0 = time.perf_counter()
-        fine = FaceSamples(scene, held.lights,
-                           face_orders(scene.triangles, EXACT_SPACING, 1, MAX_ORDER))
-        one = np.ones(scene.num_triangles, np.int64)
-        tables = {"exact": Phase1Table(fine, one)}
-        cells, face_of_cell, cell_area, cen = cell_units(
-            scene, fine, face_orders(scene.triangles, SPLIT, 1, MAX_ORDER))
-        tables["split"] = cells
-        log(f"{key} judged view {vi}: phase 1 and {len(cell_area)} cells in "
-            f"{time.perf_counter() - t0:.1f} s")
-        rows = {"reference": ("ref", False, None), "every face": ("exact", False, None),
-                f"every face split to {SPLIT:g} m": ("split", False, None)}
+        gb, tables, rows, (cells, face_of_cell, cell_area, cen) = _judged_setup(
+            scene, held, f"{key} judged view {vi}")
         meta = {}
         for n in budgets:
             t0 = time.perf_counter()
