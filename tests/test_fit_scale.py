@@ -115,18 +115,23 @@ def test_colour_stage_above_the_bvls_limit_recovers_colours(scene, start, views,
 
 
 # -- memory preflight ----------------------------------------------------------------------
+def _xla_bytes(scene, start, views, transform):
+    """`(problem, params, P, bytes)`: XLA's compiled memory (temporaries, arguments and
+    outputs) of `transform(problem)` on a shadowed-model problem with free positions."""
+    prob = _truth_problem(scene, start, views, positions="free", model="shadowed")
+    y = {k: jnp.asarray(v) for k, v in prob.param.init().items()}
+    ma = jax.jit(transform(prob)).lower(y, prob.args).compile().memory_analysis()
+    if ma is None:
+        pytest.skip("this backend gives no memory analysis")
+    used = ma.temp_size_in_bytes + ma.argument_size_in_bytes + ma.output_size_in_bytes
+    return prob, y, sum(int(v.size) for v in y.values()), used
+
+
 def test_estimate_bounds_xla_memory_of_a_step(scene, start, views):
     """The per-pair constant covers what XLA allocates for the loss and its gradient
     (its compiled memory analysis), on a shadowed-model problem."""
-    prob = _truth_problem(scene, start, views, positions="free", model="shadowed")
-    y = {k: jnp.asarray(v) for k, v in prob.param.init().items()}
-    compiled = jax.jit(jax.value_and_grad(prob.loss)).lower(y, prob.args).compile()
-    ma = compiled.memory_analysis()
-    if ma is None:
-        pytest.skip("this backend gives no memory analysis")
-    p = sum(int(v.size) for v in y.values())
+    prob, y, p, used = _xla_bytes(scene, start, views, lambda pr: jax.value_and_grad(pr.loss))
     est = optim.fit_memory_estimate(prob, "lbfgs", p, 3 * int(prob.data.target.shape[0]))
-    used = ma.temp_size_in_bytes + ma.argument_size_in_bytes + ma.output_size_in_bytes
     assert est.pairs_bytes >= used
     assert est.pairs_bytes <= 4 * used  # and not absurdly pessimistic
 
@@ -134,15 +139,8 @@ def test_estimate_bounds_xla_memory_of_a_step(scene, start, views):
 def test_estimate_bounds_xla_memory_of_a_dense_jacobian(scene, start, views):
     """LM and dense GN build the residuals' Jacobian with all tangents at once: the
     estimate covers XLA's memory for `jax.jacfwd(residuals)` and is not absurd."""
-    prob = _truth_problem(scene, start, views, positions="free", model="shadowed")
-    y = {k: jnp.asarray(v) for k, v in prob.param.init().items()}
-    compiled = jax.jit(jax.jacfwd(prob.residuals)).lower(y, prob.args).compile()
-    ma = compiled.memory_analysis()
-    if ma is None:
-        pytest.skip("this backend gives no memory analysis")
-    p = sum(int(v.size) for v in y.values())
+    prob, y, p, used = _xla_bytes(scene, start, views, lambda pr: jax.jacfwd(pr.residuals))
     r = int(jax.eval_shape(prob.residuals, y, prob.args).shape[0])
-    used = ma.temp_size_in_bytes + ma.argument_size_in_bytes + ma.output_size_in_bytes
     lm = optim.fit_memory_estimate(prob, "lm", p, r)
     assert lm.pairs_bytes + lm.solver_bytes >= used
     assert lm.pairs_bytes + lm.solver_bytes <= 4 * used
