@@ -11,6 +11,7 @@ dependency is missing is reported as "not run: <reason>"):
 1b. the same on a large scene (Sponza, generated unfitted VLMs, a held-out view);
 2. error against fitting wall time per solver (the fitting contributor's experiment);
 3. error against VLM size, unfitted against fitted;
+3b. the same on a large scene (Sponza, 500 to 16,000 faces, `vlmfit generate`'s pipeline);
 4. the seed's Tables 5.1-5.3 on this machine beside the seed's GTX 950 numbers;
 5. the stability map: per solver and failure-prone situation, the fraction of seeds
    that converge, the final error and an image of a failure.
@@ -43,9 +44,11 @@ MODES = {
     "full": {"size": 48, "spp": 256, "heldout_spp": 1024, "heldout": 3, "train": 9,
              "repeats": 7},
 }
-SECTION_ORDER = ("pareto", "pareto_large", "solvers", "size", "seed", "stability")
-# execution order: fits (size) first, so the Pareto front can include fitted VLMs
-RUN_ORDER = ("size", "pareto", "pareto_large", "solvers", "seed", "stability")
+SECTION_ORDER = ("pareto", "pareto_large", "solvers", "size", "size_large", "seed",
+                 "stability")
+# execution order: fits (size) first, so the Pareto front can include fitted VLMs; the
+# large scene's size curve, the longest section, last
+RUN_ORDER = ("size", "pareto", "pareto_large", "solvers", "seed", "stability", "size_large")
 
 
 def _sections():
@@ -54,6 +57,7 @@ def _sections():
         _report_pareto,
         _report_seed,
         _report_size,
+        _report_size_large,
         _report_solvers,
         _report_stability,
     )
@@ -64,6 +68,7 @@ def _sections():
                                                     a.tolerance),
         "pareto_large": lambda ctx, a: _report_large.run(ctx, a.out, a.mode, a.repeats,
                                                          a.tolerance),
+        "size_large": lambda ctx, a: _report_size_large.run(ctx, a.out, a.mode),
         "solvers": lambda ctx, a: _report_solvers.run(ctx, a.out, a.mode),
         "seed": lambda ctx, a: _report_seed.run(ctx, a.out, a.mode, a.repeats),
         "stability": lambda ctx, a: _report_stability.run(ctx, a.out, a.mode),
@@ -75,6 +80,7 @@ TITLES = {
     "pareto_large": "1b. Error against frame time (Pareto front), large scene (Sponza)",
     "solvers": "2. Error against fitting wall time, per solver",
     "size": "3. Error against VLM size: unfitted against fitted",
+    "size_large": "3b. Error against VLM size on a large scene (Sponza)",
     "seed": "4. The seed's tables on this machine",
     "stability": "5. Stability map",
 }
@@ -234,6 +240,7 @@ def _write_markdown(out, results, ctx, headline, seconds, tolerance) -> str:
              "grid_speedup_sponza_gl": "Grid speedup on the large scene (GL frame)",
              "grid_speedup_sponza_gl_config": "  measured on",
              "large_scene_pick": f"Large scene, `--tolerance {tolerance}` pick",
+             "large_scene_size_curve": "Large scene, error against VLM size",
              "fast_builder_speedup": "Fast builder speedup over the seed's builder",
              "fast_builder_speedup_config": "  measured on"}
     shown = False

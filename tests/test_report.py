@@ -209,3 +209,90 @@ def test_grid_configs_for():
     assert all(c[1] < 64 for c in got_small)  # no capacity >= faces, no "all"
     assert ((4, 4, 4), 544, 64.0) in got_big  # "all" = every face, largest VLM only
     assert any(c[1] >= 256 and c[2] >= 16.0 for c in got_big)
+
+
+def test_large_size_curve_section(smoke_report):
+    """Section 3b at the smoke size (the Cornell box stands in for Sponza): one row per
+    budget with exactly that many faces, unfitted and fitted held-out errors that are the
+    relative L2 a VLM can have (finite, positive), the fit's pixels and steps as asked,
+    its chart and CSV written, and its headline naming every row's errors."""
+    from experiments import _report_size_large as sl
+
+    out, result, _ = smoke_report
+    sec = result["sections"]["size_large"]
+    assert sec.not_run is None
+    rows = sec.tables["size_large"]
+    cfg = sl.CONFIG["smoke"]
+    assert [r["budget"] for r in rows] == list(cfg["sizes"])
+    for r in rows:
+        assert r["faces"] == r["budget"]
+        for key in ("unfitted_error", "fitted_error"):
+            assert 0.0 < r[key] < 10.0, (key, r)
+        assert r["pixels_per_view"] >= sl.MIN_PIXELS
+        assert r["fit_steps"] == cfg["steps"] and r["fit_status"] in ("max_steps",
+                                                                      "converged")
+        assert r["total_s"] >= r["fit_s"] > 0.0
+        assert f"{r['unfitted_error']:.3f} -> {r['fitted_error']:.3f}" in \
+            result["headline"]["large_scene_size_curve"]
+    assert sec.figures == ["size_large.png"]
+    assert os.path.getsize(os.path.join(out, "size_large.png")) > 0
+    assert os.path.isfile(os.path.join(out, "size_large.csv"))
+    text = _read(os.path.join(out, "report.md"))
+    assert "## 3b. Error against VLM size on a large scene" in text
+    assert "Large scene, error against VLM size:" in text
+
+
+def test_size_curve_pixels_follow_the_preflight():
+    """The fit's pixels per view: the command's default when it fits, halved until the
+    memory preflight accepts it (the largest such, from the preflight's own estimate),
+    and no fit with the preflight's reason when even the floor does not fit."""
+    import dataclasses
+    import math
+
+    import optim
+    import vlmfit
+    from experiments import _report_size_large as sl
+
+    cam = vlmfit.Camera((0.0, 1.0, 0.0), (1.0, 1.0, 0.0), (0.0, 1.0, 0.0),
+                        math.radians(60.0), 128, 72)
+    light = vlmfit.PointLight((0.0, 2.0, 0.0), (1.0, 1.0, 1.0))
+    views = [vlmfit.View(cam, (light,))] * 4
+    s = optim.FitSettings(solver="lbfgs", model="real")
+
+    def need(px):
+        return optim.preflight_generate(views, 16000, dataclasses.replace(s, pixels=px),
+                                        available=1 << 50).total
+
+    px, est, reason = sl.fit_pixels(views, 16000, s, available=1 << 50)
+    assert (px, reason) == (s.pixels, None) and est.total == need(s.pixels)
+    # room for 64 pixels per view but not for 128
+    avail = int((need(64) + need(128)) / 2 / optim._memory.HEADROOM)
+    px, est, reason = sl.fit_pixels(views, 16000, s, available=avail)
+    assert px == 64 and reason is None and est.receivers == 4 * 64
+    px, est, reason = sl.fit_pixels(views, 16000, s, available=1 << 20)
+    assert px is None and est is None
+    assert "this fit needs about" in reason and f"{sl.MIN_PIXELS} pixels" in reason
+
+
+def test_size_curve_uses_the_generate_defaults():
+    """The size curve's settings are `vlmfit generate`'s: the real model and the
+    gain-seeking colour ridge above the command's large-scene size, the shadowed model
+    and the plain ridge below it, and the command's steps, pixels and solver."""
+    import types
+
+    from experiments import _report_size_large as sl
+    from vlmfit.cli import build_parser
+    from vlmfit.commands import generate
+
+    args = build_parser().parse_args(["generate", "--views", "v", "--budget", "1",
+                                      "--out", "o"])
+    big = types.SimpleNamespace(num_triangles=generate.LARGE_SCENE_TRIANGLES + 1)
+    small = types.SimpleNamespace(num_triangles=34)
+    s, hspp = sl.generate_settings(big, "big.obj")
+    assert s.model == generate.LARGE_SCENE_MODEL == "real"
+    assert s.priors.ridge_gain is generate.LARGE_SCENE_RIDGE_GAIN is True
+    assert (s.steps, s.pixels, s.solver, s.spp) == (args.steps, args.pixels, args.solver,
+                                                    args.spp)
+    assert hspp >= s.spp
+    s, _ = sl.generate_settings(small, "cornell")
+    assert s.model == "shadowed" and not s.priors.ridge_gain

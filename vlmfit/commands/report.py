@@ -6,7 +6,7 @@ The work is :func:`experiments.report.run_report`, imported only when the comman
 from __future__ import annotations
 
 # `experiments.report.SECTION_ORDER` (tests/test_report.py checks that they agree)
-SECTIONS = ("pareto", "pareto_large", "solvers", "size", "seed", "stability")
+SECTIONS = ("pareto", "pareto_large", "solvers", "size", "size_large", "seed", "stability")
 
 
 def add_report_arguments(p):
