@@ -25,13 +25,21 @@ fit is reported unfitted with the preflight's reason.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import os
 import resource
 import time
 
 import numpy as np
 
-from ._report_common import NotRun, SectionResult, cached_scene, new_figure, save_figure
+from ._report_common import (
+    NotRun,
+    SectionResult,
+    cached_scene,
+    new_figure,
+    save_figure,
+    write_csv,
+)
 
 TITLE = "3b. Error against VLM size on a large scene (Sponza)"
 # issue 22's goal for the Sponza held-out camera + light
@@ -112,15 +120,29 @@ def fit_pixels(views, budget: int, settings, available=None):
             px //= 2
 
 
+def _repo_path(path: str) -> str:
+    """`path` relative to the repository root (for the report's text)."""
+    return os.path.relpath(path, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+
+def sponza_path() -> str:
+    """Sponza in the test scenes' folder (:func:`vlmfit.scene_path`, `VLMFIT_SCENES`);
+    :class:`NotRun` if it is missing."""
+    import vlmfit
+
+    path = vlmfit.scene_path("sponza-dabrovic", "sponza.obj")
+    if not os.path.isfile(path):
+        raise NotRun(f"Sponza is missing ({path})")
+    return path
+
+
 def sponza_inputs(ctx, settings_for) -> Inputs:
     """Sponza, its training and held-out view files and their references (the
     command's samples per pixel and seeds, as :func:`optim.run_generate` renders them)."""
     import optim
     import vlmfit
 
-    path = vlmfit.scene_path("sponza-dabrovic", "sponza.obj")
-    if not os.path.isfile(path):
-        raise NotRun(f"Sponza is missing ({path})")
+    path = sponza_path()
     scene = cached_scene(ctx, path)
     s, hspp = settings_for(scene, path)
     train = vlmfit.load_views(TRAIN_FILE)
@@ -130,8 +152,8 @@ def sponza_inputs(ctx, settings_for) -> Inputs:
     hrefs, herrs = optim.render_references(scene, held, spp=hspp, seed=s.seed + 1000)
     noise = float(np.linalg.norm(herrs[0]) / max(np.linalg.norm(hrefs[0]), 1e-30))
     where = (f"Sponza ({scene.num_triangles:,} triangles), {len(train)} training views "
-             f"(`{os.path.relpath(TRAIN_FILE)}`, references {s.spp} spp), the held-out "
-             f"camera + light of `{os.path.relpath(HELDOUT_FILE)}` ({held[0].camera.width}"
+             f"(`{_repo_path(TRAIN_FILE)}`, references {s.spp} spp), the held-out "
+             f"camera + light of `{_repo_path(HELDOUT_FILE)}` ({held[0].camera.width}"
              f"x{held[0].camera.height}, reference {hspp} spp)")
     return Inputs(scene, path, train, targets, held, hrefs, noise, where,
                   time.perf_counter() - t0)
@@ -196,34 +218,13 @@ def measure(inp: Inputs, sizes, settings, steps=None, log=print, available=None,
             row["fit_status"] = f"not fitted: {reason}"
             log(f"    size curve {n}: not fitted: {reason}")
         else:
-            prob = optim.default_problem(scene, start, inp.train, inp.targets, s.positions,
-                                         px, s.priors, s.relative, s.seed, s.model)
-            last = [time.perf_counter()]
-
-            def progress(p, n=n):
-                if time.perf_counter() - last[0] > 30.0 or p.step == s.steps:
-                    last[0] = time.perf_counter()
-                    log(f"    size curve {n}: step {p.step}/{s.steps}, loss {p.loss:.4g} "
-                        f"({p.elapsed:.0f} s)")
-
-            t0 = time.perf_counter()
-            try:
-                res = optim.fit(prob, solver=s.solver, max_steps=s.steps, tol=s.tol,
-                                callback=progress, fallback=s.fallback,
-                                learning_rate=s.learning_rate, colors_linear=s.colors_linear)
-            except Exception as exc:  # noqa: BLE001 - the row says why, the curve goes on
-                row["fit_s"] = time.perf_counter() - t0
-                row["fit_status"] = f"failed: {type(exc).__name__}: {exc}"[:200]
-                log(f"    size curve {n}: {row['fit_status']}")
-            else:
-                row["fit_s"] = time.perf_counter() - t0
+            vlm = _fit(inp, start, s, px, row, log)
+            if vlm is not None:
                 t0 = time.perf_counter()
-                hf, _ = optim.evaluate_vlm(scene, res.vlm, inp.heldout, inp.heldout_refs,
+                hf, _ = optim.evaluate_vlm(scene, vlm, inp.heldout, inp.heldout_refs,
                                            model=s.model)
                 eval_s += time.perf_counter() - t0
                 row["fitted_error"] = float(hf[0]["rel_l2"])
-                row.update({"fit_solver": "+".join(res.solvers), "fit_steps": res.steps,
-                            "fit_status": res.status})
         row["eval_s"] = eval_s
         row["total_s"] = time.perf_counter() - t_row
         row["load"] = os.getloadavg()[0]
@@ -231,11 +232,46 @@ def measure(inp: Inputs, sizes, settings, steps=None, log=print, available=None,
         rows.append(row)
         if on_row is not None:
             on_row(rows)
+        fitted = f"{px} pixels per view" if px else "not fitted"
         log(f"    size curve {n}: {row['faces']} faces, held-out "
             f"{row['unfitted_error']:.4f} -> {row.get('fitted_error', float('nan')):.4f} "
-            f"({row['total_s']:.0f} s, load {row['load']:.1f}, peak "
+            f"({fitted}, {row['total_s']:.0f} s, load {row['load']:.1f}, peak "
             f"{row['peak_rss_gib']:.1f} GiB)")
     return rows
+
+
+def _fit(inp: Inputs, start, s, pixels: int, row: dict, log):
+    """Fit `start` as `vlmfit generate` does (settings `s`, `pixels` per view); fills
+    `row`'s fit columns and returns the fitted VLM, or `None` (the reason in
+    `row["fit_status"]`) if the fit raised. The problem is freed on return, before the
+    held-out render."""
+    import optim
+
+    n = start.num_faces
+    prob = optim.default_problem(inp.scene, start, inp.train, inp.targets, s.positions,
+                                 pixels, s.priors, s.relative, s.seed, s.model)
+    last = [time.perf_counter()]
+
+    def progress(p):
+        if time.perf_counter() - last[0] > 30.0 or p.step == s.steps:
+            last[0] = time.perf_counter()
+            log(f"    size curve {n}: step {p.step}/{s.steps}, loss {p.loss:.4g} "
+                f"({p.elapsed:.0f} s)")
+
+    t0 = time.perf_counter()
+    try:
+        res = optim.fit(prob, solver=s.solver, max_steps=s.steps, tol=s.tol,
+                        callback=progress, fallback=s.fallback,
+                        learning_rate=s.learning_rate, colors_linear=s.colors_linear)
+    except Exception as exc:  # noqa: BLE001 - the row says why, the curve goes on
+        row["fit_s"] = time.perf_counter() - t0
+        row["fit_status"] = f"failed: {type(exc).__name__}: {exc}"[:200]
+        log(f"    size curve {n}: {row['fit_status']}")
+        return None
+    row["fit_s"] = time.perf_counter() - t0
+    row.update({"fit_solver": "+".join(res.solvers), "fit_steps": res.steps,
+                "fit_status": res.status})
+    return res.vlm
 
 
 def plot(rows, noise: float, path: str, title: str, machine_text: str, note: str) -> str:
@@ -269,8 +305,9 @@ def plot(rows, noise: float, path: str, title: str, machine_text: str, note: str
 def run(ctx, out_dir, mode, sizes=None, steps=None, settings_for=generate_settings,
         available=None, on_row=None) -> SectionResult:
     """The section (see the module docstring) at report size `mode`; `sizes` and `steps`
-    override the mode's; `available`, `on_row`: see :func:`fit_pixels`, :func:`measure`.
-    Writes `size_large.png` into `out_dir`; the rows are the table `size_large`."""
+    override the mode's; `available`, `on_row`: see :func:`fit_pixels`, :func:`measure`
+    (default `on_row`: write `out_dir/size_large.csv` after every size). Writes
+    `size_large.png` into `out_dir`; the rows are the table `size_large`."""
     res = SectionResult(TITLE)
     cfg = CONFIG[mode]
     sizes = tuple(cfg["sizes"] if sizes is None else sizes)
@@ -284,6 +321,8 @@ def run(ctx, out_dir, mode, sizes=None, steps=None, settings_for=generate_settin
         name = "Cornell (smoke stand-in)"
     s, _ = settings_for(inp.scene, inp.scene_arg)
     log(f"    size curve: references {inp.references_s:.1f} s")
+    if on_row is None:  # the rows so far survive a run that is stopped
+        on_row = functools.partial(write_csv, os.path.join(out_dir, "size_large.csv"))
     rows = measure(inp, sizes, s, steps, log=log, available=available, on_row=on_row)
     res.tables["size_large"] = rows
     nsteps = s.steps if steps is None else int(steps)

@@ -28,8 +28,13 @@ def main(argv=None) -> int:
     import vlmfit
 
     from . import _report_size_large as sl
-    from ._report_common import machine, machine_line, write_records
+    from ._report_common import NotRun, machine, machine_line, write_records
 
+    try:
+        sl.sponza_path()
+    except NotRun as exc:
+        print(f"sponza_size_curve: not run: {exc}")
+        return 2
     vlmfit.enable_compilation_cache()
     os.makedirs(a.out, exist_ok=True)
     csv = os.path.join(a.out, "size_large.csv")

@@ -296,3 +296,17 @@ def test_size_curve_uses_the_generate_defaults():
     assert hspp >= s.spp
     s, _ = sl.generate_settings(small, "cornell")
     assert s.model == "shadowed" and not s.priors.ridge_gain
+
+
+def test_sponza_size_curve_script_without_sponza(tmp_path, monkeypatch, capsys):
+    """`python -m experiments.sponza_size_curve` (the section's entry point) without the
+    scenes says so in one line, exit status 2, and writes no table."""
+    from experiments.sponza_size_curve import main
+
+    monkeypatch.setenv("VLMFIT_SCENES", str(tmp_path / "no-scenes"))
+    out = tmp_path / "curve"
+    assert main(["--out", str(out), "--sizes", "100"]) == 2
+    printed = capsys.readouterr().out.strip().splitlines()
+    assert len(printed) == 1 and printed[0].startswith("sponza_size_curve: not run: Sponza is "
+                                                       "missing")
+    assert not (out / "size_large.csv").exists()
