@@ -16,8 +16,10 @@ dependency is missing is reported as "not run: <reason>"):
 5. the stability map: per solver and failure-prone situation, the fraction of seeds
    that converge, the final error and an image of a failure.
 
-Sizes: the default (full) mode is meant to finish in under 30 minutes on 2 CPU cores,
-`--quick` in under 5, `--smoke` (tests) in well under a minute. Every number in the
+Sizes: the default (full) mode is meant to finish in under 30 minutes on 2 CPU cores
+before section 3b, whose six Sponza fits (500 to 16,000 faces, 100 steps each) add about
+45 minutes (47 min at load 8-15); `--quick` in under 5 before 3b, which adds about 3
+(500 and 2,000 faces, 10 steps); `--smoke` (tests) in a few minutes. Every number in the
 report is measured by the run that wrote it.
 """
 

@@ -13,7 +13,7 @@ def add_report_arguments(p):
     """The report's options, shared with `python -m experiments.report`."""
     p.add_argument("--out", default="out/report", help="output folder (default out/report)")
     g = p.add_mutually_exclusive_group()
-    g.add_argument("--quick", action="store_true", help="the CI size: under 5 minutes")
+    g.add_argument("--quick", action="store_true", help="the CI size: under 10 minutes")
     g.add_argument("--smoke", action="store_true", help="the test size: seconds")
     p.add_argument("--tolerance", type=float, default=0.12,
                    help="held-out error the Pareto pick must reach (default 0.12)")
@@ -28,8 +28,8 @@ def register(sub):
         description="Run the experiments (Pareto front of error against frame time, "
                     "solvers, VLM size, the seed's tables on this machine, the stability "
                     "map) and write DIR/report.md with PNG charts and CSV tables beside it. "
-                    "The default size finishes in under 30 minutes on 2 CPU cores, "
-                    "--quick in under 5.")
+                    "The default size takes about 75 minutes on 2 CPU cores (45 of them "
+                    "the Sponza size curve), --quick under 10.")
     add_report_arguments(p)
     # the report times every first compilation: no cache kept between runs
     p.set_defaults(func=run, xla_cache=False)
