@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import gc
 import os
 import resource
 import time
@@ -186,6 +187,8 @@ def measure(inp: Inputs, sizes, settings, steps=None, log=print, available=None,
     renders), the load average and the process's peak memory after the row. `steps`:
     solver steps (`None`: `settings.steps`); `on_row(rows)`: called after every row (e.g.
     to write the rows so far)."""
+    import jax
+
     import optim
 
     s = settings if steps is None else dataclasses.replace(settings, steps=int(steps))
@@ -232,6 +235,10 @@ def measure(inp: Inputs, sizes, settings, steps=None, log=print, available=None,
         rows.append(row)
         if on_row is not None:
             on_row(rows)
+        # every size compiles executables for its own shapes: dropped, so that the
+        # process does not grow with each size
+        jax.clear_caches()
+        gc.collect()
         fitted = f"{px} pixels per view" if px else "not fitted"
         log(f"    size curve {n}: {row['faces']} faces, held-out "
             f"{row['unfitted_error']:.4f} -> {row.get('fitted_error', float('nan')):.4f} "
