@@ -39,8 +39,15 @@ face that a wall hides in part:
   the real geometry that a simplified face cuts through or floats in front of (a
   decimated column's chord lies inside the column) does not shadow the face.
 
-Both are fixed inputs of a fit like the other shadow rays; the GL renderer has neither
-and refuses a model that sets them.
+One option makes them affordable on every pixel:
+
+- `occlusion_keep = k` in `(0, 1]`: each receiver's pairs of largest unoccluded form
+  factor, until they sum to `k` of its total, get the estimator above; its other pairs
+  one ray each to the face's centroid, and pairs of form factor 0 none
+  (:mod:`vlmfit._occlusion_pairs`).
+
+They are fixed inputs of a fit like the other shadow rays; the GL renderer has none of
+them and refuses a model that sets them.
 """
 
 from __future__ import annotations
@@ -66,8 +73,9 @@ class ShadingModel:
     scene (receiver to face samples); `phase1_spacing`: `None` or metres between phase-1
     samples (the order then grows with the face); `exclusion`: `"id"` or
     `"visibility"`; `occlusion_spacing`: `None` or metres between occlusion samples;
-    `occlusion_weighting`: `"uniform"` or `"form_factor"`; `occlusion_slack`: metres >= 0
-    (see the module docstring)."""
+    `occlusion_weighting`: `"uniform"` or `"form_factor"`; `occlusion_slack`: metres >= 0;
+    `occlusion_keep`: `None` or the fraction in `(0, 1]` of each receiver's form-factor
+    sum whose pairs get the full occlusion estimate (see the module docstring)."""
 
     quadrature: int = 1
     indirect_shadows: bool = False
@@ -76,6 +84,7 @@ class ShadingModel:
     occlusion_spacing: float | None = None
     occlusion_weighting: str = "uniform"
     occlusion_slack: float = 0.0
+    occlusion_keep: float | None = None
 
     def __post_init__(self):
         q = self.quadrature
@@ -92,6 +101,11 @@ class ShadingModel:
                 and sl >= 0):
             raise VlmfitError(f"shading model: occlusion_slack must be a number of metres "
                               f">= 0, got {sl!r}")
+        k = self.occlusion_keep
+        if k is not None and not (isinstance(k, (int, float)) and not isinstance(k, bool)
+                                  and math.isfinite(k) and 0 < k <= 1):
+            raise VlmfitError(f"shading model: occlusion_keep must be None or a fraction "
+                              f"in (0, 1], got {k!r}")
         if self.occlusion_weighting not in WEIGHTINGS:
             raise VlmfitError(f"shading model: occlusion_weighting must be one of "
                               f"{', '.join(WEIGHTINGS)}, got {self.occlusion_weighting!r}")
@@ -118,16 +132,18 @@ class ShadingModel:
     @property
     def large_face_occlusion(self) -> bool:
         """Whether the indirect shadows use an option the GL renderer does not have
-        (`occlusion_spacing`, form-factor weighting or a slack)."""
+        (`occlusion_spacing`, form-factor weighting, a slack or `occlusion_keep`)."""
         return self.indirect_shadows and (self.occlusion_spacing is not None
                                           or self.occlusion_weighting != "uniform"
-                                          or self.occlusion_slack > 0)
+                                          or self.occlusion_slack > 0
+                                          or self.occlusion_keep is not None)
 
     def occlusion_kwargs(self, triangles) -> dict:
         """Keyword arguments of :func:`vlmfit.vlm_occlusion` / `vlm_occlusion_pairs` for
         this model's samples on `triangles (T, 3, 3)`."""
         return {"quadrature": self.quadrature, "orders": self.occlusion_orders(triangles),
-                "weighting": self.occlusion_weighting, "slack": self.occlusion_slack}
+                "weighting": self.occlusion_weighting, "slack": self.occlusion_slack,
+                "keep": self.occlusion_keep}
 
     @property
     def name(self) -> str:
@@ -147,7 +163,9 @@ class ShadingModel:
                 + (f", {self.occlusion_weighting} occlusion weights"
                    if self.occlusion_weighting != "uniform" else "")
                 + (f", occlusion slack {self.occlusion_slack:g} m"
-                   if self.occlusion_slack > 0 else ""))
+                   if self.occlusion_slack > 0 else "")
+                + (f", full occlusion for {self.occlusion_keep:g} of the form factor"
+                   if self.occlusion_keep is not None else ""))
 
     def to_dict(self) -> dict:
         return {"name": self.name, "quadrature": self.quadrature,
@@ -155,7 +173,8 @@ class ShadingModel:
                 "phase1_spacing": self.phase1_spacing, "exclusion": self.exclusion,
                 "occlusion_spacing": self.occlusion_spacing,
                 "occlusion_weighting": self.occlusion_weighting,
-                "occlusion_slack": self.occlusion_slack}
+                "occlusion_slack": self.occlusion_slack,
+                "occlusion_keep": self.occlusion_keep}
 
 
 SEED_MODEL = ShadingModel()

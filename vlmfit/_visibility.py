@@ -29,6 +29,7 @@ import numpy as np
 from ._errors import VlmfitError
 from ._face_samples import SHADOW_EPS, ragged_samples, ragged_surface_points, surface_points
 from ._lights import DirectionalLight
+from ._occlusion_pairs import PAIRS_PER_BLOCK, columns, pair_form_factors, split_pairs
 
 WEIGHTINGS = ("uniform", "form_factor")
 
@@ -97,7 +98,8 @@ def vlm_light_visibility(scene, vlm, lights, max_offset: float = 0.05,
 def vlm_occlusion(scene, vlm, points, normals, quadrature: int = 1,
                   max_offset: float = 0.05, eps: float = SHADOW_EPS,
                   ray_budget: int = 1 << 22, progress=None, orders=None,
-                  weighting: str = "uniform", slack: float = 0.0) -> np.ndarray:
+                  weighting: str = "uniform", slack: float = 0.0,
+                  keep: float | None = None) -> np.ndarray:
     """Indirect shadows: `(N, T)` float32 in `[0, 1]`, the fraction of face `t`'s
     `quadrature^2` surface points (:func:`vlmfit._face_samples.surface_points`) that
     receiver `n` sees unoccluded.
@@ -111,13 +113,13 @@ def vlm_occlusion(scene, vlm, points, normals, quadrature: int = 1,
     `orders (T,)` ints (a lattice order per face, e.g.
     :meth:`vlmfit.ShadingModel.occlusion_orders`; `quadrature` is then ignored) and/or
     `weighting="form_factor"` (each sample weighted by `cos_r cos_e / r^2`, see the module
-    docstring), `slack` (metres): the ragged estimator of :func:`vlm_occlusion_pairs`
+    docstring), `slack` (metres), `keep`: the estimator of :func:`vlm_occlusion_pairs`
     over every face."""
-    if orders is not None or weighting != "uniform" or slack:
+    if orders is not None or weighting != "uniform" or slack or keep is not None:
         t_faces = vlm.num_faces
         faces = np.broadcast_to(np.arange(t_faces), (len(np.asarray(points)), t_faces))
         return vlm_occlusion_pairs(scene, vlm, points, normals, faces, quadrature, max_offset,
-                                   eps, ray_budget, progress, orders, weighting, slack)
+                                   eps, ray_budget, progress, orders, weighting, slack, keep)
     p = np.asarray(points, np.float64) + eps * np.asarray(normals, np.float64)
     q = surface_points(scene, vlm, quadrature, max_offset, eps)  # (T, S, 3)
     t_faces, s = q.shape[:2]
@@ -149,7 +151,8 @@ def vlm_occlusion(scene, vlm, points, normals, quadrature: int = 1,
 def vlm_occlusion_pairs(scene, vlm, points, normals, faces, quadrature: int = 1,
                         max_offset: float = 0.05, eps: float = SHADOW_EPS,
                         ray_budget: int = 1 << 22, progress=None, orders=None,
-                        weighting: str = "uniform", slack: float = 0.0) -> np.ndarray:
+                        weighting: str = "uniform", slack: float = 0.0,
+                        keep: float | None = None) -> np.ndarray:
     """Indirect shadows for chosen pairs only: `(N, K)` float32 in `[0, 1]`, the fraction
     of face `faces[n, k]`'s `quadrature^2` surface points that receiver `n` sees.
 
@@ -165,7 +168,13 @@ def vlm_occlusion_pairs(scene, vlm, points, normals, faces, quadrature: int = 1,
     from the receiver; a pair whose samples all weigh 0 gets 1, its form factor being 0);
     `slack` (metres, >= 0): each ray stops that much short of its sample, so geometry
     within `slack` of a face (the real surface that a simplified face cuts through or
-    floats in front of) does not shadow it."""
+    floats in front of) does not shadow it.
+
+    `keep` in `(0, 1]` (`None`: every pair gets the full estimator): only each
+    receiver's pairs of largest unoccluded form factor, until they sum to `keep` of its
+    total, get the estimator above; its other pairs with a form factor > 0 get one
+    uniform ray to the face's centroid sample (stopped `slack` short), and pairs of form
+    factor 0 get 1 without a ray (:mod:`vlmfit._occlusion_pairs`)."""
     p = np.asarray(points, np.float64) + eps * np.asarray(normals, np.float64)
     faces = np.asarray(faces)
     if faces.ndim != 2 or faces.shape[0] != p.shape[0]:
@@ -177,6 +186,16 @@ def vlm_occlusion_pairs(scene, vlm, points, normals, faces, quadrature: int = 1,
     if not (np.isfinite(slack) and slack >= 0):
         raise VlmfitError(f"occlusion slack must be a finite number of metres >= 0, got "
                           f"{slack!r}")
+    if keep is not None and not (isinstance(keep, (int, float)) and 0 < keep <= 1):
+        raise VlmfitError(f"occlusion keep must be a fraction in (0, 1], got {keep!r}")
+    if keep is not None:
+        if orders is None:
+            orders = np.full(vlm.num_faces, quadrature, np.int64)
+        return _kept_pairs(scene, vlm, np.asarray(points, np.float64), p,
+                           np.asarray(normals, np.float64), faces,
+                           np.asarray(orders, np.int64), weighting == "form_factor",
+                           max_offset, eps, eps + float(slack), float(keep), ray_budget,
+                           progress)
     if orders is not None or weighting != "uniform" or slack:
         if orders is None:
             orders = np.full(vlm.num_faces, quadrature, np.int64)
@@ -214,23 +233,35 @@ def vlm_occlusion_pairs(scene, vlm, points, normals, faces, quadrature: int = 1,
     return out
 
 
+def _check_orders(vlm, orders):
+    if orders.shape != (vlm.num_faces,) or np.any(orders < 1):
+        raise VlmfitError(f"occlusion orders must be {vlm.num_faces} integers >= 1, got "
+                          f"shape {orders.shape}")
+
+
+def _face_samples(scene, vlm, orders, max_offset, eps):
+    """`(q (S_total, 3), count (T,), first (T,))`: every face's occlusion samples (their
+    real surface points), contiguous per face, and where each face's run starts."""
+    face_of, _ = ragged_samples(orders)  # samples contiguous per face, in face order
+    q = ragged_surface_points(scene, vlm, orders, max_offset, eps)
+    count = np.bincount(face_of, minlength=vlm.num_faces)
+    first = np.concatenate([[0], np.cumsum(count)[:-1]]).astype(np.int64)
+    return q, count, first
+
+
 def _ragged_pairs(scene, vlm, p, rn, faces, orders, weighted, max_offset, eps, stop,
-                  ray_budget, progress):
+                  ray_budget, progress, samples=None):
     """:func:`vlm_occlusion_pairs` with a lattice order per face (`orders (T,)`) and
     optional form-factor weights; `p (N, 3)` are the lifted receivers, `rn (N, 3)` their
-    normals; rays stop `stop` metres short of their samples."""
+    normals; rays stop `stop` metres short of their samples. `samples`: the faces'
+    :func:`_face_samples` for these orders, if already computed."""
     t_faces = vlm.num_faces
-    if orders.shape != (t_faces,) or np.any(orders < 1):
-        raise VlmfitError(f"occlusion orders must be {t_faces} integers >= 1, got shape "
-                          f"{orders.shape}")
+    _check_orders(vlm, orders)
     valid = (faces >= 0) & (faces < t_faces)
     out = np.where(valid, 1.0, 0.0).astype(np.float32)
     if p.shape[0] == 0 or t_faces == 0 or faces.shape[1] == 0:
         return out
-    face_of, _ = ragged_samples(orders)  # samples contiguous per face, in face order
-    q = ragged_surface_points(scene, vlm, orders, max_offset, eps)  # (S_total, 3)
-    count = np.bincount(face_of, minlength=t_faces)
-    first = np.concatenate([[0], np.cumsum(count)[:-1]])
+    q, count, first = samples or _face_samples(scene, vlm, orders, max_offset, eps)
     n_faces = np.asarray(vlm.normals, np.float64)
     fs = np.where(valid, faces, 0)
     per_row = np.where(valid, count[fs], 0).sum(1)  # rays per receiver (at most)
@@ -247,37 +278,81 @@ def _ragged_pairs(scene, vlm, p, rn, faces, orders, weighted, max_offset, eps, s
     return out
 
 
+def _kept_pairs(scene, vlm, raw, p, rn, faces, orders, weighted, max_offset, eps, stop,
+                keep, ray_budget, progress):
+    """:func:`vlm_occlusion_pairs` with `keep` (see there): blocks of receivers, each's
+    pairs ranked by form factor (:func:`vlmfit._occlusion_pairs.split_pairs`); the full
+    pairs through :func:`_ragged_pairs` with `orders`, the tail with one ray each."""
+    t_faces = vlm.num_faces
+    _check_orders(vlm, orders)
+    valid = (faces >= 0) & (faces < t_faces)
+    out = np.where(valid, 1.0, 0.0).astype(np.float32)
+    n, k = faces.shape
+    if n == 0 or t_faces == 0 or k == 0:
+        return out
+    ones = np.ones(t_faces, np.int64)
+    full_s = _face_samples(scene, vlm, orders, max_offset, eps)
+    tail_s = _face_samples(scene, vlm, ones, max_offset, eps)
+    tri = np.asarray(vlm.triangles)
+    rows = max(1, PAIRS_PER_BLOCK // k)
+    for a in range(0, n, rows):
+        b = min(a + rows, n)
+        f = faces[a:b]
+        ff = pair_form_factors(raw[a:b], rn[a:b], tri, f, rows)
+        order, n_full, n_pos = split_pairs(ff, keep)
+        blk = out[a:b]
+        for start, stop_col, ords, smp, w in ((np.zeros_like(n_full), n_full, orders, full_s,
+                                               weighted),
+                                              (n_full, n_pos, ones, tail_s, False)):
+            cols, ok = columns(order, start, stop_col)
+            if not ok.any():
+                continue
+            sel = np.where(ok, np.take_along_axis(f, cols, axis=1), t_faces)
+            vals = _ragged_pairs(scene, vlm, p[a:b], rn[a:b], sel, ords, w, max_offset, eps,
+                                 stop, ray_budget, None, smp)
+            r = np.broadcast_to(np.arange(b - a)[:, None], cols.shape)
+            blk[r[ok], cols[ok]] = vals[ok]
+        if progress is not None:
+            progress(b, n)
+    return out
+
+
 def _ragged_rows(scene, p, rn, fs, valid, count, first, q, n_faces, weighted, stop, a, b,
                  out):
     """Fill `out[a:b]` (see :func:`_ragged_pairs`): one ray per sample of each valid pair
     on the face's emitting side (a sample the receiver is behind counts as seen, as in
-    :func:`vlm_occlusion`)."""
+    :func:`vlm_occlusion`); with `weighted`, only the samples of weight > 0 (the others
+    count for nothing either way)."""
     f = fs[a:b]
     row = np.broadcast_to(np.arange(a, b)[:, None], f.shape)
     pair = np.flatnonzero(valid[a:b].ravel())
     pr, pf = row.ravel()[pair], f.ravel()[pair]  # (P,) valid pairs
     reps = count[pf]
-    if reps.sum() == 0:
+    total = int(reps.sum())
+    if total == 0:
         return
     ray_pair = np.repeat(np.arange(len(pf)), reps)
-    within = np.arange(reps.sum()) - np.repeat(np.cumsum(reps) - reps, reps)
-    samp = first[pf][ray_pair] + within
-    o = p[pr][ray_pair]
+    # sample index: the pair's face's first sample plus the ray's place within the pair
+    samp = np.arange(total) + np.repeat(first[pf] - (np.cumsum(reps) - reps), reps)
+    o = np.repeat(p[pr], reps, axis=0)
     d = q[samp] - o
-    nf = n_faces[pf][ray_pair]
-    front = np.einsum("sj,sj->s", d, nf) < 0
-    dist = np.linalg.norm(d, axis=1)
-    u = d / np.maximum(dist, 1e-30)[:, None]
-    vis = np.ones(len(samp), bool)
-    if front.any():
-        vis[front] = ~scene.ray_caster.occluded(o[front], u[front],
-                                                np.maximum(dist[front] - stop, 0.0))
+    dn = np.einsum("sj,sj->s", d, np.repeat(n_faces[pf], reps, axis=0))
+    dist = np.sqrt(np.einsum("sj,sj->s", d, d))
     if weighted:
-        cos_r = np.maximum(np.einsum("sj,sj->s", u, rn[pr][ray_pair]), 0.0)
-        cos_e = np.maximum(-np.einsum("sj,sj->s", u, nf), 0.0)
-        w = cos_r * cos_e / np.maximum(dist, 1e-6) ** 2
+        dr = np.einsum("sj,sj->s", d, np.repeat(rn[pr], reps, axis=0))
+        # cos_r cos_e / r^2 = (d.n_r) (-d.n_e) / r^4
+        w = np.maximum(dr, 0.0) * np.maximum(-dn, 0.0) / np.maximum(dist, 1e-6) ** 4
+        cast = w > 0
     else:
-        w = np.ones(len(samp))
+        w = None
+        cast = dn < 0
+    vis = np.ones(total, bool)
+    if cast.any():
+        dc = dist[cast]
+        vis[cast] = ~scene.ray_caster.occluded(o[cast], d[cast] / np.maximum(dc, 1e-30)[:, None],
+                                               np.maximum(dc - stop, 0.0))
+    if w is None:
+        w = np.ones(total)
     num = np.bincount(ray_pair, w * vis, minlength=len(pf))
     den = np.bincount(ray_pair, w, minlength=len(pf))
     frac = np.where(den > 0, num / np.where(den > 0, den, 1.0), 1.0)

@@ -1,0 +1,122 @@
+"""What the large-face occlusion model costs on every pixel, and what `occlusion_keep`
+saves: the generated 2,000-face Sponza VLM (4 training views of
+`experiments/views/sponza_train.json`) rendered on the held-out camera + light (128 x 72,
+every pixel, no grid) with the large-face model, every pair against kept pairs.
+
+Per row: rays cast (phase 1 and occlusion; the row `off` casts phase 1's alone), the
+render's seconds, the image's relative L2 against the every-pair
+image (what the sparsification costs in accuracy) and against the 1,024-spp reference
+(cached in `OUT/heldout_ref.npz`). Writes `OUT/occlusion_keep.csv` (atomically).
+
+    python -m experiments.occlusion_keep [--scene sponza] [--keeps 1 0.99 0.95 0.9]
+        [--budget 2000] [--out out/occlusion_keep]
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import os
+import sys
+import time
+
+import numpy as np
+
+from ._report_common import write_records
+
+VIEWS_DIR = os.path.join(os.path.dirname(__file__), "views")
+SCENES = {"sponza": (("sponza-dabrovic", "sponza.obj"), 1.0),
+          "sibenik": (("sibenik", "sibenik.obj"), 1.0),
+          "conference": (("conference", "conference.obj"), 0.003)}
+
+
+class RayCount:
+    """Wraps a scene's ray caster and counts the occlusion rays cast through it."""
+
+    def __init__(self, caster):
+        self.caster, self.rays = caster, 0
+
+    def occluded(self, o, d, tmax):
+        self.rays += len(o)
+        return self.caster.occluded(o, d, tmax)
+
+    def __getattr__(self, name):
+        return getattr(self.caster, name)
+
+
+def large_model(keep, spacing=1.0, slack=0.5, weighting="form_factor"):
+    import vlmfit
+
+    return vlmfit.ShadingModel(quadrature=1, indirect_shadows=True, phase1_spacing=0.5,
+                               exclusion="visibility", occlusion_spacing=spacing,
+                               occlusion_weighting=weighting, occlusion_slack=slack,
+                               occlusion_keep=keep)
+
+
+def setup(name, budget, out):
+    """`(scene, train views, held-out views, start VLM, held-out references)`."""
+    import optim
+    import vlmfit
+
+    parts, scale = SCENES[name]
+    scene = vlmfit.load_scene(str(vlmfit.scene_path(*parts)), scale=scale)
+    train = vlmfit.load_views(os.path.join(VIEWS_DIR, f"{name}_train.json"))
+    held = vlmfit.load_views(os.path.join(VIEWS_DIR, f"{name}_heldout.json"))
+    path = os.path.join(out, f"{name}_heldout_ref.npz")
+    if os.path.exists(path):
+        refs = list(np.load(path)["held"])
+    else:
+        refs, _ = optim.render_references(scene, held, spp=1024, seed=1000)
+        with vlmfit.atomic_path(path) as tmp, open(tmp, "wb") as f:
+            np.savez(f, held=np.stack(refs))
+    start = optim.generate_vlm(scene, train, budget)
+    return scene, train, held, start, refs
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--scene", default="sponza", choices=sorted(SCENES))
+    ap.add_argument("--keeps", type=float, nargs="+", default=[1.0, 0.99, 0.95, 0.9])
+    ap.add_argument("--budget", type=int, default=2000)
+    ap.add_argument("--out", default="out/occlusion_keep")
+    args = ap.parse_args(argv)
+
+    import optim
+    import vlmfit
+
+    vlmfit.enable_compilation_cache()
+    os.makedirs(args.out, exist_ok=True)
+    scene, _, held, start, refs = setup(args.scene, args.budget, args.out)
+    counter = RayCount(scene.ray_caster)
+    scene.__dict__["ray_caster"] = counter  # the cached property, counted
+    view, ref = held[0], refs[0]
+    gb = vlmfit.render_gbuffer(scene, view.camera)
+    rows, every = [], None
+    for keep in ["off", None] + list(args.keeps):
+        model = large_model(None if keep == "off" else keep)
+        if keep == "off":  # phase 1's rays alone
+            model = dataclasses.replace(model, indirect_shadows=False)
+        counter.rays = 0
+        t0 = time.perf_counter()
+        image = vlmfit.render_view(scene, start, view.camera, view.lights, gbuffer=gb,
+                                   indirect_only=True, model=model).indirect
+        sec = time.perf_counter() - t0
+        rays = counter.rays
+        if keep is None:
+            every = image
+        rec = {"scene": args.scene, "keep": "every pair" if keep is None else keep,
+               "rays": rays, "render_s": sec,
+               "vs_every_pair": float("nan") if every is None else optim.relative_l2(image,
+                                                                                   every),
+               "vs_reference": optim.relative_l2(image, ref),
+               "load": os.getloadavg()[0]}
+        rows.append(rec)
+        print(f"keep {rec['keep']}: {rays / 1e6:.1f} M rays, {sec:.1f} s, vs every pair "
+              f"{rec['vs_every_pair']:.4f}, vs reference {rec['vs_reference']:.4f} "
+              f"(load {rec['load']:.1f})", file=sys.stderr, flush=True)
+        write_records(os.path.join(args.out, f"{args.scene}_occlusion_keep.csv"), rows)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

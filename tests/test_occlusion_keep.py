@@ -1,0 +1,137 @@
+"""`occlusion_keep`: the full occlusion estimator only for each receiver's pairs of
+largest form factor, one ray for the rest, none where the form factor is 0; against the
+every-pair estimator on the Cornell box."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import vlmfit
+from vlmfit import VlmfitError
+from vlmfit._occlusion_pairs import columns, pair_form_factors, split_pairs
+
+
+class _Counting:
+    """A ray caster that counts its occlusion rays."""
+
+    def __init__(self, caster):
+        self.caster, self.rays = caster, 0
+
+    def occluded(self, o, d, tmax):
+        self.rays += len(o)
+        return self.caster.occluded(o, d, tmax)
+
+    def __getattr__(self, name):
+        return getattr(self.caster, name)
+
+
+def _big(keep):
+    return vlmfit.ShadingModel(indirect_shadows=True, occlusion_spacing=0.1,
+                               occlusion_weighting="form_factor", occlusion_slack=0.01,
+                               exclusion="visibility", occlusion_keep=keep)
+
+
+@pytest.fixture(scope="module")
+def cornell():
+    scene = vlmfit.load_scene("cornell", width=14, height=14)
+    vlm = vlmfit.vlm_from_scene(scene, max_edge=0.25)
+    gb = vlmfit.render_gbuffer(scene, scene.camera)
+    p, n, _, _ = gb.covered()
+    return scene, vlm, p, n
+
+
+def test_split_pairs_takes_the_fewest_largest_pairs_reaching_keep():
+    ff = np.array([[0.1, 0.5, 0.0, 0.3, 0.1],
+                   [0.0, 0.0, 0.0, 0.0, 0.0],
+                   [0.0, 0.0, 0.2, 0.0, 0.0]])
+    order, n_full, n_pos = split_pairs(ff, 0.8)
+    np.testing.assert_array_equal(order[0, :2], [1, 3])
+    np.testing.assert_array_equal(n_full, [2, 0, 1])
+    np.testing.assert_array_equal(n_pos, [4, 0, 1])
+    assert split_pairs(ff, 0.81)[1][0] == 3
+    assert split_pairs(ff, 1.0)[1][0] == 4
+    cols, ok = columns(order, n_full, n_pos)  # the tail, left-aligned
+    assert cols.shape == (3, 2)
+    assert sorted(cols[0][ok[0]]) == [0, 4] and not ok[1].any() and not ok[2].any()
+
+
+def test_pair_form_factors_match_the_dense_form_factor(cornell):
+    scene, vlm, p, n = cornell
+    faces = np.array([[0, 5, vlm.num_faces], [3, 3, -1]] * 3)
+    got = pair_form_factors(p[:6], n[:6], vlm.triangles, faces, rows_per_call=4)
+    dense = np.asarray(vlmfit.form_factor(p[:6].astype(np.float32), n[:6].astype(np.float32),
+                                          np.asarray(vlm.triangles, np.float32)))
+    want = np.where((faces >= 0) & (faces < vlm.num_faces),
+                    np.take_along_axis(dense, np.clip(faces, 0, vlm.num_faces - 1), 1), 0)
+    np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-8)
+
+
+def test_keep_one_shades_exactly_as_every_pair(cornell):
+    """With `keep = 1` every pair of form factor > 0 gets the full estimator; the
+    others (no ray) add nothing to the image."""
+    scene, vlm, _, _ = cornell
+    cam = scene.camera
+    every = vlmfit.render_view(scene, vlm, cam, model=_big(None), indirect_only=True)
+    kept = vlmfit.render_view(scene, vlm, cam, model=_big(1.0), indirect_only=True)
+    np.testing.assert_array_equal(kept.indirect, every.indirect)
+
+
+def test_kept_pairs_are_exact_and_the_rest_within_the_bound(cornell):
+    """Full pairs carry the every-pair value; per receiver the form-factor-weighted
+    difference is at most `(1 - keep)` of its form-factor sum; fewer rays are cast."""
+    scene, vlm, p, n = cornell
+    keep = 0.9
+    counter = _Counting(scene.ray_caster)
+    counted = vlmfit.Scene(scene.triangles, scene.albedo, scene.ids, scene.names,
+                           scene.camera, scene.lights)
+    counted.__dict__["ray_caster"] = counter
+    every = vlmfit.vlm_occlusion(counted, vlm, p, n, **_big(None).occlusion_kwargs(
+        vlm.triangles))
+    rays_every = counter.rays
+    counter.rays = 0
+    kept = vlmfit.vlm_occlusion(counted, vlm, p, n, **_big(keep).occlusion_kwargs(
+        vlm.triangles), ray_budget=1 << 12)
+    rays_kept = counter.rays
+    ff = np.asarray(vlmfit.form_factor(p.astype(np.float32), n.astype(np.float32),
+                                       np.asarray(vlm.triangles, np.float32)), np.float64)
+    order, n_full, _ = split_pairs(ff, keep)
+    full = np.zeros(ff.shape, bool)
+    np.put_along_axis(full, order, np.arange(ff.shape[1])[None] < n_full[:, None], axis=1)
+    np.testing.assert_array_equal(kept[full], every[full])
+    np.testing.assert_array_equal(kept[ff == 0], 1.0)
+    err = (ff * np.abs(kept - every)).sum(1)
+    assert np.all(err <= (1 - keep) * ff.sum(1) + 1e-7)
+    assert np.any(kept[~full & (ff > 0)] != every[~full & (ff > 0)])  # the tail is cheaper
+    assert rays_kept < 0.75 * rays_every, (rays_kept, rays_every)  # 0.60 measured
+
+
+def test_candidate_pairs_with_keep_leave_the_sentinel_at_zero(cornell):
+    scene, vlm, p, n = cornell
+    t = vlm.num_faces
+    faces = np.tile(np.array([[t, 0, 1, 2, 3, 4, 5, 6]]), (len(p), 1))
+    kw = _big(1.0).occlusion_kwargs(vlm.triangles)
+    got = vlmfit.vlm_occlusion_pairs(scene, vlm, p, n, faces, **kw)
+    np.testing.assert_array_equal(got[:, 0], 0.0)
+    dense = vlmfit.vlm_occlusion(scene, vlm, p, n, **kw)
+    ff = np.asarray(vlmfit.form_factor(p.astype(np.float32), n.astype(np.float32),
+                                       np.asarray(vlm.triangles, np.float32)))[:, :7]
+    np.testing.assert_array_equal(np.where(ff > 0, got[:, 1:], 0),
+                                  np.where(ff > 0, dense[:, :7], 0))
+
+
+def test_keep_is_validated_and_gl_refuses_it():
+    from render._renderer import _gl_model
+
+    for bad in (0.0, 1.5, float("nan"), True):
+        with pytest.raises(VlmfitError, match="occlusion_keep"):
+            vlmfit.ShadingModel(occlusion_keep=bad)
+    scene = vlmfit.load_scene("cornell", width=4, height=4)
+    vlm = vlmfit.cornell_vlm(scene)
+    with pytest.raises(VlmfitError, match="occlusion keep"):
+        vlmfit.vlm_occlusion(scene, vlm, np.zeros((1, 3)), np.array([[0, 1.0, 0]]), keep=2.0)
+    m = vlmfit.ShadingModel(indirect_shadows=True, occlusion_keep=0.9)
+    assert m.large_face_occlusion and "0.9 of the form factor" in m.name
+    assert m.to_dict()["occlusion_keep"] == 0.9
+    with pytest.raises(VlmfitError, match="jax backend"):
+        _gl_model(m)
