@@ -60,6 +60,15 @@ def rows():
             slack, {"priors": optim.Priors(ridge_gain=True)}),
         "real, colours only, ridge towards gain x albedo": (
             "real", {"priors": optim.Priors(ridge_gain=True), "positions": "frozen"}),
+        # the large-face model with occlusion_keep (vlmfit.LARGE_FACE_MODEL)
+        "large, ridge towards gain x albedo": (
+            "large", {"priors": optim.Priors(ridge_gain=True)}),
+        "large, colour stage only, ridge towards gain x albedo": (
+            "large", {"priors": optim.Priors(ridge_gain=True), "max_steps": 0}),
+        "large, colours only, ridge towards gain x albedo": (
+            "large", {"priors": optim.Priors(ridge_gain=True), "positions": "frozen"}),
+        "large, 1024 pixels per view, ridge towards gain x albedo": (
+            "large", {"priors": optim.Priors(ridge_gain=True), "pixels_per_view": 1024}),
     }
 
 

@@ -78,7 +78,10 @@ def main(argv=None):
     ap.add_argument("--scene", default="sponza", choices=sorted(SCENES))
     ap.add_argument("--keeps", type=float, nargs="+", default=[1.0, 0.99, 0.95, 0.9])
     ap.add_argument("--budget", type=int, default=2000)
+    ap.add_argument("--tag", default="run", help="CSV name suffix")
     ap.add_argument("--out", default="out/occlusion_keep")
+    ap.add_argument("--recompute", action="store_true",
+                    help="render the every-pair image again (else OUT's cached one)")
     args = ap.parse_args(argv)
 
     import optim
@@ -96,6 +99,10 @@ def main(argv=None):
         model = large_model(None if keep == "off" else keep)
         if keep == "off":  # phase 1's rays alone
             model = dataclasses.replace(model, indirect_shadows=False)
+        cached = os.path.join(args.out, f"{args.scene}_every_pair.npz")
+        if keep is None and os.path.exists(cached) and not args.recompute:
+            every = np.load(cached)["image"]  # rays and seconds: the earlier run's CSV
+            continue
         counter.rays = 0
         t0 = time.perf_counter()
         image = vlmfit.render_view(scene, start, view.camera, view.lights, gbuffer=gb,
@@ -104,6 +111,8 @@ def main(argv=None):
         rays = counter.rays
         if keep is None:
             every = image
+            with vlmfit.atomic_path(cached) as tmp, open(tmp, "wb") as f:
+                np.savez(f, image=image)
         rec = {"scene": args.scene, "keep": "every pair" if keep is None else keep,
                "rays": rays, "render_s": sec,
                "vs_every_pair": float("nan") if every is None else optim.relative_l2(image,
@@ -114,7 +123,8 @@ def main(argv=None):
         print(f"keep {rec['keep']}: {rays / 1e6:.1f} M rays, {sec:.1f} s, vs every pair "
               f"{rec['vs_every_pair']:.4f}, vs reference {rec['vs_reference']:.4f} "
               f"(load {rec['load']:.1f})", file=sys.stderr, flush=True)
-        write_records(os.path.join(args.out, f"{args.scene}_occlusion_keep.csv"), rows)
+        write_records(os.path.join(args.out, f"{args.scene}_occlusion_keep_{args.tag}.csv"),
+                      rows)
     return 0
 
 

@@ -135,3 +135,22 @@ def test_keep_is_validated_and_gl_refuses_it():
     assert m.to_dict()["occlusion_keep"] == 0.9
     with pytest.raises(VlmfitError, match="jax backend"):
         _gl_model(m)
+
+
+def test_importance_ranks_by_light_and_skips_dark_faces(cornell):
+    """With `importance (T,)`, a face of importance 0 adds no light, so its pairs get 1
+    without a ray; the bound holds on `F * importance`."""
+    scene, vlm, p, n = cornell
+    t = vlm.num_faces
+    imp = np.where(np.arange(t) % 3 == 0, 0.0, 1.0 + np.arange(t) % 5)
+    kw = _big(0.9).occlusion_kwargs(vlm.triangles)
+    every = vlmfit.vlm_occlusion(scene, vlm, p, n, **_big(None).occlusion_kwargs(
+        vlm.triangles))
+    got = vlmfit.vlm_occlusion(scene, vlm, p, n, importance=imp, **kw)
+    np.testing.assert_array_equal(got[:, imp == 0], 1.0)
+    w = np.asarray(vlmfit.form_factor(p.astype(np.float32), n.astype(np.float32),
+                                      np.asarray(vlm.triangles, np.float32)),
+                   np.float64) * imp[None]
+    assert np.all((w * np.abs(got - every)).sum(1) <= 0.1 * w.sum(1) + 1e-7)
+    with pytest.raises(VlmfitError, match="importance"):
+        vlmfit.vlm_occlusion(scene, vlm, p, n, importance=-imp, **kw)

@@ -186,12 +186,12 @@ def test_shadowed_model_beats_the_seed_model_on_the_cornell_box():
 
 
 def test_every_named_model_is_found_by_its_name_and_round_trips():
-    """`MODELS` ("seed", "shadowed", "real"): each model's `name` is its key,
+    """`MODELS` ("seed", "shadowed", "real", "large"): each model's `name` is its key,
     `shading_model(name)` gives it back, and `to_dict` carries every field (a summary's
-    record rebuilds the model); an unknown name lists the three."""
+    record rebuilds the model); an unknown name lists them."""
     from vlmfit._shading_model import MODELS
 
-    assert set(MODELS) == {"seed", "shadowed", "real"}
+    assert set(MODELS) == {"seed", "shadowed", "real", "large"}
     assert vlmfit.shading_model("real") is vlmfit.REAL_SCENE_MODEL
     for name, model in MODELS.items():
         assert model.name == name and vlmfit.shading_model(name) is model

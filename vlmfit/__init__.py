@@ -98,6 +98,7 @@ from ._shading import face_irradiance as face_irradiance
 from ._shading import shade_direct as shade_direct
 from ._shading import shade_indirect as shade_indirect
 from ._shading import vlm_radiance as vlm_radiance
+from ._shading_model import LARGE_FACE_MODEL as LARGE_FACE_MODEL
 from ._shading_model import REAL_SCENE_MODEL as REAL_SCENE_MODEL
 from ._shading_model import SEED_MODEL as SEED_MODEL
 from ._shading_model import SHADOWED_MODEL as SHADOWED_MODEL

@@ -108,21 +108,24 @@ def render_view(scene, vlm, camera, lights=None, grid=None, shadows: bool = True
     return RenderResult(direct, indirect, direct + indirect, gb, np.asarray(radiance))
 
 
-def _occlusion(scene, vlm, p, n, grid, model, progress):
-    """Indirect-shadow factors of receivers `p, n`: `(occlusion or None, per_slot)`."""
+def _occlusion(scene, vlm, p, n, grid, model, progress, radiance):
+    """Indirect-shadow factors of receivers `p, n`: `(occlusion or None, per_slot)`.
+    With `model.occlusion_keep`, pairs are ranked by form factor times the face's
+    phase-1 `radiance (T, 3)` summed over channels."""
+    kw = model.occlusion_kwargs(vlm.triangles)
+    if model.occlusion_keep is not None:
+        kw["importance"] = np.asarray(radiance, np.float64).clip(min=0).sum(-1)
     if model.indirect_shadows and grid is not None:
         # rays only for the receivers' candidates: N x K, not N x T
         return vlm_occlusion_pairs(scene, vlm, p, n, np.asarray(grid.query(p)),
-                                   progress=progress,
-                                   **model.occlusion_kwargs(vlm.triangles)), True
+                                   progress=progress, **kw), True
     if model.indirect_shadows:
-        return vlm_occlusion(scene, vlm, p, n, progress=progress,
-                             **model.occlusion_kwargs(vlm.triangles)), False
+        return vlm_occlusion(scene, vlm, p, n, progress=progress, **kw), False
     return None, False
 
 
 def _indirect(scene, vlm, p, n, a, i, radiance, grid, model, progress):
-    occ, slots = _occlusion(scene, vlm, p, n, grid, model, progress)
+    occ, slots = _occlusion(scene, vlm, p, n, grid, model, progress, radiance)
     return np.asarray(_shade_indirect_jit(p, n, a, i, vlm, radiance, grid=grid,
                                           occlusion=occ, occlusion_slots=slots))
 
@@ -134,7 +137,8 @@ def _sharded_indirect(scene, vlm, p, n, a, i, radiance, grid, model, mesh, progr
     p, n, a, i = (np.concatenate([x, np.repeat(x[:1], pad, 0)]) if pad else x
                   for x in (p, n, a, i))
     start, stop = process_rows(rows, mesh)
-    occ, slots = _occlusion(scene, vlm, p[start:stop], n[start:stop], grid, model, progress)
+    occ, slots = _occlusion(scene, vlm, p[start:stop], n[start:stop], grid, model, progress,
+                            radiance)
     glob = [global_rows(x[start:stop], rows, mesh) for x in
             (p.astype(np.float32), n.astype(np.float32), a.astype(np.float32),
              i.astype(np.int32))]

@@ -153,6 +153,8 @@ class ShadingModel:
             return "shadowed"
         if self == REAL_SCENE_MODEL:
             return "real"
+        if self == LARGE_FACE_MODEL:
+            return "large"
         return (f"quadrature {self.quadrature}"
                 + (", indirect shadows" if self.indirect_shadows else "")
                 + (f", phase-1 spacing {self.phase1_spacing:g} m"
@@ -182,7 +184,14 @@ SHADOWED_MODEL = ShadingModel(quadrature=2, indirect_shadows=True)
 # the model for real scenes: phase-1 samples by face size, self-exclusion by visibility
 REAL_SCENE_MODEL = ShadingModel(quadrature=1, indirect_shadows=True, phase1_spacing=0.5,
                                 exclusion="visibility")
-MODELS = {"seed": SEED_MODEL, "shadowed": SHADOWED_MODEL, "real": REAL_SCENE_MODEL}
+# the real-scene model with the large-face occlusion (samples every 1 m of a face's
+# longest edge, form-factor weights, rays stopping 0.5 m short), the full estimate for
+# the pairs that carry 95 % of each receiver's form factor: JAX only
+LARGE_FACE_MODEL = dataclasses.replace(REAL_SCENE_MODEL, occlusion_spacing=1.0,
+                                       occlusion_weighting="form_factor",
+                                       occlusion_slack=0.5, occlusion_keep=0.95)
+MODELS = {"seed": SEED_MODEL, "shadowed": SHADOWED_MODEL, "real": REAL_SCENE_MODEL,
+          "large": LARGE_FACE_MODEL}
 
 
 def no_shared_id(vlm_ids) -> int:
@@ -193,7 +202,7 @@ def no_shared_id(vlm_ids) -> int:
 
 def shading_model(name_or_model) -> ShadingModel:
     """A :class:`ShadingModel` from itself, `None` (the seed's) or a name in `MODELS`
-    (`"seed"`, `"shadowed"`, `"real"`)."""
+    (`"seed"`, `"shadowed"`, `"real"`, `"large"`)."""
     if name_or_model is None:
         return SEED_MODEL
     if isinstance(name_or_model, ShadingModel):

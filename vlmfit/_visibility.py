@@ -99,7 +99,7 @@ def vlm_occlusion(scene, vlm, points, normals, quadrature: int = 1,
                   max_offset: float = 0.05, eps: float = SHADOW_EPS,
                   ray_budget: int = 1 << 22, progress=None, orders=None,
                   weighting: str = "uniform", slack: float = 0.0,
-                  keep: float | None = None) -> np.ndarray:
+                  keep: float | None = None, importance=None) -> np.ndarray:
     """Indirect shadows: `(N, T)` float32 in `[0, 1]`, the fraction of face `t`'s
     `quadrature^2` surface points (:func:`vlmfit._face_samples.surface_points`) that
     receiver `n` sees unoccluded.
@@ -113,13 +113,14 @@ def vlm_occlusion(scene, vlm, points, normals, quadrature: int = 1,
     `orders (T,)` ints (a lattice order per face, e.g.
     :meth:`vlmfit.ShadingModel.occlusion_orders`; `quadrature` is then ignored) and/or
     `weighting="form_factor"` (each sample weighted by `cos_r cos_e / r^2`, see the module
-    docstring), `slack` (metres), `keep`: the estimator of :func:`vlm_occlusion_pairs`
-    over every face."""
+    docstring), `slack` (metres), `keep`, `importance`: the estimator of
+    :func:`vlm_occlusion_pairs` over every face."""
     if orders is not None or weighting != "uniform" or slack or keep is not None:
         t_faces = vlm.num_faces
         faces = np.broadcast_to(np.arange(t_faces), (len(np.asarray(points)), t_faces))
         return vlm_occlusion_pairs(scene, vlm, points, normals, faces, quadrature, max_offset,
-                                   eps, ray_budget, progress, orders, weighting, slack, keep)
+                                   eps, ray_budget, progress, orders, weighting, slack, keep,
+                                   importance)
     p = np.asarray(points, np.float64) + eps * np.asarray(normals, np.float64)
     q = surface_points(scene, vlm, quadrature, max_offset, eps)  # (T, S, 3)
     t_faces, s = q.shape[:2]
@@ -152,7 +153,7 @@ def vlm_occlusion_pairs(scene, vlm, points, normals, faces, quadrature: int = 1,
                         max_offset: float = 0.05, eps: float = SHADOW_EPS,
                         ray_budget: int = 1 << 22, progress=None, orders=None,
                         weighting: str = "uniform", slack: float = 0.0,
-                        keep: float | None = None) -> np.ndarray:
+                        keep: float | None = None, importance=None) -> np.ndarray:
     """Indirect shadows for chosen pairs only: `(N, K)` float32 in `[0, 1]`, the fraction
     of face `faces[n, k]`'s `quadrature^2` surface points that receiver `n` sees.
 
@@ -174,7 +175,10 @@ def vlm_occlusion_pairs(scene, vlm, points, normals, faces, quadrature: int = 1,
     receiver's pairs of largest unoccluded form factor, until they sum to `keep` of its
     total, get the estimator above; its other pairs with a form factor > 0 get one
     uniform ray to the face's centroid sample (stopped `slack` short), and pairs of form
-    factor 0 get 1 without a ray (:mod:`vlmfit._occlusion_pairs`)."""
+    factor 0 get 1 without a ray (:mod:`vlmfit._occlusion_pairs`). `importance (T,)` >= 0
+    (with `keep`; e.g. the faces' phase-1 radiance summed over channels, what
+    :func:`vlmfit.render_view` passes): pairs are ranked by `F * importance[face]`
+    instead of `F` alone, and pairs of weight 0 (a dark face) get 1 without a ray."""
     p = np.asarray(points, np.float64) + eps * np.asarray(normals, np.float64)
     faces = np.asarray(faces)
     if faces.ndim != 2 or faces.shape[0] != p.shape[0]:
@@ -191,11 +195,16 @@ def vlm_occlusion_pairs(scene, vlm, points, normals, faces, quadrature: int = 1,
     if keep is not None:
         if orders is None:
             orders = np.full(vlm.num_faces, quadrature, np.int64)
+        if importance is not None:
+            importance = np.asarray(importance, np.float64)
+            if importance.shape != (vlm.num_faces,) or not np.all(importance >= 0):
+                raise VlmfitError(f"occlusion importance must be {vlm.num_faces} finite "
+                                  f"numbers >= 0, got shape {importance.shape}")
         return _kept_pairs(scene, vlm, np.asarray(points, np.float64), p,
                            np.asarray(normals, np.float64), faces,
                            np.asarray(orders, np.int64), weighting == "form_factor",
                            max_offset, eps, eps + float(slack), float(keep), ray_budget,
-                           progress)
+                           progress, importance)
     if orders is not None or weighting != "uniform" or slack:
         if orders is None:
             orders = np.full(vlm.num_faces, quadrature, np.int64)
@@ -279,10 +288,11 @@ def _ragged_pairs(scene, vlm, p, rn, faces, orders, weighted, max_offset, eps, s
 
 
 def _kept_pairs(scene, vlm, raw, p, rn, faces, orders, weighted, max_offset, eps, stop,
-                keep, ray_budget, progress):
+                keep, ray_budget, progress, importance=None):
     """:func:`vlm_occlusion_pairs` with `keep` (see there): blocks of receivers, each's
-    pairs ranked by form factor (:func:`vlmfit._occlusion_pairs.split_pairs`); the full
-    pairs through :func:`_ragged_pairs` with `orders`, the tail with one ray each."""
+    pairs ranked by form factor, times `importance (T,)` of the face if given
+    (:func:`vlmfit._occlusion_pairs.split_pairs`); the full pairs through
+    :func:`_ragged_pairs` with `orders`, the tail with one ray each."""
     t_faces = vlm.num_faces
     _check_orders(vlm, orders)
     valid = (faces >= 0) & (faces < t_faces)
@@ -299,6 +309,9 @@ def _kept_pairs(scene, vlm, raw, p, rn, faces, orders, weighted, max_offset, eps
         b = min(a + rows, n)
         f = faces[a:b]
         ff = pair_form_factors(raw[a:b], rn[a:b], tri, f, rows)
+        if importance is not None:
+            ff = ff * np.where((f >= 0) & (f < t_faces), importance[np.clip(f, 0, t_faces - 1)],
+                               0.0)
         order, n_full, n_pos = split_pairs(ff, keep)
         blk = out[a:b]
         for start, stop_col, ords, smp, w in ((np.zeros_like(n_full), n_full, orders, full_s,
