@@ -154,3 +154,40 @@ def test_importance_ranks_by_light_and_skips_dark_faces(cornell):
     assert np.all((w * np.abs(got - every)).sum(1) <= 0.1 * w.sum(1) + 1e-7)
     with pytest.raises(VlmfitError, match="importance"):
         vlmfit.vlm_occlusion(scene, vlm, p, n, importance=-imp, **kw)
+
+
+def test_coarse_pass_is_exact_where_a_face_is_all_seen_or_all_hidden(cornell):
+    """`coarse = 2`: pairs whose samples all agree keep their exact value (1 or 0) with
+    fewer rays; the coarse pass errs only on pairs that are partly hidden."""
+    scene, vlm, p, n = cornell
+    counter = _Counting(scene.ray_caster)
+    counted = vlmfit.Scene(scene.triangles, scene.albedo, scene.ids, scene.names,
+                           scene.camera, scene.lights)
+    counted.__dict__["ray_caster"] = counter
+    kw = _big(None).occlusion_kwargs(vlm.triangles)
+    full = vlmfit.vlm_occlusion(counted, vlm, p, n, **kw)
+    rays_full, counter.rays = counter.rays, 0
+    coarse = vlmfit.vlm_occlusion(counted, vlm, p, n, **{**kw, "coarse": 2})
+    assert counter.rays < 0.8 * rays_full, (counter.rays, rays_full)
+    np.testing.assert_array_equal(coarse[full == 1], 1.0)
+    np.testing.assert_array_equal(coarse[full == 0], 0.0)
+    wrong = coarse != full
+    assert np.all((full[wrong] > 0) & (full[wrong] < 1))
+    assert np.mean(np.abs(coarse - full)) < 0.02
+    with pytest.raises(VlmfitError, match="coarse"):
+        vlmfit.vlm_occlusion(scene, vlm, p[:1], n[:1], **{**kw, "coarse": 1})
+    with pytest.raises(VlmfitError, match="occlusion_coarse"):
+        vlmfit.ShadingModel(occlusion_coarse=1)
+    m = vlmfit.ShadingModel(indirect_shadows=True, occlusion_coarse=4)
+    assert m.large_face_occlusion and m.to_dict()["occlusion_coarse"] == 4
+
+
+def test_large_face_model_is_named_and_refused_by_gl():
+    from render._renderer import _gl_model
+
+    m = vlmfit.LARGE_FACE_MODEL
+    assert vlmfit.shading_model("large") is m and m.name == "large"
+    assert m.occlusion_keep == 0.95 and m.occlusion_coarse == 4
+    assert m.exclusion == "visibility" and m.phase1_spacing == 0.5
+    with pytest.raises(VlmfitError, match="jax backend"):
+        _gl_model("large")

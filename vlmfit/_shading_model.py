@@ -39,12 +39,14 @@ face that a wall hides in part:
   the real geometry that a simplified face cuts through or floats in front of (a
   decimated column's chord lies inside the column) does not shadow the face.
 
-One option makes them affordable on every pixel:
+Two options make them affordable on every pixel:
 
 - `occlusion_keep = k` in `(0, 1]`: each receiver's pairs of largest unoccluded form
   factor, until they sum to `k` of its total, get the estimator above; its other pairs
   one ray each to the face's centroid, and pairs of form factor 0 none
-  (:mod:`vlmfit._occlusion_pairs`).
+  (:mod:`vlmfit._occlusion_pairs`);
+- `occlusion_coarse = c`: a pair of at least `2c` samples casts every `c`-th first, and
+  the others only where those disagree (most pairs see all of a face or none of it).
 
 They are fixed inputs of a fit like the other shadow rays; the GL renderer has none of
 them and refuses a model that sets them.
@@ -75,7 +77,8 @@ class ShadingModel:
     `"visibility"`; `occlusion_spacing`: `None` or metres between occlusion samples;
     `occlusion_weighting`: `"uniform"` or `"form_factor"`; `occlusion_slack`: metres >= 0;
     `occlusion_keep`: `None` or the fraction in `(0, 1]` of each receiver's form-factor
-    sum whose pairs get the full occlusion estimate (see the module docstring)."""
+    sum whose pairs get the full occlusion estimate; `occlusion_coarse`: `None` or every
+    how many samples a large pair casts first (see the module docstring)."""
 
     quadrature: int = 1
     indirect_shadows: bool = False
@@ -85,6 +88,7 @@ class ShadingModel:
     occlusion_weighting: str = "uniform"
     occlusion_slack: float = 0.0
     occlusion_keep: float | None = None
+    occlusion_coarse: int | None = None
 
     def __post_init__(self):
         q = self.quadrature
@@ -106,6 +110,10 @@ class ShadingModel:
                                   and math.isfinite(k) and 0 < k <= 1):
             raise VlmfitError(f"shading model: occlusion_keep must be None or a fraction "
                               f"in (0, 1], got {k!r}")
+        c = self.occlusion_coarse
+        if c is not None and not (isinstance(c, int) and not isinstance(c, bool) and c >= 2):
+            raise VlmfitError(f"shading model: occlusion_coarse must be None or an integer "
+                              f">= 2, got {c!r}")
         if self.occlusion_weighting not in WEIGHTINGS:
             raise VlmfitError(f"shading model: occlusion_weighting must be one of "
                               f"{', '.join(WEIGHTINGS)}, got {self.occlusion_weighting!r}")
@@ -136,14 +144,15 @@ class ShadingModel:
         return self.indirect_shadows and (self.occlusion_spacing is not None
                                           or self.occlusion_weighting != "uniform"
                                           or self.occlusion_slack > 0
-                                          or self.occlusion_keep is not None)
+                                          or self.occlusion_keep is not None
+                                          or self.occlusion_coarse is not None)
 
     def occlusion_kwargs(self, triangles) -> dict:
         """Keyword arguments of :func:`vlmfit.vlm_occlusion` / `vlm_occlusion_pairs` for
         this model's samples on `triangles (T, 3, 3)`."""
         return {"quadrature": self.quadrature, "orders": self.occlusion_orders(triangles),
                 "weighting": self.occlusion_weighting, "slack": self.occlusion_slack,
-                "keep": self.occlusion_keep}
+                "keep": self.occlusion_keep, "coarse": self.occlusion_coarse}
 
     @property
     def name(self) -> str:
@@ -167,7 +176,9 @@ class ShadingModel:
                 + (f", occlusion slack {self.occlusion_slack:g} m"
                    if self.occlusion_slack > 0 else "")
                 + (f", full occlusion for {self.occlusion_keep:g} of the form factor"
-                   if self.occlusion_keep is not None else ""))
+                   if self.occlusion_keep is not None else "")
+                + (f", coarse occlusion pass every {self.occlusion_coarse} samples"
+                   if self.occlusion_coarse is not None else ""))
 
     def to_dict(self) -> dict:
         return {"name": self.name, "quadrature": self.quadrature,
@@ -176,7 +187,8 @@ class ShadingModel:
                 "occlusion_spacing": self.occlusion_spacing,
                 "occlusion_weighting": self.occlusion_weighting,
                 "occlusion_slack": self.occlusion_slack,
-                "occlusion_keep": self.occlusion_keep}
+                "occlusion_keep": self.occlusion_keep,
+                "occlusion_coarse": self.occlusion_coarse}
 
 
 SEED_MODEL = ShadingModel()
@@ -186,10 +198,12 @@ REAL_SCENE_MODEL = ShadingModel(quadrature=1, indirect_shadows=True, phase1_spac
                                 exclusion="visibility")
 # the real-scene model with the large-face occlusion (samples every 1 m of a face's
 # longest edge, form-factor weights, rays stopping 0.5 m short), the full estimate for
-# the pairs that carry 95 % of each receiver's form factor: JAX only
+# the pairs that carry 95 % of each receiver's form factor, a coarse pass of every 4th
+# sample first: JAX only
 LARGE_FACE_MODEL = dataclasses.replace(REAL_SCENE_MODEL, occlusion_spacing=1.0,
                                        occlusion_weighting="form_factor",
-                                       occlusion_slack=0.5, occlusion_keep=0.95)
+                                       occlusion_slack=0.5, occlusion_keep=0.95,
+                                       occlusion_coarse=4)
 MODELS = {"seed": SEED_MODEL, "shadowed": SHADOWED_MODEL, "real": REAL_SCENE_MODEL,
           "large": LARGE_FACE_MODEL}
 

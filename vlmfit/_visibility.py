@@ -99,7 +99,8 @@ def vlm_occlusion(scene, vlm, points, normals, quadrature: int = 1,
                   max_offset: float = 0.05, eps: float = SHADOW_EPS,
                   ray_budget: int = 1 << 22, progress=None, orders=None,
                   weighting: str = "uniform", slack: float = 0.0,
-                  keep: float | None = None, importance=None) -> np.ndarray:
+                  keep: float | None = None, importance=None,
+                  coarse: int | None = None) -> np.ndarray:
     """Indirect shadows: `(N, T)` float32 in `[0, 1]`, the fraction of face `t`'s
     `quadrature^2` surface points (:func:`vlmfit._face_samples.surface_points`) that
     receiver `n` sees unoccluded.
@@ -113,14 +114,14 @@ def vlm_occlusion(scene, vlm, points, normals, quadrature: int = 1,
     `orders (T,)` ints (a lattice order per face, e.g.
     :meth:`vlmfit.ShadingModel.occlusion_orders`; `quadrature` is then ignored) and/or
     `weighting="form_factor"` (each sample weighted by `cos_r cos_e / r^2`, see the module
-    docstring), `slack` (metres), `keep`, `importance`: the estimator of
+    docstring), `slack` (metres), `keep`, `importance`, `coarse`: the estimator of
     :func:`vlm_occlusion_pairs` over every face."""
-    if orders is not None or weighting != "uniform" or slack or keep is not None:
+    if orders is not None or weighting != "uniform" or slack or keep is not None or coarse:
         t_faces = vlm.num_faces
         faces = np.broadcast_to(np.arange(t_faces), (len(np.asarray(points)), t_faces))
         return vlm_occlusion_pairs(scene, vlm, points, normals, faces, quadrature, max_offset,
                                    eps, ray_budget, progress, orders, weighting, slack, keep,
-                                   importance)
+                                   importance, coarse)
     p = np.asarray(points, np.float64) + eps * np.asarray(normals, np.float64)
     q = surface_points(scene, vlm, quadrature, max_offset, eps)  # (T, S, 3)
     t_faces, s = q.shape[:2]
@@ -153,7 +154,8 @@ def vlm_occlusion_pairs(scene, vlm, points, normals, faces, quadrature: int = 1,
                         max_offset: float = 0.05, eps: float = SHADOW_EPS,
                         ray_budget: int = 1 << 22, progress=None, orders=None,
                         weighting: str = "uniform", slack: float = 0.0,
-                        keep: float | None = None, importance=None) -> np.ndarray:
+                        keep: float | None = None, importance=None,
+                        coarse: int | None = None) -> np.ndarray:
     """Indirect shadows for chosen pairs only: `(N, K)` float32 in `[0, 1]`, the fraction
     of face `faces[n, k]`'s `quadrature^2` surface points that receiver `n` sees.
 
@@ -178,7 +180,11 @@ def vlm_occlusion_pairs(scene, vlm, points, normals, faces, quadrature: int = 1,
     factor 0 get 1 without a ray (:mod:`vlmfit._occlusion_pairs`). `importance (T,)` >= 0
     (with `keep`; e.g. the faces' phase-1 radiance summed over channels, what
     :func:`vlmfit.render_view` passes): pairs are ranked by `F * importance[face]`
-    instead of `F` alone, and pairs of weight 0 (a dark face) get 1 without a ray."""
+    instead of `F` alone, and pairs of weight 0 (a dark face) get 1 without a ray.
+
+    `coarse = c` (an integer >= 2, or `None`): a pair of at least `2c` samples first casts
+    every `c`-th of them; only if those disagree (some seen, some not) does it cast the
+    others, which otherwise take the value they agree on."""
     p = np.asarray(points, np.float64) + eps * np.asarray(normals, np.float64)
     faces = np.asarray(faces)
     if faces.ndim != 2 or faces.shape[0] != p.shape[0]:
@@ -192,6 +198,9 @@ def vlm_occlusion_pairs(scene, vlm, points, normals, faces, quadrature: int = 1,
                           f"{slack!r}")
     if keep is not None and not (isinstance(keep, (int, float)) and 0 < keep <= 1):
         raise VlmfitError(f"occlusion keep must be a fraction in (0, 1], got {keep!r}")
+    if coarse is not None and not (isinstance(coarse, (int, np.integer))
+                                   and not isinstance(coarse, bool) and coarse >= 2):
+        raise VlmfitError(f"occlusion coarse must be None or an integer >= 2, got {coarse!r}")
     if keep is not None:
         if orders is None:
             orders = np.full(vlm.num_faces, quadrature, np.int64)
@@ -204,13 +213,14 @@ def vlm_occlusion_pairs(scene, vlm, points, normals, faces, quadrature: int = 1,
                            np.asarray(normals, np.float64), faces,
                            np.asarray(orders, np.int64), weighting == "form_factor",
                            max_offset, eps, eps + float(slack), float(keep), ray_budget,
-                           progress, importance)
-    if orders is not None or weighting != "uniform" or slack:
+                           progress, importance, coarse)
+    if orders is not None or weighting != "uniform" or slack or coarse:
         if orders is None:
             orders = np.full(vlm.num_faces, quadrature, np.int64)
         return _ragged_pairs(scene, vlm, p, np.asarray(normals, np.float64), faces,
                              np.asarray(orders, np.int64), weighting == "form_factor",
-                             max_offset, eps, eps + float(slack), ray_budget, progress)
+                             max_offset, eps, eps + float(slack), ray_budget, progress,
+                             coarse=coarse)
     q = surface_points(scene, vlm, quadrature, max_offset, eps)  # (T, S, 3)
     t_faces, s = q.shape[:2]
     n_faces = np.asarray(vlm.normals, np.float64)
@@ -259,11 +269,12 @@ def _face_samples(scene, vlm, orders, max_offset, eps):
 
 
 def _ragged_pairs(scene, vlm, p, rn, faces, orders, weighted, max_offset, eps, stop,
-                  ray_budget, progress, samples=None):
+                  ray_budget, progress, samples=None, coarse=None):
     """:func:`vlm_occlusion_pairs` with a lattice order per face (`orders (T,)`) and
     optional form-factor weights; `p (N, 3)` are the lifted receivers, `rn (N, 3)` their
     normals; rays stop `stop` metres short of their samples. `samples`: the faces'
-    :func:`_face_samples` for these orders, if already computed."""
+    :func:`_face_samples` for these orders, if already computed; `coarse`: see
+    :func:`vlm_occlusion_pairs`."""
     t_faces = vlm.num_faces
     _check_orders(vlm, orders)
     valid = (faces >= 0) & (faces < t_faces)
@@ -280,7 +291,7 @@ def _ragged_pairs(scene, vlm, p, rn, faces, orders, weighted, max_offset, eps, s
         end = max(base + 1, int(np.searchsorted(np.cumsum(per_row[base:]), ray_budget)) + base)
         end = min(end, p.shape[0])
         _ragged_rows(scene, p, rn, fs, valid, count, first, q, n_faces, weighted, stop,
-                     base, end, out)
+                     base, end, out, coarse)
         base = end
         if progress is not None:
             progress(base, p.shape[0])
@@ -288,7 +299,7 @@ def _ragged_pairs(scene, vlm, p, rn, faces, orders, weighted, max_offset, eps, s
 
 
 def _kept_pairs(scene, vlm, raw, p, rn, faces, orders, weighted, max_offset, eps, stop,
-                keep, ray_budget, progress, importance=None):
+                keep, ray_budget, progress, importance=None, coarse=None):
     """:func:`vlm_occlusion_pairs` with `keep` (see there): blocks of receivers, each's
     pairs ranked by form factor, times `importance (T,)` of the face if given
     (:func:`vlmfit._occlusion_pairs.split_pairs`); the full pairs through
@@ -314,15 +325,15 @@ def _kept_pairs(scene, vlm, raw, p, rn, faces, orders, weighted, max_offset, eps
                                0.0)
         order, n_full, n_pos = split_pairs(ff, keep)
         blk = out[a:b]
-        for start, stop_col, ords, smp, w in ((np.zeros_like(n_full), n_full, orders, full_s,
-                                               weighted),
-                                              (n_full, n_pos, ones, tail_s, False)):
+        for start, stop_col, ords, smp, w, c in ((np.zeros_like(n_full), n_full, orders,
+                                                  full_s, weighted, coarse),
+                                                 (n_full, n_pos, ones, tail_s, False, None)):
             cols, ok = columns(order, start, stop_col)
             if not ok.any():
                 continue
             sel = np.where(ok, np.take_along_axis(f, cols, axis=1), t_faces)
             vals = _ragged_pairs(scene, vlm, p[a:b], rn[a:b], sel, ords, w, max_offset, eps,
-                                 stop, ray_budget, None, smp)
+                                 stop, ray_budget, None, smp, c)
             r = np.broadcast_to(np.arange(b - a)[:, None], cols.shape)
             blk[r[ok], cols[ok]] = vals[ok]
         if progress is not None:
@@ -331,11 +342,13 @@ def _kept_pairs(scene, vlm, raw, p, rn, faces, orders, weighted, max_offset, eps
 
 
 def _ragged_rows(scene, p, rn, fs, valid, count, first, q, n_faces, weighted, stop, a, b,
-                 out):
+                 out, coarse=None):
     """Fill `out[a:b]` (see :func:`_ragged_pairs`): one ray per sample of each valid pair
     on the face's emitting side (a sample the receiver is behind counts as seen, as in
     :func:`vlm_occlusion`); with `weighted`, only the samples of weight > 0 (the others
-    count for nothing either way)."""
+    count for nothing either way). `coarse = c`: a pair of at least `2c` samples casts
+    every `c`-th first and the others only if those disagree (else they take the value
+    the first ones agree on)."""
     f = fs[a:b]
     row = np.broadcast_to(np.arange(a, b)[:, None], f.shape)
     pair = np.flatnonzero(valid[a:b].ravel())
@@ -360,10 +373,30 @@ def _ragged_rows(scene, p, rn, fs, valid, count, first, q, n_faces, weighted, st
         w = None
         cast = dn < 0
     vis = np.ones(total, bool)
-    if cast.any():
-        dc = dist[cast]
-        vis[cast] = ~scene.ray_caster.occluded(o[cast], d[cast] / np.maximum(dc, 1e-30)[:, None],
-                                               np.maximum(dc - stop, 0.0))
+
+    def trace(m):
+        if m.any():
+            dc = dist[m]
+            vis[m] = ~scene.ray_caster.occluded(o[m], d[m] / np.maximum(dc, 1e-30)[:, None],
+                                                np.maximum(dc - stop, 0.0))
+
+    if coarse:
+        # pairs of >= 2 coarse samples: every coarse-th sample first; the rest only
+        # where those disagree, else they take the agreed value
+        within = np.arange(total) - np.repeat(np.cumsum(reps) - reps, reps)
+        big = (reps >= 2 * coarse)[ray_pair]
+        first_pass = cast & (~big | (within % coarse == 0))
+        trace(first_pass)
+        fb = first_pass & big
+        n_cast = np.bincount(ray_pair[fb], minlength=len(pf))
+        n_occ = np.bincount(ray_pair[fb], ~vis[fb], minlength=len(pf))
+        mixed = (n_occ > 0) & (n_occ < n_cast) | (n_cast == 0)
+        later = cast & big & ~first_pass
+        trace(later & mixed[ray_pair])
+        agreed = later & ~mixed[ray_pair]
+        vis[agreed] = (n_occ == 0)[ray_pair[agreed]]
+    else:
+        trace(cast)
     if w is None:
         w = np.ones(total)
     num = np.bincount(ray_pair, w * vis, minlength=len(pf))
