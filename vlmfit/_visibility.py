@@ -347,7 +347,7 @@ def _ragged_rows(scene, p, rn, fs, valid, count, first, q, n_faces, weighted, st
     on the face's emitting side (a sample the receiver is behind counts as seen, as in
     :func:`vlm_occlusion`); with `weighted`, only the samples of weight > 0 (the others
     count for nothing either way). `coarse = c`: a pair of at least `2c` samples casts
-    every `c`-th first and the others only if those disagree (else they take the value
+    every `c`-th first and the others only if those disagree (else it takes the value
     the first ones agree on)."""
     f = fs[a:b]
     row = np.broadcast_to(np.arange(a, b)[:, None], f.shape)
@@ -358,50 +358,51 @@ def _ragged_rows(scene, p, rn, fs, valid, count, first, q, n_faces, weighted, st
     if total == 0:
         return
     ray_pair = np.repeat(np.arange(len(pf)), reps)
-    # sample index: the pair's face's first sample plus the ray's place within the pair
-    samp = np.arange(total) + np.repeat(first[pf] - (np.cumsum(reps) - reps), reps)
-    o = np.repeat(p[pr], reps, axis=0)
-    d = q[samp] - o
-    dn = np.einsum("sj,sj->s", d, np.repeat(n_faces[pf], reps, axis=0))
-    dist = np.sqrt(np.einsum("sj,sj->s", d, d))
-    if weighted:
-        dr = np.einsum("sj,sj->s", d, np.repeat(rn[pr], reps, axis=0))
-        # cos_r cos_e / r^2 = (d.n_r) (-d.n_e) / r^4
-        w = np.maximum(dr, 0.0) * np.maximum(-dn, 0.0) / np.maximum(dist, 1e-6) ** 4
-        cast = w > 0
-    else:
-        w = None
-        cast = dn < 0
-    vis = np.ones(total, bool)
+    within = np.arange(total) - np.repeat(np.cumsum(reps) - reps, reps)  # place in pair
+    samp = first[pf][ray_pair] + within
+    num = np.zeros(len(pf))
+    den = np.zeros(len(pf))
 
-    def trace(m):
-        if m.any():
-            dc = dist[m]
-            vis[m] = ~scene.ray_caster.occluded(o[m], d[m] / np.maximum(dc, 1e-30)[:, None],
-                                                np.maximum(dc - stop, 0.0))
+    def trace(idx):
+        """Cast rays `idx` (into `ray_pair`); add their weights to `num`, `den`; return
+        `(cast, seen)` of those rays."""
+        rp = ray_pair[idx]
+        o = p[pr[rp]]
+        d = q[samp[idx]] - o
+        dn = np.einsum("sj,sj->s", d, n_faces[pf[rp]])
+        dist = np.sqrt(np.einsum("sj,sj->s", d, d))
+        if weighted:
+            dr = np.einsum("sj,sj->s", d, rn[pr[rp]])
+            # cos_r cos_e / r^2 = (d.n_r) (-d.n_e) / r^4
+            w = np.maximum(dr, 0.0) * np.maximum(-dn, 0.0) / np.maximum(dist, 1e-6) ** 4
+            cast = w > 0
+        else:
+            w = np.ones(len(idx))
+            cast = dn < 0
+        seen = np.ones(len(idx), bool)
+        if cast.any():
+            dc = dist[cast]
+            seen[cast] = ~scene.ray_caster.occluded(o[cast], d[cast]
+                                                    / np.maximum(dc, 1e-30)[:, None],
+                                                    np.maximum(dc - stop, 0.0))
+        num[:] += np.bincount(rp, w * seen, minlength=len(pf))
+        den[:] += np.bincount(rp, w, minlength=len(pf))
+        return rp, cast, seen
 
     if coarse:
-        # pairs of >= 2 coarse samples: every coarse-th sample first; the rest only
-        # where those disagree, else they take the agreed value
-        within = np.arange(total) - np.repeat(np.cumsum(reps) - reps, reps)
-        big = (reps >= 2 * coarse)[ray_pair]
-        first_pass = cast & (~big | (within % coarse == 0))
-        trace(first_pass)
-        fb = first_pass & big
-        n_cast = np.bincount(ray_pair[fb], minlength=len(pf))
-        n_occ = np.bincount(ray_pair[fb], ~vis[fb], minlength=len(pf))
-        mixed = (n_occ > 0) & (n_occ < n_cast) | (n_cast == 0)
-        later = cast & big & ~first_pass
-        trace(later & mixed[ray_pair])
-        agreed = later & ~mixed[ray_pair]
-        vis[agreed] = (n_occ == 0)[ray_pair[agreed]]
+        big = reps >= 2 * coarse
+        rp, cast, seen = trace(np.flatnonzero(~big[ray_pair] | (within % coarse == 0)))
+        n_cast = np.bincount(rp[cast], minlength=len(pf))
+        n_occ = np.bincount(rp[cast], ~seen[cast], minlength=len(pf))
+        mixed = big & (((n_occ > 0) & (n_occ < n_cast)) | (n_cast == 0))
+        trace(np.flatnonzero(mixed[ray_pair] & (within % coarse != 0)))
+        agreed = big & ~mixed
     else:
-        trace(cast)
-    if w is None:
-        w = np.ones(total)
-    num = np.bincount(ray_pair, w * vis, minlength=len(pf))
-    den = np.bincount(ray_pair, w, minlength=len(pf))
+        trace(np.arange(total))
+        agreed = np.zeros(len(pf), bool)
     frac = np.where(den > 0, num / np.where(den > 0, den, 1.0), 1.0)
+    if coarse:
+        frac = np.where(agreed, (n_occ == 0).astype(np.float64), frac)
     blk = out[a:b].reshape(-1)
     blk[pair] = frac.astype(np.float32)
     out[a:b] = blk.reshape(f.shape)
