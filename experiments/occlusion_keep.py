@@ -9,7 +9,7 @@ image (what the sparsification costs in accuracy) and against the 1,024-spp refe
 (cached in `OUT/heldout_ref.npz`). Writes `OUT/occlusion_keep.csv` (atomically).
 
     python -m experiments.occlusion_keep [--scene sponza] [--keeps 1 0.99 0.95 0.9]
-        [--budget 2000] [--out out/occlusion_keep]
+        [--coarse 0 4] [--budget 2000] [--out out/occlusion_keep] [--recompute]
 """
 
 from __future__ import annotations
@@ -44,13 +44,13 @@ class RayCount:
         return getattr(self.caster, name)
 
 
-def large_model(keep, spacing=1.0, slack=0.5, weighting="form_factor"):
+def large_model(keep, spacing=1.0, slack=0.5, weighting="form_factor", coarse=None):
     import vlmfit
 
     return vlmfit.ShadingModel(quadrature=1, indirect_shadows=True, phase1_spacing=0.5,
                                exclusion="visibility", occlusion_spacing=spacing,
                                occlusion_weighting=weighting, occlusion_slack=slack,
-                               occlusion_keep=keep)
+                               occlusion_keep=keep, occlusion_coarse=coarse)
 
 
 def setup(name, budget, out):
@@ -79,6 +79,8 @@ def main(argv=None):
     ap.add_argument("--keeps", type=float, nargs="+", default=[1.0, 0.99, 0.95, 0.9])
     ap.add_argument("--budget", type=int, default=2000)
     ap.add_argument("--tag", default="run", help="CSV name suffix")
+    ap.add_argument("--coarse", type=int, nargs="+", default=[0],
+                    help="occlusion_coarse values for the kept rows (0: none)")
     ap.add_argument("--out", default="out/occlusion_keep")
     ap.add_argument("--recompute", action="store_true",
                     help="render the every-pair image again (else OUT's cached one)")
@@ -95,8 +97,12 @@ def main(argv=None):
     view, ref = held[0], refs[0]
     gb = vlmfit.render_gbuffer(scene, view.camera)
     rows, every = [], None
-    for keep in ["off", None] + list(args.keeps):
-        model = large_model(None if keep == "off" else keep)
+    rows_todo = ["off", None] + [(k, c) for k in args.keeps for c in args.coarse]
+    for keep in rows_todo:
+        coarse = None
+        if isinstance(keep, tuple):
+            keep, coarse = keep[0], keep[1] or None
+        model = large_model(None if keep == "off" else keep, coarse=coarse)
         if keep == "off":  # phase 1's rays alone
             model = dataclasses.replace(model, indirect_shadows=False)
         cached = os.path.join(args.out, f"{args.scene}_every_pair.npz")
@@ -114,14 +120,15 @@ def main(argv=None):
             with vlmfit.atomic_path(cached) as tmp, open(tmp, "wb") as f:
                 np.savez(f, image=image)
         rec = {"scene": args.scene, "keep": "every pair" if keep is None else keep,
+               "coarse": coarse or "",
                "rays": rays, "render_s": sec,
                "vs_every_pair": float("nan") if every is None else optim.relative_l2(image,
                                                                                    every),
                "vs_reference": optim.relative_l2(image, ref),
                "load": os.getloadavg()[0]}
         rows.append(rec)
-        print(f"keep {rec['keep']}: {rays / 1e6:.1f} M rays, {sec:.1f} s, vs every pair "
-              f"{rec['vs_every_pair']:.4f}, vs reference {rec['vs_reference']:.4f} "
+        print(f"keep {rec['keep']} coarse {coarse}: {rays / 1e6:.1f} M rays, {sec:.1f} s, "
+              f"vs every pair {rec['vs_every_pair']:.4f}, vs reference {rec['vs_reference']:.4f} "
               f"(load {rec['load']:.1f})", file=sys.stderr, flush=True)
         write_records(os.path.join(args.out, f"{args.scene}_occlusion_keep_{args.tag}.csv"),
                       rows)

@@ -51,15 +51,17 @@ def add_vlm_shadows_argument(p):
 
 
 def add_model_argument(p, default="shadowed"):
-    """`--model seed|shadowed|real`: the VLM shading model (vlmfit.ShadingModel)."""
-    p.add_argument("--model", default=default, choices=("seed", "shadowed", "real"),
+    """`--model seed|shadowed|real|large`: the VLM shading model (vlmfit.ShadingModel)."""
+    p.add_argument("--model", default=default, choices=("seed", "shadowed", "real", "large"),
                    help="VLM shading model: 'seed' = the thesis's (phase 1 at face "
                         "centroids, VLM light not occluded, a receiver ignores its own "
                         "object's faces), 'shadowed' = phase-1 quadrature (4 samples per "
                         "face) and indirect shadows, 'real' = for real scenes: indirect "
                         "shadows, phase-1 samples every 0.5 m of a face's longest edge, "
                         "and an object lights its own other parts (no id exclusion; "
-                        f"occlusion removes a surface's own faces) (default: {default})")
+                        "occlusion removes a surface's own faces), 'large' = 'real' with "
+                        "occlusion samples every 1 m of a face (JAX only) "
+                        f"(default: {default})")
 
 
 def add_distributed_argument(p):
