@@ -191,3 +191,23 @@ def test_large_face_model_is_named_and_refused_by_gl():
     assert m.exclusion == "visibility" and m.phase1_spacing == 0.5
     with pytest.raises(VlmfitError, match="jax backend"):
         _gl_model("large")
+
+
+def test_cli_takes_model_large_and_gl_refuses_it_in_one_line(tmp_path, capsys):
+    import json
+
+    from vlmfit import cli
+
+    scene = vlmfit.load_scene("cornell")
+    vlmfit.save_vlm(vlmfit.cornell_vlm(scene), str(tmp_path / "v.ply"))
+    view = {"camera": {"eye": [0.278, 0.273, -0.8], "target": [0.278, 0.273, 0.0],
+                       "up": [0, 1, 0], "fov_y": 39.3, "width": 8, "height": 8},
+            "lights": [{"type": "point", "position": [0.278, 0.5, 0.2795],
+                        "intensity": [0.5, 0.5, 0.5]}]}
+    (tmp_path / "view.json").write_text(json.dumps(view))
+    rc = cli.main(["render", "--scene", "cornell", "--vlm", str(tmp_path / "v.ply"), "--view",
+                   str(tmp_path / "view.json"), "--backend", "gl", "--model", "large",
+                   "--out", str(tmp_path / "x.exr")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and "large model" in err[0] and "jax" in err[0]
+    assert not (tmp_path / "x.exr").exists()
