@@ -13,6 +13,8 @@ from ._common import add_scene_argument, ensure_dir, load_scene_arg, start_distr
 # (optim.Priors.ridge_gain) reached 0.387 where the seed model gave 0.403 and the real
 # model with the plain ridge 0.433; the generated faces cover ~80 % of the visible area,
 # so the albedo alone leaves the image too dark
+# ('large', vlmfit.LARGE_FACE_MODEL, is closer on every real scene measured but not yet
+# the default: it does not bring Sponza's held-out view within the 0.15 goal)
 LARGE_SCENE_TRIANGLES = 10_000
 LARGE_SCENE_MODEL = "real"
 LARGE_SCENE_RIDGE_GAIN = True
