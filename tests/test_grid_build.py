@@ -346,9 +346,14 @@ def _cpu_has_fma():
         return False
 
 
-def test_host_sort_matches_top_k():
+@pytest.mark.parametrize("partial_from", [None, 8])
+def test_host_sort_matches_top_k(partial_from, monkeypatch):
     """The packed uint64 row sort gives `lax.top_k`'s order (key descending, lower index
-    first on ties), non-candidates (-1) last, and each row's number of candidates."""
+    first on ties), non-candidates (-1) last, and each row's number of candidates; also
+    where rows are partitioned before their first `k` words are sorted (rows longer than
+    `PARTIAL_FROM`, lowered here so that these rows of 37 words take that path)."""
+    if partial_from is not None:
+        monkeypatch.setattr(_host_sort, "PARTIAL_FROM", partial_from)
     rng = np.random.default_rng(7)
     key = rng.choice(np.float32([-1.0, 0.0, 0.25, 0.5, 1.0, 3.0]), size=(40, 37))
     key = np.where(rng.random(key.shape) < 0.3, rng.random(key.shape), key).astype(np.float32)
@@ -369,13 +374,17 @@ def test_host_sort_matches_top_k():
         np.testing.assert_array_equal(got_e, np.where(got < 0, 99, got))
 
 
-def test_finish_rows_writes_lists_and_counts_in_place():
+@pytest.mark.parametrize("partial_from", [None, 16])
+def test_finish_rows_writes_lists_and_counts_in_place(partial_from, monkeypatch):
     """The selection's host side writes each cell's `take_sorted` list into the grid's
     fresh (all-empty) lists and adds its count: rows with fewer candidates than the
     capacity keep empty slots, widths below the capacity too, cells past the grid's far
     faces are skipped, and a scratch buffer reused across batches of other shapes
-    changes nothing."""
+    changes nothing; also with partitioned rows (`PARTIAL_FROM` lowered)."""
     import types
+
+    if partial_from is not None:
+        monkeypatch.setattr(_host_sort, "PARTIAL_FROM", partial_from)
 
     rng = np.random.default_rng(11)
     res, sub, empty = (6, 5, 7), 4, 999

@@ -73,6 +73,10 @@ def build_fast(params, lo, h, res, capacity, tile=None, pair_chunk=1 << 22, empt
 
 def _build(ctx: BuildContext, pair_chunk: int):
     clock = ctx.clock
+    # the lists' array (fresh memory: 256 MB at 100^3 x 64, whose first touch costs more
+    # than filling it) is made on a host worker while the stages before the selection run
+    cells_job = ctx.host.submit(aligned_full, (ctx.num_cells, ctx.capacity), ctx.empty,
+                                np.int32)
     pairs = tile_pairs(ctx, pair_chunk)
     clock.tick("pairs", lambda: pairs.light.size)
     tau16 = tile_thresholds(ctx, pairs)
@@ -87,7 +91,6 @@ def _build(ctx: BuildContext, pair_chunk: int):
         in_front=int((count_only & pairs.front).sum()), sel=int(sel.sum()),
         sel_full=int((sel & pairs.full).sum())))
 
-    cells = aligned_full((ctx.num_cells, ctx.capacity), ctx.empty, np.int32)
     counts = np.zeros(ctx.num_cells, np.int32)
     # the host workers alone write `cells` and `counts` while they have work, each batch
     # to cells of its own (a tile's or a subtile's cells belong to one batch)
@@ -112,6 +115,7 @@ def _build(ctx: BuildContext, pair_chunk: int):
     # the count kernels, dispatched from a host worker while the main thread dispatches
     # the plane masks' kernels (from this thread they would hold those up)
     dispatched = ctx.host.submit(lambda: [dispatch_counts(ctx, p) for p in to_count])
+    cells = cells_job.result()
     if surv is not None:
         _select(ctx, surv, dispatched, cells, counts)
     # the host workers are idle now: the main thread alone adds the counts

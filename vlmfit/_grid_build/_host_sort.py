@@ -20,6 +20,11 @@ from ._counts import node_cells
 
 # the sort word of non-candidates
 INVALID = np.uint32(0xFFFFFFFF)
+# rows longer than this are partitioned before their first `k` words are sorted
+# (:func:`sort_rows`): numpy sorts rows of up to 256 uint64 words in one SIMD sorting
+# network, and partitions them in the same network; past it a sort costs about 1.5 x a
+# partition (3.3-4.2 against 1.6-2.2 ns per word, rows of 257-1024 words)
+PARTIAL_FROM = 256
 # the host sort writes uint64 words as two uint32 halves (:func:`sort_rows`)
 assert sys.byteorder == "little", "the grid builder's host sort assumes little endian"
 
@@ -34,14 +39,18 @@ def sort_hi(key):
     return jnp.where(key >= 0, jnp.uint32(0x7FFFFFFF) - bits, jnp.uint32(0xFFFFFFFF))
 
 
-def sort_rows(hi, light, scratch=None):
+def sort_rows(hi, light, scratch=None, k=None):
     """Row sort of :func:`sort_hi` words `hi (..., W)` uint32 whose columns hold the
     lights `light` (int32, broadcastable to `hi`): returns `(half, counts)`, `half
     (..., W, 2)` uint32 the sorted `hi << 32 | light` words as their (light, key word)
     halves (in `scratch`'s buffer when given, :class:`._context.SortScratch`), and `counts (...)`
     int32 the candidates per row. The sort word is the whole float key, since most rows
     have near-equal priorities among their first entries (faces of one colour close to
-    the cell), which truncated keys would reorder."""
+    the cell), which truncated keys would reorder.
+
+    `k`: only the first `k` words of each row are needed: where a row is longer than
+    :data:`PARTIAL_FROM`, it is partitioned at its `k`-th word and only the first `k`
+    are sorted (the words past them are the row's others, in no order)."""
     # candidates per row: a pass over the words (cheaper than a bisection on the sorted
     # rows)
     counts = (hi != INVALID).sum(-1, dtype=np.int32)
@@ -52,16 +61,18 @@ def sort_rows(hi, light, scratch=None):
     half = v.view(np.uint32).reshape(shape + (2,))
     half[..., 1] = hi
     half[..., 0] = np.asarray(light).view(np.uint32)  # a bit copy, no cast
-    # a whole-row sort beats partition + sort: numpy sorts uint64 with SIMD (AVX-512),
-    # its partition does not
-    v.sort(axis=-1)
+    if k is not None and 0 < k < shape[-1] and shape[-1] > PARTIAL_FROM:
+        v.partition(k - 1, axis=-1)
+        v[..., :k].sort(axis=-1)
+    else:
+        v.sort(axis=-1)
     return half, counts
 
 
 def take_sorted(hi, light, k, empty=-1):
     """:func:`sort_rows` as lists: `(idx (..., k) int32 light indices by priority, then
     `empty`; counts (...) int32 candidates per row)`."""
-    half, counts = sort_rows(hi, light)
+    half, counts = sort_rows(hi, light, k=k)
     top = half[..., :k, :]
     idx = np.where(top[..., 1] == INVALID, np.int32(empty), top[..., 0].view(np.int32))
     if idx.shape[-1] < k:
@@ -79,8 +90,8 @@ def finish_rows(ctx: BuildContext, cells, counts, hi, lid, nodes):
     written."""
     m, width = lid.shape
     cell = node_cells(nodes, ctx.res, ctx.sub).reshape(-1)
-    half, cnt = sort_rows(np.asarray(hi)[:m, :, :width], lid[:, None, :], ctx.scratch)
     kk = min(ctx.capacity, width)
+    half, cnt = sort_rows(np.asarray(hi)[:m, :, :width], lid[:, None, :], ctx.scratch, kk)
     # the first kk light indices of each sorted row (a strided view of the scratch)
     top = half[..., :kk, 0].view(np.int32).reshape(-1, kk)
     cnt = cnt.reshape(-1)
