@@ -374,6 +374,20 @@ def test_host_sort_matches_top_k(partial_from, monkeypatch):
         np.testing.assert_array_equal(got_e, np.where(got < 0, 99, got))
 
 
+def test_sorted_counts_bisection_matches_a_pass():
+    """The candidates of sorted rows, found by bisection, equal a count over the words,
+    for widths around powers of two and rows of no, some or only candidates."""
+    rng = np.random.default_rng(5)
+    for width in (1, 2, 3, 7, 8, 9, 64, 255, 256, 257, 300):
+        key = np.where(rng.random((50, width)) < rng.random((50, 1)),
+                       rng.random((50, width)), -1.0).astype(np.float32)
+        key[0], key[1] = -1.0, 0.5
+        hi = np.asarray(_host_sort.sort_hi(jnp.asarray(key)))
+        light = np.broadcast_to(np.arange(width, dtype=np.int32), hi.shape)
+        _, cnt = _host_sort.sort_rows(hi, light)
+        np.testing.assert_array_equal(cnt, (key >= 0).sum(1))
+
+
 @pytest.mark.parametrize("partial_from", [None, 16])
 def test_finish_rows_writes_lists_and_counts_in_place(partial_from, monkeypatch):
     """The selection's host side writes each cell's `take_sorted` list into the grid's

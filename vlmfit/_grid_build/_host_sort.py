@@ -1,7 +1,8 @@
 """The selection's sort: the key kernel returns one uint32 word per (cell, light), and
 the host sorts each cell's row of `word << 32 | light` as uint64 (key descending, then
 the lower light index: `lax.top_k`'s order; non-candidates last), keeps its first
-`capacity` entries and counts its candidates in the same pass.
+`capacity` entries and counts its candidates. Rows longer than :data:`PARTIAL_FROM`
+words are partitioned at their `capacity`-th word and only the words before it sorted.
 
 The uint64 rows are sorted in a scratch buffer that each host worker keeps for the
 whole build (:class:`._context.SortScratch`): a fresh buffer per batch is fresh memory, and its
@@ -25,6 +26,8 @@ INVALID = np.uint32(0xFFFFFFFF)
 # network, and partitions them in the same network; past it a sort costs about 1.5 x a
 # partition (3.3-4.2 against 1.6-2.2 ns per word, rows of 257-1024 words)
 PARTIAL_FROM = 256
+# the smallest uint64 sort word of a non-candidate
+_FIRST_INVALID = np.uint64(INVALID) << np.uint64(32)
 # the host sort writes uint64 words as two uint32 halves (:func:`sort_rows`)
 assert sys.byteorder == "little", "the grid builder's host sort assumes little endian"
 
@@ -51,22 +54,44 @@ def sort_rows(hi, light, scratch=None, k=None):
     `k`: only the first `k` words of each row are needed: where a row is longer than
     :data:`PARTIAL_FROM`, it is partitioned at its `k`-th word and only the first `k`
     are sorted (the words past them are the row's others, in no order)."""
-    # candidates per row: a pass over the words (cheaper than a bisection on the sorted
-    # rows)
-    counts = (hi != INVALID).sum(-1, dtype=np.int32)
     shape = np.shape(hi)
+    partial = k is not None and 0 < k < shape[-1] and shape[-1] > PARTIAL_FROM
+    if partial:
+        # candidates per row: a pass over the words (a partitioned row is not sorted
+        # past its first k words)
+        counts = (hi != INVALID).sum(-1, dtype=np.int32)
     v = np.empty(shape, np.uint64) if scratch is None else scratch.get(shape)
     # the words written as their two uint32 halves (little endian: light, then key
     # word): two strided stores instead of a cast, a shift and an or
     half = v.view(np.uint32).reshape(shape + (2,))
     half[..., 1] = hi
     half[..., 0] = np.asarray(light).view(np.uint32)  # a bit copy, no cast
-    if k is not None and 0 < k < shape[-1] and shape[-1] > PARTIAL_FROM:
+    if partial:
         v.partition(k - 1, axis=-1)
         v[..., :k].sort(axis=-1)
     else:
         v.sort(axis=-1)
+        counts = _sorted_counts(v)
     return half, counts
+
+
+def _sorted_counts(v):
+    """Candidates per sorted row of words `v (..., W)` uint64 (C-contiguous): the length
+    of the prefix below the first non-candidate word, by a bisection over all rows at
+    once (`log2 W` gathers of one word per row: 0.6x the time of a pass over the rows'
+    words at 100^3 x 64)."""
+    width = v.shape[-1]
+    flat = v.reshape(-1)
+    base = np.arange(0, flat.size, width, dtype=np.intp) - 1
+    pos = np.zeros(base.size, np.intp)
+    step = 1 << max(width.bit_length() - 1, 0)
+    while step and width:
+        cand = pos + step
+        # the word before `cand` (clamped into the row), a candidate's iff `cand` fits
+        below = flat[base + np.minimum(cand, width)] < _FIRST_INVALID
+        pos = np.where((cand <= width) & below, cand, pos)
+        step >>= 1
+    return pos.astype(np.int32).reshape(v.shape[:-1])
 
 
 def take_sorted(hi, light, k, empty=-1):
