@@ -16,7 +16,9 @@ counted once, by a full tile or subtile, by an exact count test, or by the selec
 behind large ones waits for them), so independent device work is dispatched from a host
 worker: the count kernels go from a worker while the main thread dispatches the plane
 masks' kernels. The host's own work (compaction, the row sorts) runs on the workers
-while the main thread dispatches the next JAX batch; numpy and XLA release the GIL.
+while the main thread dispatches the next JAX batch; numpy and XLA release the GIL. The
+lists' array is allocated and filled on a worker at the start of the build, so its first
+touch runs beside the stages before the selection instead of holding up the main thread.
 """
 
 from __future__ import annotations
