@@ -16,7 +16,9 @@ counted once, by a full tile or subtile, by an exact count test, or by the selec
 behind large ones waits for them), so independent device work is dispatched from a host
 worker: the count kernels go from a worker while the main thread dispatches the plane
 masks' kernels. The host's own work (compaction, the row sorts) runs on the workers
-while the main thread dispatches the next JAX batch; numpy and XLA release the GIL.
+while the main thread dispatches the next JAX batch; numpy and XLA release the GIL. The
+lists' array is allocated and filled on a worker at the start of the build, so its first
+touch runs beside the stages before the selection instead of holding up the main thread.
 """
 
 from __future__ import annotations
@@ -73,6 +75,10 @@ def build_fast(params, lo, h, res, capacity, tile=None, pair_chunk=1 << 22, empt
 
 def _build(ctx: BuildContext, pair_chunk: int):
     clock = ctx.clock
+    # the lists' array (fresh memory: 256 MB at 100^3 x 64, whose first touch costs more
+    # than filling it) is made on a host worker while the stages before the selection run
+    cells_job = ctx.host.submit(aligned_full, (ctx.num_cells, ctx.capacity), ctx.empty,
+                                np.int32)
     pairs = tile_pairs(ctx, pair_chunk)
     clock.tick("pairs", lambda: pairs.light.size)
     tau16 = tile_thresholds(ctx, pairs)
@@ -87,7 +93,6 @@ def _build(ctx: BuildContext, pair_chunk: int):
         in_front=int((count_only & pairs.front).sum()), sel=int(sel.sum()),
         sel_full=int((sel & pairs.full).sum())))
 
-    cells = aligned_full((ctx.num_cells, ctx.capacity), ctx.empty, np.int32)
     counts = np.zeros(ctx.num_cells, np.int32)
     # the host workers alone write `cells` and `counts` while they have work, each batch
     # to cells of its own (a tile's or a subtile's cells belong to one batch)
@@ -112,6 +117,7 @@ def _build(ctx: BuildContext, pair_chunk: int):
     # the count kernels, dispatched from a host worker while the main thread dispatches
     # the plane masks' kernels (from this thread they would hold those up)
     dispatched = ctx.host.submit(lambda: [dispatch_counts(ctx, p) for p in to_count])
+    cells = cells_job.result()
     if surv is not None:
         _select(ctx, surv, dispatched, cells, counts)
     # the host workers are idle now: the main thread alone adds the counts

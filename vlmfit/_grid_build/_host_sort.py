@@ -1,7 +1,8 @@
 """The selection's sort: the key kernel returns one uint32 word per (cell, light), and
 the host sorts each cell's row of `word << 32 | light` as uint64 (key descending, then
 the lower light index: `lax.top_k`'s order; non-candidates last), keeps its first
-`capacity` entries and counts its candidates in the same pass.
+`capacity` entries and counts its candidates. Rows longer than :data:`PARTIAL_FROM`
+words are partitioned at their `capacity`-th word and only the words before it sorted.
 
 The uint64 rows are sorted in a scratch buffer that each host worker keeps for the
 whole build (:class:`._context.SortScratch`): a fresh buffer per batch is fresh memory, and its
@@ -20,6 +21,13 @@ from ._counts import node_cells
 
 # the sort word of non-candidates
 INVALID = np.uint32(0xFFFFFFFF)
+# rows longer than this are partitioned before their first `k` words are sorted
+# (:func:`sort_rows`): numpy sorts rows of up to 256 uint64 words in one SIMD sorting
+# network, and partitions them in the same network; past it a sort costs about 1.5 x a
+# partition (3.3-4.2 against 1.6-2.2 ns per word, rows of 257-1024 words)
+PARTIAL_FROM = 256
+# the smallest uint64 sort word of a non-candidate
+_FIRST_INVALID = np.uint64(INVALID) << np.uint64(32)
 # the host sort writes uint64 words as two uint32 halves (:func:`sort_rows`)
 assert sys.byteorder == "little", "the grid builder's host sort assumes little endian"
 
@@ -34,34 +42,62 @@ def sort_hi(key):
     return jnp.where(key >= 0, jnp.uint32(0x7FFFFFFF) - bits, jnp.uint32(0xFFFFFFFF))
 
 
-def sort_rows(hi, light, scratch=None):
+def sort_rows(hi, light, scratch=None, k=None):
     """Row sort of :func:`sort_hi` words `hi (..., W)` uint32 whose columns hold the
     lights `light` (int32, broadcastable to `hi`): returns `(half, counts)`, `half
     (..., W, 2)` uint32 the sorted `hi << 32 | light` words as their (light, key word)
     halves (in `scratch`'s buffer when given, :class:`._context.SortScratch`), and `counts (...)`
     int32 the candidates per row. The sort word is the whole float key, since most rows
     have near-equal priorities among their first entries (faces of one colour close to
-    the cell), which truncated keys would reorder."""
-    # candidates per row: a pass over the words (cheaper than a bisection on the sorted
-    # rows)
-    counts = (hi != INVALID).sum(-1, dtype=np.int32)
+    the cell), which truncated keys would reorder.
+
+    `k`: only the first `k` words of each row are needed: where a row is longer than
+    :data:`PARTIAL_FROM`, it is partitioned at its `k`-th word and only the first `k`
+    are sorted (the words past them are the row's others, in no order)."""
     shape = np.shape(hi)
+    partial = k is not None and 0 < k < shape[-1] and shape[-1] > PARTIAL_FROM
+    if partial:
+        # candidates per row: a pass over the words (a partitioned row is not sorted
+        # past its first k words)
+        counts = (hi != INVALID).sum(-1, dtype=np.int32)
     v = np.empty(shape, np.uint64) if scratch is None else scratch.get(shape)
     # the words written as their two uint32 halves (little endian: light, then key
     # word): two strided stores instead of a cast, a shift and an or
     half = v.view(np.uint32).reshape(shape + (2,))
     half[..., 1] = hi
     half[..., 0] = np.asarray(light).view(np.uint32)  # a bit copy, no cast
-    # a whole-row sort beats partition + sort: numpy sorts uint64 with SIMD (AVX-512),
-    # its partition does not
-    v.sort(axis=-1)
+    if partial:
+        v.partition(k - 1, axis=-1)
+        v[..., :k].sort(axis=-1)
+    else:
+        v.sort(axis=-1)
+        counts = _sorted_counts(v)
     return half, counts
+
+
+def _sorted_counts(v):
+    """Candidates per sorted row of words `v (..., W)` uint64 (C-contiguous): the length
+    of the prefix below the first non-candidate word, by a bisection over all rows at
+    once (`log2 W` gathers of one word per row: 0.6x the time of a pass over the rows'
+    words at 100^3 x 64)."""
+    width = v.shape[-1]
+    flat = v.reshape(-1)
+    base = np.arange(0, flat.size, width, dtype=np.intp) - 1
+    pos = np.zeros(base.size, np.intp)
+    step = 1 << max(width.bit_length() - 1, 0)
+    while step and width:
+        cand = pos + step
+        # the word before `cand` (clamped into the row), a candidate's iff `cand` fits
+        below = flat[base + np.minimum(cand, width)] < _FIRST_INVALID
+        pos = np.where((cand <= width) & below, cand, pos)
+        step >>= 1
+    return pos.astype(np.int32).reshape(v.shape[:-1])
 
 
 def take_sorted(hi, light, k, empty=-1):
     """:func:`sort_rows` as lists: `(idx (..., k) int32 light indices by priority, then
     `empty`; counts (...) int32 candidates per row)`."""
-    half, counts = sort_rows(hi, light)
+    half, counts = sort_rows(hi, light, k=k)
     top = half[..., :k, :]
     idx = np.where(top[..., 1] == INVALID, np.int32(empty), top[..., 0].view(np.int32))
     if idx.shape[-1] < k:
@@ -79,8 +115,8 @@ def finish_rows(ctx: BuildContext, cells, counts, hi, lid, nodes):
     written."""
     m, width = lid.shape
     cell = node_cells(nodes, ctx.res, ctx.sub).reshape(-1)
-    half, cnt = sort_rows(np.asarray(hi)[:m, :, :width], lid[:, None, :], ctx.scratch)
     kk = min(ctx.capacity, width)
+    half, cnt = sort_rows(np.asarray(hi)[:m, :, :width], lid[:, None, :], ctx.scratch, kk)
     # the first kk light indices of each sorted row (a strided view of the scratch)
     top = half[..., :kk, 0].view(np.int32).reshape(-1, kk)
     cnt = cnt.reshape(-1)
