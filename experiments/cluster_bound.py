@@ -84,6 +84,19 @@ class ClusterTable:
         self.e = np.where((alb > 1e-6) & has[:, None], mean[lab] / np.maximum(alb, 1e-6), 0.0)
         # cells with zero albedo in a channel cannot carry their cluster's light there
         self.lost = float((cell_area[:, None] * (alb <= 1e-6)).sum() / (3 * cell_area.sum()))
+        self.mean_radiance = mean / np.pi  # (N, 3) W/m^2/sr: each cluster's albedo E / pi
+
+    @classmethod
+    def from_radiance(cls, cells: Phase1Table, face_of_cell, cell_area, albedo, labels,
+                      radiance):
+        """The table whose cluster `k` emits `radiance[k] (N, 3)` W/m^2/sr (e.g. a VLM
+        face's phase 1) instead of its exact mean; label -1 emits nothing."""
+        out = cls(cells, face_of_cell, cell_area, albedo, labels)
+        alb = np.asarray(albedo, np.float64)[face_of_cell]
+        rad = np.asarray(radiance, np.float64)[np.maximum(labels, 0)] * np.pi
+        out.e = np.where((alb > 1e-6) & (labels >= 0)[:, None],
+                         rad / np.maximum(alb, 1e-6), 0.0)
+        return out
 
     def lookup(self, faces, u, v):
         from vlmfit import lattice_cell
@@ -126,7 +139,7 @@ def _features(scene, face_of_cell, cell_area, cen, **weights):
     return cell_area, feat
 
 
-def _judged_setup(scene, held, label):
+def judged_setup(scene, held, label):
     """For judged view `held`: `(gbuffer, tables, rows, cell units)`, the exact and split
     phase-1 tables under its lights, the reference / every-face / split rows, and
     :func:`cell_units` `(cells, face_of_cell, cell_area, centroids)`."""
@@ -156,7 +169,7 @@ def run(key, view, spp, size, budgets):
     scene = vlmfit.load_scene(vlmfit.scene_path(*folder), scale=scale)
     views = make_views(scene, spec, *size)
     held = views[view]
-    gb, tables, rows, (cells, face_of_cell, cell_area, cen) = _judged_setup(
+    gb, tables, rows, (cells, face_of_cell, cell_area, cen) = judged_setup(
         scene, held, f"{key} view {view}")
     features = {
         "generation's features": _features(scene, face_of_cell, cell_area, cen),
@@ -286,11 +299,18 @@ def rule_labels(scene, train, budget, cells_table, **kw):
         _, parent, lab = optim.radiance_footprints(scene, scene.triangles[vis],
                                                    scene.albedo[vis], lights, budget,
                                                    SPLIT, **kw)
+    return bound_cell_labels(cells_table, vis, parent, lab)
+
+
+def bound_cell_labels(cells_table, vis, parent, labels):
+    """`(C_bound,)` int: `labels (C,)` of the cells of :func:`optim.footprint_cells` of
+    the faces `scene.triangles[vis]` (`parent (C,)` into `vis`, sorted) as labels of the
+    bound's cells `cells_table` (same lattice orders), -1 for cells of other faces."""
     out = np.full(int((cells_table.sub ** 2).sum()), -1, np.int64)
     # the cells of visible face vis[p] are contiguous, in lattice order, in both lists
     start = cells_table.offset[vis][parent]
     rank = np.arange(len(parent)) - np.searchsorted(parent, parent)
-    out[start + rank] = lab
+    out[start + rank] = labels
     return out
 
 
@@ -305,7 +325,7 @@ def run_files(key, train, judged, spp, size, budgets, rules):
     out = []
     for vi, held in enumerate(judged):
         held = _resized(held, size)
-        gb, tables, rows, (cells, face_of_cell, cell_area, cen) = _judged_setup(
+        gb, tables, rows, (cells, face_of_cell, cell_area, cen) = judged_setup(
             scene, held, f"{key} judged view {vi}")
         meta = {}
         for n in budgets:

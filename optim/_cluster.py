@@ -165,6 +165,8 @@ def _fit_triangle(tri, area, cross):
 # slightly lower piecewise-constant bound, experiments.cluster_bound, but worse fitted
 # VLMs on held-out views of Sponza and Sibenik)
 GEOMETRY_WEIGHT = 0.3
+# weight of the out-of-plane spread in :func:`radiance_clusters` (same normalisation)
+PLANARITY_WEIGHT = 0.0
 
 
 class _Moments:
@@ -188,7 +190,8 @@ def _sse(w, s1, s2):
 
 
 def radiance_clusters(areas, features, radiance, n: int, geometry: float = GEOMETRY_WEIGHT,
-                      combine: str = "sum", weights=None, progress=None) -> np.ndarray:
+                      combine: str = "sum", weights=None, progress=None,
+                      planarity: float = 0.0) -> np.ndarray:
     """`(T,)` int cluster labels in `[0, min(n, T))`: faces grouped so that radiance
     varies little inside a cluster.
 
@@ -203,6 +206,9 @@ def radiance_clusters(areas, features, radiance, n: int, geometry: float = GEOME
     axis whose split gives the cheapest pair of halves (by index halves along the widest
     axis where no axis separates it), until there are `n` clusters. `geometry` keeps
     unlit regions from staying one cluster (`radiance` says nothing about them).
+    `planarity` adds `planarity * P / G_all`, `P` the area-weighted squared distance of
+    the cluster's positions (`features[:, :3]`) from their best-fit plane, so that one
+    planar triangle can stand for each cluster.
     `progress(done, total)` is called after each split."""
     if combine not in ("sum", "max"):
         raise ValueError(f"combine must be 'sum' or 'max', got {combine!r}")
@@ -223,31 +229,52 @@ def radiance_clusters(areas, features, radiance, n: int, geometry: float = GEOME
     g_all = max(float(_sse(root.w, root.f1, root.f2).sum()), 1e-300)
     reduce_v = np.sum if combine == "sum" else np.max
 
-    def cost(m: _Moments):
+    def cost(m: _Moments, sel):
         v = _sse(m.w, m.r1, m.r2)
         v = float(reduce_v(v, axis=-1)) if v.size else 0.0
-        return v / v_all + geometry * float(_sse(m.w, m.f1, m.f2).sum()) / g_all
+        c = v / v_all + geometry * float(_sse(m.w, m.f1, m.f2).sum()) / g_all
+        if planarity:
+            c += planarity * float(_plane_sse(w[sel], f[sel, :3])[0]) / g_all
+        return c
 
     labels = np.zeros(t, np.int64)
     members = [np.arange(t)]
-    heap = [(-cost(root), -t, 0)]
+    heap = [(-cost(root, slice(None)), -t, 0)]
     while len(members) < n:
         _, _, k = heapq.heappop(heap)
         idx = members[k]
-        left = _best_split(w[idx], r[idx], f[idx], v_all, g_all, geometry, combine)
+        left = _best_split(w[idx], r[idx], f[idx], v_all, g_all, geometry, combine,
+                           planarity)
         a, b = idx[left], idx[~left]
         members[k] = a
         members.append(b)
         labels[b] = len(members) - 1
         for j, sel in ((k, a), (len(members) - 1, b)):
-            c = cost(_Moments.of(w[sel], r[sel], f[sel])) if len(sel) > 1 else 0.0
+            c = cost(_Moments.of(w[sel], r[sel], f[sel]), sel) if len(sel) > 1 else 0.0
             heapq.heappush(heap, (-c, -len(sel), j))
         if progress is not None:
             progress(len(members), n)
     return labels
 
 
-def _best_split(w, r, f, v_all, g_all, geometry, combine):
+_PAIRS = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))  # the scatter matrix's entries
+
+
+def _plane_sse(w, pos):
+    """`(D,)` area-weighted squared distance of points `pos (M, 3)` from their best-fit
+    plane, for `D` weightings `w (D, M)` of them: the smallest eigenvalue of each
+    weighted scatter matrix (from first and second moments: `w @ ...` products)."""
+    w = np.atleast_2d(w)
+    ws = np.maximum(w.sum(1), 1e-300)
+    m1 = w @ pos  # (D, 3)
+    m2 = w @ np.stack([pos[:, i] * pos[:, j] for i, j in _PAIRS], 1)  # (D, 6)
+    scatter = np.empty((len(w), 3, 3))
+    for k, (i, j) in enumerate(_PAIRS):
+        scatter[:, i, j] = scatter[:, j, i] = m2[:, k] - m1[:, i] * m1[:, j] / ws
+    return np.maximum(np.linalg.eigvalsh(scatter)[:, 0], 0.0)
+
+
+def _best_split(w, r, f, v_all, g_all, geometry, combine, planarity=0.0):
     """`(M,)` bool, the left half of :func:`radiance_clusters`' split of one cluster."""
     mu = (w @ f) / w.sum()
     left = f < mu  # (M, D): the split along each feature axis
@@ -268,5 +295,7 @@ def _best_split(w, r, f, v_all, g_all, geometry, combine):
         v = v.sum(1) if combine == "sum" else v.max(1, initial=0.0)
         g = _sse(ws, side @ f, side @ (f * f)).sum(1)
         total += v / v_all + geometry * g / g_all
+        if planarity:
+            total += planarity * _plane_sse(side, f[:, :3]) / g_all
     total[~ok] = np.inf
     return left[:, int(np.argmin(total))]

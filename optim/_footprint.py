@@ -90,14 +90,16 @@ def _irradiance(lights, points, normals, visibility):
 def radiance_footprints(scene, tri, albedo, lights, budget: int, cell_size: float = CELL_SIZE,
                         geometry: float | None = None, combine: str = "sum",
                         anticipate: bool = True, midpoint_weight: float = MIDPOINT_WEIGHT,
-                        progress=None):
+                        planarity: float | None = None, progress=None):
     """The footprints of the module docstring for faces `tri (T, 3, 3)` (metres) of albedo
     `albedo (T, 3)` of `scene`, lit by the training `lights`.
 
     Returns `(cells (C, 3, 3), parent (C,), labels (C,))`: the cells, the face of `tri`
     each belongs to, and exactly `min(budget, C)` clusters. `anticipate=False` uses the
-    training lights alone. `progress(done, total)` as :func:`optim.radiance_clusters`."""
-    from ._cluster import GEOMETRY_WEIGHT, face_features, radiance_clusters
+    training lights alone; `planarity`: :func:`optim.radiance_clusters`' planarity weight
+    (default :data:`PLANARITY_WEIGHT`). `progress(done, total)` as
+    :func:`optim.radiance_clusters`."""
+    from ._cluster import GEOMETRY_WEIGHT, PLANARITY_WEIGHT, face_features, radiance_clusters
 
     cells, parent = footprint_cells(tri, cell_size)
     alb = np.asarray(albedo, np.float64)[parent]
@@ -108,5 +110,6 @@ def radiance_footprints(scene, tri, albedo, lights, budget: int, cell_size: floa
     weights = np.where(np.arange(len(lts)) < len(lights), 1.0, float(midpoint_weight))
     labels = radiance_clusters(area, feat, rad, budget,
                                GEOMETRY_WEIGHT if geometry is None else geometry, combine,
-                               weights, progress=progress)
+                               weights, progress=progress,
+                               planarity=PLANARITY_WEIGHT if planarity is None else planarity)
     return cells, parent, labels

@@ -132,3 +132,35 @@ def test_a_light_of_weight_zero_chooses_nothing():
         optim.radiance_clusters(area, feat, rad, 40, weights=[1.0])
     with pytest.raises(ValueError, match="combine"):
         optim.radiance_clusters(area, feat, rad, 40, combine="mean")
+
+
+def _two_level_cells(step=0.3):
+    """1 m x 1 m cells (two triangles each) of a 6 m x 6 m floor whose cells lie at
+    height 0 or `step` in a checkerboard of 2 m squares: `(cells, level (C,) bool)`."""
+    cells, level = [], []
+    for i in range(6):
+        for j in range(6):
+            up = (i // 2 + j // 2) % 2 == 1
+            y = step if up else 0.0
+            a, b, c, d = ((i, y, j), (i, y, j + 1), (i + 1, y, j + 1), (i + 1, y, j))
+            cells += [(a, b, c), (a, c, d)]
+            level += [up, up]
+    return np.asarray(cells, np.float64), np.asarray(level)
+
+
+def test_planarity_keeps_each_cluster_in_one_plane():
+    """Constant radiance over a floor of two levels 0.3 m apart: with the planarity term
+    every one of 8 clusters lies in one level (the one triangle per cluster then lies in
+    its surface); without it (position spread alone) some cluster spans both levels."""
+    cells, level = _two_level_cells()
+    area, feat = face_features(cells, np.full((len(cells), 3), 0.5))
+    rad = np.ones((len(cells), 1))
+
+    def mixed(labels):
+        return sum(len(np.unique(level[labels == k])) > 1 for k in np.unique(labels))
+
+    flat = optim.radiance_clusters(area, feat, rad, 8, planarity=0.0)
+    planar = optim.radiance_clusters(area, feat, rad, 8, planarity=300.0)
+    assert np.array_equal(np.unique(planar), np.arange(8))
+    assert mixed(flat) > 0
+    assert mixed(planar) == 0

@@ -40,6 +40,7 @@ from ._face_samples import ragged_samples as ragged_samples
 from ._face_samples import sample_barycentrics as sample_barycentrics
 from ._face_samples import sample_points as sample_points
 from ._face_samples import surface_points as surface_points
+from ._face_samples import surface_reach as surface_reach
 from ._form_factor import compiled_gradients_available as compiled_gradients_available
 from ._form_factor import form_factor as form_factor
 from ._form_factor import form_factor_autodiff as form_factor_autodiff

@@ -16,11 +16,14 @@ A VLM face stands 1 cm or so *behind* the real surface it represents (seed 3.4),
 that must leave from (or arrive at) the lit surface use the **surface points**: for each
 sample `q` with face normal `n`, the hit of the ray `q + t n` on a scene face of the same
 object id within `max_offset`, lifted by `eps` along `n` (`q + eps n` where there is no
-such hit). The GL renderer receives exactly these points (computed here, on the CPU).
+such hit). Where none is found, :func:`surface_reach` lets the search go on, in front
+and behind (a surface facing the same way), for merged faces that cut through bent
+clusters. The GL renderer receives exactly these points (computed here, on the CPU).
 """
 
 from __future__ import annotations
 
+import contextlib
 import functools
 
 import jax.numpy as jnp
@@ -30,6 +33,10 @@ from ._errors import VlmfitError
 from ._vlm import MERGED_ID
 
 SHADOW_EPS = 1e-4  # metres: the lift of every shadow ray's start (vlmfit._visibility too)
+# metres: how far a sample that finds no surface within `max_offset` in front searches
+# on, in front and behind (0: no further search); :func:`surface_reach` sets it for a block
+LIFT_REACH = 0.0
+_reach = [LIFT_REACH]
 MAX_ORDER = 8
 
 
@@ -81,12 +88,45 @@ def ragged_surface_points(scene, vlm, orders, max_offset: float = 0.05,
     return _lift_to_surface(scene, c, n, np.asarray(vlm.ids)[face], max_offset, eps)
 
 
+@contextlib.contextmanager
+def surface_reach(metres: float):
+    """Within the block, every surface-point lift (:func:`surface_points`,
+    :func:`ragged_surface_points`, so phase 1 and the indirect-shadow targets) searches
+    on to `metres` for a sample that finds no surface within `max_offset` in front of it
+    (default :data:`LIFT_REACH`)."""
+    if not metres >= 0:
+        raise VlmfitError(f"surface reach must be >= 0 metres, got {metres!r}")
+    old = _reach[0]
+    _reach[0] = float(metres)
+    try:
+        yield
+    finally:
+        _reach[0] = old
+
+
 def _lift_to_surface(scene, c, n, ids, max_offset, eps):
     t, prim = scene.ray_caster.intersect(c - 1e-6 * n, n)
-    own = (prim >= 0) & (t <= max_offset)
-    own &= (scene.ids[np.maximum(prim, 0)] == ids) | (ids == MERGED_ID)  # any object
+    match = (prim >= 0) & ((scene.ids[np.maximum(prim, 0)] == ids) | (ids == MERGED_ID))
+    own = match & (t <= max_offset)  # a merged face (id -1) takes any object
     t_own = np.where(own, t, 1e-6)  # t is inf for misses: keep inf * 0 out
     start = np.where(own[:, None], c + (t_own[:, None] - 1e-6) * n, c)
+    reach = _reach[0]
+    miss = np.flatnonzero(~own)
+    if reach > 0 and len(miss):
+        # a merged face through a bent cluster: the nearest surface of its object within
+        # `reach`, in front (as above) or behind it facing the same way
+        cm, nm = c[miss], n[miss]
+        tf = np.where(match[miss] & (t[miss] <= reach), t[miss], np.inf)
+        tb, pb = scene.ray_caster.intersect(cm + 1e-6 * nm, -nm)
+        safe = np.maximum(pb, 0)
+        back = (pb >= 0) & (tb <= reach)
+        back &= np.einsum("ij,ij->i", scene.normals[safe].astype(np.float64), nm) > 0
+        back &= (scene.ids[safe] == ids[miss]) | (ids[miss] == MERGED_ID)
+        tb = np.where(back, tb, np.inf)
+        step = np.where(tf <= tb, tf - 1e-6, -(tb - 1e-6))
+        found = np.isfinite(np.minimum(tf, tb))
+        start[miss] = np.where(found[:, None],
+                               cm + np.where(found, step, 0.0)[:, None] * nm, cm)
     return start + eps * n
 
 
