@@ -85,14 +85,15 @@ def footprints(scene, train, budget, **kw):
     return vis, cells, parent, labels
 
 
-def start_vlm(scene, train, vis, cells, parent, labels, offset):
+def start_vlm(scene, train, vis, cells, parent, labels, offset, orientations=1):
     """The start VLM of `vlmfit generate` from these clusters (face `k` = cluster `k`:
     :func:`optim.merge_clusters`), `offset` metres behind the surface."""
     import optim
 
     lights = tuple(lt for v in train for lt in v.lights)
     tri, ids, alb = optim.merge_clusters(cells, scene.ids[vis][parent],
-                                         scene.albedo[vis][parent], labels)
+                                         scene.albedo[vis][parent], labels,
+                                         orientations=orientations)
     return optim.start_from_faces(scene, tri, ids, alb, lights, len(tri),
                                   offset=offset).with_names(scene.names)
 
@@ -207,7 +208,8 @@ def run(key, budget, size, spp, model_name, variants, train_spp, tail, judge, ru
         images[f"L0 bound/{name}"] = f"L0 bound/p{fkey:g}"
         images[f"L0m cells/{name}"] = images.get(f"L0m cells/p{fkey:g}")
         t0 = time.perf_counter()
-        start = start_vlm(scene, train, vis, cells, parent, labels, var["offset"])
+        start = start_vlm(scene, train, vis, cells, parent, labels, var["offset"],
+                          int(var["orient"]))
         gen_s[name] = fp_s + time.perf_counter() - t0
         with vlmfit.surface_reach(var["reach"]):
             phase1, col, imgs = _model_rungs(scene, start, held, train, targets, gb, model,
@@ -239,10 +241,11 @@ def run(key, budget, size, spp, model_name, variants, train_spp, tail, judge, ru
 
 def _variant(text):
     """`NAME=KEY:VALUE,...` with keys `offset` (metres), `planarity`
-    (:func:`optim.radiance_footprints`) and `reach` (metres, :func:`vlmfit.surface_reach`
-    for phase 1, the indirect shadows and the colour stage)."""
+    (:func:`optim.radiance_footprints`), `reach` (metres, :func:`vlmfit.surface_reach`
+    for phase 1, the indirect shadows and the colour stage) and `orient`
+    (:func:`optim.merge_clusters`' `orientations`)."""
     name, _, spec = text.rpartition("=")
-    out = {"offset": 0.01, "planarity": 0.0, "reach": 0.0}
+    out = {"offset": 0.01, "planarity": 0.0, "reach": 0.0, "orient": 1}
     for item in filter(None, spec.split(",")):
         k, _, v = item.partition(":")
         if k not in out:

@@ -95,15 +95,23 @@ def cluster_faces(areas, features, n: int, progress=None) -> np.ndarray:
     return labels
 
 
-def merge_clusters(tri, ids, albedo, labels):
+# rotations of each merged triangle tried by :func:`merge_clusters` (chosen on Sponza's
+# training view 0 with experiments.merged_ladder: start 0.246 -> 0.242 alone)
+MERGE_ORIENTATIONS = 8
+
+
+def merge_clusters(tri, ids, albedo, labels, orientations: int = MERGE_ORIENTATIONS):
     """One triangle per cluster: `(tri (N, 3, 3), ids (N,), albedo (N, 3))`.
 
     A cluster of one face keeps it. Otherwise the triangle lies in the cluster's plane
     (through the area-weighted centroid, normal = the area-weighted mean normal, or the
     largest face's where those cancel), has the cluster's area-weighted footprint
     covariance in that plane and the cluster's total area (so it emits the cluster's
-    power), and is wound to face the mean normal. Albedo: area-weighted mean; id: the
-    object's if all faces share one, else :data:`MERGED_ID`."""
+    power), and is wound to face the mean normal. `orientations > 1`: of that many
+    rotations of the triangle about its centroid (all with that covariance and area),
+    the one whose inside holds the most of the faces' area (by their centroids); 1: the
+    unrotated one. Albedo: area-weighted mean; id: the object's if all faces share one, else
+    :data:`MERGED_ID`."""
     tri = np.asarray(tri, np.float64)
     ids = np.asarray(ids)
     albedo = np.asarray(albedo, np.float64)
@@ -125,11 +133,11 @@ def merge_clusters(tri, ids, albedo, labels):
         out_a[g] = (a[:, None] * albedo[idx]).sum(0) / wsum if a.sum() > 0 else \
             albedo[idx].mean(0)
         out_i[g] = ids[idx[0]] if np.all(ids[idx] == ids[idx[0]]) else MERGED_ID
-        out_t[g] = _fit_triangle(tri[idx], a, cr[idx])
+        out_t[g] = _fit_triangle(tri[idx], a, cr[idx], orientations)
     return out_t, out_i, out_a.astype(np.float32)
 
 
-def _fit_triangle(tri, area, cross):
+def _fit_triangle(tri, area, cross, orientations: int = 1):
     """The triangle of :func:`merge_clusters` for faces `tri (M, 3, 3)`."""
     n = cross.sum(0)
     if np.linalg.norm(n) < 1e-9 * max(float(np.abs(cross).sum()), 1e-30):
@@ -151,6 +159,15 @@ def _fit_triangle(tri, area, cross):
     vals = np.maximum(vals, 1e-6 * max(float(vals.max()), 1e-30))
     lin = vecs * np.sqrt(vals / _UNIT_VAR)  # maps the unit triangle to the footprint
     q = _UNIT_TRI @ lin.T  # (3, 2)
+    if orientations > 1:
+        # the unit triangle's covariance is isotropic: every rotation keeps the footprint's
+        best = -1.0
+        for ang in np.arange(orientations) * (2 * np.pi / 3 / orientations):
+            rot = np.array([[np.cos(ang), -np.sin(ang)], [np.sin(ang), np.cos(ang)]])
+            cand = (_UNIT_TRI @ rot.T) @ lin.T
+            inside = _covered(cand, s / 3.0, area)
+            if inside > best + 1e-12 * wsum:
+                best, q = inside, cand
     e, f = q[1] - q[0], q[2] - q[0]
     tri_area = 0.5 * abs(e[0] * f[1] - e[1] * f[0])
     q *= np.sqrt(wsum / max(tri_area, 1e-30))
@@ -160,12 +177,23 @@ def _fit_triangle(tri, area, cross):
     return out
 
 
+def _covered(q, points, weights) -> float:
+    """Sum of `weights (M,)` of the 2-D `points (M, 2)` inside the triangle `q (3, 2)`."""
+    e = np.roll(q, -1, 0) - q  # edges
+    side = e[None, :, 0] * (points[:, None, 1] - q[None, :, 1]) \
+        - e[None, :, 1] * (points[:, None, 0] - q[None, :, 0])  # (M, 3)
+    inside = np.all(side >= 0, 1) | np.all(side <= 0, 1)
+    return float(weights[inside].sum())
+
+
 # weight of the geometric spread against the radiance variation in
 # :func:`radiance_clusters`, both normalised by their value over all faces (0.1 gave a
 # slightly lower piecewise-constant bound, experiments.cluster_bound, but worse fitted
 # VLMs on held-out views of Sponza and Sibenik)
 GEOMETRY_WEIGHT = 0.3
-# weight of the out-of-plane spread in :func:`radiance_clusters` (same normalisation)
+# weight of the out-of-plane spread in :func:`radiance_clusters` (same normalisation);
+# off: 30-3000 made the colour-stage start worse on the training view 0 of Sponza
+# (0.235 -> 0.306-0.388) and Sibenik (0.198 -> 0.214-0.315), experiments.merged_ladder
 PLANARITY_WEIGHT = 0.0
 
 

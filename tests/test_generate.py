@@ -86,6 +86,38 @@ def test_cluster_of_coplanar_faces_stays_in_their_plane_and_footprint():
                                                                    labels[~sel]))
 
 
+def test_rotated_merged_triangle_covers_more_of_its_cluster_with_the_same_moments():
+    """An L-shaped cluster (three unit squares in z = 0): of 8 rotations the chosen
+    triangle holds more of the cluster's area inside it than the unrotated one, with the
+    same centroid, area, plane and footprint covariance."""
+    sq = np.array([[[0, 0, 0], [1, 0, 0], [1, 1, 0]], [[0, 0, 0], [1, 1, 0], [0, 1, 0]]],
+                  float)
+    cells = vlmfit.subdivide_triangles(sq, 3)
+    tri = np.concatenate([cells, cells + [1.0, 0.0, 0.0], cells + [0.0, 1.0, 0.0]])
+    ids = np.zeros(len(tri), np.int32)
+    alb = np.full((len(tri), 3), 0.5)
+    lab = np.zeros(len(tri), int)
+    (one,), _, _ = optim.merge_clusters(tri, ids, alb, lab, orientations=1)
+    (rot,), _, _ = optim.merge_clusters(tri, ids, alb, lab)  # the default: 8
+
+    def covered(t):
+        c = tri.mean(1)[:, :2]
+        q = t[:, :2]
+        e = np.roll(q, -1, 0) - q
+        side = e[None, :, 0] * (c[:, None, 1] - q[None, :, 1]) \
+            - e[None, :, 1] * (c[:, None, 0] - q[None, :, 0])
+        return float(_areas(tri)[np.all(side >= 0, 1) | np.all(side <= 0, 1)].sum())
+
+    def moments(t):
+        d = t[:, :2] - t[:, :2].mean(0)
+        return t.mean(0), _areas(t[None])[0], (d.T @ d) / 12.0 * 2 * _areas(t[None])[0]
+
+    assert covered(rot) > covered(one) + 0.05
+    np.testing.assert_allclose(rot[:, 2], 0.0, atol=1e-12)
+    for a, b in zip(moments(rot), moments(one)):
+        np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-12)
+
+
 @pytest.mark.parametrize("budget", [1, 2, 5, 13, 20, 30, 64])
 def test_generate_returns_exactly_the_budget(scene, views, budget):
     """Exactly `budget` faces on the Cornell box, with either footprint rule (below the

@@ -66,9 +66,9 @@ def test_vlm_face_behind_an_occluder_is_shadowed():
 
 def test_vlm_too_far_behind_or_of_another_object_falls_back_to_its_centroid():
     s = scene(with_occluder=False)
-    far = vlmfit.vlm_from_scene(s, offset=0.1)  # beyond max_offset = 5 cm
+    far = vlmfit.vlm_from_scene(s, offset=0.3)  # beyond max_offset = 5 cm and LIFT_REACH
     assert np.all(vlmfit.vlm_light_visibility(s, far, s.lights) == 0.0)
-    assert np.all(vlmfit.vlm_light_visibility(s, far, s.lights, max_offset=0.2) == 1.0)
+    assert np.all(vlmfit.vlm_light_visibility(s, far, s.lights, max_offset=0.4) == 1.0)
     near = vlmfit.vlm_from_scene(s, offset=0.01)
     other = vlmfit.VLM(near.vertices, near.faces, near.colors, near.ids + 1)
     assert np.all(vlmfit.vlm_light_visibility(s, other, s.lights) == 0.0)

@@ -34,8 +34,11 @@ from ._vlm import MERGED_ID
 
 SHADOW_EPS = 1e-4  # metres: the lift of every shadow ray's start (vlmfit._visibility too)
 # metres: how far a sample that finds no surface within `max_offset` in front searches
-# on, in front and behind (0: no further search); :func:`surface_reach` sets it for a block
-LIFT_REACH = 0.0
+# on, in front and behind (0: no further search); :func:`surface_reach` sets it for a
+# block. 0.2 was chosen on the training view 0 of Sponza and Sibenik
+# (experiments.merged_ladder: merged-VLM phase 1 against the bound 0.100 -> 0.087 and
+# 0.172 -> 0.100; 0.5 was no better)
+LIFT_REACH = 0.2
 _reach = [LIFT_REACH]
 MAX_ORDER = 8
 
