@@ -95,15 +95,23 @@ def cluster_faces(areas, features, n: int, progress=None) -> np.ndarray:
     return labels
 
 
-def merge_clusters(tri, ids, albedo, labels):
+# rotations of each merged triangle tried by :func:`merge_clusters` (chosen on Sponza's
+# training view 0 with experiments.merged_ladder: start 0.246 -> 0.242 alone)
+MERGE_ORIENTATIONS = 8
+
+
+def merge_clusters(tri, ids, albedo, labels, orientations: int = MERGE_ORIENTATIONS):
     """One triangle per cluster: `(tri (N, 3, 3), ids (N,), albedo (N, 3))`.
 
     A cluster of one face keeps it. Otherwise the triangle lies in the cluster's plane
     (through the area-weighted centroid, normal = the area-weighted mean normal, or the
     largest face's where those cancel), has the cluster's area-weighted footprint
     covariance in that plane and the cluster's total area (so it emits the cluster's
-    power), and is wound to face the mean normal. Albedo: area-weighted mean; id: the
-    object's if all faces share one, else :data:`MERGED_ID`."""
+    power), and is wound to face the mean normal. `orientations > 1`: of that many
+    rotations of the triangle about its centroid (all with that covariance and area),
+    the one whose inside holds the most of the faces' area (by their centroids); 1: the
+    unrotated one. Albedo: area-weighted mean; id: the object's if all faces share one, else
+    :data:`MERGED_ID`."""
     tri = np.asarray(tri, np.float64)
     ids = np.asarray(ids)
     albedo = np.asarray(albedo, np.float64)
@@ -125,11 +133,11 @@ def merge_clusters(tri, ids, albedo, labels):
         out_a[g] = (a[:, None] * albedo[idx]).sum(0) / wsum if a.sum() > 0 else \
             albedo[idx].mean(0)
         out_i[g] = ids[idx[0]] if np.all(ids[idx] == ids[idx[0]]) else MERGED_ID
-        out_t[g] = _fit_triangle(tri[idx], a, cr[idx])
+        out_t[g] = _fit_triangle(tri[idx], a, cr[idx], orientations)
     return out_t, out_i, out_a.astype(np.float32)
 
 
-def _fit_triangle(tri, area, cross):
+def _fit_triangle(tri, area, cross, orientations: int = 1):
     """The triangle of :func:`merge_clusters` for faces `tri (M, 3, 3)`."""
     n = cross.sum(0)
     if np.linalg.norm(n) < 1e-9 * max(float(np.abs(cross).sum()), 1e-30):
@@ -151,6 +159,15 @@ def _fit_triangle(tri, area, cross):
     vals = np.maximum(vals, 1e-6 * max(float(vals.max()), 1e-30))
     lin = vecs * np.sqrt(vals / _UNIT_VAR)  # maps the unit triangle to the footprint
     q = _UNIT_TRI @ lin.T  # (3, 2)
+    if orientations > 1:
+        # the unit triangle's covariance is isotropic: every rotation keeps the footprint's
+        best = -1.0
+        for ang in np.arange(orientations) * (2 * np.pi / 3 / orientations):
+            rot = np.array([[np.cos(ang), -np.sin(ang)], [np.sin(ang), np.cos(ang)]])
+            cand = (_UNIT_TRI @ rot.T) @ lin.T
+            inside = _covered(cand, s / 3.0, area)
+            if inside > best + 1e-12 * wsum:
+                best, q = inside, cand
     e, f = q[1] - q[0], q[2] - q[0]
     tri_area = 0.5 * abs(e[0] * f[1] - e[1] * f[0])
     q *= np.sqrt(wsum / max(tri_area, 1e-30))
@@ -160,11 +177,24 @@ def _fit_triangle(tri, area, cross):
     return out
 
 
+def _covered(q, points, weights) -> float:
+    """Sum of `weights (M,)` of the 2-D `points (M, 2)` inside the triangle `q (3, 2)`."""
+    e = np.roll(q, -1, 0) - q  # edges
+    side = e[None, :, 0] * (points[:, None, 1] - q[None, :, 1]) \
+        - e[None, :, 1] * (points[:, None, 0] - q[None, :, 0])  # (M, 3)
+    inside = np.all(side >= 0, 1) | np.all(side <= 0, 1)
+    return float(weights[inside].sum())
+
+
 # weight of the geometric spread against the radiance variation in
 # :func:`radiance_clusters`, both normalised by their value over all faces (0.1 gave a
 # slightly lower piecewise-constant bound, experiments.cluster_bound, but worse fitted
 # VLMs on held-out views of Sponza and Sibenik)
 GEOMETRY_WEIGHT = 0.3
+# weight of the out-of-plane spread in :func:`radiance_clusters` (same normalisation);
+# off: 30-3000 made the colour-stage start worse on the training view 0 of Sponza
+# (0.235 -> 0.306-0.388) and Sibenik (0.198 -> 0.214-0.315), experiments.merged_ladder
+PLANARITY_WEIGHT = 0.0
 
 
 class _Moments:
@@ -188,7 +218,8 @@ def _sse(w, s1, s2):
 
 
 def radiance_clusters(areas, features, radiance, n: int, geometry: float = GEOMETRY_WEIGHT,
-                      combine: str = "sum", weights=None, progress=None) -> np.ndarray:
+                      combine: str = "sum", weights=None, progress=None,
+                      planarity: float = 0.0) -> np.ndarray:
     """`(T,)` int cluster labels in `[0, min(n, T))`: faces grouped so that radiance
     varies little inside a cluster.
 
@@ -203,6 +234,9 @@ def radiance_clusters(areas, features, radiance, n: int, geometry: float = GEOME
     axis whose split gives the cheapest pair of halves (by index halves along the widest
     axis where no axis separates it), until there are `n` clusters. `geometry` keeps
     unlit regions from staying one cluster (`radiance` says nothing about them).
+    `planarity` adds `planarity * P / G_all`, `P` the area-weighted squared distance of
+    the cluster's positions (`features[:, :3]`) from their best-fit plane, so that one
+    planar triangle can stand for each cluster.
     `progress(done, total)` is called after each split."""
     if combine not in ("sum", "max"):
         raise ValueError(f"combine must be 'sum' or 'max', got {combine!r}")
@@ -223,31 +257,52 @@ def radiance_clusters(areas, features, radiance, n: int, geometry: float = GEOME
     g_all = max(float(_sse(root.w, root.f1, root.f2).sum()), 1e-300)
     reduce_v = np.sum if combine == "sum" else np.max
 
-    def cost(m: _Moments):
+    def cost(m: _Moments, sel):
         v = _sse(m.w, m.r1, m.r2)
         v = float(reduce_v(v, axis=-1)) if v.size else 0.0
-        return v / v_all + geometry * float(_sse(m.w, m.f1, m.f2).sum()) / g_all
+        c = v / v_all + geometry * float(_sse(m.w, m.f1, m.f2).sum()) / g_all
+        if planarity:
+            c += planarity * float(_plane_sse(w[sel], f[sel, :3])[0]) / g_all
+        return c
 
     labels = np.zeros(t, np.int64)
     members = [np.arange(t)]
-    heap = [(-cost(root), -t, 0)]
+    heap = [(-cost(root, slice(None)), -t, 0)]
     while len(members) < n:
         _, _, k = heapq.heappop(heap)
         idx = members[k]
-        left = _best_split(w[idx], r[idx], f[idx], v_all, g_all, geometry, combine)
+        left = _best_split(w[idx], r[idx], f[idx], v_all, g_all, geometry, combine,
+                           planarity)
         a, b = idx[left], idx[~left]
         members[k] = a
         members.append(b)
         labels[b] = len(members) - 1
         for j, sel in ((k, a), (len(members) - 1, b)):
-            c = cost(_Moments.of(w[sel], r[sel], f[sel])) if len(sel) > 1 else 0.0
+            c = cost(_Moments.of(w[sel], r[sel], f[sel]), sel) if len(sel) > 1 else 0.0
             heapq.heappush(heap, (-c, -len(sel), j))
         if progress is not None:
             progress(len(members), n)
     return labels
 
 
-def _best_split(w, r, f, v_all, g_all, geometry, combine):
+_PAIRS = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))  # the scatter matrix's entries
+
+
+def _plane_sse(w, pos):
+    """`(D,)` area-weighted squared distance of points `pos (M, 3)` from their best-fit
+    plane, for `D` weightings `w (D, M)` of them: the smallest eigenvalue of each
+    weighted scatter matrix (from first and second moments: `w @ ...` products)."""
+    w = np.atleast_2d(w)
+    ws = np.maximum(w.sum(1), 1e-300)
+    m1 = w @ pos  # (D, 3)
+    m2 = w @ np.stack([pos[:, i] * pos[:, j] for i, j in _PAIRS], 1)  # (D, 6)
+    scatter = np.empty((len(w), 3, 3))
+    for k, (i, j) in enumerate(_PAIRS):
+        scatter[:, i, j] = scatter[:, j, i] = m2[:, k] - m1[:, i] * m1[:, j] / ws
+    return np.maximum(np.linalg.eigvalsh(scatter)[:, 0], 0.0)
+
+
+def _best_split(w, r, f, v_all, g_all, geometry, combine, planarity=0.0):
     """`(M,)` bool, the left half of :func:`radiance_clusters`' split of one cluster."""
     mu = (w @ f) / w.sum()
     left = f < mu  # (M, D): the split along each feature axis
@@ -268,5 +323,7 @@ def _best_split(w, r, f, v_all, g_all, geometry, combine):
         v = v.sum(1) if combine == "sum" else v.max(1, initial=0.0)
         g = _sse(ws, side @ f, side @ (f * f)).sum(1)
         total += v / v_all + geometry * g / g_all
+        if planarity:
+            total += planarity * _plane_sse(side, f[:, :3]) / g_all
     total[~ok] = np.inf
     return left[:, int(np.argmin(total))]
