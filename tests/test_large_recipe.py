@@ -98,3 +98,14 @@ def test_generate_cli_uses_the_recipe_on_a_large_scene(tmp_path, monkeypatch, ex
               *extra])
     assert seen["settings"].priors.ridge == ridge
     assert seen["settings"].priors.ridge_gain
+
+
+def test_fit_generalise_recipes_parse():
+    from experiments.fit_generalise import Recipe, parse_recipe
+
+    assert parse_recipe("default") == Recipe()
+    r = parse_recipe("p2048,s0,r1e-4,spp1024,frozen,nogain")
+    assert (r.pixels, r.steps, r.ridge, r.spp, r.positions, r.ridge_gain) == \
+        (2048, 0, 1e-4, 1024, "frozen", False)
+    with pytest.raises(ValueError, match="unknown recipe token"):
+        parse_recipe("p256,x")
