@@ -18,7 +18,8 @@ Writes `OUT/fit_generalise_SCENE.csv` (one row per recipe), `OUT/curve_SCENE.csv
 training loss against step), atomically, and prints the table.
 
     python -m experiments.fit_generalise --scene sponza [--rows default pixels2048 ...]
-        [--size 96 54] [--budget 2000] [--eval-every 25] [--validate] [--out DIR]
+        [--size 96 54] [--budget 2000] [--eval-every 25] [--validate] [--oracle PIXELS]
+        [--out DIR]
 """
 
 from __future__ import annotations
@@ -206,6 +207,10 @@ def main(argv=None):
     ap.add_argument("--eval-every", type=int, default=25)
     ap.add_argument("--validate", action="store_true",
                     help="fit on training views 0-2, judge on view 3 and the held-out view")
+    ap.add_argument("--oracle", type=int, metavar="PIXELS", default=0,
+                    help="also fit the colours (positions frozen, ridge 1e-4) to the "
+                         "held-out view's own reference at PIXELS receivers: the best any "
+                         "colour fit of this start VLM could do there")
     ap.add_argument("--out", default="out/fit_generalise")
     args = ap.parse_args(argv)
     try:
@@ -268,6 +273,15 @@ def main(argv=None):
         write_records(os.path.join(args.out, f"curve_{tag}.csv"), curve_rows)
         plot(os.path.join(args.out, f"curve_{tag}.png"), curves, labels,
              f"{args.scene}, {args.budget} faces, {w} x {h}")
+    if args.oracle:
+        prob = optim.default_problem(scene, start, held, hd, positions="frozen",
+                                     pixels_per_view=args.oracle,
+                                     priors=optim.Priors(ridge=1e-4, ridge_gain=True),
+                                     model=model)
+        y, _ = optim.fit_colors_linear(prob, prob.param.init())
+        rows, _ = optim.evaluate_vlm(scene, prob.param.numpy_vlm(y), held, hd, model=model)
+        print(f"oracle: colours fitted to the held-out view itself ({args.oracle} px): "
+              f"held-out {rows[0]['rel_l2']:.4f}", file=sys.stderr, flush=True)
     print("| row | receivers | steps | " + " | ".join(f"{lab} unfitted -> fitted"
                                                       for lab in labels) + " | fit s |")
     print("|---|---|---|" + "---|" * len(labels) + "---|")
