@@ -65,10 +65,6 @@ from ._params import softplus as softplus
 from ._priors import Priors as Priors
 from ._problem import FitProblem as FitProblem
 from ._problem import TrainingView as TrainingView
-from ._recipe import LARGE_FIT_TRIANGLES as LARGE_FIT_TRIANGLES
-from ._recipe import LARGE_SCENE_RIDGE as LARGE_SCENE_RIDGE
-from ._recipe import is_large_scene as is_large_scene
-from ._recipe import large_scene_priors as large_scene_priors
 from ._search import search_budget as search_budget
 from ._sharding import ShardedProblem as ShardedProblem
 from ._sharding import sharded_fit_problem as sharded_fit_problem

@@ -376,19 +376,13 @@ class GenerateResult:
 
 
 def default_problem(scene, start, train_views, targets, positions="free",
-                    pixels_per_view=256, priors: Priors | None = None, relative=False, seed=0,
+                    pixels_per_view=256, priors=None, relative=False, seed=0,
                     model=DEFAULT_MODEL):
     """The problem :func:`generate` fits (also used by the experiments); `model`: the
-    :class:`vlmfit.ShadingModel` (default: the shadowed one); `priors=None`: the
-    default :class:`Priors`, with the large-scene colour ridge on a scene of more than
-    10,000 triangles (:func:`optim.large_scene_priors`)."""
+    :class:`vlmfit.ShadingModel` (default: the shadowed one)."""
     param = Parameterisation(start, positions=positions)
     tv = [TrainingView(v.camera, v.lights, t) for v, t in zip(train_views, targets)]
-    from ._recipe import large_scene_priors
-
-    if priors is None:
-        priors = large_scene_priors(None, scene.num_triangles)
-    return FitProblem(scene, param, tv, priors=priors,
+    return FitProblem(scene, param, tv, priors=priors or Priors(),
                       pixels_per_view=pixels_per_view, relative=relative, seed=seed,
                       model=model)
 

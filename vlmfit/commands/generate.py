@@ -100,9 +100,6 @@ def run(args) -> int:
     settings = fit_settings(args)
     settings = dataclasses.replace(settings, priors=large_scene_priors(args, scene,
                                                                        settings.priors))
-    if args.ridge is None:  # the large-scene fit recipe (optim.large_scene_priors)
-        settings = dataclasses.replace(settings, priors=optim.large_scene_priors(
-            settings.priors, scene.num_triangles))
     views = load_views(args.views)
     held = load_views(args.heldout) if args.heldout else []
     # before the references are rendered: no lights, a camera that sees nothing
