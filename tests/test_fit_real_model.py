@@ -174,4 +174,4 @@ def test_sponza_generate_fits_a_thousand_faces_within_memory(tmp_path, capsys):
     assert h["fit_rel_l2"] <= h["start_rel_l2"] + SPONZA_FIT_SLACK
     assert h["fit_rel_l2"] <= SPONZA_HELDOUT
     print(f"sponza reduced: held-out {h['start_rel_l2']:.3f} -> {h['fit_rel_l2']:.3f}")
-    assert s["memory_estimate_bytes"] > 0 and s["model"]["name"] == "real"
+    assert s["memory_estimate_bytes"] > 0 and s["model"]["name"] == "large"

@@ -199,4 +199,4 @@ def test_generate_picks_the_model_by_scene_size():
     from vlmfit.commands.generate import LARGE_SCENE_TRIANGLES, default_model
 
     assert default_model(34) == "shadowed"
-    assert default_model(LARGE_SCENE_TRIANGLES + 1) == "real"
+    assert default_model(LARGE_SCENE_TRIANGLES + 1) == "large"

@@ -289,7 +289,7 @@ def test_size_curve_uses_the_generate_defaults():
     big = types.SimpleNamespace(num_triangles=generate.LARGE_SCENE_TRIANGLES + 1)
     small = types.SimpleNamespace(num_triangles=34)
     s, hspp = sl.generate_settings(big, "big.obj")
-    assert s.model == generate.LARGE_SCENE_MODEL == "real"
+    assert s.model == generate.LARGE_SCENE_MODEL == "large"
     assert s.priors.ridge_gain is generate.LARGE_SCENE_RIDGE_GAIN is True
     assert (s.steps, s.pixels, s.solver, s.spp) == (args.steps, args.pixels, args.solver,
                                                     args.spp)

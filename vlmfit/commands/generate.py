@@ -7,16 +7,15 @@ from __future__ import annotations
 
 from ._common import add_scene_argument, ensure_dir, load_scene_arg, start_distributed
 
-# generate's defaults on large scenes (experiments/large_fit_heldout: Sponza, 2,000
-# faces, 4 training views, the held-out camera + light, colour stage): the real-scene
-# model with the colour ridge pulled towards the least-squares multiple of the albedo
-# (optim.Priors.ridge_gain) reached 0.387 where the seed model gave 0.403 and the real
-# model with the plain ridge 0.433; the generated faces cover ~80 % of the visible area,
-# so the albedo alone leaves the image too dark
-# ('large', vlmfit.LARGE_FACE_MODEL, is closer on every real scene measured but not yet
-# the default: it does not bring Sponza's held-out view within the 0.15 goal)
+# generate's defaults on large scenes: the large-face model (vlmfit.LARGE_FACE_MODEL) with
+# the colour ridge pulled towards the least-squares multiple of the albedo
+# (optim.Priors.ridge_gain: the generated faces cover ~80 % of the visible area, so the
+# albedo alone leaves the image too dark). The model was chosen over 'real' on training
+# views held back (3 training views fitted, the 4th judged, 2,000 faces): Sponza 0.165 ->
+# 0.224 (real) against 0.156 -> 0.222 (large), Sibenik 0.537 -> 0.530 against 0.523 ->
+# 0.520 (unfitted -> fitted)
 LARGE_SCENE_TRIANGLES = 10_000
-LARGE_SCENE_MODEL = "real"
+LARGE_SCENE_MODEL = "large"
 LARGE_SCENE_RIDGE_GAIN = True
 
 
