@@ -150,8 +150,9 @@ def test_sponza_generate_fits_a_thousand_faces_within_memory(tmp_path, capsys):
     0.223 unfitted, 0.266 fitted (the large model + ridge_gain, rotated merged faces;
     0.262 / 0.277 with the real model and the previous merged faces; 0.431 / 0.459 with the
     seed model and geometry footprints, which SPONZA_HELDOUT rejects); the full run
-    (128 x 72, 2,000 faces, 100 steps) 0.150 and 0.163 against a 1,024-spp reference. The issue's goal is 0.15, so the bounds guard against regressions:
-    at most SPONZA_HELDOUT, and at most SPONZA_FIT_SLACK above the unfitted start."""
+    (128 x 72, 2,000 faces, 100 steps) 0.150 and 0.163 against a 1,024-spp reference.
+    The issue's goal is 0.15, so the bounds guard against regressions: at most
+    SPONZA_HELDOUT, and at most SPONZA_FIT_SLACK above the unfitted start."""
     import os
 
     from vlmfit.cli import main
