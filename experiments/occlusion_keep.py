@@ -30,20 +30,6 @@ SCENES = {"sponza": (("sponza-dabrovic", "sponza.obj"), 1.0),
           "conference": (("conference", "conference.obj"), 0.003)}
 
 
-class RayCount:
-    """Wraps a scene's ray caster and counts the occlusion rays cast through it."""
-
-    def __init__(self, caster):
-        self.caster, self.rays = caster, 0
-
-    def occluded(self, o, d, tmax):
-        self.rays += len(o)
-        return self.caster.occluded(o, d, tmax)
-
-    def __getattr__(self, name):
-        return getattr(self.caster, name)
-
-
 def large_model(keep, spacing=1.0, slack=0.5, weighting="form_factor", coarse=None):
     import vlmfit
 
@@ -92,8 +78,7 @@ def main(argv=None):
     vlmfit.enable_compilation_cache()
     os.makedirs(args.out, exist_ok=True)
     scene, _, held, start, refs = setup(args.scene, args.budget, args.out)
-    counter = RayCount(scene.ray_caster)
-    scene.__dict__["ray_caster"] = counter  # the cached property, counted
+    counter = vlmfit.count_rays(scene)
     view, ref = held[0], refs[0]
     gb = vlmfit.render_gbuffer(scene, view.camera)
     rows, every = [], None
@@ -109,7 +94,7 @@ def main(argv=None):
         if keep is None and os.path.exists(cached) and not args.recompute:
             every = np.load(cached)["image"]  # rays and seconds: the earlier run's CSV
             continue
-        counter.rays = 0
+        counter.reset()
         t0 = time.perf_counter()
         image = vlmfit.render_view(scene, start, view.camera, view.lights, gbuffer=gb,
                                    indirect_only=True, model=model).indirect

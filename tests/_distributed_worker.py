@@ -23,47 +23,13 @@ devices (and, for several processes, `JAX_COORDINATOR_ADDRESS`, `JAX_NUM_PROCESS
 
 from __future__ import annotations
 
-import collections
 import os
 import sys
-import threading
 
 from tests._cornell_walls import SIZE, walls_setup  # run as -m tests._distributed_worker
 
 PIXELS = 50  # not a multiple of the shards: padding rows are exercised
 STEPS = 10
-
-
-class CountingCaster:
-    """A scene's ray caster that counts the rays of each function calling it."""
-
-    def __init__(self, caster):
-        self.caster = caster
-        self.counts = collections.Counter()
-        self._lock = threading.Lock()
-
-    def _count(self, rays):
-        caller = sys._getframe(2).f_code.co_name
-        with self._lock:
-            self.counts[caller] += int(rays)
-
-    def intersect(self, origins, directions):
-        self._count(len(origins))
-        return self.caster.intersect(origins, directions)
-
-    def occluded(self, origins, directions, tmax):
-        self._count(len(origins))
-        return self.caster.occluded(origins, directions, tmax)
-
-    def __getattr__(self, name):
-        return getattr(self.caster, name)
-
-
-def count_rays(scene) -> CountingCaster:
-    """Count the rays `scene` casts from now on (its cached ray caster replaced)."""
-    counter = CountingCaster(scene.ray_caster)
-    scene.__dict__["ray_caster"] = counter
-    return counter
 
 
 def ray_counts(counter) -> dict:
@@ -87,7 +53,7 @@ def build(sharded: bool, mesh=None, counted: bool = False):
     param = optim.Parameterisation(start, positions="free")
     tv = [optim.TrainingView(v.camera, v.lights, t) for v, t in zip(views, targets)]
     kw = dict(pixels_per_view=PIXELS, priors=optim.Priors(ridge=1e-3), model="shadowed")
-    counter = count_rays(scene) if counted else None
+    counter = vlmfit.count_rays(scene) if counted else None
     if sharded:
         problem = optim.sharded_fit_problem(scene, param, tv, mesh=mesh, **kw)
     else:

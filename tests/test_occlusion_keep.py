@@ -12,20 +12,6 @@ from vlmfit import VlmfitError
 from vlmfit._occlusion_pairs import columns, pair_form_factors, split_pairs
 
 
-class _Counting:
-    """A ray caster that counts its occlusion rays."""
-
-    def __init__(self, caster):
-        self.caster, self.rays = caster, 0
-
-    def occluded(self, o, d, tmax):
-        self.rays += len(o)
-        return self.caster.occluded(o, d, tmax)
-
-    def __getattr__(self, name):
-        return getattr(self.caster, name)
-
-
 def _big(keep):
     return vlmfit.ShadingModel(indirect_shadows=True, occlusion_spacing=0.1,
                                occlusion_weighting="form_factor", occlusion_slack=0.01,
@@ -82,14 +68,13 @@ def test_kept_pairs_are_exact_and_the_rest_within_the_bound(cornell):
     difference is at most `(1 - keep)` of its form-factor sum; fewer rays are cast."""
     scene, vlm, p, n = cornell
     keep = 0.9
-    counter = _Counting(scene.ray_caster)
     counted = vlmfit.Scene(scene.triangles, scene.albedo, scene.ids, scene.names,
                            scene.camera, scene.lights)
-    counted.__dict__["ray_caster"] = counter
+    counter = vlmfit.count_rays(counted)
     every = vlmfit.vlm_occlusion(counted, vlm, p, n, **_big(None).occlusion_kwargs(
         vlm.triangles))
     rays_every = counter.rays
-    counter.rays = 0
+    counter.reset()
     kept = vlmfit.vlm_occlusion(counted, vlm, p, n, **_big(keep).occlusion_kwargs(
         vlm.triangles), ray_budget=1 << 12)
     rays_kept = counter.rays
@@ -160,13 +145,13 @@ def test_coarse_pass_is_exact_where_a_face_is_all_seen_or_all_hidden(cornell):
     """`coarse = 2`: pairs whose samples all agree keep their exact value (1 or 0) with
     fewer rays; the coarse pass errs only on pairs that are partly hidden."""
     scene, vlm, p, n = cornell
-    counter = _Counting(scene.ray_caster)
     counted = vlmfit.Scene(scene.triangles, scene.albedo, scene.ids, scene.names,
                            scene.camera, scene.lights)
-    counted.__dict__["ray_caster"] = counter
+    counter = vlmfit.count_rays(counted)
     kw = _big(None).occlusion_kwargs(vlm.triangles)
     full = vlmfit.vlm_occlusion(counted, vlm, p, n, **kw)
-    rays_full, counter.rays = counter.rays, 0
+    rays_full = counter.rays
+    counter.reset()
     coarse = vlmfit.vlm_occlusion(counted, vlm, p, n, **{**kw, "coarse": 2})
     assert counter.rays < 0.8 * rays_full, (counter.rays, rays_full)
     np.testing.assert_array_equal(coarse[full == 1], 1.0)

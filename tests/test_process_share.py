@@ -8,7 +8,6 @@ import numpy as np
 import pytest
 
 import vlmfit
-from tests._distributed_worker import count_rays
 from vlmfit._process_share import light_visibility_share
 
 
@@ -33,7 +32,7 @@ def test_gbuffer_bands_equal_the_whole_gbuffer_and_cast_only_their_rows(supersam
     scene = _scene(12)
     cam = scene.camera
     whole = vlmfit.render_gbuffer(scene, cam, supersample, seed=3)
-    counter = count_rays(scene)
+    counter = vlmfit.count_rays(scene)
     per_row = cam.width * whole.spp
     for k in range(3):
         y0, y1 = vlmfit.process_share(cam.height, k, 3)

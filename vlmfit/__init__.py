@@ -81,6 +81,8 @@ from ._process_share import process_share as process_share
 from ._process_share import shared_gbuffer as shared_gbuffer
 from ._process_share import shared_light_visibility as shared_light_visibility
 from ._process_share import shared_reference as shared_reference
+from ._ray_count import RayCounter as RayCounter
+from ._ray_count import count_rays as count_rays
 from ._raycast import RayCaster as RayCaster
 from ._reference import ReferenceResult as ReferenceResult
 from ._reference import cosine_directions as cosine_directions
