@@ -95,8 +95,9 @@ def generate_settings(scene, scene_arg: str):
     resolve_model(args, scene)
     s = fit_settings(args)
     s = dataclasses.replace(s, priors=large_scene_priors(args, scene, s.priors))
-    # optim.run_generate's rule for the held-out references when --heldout-spp is absent
-    hspp = max(s.spp, 1024) if args.heldout_spp is None else int(args.heldout_spp)
+    import optim
+
+    hspp = optim.heldout_samples(s.spp, args.heldout_spp)
     return s, hspp
 
 

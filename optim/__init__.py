@@ -74,6 +74,7 @@ from ._solvers import make_solver as make_solver
 from ._solvers import scalable_solver as scalable_solver
 from ._workflow import FitSettings as FitSettings
 from ._workflow import fit_to_folder as fit_to_folder
+from ._workflow import heldout_samples as heldout_samples
 from ._workflow import load_targets as load_targets
 from ._workflow import preflight_generate as preflight_generate
 from ._workflow import run_evaluate as run_evaluate

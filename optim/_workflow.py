@@ -194,6 +194,13 @@ def preflight_generate(views, budget: int, settings: FitSettings, available=None
     return check_memory(est, available)
 
 
+def heldout_samples(spp: int, heldout_spp: int | None = None) -> int:
+    """Samples per pixel of `vlmfit generate`'s held-out references: `heldout_spp` when
+    given, else the larger of the training references' `spp` and 1,024 (the held-out
+    references' noise is part of the error they measure)."""
+    return max(int(spp), 1024) if heldout_spp is None else int(heldout_spp)
+
+
 def run_generate(scene, views, budget: int, out: str, settings: FitSettings, heldout=(),
                  tolerance: float | None = None, offset: float = 0.01, log=print,
                  heldout_spp: int | None = None):
@@ -212,7 +219,7 @@ def run_generate(scene, views, budget: int, out: str, settings: FitSettings, hel
         raise VlmfitError(f"--budget must be at least 1, got {budget}")
     if tolerance is not None and not heldout:
         raise VlmfitError("--tolerance needs --heldout views")
-    hspp = max(s.spp, 1024) if heldout_spp is None else int(heldout_spp)
+    hspp = heldout_samples(s.spp, heldout_spp)
     if hspp < 1:
         raise VlmfitError(f"--heldout-spp must be at least 1, got {hspp}")
     est = preflight_generate(views, budget, s)
