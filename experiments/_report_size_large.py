@@ -9,7 +9,7 @@ test the path in seconds.
 
 For every budget N, what `vlmfit generate --budget N` does, with its settings taken from
 the command's own parser and helpers (:func:`generate_settings`: on a scene of more than
-10,000 triangles the `real` model and `Priors(ridge_gain=True)`, the command's solver,
+10,000 triangles the `large` model, the command's solver,
 steps, pixels, priors and reference samples): the generated start VLM
 (:func:`optim.start_from_faces` of the faces the training views see or light, computed
 once for all budgets), the exact bounded colour stage and the solver on positions and
@@ -83,18 +83,16 @@ class Inputs:
 def generate_settings(scene, scene_arg: str):
     """The :class:`optim.FitSettings` and held-out samples per pixel that `vlmfit
     generate --scene SCENE_ARG` uses without further options: its parser's defaults, the
-    model by scene size (:func:`vlmfit.commands.generate.resolve_model`) and the
-    large-scene priors (:func:`~vlmfit.commands.generate.large_scene_priors`), exactly as
-    the command builds them. Returns `(settings, heldout_spp)`."""
+    model by scene size (:func:`vlmfit.commands.generate.resolve_model`), exactly as the
+    command builds them. Returns `(settings, heldout_spp)`."""
     from vlmfit.cli import build_parser
     from vlmfit.commands.fit import fit_settings
-    from vlmfit.commands.generate import large_scene_priors, resolve_model
+    from vlmfit.commands.generate import resolve_model
 
     args = build_parser().parse_args(["generate", "--scene", scene_arg, "--views", "-",
                                       "--budget", "1", "--out", "-"])
     resolve_model(args, scene)
     s = fit_settings(args)
-    s = dataclasses.replace(s, priors=large_scene_priors(args, scene, s.priors))
     import optim
 
     hspp = optim.heldout_samples(s.spp, args.heldout_spp)

@@ -5,7 +5,7 @@ Conference with the `experiments/views/*_{train,heldout}.json` views.
 
 Each row runs what `vlmfit generate` runs on a large scene (the generated start VLM,
 the exact bounded colour stage, then the solver on positions and colours, `real`
-model, `Priors(ridge_gain=True)`) with one or more settings changed. Every
+model, `Priors()`) with one or more settings changed. Every
 `--eval-every` steps (and after the colour stage, "step 0") the current VLM is rendered
 at every pixel of the held-out view and scored against its 1,024-spp reference; the
 training loss is recorded every step. `--validate` fits on the first three training
@@ -43,7 +43,8 @@ SCENES = {"sponza": (("sponza-dabrovic", "sponza.obj"), 1.0),
 @dataclasses.dataclass(frozen=True)
 class Recipe:
     """One fit setting: receivers per view, solver steps, what moves, the ridge weight
-    (towards gain x albedo), the solver, the training references' samples per pixel."""
+    (towards the albedo, or its least-squares multiple with `ridge_gain`), the solver, the
+    training references' samples per pixel."""
 
     pixels: int = 256
     steps: int = 100
@@ -52,14 +53,15 @@ class Recipe:
     solver: str = "lbfgs"
     colors_linear: bool = True
     spp: int = 256
-    ridge_gain: bool = True
+    ridge_gain: bool = False
 
 
 def parse_recipe(spec: str) -> Recipe:
     """A recipe from comma-separated tokens changing :class:`Recipe`'s defaults (what
     `vlmfit generate` does today): `pN` pixels per view, `sN` steps, `rX` ridge, `sppN`
     training samples per pixel, `frozen` / `normal` positions, a solver name, `nolin`
-    (no colour stage), `nogain` (the ridge pulls towards the albedo itself); `default`
+    (no colour stage), `gain` (the ridge pulls towards the albedo's least-squares
+    multiple, `Priors.ridge_gain`; `nogain` the albedo itself); `default`
     changes nothing. E.g. `p2048,r1e-3,spp1024`."""
     kw = {}
     for tok in spec.split(","):
@@ -71,8 +73,8 @@ def parse_recipe(spec: str) -> Recipe:
             kw["solver"] = tok
         elif tok == "nolin":
             kw["colors_linear"] = False
-        elif tok == "nogain":
-            kw["ridge_gain"] = False
+        elif tok in ("gain", "nogain"):
+            kw["ridge_gain"] = tok == "gain"
         elif tok.startswith("spp"):
             kw["spp"] = int(tok[3:])
         elif tok.startswith("p"):

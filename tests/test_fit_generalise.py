@@ -12,5 +12,6 @@ def test_fit_generalise_recipes_parse():
     r = parse_recipe("p2048,s0,r1e-4,spp1024,frozen,nogain")
     assert (r.pixels, r.steps, r.ridge, r.spp, r.positions, r.ridge_gain) == \
         (2048, 0, 1e-4, 1024, "frozen", False)
+    assert parse_recipe("gain").ridge_gain and not Recipe().ridge_gain
     with pytest.raises(ValueError, match="unknown recipe token"):
         parse_recipe("p256,x")

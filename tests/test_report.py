@@ -275,9 +275,9 @@ def test_size_curve_pixels_follow_the_preflight():
 
 
 def test_size_curve_uses_the_generate_defaults():
-    """The size curve's settings are `vlmfit generate`'s: the real model and the
-    gain-seeking colour ridge above the command's large-scene size, the shadowed model
-    and the plain ridge below it, and the command's steps, pixels and solver."""
+    """The size curve's settings are `vlmfit generate`'s: the large model above the
+    command's large-scene size, the shadowed model below it, the ridge towards the start
+    colours on both, and the command's steps, pixels and solver."""
     import types
 
     from experiments import _report_size_large as sl
@@ -290,7 +290,7 @@ def test_size_curve_uses_the_generate_defaults():
     small = types.SimpleNamespace(num_triangles=34)
     s, hspp = sl.generate_settings(big, "big.obj")
     assert s.model == generate.LARGE_SCENE_MODEL == "large"
-    assert s.priors.ridge_gain is generate.LARGE_SCENE_RIDGE_GAIN is True
+    assert not s.priors.ridge_gain
     assert (s.steps, s.pixels, s.solver, s.spp) == (args.steps, args.pixels, args.solver,
                                                     args.spp)
     assert hspp >= s.spp

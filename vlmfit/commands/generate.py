@@ -7,32 +7,20 @@ from __future__ import annotations
 
 from ._common import add_scene_argument, ensure_dir, load_scene_arg, start_distributed
 
-# generate's defaults on large scenes: the large-face model (vlmfit.LARGE_FACE_MODEL) with
-# the colour ridge pulled towards the least-squares multiple of the albedo
-# (optim.Priors.ridge_gain: the generated faces cover ~80 % of the visible area, so the
-# albedo alone leaves the image too dark). The model was chosen over 'real' on training
-# views held back (3 training views fitted, the 4th judged, 2,000 faces): Sponza 0.165 ->
-# 0.224 (real) against 0.156 -> 0.222 (large), Sibenik 0.537 -> 0.530 against 0.523 ->
-# 0.520 (unfitted -> fitted)
+# generate's default model on large scenes: the large-face model (vlmfit.LARGE_FACE_MODEL),
+# chosen over 'real' on training views held back (3 training views fitted, the 4th judged,
+# 2,000 faces): Sponza 0.165 -> 0.224 (real) against 0.156 -> 0.222 (large), Sibenik
+# 0.537 -> 0.530 against 0.523 -> 0.520 (unfitted -> fitted). The colour ridge pulls
+# towards the albedo on every scene: pulling towards its least-squares multiple
+# (optim.Priors.ridge_gain) was worse on the held-back training views of all three real
+# scenes (see README, "what the fit can do")
 LARGE_SCENE_TRIANGLES = 10_000
 LARGE_SCENE_MODEL = "large"
-LARGE_SCENE_RIDGE_GAIN = True
 
 
 def default_model(num_triangles: int) -> str:
     """The model `vlmfit generate` uses when `--model` is not given."""
     return LARGE_SCENE_MODEL if num_triangles > LARGE_SCENE_TRIANGLES else "shadowed"
-
-
-def large_scene_priors(args, scene, priors):
-    """`priors` with `ridge_gain` set where `generate` chose the large-scene model itself
-    (no `--model` on a scene of more than :data:`LARGE_SCENE_TRIANGLES` triangles)."""
-    import dataclasses
-
-    if getattr(args, "model_by_default", False) and \
-            scene.num_triangles > LARGE_SCENE_TRIANGLES:
-        return dataclasses.replace(priors, ridge_gain=LARGE_SCENE_RIDGE_GAIN)
-    return priors
 
 
 def model_by_scene_size(p, note: str = ""):
@@ -48,7 +36,6 @@ def model_by_scene_size(p, note: str = ""):
 
 def resolve_model(args, scene) -> None:
     """Set `args.model` to :func:`default_model` of `scene` where it was not given."""
-    args.model_by_default = args.model is None
     if args.model is None:
         args.model = default_model(scene.num_triangles)
 
@@ -79,15 +66,12 @@ def register(sub):
                         "larger of --spp and 1024)")
     p.add_argument("--offset", type=float, default=0.01, help="metres behind the surface")
     add_fit_options(p)
-    model_by_scene_size(p, ", and then the colour ridge pulls towards the least-squares "
-                           "multiple of the albedo")
+    model_by_scene_size(p)
     p.add_argument("--out", required=True, help="output folder")
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
-    import dataclasses
-
     start_distributed(args)  # before any JAX work (importing optim is some)
     import optim
     from vlmfit import load_views
@@ -99,8 +83,6 @@ def run(args) -> int:
     scene = load_scene_arg(args)
     resolve_model(args, scene)
     settings = fit_settings(args)
-    settings = dataclasses.replace(settings, priors=large_scene_priors(args, scene,
-                                                                       settings.priors))
     views = load_views(args.views)
     held = load_views(args.heldout) if args.heldout else []
     # before the references are rendered: no lights, a camera that sees nothing
