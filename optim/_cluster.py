@@ -6,7 +6,8 @@ diagonal, normal times `normal_weight`, albedo times `albedo_weight`): the clust
 the largest area-weighted squared spread is split at the area-weighted mean of its
 widest feature axis, until there are `N` clusters. :func:`radiance_clusters` splits
 by where the radiance under given lights varies instead (generation's default
-footprints, :mod:`optim._footprint`). :func:`merge_clusters` makes one planar triangle per cluster
+footprints, :mod:`optim._footprint`; pieces further apart than :data:`MAX_GAP` are
+split first). :func:`merge_clusters` makes one planar triangle per cluster
 (a cluster of one face keeps that face as it is).
 
 Self-exclusion: a face from a single object keeps that object's id (receivers of that
@@ -195,6 +196,12 @@ GEOMETRY_WEIGHT = 0.3
 # off: 30-3000 made the colour-stage start worse on the training view 0 of Sponza
 # (0.235 -> 0.306-0.388) and Sibenik (0.198 -> 0.214-0.315), experiments.merged_ladder
 PLANARITY_WEIGHT = 0.0
+# metres: a cluster whose cells (by centroid) leave an empty gap wider than this along one
+# of its principal axes is split at that gap before any other: one planar triangle
+# cannot stand for two pieces apart (on Sponza the same object lines both sides of the
+# atrium, and the merged triangle of such a pair bridged it in mid-air, next to a light)
+MAX_GAP = 2.0
+_GAPPED = 1e6  # cost added to a gapped cluster, above any other cluster's cost (<= ~1.3)
 
 
 class _Moments:
@@ -219,7 +226,8 @@ def _sse(w, s1, s2):
 
 def radiance_clusters(areas, features, radiance, n: int, geometry: float = GEOMETRY_WEIGHT,
                       combine: str = "sum", weights=None, progress=None,
-                      planarity: float = 0.0) -> np.ndarray:
+                      planarity: float = 0.0, positions=None,
+                      max_gap: float | None = MAX_GAP) -> np.ndarray:
     """`(T,)` int cluster labels in `[0, min(n, T))`: faces grouped so that radiance
     varies little inside a cluster.
 
@@ -236,7 +244,10 @@ def radiance_clusters(areas, features, radiance, n: int, geometry: float = GEOME
     unlit regions from staying one cluster (`radiance` says nothing about them).
     `planarity` adds `planarity * P / G_all`, `P` the area-weighted squared distance of
     the cluster's positions (`features[:, :3]`) from their best-fit plane, so that one
-    planar triangle can stand for each cluster.
+    planar triangle can stand for each cluster. `positions (T, 3)` metres (the faces'
+    centroids) with `max_gap` (metres, `None`: off): a cluster whose positions leave an
+    empty gap wider than `max_gap` along one of its three principal axes (area-weighted)
+    is split at its widest such gap before any cluster without one.
     `progress(done, total)` is called after each split."""
     if combine not in ("sum", "max"):
         raise ValueError(f"combine must be 'sum' or 'max', got {combine!r}")
@@ -256,33 +267,71 @@ def radiance_clusters(areas, features, radiance, n: int, geometry: float = GEOME
     v_all = max(float(_sse(root.w, root.r1, root.r2).sum()), 1e-300)
     g_all = max(float(_sse(root.w, root.f1, root.f2).sum()), 1e-300)
     reduce_v = np.sum if combine == "sum" else np.max
+    if positions is not None:
+        pos = np.asarray(positions, np.float64)
+        if pos.shape != (t, 3):
+            raise ValueError(f"positions must be ({t}, 3), got {pos.shape}")
+    gap_split = {}  # cluster index -> the left half of its gap split
 
-    def cost(m: _Moments, sel):
+    def cost(m: _Moments, sel, j):
         v = _sse(m.w, m.r1, m.r2)
         v = float(reduce_v(v, axis=-1)) if v.size else 0.0
         c = v / v_all + geometry * float(_sse(m.w, m.f1, m.f2).sum()) / g_all
         if planarity:
             c += planarity * float(_plane_sse(w[sel], f[sel, :3])[0]) / g_all
+        gap_split.pop(j, None)
+        if positions is not None and max_gap is not None:
+            p = pos[sel]
+            # no gap can be wider than the bounding box's diagonal
+            if float(np.linalg.norm(p.max(0) - p.min(0))) > max_gap:
+                gap, left = widest_gap(p, w[sel])
+                if gap > max_gap:
+                    gap_split[j] = left
+                    c += _GAPPED + gap
         return c
 
     labels = np.zeros(t, np.int64)
     members = [np.arange(t)]
-    heap = [(-cost(root, slice(None)), -t, 0)]
+    heap = [(-cost(root, slice(None), 0), -t, 0)]
     while len(members) < n:
         _, _, k = heapq.heappop(heap)
         idx = members[k]
-        left = _best_split(w[idx], r[idx], f[idx], v_all, g_all, geometry, combine,
-                           planarity)
+        left = gap_split.pop(k, None)
+        if left is None:
+            left = _best_split(w[idx], r[idx], f[idx], v_all, g_all, geometry, combine,
+                               planarity)
         a, b = idx[left], idx[~left]
         members[k] = a
         members.append(b)
         labels[b] = len(members) - 1
         for j, sel in ((k, a), (len(members) - 1, b)):
-            c = cost(_Moments.of(w[sel], r[sel], f[sel]), sel) if len(sel) > 1 else 0.0
+            c = cost(_Moments.of(w[sel], r[sel], f[sel]), sel, j) if len(sel) > 1 else 0.0
             heapq.heappush(heap, (-c, -len(sel), j))
         if progress is not None:
             progress(len(members), n)
     return labels
+
+
+def widest_gap(positions, weights):
+    """`(gap, left)`: the widest empty gap (metres, the same unit as `positions (M, 3)`)
+    between consecutive projections of the points on one of their three principal axes
+    (of the `weights (M,)`-weighted covariance), and `(M,)` bool, the points on its low
+    side. Fewer than 2 points: `(0.0, all False)`."""
+    x = np.asarray(positions, np.float64)
+    left = np.zeros(len(x), bool)
+    if len(x) < 2:
+        return 0.0, left
+    w = np.asarray(weights, np.float64)
+    mu = (w @ x) / max(float(w.sum()), 1e-300)
+    d = x - mu
+    _, axes = np.linalg.eigh((d.T * w) @ d)
+    proj = d @ axes  # (M, 3)
+    srt = np.sort(proj, axis=0)
+    steps = np.diff(srt, axis=0)  # (M - 1, 3)
+    at = np.argmax(steps, axis=0)
+    ax = int(np.argmax(steps[at, np.arange(3)]))
+    gap = float(steps[at[ax], ax])
+    return gap, proj[:, ax] <= srt[at[ax], ax]
 
 
 _PAIRS = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))  # the scatter matrix's entries

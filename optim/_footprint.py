@@ -16,7 +16,9 @@ geometry:
 4. **Clusters.** :func:`optim.radiance_clusters`: top-down splits of the cluster whose
    radiance varies most (area-weighted squared deviation from its mean, each light
    normalised to mean 1, summed over lights) plus a geometric spread term (weight 0.3),
-   along the feature axis that lowers that cost most.
+   along the feature axis that lowers that cost most; a cluster whose cells lie in pieces
+   more than :data:`optim._cluster.MAX_GAP` apart is split at that gap first (its one
+   triangle would bridge the gap in mid-air).
 """
 
 from __future__ import annotations
@@ -90,16 +92,24 @@ def _irradiance(lights, points, normals, visibility):
 def radiance_footprints(scene, tri, albedo, lights, budget: int, cell_size: float = CELL_SIZE,
                         geometry: float | None = None, combine: str = "sum",
                         anticipate: bool = True, midpoint_weight: float = MIDPOINT_WEIGHT,
-                        planarity: float | None = None, progress=None):
+                        planarity: float | None = None, max_gap: float | None = None,
+                        progress=None):
     """The footprints of the module docstring for faces `tri (T, 3, 3)` (metres) of albedo
     `albedo (T, 3)` of `scene`, lit by the training `lights`.
 
     Returns `(cells (C, 3, 3), parent (C,), labels (C,))`: the cells, the face of `tri`
     each belongs to, and exactly `min(budget, C)` clusters. `anticipate=False` uses the
     training lights alone; `planarity`: :func:`optim.radiance_clusters`' planarity weight
-    (default :data:`PLANARITY_WEIGHT`). `progress(done, total)` as
-    :func:`optim.radiance_clusters`."""
-    from ._cluster import GEOMETRY_WEIGHT, PLANARITY_WEIGHT, face_features, radiance_clusters
+    (default :data:`PLANARITY_WEIGHT`); `max_gap`: its gap split over the cells'
+    centroids (metres, default :data:`optim._cluster.MAX_GAP`; `float("inf")`: off).
+    `progress(done, total)` as :func:`optim.radiance_clusters`."""
+    from ._cluster import (
+        GEOMETRY_WEIGHT,
+        MAX_GAP,
+        PLANARITY_WEIGHT,
+        face_features,
+        radiance_clusters,
+    )
 
     cells, parent = footprint_cells(tri, cell_size)
     alb = np.asarray(albedo, np.float64)[parent]
@@ -111,5 +121,7 @@ def radiance_footprints(scene, tri, albedo, lights, budget: int, cell_size: floa
     labels = radiance_clusters(area, feat, rad, budget,
                                GEOMETRY_WEIGHT if geometry is None else geometry, combine,
                                weights, progress=progress,
-                               planarity=PLANARITY_WEIGHT if planarity is None else planarity)
+                               planarity=PLANARITY_WEIGHT if planarity is None else planarity,
+                               positions=np.asarray(cells, np.float64).mean(1),
+                               max_gap=MAX_GAP if max_gap is None else max_gap)
     return cells, parent, labels

@@ -164,3 +164,62 @@ def test_planarity_keeps_each_cluster_in_one_plane():
     assert np.array_equal(np.unique(planar), np.arange(8))
     assert mixed(flat) > 0
     assert mixed(planar) == 0
+
+
+def _facing_walls(gap=5.0):
+    """Two 4 m x 3 m walls facing each other `gap` metres apart (z = 0 facing +z, z =
+    `gap` facing -z), in 0.5 m cells: `(cells (C, 3, 3), side (C,) bool: the far wall)`."""
+    cells, side = [], []
+    for far in (False, True):
+        z = gap if far else 0.0
+        for i in range(8):
+            for j in range(6):
+                a, b = (0.5 * i, 0.5 * j, z), (0.5 * i + 0.5, 0.5 * j, z)
+                c, d = (0.5 * i + 0.5, 0.5 * j + 0.5, z), (0.5 * i, 0.5 * j + 0.5, z)
+                quad = [(a, b, c), (a, c, d)]
+                cells += [t[::-1] for t in quad] if far else quad
+                side += [far, far]
+    return np.asarray(cells, np.float64), np.asarray(side)
+
+
+def test_gap_split_keeps_clusters_on_one_side_of_a_gap():
+    """Two walls 5 m apart under a light midway, radiance alone (no geometric spread):
+    the plain rule groups cells of equal radiance on both walls into one cluster (whose
+    one triangle would bridge the gap in mid-air); with the cells' centroids and
+    `max_gap` 2 m no cluster of 16 spans both walls, still exactly 16 clusters."""
+    cells, side = _facing_walls()
+    area, feat = face_features(cells, np.full((len(cells), 3), 0.5))
+    cen = cells.mean(1)
+    # the radiance of a light midway between the walls: symmetric, equal on both sides
+    d = np.linalg.norm(cen - [2.0, 1.5, 2.5], axis=1)
+    rad = (2.5 / d ** 3)[:, None]
+
+    def straddling(labels):
+        return sum(len(np.unique(side[labels == k])) > 1 for k in np.unique(labels))
+
+    plain = optim.radiance_clusters(area, feat, rad, 16, geometry=0.0)
+    split = optim.radiance_clusters(area, feat, rad, 16, geometry=0.0, positions=cen,
+                                    max_gap=2.0)
+    assert straddling(plain) > 0
+    assert straddling(split) == 0
+    assert np.array_equal(np.unique(split), np.arange(16))
+    # a gap narrower than max_gap is left to the radiance rule
+    wide = optim.radiance_clusters(area, feat, rad, 16, geometry=0.0, positions=cen,
+                                   max_gap=6.0)
+    np.testing.assert_array_equal(wide, plain)
+    with pytest.raises(ValueError, match="positions"):
+        optim.radiance_clusters(area, feat, rad, 16, positions=cen[:, :2])
+
+
+def test_widest_gap_finds_the_gap_on_any_principal_axis():
+    """Points on two parallel 10 m lines 3 m apart (the lines' direction is the principal
+    axis): the widest gap is the 3 m between the lines, the low side one line."""
+    from optim._cluster import widest_gap
+
+    x = np.linspace(0.0, 10.0, 41)
+    pts = np.concatenate([np.stack([x, 0 * x, 0 * x], 1), np.stack([x, 0 * x + 3.0, 0 * x], 1)])
+    gap, left = widest_gap(pts, np.ones(len(pts)))
+    assert gap == pytest.approx(3.0)
+    assert left.sum() == 41 and len(np.unique(pts[left, 1])) == 1
+    gap, left = widest_gap(pts[:1], np.ones(1))
+    assert gap == 0.0 and not left.any()
