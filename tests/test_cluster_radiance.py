@@ -223,3 +223,28 @@ def test_widest_gap_finds_the_gap_on_any_principal_axis():
     assert left.sum() == 41 and len(np.unique(pts[left, 1])) == 1
     gap, left = widest_gap(pts[:1], np.ones(1))
     assert gap == 0.0 and not left.any()
+
+
+
+def test_footprints_hand_the_cells_centroids_to_the_gap_split(monkeypatch):
+    """`radiance_footprints` passes the cells' centroids (metres) and `MAX_GAP` to
+    `radiance_clusters` by default, its own `max_gap` when given."""
+    import optim._cluster as cluster
+
+    seen = []
+    real = cluster.radiance_clusters
+
+    def spy(*args, **kw):
+        seen.append((kw["positions"], kw["max_gap"]))
+        return real(*args, **kw)
+
+    monkeypatch.setattr(cluster, "radiance_clusters", spy)
+    scene = _floor_scene()
+    for gap in (None, 0.7):
+        cells, _, labels = optim.radiance_footprints(scene, scene.triangles, scene.albedo,
+                                                     (_light(1.0, 1.0),), 9, cell_size=2.0,
+                                                     max_gap=gap)
+        pos, used = seen[-1]
+        np.testing.assert_allclose(pos, cells.mean(1))
+        assert used == (cluster.MAX_GAP if gap is None else gap)
+        assert len(np.unique(labels)) == 9
