@@ -9,7 +9,8 @@ surface and sample the lights there, next to a light high in the atrium. The gap
 unfitted start of `vlmfit generate` (the `large` model) per `--gaps` value (metres,
 `inf` = off) on every training view of `experiments/views/SCENE_train.json` against
 256-spp references (the command's own: seed `k` for view `k`, or read from
-`--targets DIR/target_K.exr`), and counts the clusters left with a gap over 2 m.
+`--targets-root DIR`: `DIR/SCENE_large/target_K.exr`), and counts the clusters left with
+a gap over 2 m.
 `--heldout` adds the held-out view (judge with it only after choosing on the training
 views).
 
