@@ -21,6 +21,7 @@ from vlmfit._grid_build import (
     _host_sort,
     _lights,
     _nodes,
+    _rows_native,
     _seed,
     _subtiles,
     _tiles,
@@ -388,15 +389,21 @@ def test_sorted_counts_bisection_matches_a_pass():
         np.testing.assert_array_equal(cnt, (key >= 0).sum(1))
 
 
+@pytest.mark.parametrize("native", [True, False])
 @pytest.mark.parametrize("partial_from", [None, 16])
-def test_finish_rows_writes_lists_and_counts_in_place(partial_from, monkeypatch):
+def test_finish_rows_writes_lists_and_counts_in_place(partial_from, native, monkeypatch):
     """The selection's host side writes each cell's `take_sorted` list into the grid's
     fresh (all-empty) lists and adds its count: rows with fewer candidates than the
     capacity keep empty slots, widths below the capacity too, cells past the grid's far
     faces are skipped, and a scratch buffer reused across batches of other shapes
-    changes nothing; also with partitioned rows (`PARTIAL_FROM` lowered)."""
+    changes nothing; also with partitioned rows (`PARTIAL_FROM` lowered), with the
+    compiled row passes (:mod:`._rows_native`) and with numpy's (`VLMFIT_NATIVE=0`)."""
     import types
 
+    if native and not _rows_native.available():
+        pytest.skip("no C++ compiler: the compiled row passes are not built")
+    monkeypatch.setenv("VLMFIT_NATIVE", "1" if native else "0")
+    assert _rows_native.available() is native
     if partial_from is not None:
         monkeypatch.setattr(_host_sort, "PARTIAL_FROM", partial_from)
 
@@ -424,7 +431,9 @@ def test_finish_rows_writes_lists_and_counts_in_place(partial_from, monkeypatch)
         assert not ok.all() and sgrid == (2, 2, 2)
         want_cells[cell[ok]] = idx[ok]
         want_counts[cell[ok]] += cnt[ok]
-        _host_sort.finish_rows(ctx, cells, counts, hi, lid, nodes)
+        # the lights as the builder passes them: the used columns of wider rows
+        lid_wide = np.pad(lid, ((0, 0), (0, 5)), constant_values=-7)
+        _host_sort.finish_rows(ctx, cells, counts, hi, lid_wide[:, :width], nodes)
         np.testing.assert_array_equal(cells, want_cells)
         np.testing.assert_array_equal(counts, want_counts)
 

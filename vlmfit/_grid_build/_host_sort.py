@@ -16,6 +16,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import _rows_native
 from ._context import BuildContext
 from ._counts import node_cells
 
@@ -116,7 +117,11 @@ def finish_rows(ctx: BuildContext, cells, counts, hi, lid, nodes):
     m, width = lid.shape
     cell = node_cells(nodes, ctx.res, ctx.sub).reshape(-1)
     kk = min(ctx.capacity, width)
-    half, cnt = sort_rows(np.asarray(hi)[:m, :, :width], lid[:, None, :], ctx.scratch, kk)
+    hi = np.asarray(hi)[:m, :, :width]
+    if _rows_native.available() and cells.flags.c_contiguous:
+        _finish_native(ctx, cells, counts, hi, lid, cell, kk)
+        return
+    half, cnt = sort_rows(hi, lid[:, None, :], ctx.scratch, kk)
     # the first kk light indices of each sorted row (a strided view of the scratch)
     top = half[..., :kk, 0].view(np.int32).reshape(-1, kk)
     cnt = cnt.reshape(-1)
@@ -134,3 +139,19 @@ def finish_rows(ctx: BuildContext, cells, counts, hi, lid, nodes):
             rows[np.arange(kk) >= cnt[short, None]] = ctx.empty
             cells[cell[short], :kk] = rows
     counts[cell] += cnt
+
+
+def _finish_native(ctx: BuildContext, cells, counts, hi, lid, cell, kk):
+    """:func:`finish_rows` with the compiled row passes (:mod:`._rows_native`): the
+    words filled and counted in one pass, numpy's sort (or partition) of the rows as in
+    :func:`sort_rows`, the lists and counts written in one pass."""
+    m, q, width = hi.shape
+    v = ctx.scratch.get((m * q, width))
+    cnt = np.empty(m * q, np.int32)
+    _rows_native.fill_words(hi, lid, v, cnt)
+    if kk < width and width > PARTIAL_FROM:
+        v.partition(kk - 1, axis=-1)
+        v[:, :kk].sort(axis=-1)
+    else:
+        v.sort(axis=-1)
+    _rows_native.write_lists(v, kk, np.ascontiguousarray(cell, np.int64), cnt, cells, counts)

@@ -137,7 +137,13 @@ def select_lists(ctx: BuildContext, kb: KeyBatches, cells, counts) -> None:
     t, nodes, n_surv = ctx.num_lights, kb.nodes, kb.n_surv
     pending = collections.deque()
     ctx.clock.add_steps(sum(-(-(s1 - s0) // step) for s0, s1, step, _ in kb.runs))
+    q3 = ctx.sub ** 3
     for s0, s1, step, width in kb.runs:
+        # the run's output buffers, each donated to a later call of the run once the host
+        # has sorted its rows: XLA CPU maps a large output afresh on every call, whose
+        # first touch (page faults, the kernel zeroing it) costs about as much as the
+        # kernel's writes
+        free = []
         rows = -(-(s1 - s0) // step) * step
         nrow = np.zeros(rows, np.int32)
         nrow[:s1 - s0] = nodes[s0:s1]
@@ -148,20 +154,32 @@ def select_lists(ctx: BuildContext, kb: KeyBatches, cells, counts) -> None:
         for i in range(0, s1 - s0, step):
             m = min(step, s1 - s0 - i)
             # numpy arguments straight to the jitted kernel: one transfer, no eager op
+            out = free.pop() if free else _empty_out(step, q3, width)
             hi = _select_rows_jit(ctx.lights, lid[i:i + step],
                                   tuple(x[i:i + step] for x in mrow), nrow[i:i + step],
-                                  ctx.lo_dev, ctx.h_dev, ctx.res, ctx.sub)
+                                  ctx.lo_dev, ctx.h_dev, out, ctx.res, ctx.sub)
             # the host sorts only the columns in use: past the call's most survivors they
             # are padding (most of the kernels' entries)
             used = int(n_surv[s0 + i:s0 + i + m].max())
-            pending.append(ctx.host.submit(finish_rows, ctx, cells, counts, hi,
-                                           lid[i:i + m, :used], nrow[i:i + m]))
+            pending.append((ctx.host.submit(finish_rows, ctx, cells, counts, hi,
+                                            lid[i:i + m, :used], nrow[i:i + m]), hi, free))
             if len(pending) > _LOOKAHEAD:
-                pending.popleft().result()
-                ctx.clock.step()
+                _retire(pending.popleft(), ctx)
     while pending:
-        pending.popleft().result()
-        ctx.clock.step()
+        _retire(pending.popleft(), ctx)
+
+
+def _retire(job, ctx):
+    """Waits for a batch's host side and hands its output buffer back to its run."""
+    future, hi, free = job
+    future.result()
+    free.append(hi)
+    ctx.clock.step()
+
+
+def _empty_out(rows, q3, width):
+    """A fresh output buffer of the key kernel, `(rows, q3, width)` uint32."""
+    return jnp.empty((rows, q3, width), jnp.uint32)
 
 
 def _width_buckets(m):
@@ -178,7 +196,7 @@ def _subnode_cells(sub):
     return loc // (sub * sub), (loc // sub) % sub, loc % sub
 
 
-def _select_rows_impl(p, lights, masks, nodes, lo, h, res, sub):
+def _select_rows_impl(p, lights, masks, nodes, lo, h, out, res, sub):
     """Exact keys of the cells of subtiles `nodes (B,)` (linear index in the grid of
     subtiles) against `lights (B, W)` (null-padded): sort key words `(B, sub^3, W)` of
     :func:`sort_hi`. `masks`: a tuple of `(B, W)` uint32 words, bit `q % 32` of word
@@ -187,7 +205,11 @@ def _select_rows_impl(p, lights, masks, nodes, lo, h, res, sub):
     The candidates are counted on the host (:func:`take_sorted`): a reduction in this
     kernel would make XLA CPU evaluate the keys again inside the count's loop, an
     `optimization_barrier` against that splits the kernel into materialised loops, and
-    a kernel of its own costs more than the host's pass over the words."""
+    a kernel of its own costs more than the host's pass over the words.
+
+    `out`: a `(B, sub^3, W)` uint32 buffer that the kernel's output replaces (donated,
+    unread: XLA writes the keys into it instead of fresh memory)."""
+    del out
     _, sy, sz = (-(-res[a] // sub) for a in range(3))
     cx, cy, cz = _subnode_cells(sub)
     sx_, sy_, sz_ = nodes // (sy * sz), (nodes // sz) % sy, nodes % sz
@@ -206,4 +228,5 @@ def _select_rows_impl(p, lights, masks, nodes, lo, h, res, sub):
     return sort_hi(key)
 
 
-_select_rows_jit = jax.jit(_select_rows_impl, static_argnums=(6, 7))
+_select_rows_jit = jax.jit(_select_rows_impl, static_argnums=(7, 8), donate_argnums=(6,),
+                           keep_unused=True)

@@ -1,0 +1,116 @@
+"""The host row passes of the grid builder's selection in compiled code
+(`_rows_cpu.cc`, through ctypes, which releases the GIL): filling a batch's uint64 sort
+words with each row's candidates counted in the same pass, and writing the sorted rows'
+lists and counts into the grid. numpy does each of these in several strided passes
+(the words as two interleaved uint32 stores, a count pass or a bisection, a fancy-index
+copy of the lists); numpy's own sort stays in between.
+
+Compiled on first use with the form factor kernel's compiler and cache folder
+(:mod:`vlmfit._form_factor_native`; a small C++ file, about a second once). Where no
+compiler works or `VLMFIT_NATIVE=0`, :func:`available` is False and the builder uses its
+numpy passes (the same lists and counts)."""
+
+from __future__ import annotations
+
+import ctypes
+import functools
+import hashlib
+import logging
+import os
+import platform
+import subprocess
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from .. import _form_factor_native as _ffn
+
+_SOURCE = Path(__file__).with_name("_rows_cpu.cc")
+_P, _I = ctypes.c_void_p, ctypes.c_int64
+
+
+def available() -> bool:
+    """Whether the compiled row passes are built, loaded and enabled
+    (`VLMFIT_NATIVE=0` turns them off, as it does the form factor kernel)."""
+    return os.environ.get("VLMFIT_NATIVE", "1") != "0" and _load() is not None
+
+
+def _build(cxx: str) -> Path:
+    flags = ["-O3", "-std=c++17", "-shared", "-fPIC"]
+    if platform.machine().lower() in ("x86_64", "amd64", "i386", "i686"):
+        flags.append("-march=native")
+    source = _SOURCE.read_bytes()
+    key = hashlib.sha256(source + " ".join([cxx, *flags, platform.machine(),
+                                            _ffn._cpu_id()]).encode()).hexdigest()[:16]
+    lib = _ffn._cache_dir() / f"grid_rows_cpu-{key}.so"
+    if lib.exists():
+        return lib
+    lib.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(suffix=".so", dir=lib.parent)
+    os.close(fd)
+    try:
+        subprocess.run([cxx, *flags, str(_SOURCE), "-o", tmp], check=True,
+                       capture_output=True, timeout=120)
+        os.replace(tmp, lib)  # atomic: a concurrent build writes the same bytes
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+    return lib
+
+
+@functools.cache
+def _load():
+    cxx = _ffn._compiler()
+    if cxx is None:
+        return None
+    try:
+        lib = ctypes.cdll.LoadLibrary(str(_build(cxx)))
+        lib.vlmfit_grid_fill_words.argtypes = [_P, _I, _P, _I, _I, _I, _I, _P, _P]
+        lib.vlmfit_grid_write_lists.argtypes = [_P, _I, _I, _I, _P, _P, _P, _I, _P]
+        for fn in (lib.vlmfit_grid_fill_words, lib.vlmfit_grid_write_lists):
+            fn.restype = None
+    except (OSError, subprocess.SubprocessError, AttributeError) as err:
+        detail = getattr(err, "stderr", b"") or b""
+        if isinstance(detail, bytes):
+            detail = detail.decode(errors="replace")
+        reason = detail.strip().splitlines()[-1] if detail.strip() else str(err)
+        logging.getLogger("vlmfit").warning(
+            "grid: the compiled row passes could not be built or loaded (%s); the grid "
+            "builder uses numpy's (slower)", reason)
+        return None
+    return lib
+
+
+def fill_words(hi, lid, words, counts) -> None:
+    """`words (R, W)` uint64 C-contiguous := `hi << 32 | lid` row by row and `counts (R,)`
+    int32 := each row's words with `hi != INVALID`. `hi (M, Q, W)` uint32 with unit
+    stride along its last axis and rows evenly strided (`R = M Q`); `lid (M, W)` int32,
+    unit stride along its last axis: the lights of each group of `Q` rows."""
+    m, q, w = hi.shape
+    assert hi.dtype == np.uint32 and lid.dtype == np.int32 and lid.shape == (m, w)
+    assert hi.strides[2] == 4 and hi.strides[0] == q * hi.strides[1] and lid.strides[1] == 4
+    assert words.shape == (m * q, w) and words.flags.c_contiguous and words.dtype == np.uint64
+    assert counts.shape == (m * q,) and counts.dtype == np.int32 and counts.flags.c_contiguous
+    _load().vlmfit_grid_fill_words(hi.ctypes.data, hi.strides[1] // 4, lid.ctypes.data,
+                                   lid.strides[0] // 4, m * q, q, w, words.ctypes.data,
+                                   counts.ctypes.data)
+
+
+def write_lists(words, kk, cell, counts, cells, grid_counts) -> None:
+    """For rows `r` of sorted `words (R, W)` uint64 (C-contiguous) with `cell[r] >= 0`:
+    `cells[cell[r], :n] = ` the lights of the row's first `n = min(counts[r], kk)` words,
+    and `grid_counts[cell[r]] += counts[r]`. `cell (R,)` int64, `counts (R,)` int32;
+    `cells (C, K)` int32 and `grid_counts (C,)` int32, C-contiguous; `kk <= min(K, W)`."""
+    rows, w = words.shape
+    assert words.dtype == np.uint64 and words.flags.c_contiguous
+    assert cell.shape == (rows,) and cell.dtype == np.int64 and cell.flags.c_contiguous
+    assert counts.shape == (rows,) and counts.dtype == np.int32 and counts.flags.c_contiguous
+    assert cells.dtype == np.int32 and cells.flags.c_contiguous and cells.ndim == 2
+    assert grid_counts.dtype == np.int32 and grid_counts.flags.c_contiguous
+    assert grid_counts.shape == (cells.shape[0],) and 0 <= kk <= min(cells.shape[1], w)
+    if rows and cell.max(initial=-1) >= cells.shape[0]:
+        raise IndexError("write_lists: cell index past the grid")
+    _load().vlmfit_grid_write_lists(words.ctypes.data, w, rows, kk, cell.ctypes.data,
+                                    counts.ctypes.data, cells.ctypes.data, cells.shape[1],
+                                    grid_counts.ctypes.data)
