@@ -19,6 +19,8 @@ masks' kernels. The host's own work (compaction, the row sorts) runs on the work
 while the main thread dispatches the next JAX batch; numpy and XLA release the GIL. The
 lists' array is allocated and filled on a worker at the start of the build, so its first
 touch runs beside the stages before the selection instead of holding up the main thread.
+The selection's key kernel writes into output buffers that the host has finished with
+(donated back to their run of calls), since XLA CPU maps each large output afresh.
 """
 
 from __future__ import annotations

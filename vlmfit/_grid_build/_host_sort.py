@@ -6,7 +6,11 @@ words are partitioned at their `capacity`-th word and only the words before it s
 
 The uint64 rows are sorted in a scratch buffer that each host worker keeps for the
 whole build (:class:`._context.SortScratch`): a fresh buffer per batch is fresh memory, and its
-first touch (page faults, the kernel zeroing it) costs about as much as writing it."""
+first touch (page faults, the kernel zeroing it) costs about as much as writing it.
+
+Where the compiled row passes are available (:mod:`._rows_native`), :func:`finish_rows`
+fills the words and counts the candidates in one pass and writes the sorted rows' lists
+and counts in another; numpy's sort stays in between, so the lists are the same."""
 
 from __future__ import annotations
 
