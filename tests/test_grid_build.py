@@ -220,6 +220,41 @@ def test_wide_subtiles_get_calls_of_their_own(cornell, monkeypatch):
     assert s1 == kb.nodes.size == int(np.count_nonzero(kb.n_surv))
 
 
+def test_key_kernel_buffers_are_reused_within_a_run(cornell, monkeypatch):
+    """With many key kernel calls per run (few subtiles per call, a short lookahead),
+    the calls write into the buffers they are given (donated), mostly ones that earlier
+    calls of their run handed back, not a fresh one each; the lists and counts stay the
+    seed's."""
+    from vlmfit._grid_build import _select
+
+    scene, vlm = cornell
+    res, cap = (11, 9, 10), 6
+    monkeypatch.setattr(_select, "_ROWS_PER_CALL", 16)  # 2 subtiles of 8 cells per call
+    monkeypatch.setattr(_select, "_LOOKAHEAD", 2)
+    fresh, calls = [], []
+    empty_out, kernel = _select._empty_out, _select._select_rows_jit
+
+    def counting_empty(*args):
+        fresh.append(args)
+        return empty_out(*args)
+
+    def counting_kernel(*args):
+        before = args[6].unsafe_buffer_pointer()
+        hi = kernel(*args)
+        calls.append((before, hi.unsafe_buffer_pointer()))
+        return hi
+
+    monkeypatch.setattr(_select, "_empty_out", counting_empty)
+    monkeypatch.setattr(_select, "_select_rows_jit", counting_kernel)
+    gs = vlmfit.build_grid(vlm, res, cap, 3.0, method="seed", bounds=scene.bounds)
+    gf = vlmfit.build_grid(vlm, res, cap, 3.0, method="fast", bounds=scene.bounds, tile=4)
+    np.testing.assert_array_equal(np.asarray(gs.cells), np.asarray(gf.cells))
+    np.testing.assert_array_equal(np.asarray(gs.counts), np.asarray(gf.counts))
+    assert len(calls) >= 20 and len(fresh) <= len(calls) // 2
+    # every call wrote its keys into the buffer it was given
+    assert all(before == after for before, after in calls)
+
+
 def test_in_front_ball_test_shortcut_is_exact(cornell):
     """Tiles flagged wholly in front of a light's plane are counted with the ball test
     alone; on those pairs it gives the exact test's per-cell hits. On the other partial

@@ -153,12 +153,12 @@ def select_lists(ctx: BuildContext, kb: KeyBatches, cells, counts) -> None:
                 for mk in kb.masks]
         for i in range(0, s1 - s0, step):
             m = min(step, s1 - s0 - i)
-            # numpy arguments straight to the jitted kernel: one transfer, no eager op
             # batches the host has finished hand their buffers back first (fewer fresh
             # ones per run)
             while pending and pending[0][0].done():
                 _retire(pending.popleft(), ctx)
             out = free.pop() if free else _empty_out(step, q3, width)
+            # numpy arguments straight to the jitted kernel: one transfer, no eager op
             hi = _select_rows_jit(ctx.lights, lid[i:i + step],
                                   tuple(x[i:i + step] for x in mrow), nrow[i:i + step],
                                   ctx.lo_dev, ctx.h_dev, out, ctx.res, ctx.sub)
