@@ -21,6 +21,7 @@ from vlmfit._grid_build import (
     _host_sort,
     _lights,
     _nodes,
+    _rows_native,
     _seed,
     _subtiles,
     _tiles,
@@ -219,6 +220,41 @@ def test_wide_subtiles_get_calls_of_their_own(cornell, monkeypatch):
     assert s1 == kb.nodes.size == int(np.count_nonzero(kb.n_surv))
 
 
+def test_key_kernel_buffers_are_reused_within_a_run(cornell, monkeypatch):
+    """With many key kernel calls per run (few subtiles per call, a short lookahead),
+    the calls write into the buffers they are given (donated), mostly ones that earlier
+    calls of their run handed back, not a fresh one each; the lists and counts stay the
+    seed's."""
+    from vlmfit._grid_build import _select
+
+    scene, vlm = cornell
+    res, cap = (11, 9, 10), 6
+    monkeypatch.setattr(_select, "_ROWS_PER_CALL", 16)  # 2 subtiles of 8 cells per call
+    monkeypatch.setattr(_select, "_LOOKAHEAD", 2)
+    fresh, calls = [], []
+    empty_out, kernel = _select._empty_out, _select._select_rows_jit
+
+    def counting_empty(*args):
+        fresh.append(args)
+        return empty_out(*args)
+
+    def counting_kernel(*args):
+        before = args[6].unsafe_buffer_pointer()
+        hi = kernel(*args)
+        calls.append((before, hi.unsafe_buffer_pointer()))
+        return hi
+
+    monkeypatch.setattr(_select, "_empty_out", counting_empty)
+    monkeypatch.setattr(_select, "_select_rows_jit", counting_kernel)
+    gs = vlmfit.build_grid(vlm, res, cap, 3.0, method="seed", bounds=scene.bounds)
+    gf = vlmfit.build_grid(vlm, res, cap, 3.0, method="fast", bounds=scene.bounds, tile=4)
+    np.testing.assert_array_equal(np.asarray(gs.cells), np.asarray(gf.cells))
+    np.testing.assert_array_equal(np.asarray(gs.counts), np.asarray(gf.counts))
+    assert len(calls) >= 20 and len(fresh) <= len(calls) // 2
+    # every call wrote its keys into the buffer it was given
+    assert all(before == after for before, after in calls)
+
+
 def test_in_front_ball_test_shortcut_is_exact(cornell):
     """Tiles flagged wholly in front of a light's plane are counted with the ball test
     alone; on those pairs it gives the exact test's per-cell hits. On the other partial
@@ -388,15 +424,21 @@ def test_sorted_counts_bisection_matches_a_pass():
         np.testing.assert_array_equal(cnt, (key >= 0).sum(1))
 
 
+@pytest.mark.parametrize("native", [True, False])
 @pytest.mark.parametrize("partial_from", [None, 16])
-def test_finish_rows_writes_lists_and_counts_in_place(partial_from, monkeypatch):
+def test_finish_rows_writes_lists_and_counts_in_place(partial_from, native, monkeypatch):
     """The selection's host side writes each cell's `take_sorted` list into the grid's
     fresh (all-empty) lists and adds its count: rows with fewer candidates than the
     capacity keep empty slots, widths below the capacity too, cells past the grid's far
     faces are skipped, and a scratch buffer reused across batches of other shapes
-    changes nothing; also with partitioned rows (`PARTIAL_FROM` lowered)."""
+    changes nothing; also with partitioned rows (`PARTIAL_FROM` lowered), with the
+    compiled row passes (:mod:`._rows_native`) and with numpy's (`VLMFIT_NATIVE=0`)."""
     import types
 
+    if native and not _rows_native.available():
+        pytest.skip("no C++ compiler: the compiled row passes are not built")
+    monkeypatch.setenv("VLMFIT_NATIVE", "1" if native else "0")
+    assert _rows_native.available() is native
     if partial_from is not None:
         monkeypatch.setattr(_host_sort, "PARTIAL_FROM", partial_from)
 
@@ -424,7 +466,9 @@ def test_finish_rows_writes_lists_and_counts_in_place(partial_from, monkeypatch)
         assert not ok.all() and sgrid == (2, 2, 2)
         want_cells[cell[ok]] = idx[ok]
         want_counts[cell[ok]] += cnt[ok]
-        _host_sort.finish_rows(ctx, cells, counts, hi, lid, nodes)
+        # the lights as the builder passes them: the used columns of wider rows
+        lid_wide = np.pad(lid, ((0, 0), (0, 5)), constant_values=-7)
+        _host_sort.finish_rows(ctx, cells, counts, hi, lid_wide[:, :width], nodes)
         np.testing.assert_array_equal(cells, want_cells)
         np.testing.assert_array_equal(counts, want_counts)
 

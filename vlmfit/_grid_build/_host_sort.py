@@ -6,7 +6,11 @@ words are partitioned at their `capacity`-th word and only the words before it s
 
 The uint64 rows are sorted in a scratch buffer that each host worker keeps for the
 whole build (:class:`._context.SortScratch`): a fresh buffer per batch is fresh memory, and its
-first touch (page faults, the kernel zeroing it) costs about as much as writing it."""
+first touch (page faults, the kernel zeroing it) costs about as much as writing it.
+
+Where the compiled row passes are available (:mod:`._rows_native`), :func:`finish_rows`
+fills the words and counts the candidates in one pass and writes the sorted rows' lists
+and counts in another; numpy's sort stays in between, so the lists are the same."""
 
 from __future__ import annotations
 
@@ -16,6 +20,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import _rows_native
 from ._context import BuildContext
 from ._counts import node_cells
 
@@ -116,7 +121,11 @@ def finish_rows(ctx: BuildContext, cells, counts, hi, lid, nodes):
     m, width = lid.shape
     cell = node_cells(nodes, ctx.res, ctx.sub).reshape(-1)
     kk = min(ctx.capacity, width)
-    half, cnt = sort_rows(np.asarray(hi)[:m, :, :width], lid[:, None, :], ctx.scratch, kk)
+    hi = np.asarray(hi)[:m, :, :width]
+    if _rows_native.available() and cells.flags.c_contiguous:
+        _finish_native(ctx, cells, counts, hi, lid, cell, kk)
+        return
+    half, cnt = sort_rows(hi, lid[:, None, :], ctx.scratch, kk)
     # the first kk light indices of each sorted row (a strided view of the scratch)
     top = half[..., :kk, 0].view(np.int32).reshape(-1, kk)
     cnt = cnt.reshape(-1)
@@ -134,3 +143,19 @@ def finish_rows(ctx: BuildContext, cells, counts, hi, lid, nodes):
             rows[np.arange(kk) >= cnt[short, None]] = ctx.empty
             cells[cell[short], :kk] = rows
     counts[cell] += cnt
+
+
+def _finish_native(ctx: BuildContext, cells, counts, hi, lid, cell, kk):
+    """:func:`finish_rows` with the compiled row passes (:mod:`._rows_native`): the
+    words filled and counted in one pass, numpy's sort (or partition) of the rows as in
+    :func:`sort_rows`, the lists and counts written in one pass."""
+    m, q, width = hi.shape
+    v = ctx.scratch.get((m * q, width))
+    cnt = np.empty(m * q, np.int32)
+    _rows_native.fill_words(hi, lid, v, cnt)
+    if kk < width and width > PARTIAL_FROM:
+        v.partition(kk - 1, axis=-1)
+        v[:, :kk].sort(axis=-1)
+    else:
+        v.sort(axis=-1)
+    _rows_native.write_lists(v, kk, np.ascontiguousarray(cell, np.int64), cnt, cells, counts)
