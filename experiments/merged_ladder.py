@@ -23,7 +23,7 @@ clusters generation makes from the training views, the rungs are:
 - **L3 start**: the merged triangles with the model's phase 1 and albedo colours: the
   unfitted start of `vlmfit generate`.
 - **L4 colours**: L3 after the exact bounded colour stage
-  (:func:`optim.fit_colors_linear`, `Priors(ridge_gain=True)`, 256 pixels per training
+  (:func:`optim.fit_colors_linear`, `Priors()` as `vlmfit generate`, 256 pixels per training
   view, training references at `--train-spp`), what the fit starts its steps from.
 
 L0 and L1 are gathered (paired cosine rays, `--spp` per pixel, against the gathered
@@ -123,11 +123,11 @@ def model_indirect(scene, vlm, gb, model, radiances):
 
 def colour_stage(scene, start, train, targets, model):
     """The start with its colours from :func:`optim.fit_colors_linear` on the training
-    views (`Priors(ridge_gain=True)`, 256 pixels a view): the VLM."""
+    views (`Priors()`, as `vlmfit generate`; 256 pixels a view): the VLM."""
     import optim
 
     prob = optim.default_problem(scene, start, train, targets, "free", 256,
-                                 optim.Priors(ridge_gain=True), seed=0, model=model)
+                                 optim.Priors(), seed=0, model=model)
     y, _ = optim.fit_colors_linear(prob, prob.param.init())
     return prob.param.numpy_vlm(y)
 

@@ -147,10 +147,11 @@ def test_sponza_generate_fits_a_thousand_faces_within_memory(tmp_path, capsys):
     64 x 36 px, 128 spp; 1,000 faces; 40 steps; the default model for a large scene):
     `vlmfit generate` runs L-BFGS and the sparse colour stage, writes the VLM, and the
     held-out camera + light stays within the measured range. Measured: this reduced run
-    0.223 unfitted, 0.266 fitted (the large model + ridge_gain, rotated merged faces;
-    0.262 / 0.277 with the real model and the previous merged faces; 0.431 / 0.459 with the
-    seed model and geometry footprints, which SPONZA_HELDOUT rejects); the full run
-    (128 x 72, 2,000 faces, 100 steps) 0.150 and 0.163 against a 1,024-spp reference.
+    0.220 unfitted, 0.222 fitted (the large model, clusters split at gaps, the ridge towards
+    the albedo; 0.223 / 0.266 with the ridge towards its least-squares multiple and no gap
+    split; 0.431 / 0.459 with the seed model and geometry footprints, which SPONZA_HELDOUT
+    rejects); the full run (128 x 72, 2,000 faces, 100 steps) 0.148 and 0.148 against a
+    1,024-spp reference.
     The issue's goal is 0.15, so the bounds guard against regressions: at most
     SPONZA_HELDOUT, and at most SPONZA_FIT_SLACK above the unfitted start."""
     import os
