@@ -50,7 +50,7 @@ def build_design(scene, train, held, folder, held_ref, path):
     cached at `path`."""
     import optim
     import vlmfit
-    from optim._problem import FitProblem, TrainingView
+    from optim import FitProblem, TrainingView
 
     if os.path.exists(path):
         return dict(np.load(path))
@@ -106,7 +106,7 @@ class ColourStage:
 
     def solve(self, views, pixels: str, weighting: str, ridge: float, gain: bool):
         """Colours `(T, 3)` fitted on training `views` (their sampled rows)."""
-        from optim._colors import color_system, solve_bounded, start_gain
+        from optim import color_system, solve_bounded, start_gain
 
         rows = [self.subsets[pixels][v] for v in views]
         if weighting == "global":

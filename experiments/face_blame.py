@@ -56,7 +56,7 @@ def exact_cluster_radiance(scene, cells, albedo, labels, lights, n):
     """`(n,)` luminance radiance (W/m^2/sr) of each cluster: the area-weighted mean over
     its cells split 4 x 4, each sub-cell at its centroid with one shadow ray."""
     import vlmfit
-    from optim._footprint import cell_radiance
+    from optim import cell_radiance
 
     sub, sp = vlmfit.lattice_subdivide(np.asarray(cells, np.float64),
                                        np.full(len(cells), 4))
@@ -90,7 +90,7 @@ def pair_matrix(scene, vlm, view, stride, model):
 def run(key, view_k, budget, stride, top, max_gap, targets_root):
     import optim
     import vlmfit
-    from optim._cluster import widest_gap
+    from optim import widest_gap
 
     folder, scale, _ = SCENES[key]
     scene = vlmfit.load_scene(vlmfit.scene_path(*folder), scale=scale)
@@ -174,7 +174,7 @@ def main(argv=None):
                    help="folder holding SCENE_large/target_K.exr (the command's references)")
     p.add_argument("--out", default="out/face_blame")
     a = p.parse_args(argv)
-    from optim._cluster import MAX_GAP
+    from optim import MAX_GAP
 
     gap = MAX_GAP if a.max_gap is None else a.max_gap
     rows = run(a.scene, a.view, a.budget, a.stride, a.top, gap, a.targets_root)

@@ -54,7 +54,7 @@ def start_vlm(scene, train, budget, max_gap):
 
 def gapped(labels, centroids, areas, limit=2.0):
     """How many clusters still leave a gap wider than `limit` metres."""
-    from optim._cluster import widest_gap
+    from optim import widest_gap
 
     order = np.argsort(labels, kind="stable")
     groups = np.split(order, np.flatnonzero(np.diff(labels[order])) + 1)

@@ -8,7 +8,8 @@
   driven step by step (per-step loss, checkpoints, resume, fallback, Ctrl-C safe).
 - :class:`ShardedProblem`, :func:`sharded_fit_problem`: the same problem with its
   receivers split over a device mesh (several devices and processes).
-- :func:`fit_colors_linear`: the exact bounded linear colours-only stage.
+- :func:`fit_colors_linear`: the exact bounded linear colours-only stage (its pieces:
+  :func:`color_system`, :func:`solve_bounded`, :func:`start_gain`).
 - :func:`generate_vlm`, :func:`render_references`, :func:`generate`: semi-automatic
   VLM generation from a scene; :func:`evaluate_vlm`: held-out relative L2 and PSNR.
 - the commands' workflows, which write an output folder: :func:`run_fit`,
@@ -20,12 +21,17 @@
 from ._checkpoint import load_checkpoint as load_checkpoint
 from ._checkpoint import save_checkpoint as save_checkpoint
 from ._cluster import GEOMETRY_WEIGHT as GEOMETRY_WEIGHT
+from ._cluster import MAX_GAP as MAX_GAP
 from ._cluster import MERGED_ID as MERGED_ID
 from ._cluster import cluster_faces as cluster_faces
 from ._cluster import face_features as face_features
 from ._cluster import merge_clusters as merge_clusters
 from ._cluster import radiance_clusters as radiance_clusters
+from ._cluster import widest_gap as widest_gap
+from ._colors import color_system as color_system
 from ._colors import fit_colors_linear as fit_colors_linear
+from ._colors import solve_bounded as solve_bounded
+from ._colors import start_gain as start_gain
 from ._cornell import cornell_views as cornell_views
 from ._demo import HELDOUT_NAMES as HELDOUT_NAMES
 from ._demo import run_demo as run_demo
