@@ -58,29 +58,47 @@ def _cpu_id() -> str:
     return platform.processor()
 
 
-def _build(cxx: str) -> Path:
-    """Compile the kernel (once per source, compiler and jaxlib) and return the library."""
-    flags = ["-O3", "-ffp-contract=fast", "-std=c++17", "-shared", "-fPIC", "-pthread",
-             f"-I{jax.ffi.include_dir()}"]
+def build_library(source: Path, stem: str, cxx: str, flags, key_parts=(),
+                  timeout: float = 300) -> Path:
+    """Compile C++ `source` into a shared library in the cache folder (once per source,
+    compiler, `flags`, `key_parts`, machine and CPU: `stem-KEY.so`) and return its path.
+    The build goes to a temporary file renamed into place (a concurrent build writes the
+    same bytes). Raises `subprocess.SubprocessError` / `OSError` when it fails."""
+    flags = [*flags]
     if platform.machine().lower() in ("x86_64", "amd64", "i386", "i686"):
         flags.append("-march=native")
-    source = _SOURCE.read_bytes()
-    key = hashlib.sha256(source + " ".join([cxx, *flags, jax.__version__, platform.machine(),
-                                            _cpu_id()]).encode()).hexdigest()[:16]
-    lib = _cache_dir() / f"form_factor_cpu-{key}.so"
+    key = hashlib.sha256(source.read_bytes() + " ".join(
+        [cxx, *flags, *key_parts, platform.machine(), _cpu_id()]).encode()).hexdigest()[:16]
+    lib = _cache_dir() / f"{stem}-{key}.so"
     if lib.exists():
         return lib
     lib.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(suffix=".so", dir=lib.parent)
     os.close(fd)
     try:
-        subprocess.run([cxx, *flags, str(_SOURCE), "-o", tmp], check=True,
-                       capture_output=True, timeout=300)
-        os.replace(tmp, lib)  # atomic: a concurrent build writes the same bytes
+        subprocess.run([cxx, *flags, str(source), "-o", tmp], check=True,
+                       capture_output=True, timeout=timeout)
+        os.replace(tmp, lib)
     finally:
         if os.path.exists(tmp):
             os.remove(tmp)
     return lib
+
+
+def failure_reason(err: Exception) -> str:
+    """One line for a failed build or load: the compiler's last stderr line, else the
+    error itself."""
+    detail = getattr(err, "stderr", b"") or b""
+    if isinstance(detail, bytes):
+        detail = detail.decode(errors="replace")
+    return detail.strip().splitlines()[-1] if detail.strip() else str(err)
+
+
+def _build(cxx: str) -> Path:
+    """Compile the kernel (once per source, compiler and jaxlib) and return the library."""
+    return build_library(_SOURCE, "form_factor_cpu", cxx,
+                         ["-O3", "-ffp-contract=fast", "-std=c++17", "-shared", "-fPIC",
+                          "-pthread", f"-I{jax.ffi.include_dir()}"], [jax.__version__])
 
 
 _DISABLED = [os.environ.get("VLMFIT_NATIVE", "1") == "0"]
@@ -118,13 +136,9 @@ def _load() -> bool:
         jax.ffi.register_ffi_target(_VJP, jax.ffi.pycapsule(lib.VlmfitFormFactorVjpDense),
                                     platform="cpu")
     except (OSError, subprocess.SubprocessError, AttributeError) as err:
-        detail = getattr(err, "stderr", b"") or b""
-        if isinstance(detail, bytes):
-            detail = detail.decode(errors="replace")
-        reason = detail.strip().splitlines()[-1] if detail.strip() else str(err)
         logging.getLogger("vlmfit").warning(
             "form factor: the compiled gradient kernel could not be built or loaded (%s); "
-            "gradients use JAX's autodiff (slower)", reason)
+            "gradients use JAX's autodiff (slower)", failure_reason(err))
         return False
     return True
 

@@ -14,12 +14,9 @@ from __future__ import annotations
 
 import ctypes
 import functools
-import hashlib
 import logging
 import os
-import platform
 import subprocess
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -37,26 +34,8 @@ def available() -> bool:
 
 
 def _build(cxx: str) -> Path:
-    flags = ["-O3", "-std=c++17", "-shared", "-fPIC"]
-    if platform.machine().lower() in ("x86_64", "amd64", "i386", "i686"):
-        flags.append("-march=native")
-    source = _SOURCE.read_bytes()
-    key = hashlib.sha256(source + " ".join([cxx, *flags, platform.machine(),
-                                            _ffn._cpu_id()]).encode()).hexdigest()[:16]
-    lib = _ffn._cache_dir() / f"grid_rows_cpu-{key}.so"
-    if lib.exists():
-        return lib
-    lib.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(suffix=".so", dir=lib.parent)
-    os.close(fd)
-    try:
-        subprocess.run([cxx, *flags, str(_SOURCE), "-o", tmp], check=True,
-                       capture_output=True, timeout=120)
-        os.replace(tmp, lib)  # atomic: a concurrent build writes the same bytes
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-    return lib
+    return _ffn.build_library(_SOURCE, "grid_rows_cpu", cxx,
+                              ["-O3", "-std=c++17", "-shared", "-fPIC"], timeout=120)
 
 
 @functools.cache
@@ -71,13 +50,9 @@ def _load():
         for fn in (lib.vlmfit_grid_fill_words, lib.vlmfit_grid_write_lists):
             fn.restype = None
     except (OSError, subprocess.SubprocessError, AttributeError) as err:
-        detail = getattr(err, "stderr", b"") or b""
-        if isinstance(detail, bytes):
-            detail = detail.decode(errors="replace")
-        reason = detail.strip().splitlines()[-1] if detail.strip() else str(err)
         logging.getLogger("vlmfit").warning(
             "grid: the compiled row passes could not be built or loaded (%s); the grid "
-            "builder uses numpy's (slower)", reason)
+            "builder uses numpy's (slower)", _ffn.failure_reason(err))
         return None
     return lib
 
