@@ -15,7 +15,7 @@ given `X_f`, its cluster's exact area-weighted mean radiance under the view's li
   (first-order squared-error gain) take `X`.
 
 Then the top faces: `P`, `X`, their ratio, area, centroid, normal, the objects of the
-cluster's cells, its widest gap (:func:`optim._cluster.widest_gap`, metres), the
+cluster's cells, its widest gap (:func:`optim.widest_gap`, metres), the
 distances of the merged triangle's centroid and of the cells to the light.
 
     python -m experiments.face_blame --scene sponza --view 2 [--budget 2000]
@@ -34,22 +34,8 @@ import time
 import numpy as np
 
 from ._report_common import write_records
-from .gap_split import VIEWS_DIR, _read, rel_l2
+from .gap_split import VIEWS_DIR, cell_areas, saved_target, start_vlm
 from .real_scene_terms import SCENES, log
-
-
-def footprints(scene, train, budget, max_gap):
-    """`(vis, cells, parent, labels, vlm)`: generation's clusters and start VLM."""
-    import optim
-
-    vis = np.flatnonzero(optim.visible_faces(scene, train))
-    lights = tuple(lt for v in train for lt in v.lights)
-    cells, parent, labels = optim.radiance_footprints(
-        scene, scene.triangles[vis], scene.albedo[vis], lights, budget, max_gap=max_gap)
-    tri, ids, alb = optim.merge_clusters(cells, scene.ids[vis][parent],
-                                         scene.albedo[vis][parent], labels)
-    vlm = optim.start_from_faces(scene, tri, ids, alb, lights, len(tri))
-    return vis, cells, parent, labels, vlm.with_names(scene.names)
 
 
 def exact_cluster_radiance(scene, cells, albedo, labels, lights, n):
@@ -61,8 +47,7 @@ def exact_cluster_radiance(scene, cells, albedo, labels, lights, n):
     sub, sp = vlmfit.lattice_subdivide(np.asarray(cells, np.float64),
                                        np.full(len(cells), 4))
     r = cell_radiance(scene, sub, np.asarray(albedo, np.float64)[sp], lights)[:, 0]
-    area = 0.5 * np.linalg.norm(np.cross(sub[:, 1] - sub[:, 0], sub[:, 2] - sub[:, 0]),
-                                axis=1)
+    area = cell_areas(sub)
     return np.bincount(labels[sp], area * r, n) / np.maximum(
         np.bincount(labels[sp], area, n), 1e-30)
 
@@ -98,7 +83,7 @@ def run(key, view_k, budget, stride, top, max_gap, targets_root):
     view = train[view_k]
     model = vlmfit.LARGE_FACE_MODEL
     t0 = time.perf_counter()
-    vis, cells, parent, labels, vlm = footprints(scene, train, budget, max_gap)
+    vlm, vis, cells, parent, labels = start_vlm(scene, train, budget, max_gap)
     t_faces = vlm.num_faces
     p1 = np.asarray(vlmfit.vlm_face_radiance(scene, vlm, view.lights, True, model.quadrature,
                                              model.phase1_orders(vlm.triangles)),
@@ -109,9 +94,7 @@ def run(key, view_k, budget, stride, top, max_gap, targets_root):
     t0 = time.perf_counter()
     c, pix = pair_matrix(scene, vlm, view, stride, model)
     log(f"  {len(pix)} pixels x {t_faces} faces in {time.perf_counter() - t0:.1f} s")
-    ref = None
-    if targets_root:
-        ref = _read(os.path.join(targets_root, f"{key}_large", f"target_{view_k}.exr"))
+    ref = saved_target(targets_root, key, view_k)
     if ref is None:
         ref = optim.render_references(scene, [view], spp=256, seed=view_k)[0][0]
     tgt = np.asarray(ref, np.float64).reshape(-1, 3).mean(1)[pix]
@@ -128,14 +111,14 @@ def run(key, view_k, budget, stride, top, max_gap, targets_root):
     print(f"{key} training view {view_k}, {len(pix)} pixels (every {stride}th), "
           f"max_gap {max_gap:g}:")
     for name, x in rows:
-        print(f"  {name:32} rel L2 {rel_l2(x, tgt):.3f}  energy {x.sum() / tgt.sum():.2f}")
+        print(f"  {name:32} rel L2 {optim.relative_l2(x, tgt):.3f}  "
+              f"energy {x.sum() / tgt.sum():.2f}")
     tri = np.asarray(vlm.triangles, np.float64)
-    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    area = cell_areas(tri)
     light = (np.asarray(vlmfit.light_position(view.lights[0]), np.float64)
              if view.lights else np.zeros(3))
     cen = np.asarray(cells, np.float64).mean(1)
-    carea = 0.5 * np.linalg.norm(np.cross(cells[:, 1] - cells[:, 0], cells[:, 2] - cells[:, 0]),
-                                 axis=1)
+    carea = cell_areas(cells)
     out = []
     se = max(float((res ** 2).sum()), 1e-30)
     for rank, f in enumerate(order[:top]):

@@ -5,7 +5,7 @@
 whose cells lie in pieces far apart (on Sponza: the same object on both sides of the
 atrium) gets a triangle that bridges the gap in mid-air; its phase-1 samples find no
 surface and sample the lights there, next to a light high in the atrium. The gap split
-(:data:`optim._cluster.MAX_GAP`) splits such clusters first. This script measures the
+(:data:`optim.MAX_GAP`) splits such clusters first. This script measures the
 unfitted start of `vlmfit generate` (the `large` model) per `--gaps` value (metres,
 `inf` = off) on every training view of `experiments/views/SCENE_train.json` against
 256-spp references (the command's own: seed `k` for view `k`, or read from
@@ -29,6 +29,8 @@ import time
 import numpy as np
 
 from ._report_common import write_records
+from .merged_ladder import footprints
+from .merged_ladder import start_vlm as ladder_start_vlm
 from .real_scene_terms import SCENES, log
 
 VIEWS_DIR = os.path.join(os.path.dirname(os.path.abspath(__file__)), "views")
@@ -36,44 +38,38 @@ VIEWS_DIR = os.path.join(os.path.dirname(os.path.abspath(__file__)), "views")
 
 def start_vlm(scene, train, budget, max_gap):
     """The start VLM of `vlmfit generate` for `train` views with the clustering's
-    `max_gap` (metres, `inf`: no gap split), and its cluster labels, cell centroids
-    and cell areas."""
-    import optim
+    `max_gap` (metres, `inf`: no gap split): `(vlm, vis, cells, parent, labels)`
+    (:func:`experiments.merged_ladder.footprints` and `start_vlm`, 1 cm behind)."""
+    vis, cells, parent, labels = footprints(scene, train, budget, max_gap=max_gap)
+    vlm = ladder_start_vlm(scene, train, vis, cells, parent, labels, offset=0.01)
+    return vlm, vis, cells, parent, labels
 
-    vis = np.flatnonzero(optim.visible_faces(scene, train))
-    lights = tuple(lt for v in train for lt in v.lights)
-    cells, parent, labels = optim.radiance_footprints(
-        scene, scene.triangles[vis], scene.albedo[vis], lights, budget, max_gap=max_gap)
-    tri, ids, alb = optim.merge_clusters(cells, scene.ids[vis][parent],
-                                         scene.albedo[vis][parent], labels)
-    vlm = optim.start_from_faces(scene, tri, ids, alb, lights, len(tri))
+
+def cell_areas(cells):
+    """`(M,)` areas of triangles `cells (M, 3, 3)`."""
     c = np.asarray(cells, np.float64)
-    area = 0.5 * np.linalg.norm(np.cross(c[:, 1] - c[:, 0], c[:, 2] - c[:, 0]), axis=1)
-    return vlm.with_names(scene.names), labels, c.mean(1), area
+    return 0.5 * np.linalg.norm(np.cross(c[:, 1] - c[:, 0], c[:, 2] - c[:, 0]), axis=1)
 
 
-def gapped(labels, centroids, areas, limit=2.0):
-    """How many clusters still leave a gap wider than `limit` metres."""
+def gapped(labels, cells, limit=2.0):
+    """How many clusters of `cells` still leave a gap wider than `limit` metres."""
     from optim import widest_gap
 
+    centroids, areas = np.asarray(cells, np.float64).mean(1), cell_areas(cells)
     order = np.argsort(labels, kind="stable")
     groups = np.split(order, np.flatnonzero(np.diff(labels[order])) + 1)
     return sum(widest_gap(centroids[g], areas[g])[0] > limit for g in groups)
 
 
-def _read(path):
-    import OpenImageIO as oiio
+def saved_target(targets_root, key, k):
+    """Training view `k`'s reference saved under `targets_root/KEY_large/target_K.exr`
+    (a `vlmfit generate` output folder), or `None`."""
+    import vlmfit
 
-    inp = oiio.ImageInput.open(path)
-    if inp is None:
+    if not targets_root:
         return None
-    img = np.asarray(inp.read_image("float"))[..., :3]
-    inp.close()
-    return img
-
-
-def rel_l2(img, ref):
-    return float(np.sqrt(((img - ref) ** 2).sum() / max(float((ref ** 2).sum()), 1e-30)))
+    path = os.path.join(targets_root, f"{key}_large", f"target_{k}.exr")
+    return vlmfit.read_image(path) if os.path.isfile(path) else None
 
 
 def run(key, gaps, budget, targets_root, heldout):
@@ -86,12 +82,8 @@ def run(key, gaps, budget, targets_root, heldout):
     views = list(train)
     names = [f"train {k}" for k in range(len(train))]
     t0 = time.perf_counter()
-    refs = None
-    if targets_root:
-        refs = [_read(os.path.join(targets_root, f"{key}_large", f"target_{k}.exr"))
-                for k in range(len(train))]
-        refs = None if any(r is None for r in refs) else refs
-    if refs is None:
+    refs = [saved_target(targets_root, key, k) for k in range(len(train))]
+    if any(r is None for r in refs):
         refs, _ = optim.render_references(scene, train, spp=256, seed=0)
     if heldout:
         held = vlmfit.load_views(os.path.join(VIEWS_DIR, f"{key}_heldout.json"))
@@ -105,16 +97,16 @@ def run(key, gaps, budget, targets_root, heldout):
     rows = []
     for gap in gaps:
         t0 = time.perf_counter()
-        vlm, labels, cen, area = start_vlm(scene, train, budget, gap)
+        vlm, _, cells, _, labels = start_vlm(scene, train, budget, gap)
         gen_s = time.perf_counter() - t0
-        left = gapped(labels, cen, area)
+        left = gapped(labels, cells)
         t0 = time.perf_counter()
         for name, view, ref in zip(names, views, refs):
             img = np.asarray(vlmfit.render_view(scene, vlm, view.camera, view.lights,
                                                 indirect_only=True,
                                                 model=vlmfit.LARGE_FACE_MODEL).indirect)
             rows.append({"scene": key, "max_gap": gap, "view": name,
-                         "start_rel_l2": rel_l2(img, ref),
+                         "start_rel_l2": optim.relative_l2(img, ref),
                          "energy": float(img.sum() / max(float(ref.sum()), 1e-30)),
                          "faces": vlm.num_faces, "gapped_2m": left,
                          "generation_s": gen_s})

@@ -85,15 +85,16 @@ def footprints(scene, train, budget, **kw):
     return vis, cells, parent, labels
 
 
-def start_vlm(scene, train, vis, cells, parent, labels, offset, orientations=1):
+def start_vlm(scene, train, vis, cells, parent, labels, offset, orientations=None):
     """The start VLM of `vlmfit generate` from these clusters (face `k` = cluster `k`:
-    :func:`optim.merge_clusters`), `offset` metres behind the surface."""
+    :func:`optim.merge_clusters`, `orientations` rotations tried, `None`: its default),
+    `offset` metres behind the surface."""
     import optim
 
     lights = tuple(lt for v in train for lt in v.lights)
+    kw = {} if orientations is None else {"orientations": orientations}
     tri, ids, alb = optim.merge_clusters(cells, scene.ids[vis][parent],
-                                         scene.albedo[vis][parent], labels,
-                                         orientations=orientations)
+                                         scene.albedo[vis][parent], labels, **kw)
     return optim.start_from_faces(scene, tri, ids, alb, lights, len(tri),
                                   offset=offset).with_names(scene.names)
 
