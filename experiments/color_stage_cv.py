@@ -106,7 +106,7 @@ class ColourStage:
 
     def solve(self, views, pixels: str, weighting: str, ridge: float, gain: bool):
         """Colours `(T, 3)` fitted on training `views` (their sampled rows)."""
-        from optim import color_system, solve_bounded, start_gain
+        from optim import bounded_colors, start_gain
 
         rows = [self.subsets[pixels][v] for v in views]
         if weighting == "global":
@@ -121,12 +121,8 @@ class ColourStage:
         b *= k
         anchor = self.c0 * (start_gain(a, b, self.c0, self.free) if gain else 1.0)
         out = anchor.copy()
-        if not np.isfinite(ridge):
-            return out
-        for ch in range(3):
-            m, rhs = color_system(a[:, ch, :], b[:, ch], anchor[:, ch], self.free,
-                                  self.pairs, ridge, 0.0)
-            out[self.free, ch] = np.clip(solve_bounded(m, rhs).x, 0.0, None)
+        if np.isfinite(ridge):
+            out[self.free] = bounded_colors(a, b, anchor, self.free, self.pairs, ridge, 0.0)[0]
         return out
 
 
@@ -135,8 +131,7 @@ def error_sites(scene, held, d):
     import vlmfit
 
     a, b = d["seg"][-1]
-    cs = ColourStage(d)
-    p = np.einsum("nct,tc->nc", d["a"][a:b], cs.c0)
+    p = np.einsum("nct,tc->nc", d["a"][a:b], np.asarray(d["c0"], np.float64))
     e2 = ((p - d["b"][a:b]) ** 2).sum(-1)
     t2 = (d["b"][a:b] ** 2).sum(-1)
     edge = d["edge"][a:b]

@@ -9,7 +9,7 @@
 - :class:`ShardedProblem`, :func:`sharded_fit_problem`: the same problem with its
   receivers split over a device mesh (several devices and processes).
 - :func:`fit_colors_linear`: the exact bounded linear colours-only stage (its pieces:
-  :func:`color_system`, :func:`solve_bounded`, :func:`start_gain`).
+  :func:`bounded_colors`, :func:`color_system`, :func:`solve_bounded`, :func:`start_gain`).
 - :func:`generate_vlm`, :func:`render_references`, :func:`generate`: semi-automatic
   VLM generation from a scene; :func:`evaluate_vlm`: held-out relative L2 and PSNR.
 - the commands' workflows, which write an output folder: :func:`run_fit`,
@@ -28,6 +28,7 @@ from ._cluster import face_features as face_features
 from ._cluster import merge_clusters as merge_clusters
 from ._cluster import radiance_clusters as radiance_clusters
 from ._cluster import widest_gap as widest_gap
+from ._colors import bounded_colors as bounded_colors
 from ._colors import color_system as color_system
 from ._colors import fit_colors_linear as fit_colors_linear
 from ._colors import solve_bounded as solve_bounded

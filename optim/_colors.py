@@ -57,6 +57,21 @@ def solve_bounded(m, rhs, max_color: float = np.inf, tol: float = 1e-10):
                       tol=tol, max_iter=200)
 
 
+def bounded_colors(a, b, anchor, free, pairs, ridge: float, smooth: float,
+                   max_color: float = np.inf):
+    """The free faces' colours `(F, 3)` minimising the data term plus the priors, per
+    channel (:func:`color_system`, :func:`solve_bounded`), clipped to `[0, max_color]`,
+    and the solver's status per channel. `a (N, 3, T)`, `b (N, 3)`: the weighted design
+    and target; `anchor (T, 3)`: the ridge's pull and the fixed faces' colours."""
+    x, status = [], []
+    for c in range(3):
+        m, rhs = color_system(a[:, c, :], b[:, c], anchor[:, c], free, pairs, ridge, smooth)
+        res = solve_bounded(m, rhs, max_color)
+        x.append(np.clip(res.x, 0.0, max_color))
+        status.append(int(res.status))
+    return np.stack(x, 1), status
+
+
 def start_gain(a, b, c0, free) -> float:
     """The least-squares scale `g >= 0` of the free faces' start colours: `argmin_g
     |A (g c0_free + c0_fixed) - b|^2` over all channels (`a (N, 3, T)`, `b (N, 3)`, `c0
@@ -104,12 +119,7 @@ def fit_colors_linear(problem, params, ridge: float | None = None, max_color: fl
     cur = np.asarray(param.face_colors(params), np.float64)
     pairs = np.asarray(problem._pairs)
     out = cur.copy()
-    status = []
-    for c in range(3):
-        m, rhs = color_system(a[:, c, :], b[:, c], c0[:, c], free, pairs, ridge, smooth)
-        res = solve_bounded(m, rhs, max_color)
-        out[free, c] = np.clip(res.x, 0.0, max_color)
-        status.append(int(res.status))
+    out[free], status = bounded_colors(a, b, c0, free, pairs, ridge, smooth, max_color)
     new = dict(params)
     new["colors"] = jnp.asarray(np.asarray(inverse_softplus(out)))
     method = "bvls" if free.sum() <= BVLS_MAX_FACES else "trf-lsmr"
