@@ -188,6 +188,20 @@ def test_builders_identical_subtiles(cornell, res, cap, rng_, tile, dup):
                     real == a)[0][0]
 
 
+@pytest.mark.parametrize("res,cap,rng_,tile", [((9, 7, 8), 6, 3.0, 4), ((11, 9, 10), 7, 2.0, 8)])
+def test_builders_identical_without_native(cornell, res, cap, rng_, tile, monkeypatch):
+    """Without the compiled row passes (`VLMFIT_NATIVE=0`: the key kernel on the device
+    and numpy's row passes) the fast builder keeps the seed's lists and counts too."""
+    monkeypatch.setenv("VLMFIT_NATIVE", "0")
+    assert not _rows_native.available()
+    scene, vlm = cornell
+    gs = vlmfit.build_grid(vlm, res, cap, rng_, method="seed", bounds=scene.bounds)
+    gf = vlmfit.build_grid(vlm, res, cap, rng_, method="fast", bounds=scene.bounds, tile=tile)
+    np.testing.assert_array_equal(np.asarray(gs.cells), np.asarray(gf.cells))
+    np.testing.assert_array_equal(np.asarray(gs.counts), np.asarray(gf.counts))
+    assert gs.num_overflow > 0
+
+
 def test_wide_subtiles_get_calls_of_their_own(cornell, monkeypatch):
     """Where a key kernel call of whole batches of subtiles would pass the entry budget
     (the widest subtiles, e.g. one with many times the survivors of the others), the
@@ -224,9 +238,11 @@ def test_key_kernel_buffers_are_reused_within_a_run(cornell, monkeypatch):
     """With many key kernel calls per run (few subtiles per call, a short lookahead),
     the calls write into the buffers they are given (donated), mostly ones that earlier
     calls of their run handed back, not a fresh one each; the lists and counts stay the
-    seed's."""
+    seed's. (The key kernel runs where the compiled row passes do not:
+    `VLMFIT_NATIVE=0`.)"""
     from vlmfit._grid_build import _select
 
+    monkeypatch.setenv("VLMFIT_NATIVE", "0")
     scene, vlm = cornell
     res, cap = (11, 9, 10), 6
     monkeypatch.setattr(_select, "_ROWS_PER_CALL", 16)  # 2 subtiles of 8 cells per call
@@ -422,6 +438,83 @@ def test_sorted_counts_bisection_matches_a_pass():
         light = np.broadcast_to(np.arange(width, dtype=np.int32), hi.shape)
         _, cnt = _host_sort.sort_rows(hi, light)
         np.testing.assert_array_equal(cnt, (key >= 0).sum(1))
+
+
+def _seed_key_words(lights, lid, nodes, lo, h, res, sub):
+    """The seed builder's exact keys (:func:`._exact.cell_keys`, plane test included) of
+    the cells of subtiles `nodes` against lights `lid (m, W)`, as sort words `(m, sub^3,
+    W)` (:func:`._host_sort.sort_hi`): the reference of the host's key pass. Also where
+    the exact test needs :func:`._exact.plane_hit`, and its value."""
+    sy, sz = (-(-res[a] // sub) for a in (1, 2))
+    loc = np.arange(sub ** 3)
+    off = (loc // (sub * sub), (loc // sub) % sub, loc % sub)
+    base = (nodes // (sy * sz), (nodes // sz) % sy, nodes % sz)
+    ijk = tuple((base[a][:, None] * sub + off[a][None]).astype(np.int32) for a in range(3))
+    inside = (ijk[0] < res[0]) & (ijk[1] < res[1]) & (ijk[2] < res[2])
+
+    @jax.jit
+    def words(lights, lid, ijk, inside, lo, h):
+        blo, bhi = _exact.cell_boxes(tuple(x[..., None] for x in ijk), _exact.split3(lo),
+                                     _exact.split3(h))
+        args = _lights.gather(lights, lid, lambda x: x[:, None, :])
+        key = _exact.cell_keys(*args, blo, bhi)
+        c, n, big_r = args[:3]
+        ball, front, _, _, zmax = _exact.cell_terms(c, n, big_r, blo, bhi)
+        need = (ball & ~front & (zmax >= 0) & ~_exact.box_in_ball(c, big_r, blo, bhi)
+                & inside[..., None])
+        return (_host_sort.sort_hi(jnp.where(inside[..., None], key, -1.0)), need,
+                _exact.plane_hit(c, n, big_r, blo, bhi))
+
+    out = words(lights, lid, ijk, inside, jnp.asarray(lo), jnp.asarray(h))
+    return tuple(np.asarray(x) for x in out)
+
+
+@pytest.mark.parametrize("sub", [2, 3, 4])
+def test_host_key_words_are_the_seed_builders(sub):
+    """The compiled key pass (:func:`._rows_native.key_words`) gives the seed builder's
+    sort words bit for bit (joined with the lights as :func:`._rows_native.fill_words`
+    joins them) and its candidates per row, its plane test included: on lights whose
+    centres, radii and normals sit on the cells' grid (zero components, boxes touching
+    the ball or the plane exactly, equal keys), null-padded columns and subtiles reaching
+    past the grid."""
+    if not _rows_native.available():
+        pytest.skip("no C++ compiler: the compiled row passes are not built")
+    rng = np.random.default_rng(sub)
+    res, t = (2 * sub + 1, 2 * sub, 2 * sub - 1), 300
+    lo = np.float32([-0.3, 0.1, 0.25])
+    h = np.float32([0.125, 0.1, 0.2])
+    q = rng.integers(-2, 4 * np.array(res) + 2, (t, 3))  # quarter-cell grid points
+    c = (lo + q * h / 4).astype(np.float32)
+    n = rng.integers(-1, 2, (t, 3)).astype(np.float32)
+    n[(n == 0).all(1), 2] = 1.0
+    n = np.where(rng.random((t, 1)) < 0.5, n / np.linalg.norm(n, axis=1, keepdims=True),
+                 rng.normal(size=(t, 3)))
+    n = (n / np.linalg.norm(n, axis=1, keepdims=True)).astype(np.float32)
+    params = dict(c=c, n=n, R=(rng.integers(0, 6 * sub, t) * h[0] / 2).astype(np.float32),
+                  r=(rng.integers(0, 4, t) * h[0] / 4).astype(np.float32),
+                  A=rng.choice(np.float32([0.0, 1e-3, 0.02]), t),
+                  w=rng.choice(np.float32([0.0, 0.5, 1.0]), t))
+    params["R"][::17] = -1.0  # never candidates
+    lights = _lights.device_params(params)
+    sgrid = tuple(-(-r // sub) for r in res)
+    nodes = np.arange(int(np.prod(sgrid)), dtype=np.int32)  # the last ones reach past
+    m, width, q3 = nodes.size, 40, sub ** 3
+    lid = np.sort(rng.choice(t, (m, width)), axis=1).astype(np.int32)
+    lid[:, -5:] = t  # null padding
+    hi, need, plane = _seed_key_words(lights, lid, nodes, lo, h, res, sub)
+    want = (hi.astype(np.uint64) << np.uint64(32)) | lid[:, None, :].astype(np.uint64)
+    words = np.empty((m * q3, width), np.uint64)
+    counts = np.empty(m * q3, np.int32)
+    _rows_native.key_words(_rows_native.KeyTable(lights), lid, nodes, lo, h, res, sub,
+                           words, counts)
+    np.testing.assert_array_equal(words, want.reshape(m * q3, width))
+    np.testing.assert_array_equal(counts, (hi != _host_sort.INVALID).sum(-1).reshape(-1))
+    # the configurations are there: candidates and not, equal keys, zero keys, and
+    # entries that the plane test decides both ways
+    keys = hi[hi != _host_sort.INVALID]
+    assert 0.1 < keys.size / hi.size < 0.9 and np.unique(keys).size < keys.size / 2
+    assert (keys == np.uint32(0x7FFFFFFF)).any()
+    assert need.sum() > 20 and 0 < plane[need].mean() < 1
 
 
 @pytest.mark.parametrize("native", [True, False])

@@ -31,7 +31,7 @@ import numpy as np
 
 from ._context import BuildContext, aligned_full
 from ._counts import CountPairs, add_counts, add_tile_counts, dispatch_counts
-from ._select import key_batches, plane_masks, select_lists
+from ._select import key_batches, keys_on_host, plane_masks, select_lists
 from ._subtiles import Survivors, classify_subtiles
 from ._tiles import tile_pairs, tile_thresholds
 
@@ -132,7 +132,8 @@ def _build(ctx: BuildContext, pair_chunk: int):
 def _select(ctx: BuildContext, surv: Survivors, dispatched, cells, counts):
     """Stage 4 on the survivors; its sorts start once the count kernels are dispatched
     (`dispatched`), so that the host workers' sorts do not wait behind that job."""
-    masks = plane_masks(ctx, surv)
+    # the host's key pass runs the plane test itself; the key kernel reads it as masks
+    masks = [] if keys_on_host(cells) else plane_masks(ctx, surv)
     ctx.clock.tick("plane masks")
     batches = key_batches(ctx, surv, masks)
     dispatched.result()

@@ -145,6 +145,21 @@ def finish_rows(ctx: BuildContext, cells, counts, hi, lid, nodes):
     counts[cell] += cnt
 
 
+def finish_keys(ctx: BuildContext, table, cells, counts, lid, nodes, width):
+    """:func:`finish_rows` with the sort words computed on the host too
+    (:func:`._rows_native.key_words`, the seed builder's keys bit for bit): `lid (m, >=
+    width)` the lights of subtiles `nodes (m,)` (null-padded), `width` the columns in
+    use; `table` the light arrays (:class:`._rows_native.KeyTable`)."""
+    m = nodes.size
+    q = ctx.sub ** 3
+    cell = node_cells(nodes, ctx.res, ctx.sub).reshape(-1)
+    kk = min(ctx.capacity, width)
+    v = ctx.scratch.get((m * q, width))
+    cnt = np.empty(m * q, np.int32)
+    _rows_native.key_words(table, lid, nodes, ctx.lo, ctx.h, ctx.res, ctx.sub, v, cnt)
+    _sort_write(ctx, cells, counts, v, cnt, cell, kk)
+
+
 def _finish_native(ctx: BuildContext, cells, counts, hi, lid, cell, kk):
     """:func:`finish_rows` with the compiled row passes (:mod:`._rows_native`): the
     words filled and counted in one pass, numpy's sort (or partition) of the rows as in
@@ -153,6 +168,13 @@ def _finish_native(ctx: BuildContext, cells, counts, hi, lid, cell, kk):
     v = ctx.scratch.get((m * q, width))
     cnt = np.empty(m * q, np.int32)
     _rows_native.fill_words(hi, lid, v, cnt)
+    _sort_write(ctx, cells, counts, v, cnt, cell, kk)
+
+
+def _sort_write(ctx: BuildContext, cells, counts, v, cnt, cell, kk):
+    """numpy's sort (or partition) of the rows of words `v (R, W)` as in
+    :func:`sort_rows`, then the lists and counts written (:func:`._rows_native.write_lists`)."""
+    width = v.shape[1]
     if kk < width and width > PARTIAL_FROM:
         v.partition(kk - 1, axis=-1)
         v[:, :kk].sort(axis=-1)

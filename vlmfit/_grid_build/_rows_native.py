@@ -34,8 +34,11 @@ def available() -> bool:
 
 
 def _build(cxx: str) -> Path:
+    # no contraction of products into multiply-adds (the key words must round as the
+    # JAX kernels do); no errno, so that the square root vectorises (the same values)
     return _ffn.build_library(_SOURCE, "grid_rows_cpu", cxx,
-                              ["-O3", "-std=c++17", "-shared", "-fPIC"], timeout=120)
+                              ["-O3", "-std=c++17", "-shared", "-fPIC", "-ffp-contract=off",
+                               "-fno-math-errno"], timeout=120)
 
 
 @functools.cache
@@ -47,7 +50,9 @@ def _load():
         lib = ctypes.cdll.LoadLibrary(str(_build(cxx)))
         lib.vlmfit_grid_fill_words.argtypes = [_P, _I, _P, _I, _I, _I, _I, _P, _P]
         lib.vlmfit_grid_write_lists.argtypes = [_P, _I, _I, _I, _P, _P, _P, _I, _P]
-        for fn in (lib.vlmfit_grid_fill_words, lib.vlmfit_grid_write_lists):
+        lib.vlmfit_grid_key_words.argtypes = [_P, _P, _I, _P, _I, _I, _P, _P, _P, _I, _P, _P]
+        for fn in (lib.vlmfit_grid_fill_words, lib.vlmfit_grid_write_lists,
+                   lib.vlmfit_grid_key_words):
             fn.restype = None
     except (OSError, subprocess.SubprocessError, AttributeError) as err:
         logging.getLogger("vlmfit").warning(
@@ -89,3 +94,49 @@ def write_lists(words, kk, cell, counts, cells, grid_counts) -> None:
     _load().vlmfit_grid_write_lists(words.ctypes.data, w, rows, kk, cell.ctypes.data,
                                     counts.ctypes.data, cells.ctypes.data, cells.shape[1],
                                     grid_counts.ctypes.data)
+
+
+# the order of the light arrays the key pass reads (:func:`._lights.device_params`)
+_KEY_PARAMS = ("c0", "c1", "c2", "n0", "n1", "n2", "R", "w", "A", "r")
+
+
+class KeyTable:
+    """The light arrays of :func:`._lights.device_params` (null light included) as
+    float32 numpy arrays and the pointer table the key pass reads; kept for a build."""
+
+    def __init__(self, lights):
+        self.arrays = [np.ascontiguousarray(np.asarray(lights[k]), np.float32)
+                       for k in _KEY_PARAMS]
+        self.size = self.arrays[0].size
+        self.table = (ctypes.c_void_p * len(self.arrays))(*[a.ctypes.data
+                                                            for a in self.arrays])
+
+
+def key_words(table: KeyTable, lid, nodes, lo, h, res, sub, words, counts) -> None:
+    """The selection's sort words computed on the host, bit for bit the seed builder's
+    (:func:`._exact.cell_keys` with its plane test, then :func:`._host_sort.sort_hi`),
+    joined with the lights as :func:`fill_words` joins them: `words (M q3, W)` uint64
+    C-contiguous, row `s q3 + q` for cell `q` of subtile `nodes[s]` against the lights
+    `lid[s, :W]`, and `counts (M q3,)` int32 each row's candidates. The plane test
+    (:func:`._exact.plane_hit`) runs where the exact test needs it (few entries), in the
+    same pass.
+
+    `lid (M, >= W)` int32 (unit stride along the last axis; padded with the null light,
+    index `table.size - 1`); `nodes (M,)` the subtiles' linear indices in the grid of
+    subtiles of `sub` cells; `lo`, `h` `(3,)` the grid's corner and cell size, `res` its
+    cells per axis."""
+    m, w = nodes.size, words.shape[1]
+    q3 = sub ** 3
+    assert lid.dtype == np.int32 and lid.shape[0] == m and lid.shape[1] >= w
+    assert lid.strides[1] == 4
+    assert words.shape == (m * q3, w) and words.flags.c_contiguous and words.dtype == np.uint64
+    assert counts.shape == (m * q3,) and counts.dtype == np.int32 and counts.flags.c_contiguous
+    if m and w and (lid[:, :w].min() < 0 or lid[:, :w].max() >= table.size):
+        raise IndexError("key_words: light index out of range")
+    nodes = np.ascontiguousarray(nodes, np.int64)
+    lo = np.ascontiguousarray(lo, np.float32)
+    h = np.ascontiguousarray(h, np.float32)
+    res = np.ascontiguousarray(res, np.int64)
+    _load().vlmfit_grid_key_words(table.table, lid.ctypes.data, lid.strides[0] // 4,
+                                  nodes.ctypes.data, m, w, lo.ctypes.data, h.ctypes.data,
+                                  res.ctypes.data, sub, words.ctypes.data, counts.ctypes.data)

@@ -18,10 +18,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import _rows_native
 from ._context import BuildContext, node_grid, pow2, pow2_array
 from ._counts import flat_chunks, item_cells, pair_state_jit, plane_items, plane_tests
 from ._exact import cell_boxes, cell_keys, split3
-from ._host_sort import finish_rows, sort_hi
+from ._host_sort import finish_keys, finish_rows, sort_hi
 from ._lights import gather
 from ._subtiles import Survivors, pad_segments, regroup
 
@@ -34,6 +35,11 @@ _SUBTILES_PER_CALL = 128
 # entries (cells x padded survivors) per key kernel call at most, where a whole call of
 # subtiles would pass it (only the widest subtiles: the normal calls stay below it)
 _ENTRIES_PER_CALL = _ROWS_PER_CALL * 2048
+# sort words per batch of the host's key pass (:func:`_select_host`) at most, unless one
+# subtile has more: 8 MB, within about two of its batches the row sort reads what the key
+# pass wrote from the cache (smaller batches cost more in calls than they gain, larger
+# ones than 4x this lose the cache)
+_HOST_WORDS = 1 << 20
 
 
 def plane_masks(ctx: BuildContext, surv: Survivors) -> list:
@@ -130,10 +136,22 @@ def key_batches(ctx: BuildContext, surv: Survivors, masks) -> KeyBatches:
                       runs=runs)
 
 
+def keys_on_host(cells) -> bool:
+    """Whether the selection computes its keys on the host (:func:`_select_host`: the
+    compiled row passes are there and `cells` is C-contiguous), which needs no plane
+    masks (:func:`plane_masks`): the host's key pass runs the plane test itself."""
+    return _rows_native.available() and cells.flags.c_contiguous
+
+
 def select_lists(ctx: BuildContext, kb: KeyBatches, cells, counts) -> None:
     """Writes the lists of the survivors' subtiles' cells to `cells` and adds their
-    candidates to `counts`: the main thread dispatches the key kernels, the host workers
-    sort their rows (at most `_LOOKAHEAD` batches ahead of the sorts)."""
+    candidates to `counts`. With the compiled row passes (:mod:`._rows_native`) the host
+    workers compute the keys too (:func:`_select_host`); else the main thread dispatches
+    the key kernels and the host workers sort their rows (at most `_LOOKAHEAD` batches
+    ahead of the sorts)."""
+    if keys_on_host(cells):
+        _select_host(ctx, kb, cells, counts)
+        return
     t, nodes, n_surv = ctx.num_lights, kb.nodes, kb.n_surv
     pending = collections.deque()
     ctx.clock.add_steps(sum(-(-(s1 - s0) // step) for s0, s1, step, _ in kb.runs))
@@ -171,6 +189,30 @@ def select_lists(ctx: BuildContext, kb: KeyBatches, cells, counts) -> None:
                 _retire(pending.popleft(), ctx)
     while pending:
         _retire(pending.popleft(), ctx)
+
+
+def _select_host(ctx: BuildContext, kb: KeyBatches, cells, counts) -> None:
+    """:func:`select_lists` on the host workers alone: per batch of subtiles, the key
+    words (:func:`._rows_native.key_words`, the key kernel's bit for bit, only the
+    columns in use), the row sort and the lists (:func:`finish_keys`)."""
+    table = _rows_native.KeyTable(ctx.lights)
+    t, nodes, n_surv = ctx.num_lights, kb.nodes, kb.n_surv
+    q3 = ctx.sub ** 3
+    jobs = []
+    for s0, s1, step, width in kb.runs:
+        seg = slice(kb.pos[s0], kb.pos[s0] + n_surv[s0:s1].sum())
+        lid = pad_segments(kb.light[seg], n_surv[s0:s1], width, t, s1 - s0)
+        # subtiles per batch: its words within about _HOST_WORDS (in the host's cache)
+        sub_step = max(1, min(step, _HOST_WORDS // (q3 * width)))
+        for i in range(0, s1 - s0, sub_step):
+            b = slice(i, min(i + sub_step, s1 - s0))
+            used = int(n_surv[s0 + b.start:s0 + b.stop].max())
+            jobs.append(ctx.host.submit(finish_keys, ctx, table, cells, counts, lid[b],
+                                        nodes[s0 + b.start:s0 + b.stop], used))
+    ctx.clock.add_steps(len(jobs))
+    for job in jobs:
+        job.result()
+        ctx.clock.step()
 
 
 def _retire(job, ctx):
