@@ -472,8 +472,8 @@ def _seed_key_words(lights, lid, nodes, lo, h, res, sub):
 @pytest.mark.parametrize("sub", [2, 3, 4])
 def test_host_key_words_are_the_seed_builders(sub):
     """The compiled key pass (:func:`._rows_native.key_words`) gives the seed builder's
-    sort words bit for bit (joined with the lights as :func:`._rows_native.fill_words`
-    joins them) and its candidates per row, its plane test included: on lights whose
+    sort words bit for bit (joined with the lights: `hi << 32 | light`) and its
+    candidates per row, its plane test included: on lights whose
     centres, radii and normals sit on the cells' grid (zero components, boxes touching
     the ball or the plane exactly, equal keys), null-padded columns and subtiles reaching
     past the grid."""
@@ -524,14 +524,13 @@ def test_finish_rows_writes_lists_and_counts_in_place(partial_from, native, monk
     fresh (all-empty) lists and adds its count: rows with fewer candidates than the
     capacity keep empty slots, widths below the capacity too, cells past the grid's far
     faces are skipped, and a scratch buffer reused across batches of other shapes
-    changes nothing; also with partitioned rows (`PARTIAL_FROM` lowered), with the
-    compiled row passes (:mod:`._rows_native`) and with numpy's (`VLMFIT_NATIVE=0`)."""
+    changes nothing; also with partitioned rows (`PARTIAL_FROM` lowered). numpy's row
+    passes (:func:`._host_sort.finish_rows`, the path of the device key kernel) and the
+    compiled ones (the sort and writes of :func:`._host_sort.finish_keys`) alike."""
     import types
 
     if native and not _rows_native.available():
         pytest.skip("no C++ compiler: the compiled row passes are not built")
-    monkeypatch.setenv("VLMFIT_NATIVE", "1" if native else "0")
-    assert _rows_native.available() is native
     if partial_from is not None:
         monkeypatch.setattr(_host_sort, "PARTIAL_FROM", partial_from)
 
@@ -561,7 +560,14 @@ def test_finish_rows_writes_lists_and_counts_in_place(partial_from, native, monk
         want_counts[cell[ok]] += cnt[ok]
         # the lights as the builder passes them: the used columns of wider rows
         lid_wide = np.pad(lid, ((0, 0), (0, 5)), constant_values=-7)
-        _host_sort.finish_rows(ctx, cells, counts, hi, lid_wide[:, :width], nodes)
+        if native:  # the words as the key pass leaves them, then its sort and writes
+            words = ((hi[:, :, :width].astype(np.uint64) << np.uint64(32))
+                     | lid[:, None, :].astype(np.uint64))
+            _host_sort._sort_write(ctx, cells, counts, words.reshape(-1, width).copy(),
+                                   cnt.reshape(-1).astype(np.int32), cell.reshape(-1),
+                                   min(cap, width))
+        else:
+            _host_sort.finish_rows(ctx, cells, counts, hi, lid_wide[:, :width], nodes)
         np.testing.assert_array_equal(cells, want_cells)
         np.testing.assert_array_equal(counts, want_counts)
 

@@ -11,8 +11,8 @@
   pairs and tile thresholds (:mod:`._tiles`, with the conservative node tests of
   :mod:`._nodes`), subtile pruning (:mod:`._subtiles`), exact counts of what the
   pruning keeps out of the lists (:mod:`._counts`), and the selection's keys and host
-  sort (:mod:`._select`, :mod:`._host_sort`; its row passes compiled where a C++
-  compiler works, :mod:`._rows_native`).
+  sort (:mod:`._select`, :mod:`._host_sort`; its keys and row passes compiled where a
+  C++ compiler works, :mod:`._rows_native`).
 
 A cell's list holds its `capacity` candidates of largest priority, ties to the lower
 face index, in that order; its count is its number of candidates before truncation.

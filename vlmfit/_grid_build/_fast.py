@@ -7,7 +7,9 @@
 3. *Subtiles* (:mod:`._subtiles`): the same against each tile's subtiles, with a
    subtile threshold; its survivors go on, the others are counted.
 4. *Selection* (:mod:`._select`, :mod:`._host_sort`): exact keys of the survivors'
-   subtiles' cells, sorted per cell on the host.
+   subtiles' cells, sorted per cell on the host (the keys computed on the host too where
+   the compiled row passes are built, :mod:`._rows_native`; else by a device kernel,
+   with plane masks computed before it).
 
 Counts are exact in every cell (overflowing ones too): each (light, cell) pair is
 counted once, by a full tile or subtile, by an exact count test, or by the selection.
@@ -19,8 +21,10 @@ masks' kernels. The host's own work (compaction, the row sorts) runs on the work
 while the main thread dispatches the next JAX batch; numpy and XLA release the GIL. The
 lists' array is allocated and filled on a worker at the start of the build, so its first
 touch runs beside the stages before the selection instead of holding up the main thread.
-The selection's key kernel writes into output buffers that the host has finished with
-(donated back to their run of calls), since XLA CPU maps each large output afresh.
+With the compiled key pass the selection is host work alone: the two workers take its
+batches in turn. Without it, the main thread dispatches the key kernel, which writes
+into output buffers that the host has finished with (donated back to their run of
+calls), since XLA CPU maps each large output afresh.
 """
 
 from __future__ import annotations

@@ -1,16 +1,18 @@
-"""The selection's sort: the key kernel returns one uint32 word per (cell, light), and
-the host sorts each cell's row of `word << 32 | light` as uint64 (key descending, then
-the lower light index: `lax.top_k`'s order; non-candidates last), keeps its first
+"""The selection's sort: one uint32 word per (cell, light) (:func:`sort_hi`), and the
+host sorts each cell's row of `word << 32 | light` as uint64 (key descending, then the
+lower light index: `lax.top_k`'s order; non-candidates last), keeps its first
 `capacity` entries and counts its candidates. Rows longer than :data:`PARTIAL_FROM`
 words are partitioned at their `capacity`-th word and only the words before it sorted.
 
 The uint64 rows are sorted in a scratch buffer that each host worker keeps for the
-whole build (:class:`._context.SortScratch`): a fresh buffer per batch is fresh memory, and its
-first touch (page faults, the kernel zeroing it) costs about as much as writing it.
+whole build (:class:`._context.SortScratch`): a fresh buffer per batch is fresh memory,
+and its first touch (page faults, the kernel zeroing it) costs about as much as writing
+it.
 
-Where the compiled row passes are available (:mod:`._rows_native`), :func:`finish_rows`
-fills the words and counts the candidates in one pass and writes the sorted rows' lists
-and counts in another; numpy's sort stays in between, so the lists are the same."""
+Two ways in, with the same lists: :func:`finish_keys`, where the compiled passes
+(:mod:`._rows_native`) compute the rows' words from the lights and write the sorted
+rows' lists and counts; and :func:`finish_rows`, numpy's passes over the device key
+kernel's words. numpy's sort is the same in both."""
 
 from __future__ import annotations
 
@@ -122,9 +124,6 @@ def finish_rows(ctx: BuildContext, cells, counts, hi, lid, nodes):
     cell = node_cells(nodes, ctx.res, ctx.sub).reshape(-1)
     kk = min(ctx.capacity, width)
     hi = np.asarray(hi)[:m, :, :width]
-    if _rows_native.available() and cells.flags.c_contiguous:
-        _finish_native(ctx, cells, counts, hi, lid, cell, kk)
-        return
     half, cnt = sort_rows(hi, lid[:, None, :], ctx.scratch, kk)
     # the first kk light indices of each sorted row (a strided view of the scratch)
     top = half[..., :kk, 0].view(np.int32).reshape(-1, kk)
@@ -157,17 +156,6 @@ def finish_keys(ctx: BuildContext, table, cells, counts, lid, nodes, width):
     v = ctx.scratch.get((m * q, width))
     cnt = np.empty(m * q, np.int32)
     _rows_native.key_words(table, lid, nodes, ctx.lo, ctx.h, ctx.res, ctx.sub, v, cnt)
-    _sort_write(ctx, cells, counts, v, cnt, cell, kk)
-
-
-def _finish_native(ctx: BuildContext, cells, counts, hi, lid, cell, kk):
-    """:func:`finish_rows` with the compiled row passes (:mod:`._rows_native`): the
-    words filled and counted in one pass, numpy's sort (or partition) of the rows as in
-    :func:`sort_rows`, the lists and counts written in one pass."""
-    m, q, width = hi.shape
-    v = ctx.scratch.get((m * q, width))
-    cnt = np.empty(m * q, np.int32)
-    _rows_native.fill_words(hi, lid, v, cnt)
     _sort_write(ctx, cells, counts, v, cnt, cell, kk)
 
 

@@ -1,31 +1,12 @@
-// The grid builder's host row passes around numpy's row sort (vlmfit/_grid_build/_host_sort.py),
-// called through ctypes (_rows_native.py). Plain loops: the compiler vectorises them.
+// The grid builder's host passes around numpy's row sort (vlmfit/_grid_build/_host_sort.py),
+// called through ctypes (_rows_native.py): the selection's sort words, and the sorted rows'
+// lists. Plain loops: the compiler vectorises them.
 #include <cmath>
 #include <cstdint>
 #include <cstring>
 #include <vector>
 
 extern "C" {
-
-// Sort words of `rows` rows of `w` columns: words[r * w + j] = hi[r * hs + j] << 32 |
-// lid[(r / q) * ls + j] (the row's key word, then its light: rows come in groups of `q`
-// cells sharing one row of lights), and counts[r] = the row's words with hi != INVALID.
-void vlmfit_grid_fill_words(const uint32_t* hi, int64_t hs, const uint32_t* lid, int64_t ls,
-                            int64_t rows, int64_t q, int64_t w, uint64_t* words,
-                            int32_t* counts) {
-  for (int64_t r = 0; r < rows; ++r) {
-    const uint32_t* h = hi + r * hs;
-    const uint32_t* l = lid + (r / q) * ls;
-    uint64_t* o = words + r * w;
-    int32_t c = 0;
-    for (int64_t j = 0; j < w; ++j) {
-      const uint32_t x = h[j];
-      o[j] = (static_cast<uint64_t>(x) << 32) | l[j];
-      c += x != 0xFFFFFFFFu;
-    }
-    counts[r] = c;
-  }
-}
 
 // Lists of sorted rows: for each row r whose cell[r] >= 0, the lights (low halves) of its
 // first min(counts[r], kk) words go to cells[cell[r] * capacity ...] (slots past them are

@@ -1,14 +1,19 @@
-"""The host row passes of the grid builder's selection in compiled code
-(`_rows_cpu.cc`, through ctypes, which releases the GIL): filling a batch's uint64 sort
-words with each row's candidates counted in the same pass, and writing the sorted rows'
-lists and counts into the grid. numpy does each of these in several strided passes
-(the words as two interleaved uint32 stores, a count pass or a bisection, a fancy-index
-copy of the lists); numpy's own sort stays in between.
+"""The host passes of the grid builder's selection in compiled code (`_rows_cpu.cc`,
+through ctypes, which releases the GIL):
+
+- :func:`key_words`: a batch's uint64 sort words computed from the lights and the
+  cells, the exact test (its plane test included) and the priority as the seed builder
+  computes them, bit for bit, with each row's candidates counted (this replaces the
+  device's key kernel and the plane masks before it);
+- :func:`write_lists`: the sorted rows' lists and counts written into the grid (numpy
+  needs a fancy-index copy and a masked pass for it).
+
+numpy's own sort stays in between (:func:`._host_sort.finish_keys`).
 
 Compiled on first use with the form factor kernel's compiler and cache folder
 (:mod:`vlmfit._form_factor_native`; a small C++ file, about a second once). Where no
-compiler works or `VLMFIT_NATIVE=0`, :func:`available` is False and the builder uses its
-numpy passes (the same lists and counts)."""
+compiler works or `VLMFIT_NATIVE=0`, :func:`available` is False and the builder uses the
+device's key kernel and numpy's row passes (the same lists and counts)."""
 
 from __future__ import annotations
 
@@ -48,11 +53,9 @@ def _load():
         return None
     try:
         lib = ctypes.cdll.LoadLibrary(str(_build(cxx)))
-        lib.vlmfit_grid_fill_words.argtypes = [_P, _I, _P, _I, _I, _I, _I, _P, _P]
         lib.vlmfit_grid_write_lists.argtypes = [_P, _I, _I, _I, _P, _P, _P, _I, _P]
         lib.vlmfit_grid_key_words.argtypes = [_P, _P, _I, _P, _I, _I, _P, _P, _P, _I, _P, _P]
-        for fn in (lib.vlmfit_grid_fill_words, lib.vlmfit_grid_write_lists,
-                   lib.vlmfit_grid_key_words):
+        for fn in (lib.vlmfit_grid_write_lists, lib.vlmfit_grid_key_words):
             fn.restype = None
     except (OSError, subprocess.SubprocessError, AttributeError) as err:
         logging.getLogger("vlmfit").warning(
@@ -60,21 +63,6 @@ def _load():
             "builder uses numpy's (slower)", _ffn.failure_reason(err))
         return None
     return lib
-
-
-def fill_words(hi, lid, words, counts) -> None:
-    """`words (R, W)` uint64 C-contiguous := `hi << 32 | lid` row by row and `counts (R,)`
-    int32 := each row's words with `hi != INVALID`. `hi (M, Q, W)` uint32 with unit
-    stride along its last axis and rows evenly strided (`R = M Q`); `lid (M, W)` int32,
-    unit stride along its last axis: the lights of each group of `Q` rows."""
-    m, q, w = hi.shape
-    assert hi.dtype == np.uint32 and lid.dtype == np.int32 and lid.shape == (m, w)
-    assert hi.strides[2] == 4 and hi.strides[0] == q * hi.strides[1] and lid.strides[1] == 4
-    assert words.shape == (m * q, w) and words.flags.c_contiguous and words.dtype == np.uint64
-    assert counts.shape == (m * q,) and counts.dtype == np.int32 and counts.flags.c_contiguous
-    _load().vlmfit_grid_fill_words(hi.ctypes.data, hi.strides[1] // 4, lid.ctypes.data,
-                                   lid.strides[0] // 4, m * q, q, w, words.ctypes.data,
-                                   counts.ctypes.data)
 
 
 def write_lists(words, kk, cell, counts, cells, grid_counts) -> None:
@@ -115,7 +103,7 @@ class KeyTable:
 def key_words(table: KeyTable, lid, nodes, lo, h, res, sub, words, counts) -> None:
     """The selection's sort words computed on the host, bit for bit the seed builder's
     (:func:`._exact.cell_keys` with its plane test, then :func:`._host_sort.sort_hi`),
-    joined with the lights as :func:`fill_words` joins them: `words (M q3, W)` uint64
+    joined with the lights (`hi << 32 | light`): `words (M q3, W)` uint64
     C-contiguous, row `s q3 + q` for cell `q` of subtile `nodes[s]` against the lights
     `lid[s, :W]`, and `counts (M q3,)` int32 each row's candidates. The plane test
     (:func:`._exact.plane_hit`) runs where the exact test needs it (few entries), in the

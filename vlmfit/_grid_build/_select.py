@@ -1,12 +1,20 @@
 """Stage 4 of the fast builder: the lists of the survivors' subtiles.
 
 For each subtile the exact keys (:func:`cell_keys`, as in the seed builder) of its cells
-against its survivors are computed on the device and returned as uint32 sort words
-(:func:`sort_hi`); the host sorts each cell's row and keeps its first `capacity` entries
-(:func:`finish_rows`). The failures of case 5 of the exact test (:func:`plane_hit`) are
-found beforehand on the cells that need them and passed to the key kernel as bit masks
-per (light, subtile) (:func:`plane_masks`), so the key kernel computes the cheap part
-of the test alone.
+against its survivors become sort words (:func:`sort_hi`); the host sorts each cell's
+row and keeps its first `capacity` entries. Two ways, with the same lists:
+
+- **On the host** (:func:`_select_host`, where the compiled row passes are built:
+  :func:`keys_on_host`): the host workers compute each batch's sort words in compiled
+  code, the plane test (case 5 of the exact test, :func:`plane_hit`) inline where it is
+  needed, and sort and write its rows (:func:`finish_keys`). No kernel output to map and
+  read back (206 M words of 4 bytes at Sponza 100^3 x 100k, capacity 64), no padding
+  columns, no separate plane test pass.
+- **On the device** (no compiler, or `VLMFIT_NATIVE=0`): the key kernel
+  (:func:`_select_rows_impl`) returns the words and the host sorts them
+  (:func:`finish_rows`). The failures of the plane test are found beforehand on the
+  cells that need them and passed to the key kernel as bit masks per (light, subtile)
+  (:func:`plane_masks`), so the key kernel computes the cheap part of the test alone.
 """
 
 from __future__ import annotations
@@ -36,9 +44,9 @@ _SUBTILES_PER_CALL = 128
 # subtiles would pass it (only the widest subtiles: the normal calls stay below it)
 _ENTRIES_PER_CALL = _ROWS_PER_CALL * 2048
 # sort words per batch of the host's key pass (:func:`_select_host`) at most, unless one
-# subtile has more: 8 MB, within about two of its batches the row sort reads what the key
-# pass wrote from the cache (smaller batches cost more in calls than they gain, larger
-# ones than 4x this lose the cache)
+# subtile has more (8 MB). Sponza 100^3 x 100k, capacity 64, one process, medians of 5:
+# 1.80 / 1.59 / 1.43 / 1.43 / 1.42 / 1.59 s from 2^17 to 2^22 words (smaller batches cost
+# more in calls and Python than they gain in cache, larger ones lose the cache)
 _HOST_WORDS = 1 << 20
 
 
