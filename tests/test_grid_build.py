@@ -475,8 +475,10 @@ def test_host_key_words_are_the_seed_builders(sub):
     sort words bit for bit (joined with the lights: `hi << 32 | light`) and its
     candidates per row, its plane test included: on lights whose
     centres, radii and normals sit on the cells' grid (zero components, boxes touching
-    the ball or the plane exactly, equal keys), null-padded columns and subtiles reaching
-    past the grid."""
+    the ball or the plane exactly, equal keys), null-padded columns, subtiles reaching
+    past the grid, subnormal normal components, areas and weights (flushed to zero, as
+    XLA CPU does), and a narrower call after a wider one on the same thread, its lights a
+    slice of wider rows (as the builder passes them)."""
     if not _rows_native.available():
         pytest.skip("no C++ compiler: the compiled row passes are not built")
     rng = np.random.default_rng(sub)
@@ -495,20 +497,27 @@ def test_host_key_words_are_the_seed_builders(sub):
                   A=rng.choice(np.float32([0.0, 1e-3, 0.02]), t),
                   w=rng.choice(np.float32([0.0, 0.5, 1.0]), t))
     params["R"][::17] = -1.0  # never candidates
+    tiny = np.float32(1e-39)  # subnormal
+    params["n"][5::23, 0] = np.where(params["n"][5::23, 0] < 0, -tiny, tiny)
+    params["w"][7::19] *= np.float32(1e-37)  # keys near or below the smallest normal
+    params["A"][9::29] = tiny
     lights = _lights.device_params(params)
+    table = _rows_native.KeyTable(lights)
     sgrid = tuple(-(-r // sub) for r in res)
     nodes = np.arange(int(np.prod(sgrid)), dtype=np.int32)  # the last ones reach past
-    m, width, q3 = nodes.size, 40, sub ** 3
-    lid = np.sort(rng.choice(t, (m, width)), axis=1).astype(np.int32)
-    lid[:, -5:] = t  # null padding
-    hi, need, plane = _seed_key_words(lights, lid, nodes, lo, h, res, sub)
-    want = (hi.astype(np.uint64) << np.uint64(32)) | lid[:, None, :].astype(np.uint64)
-    words = np.empty((m * q3, width), np.uint64)
-    counts = np.empty(m * q3, np.int32)
-    _rows_native.key_words(_rows_native.KeyTable(lights), lid, nodes, lo, h, res, sub,
-                           words, counts)
-    np.testing.assert_array_equal(words, want.reshape(m * q3, width))
-    np.testing.assert_array_equal(counts, (hi != _host_sort.INVALID).sum(-1).reshape(-1))
+    m, q3 = nodes.size, sub ** 3
+    wide = np.sort(rng.choice(t, (m, 45)), axis=1).astype(np.int32)
+    wide[:, -5:] = t  # null padding
+    for width in (45, 37):
+        lid = wide[:, :width]  # row stride 45 either way
+        hi, need, plane = _seed_key_words(lights, np.ascontiguousarray(lid), nodes, lo, h,
+                                          res, sub)
+        want = (hi.astype(np.uint64) << np.uint64(32)) | lid[:, None, :].astype(np.uint64)
+        words = np.empty((m * q3, width), np.uint64)
+        counts = np.empty(m * q3, np.int32)
+        _rows_native.key_words(table, lid, nodes, lo, h, res, sub, words, counts)
+        np.testing.assert_array_equal(words, want.reshape(m * q3, width))
+        np.testing.assert_array_equal(counts, (hi != _host_sort.INVALID).sum(-1).reshape(-1))
     # the configurations are there: candidates and not, equal keys, zero keys, and
     # entries that the plane test decides both ways
     keys = hi[hi != _host_sort.INVALID]

@@ -137,9 +137,10 @@ def _select(ctx: BuildContext, surv: Survivors, dispatched, cells, counts):
     """Stage 4 on the survivors; its sorts start once the count kernels are dispatched
     (`dispatched`), so that the host workers' sorts do not wait behind that job."""
     # the host's key pass runs the plane test itself; the key kernel reads it as masks
-    masks = [] if keys_on_host(cells) else plane_masks(ctx, surv)
+    on_host = keys_on_host(cells)
+    masks = [] if on_host else plane_masks(ctx, surv)
     ctx.clock.tick("plane masks")
     batches = key_batches(ctx, surv, masks)
     dispatched.result()
-    select_lists(ctx, batches, cells, counts)
+    select_lists(ctx, batches, cells, counts, on_host)
     ctx.clock.tick("select")

@@ -1,10 +1,14 @@
 // The grid builder's host passes around numpy's row sort (vlmfit/_grid_build/_host_sort.py),
 // called through ctypes (_rows_native.py): the selection's sort words, and the sorted rows'
 // lists. Plain loops: the compiler vectorises them.
+#include <algorithm>
 #include <cmath>
 #include <cstdint>
 #include <cstring>
 #include <vector>
+#if defined(__x86_64__) || defined(__i386__)
+#include <xmmintrin.h>
+#endif
 
 extern "C" {
 
@@ -27,16 +31,6 @@ void vlmfit_grid_write_lists(const uint64_t* words, int64_t w, int64_t rows, int
 }
 
 
-// The selection's key words of a batch of subtiles, computed as the seed builder's exact
-// test and priority compute them (_exact.cell_keys with plane = box_in_ball | plane_hit,
-// then _host_sort.sort_hi), bit for bit: every product rounded on its own (no
-// contraction: -ffp-contract=off), the same order of additions and comparisons, IEEE
-// division and square root. For subtile row s (linear index nodes[s] in the grid of
-// subtiles of `sub` cells), its cell q and column j < w (light L = lid[s * ls + j], the
-// null light where padded), words[(s * q3 + q) * w + j] = hi << 32 | L with hi the sort
-// word of the cell's key, and counts[s * q3 + q] the candidates of the row. `p`: the 10
-// light arrays of _lights.device_params (c0 c1 c2 n0 n1 n2 R w A r, each T + 1 floats);
-// `lo`, `h`: the grid's corner and cell size; `res`: its cells per axis.
 namespace {
 
 constexpr uint32_t kInvalid = 0xFFFFFFFFu;
@@ -91,12 +85,45 @@ bool plane_hit(const float c[3], const float n[3], float big_r, const float lo[3
   return feasible && d2p <= big_r * big_r;
 }
 
+// XLA CPU computes with subnormal floats flushed to zero (inputs and results); the key
+// pass does the same while it runs (the control register restored afterwards).
+class FlushDenormals {
+ public:
+#if defined(__x86_64__) || defined(__i386__)
+  FlushDenormals() : saved_(_mm_getcsr()) { _mm_setcsr(saved_ | 0x8040u); }  // FTZ | DAZ
+  ~FlushDenormals() { _mm_setcsr(saved_); }
+
+ private:
+  unsigned saved_;
+#elif defined(__aarch64__)
+  FlushDenormals() {
+    asm volatile("mrs %0, fpcr" : "=r"(saved_));
+    asm volatile("msr fpcr, %0" : : "r"(saved_ | (uint64_t{1} << 24)));  // FZ
+  }
+  ~FlushDenormals() { asm volatile("msr fpcr, %0" : : "r"(saved_)); }
+
+ private:
+  uint64_t saved_;
+#endif
+};
+
 }  // namespace
 
+// The selection's key words of a batch of subtiles, computed as the seed builder's exact
+// test and priority compute them (_exact.cell_keys with plane = box_in_ball | plane_hit,
+// then _host_sort.sort_hi), bit for bit: every product rounded on its own (no
+// contraction: -ffp-contract=off), the same order of additions and comparisons, IEEE
+// division and square root. For subtile row s (linear index nodes[s] in the grid of
+// subtiles of `sub` cells), its cell q and column j < w (light L = lid[s * ls + j], the
+// null light where padded), words[(s * q3 + q) * w + j] = hi << 32 | L with hi the sort
+// word of the cell's key, and counts[s * q3 + q] the candidates of the row. `p`: the 10
+// light arrays of _lights.device_params (c0 c1 c2 n0 n1 n2 R w A r, each T + 1 floats);
+// `lo`, `h`: the grid's corner and cell size; `res`: its cells per axis.
 void vlmfit_grid_key_words(const float* const* p, const int32_t* lid, int64_t ls,
                            const int64_t* nodes, int64_t m, int64_t w, const float* lo,
                            const float* h, const int64_t* res, int64_t sub, uint64_t* words,
                            int32_t* counts) {
+  const FlushDenormals flush;
   const int64_t q3 = sub * sub * sub;
   const int64_t sy = (res[1] + sub - 1) / sub, sz = (res[2] + sub - 1) / sub;
   const float pi = 3.14159265358979323846f;
@@ -109,6 +136,7 @@ void vlmfit_grid_key_words(const float* const* p, const int32_t* lid, int64_t ls
   float* g[10];
   for (int k = 0; k < 10; ++k) g[k] = buf.data() + k * w;
   uint16_t* __restrict need = need_buf.data();
+  std::fill(need + w, need + w + 4, uint16_t{0});  // the flag scan reads 4 at a time
   for (int64_t s = 0; s < m; ++s) {
     const int32_t* __restrict lrow = lid + s * ls;
     for (int64_t j = 0; j < w; ++j) {
@@ -203,11 +231,9 @@ void vlmfit_grid_key_words(const float* const* p, const int32_t* lid, int64_t ls
         for (int64_t j0 = 0; j0 < w; j0 += 4) {
           uint64_t flags;
           std::memcpy(&flags, need + j0, 8);
-          if (w - j0 < 4) flags &= (uint64_t{1} << (16 * (w - j0))) - 1;
           while (flags) {
             const int64_t j = j0 + (__builtin_ctzll(flags) >> 4);
             flags &= flags - 1;
-            if (!need[j]) continue;
             const float c[3] = {gc0[j], gc1[j], gc2[j]}, nv[3] = {gn0[j], gn1[j], gn2[j]};
             if (!plane_hit(c, nv, gR[j], blo, bhi) && (o[j] >> 32) != kInvalid) {
               o[j] = (uint64_t{kInvalid} << 32) | static_cast<uint32_t>(lrow[j]);

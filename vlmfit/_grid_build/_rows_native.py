@@ -39,11 +39,12 @@ def available() -> bool:
 
 
 def _build(cxx: str) -> Path:
-    # no contraction of products into multiply-adds (the key words must round as the
-    # JAX kernels do); no errno, so that the square root vectorises (the same values)
+    # IEEE arithmetic whatever the compiler's default: no fast math, no contraction of
+    # products into multiply-adds (the key words must round as the JAX kernels do); no
+    # errno, so that the square root vectorises (the same values)
     return _ffn.build_library(_SOURCE, "grid_rows_cpu", cxx,
-                              ["-O3", "-std=c++17", "-shared", "-fPIC", "-ffp-contract=off",
-                               "-fno-math-errno"], timeout=120)
+                              ["-O3", "-std=c++17", "-shared", "-fPIC", "-fno-fast-math",
+                               "-ffp-contract=off", "-fno-math-errno"], timeout=120)
 
 
 @functools.cache
@@ -96,6 +97,7 @@ class KeyTable:
         self.arrays = [np.ascontiguousarray(np.asarray(lights[k]), np.float32)
                        for k in _KEY_PARAMS]
         self.size = self.arrays[0].size
+        assert all(a.shape == (self.size,) for a in self.arrays)
         self.table = (ctypes.c_void_p * len(self.arrays))(*[a.ctypes.data
                                                             for a in self.arrays])
 
@@ -107,7 +109,10 @@ def key_words(table: KeyTable, lid, nodes, lo, h, res, sub, words, counts) -> No
     C-contiguous, row `s q3 + q` for cell `q` of subtile `nodes[s]` against the lights
     `lid[s, :W]`, and `counts (M q3,)` int32 each row's candidates. The plane test
     (:func:`._exact.plane_hit`) runs where the exact test needs it (few entries), in the
-    same pass.
+    same pass. Subnormal floats count as zero, as on XLA CPU. The lights' parameters must
+    be finite where `R >= 0` (:func:`._lights.light_params` gives `R = -1`, never a
+    candidate, to faces with non-finite centres): the C++ min / max differ from XLA's on
+    NaN.
 
     `lid (M, >= W)` int32 (unit stride along the last axis; padded with the null light,
     index `table.size - 1`); `nodes (M,)` the subtiles' linear indices in the grid of

@@ -151,13 +151,13 @@ def keys_on_host(cells) -> bool:
     return _rows_native.available() and cells.flags.c_contiguous
 
 
-def select_lists(ctx: BuildContext, kb: KeyBatches, cells, counts) -> None:
+def select_lists(ctx: BuildContext, kb: KeyBatches, cells, counts, on_host: bool) -> None:
     """Writes the lists of the survivors' subtiles' cells to `cells` and adds their
-    candidates to `counts`. With the compiled row passes (:mod:`._rows_native`) the host
-    workers compute the keys too (:func:`_select_host`); else the main thread dispatches
-    the key kernels and the host workers sort their rows (at most `_LOOKAHEAD` batches
-    ahead of the sorts)."""
-    if keys_on_host(cells):
+    candidates to `counts`. `on_host` (:func:`keys_on_host`, decided once per build: the
+    batches hold plane masks only without it): the host workers compute the keys too
+    (:func:`_select_host`); else the main thread dispatches the key kernels and the host
+    workers sort their rows (at most `_LOOKAHEAD` batches ahead of the sorts)."""
+    if on_host:
         _select_host(ctx, kb, cells, counts)
         return
     t, nodes, n_surv = ctx.num_lights, kb.nodes, kb.n_surv
@@ -256,7 +256,7 @@ def _select_rows_impl(p, lights, masks, nodes, lo, h, out, res, sub):
     :func:`sort_hi`. `masks`: a tuple of `(B, W)` uint32 words, bit `q % 32` of word
     `q // 32` set where :func:`plane_hit` fails for the subtile's cell `q` and the exact
     test needs it (:func:`plane_masks`), so the kernel computes the cheap part alone.
-    The candidates are counted on the host (:func:`take_sorted`): a reduction in this
+    The candidates are counted on the host (:func:`finish_rows`): a reduction in this
     kernel would make XLA CPU evaluate the keys again inside the count's loop, an
     `optimization_barrier` against that splits the kernel into materialised loops, and
     a kernel of its own costs more than the host's pass over the words.
