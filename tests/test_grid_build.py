@@ -188,6 +188,20 @@ def test_builders_identical_subtiles(cornell, res, cap, rng_, tile, dup):
                     real == a)[0][0]
 
 
+@pytest.mark.parametrize("res,cap,rng_,tile", [((9, 7, 8), 6, 3.0, 4), ((11, 9, 10), 7, 2.0, 8)])
+def test_builders_identical_without_native(cornell, res, cap, rng_, tile, monkeypatch):
+    """Without the compiled row passes (`VLMFIT_NATIVE=0`: the key kernel on the device
+    and numpy's row passes) the fast builder keeps the seed's lists and counts too."""
+    monkeypatch.setenv("VLMFIT_NATIVE", "0")
+    assert not _rows_native.available()
+    scene, vlm = cornell
+    gs = vlmfit.build_grid(vlm, res, cap, rng_, method="seed", bounds=scene.bounds)
+    gf = vlmfit.build_grid(vlm, res, cap, rng_, method="fast", bounds=scene.bounds, tile=tile)
+    np.testing.assert_array_equal(np.asarray(gs.cells), np.asarray(gf.cells))
+    np.testing.assert_array_equal(np.asarray(gs.counts), np.asarray(gf.counts))
+    assert gs.num_overflow > 0
+
+
 def test_wide_subtiles_get_calls_of_their_own(cornell, monkeypatch):
     """Where a key kernel call of whole batches of subtiles would pass the entry budget
     (the widest subtiles, e.g. one with many times the survivors of the others), the
@@ -224,9 +238,11 @@ def test_key_kernel_buffers_are_reused_within_a_run(cornell, monkeypatch):
     """With many key kernel calls per run (few subtiles per call, a short lookahead),
     the calls write into the buffers they are given (donated), mostly ones that earlier
     calls of their run handed back, not a fresh one each; the lists and counts stay the
-    seed's."""
+    seed's. (The key kernel runs where the compiled row passes do not:
+    `VLMFIT_NATIVE=0`.)"""
     from vlmfit._grid_build import _select
 
+    monkeypatch.setenv("VLMFIT_NATIVE", "0")
     scene, vlm = cornell
     res, cap = (11, 9, 10), 6
     monkeypatch.setattr(_select, "_ROWS_PER_CALL", 16)  # 2 subtiles of 8 cells per call
@@ -424,6 +440,92 @@ def test_sorted_counts_bisection_matches_a_pass():
         np.testing.assert_array_equal(cnt, (key >= 0).sum(1))
 
 
+def _seed_key_words(lights, lid, nodes, lo, h, res, sub):
+    """The seed builder's exact keys (:func:`._exact.cell_keys`, plane test included) of
+    the cells of subtiles `nodes` against lights `lid (m, W)`, as sort words `(m, sub^3,
+    W)` (:func:`._host_sort.sort_hi`): the reference of the host's key pass. Also where
+    the exact test needs :func:`._exact.plane_hit`, and its value."""
+    sy, sz = (-(-res[a] // sub) for a in (1, 2))
+    loc = np.arange(sub ** 3)
+    off = (loc // (sub * sub), (loc // sub) % sub, loc % sub)
+    base = (nodes // (sy * sz), (nodes // sz) % sy, nodes % sz)
+    ijk = tuple((base[a][:, None] * sub + off[a][None]).astype(np.int32) for a in range(3))
+    inside = (ijk[0] < res[0]) & (ijk[1] < res[1]) & (ijk[2] < res[2])
+
+    @jax.jit
+    def words(lights, lid, ijk, inside, lo, h):
+        blo, bhi = _exact.cell_boxes(tuple(x[..., None] for x in ijk), _exact.split3(lo),
+                                     _exact.split3(h))
+        args = _lights.gather(lights, lid, lambda x: x[:, None, :])
+        key = _exact.cell_keys(*args, blo, bhi)
+        c, n, big_r = args[:3]
+        ball, front, _, _, zmax = _exact.cell_terms(c, n, big_r, blo, bhi)
+        need = (ball & ~front & (zmax >= 0) & ~_exact.box_in_ball(c, big_r, blo, bhi)
+                & inside[..., None])
+        return (_host_sort.sort_hi(jnp.where(inside[..., None], key, -1.0)), need,
+                _exact.plane_hit(c, n, big_r, blo, bhi))
+
+    out = words(lights, lid, ijk, inside, jnp.asarray(lo), jnp.asarray(h))
+    return tuple(np.asarray(x) for x in out)
+
+
+@pytest.mark.parametrize("sub", [2, 3, 4])
+def test_host_key_words_are_the_seed_builders(sub):
+    """The compiled key pass (:func:`._rows_native.key_words`) gives the seed builder's
+    sort words bit for bit (joined with the lights: `hi << 32 | light`) and its
+    candidates per row, its plane test included: on lights whose
+    centres, radii and normals sit on the cells' grid (zero components, boxes touching
+    the ball or the plane exactly, equal keys), null-padded columns, subtiles reaching
+    past the grid, subnormal normal components, areas and weights (flushed to zero, as
+    XLA CPU does), and a narrower call after a wider one on the same thread, its lights a
+    slice of wider rows (as the builder passes them)."""
+    if not _rows_native.available():
+        pytest.skip("no C++ compiler: the compiled row passes are not built")
+    rng = np.random.default_rng(sub)
+    res, t = (2 * sub + 1, 2 * sub, 2 * sub - 1), 300
+    lo = np.float32([-0.3, 0.1, 0.25])
+    h = np.float32([0.125, 0.1, 0.2])
+    q = rng.integers(-2, 4 * np.array(res) + 2, (t, 3))  # quarter-cell grid points
+    c = (lo + q * h / 4).astype(np.float32)
+    n = rng.integers(-1, 2, (t, 3)).astype(np.float32)
+    n[(n == 0).all(1), 2] = 1.0
+    n = np.where(rng.random((t, 1)) < 0.5, n / np.linalg.norm(n, axis=1, keepdims=True),
+                 rng.normal(size=(t, 3)))
+    n = (n / np.linalg.norm(n, axis=1, keepdims=True)).astype(np.float32)
+    params = dict(c=c, n=n, R=(rng.integers(0, 6 * sub, t) * h[0] / 2).astype(np.float32),
+                  r=(rng.integers(0, 4, t) * h[0] / 4).astype(np.float32),
+                  A=rng.choice(np.float32([0.0, 1e-3, 0.02]), t),
+                  w=rng.choice(np.float32([0.0, 0.5, 1.0]), t))
+    params["R"][::17] = -1.0  # never candidates
+    tiny = np.float32(1e-39)  # subnormal
+    params["n"][5::23, 0] = np.where(params["n"][5::23, 0] < 0, -tiny, tiny)
+    params["w"][7::19] *= np.float32(1e-37)  # keys near or below the smallest normal
+    params["A"][9::29] = tiny
+    lights = _lights.device_params(params)
+    table = _rows_native.KeyTable(lights)
+    sgrid = tuple(-(-r // sub) for r in res)
+    nodes = np.arange(int(np.prod(sgrid)), dtype=np.int32)  # the last ones reach past
+    m, q3 = nodes.size, sub ** 3
+    wide = np.sort(rng.choice(t, (m, 45)), axis=1).astype(np.int32)
+    wide[:, -5:] = t  # null padding
+    for width in (45, 37):
+        lid = wide[:, :width]  # row stride 45 either way
+        hi, need, plane = _seed_key_words(lights, np.ascontiguousarray(lid), nodes, lo, h,
+                                          res, sub)
+        want = (hi.astype(np.uint64) << np.uint64(32)) | lid[:, None, :].astype(np.uint64)
+        words = np.empty((m * q3, width), np.uint64)
+        counts = np.empty(m * q3, np.int32)
+        _rows_native.key_words(table, lid, nodes, lo, h, res, sub, words, counts)
+        np.testing.assert_array_equal(words, want.reshape(m * q3, width))
+        np.testing.assert_array_equal(counts, (hi != _host_sort.INVALID).sum(-1).reshape(-1))
+    # the configurations are there: candidates and not, equal keys, zero keys, and
+    # entries that the plane test decides both ways
+    keys = hi[hi != _host_sort.INVALID]
+    assert 0.1 < keys.size / hi.size < 0.9 and np.unique(keys).size < keys.size / 2
+    assert (keys == np.uint32(0x7FFFFFFF)).any()
+    assert need.sum() > 20 and 0 < plane[need].mean() < 1
+
+
 @pytest.mark.parametrize("native", [True, False])
 @pytest.mark.parametrize("partial_from", [None, 16])
 def test_finish_rows_writes_lists_and_counts_in_place(partial_from, native, monkeypatch):
@@ -431,14 +533,13 @@ def test_finish_rows_writes_lists_and_counts_in_place(partial_from, native, monk
     fresh (all-empty) lists and adds its count: rows with fewer candidates than the
     capacity keep empty slots, widths below the capacity too, cells past the grid's far
     faces are skipped, and a scratch buffer reused across batches of other shapes
-    changes nothing; also with partitioned rows (`PARTIAL_FROM` lowered), with the
-    compiled row passes (:mod:`._rows_native`) and with numpy's (`VLMFIT_NATIVE=0`)."""
+    changes nothing; also with partitioned rows (`PARTIAL_FROM` lowered). numpy's row
+    passes (:func:`._host_sort.finish_rows`, the path of the device key kernel) and the
+    compiled ones (the sort and writes of :func:`._host_sort.finish_keys`) alike."""
     import types
 
     if native and not _rows_native.available():
         pytest.skip("no C++ compiler: the compiled row passes are not built")
-    monkeypatch.setenv("VLMFIT_NATIVE", "1" if native else "0")
-    assert _rows_native.available() is native
     if partial_from is not None:
         monkeypatch.setattr(_host_sort, "PARTIAL_FROM", partial_from)
 
@@ -468,7 +569,14 @@ def test_finish_rows_writes_lists_and_counts_in_place(partial_from, native, monk
         want_counts[cell[ok]] += cnt[ok]
         # the lights as the builder passes them: the used columns of wider rows
         lid_wide = np.pad(lid, ((0, 0), (0, 5)), constant_values=-7)
-        _host_sort.finish_rows(ctx, cells, counts, hi, lid_wide[:, :width], nodes)
+        if native:  # the words as the key pass leaves them, then its sort and writes
+            words = ((hi[:, :, :width].astype(np.uint64) << np.uint64(32))
+                     | lid[:, None, :].astype(np.uint64))
+            _host_sort._sort_write(ctx, cells, counts, words.reshape(-1, width).copy(),
+                                   cnt.reshape(-1).astype(np.int32), cell.reshape(-1),
+                                   min(cap, width))
+        else:
+            _host_sort.finish_rows(ctx, cells, counts, hi, lid_wide[:, :width], nodes)
         np.testing.assert_array_equal(cells, want_cells)
         np.testing.assert_array_equal(counts, want_counts)
 

@@ -1,12 +1,20 @@
 """Stage 4 of the fast builder: the lists of the survivors' subtiles.
 
 For each subtile the exact keys (:func:`cell_keys`, as in the seed builder) of its cells
-against its survivors are computed on the device and returned as uint32 sort words
-(:func:`sort_hi`); the host sorts each cell's row and keeps its first `capacity` entries
-(:func:`finish_rows`). The failures of case 5 of the exact test (:func:`plane_hit`) are
-found beforehand on the cells that need them and passed to the key kernel as bit masks
-per (light, subtile) (:func:`plane_masks`), so the key kernel computes the cheap part
-of the test alone.
+against its survivors become sort words (:func:`sort_hi`); the host sorts each cell's
+row and keeps its first `capacity` entries. Two ways, with the same lists:
+
+- **On the host** (:func:`_select_host`, where the compiled row passes are built:
+  :func:`keys_on_host`): the host workers compute each batch's sort words in compiled
+  code, the plane test (case 5 of the exact test, :func:`plane_hit`) inline where it is
+  needed, and sort and write its rows (:func:`finish_keys`). No kernel output to map and
+  read back (206 M words of 4 bytes at Sponza 100^3 x 100k, capacity 64), no padding
+  columns, no separate plane test pass.
+- **On the device** (no compiler, or `VLMFIT_NATIVE=0`): the key kernel
+  (:func:`_select_rows_impl`) returns the words and the host sorts them
+  (:func:`finish_rows`). The failures of the plane test are found beforehand on the
+  cells that need them and passed to the key kernel as bit masks per (light, subtile)
+  (:func:`plane_masks`), so the key kernel computes the cheap part of the test alone.
 """
 
 from __future__ import annotations
@@ -18,10 +26,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import _rows_native
 from ._context import BuildContext, node_grid, pow2, pow2_array
 from ._counts import flat_chunks, item_cells, pair_state_jit, plane_items, plane_tests
 from ._exact import cell_boxes, cell_keys, split3
-from ._host_sort import finish_rows, sort_hi
+from ._host_sort import finish_keys, finish_rows, sort_hi
 from ._lights import gather
 from ._subtiles import Survivors, pad_segments, regroup
 
@@ -34,6 +43,11 @@ _SUBTILES_PER_CALL = 128
 # entries (cells x padded survivors) per key kernel call at most, where a whole call of
 # subtiles would pass it (only the widest subtiles: the normal calls stay below it)
 _ENTRIES_PER_CALL = _ROWS_PER_CALL * 2048
+# sort words per batch of the host's key pass (:func:`_select_host`) at most, unless one
+# subtile has more (8 MB). Sponza 100^3 x 100k, capacity 64, one process, medians of 5:
+# 1.80 / 1.59 / 1.43 / 1.43 / 1.42 / 1.59 s from 2^17 to 2^22 words (smaller batches cost
+# more in calls and Python than they gain in cache, larger ones lose the cache)
+_HOST_WORDS = 1 << 20
 
 
 def plane_masks(ctx: BuildContext, surv: Survivors) -> list:
@@ -130,10 +144,22 @@ def key_batches(ctx: BuildContext, surv: Survivors, masks) -> KeyBatches:
                       runs=runs)
 
 
-def select_lists(ctx: BuildContext, kb: KeyBatches, cells, counts) -> None:
+def keys_on_host(cells) -> bool:
+    """Whether the selection computes its keys on the host (:func:`_select_host`: the
+    compiled row passes are there and `cells` is C-contiguous), which needs no plane
+    masks (:func:`plane_masks`): the host's key pass runs the plane test itself."""
+    return _rows_native.available() and cells.flags.c_contiguous
+
+
+def select_lists(ctx: BuildContext, kb: KeyBatches, cells, counts, on_host: bool) -> None:
     """Writes the lists of the survivors' subtiles' cells to `cells` and adds their
-    candidates to `counts`: the main thread dispatches the key kernels, the host workers
-    sort their rows (at most `_LOOKAHEAD` batches ahead of the sorts)."""
+    candidates to `counts`. `on_host` (:func:`keys_on_host`, decided once per build: the
+    batches hold plane masks only without it): the host workers compute the keys too
+    (:func:`_select_host`); else the main thread dispatches the key kernels and the host
+    workers sort their rows (at most `_LOOKAHEAD` batches ahead of the sorts)."""
+    if on_host:
+        _select_host(ctx, kb, cells, counts)
+        return
     t, nodes, n_surv = ctx.num_lights, kb.nodes, kb.n_surv
     pending = collections.deque()
     ctx.clock.add_steps(sum(-(-(s1 - s0) // step) for s0, s1, step, _ in kb.runs))
@@ -173,6 +199,30 @@ def select_lists(ctx: BuildContext, kb: KeyBatches, cells, counts) -> None:
         _retire(pending.popleft(), ctx)
 
 
+def _select_host(ctx: BuildContext, kb: KeyBatches, cells, counts) -> None:
+    """:func:`select_lists` on the host workers alone: per batch of subtiles, the key
+    words (:func:`._rows_native.key_words`, the key kernel's bit for bit, only the
+    columns in use), the row sort and the lists (:func:`finish_keys`)."""
+    table = _rows_native.KeyTable(ctx.lights)
+    t, nodes, n_surv = ctx.num_lights, kb.nodes, kb.n_surv
+    q3 = ctx.sub ** 3
+    jobs = []
+    for s0, s1, step, width in kb.runs:
+        seg = slice(kb.pos[s0], kb.pos[s0] + n_surv[s0:s1].sum())
+        lid = pad_segments(kb.light[seg], n_surv[s0:s1], width, t, s1 - s0)
+        # subtiles per batch: its words within about _HOST_WORDS (in the host's cache)
+        sub_step = max(1, min(step, _HOST_WORDS // (q3 * width)))
+        for i in range(0, s1 - s0, sub_step):
+            b = slice(i, min(i + sub_step, s1 - s0))
+            used = int(n_surv[s0 + b.start:s0 + b.stop].max())
+            jobs.append(ctx.host.submit(finish_keys, ctx, table, cells, counts, lid[b],
+                                        nodes[s0 + b.start:s0 + b.stop], used))
+    ctx.clock.add_steps(len(jobs))
+    for job in jobs:
+        job.result()
+        ctx.clock.step()
+
+
 def _retire(job, ctx):
     """Waits for a batch's host side and hands its output buffer back to its run."""
     future, hi, free = job
@@ -206,7 +256,7 @@ def _select_rows_impl(p, lights, masks, nodes, lo, h, out, res, sub):
     :func:`sort_hi`. `masks`: a tuple of `(B, W)` uint32 words, bit `q % 32` of word
     `q // 32` set where :func:`plane_hit` fails for the subtile's cell `q` and the exact
     test needs it (:func:`plane_masks`), so the kernel computes the cheap part alone.
-    The candidates are counted on the host (:func:`take_sorted`): a reduction in this
+    The candidates are counted on the host (:func:`finish_rows`): a reduction in this
     kernel would make XLA CPU evaluate the keys again inside the count's loop, an
     `optimization_barrier` against that splits the kernel into materialised loops, and
     a kernel of its own costs more than the host's pass over the words.
