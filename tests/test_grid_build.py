@@ -572,9 +572,10 @@ def test_finish_rows_writes_lists_and_counts_in_place(partial_from, native, monk
         if native:  # the words as the key pass leaves them, then its sort and writes
             words = ((hi[:, :, :width].astype(np.uint64) << np.uint64(32))
                      | lid[:, None, :].astype(np.uint64))
-            _host_sort._sort_write(ctx, cells, counts, words.reshape(-1, width).copy(),
-                                   cnt.reshape(-1).astype(np.int32), cell.reshape(-1),
-                                   min(cap, width))
+            words = words.reshape(-1, width).copy()
+            _host_sort.sort_words(words, min(cap, width))
+            _rows_native.write_lists(words, min(cap, width), cell.reshape(-1).astype(np.int64),
+                                     cnt.reshape(-1).astype(np.int32), cells, counts)
         else:
             _host_sort.finish_rows(ctx, cells, counts, hi, lid_wide[:, :width], nodes)
         np.testing.assert_array_equal(cells, want_cells)

@@ -62,24 +62,34 @@ def sort_rows(hi, light, scratch=None, k=None):
     :data:`PARTIAL_FROM`, it is partitioned at its `k`-th word and only the first `k`
     are sorted (the words past them are the row's others, in no order)."""
     shape = np.shape(hi)
-    partial = k is not None and 0 < k < shape[-1] and shape[-1] > PARTIAL_FROM
-    if partial:
-        # candidates per row: a pass over the words (a partitioned row is not sorted
-        # past its first k words)
-        counts = (hi != INVALID).sum(-1, dtype=np.int32)
     v = np.empty(shape, np.uint64) if scratch is None else scratch.get(shape)
     # the words written as their two uint32 halves (little endian: light, then key
     # word): two strided stores instead of a cast, a shift and an or
     half = v.view(np.uint32).reshape(shape + (2,))
     half[..., 1] = hi
     half[..., 0] = np.asarray(light).view(np.uint32)  # a bit copy, no cast
+    if sort_words(v, k):
+        # candidates per row: a pass over the words (a partitioned row is not sorted
+        # past its first k words)
+        counts = (hi != INVALID).sum(-1, dtype=np.int32)
+    else:
+        counts = _sorted_counts(v)
+    return half, counts
+
+
+def sort_words(v, k=None) -> bool:
+    """Sorts the rows of uint64 words `v (..., W)` in place, or where only their first
+    `k` words are needed and `W > PARTIAL_FROM`, partitions them at the `k`-th word and
+    sorts the first `k` (the words past them are the row's others, in no order). Returns
+    whether it partitioned."""
+    width = v.shape[-1]
+    partial = k is not None and 0 < k < width and width > PARTIAL_FROM
     if partial:
         v.partition(k - 1, axis=-1)
         v[..., :k].sort(axis=-1)
     else:
         v.sort(axis=-1)
-        counts = _sorted_counts(v)
-    return half, counts
+    return partial
 
 
 def _sorted_counts(v):
@@ -123,8 +133,7 @@ def finish_rows(ctx: BuildContext, cells, counts, hi, lid, nodes):
     m, width = lid.shape
     cell = node_cells(nodes, ctx.res, ctx.sub).reshape(-1)
     kk = min(ctx.capacity, width)
-    hi = np.asarray(hi)[:m, :, :width]
-    half, cnt = sort_rows(hi, lid[:, None, :], ctx.scratch, kk)
+    half, cnt = sort_rows(np.asarray(hi)[:m, :, :width], lid[:, None, :], ctx.scratch, kk)
     # the first kk light indices of each sorted row (a strided view of the scratch)
     top = half[..., :kk, 0].view(np.int32).reshape(-1, kk)
     cnt = cnt.reshape(-1)
@@ -156,16 +165,6 @@ def finish_keys(ctx: BuildContext, table, cells, counts, lid, nodes, width):
     v = ctx.scratch.get((m * q, width))
     cnt = np.empty(m * q, np.int32)
     _rows_native.key_words(table, lid, nodes, ctx.lo, ctx.h, ctx.res, ctx.sub, v, cnt)
-    _sort_write(ctx, cells, counts, v, cnt, cell, kk)
-
-
-def _sort_write(ctx: BuildContext, cells, counts, v, cnt, cell, kk):
-    """numpy's sort (or partition) of the rows of words `v (R, W)` as in
-    :func:`sort_rows`, then the lists and counts written (:func:`._rows_native.write_lists`)."""
-    width = v.shape[1]
-    if kk < width and width > PARTIAL_FROM:
-        v.partition(kk - 1, axis=-1)
-        v[:, :kk].sort(axis=-1)
-    else:
-        v.sort(axis=-1)
+    sort_words(v, kk)
     _rows_native.write_lists(v, kk, np.ascontiguousarray(cell, np.int64), cnt, cells, counts)
+

@@ -45,7 +45,8 @@ _SUBTILES_PER_CALL = 128
 _ENTRIES_PER_CALL = _ROWS_PER_CALL * 2048
 # sort words per batch of the host's key pass (:func:`_select_host`) at most, unless one
 # subtile has more (8 MB). Sponza 100^3 x 100k, capacity 64, one process, medians of 5:
-# 1.80 / 1.59 / 1.43 / 1.43 / 1.42 / 1.59 s from 2^17 to 2^22 words (smaller batches cost
+# 1.80 / 1.59 / 1.43 / 1.43 / 1.42 / 1.59 s from 2^17 to 2^22 words; Sibenik 0.93 / 0.86 /
+# 1.03 s and Conference 0.75 / 0.71 / 0.82 s at 2^18 / 2^20 / 2^22 (smaller batches cost
 # more in calls and Python than they gain in cache, larger ones lose the cache)
 _HOST_WORDS = 1 << 20
 
@@ -200,8 +201,8 @@ def select_lists(ctx: BuildContext, kb: KeyBatches, cells, counts, on_host: bool
 
 
 def _select_host(ctx: BuildContext, kb: KeyBatches, cells, counts) -> None:
-    """:func:`select_lists` on the host workers alone: per batch of subtiles, the key
-    words (:func:`._rows_native.key_words`, the key kernel's bit for bit, only the
+    """:func:`select_lists` on the host workers alone: per batch of subtiles, the sort
+    words (:func:`._rows_native.key_words`, the seed builder's bit for bit, only the
     columns in use), the row sort and the lists (:func:`finish_keys`)."""
     table = _rows_native.KeyTable(ctx.lights)
     t, nodes, n_surv = ctx.num_lights, kb.nodes, kb.n_surv
@@ -210,7 +211,7 @@ def _select_host(ctx: BuildContext, kb: KeyBatches, cells, counts) -> None:
     for s0, s1, step, width in kb.runs:
         seg = slice(kb.pos[s0], kb.pos[s0] + n_surv[s0:s1].sum())
         lid = pad_segments(kb.light[seg], n_surv[s0:s1], width, t, s1 - s0)
-        # subtiles per batch: its words within about _HOST_WORDS (in the host's cache)
+        # subtiles per batch: its words within about _HOST_WORDS
         sub_step = max(1, min(step, _HOST_WORDS // (q3 * width)))
         for i in range(0, s1 - s0, sub_step):
             b = slice(i, min(i + sub_step, s1 - s0))
