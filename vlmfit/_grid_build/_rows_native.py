@@ -61,7 +61,8 @@ def _load():
     except (OSError, subprocess.SubprocessError, AttributeError) as err:
         logging.getLogger("vlmfit").warning(
             "grid: the compiled row passes could not be built or loaded (%s); the grid "
-            "builder uses numpy's (slower)", _ffn.failure_reason(err))
+            "builder uses the device key kernel and numpy's row passes (slower)",
+            _ffn.failure_reason(err))
         return None
     return lib
 
