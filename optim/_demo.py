@@ -73,7 +73,7 @@ def run_demo(out: str = "out/demo", size: int = 64, budget: int = 64, steps: int
                        vlm_path=os.path.join(out, "vlm.ply"))
     res, start = gen.fit, gen.start
     t_fit = gen.times["fit_s"]
-    vlmfit.save_vlm(start, os.path.join(out, "start.ply"))
+    vlmfit.save_vlm(start.with_model(model), os.path.join(out, "start.ply"))
 
     scene_vlm = vlmfit.vlm_from_scene(scene, 0)
     rows_scene, _ = evaluate_vlm(scene, scene_vlm, held, hrefs, herrs, model="seed")

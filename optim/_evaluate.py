@@ -27,13 +27,14 @@ def psnr(image, reference) -> float:
     return float("inf") if mse == 0 else 10.0 * np.log10(max(peak, 1e-30) ** 2 / mse)
 
 
-def evaluate_vlm(scene, vlm, views, references, stderrs=None, model=DEFAULT_MODEL):
+def evaluate_vlm(scene, vlm, views, references, stderrs=None, model=None):
     """Render `vlm` for each view (vlmfit.render_view with the shading `model`, indirect
-    only, pixel centres) and
+    only, pixel centres; `None`: the model `vlm` records, else :data:`DEFAULT_MODEL`) and
     compare with `references` (list of `(H, W, 3)`). Returns `(rows, images)`: one dict
     per view with `rel_l2`, `psnr` and `noise_floor` (the relative L2 a perfect model
     would have from the reference's own Monte Carlo error, if `stderrs` are given), and
     the rendered images."""
+    model = vlmfit.model_of(vlm, model, DEFAULT_MODEL)
     rows, images = [], []
     for k, (view, ref) in enumerate(zip(views, references)):
         img = vlmfit.render_view(scene, vlm, view.camera, view.lights,

@@ -299,12 +299,12 @@ def fit(problem, solver: str = "bfgs", max_steps: int = 100, tol: float = 1e-5, 
             message = "; ".join(notes)
     except KeyboardInterrupt:
         save(step)
-        vlm = problem.param.numpy_vlm(best_y)
+        vlm = problem.param.numpy_vlm(best_y).with_model(problem.model)
         if vlm_path:
             vlmfit.save_vlm(vlm.validate("fitted VLM"), vlm_path)
         raise
     save(step)
-    vlm = problem.param.numpy_vlm(best_y).validate("fitted VLM")
+    vlm = problem.param.numpy_vlm(best_y).with_model(problem.model).validate("fitted VLM")
     if vlm_path:
         vlmfit.save_vlm(vlm, vlm_path)
     return FitResult(params=best_y, vlm=vlm, losses=losses, times=times, status=status,

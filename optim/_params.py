@@ -150,11 +150,11 @@ class Parameterisation:
     def vlm(self, params: dict) -> VLM:
         """The :class:`vlmfit.VLM` for `params` (differentiable in them)."""
         return VLM(self.vertices(params), self.start.faces, self.face_colors(params),
-                   self.start.ids, names=self.start.names)
+                   self.start.ids, names=self.start.names, model=self.start.model)
 
     def numpy_vlm(self, params: dict) -> VLM:
         """As :meth:`vlm`, evaluated to concrete arrays (outside jit)."""
         v = np.asarray(self.vertices(params))
         c = np.maximum(np.asarray(self.face_colors(params)), 0.0)
         return VLM(v, np.asarray(self.start.faces), c, np.asarray(self.start.ids),
-                   names=self.start.names)
+                   names=self.start.names, model=self.start.model)

@@ -118,7 +118,8 @@ class FitProblem:
     - `shadows`: shadow rays in phase 1.
     - `model`: the :class:`vlmfit.ShadingModel` (or its name): phase-1 quadrature,
       indirect shadows and the exclusion (by id, or by visibility: no receiver skips a
-      face by its id); `None` = the seed's model. Its shadow rays (phase 1 per face
+      face by its id); `None` = the model the start VLM records (`VLM.model`), else the
+      seed's. Its shadow rays (phase 1 per face
       sample, receivers to face samples) are fixed inputs, recomputed by :meth:`refresh`,
       and so are a `phase1_spacing` model's per-face phase-1 orders (those of the
       geometry at the last refresh, :class:`optim._model.RaggedPhase1`).
@@ -149,7 +150,7 @@ class FitProblem:
         self.param = param
         self.priors = priors
         self.shadows = shadows
-        self.model = vlmfit.shading_model(model)
+        self.model = vlmfit.model_of(param.start, model)
         self.refresh_tolerance = float(refresh_tolerance)
         self.grid_builder = grid_builder
         self.grid_every = int(grid_every)

@@ -107,7 +107,7 @@ def run_fit(scene, start, views, targets, weights, out: str, settings: FitSettin
     writer = vlmfit.is_writer()  # one process writes the outputs
     bar, callback = progress_bar(s.steps, label)
     if writer:
-        vlmfit.save_vlm(start, os.path.join(out, "start.ply"))
+        vlmfit.save_vlm(start.with_model(prob.model), os.path.join(out, "start.ply"))
     t0 = time.perf_counter()
     try:
         res = fit(prob, solver=s.solver, max_steps=s.steps, tol=s.tol, callback=callback,
@@ -277,17 +277,19 @@ def run_generate(scene, views, budget: int, out: str, settings: FitSettings, hel
     return summary, res  # run_fit's fit wrote the VLM to out/vlm.ply
 
 
-def run_evaluate(scene, vlm, views, spp: int = 1024, seed: int = 1000, model=DEFAULT_MODEL,
+def run_evaluate(scene, vlm, views, spp: int = 1024, seed: int = 1000, model=None,
                  json_path: str | None = None, source: str | None = None):
     """`vlmfit evaluate`: references of `views` at `spp` (view `k` with seed `seed + k`)
-    and `vlm`'s rows against them (:func:`optim.evaluate_vlm`, noise floors included);
-    also written to `json_path` when given (with `source`, the VLM's file). Returns the
+    and `vlm`'s rows against them (:func:`optim.evaluate_vlm`, noise floors included;
+    `model`: `None` = the one `vlm` records, else :data:`DEFAULT_MODEL`); also written to
+    `json_path` when given (with `source`, the VLM's file, and the model). Returns the
     rows."""
+    model = vlmfit.model_of(vlm, model, DEFAULT_MODEL)
     if spp is None or spp < 1:
         raise VlmfitError(f"--spp must be at least 1, got {spp}")
     refs, errs = render_references(scene, views, spp=spp, seed=seed)
     rows, _ = evaluate_vlm(scene, vlm, views, refs, errs, model=model)
     if json_path:
         write_summary(json_path, {"vlm": source, "faces": vlm.num_faces, "spp": spp,
-                                  "views": rows})
+                                  "model": model.to_dict(), "views": rows})
     return rows

@@ -106,6 +106,7 @@ from ._shading_model import REAL_SCENE_MODEL as REAL_SCENE_MODEL
 from ._shading_model import SEED_MODEL as SEED_MODEL
 from ._shading_model import SHADOWED_MODEL as SHADOWED_MODEL
 from ._shading_model import ShadingModel as ShadingModel
+from ._shading_model import model_of as model_of
 from ._shading_model import no_shared_id as no_shared_id
 from ._shading_model import shading_model as shading_model
 from ._targets import load_target as load_target

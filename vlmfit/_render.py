@@ -16,7 +16,7 @@ from ._distributed import gather_rows, global_rows, padded_rows, process_rows
 from ._gbuffer import GBuffer, render_gbuffer
 from ._process_share import shared_gbuffer, shared_light_visibility
 from ._shading import shade_direct, shade_indirect, vlm_radiance
-from ._shading_model import no_shared_id, shading_model
+from ._shading_model import model_of, no_shared_id
 from ._sharded_shading import shade_rows
 from ._visibility import (
     light_visibility,
@@ -68,8 +68,9 @@ def render_view(scene, vlm, camera, lights=None, grid=None, shadows: bool = True
     - `supersample`: `k` for `k x k` jittered samples per pixel (1 = pixel centres).
     - `gbuffer`: reuse a G-buffer made by :func:`render_gbuffer`.
     - `indirect_only`: skip the direct light (`direct` is then zeros).
-    - `model`: the :class:`ShadingModel` (or its name, "seed" / "shadowed" / "real"); `None`
-      = the seed's (centroid phase 1, no indirect shadows). Its `exclusion =
+    - `model`: the :class:`ShadingModel` (or its name, "seed" / "shadowed" / "real" /
+      "large"); `None` = the model `vlm` records (`VLM.model`, from its file), else the
+      seed's (centroid phase 1, no indirect shadows). Its `exclusion =
       "visibility"` turns the receivers' id test off; `phase1_spacing` sets phase-1
       samples by face size. With a grid, indirect shadows are cast for each
       receiver's candidates only.
@@ -81,7 +82,7 @@ def render_view(scene, vlm, camera, lights=None, grid=None, shadows: bool = True
       of the phase-1 rays (:mod:`vlmfit._process_share`); every process gets the whole
       image. The direct light is computed whole by each process.
     """
-    model = shading_model(model)
+    model = model_of(vlm, model)
     lights = tuple(scene.lights if lights is None else lights)
     if gbuffer is not None:
         gb = gbuffer

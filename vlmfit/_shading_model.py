@@ -181,6 +181,7 @@ class ShadingModel:
                    if self.occlusion_coarse is not None else ""))
 
     def to_dict(self) -> dict:
+        """`{"name": ..., <every field>: value}`: JSON-ready (what VLM files record)."""
         return {"name": self.name, "quadrature": self.quadrature,
                 "indirect_shadows": self.indirect_shadows,
                 "phase1_spacing": self.phase1_spacing, "exclusion": self.exclusion,
@@ -189,6 +190,27 @@ class ShadingModel:
                 "occlusion_slack": self.occlusion_slack,
                 "occlusion_keep": self.occlusion_keep,
                 "occlusion_coarse": self.occlusion_coarse}
+
+
+    @classmethod
+    def from_dict(cls, fields: dict, source: str = "shading model") -> ShadingModel:
+        """The model of a :meth:`to_dict` dict (its `"name"` is informative: the fields
+        decide). Unknown or missing fields, or bad values: :class:`VlmfitError` naming
+        `source`."""
+        if not isinstance(fields, dict):
+            raise VlmfitError(f"{source}: the shading model must be a JSON object")
+        known = {f.name for f in dataclasses.fields(cls)}
+        given = set(fields) - {"name"}
+        if given != known:
+            extra, missing = sorted(given - known), sorted(known - given)
+            raise VlmfitError(f"{source}: shading model fields "
+                              + (f"unknown {extra}" if extra else "")
+                              + ("; " if extra and missing else "")
+                              + (f"missing {missing}" if missing else ""))
+        try:
+            return cls(**{k: fields[k] for k in known})
+        except VlmfitError as exc:
+            raise VlmfitError(f"{source}: {exc}") from None
 
 
 SEED_MODEL = ShadingModel()
@@ -212,6 +234,16 @@ def no_shared_id(vlm_ids) -> int:
     """A receiver id that no VLM face has (below the merged faces' -1): what exclusion by
     visibility gives every receiver so that the id test removes nothing."""
     return min(int(np.min(np.asarray(vlm_ids), initial=0)), -1) - 1
+
+
+def model_of(vlm, model=None, default=None) -> ShadingModel:
+    """The model to shade `vlm` with: `model` (a :class:`ShadingModel` or a name) when
+    given, else the model `vlm` records (`VLM.model`, read from its file), else
+    `default` (`None`: the seed's)."""
+    if model is not None:
+        return shading_model(model)
+    recorded = getattr(vlm, "model", None)
+    return shading_model(default if recorded is None else recorded)
 
 
 def shading_model(name_or_model) -> ShadingModel:

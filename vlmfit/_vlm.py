@@ -11,6 +11,9 @@ gives it radiance `colors * E / pi`); it may exceed 1. `ids[t]` is the object id
 real geometry face `t` stands for: receivers with the same id ignore it (seed 3.4).
 `names` (static, optional) names the objects: `names[i]` is the scene's name of object
 id `i` (`Scene.names`), so an artist can pick an object by name; `()` when unknown.
+`model` (static, optional) is the :class:`vlmfit.ShadingModel` the VLM was generated,
+fitted or edited under (its files record it); renderers and evaluations that are not
+given a model use it. `None` when unknown.
 """
 
 from __future__ import annotations
@@ -44,6 +47,7 @@ class VLM(eqx.Module):
     - `colors`: `(T, 3)` float HDR linear RGB light colour per face.
     - `ids`: `(T,)` int object id per face.
     - `names`: optional tuple of object names indexed by id (`()`: unknown).
+    - `model`: optional :class:`vlmfit.ShadingModel` the VLM belongs to (`None`: unknown).
     """
 
     vertices: jnp.ndarray
@@ -51,13 +55,19 @@ class VLM(eqx.Module):
     colors: jnp.ndarray
     ids: jnp.ndarray
     names: tuple = eqx.field(static=True, default=())
+    model: object = eqx.field(static=True, default=None)
 
-    def __init__(self, vertices, faces, colors, ids, names=()):
+    def __init__(self, vertices, faces, colors, ids, names=(), model=None):
         self.vertices = jnp.asarray(vertices, jnp.float32)
         self.faces = jnp.asarray(faces, jnp.int32)
         self.colors = jnp.asarray(colors, jnp.float32)
         self.ids = jnp.asarray(ids, jnp.int32)
         self.names = tuple(str(n) for n in (names or ()))
+        if model is not None:
+            from ._shading_model import shading_model
+
+            model = shading_model(model)
+        self.model = model
 
     def __check_init__(self):
         if self.vertices.ndim != 2 or self.vertices.shape[1] != 3:
@@ -74,11 +84,16 @@ class VLM(eqx.Module):
 
     def with_names(self, names) -> VLM:
         """This VLM with object names `names` (indexed by id, e.g. `Scene.names`)."""
-        return VLM(self.vertices, self.faces, self.colors, self.ids, names)
+        return VLM(self.vertices, self.faces, self.colors, self.ids, names, self.model)
 
     def with_colors(self, colors) -> VLM:
-        """This VLM with face colours `colors (T, 3)` (names kept)."""
-        return VLM(self.vertices, self.faces, colors, self.ids, self.names)
+        """This VLM with face colours `colors (T, 3)` (names and model kept)."""
+        return VLM(self.vertices, self.faces, colors, self.ids, self.names, self.model)
+
+    def with_model(self, model) -> VLM:
+        """This VLM recording shading model `model` (a :class:`vlmfit.ShadingModel`, a
+        name, or `None`: unknown)."""
+        return VLM(self.vertices, self.faces, self.colors, self.ids, self.names, model)
 
     @property
     def num_faces(self) -> int:

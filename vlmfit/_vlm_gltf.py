@@ -15,7 +15,9 @@ show in DCC tools and engines:
   VLM's shared `(V, 3)` vertices, `faces` the `(T, 3)` vertex indices flattened, and
   `object_ids` the `(T,)` object ids, as JSON integers (glTF has no int32 accessor). With
   these a save/load round trip is exact. `"object_names"` (present when the VLM names
-  its objects) is the list of object names indexed by id (`VLM.names`). Other keys may be
+  its objects) is the list of object names indexed by id (`VLM.names`); `"shading_model"`
+  (present when the VLM records one, `VLM.model`) the model's name and every field of
+  :class:`vlmfit.ShadingModel` (:meth:`ShadingModel.to_dict`). Other keys may be
   added to this dict; readers ignore the ones they do not know.
 
 Reading also accepts glTF written by other tools: every triangle primitive of the default
@@ -83,6 +85,8 @@ def _gltf_document(vlm: VLM) -> tuple[dict, bytes]:
               "object_ids": ids.tolist()}
     if vlm.names:
         extras["object_names"] = list(vlm.names)
+    if vlm.model is not None:
+        extras["shading_model"] = vlm.model.to_dict()
     doc = {
         "asset": {"version": "2.0", "generator": "vlmfit"},
         "extensionsUsed": ["KHR_materials_unlit"],
@@ -260,7 +264,12 @@ def _vlmfit_extras(doc, buffers, prim, positions, path) -> VLM | None:
     names = ex.get("object_names", [])
     if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
         raise VlmfitError(f"{path}: vlmfit object_names must be a list of strings")
-    return VLM(vertices=verts, faces=faces, colors=colors, ids=ids, names=names)
+    model = None
+    if "shading_model" in ex:
+        from ._shading_model import ShadingModel
+
+        model = ShadingModel.from_dict(ex["shading_model"], path)
+    return VLM(vertices=verts, faces=faces, colors=colors, ids=ids, names=names, model=model)
 
 
 def _parse_gltf(doc: dict, binary: bytes | None, path: str) -> VLM:
@@ -268,7 +277,7 @@ def _parse_gltf(doc: dict, binary: bytes | None, path: str) -> VLM:
             "2"):
         raise VlmfitError(f"{path}: not a glTF 2.0 file (asset.version must be 2.x)")
     buffers = _buffers(doc, binary, path)
-    parts, names = [], []
+    parts, names, models = [], [], []
     for mesh, world in _mesh_instances(doc, path):
         for prim in doc["meshes"][mesh].get("primitives", []):
             if int(prim.get("mode", 4)) != 4:
@@ -280,6 +289,7 @@ def _parse_gltf(doc: dict, binary: bytes | None, path: str) -> VLM:
                 if exact is not None:
                     parts.append((exact.vertices, exact.faces, exact.colors, exact.ids))
                     names.append(exact.names)
+                    models.append(exact.model)
                     continue
             else:
                 pos = (pos.astype(np.float64) @ world[:3, :3].T + world[:3, 3]).astype(
@@ -309,10 +319,12 @@ def _parse_gltf(doc: dict, binary: bytes | None, path: str) -> VLM:
         cols.append(np.asarray(c, np.float32))
         ids.append(np.asarray(i, np.int64))
         base += len(v)
-    # names only when one vlmfit primitive is the whole file (ids of several would clash)
+    # names and the model only when one vlmfit primitive is the whole file (ids of several
+    # would clash; their models may differ)
+    whole = len(parts) == 1 and bool(names)
     vlm = VLM(vertices=np.concatenate(verts), faces=np.concatenate(faces),
               colors=np.concatenate(cols), ids=np.concatenate(ids),
-              names=names[0] if len(parts) == 1 and names else ())
+              names=names[0] if whole else (), model=models[0] if whole else None)
     return vlm.validate(path)
 
 

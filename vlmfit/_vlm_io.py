@@ -12,6 +12,11 @@ Object names (`VLM.names`), when the VLM has them, are header comments, one per 
 id order: `comment vlmfit_object_name <id> <name as a JSON string>` (PLY readers skip
 comments; JSON keeps any name exact). A file without them loads with no names.
 
+The shading model the VLM was generated, fitted or edited under (`VLM.model`), when it
+has one, is one header comment: `comment vlmfit_shading_model <JSON object>`, the
+model's name and every field of :class:`vlmfit.ShadingModel`
+(:meth:`ShadingModel.to_dict`). A file without it loads with `model = None`.
+
 Floats are stored as float32, so a save/load round trip is exact. Files are written
 atomically (a temporary file renamed into place).
 """
@@ -30,6 +35,23 @@ from ._vlm import VLM
 from ._vlm_gltf import vlm_from_gltf_bytes, vlm_to_glb_bytes, vlm_to_gltf_bytes
 
 NAME_COMMENT = "comment vlmfit_object_name"
+MODEL_COMMENT = "comment vlmfit_shading_model"
+
+
+def _header_model(header: str, path: str):
+    """The :class:`ShadingModel` of a PLY header's model comment (`None` without one)."""
+    from ._shading_model import ShadingModel
+
+    found = [line for line in header.splitlines() if line.startswith(MODEL_COMMENT + " ")]
+    if not found:
+        return None
+    if len(found) > 1:
+        raise VlmfitError(f"{path}: more than one shading model comment")
+    try:
+        fields = json.loads(found[0][len(MODEL_COMMENT) + 1:])
+    except ValueError as exc:
+        raise VlmfitError(f"{path}: malformed shading model comment {found[0]!r}") from exc
+    return ShadingModel.from_dict(fields, path)
 
 
 def _header_names(header: str, path: str) -> tuple:
@@ -58,6 +80,8 @@ def vlm_to_ply_bytes(vlm: VLM) -> bytes:
     c = np.asarray(vlm.colors, "<f4")
     i = np.asarray(vlm.ids, "<i4")
     names = "".join(f"{NAME_COMMENT} {k} {json.dumps(n)}\n" for k, n in enumerate(vlm.names))
+    if vlm.model is not None:
+        names += f"{MODEL_COMMENT} {json.dumps(vlm.model.to_dict())}\n"
     header = (
         "ply\nformat binary_little_endian 1.0\ncomment vlmfit virtual light mesh: face "
         "red/green/blue = HDR linear light colour, object_id = receiver exclusion id\n"
@@ -94,6 +118,7 @@ def _parse_ply(data: bytes, path: str) -> VLM:
         raise VlmfitError(f"{path}: not a PLY file")
     header_text = data[:data.index(b"end_header")].decode("ascii", "replace")
     names = _header_names(header_text, path)
+    model = _header_model(header_text, path)
     header = header_text.split()
     if any(header[k:k + 3] == ["element", "face", "0"] for k in range(len(header))):
         # checked here: trimesh fails on an empty face element that has colours
@@ -133,7 +158,7 @@ def _parse_ply(data: bytes, path: str) -> VLM:
         raise VlmfitError(f"{path}: face indices must lie in [0, {len(verts)}), got "
                           f"[{faces.min()}, {faces.max()}]")
     vlm = VLM(vertices=verts, faces=faces.astype(np.int32), colors=cols,
-              ids=ids_f.astype(np.int32), names=names)
+              ids=ids_f.astype(np.int32), names=names, model=model)
     return vlm.validate(path)
 
 
@@ -150,7 +175,8 @@ def save_vlm(vlm: VLM, path: str) -> str:
 
 
 def load_vlm(path: str) -> VLM:
-    """Read a VLM from a PLY (binary or ASCII), `.glb` or `.gltf` file and validate it."""
+    """Read a VLM from a PLY (binary or ASCII), `.glb` or `.gltf` file and validate it.
+    Its `model` is the shading model the file records (`None` if it records none)."""
     if not os.path.isfile(path):
         raise VlmfitError(f"VLM file not found: {path}")
     ext = os.path.splitext(path)[1].lower()

@@ -50,9 +50,17 @@ def add_vlm_shadows_argument(p):
                         "through a BVH of the scene)")
 
 
-def add_model_argument(p, default="shadowed"):
-    """`--model seed|shadowed|real|large`: the VLM shading model (vlmfit.ShadingModel)."""
-    p.add_argument("--model", default=default, choices=("seed", "shadowed", "real", "large"),
+def add_model_argument(p, default="shadowed", recorded: str | None = None):
+    """`--model seed|shadowed|real|large`: the VLM shading model (vlmfit.ShadingModel).
+    With `recorded` (what the VLM is, e.g. "the --vlm file"), the option's value is
+    `None` unless given: :func:`resolve_vlm_model` then takes the model that VLM records,
+    else `default`."""
+    if recorded:
+        default_text = f"the model {recorded} records, else {default}"
+    else:
+        default_text = default
+    p.add_argument("--model", default=None if recorded else default,
+                   choices=("seed", "shadowed", "real", "large"),
                    help="VLM shading model: 'seed' = the thesis's (phase 1 at face "
                         "centroids, VLM light not occluded, a receiver ignores its own "
                         "object's faces), 'shadowed' = phase-1 quadrature (4 samples per "
@@ -60,8 +68,8 @@ def add_model_argument(p, default="shadowed"):
                         "shadows, phase-1 samples every 0.5 m of a face's longest edge, "
                         "and an object lights its own other parts (no id exclusion; "
                         "occlusion removes a surface's own faces), 'large' = 'real' with "
-                        "occlusion samples every 1 m of a face (JAX only) "
-                        f"(default: {default})")
+                        "occlusion samples every 1 m of a face, form-factor weighted "
+                        f"(default: {default_text})")
 
 
 def add_distributed_argument(p):
@@ -85,3 +93,32 @@ def start_distributed(args) -> bool:
     if distributed_environment() is not None:
         initialize_distributed()
     return True
+
+
+def resolve_vlm_model(command: str, given, vlm, source: str | None, default):
+    """The :class:`vlmfit.ShadingModel` a command shades `vlm` with, and one line saying
+    which: `given` (`--model`; `None` when not given) wins, with a note when it differs
+    from the model `vlm` records; else the recorded model; else `default` (a name or
+    model). `source` names the VLM's file (`None`: a VLM the command made itself)."""
+    from vlmfit import shading_model
+
+    recorded = getattr(vlm, "model", None)
+    what = source or "the VLM"
+    if given is not None:
+        model = shading_model(given)
+        if recorded is not None and recorded != model:
+            print(f"{command}: --model {model.name} differs from the model {what} was "
+                  f"fitted under ({recorded.name}); shading with {model.name}")
+        else:
+            print(f"{command}: shading model {model.name} (--model)")
+        return model
+    if recorded is not None:
+        print(f"{command}: shading model {recorded.name} (recorded in {what})")
+        return recorded
+    model = shading_model(default)
+    if source:
+        print(f"{command}: {source} records no shading model; using the default "
+              f"{model.name}")
+    else:
+        print(f"{command}: shading model {model.name} (the default)")
+    return model

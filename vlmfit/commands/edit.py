@@ -12,7 +12,7 @@ the painted PNGs back exactly.
 
 from __future__ import annotations
 
-from ._common import add_model_argument, add_scene_argument, load_scene_arg
+from ._common import add_model_argument, add_scene_argument, load_scene_arg, resolve_vlm_model
 
 
 def register(sub):
@@ -33,7 +33,7 @@ def register(sub):
     p.add_argument("--export", metavar="DIR",
                    help="write the (edited) VLM's indirect image per view to paint over: "
                         "DIR/paint_K.png, DIR/paint_K.exr and DIR/paint.json")
-    add_model_argument(p)
+    add_model_argument(p, recorded="the --vlm file")
     p.set_defaults(func=run)
 
 
@@ -63,13 +63,16 @@ def run(args) -> int:
               f"{' '.join(f'{t:g}' for t in args.tint)}")
     elif args.gain != 1.0 or tuple(args.tint) != (1.0, 1.0, 1.0):
         raise VlmfitError("--gain / --tint need --object")
+    if args.out or args.export:
+        # the edited file records the model the edit was made (and exported) under
+        vlm = vlm.with_model(resolve_vlm_model("edit", args.model, vlm, args.vlm, "shadowed"))
     if args.out:
         save_vlm(vlm, args.out)
         print(f"wrote {args.out} ({vlm.num_faces} faces)")
     if args.export:
         views = load_views_arg(args.views, scene)
         images = [render_view(scene, vlm, v.camera, v.lights, indirect_only=True,
-                              model=args.model).indirect for v in views]
+                              model=vlm.model).indirect for v in views]
         path = export_paint_images(images, args.export)
         print(f"wrote {len(images)} image(s) to paint over and {path}")
     return 0

@@ -3,8 +3,8 @@
 
 from __future__ import annotations
 
-from ._common import add_model_argument, add_scene_argument, load_scene_arg
-from .generate import model_by_scene_size, resolve_model
+from ._common import add_model_argument, add_scene_argument, load_scene_arg, resolve_vlm_model
+from .generate import LARGE_SCENE_MODEL, LARGE_SCENE_TRIANGLES, default_model
 
 
 def register(sub):
@@ -18,8 +18,9 @@ def register(sub):
     p.add_argument("--spp", type=int, default=1024, help="reference samples per pixel")
     p.add_argument("--seed", type=int, default=1000, help="reference seed")
     p.add_argument("--json", help="also write the rows to this JSON file")
-    add_model_argument(p)
-    model_by_scene_size(p)  # the model generate fitted with
+    add_model_argument(p, default=f"generate's default ('{LARGE_SCENE_MODEL}' for scenes "
+                                  f"of more than {LARGE_SCENE_TRIANGLES:,} triangles, else "
+                                  "'shadowed')", recorded="the --vlm file")
     p.set_defaults(func=run)
 
 
@@ -28,11 +29,12 @@ def run(args) -> int:
     from vlmfit import load_views, load_vlm
 
     scene = load_scene_arg(args)
-    resolve_model(args, scene)
     vlm = load_vlm(args.vlm).validate(args.vlm, len(scene.names))
+    model = resolve_vlm_model("evaluate", args.model, vlm, args.vlm,
+                              default_model(scene.num_triangles))
     views = load_views(args.views)
     rows = optim.run_evaluate(scene, vlm, views, spp=args.spp, seed=args.seed,
-                              model=args.model, json_path=args.json, source=args.vlm)
+                              model=model, json_path=args.json, source=args.vlm)
     print(f"{'view':>4} {'rel_L2':>8} {'PSNR_dB':>8} {'ref_noise':>9}")
     for r in rows:
         print(f"{r['view']:>4} {r['rel_l2']:>8.4f} {r['psnr']:>8.2f} {r['noise_floor']:>9.4f}")

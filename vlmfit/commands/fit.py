@@ -13,6 +13,7 @@ from ._common import (
     add_scene_argument,
     ensure_dir,
     load_scene_arg,
+    resolve_vlm_model,
     start_distributed,
 )
 
@@ -26,7 +27,9 @@ def add_solver_argument(p, default="bfgs"):
                    help=f"optimiser (default {default}; lm = Levenberg-Marquardt)")
 
 
-def add_fit_options(p):
+def add_fit_options(p, recorded: str | None = "the start VLM file"):
+    """The fit's options; `--model` defaults to the model `recorded` names (see
+    :func:`add_model_argument`), or `shadowed` with `recorded=None`."""
     add_solver_argument(p)
     p.add_argument("--steps", type=int, default=100, help="solver steps (default 100)")
     p.add_argument("--tol", type=float, default=1e-5, help="relative tolerance")
@@ -49,7 +52,7 @@ def add_fit_options(p):
     p.add_argument("--checkpoint-every", type=int, default=10, help="steps between checkpoints")
     p.add_argument("--resume", action="store_true", help="continue from DIR/checkpoint.npz")
     p.add_argument("--seed", type=int, default=0, help="pixel subset and reference seed")
-    add_model_argument(p)
+    add_model_argument(p, recorded=recorded)
     add_distributed_argument(p)
 
 
@@ -105,9 +108,10 @@ def run(args) -> int:
     import optim
     from vlmfit import VlmfitError, load_paint_exposures, load_views, load_vlm, object_ids
 
-    settings = fit_settings(args)
     scene = load_scene_arg(args)
     start = load_vlm(args.vlm).validate(args.vlm, len(scene.names))
+    args.model = resolve_vlm_model("fit", args.model, start, args.vlm, "shadowed")
+    settings = fit_settings(args)
     if not start.names:
         start = start.with_names(scene.names)  # so the fitted file names its objects
     if args.objects:

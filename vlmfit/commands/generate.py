@@ -65,7 +65,7 @@ def register(sub):
                    help="samples per pixel of the held-out references (default: the "
                         "larger of --spp and 1024)")
     p.add_argument("--offset", type=float, default=0.01, help="metres behind the surface")
-    add_fit_options(p)
+    add_fit_options(p, recorded=None)
     model_by_scene_size(p)
     p.add_argument("--out", required=True, help="output folder")
     p.set_defaults(func=run)

@@ -10,6 +10,7 @@ from ._common import (
     add_vlm_shadows_argument,
     load_scene_arg,
     load_views_arg,
+    resolve_vlm_model,
 )
 
 
@@ -24,7 +25,7 @@ def register(sub):
     p.add_argument("--out", required=True, help="output EXR path")
     p.add_argument("--indirect-only", action="store_true", help="write only the VLM's light")
     p.add_argument("--backend", choices=("jax", "gl"), default="jax")
-    add_model_argument(p)
+    add_model_argument(p, recorded="the --vlm file")
     p.add_argument("--no-shadows", action="store_true", help="skip shadow rays")
     p.add_argument("--gl-phase1", action="store_true",
                    help="gl backend: compute phase 1 on the GPU with shadow maps (not for "
@@ -40,9 +41,8 @@ def register(sub):
 
 
 def run(args) -> int:
-    from vlmfit import VlmfitError, cornell_vlm, load_vlm, shading_model, write_exr, write_png
+    from vlmfit import VlmfitError, cornell_vlm, load_vlm, write_exr, write_png
 
-    model = shading_model(args.model)
     scene = load_scene_arg(args)
     view = load_views_arg(args.view, scene)[0]
     if args.vlm:
@@ -53,6 +53,7 @@ def run(args) -> int:
         raise VlmfitError("--vlm is required for scenes other than the Cornell box")
     if not args.out.lower().endswith(".exr"):
         raise VlmfitError(f"--out must be an .exr path, got {args.out}")
+    model = resolve_vlm_model("render", args.model, vlm, args.vlm, "shadowed")
     grid = None
     if args.grid:
         from vlmfit import build_grid

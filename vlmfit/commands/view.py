@@ -9,10 +9,10 @@ Controls: left drag orbits, right drag pans, wheel zooms; `1` direct only, `2` i
 only, `3` both; `W` VLM wireframe overlay; `G` grid on / off (when `--grid` is given);
 `S` shadows on / off; `+` / `-` exposure; `R` reload the VLM now; `Esc` / `Q` quit.
 
-`--model seed|shadowed|real` (default shadowed) picks the shading model
-(vlmfit.ShadingModel); indirect-shadow hemicubes are re-rendered on each VLM reload, and
-the real model's phase 1 (per-face sample orders, which the GPU pass does not have) is
-computed with the JAX model on each reload.
+`--model seed|shadowed|real|large` picks the shading model (vlmfit.ShadingModel; default:
+the model the VLM file records, else shadowed); indirect-shadow hemicubes are
+re-rendered on each VLM reload, and the real model's phase 1 (per-face sample orders,
+which the GPU pass does not have) is computed with the JAX model on each reload.
 
 Artist controls: a left click (or `O` / Tab) selects an object (its VLM faces outlined in
 cyan, a swatch of its bounce colour in the lower left corner, its gain and tint in the
@@ -33,6 +33,7 @@ from ._common import (
     add_vlm_shadows_argument,
     load_scene_arg,
     load_views_arg,
+    resolve_vlm_model,
 )
 
 HELP = ("mouse: left drag orbit, right drag pan, wheel zoom, click select an object | keys: "
@@ -58,7 +59,7 @@ def register(sub):
     p.add_argument("--capacity", type=int, default=32, help="grid candidates per cell")
     p.add_argument("--range", type=float, default=2.5, help="grid active-hemisphere range")
     p.add_argument("--exposure", type=float, default=1.0, help="display exposure (linear)")
-    add_model_argument(p)
+    add_model_argument(p, recorded="the --vlm file")
     add_vlm_shadows_argument(p)
     p.add_argument("--mode", choices=("both", "direct", "indirect"), default="both",
                    help="what to show first")
@@ -76,7 +77,7 @@ def register(sub):
 
 def run(args) -> int:
     import render
-    from vlmfit import VlmfitError, cornell_vlm
+    from vlmfit import VlmfitError, cornell_vlm, load_vlm
 
     from ._common import check_positive
 
@@ -87,14 +88,16 @@ def run(args) -> int:
     view = load_views_arg(args.view, scene)[0]
     if args.vlm:
         vlm = args.vlm  # a path: watched and reloaded
+        first = load_vlm(args.vlm)  # the model it records
     elif scene.source.startswith("cornell"):
-        vlm = cornell_vlm(scene)
+        vlm = first = cornell_vlm(scene)
     else:
         raise VlmfitError("--vlm is required for scenes other than the Cornell box")
+    model = resolve_vlm_model("view", args.model, first, args.vlm, "shadowed")
     if not args.screenshot:
         print(HELP)
     result = render.run_viewer(
-        scene, vlm, view, width=args.width, height=args.height, model=args.model,
+        scene, vlm, view, width=args.width, height=args.height, model=model,
         grid_resolution=args.grid, grid_capacity=args.capacity, grid_range=args.range,
         mode=args.mode, wireframe=args.wireframe, exposure=args.exposure, keys=args.keys,
         screenshot=args.screenshot, frames=args.frames, progress=print,
