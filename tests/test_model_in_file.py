@@ -50,7 +50,7 @@ def test_a_file_without_a_model_loads_with_none(tmp_path, small, ext):
 
 def test_edits_keep_the_model(small):
     scene, vlm = small
-    m = vlm.with_names(scene.names).with_model("real")
+    m = vlm.with_names(scene.names).with_model(vlmfit.REAL_SCENE_MODEL)
     assert m.with_colors(np.asarray(m.colors) * 2).model == vlmfit.REAL_SCENE_MODEL
     assert m.with_names(m.names).model == vlmfit.REAL_SCENE_MODEL
     assert vlmfit.edit_objects(m, ["red_wall"], 2.0, names=m.names).model == m.model
@@ -74,18 +74,24 @@ def test_a_bad_model_comment_is_one_line(tmp_path, small, text, words):
     assert words in str(err.value) and "\n" not in str(err.value)
 
 
+def test_a_vlm_model_must_be_a_shading_model(small):
+    _, vlm = small
+    with pytest.raises(vlmfit.VlmfitError, match="ShadingModel"):
+        vlm.with_model("real")
+
+
 def test_model_of_prefers_the_given_then_the_recorded_model(small):
     _, vlm = small
     assert vlmfit.model_of(vlm) == vlmfit.SEED_MODEL
     assert vlmfit.model_of(vlm, default="shadowed") == vlmfit.SHADOWED_MODEL
-    rec = vlm.with_model("real")
+    rec = vlm.with_model(vlmfit.REAL_SCENE_MODEL)
     assert vlmfit.model_of(rec, default="shadowed") == vlmfit.REAL_SCENE_MODEL
     assert vlmfit.model_of(rec, "seed") == vlmfit.SEED_MODEL
 
 
 def test_render_view_uses_the_recorded_model(small):
     scene, vlm = small
-    rec = vlm.with_model("shadowed")
+    rec = vlm.with_model(vlmfit.SHADOWED_MODEL)
     a = vlmfit.render_view(scene, rec, scene.camera, indirect_only=True).indirect
     b = vlmfit.render_view(scene, vlm, scene.camera, indirect_only=True,
                            model="shadowed").indirect
@@ -101,7 +107,7 @@ def test_render_command_shades_with_the_files_model(tmp_path, capsys):
     view = tmp_path / "view.json"
     vlmfit.save_views([vlmfit.scene_view(scene)], str(view))
     path = str(tmp_path / "seed.ply")
-    vlmfit.save_vlm(vlmfit.cornell_vlm(scene).with_model("seed"), path)
+    vlmfit.save_vlm(vlmfit.cornell_vlm(scene).with_model(vlmfit.SEED_MODEL), path)
     out = str(tmp_path / "a.exr")
     assert main(["render", "--vlm", path, "--view", str(view), "--out", out,
                  "--indirect-only"]) == 0
@@ -140,7 +146,7 @@ def test_fit_and_edit_write_the_model_they_used(tmp_path, capsys):
     vlmfit.save_views(train[:1], views)
     scene = vlmfit.load_scene("cornell", width=size, height=size)
     start = str(tmp_path / "start.ply")
-    vlmfit.save_vlm(vlmfit.cornell_vlm(scene).with_model("seed"), start)
+    vlmfit.save_vlm(vlmfit.cornell_vlm(scene).with_model(vlmfit.SEED_MODEL), start)
     out = tmp_path / "fit"
     assert main(["fit", "--vlm", start, "--views", views, "--colors-only", "--steps", "1",
                  "--pixels", "16", "--spp", "4", "--out", str(out)]) == 0
@@ -161,7 +167,7 @@ def test_fit_and_edit_write_the_model_they_used(tmp_path, capsys):
 def test_fit_problem_defaults_to_the_start_vlms_model(small):
     scene, vlm = small
     train, _ = optim.cornell_views(16)
-    param = optim.Parameterisation(vlm.with_model("real"), positions="frozen")
+    param = optim.Parameterisation(vlm.with_model(vlmfit.REAL_SCENE_MODEL), positions="frozen")
     ref = vlmfit.render_view(scene, vlm, train[0].camera, train[0].lights,
                              indirect_only=True).indirect
     prob = optim.FitProblem(scene, param, [optim.TrainingView(train[0].camera,

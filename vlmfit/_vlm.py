@@ -63,10 +63,11 @@ class VLM(eqx.Module):
         self.colors = jnp.asarray(colors, jnp.float32)
         self.ids = jnp.asarray(ids, jnp.int32)
         self.names = tuple(str(n) for n in (names or ()))
-        if model is not None:
-            from ._shading_model import shading_model
-
-            model = shading_model(model)
+        # a ShadingModel (checked by its fields: this module sits below _shading_model)
+        if model is not None and not all(hasattr(model, f) for f in ("to_dict", "quadrature",
+                                                                      "indirect_shadows")):
+            raise VlmfitError(f"VLM model must be a vlmfit.ShadingModel or None, got "
+                              f"{model!r}")
         self.model = model
 
     def __check_init__(self):
@@ -91,8 +92,8 @@ class VLM(eqx.Module):
         return VLM(self.vertices, self.faces, colors, self.ids, self.names, self.model)
 
     def with_model(self, model) -> VLM:
-        """This VLM recording shading model `model` (a :class:`vlmfit.ShadingModel`, a
-        name, or `None`: unknown)."""
+        """This VLM recording shading model `model` (a :class:`vlmfit.ShadingModel`, or
+        `None`: unknown; `vlmfit.shading_model(name)` makes one from a name)."""
         return VLM(self.vertices, self.faces, self.colors, self.ids, self.names, model)
 
     @property
