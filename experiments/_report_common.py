@@ -18,6 +18,9 @@ import traceback
 
 import numpy as np
 
+# the `model` cell of a table whose rows shade nothing (grid build times)
+NOT_SHADED = "not shaded"
+
 
 class NotRun(Exception):
     """A section (or part of one) cannot run here; the message is the reason."""

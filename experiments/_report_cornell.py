@@ -220,6 +220,12 @@ class GLTimer:
         timing, _ = time_call(once, repeats, warmup=2)
         return timing, Timing(tuple(light[2:]))
 
+    @property
+    def model(self):
+        """The :class:`vlmfit.ShadingModel` the renderer shades with now (the one the
+        last :meth:`frame_time` set)."""
+        return self.r.model
+
     def indirect(self):
         return self.r.read("indirect")
 

@@ -15,7 +15,8 @@ seconds). Each point is a configuration: a generated VLM (size) x an optional gr
 - Error: relative L2 of the indirect image (JAX renderer over the reference's G-buffer)
   against the project's one-bounce path-traced reference (`vlmfit.render_reference`)
   at a held-out view: a camera and a point light that no training view (the views that
-  select the faces) uses.
+  select the faces) uses. Errors and both renderers' frames use the seed's shading model
+  (`vlmfit.SEED_MODEL`; the tables' `model` and `gl_model` columns name it).
 - Time: the JAX renderer (`vlmfit.render_view`, VLM part: phase 1 with shadow rays +
   phase 2, fixed G-buffer) and the GL renderer (`render.Renderer`: G-buffer, phase 1 on
   the GPU, lighting; the lights are static, so the shadow maps are rendered once and
@@ -149,6 +150,9 @@ def run(ctx, out_dir, mode, repeats, tolerance) -> SectionResult:
         res.notes.append(f"GL frame times: not run: {exc}")
     rows = []
     shadow_ms = float("nan")
+    # one model for the errors and both renderers' frames: the seed's (the VLMs are
+    # unfitted and record none: the one render_view would pick for them)
+    model = SEED_MODEL
     try:
         for kind, size in cfg["vlms"]:
             label, vlm = make_vlm(kind, size, scene, train)
@@ -162,7 +166,8 @@ def run(ctx, out_dir, mode, repeats, tolerance) -> SectionResult:
             vreps = reps if vlm.num_faces <= MAX_GRID_FACES else min(reps, 3)
             for gcfg in configs:
                 grid = None
-                row = {"vlm": label, "faces": int(vlm.num_faces), "fitted": False,
+                row = {"vlm": label, "model": model.name, "faces": int(vlm.num_faces),
+                       "fitted": False,
                        "grid": "none" if gcfg is None else "x".join(map(str, gcfg[0])),
                        "capacity": "", "range": ""}
                 if gcfg is not None:
@@ -182,7 +187,8 @@ def run(ctx, out_dir, mode, repeats, tolerance) -> SectionResult:
                         grid = grid.truncate(cap)
                     row.update(grid_stats(grid))
                 r = vlmfit.render_view(scene, vlm, held.camera, held.lights, grid=grid,
-                                       gbuffer=gb, indirect_only=True)
+                                       gbuffer=gb, indirect_only=True,
+                                       model=model)
                 img = np.asarray(r.indirect, np.float64)
                 row["error"] = float(np.linalg.norm(img - ref_img) / np.linalg.norm(ref_img))
                 if gcfg is None:
@@ -191,12 +197,13 @@ def run(ctx, out_dir, mode, repeats, tolerance) -> SectionResult:
                 else:
                     row["energy_loss"] = float(max(0.0, 1.0 - img.sum() /
                                                    max(dense_img.sum(), 1e-30)))
-                t = jax_frame_time(scene, vlm, held, gb, grid, vreps, SEED_MODEL)
+                t = jax_frame_time(scene, vlm, held, gb, grid, vreps, model)
                 row["jax_ms"] = 1e3 * t.median
                 row["jax_ms_spread"] = 1e3 * t.spread
                 if gl is not None:
                     tg, tl = gl.frame_time(vlm, held, grid, vreps, update_shadows=None,
-                                           model=SEED_MODEL)
+                                           model=model)
+                    row["gl_model"] = gl.model.name
                     row["gl_ms"] = 1e3 * tg.median
                     row["gl_ms_spread"] = 1e3 * tg.spread
                     row["gl_lighting_ms"] = 1e3 * tl.median
@@ -227,7 +234,8 @@ def run(ctx, out_dir, mode, repeats, tolerance) -> SectionResult:
             ax.plot([fast[key]], [fast["error"]], "*", color="r", mfc="none", ms=14,
                     label="fastest within 10% of the best error")
             ax.legend(fontsize=7)
-        ax.set_title(f"{name}, {w}x{h}, held-out view, unfitted VLMs", fontsize=9)
+        ax.set_title(f"{name}, {w}x{h}, held-out view, unfitted VLMs, {model.name} model",
+                     fontsize=9)
     png = "pareto_large.png"
     save_figure(fig, os.path.join(out_dir, png), ctx["machine_line"],
                 f"median of {reps} repeats after a warm-up (column `repeats`), bars = half "
@@ -237,8 +245,10 @@ def run(ctx, out_dir, mode, repeats, tolerance) -> SectionResult:
     res.figures.append(png)
     res.text.append(
         f"{where}. Reference: {ref.spp} spp one-bounce path tracing at {w}x{h}, its own "
-        f"noise {noise:.4f} relative L2. VLMs are **unfitted** (albedo colours; a fit does "
-        "not fit the time budget): `decimN` = bench_render's decimation to N faces, `genB` "
+        f"noise {noise:.4f} relative L2. Shading model: `{model.name}` for the errors and "
+        "the JAX and GL frames (columns `model`, `gl_model`). VLMs are **unfitted** (albedo "
+        "colours; a fit does not fit the time budget): `decimN` = bench_render's "
+        "decimation to N faces, `genB` "
         "= `optim.generate_vlm` for budget B (it stops at the per-object decimation limit "
         "on Sponza), `copy` = the faces the training views see or light. `energy_loss` = "
         "the share of the view's dense indirect energy the grid drops. GL frame = "
@@ -268,5 +278,6 @@ def run(ctx, out_dir, mode, repeats, tolerance) -> SectionResult:
                             f"{pick[key]:.1f} ms.")
     res.headline["large_scene_pick"] = (
         f"{name} at {w}x{h}: " + "; ".join(head) + f" (best error {best['error']:.4f}: "
-        f"{best['vlm']}, {best['faces']} faces, grid {best['grid']}; unfitted VLMs)")
+        f"{best['vlm']}, {best['faces']} faces, grid {best['grid']}; unfitted VLMs, "
+        f"{model.name} model)")
     return res

@@ -95,6 +95,11 @@ def plot_front(ax, rows, key, tolerance, pick):
     ax.legend(fontsize=7)
 
 
+def _model_of_time(row, time_key):
+    """The model name of `row`'s `time_key` frame time (`gl_ms`: the GL frame's)."""
+    return row.get("gl_model", row["model"]) if time_key == "gl_ms" else row["model"]
+
+
 def grid_configs(mode):
     """(resolution, capacity, range) grid configurations per report size. Capacity
     "all" = the VLM's face count (with a range of 64 face radii every face is a
@@ -199,6 +204,7 @@ def run(ctx, out_dir, mode, repeats, tolerance) -> SectionResult:
                 row["jax_ms_spread"] = 1e3 * t.spread
                 if gl is not None:
                     tg, tl = gl.frame_time(vlm, view0, grid, repeats, model=model)
+                    row["gl_model"] = gl.model.name  # what the GL frame shaded with
                     row["gl_ms"] = 1e3 * tg.median
                     row["gl_ms_spread"] = 1e3 * tg.spread
                     row["gl_lighting_ms"] = 1e3 * tl.median
@@ -215,7 +221,9 @@ def run(ctx, out_dir, mode, repeats, tolerance) -> SectionResult:
     fig, axes = new_figure(len(keys))
     for ax, key in zip(axes, keys):
         plot_front(ax, rows, key, tolerance, picks[key])
-        ax.set_title(f"Cornell box, {cb.width}x{cb.height}, {len(refs)} held-out views")
+        ax.set_title(f"Cornell box, {cb.width}x{cb.height}, {len(refs)} held-out views; "
+                     "models " + ", ".join(dict.fromkeys(
+                         _model_of_time(r, key) for r in rows)), fontsize=9)
     png = "pareto_cornell.png"
     save_figure(fig, os.path.join(out_dir, png), ctx["machine_line"],
                 f"median of {repeats} repeats, bars = half IQR; reference noise "
@@ -224,13 +232,21 @@ def run(ctx, out_dir, mode, repeats, tolerance) -> SectionResult:
     for key, pick in picks.items():
         name = "JAX" if key == "jax_ms" else "GL"
         if pick is None:
+            best = min(rows, key=lambda r: r["error"])
             res.text.append(f"{name}: no configuration reaches the tolerance {tolerance}; "
-                            f"best error {min(r['error'] for r in rows):.4f}.")
+                            f"best error {best['error']:.4f} ({best['vlm']}, "
+                            f"{best['model']} model).")
         else:
             res.text.append(f"{name}: `--tolerance {tolerance}` picks {pick['vlm']} "
-                            f"({pick['faces']} faces), grid {pick['grid']} "
+                            f"({pick['faces']} faces, {pick['model']} model), "
+                            f"grid {pick['grid']} "
                             f"{pick['capacity']}/{pick['range']}: error {pick['error']:.4f}, "
                             f"{pick[key]:.2f} ms.")
+    res.text.append("Shading models (column `model`: the JAX images, errors and frames; "
+                    "`gl_model`: the GL frames): "
+                    + ", ".join(f"`{m.name}`" for m in models)
+                    + f" without a grid (fitted VLMs: `{cb.model.name}` only, the model "
+                    f"they were fitted with), `{SEED_MODEL.name}` with a grid.")
     res.text.append(f"Held-out references: {cb.heldout_spp} spp; their own noise is "
                     f"{cb.reference_noise():.4f} relative L2 (an error floor). Frame times at "
                     f"{cb.width}x{cb.height}, held-out view 0: JAX = the VLM part of a frame "
@@ -245,18 +261,21 @@ def run(ctx, out_dir, mode, repeats, tolerance) -> SectionResult:
     if dense and grids:
         d = dense[0]
         keep = [r for r in grids if r["error"] <= 1.1 * d["error"] + 0.01]
+        bestg = min(grids, key=lambda r: r["error"])
         for key in keys:
             name = key[:-3]
             if not keep:
                 res.headline[f"grid_speedup_{name}_config"] = (
                     f"no grid configuration of {big} ({d['faces']} faces) keeps the dense "
-                    f"error {d['error']:.4f} within 10% (best grid error "
-                    f"{min(r['error'] for r in grids):.4f})")
+                    f"error {d['error']:.4f} ({d['model']} model) within 10% (best grid "
+                    f"error {bestg['error']:.4f}, {bestg['model']} model)")
                 continue
             g = min(keep, key=lambda r: r[key])
             res.headline[f"grid_speedup_{name}"] = d[key] / g[key]
             res.headline[f"grid_speedup_{name}_config"] = (
-                f"{big} ({d['faces']} faces): {d[key]:.2f} ms dense vs {g[key]:.2f} ms "
+                f"{big} ({d['faces']} faces): {d[key]:.2f} ms dense "
+                f"({_model_of_time(d, key)} model) vs {g[key]:.2f} ms "
                 f"with grid {g['grid']} capacity {g['capacity']} range {g['range']} "
+                f"({_model_of_time(g, key)} model) "
                 f"(error {d['error']:.4f} -> {g['error']:.4f})")
     return res

@@ -15,7 +15,14 @@ import os
 
 import numpy as np
 
-from ._report_common import NotRun, SectionResult, new_figure, quiet_grid_log, save_figure
+from ._report_common import (
+    NOT_SHADED,
+    NotRun,
+    SectionResult,
+    new_figure,
+    quiet_grid_log,
+    save_figure,
+)
 from ._report_large import sponza_path
 
 # Seed Table 5.1: virtual lights -> frame time (ms), Sponza 1280x720, no grid, GTX 950.
@@ -84,7 +91,7 @@ def grid_table(ctx, mode, log=print):
                      log=lambda *a: None, **kw)
     out = []
     for r in rows:
-        r = dict(r)
+        r = {"model": NOT_SHADED, **r}  # build times: no image is shaded
         r["fast_ms"] = 1e3 * r.pop("fast_s")
         for end in ("min", "max"):  # the spread of the repeats
             r[f"fast_{end}_ms"] = 1e3 * r.pop(f"fast_{end}_s")
@@ -158,7 +165,8 @@ def grid_speedup(br, scene, renderer, cfg, t53):
     renderer.set_vlm(vlm)
     renderer.set_camera(br.bench_camera(w, h))
     dense = br.time_gl(renderer, cfg["repeats"])
-    return {"faces": int(vlm.num_faces), "list_size": int(k), "size": f"{w}x{h}",
+    return {"model": renderer.model.name, "faces": int(vlm.num_faces),
+            "list_size": int(k), "size": f"{w}x{h}",
             "dense_ms": float(dense["ms"]), "dense_ms_spread": float(dense["spread"]),
             "grid_ms": float(row["gl_small_ms"]), "speedup": float(dense["ms"]) /
             float(row["gl_small_ms"]), "resolution": int(cfg["resolution"])}
@@ -192,7 +200,8 @@ def run(ctx, out_dir, mode, repeats) -> SectionResult:
         res.tables["grid_speedup_sponza"] = [speed]
         res.headline["grid_speedup_sponza_gl"] = speed["speedup"]
         res.headline["grid_speedup_sponza_gl_config"] = (
-            f"Sponza, {speed['faces']:,} VLM faces, GL at {speed['size']}: "
+            f"Sponza, {speed['faces']:,} VLM faces, GL at {speed['size']} "
+            f"({speed['model']} model): "
             f"{speed['dense_ms']:.1f} ms without a grid vs {speed['grid_ms']:.1f} ms with "
             f"the {speed['resolution']}^3 grid, list size {speed['list_size']} (its energy "
             "loss against dense shading is not measured here)")
@@ -201,6 +210,13 @@ def run(ctx, out_dir, mode, repeats) -> SectionResult:
     if t52 is None and t51 is None:
         raise NotRun("; ".join(res.notes))
     if t51:
+        gl_models = ", ".join(f"`{m}`" for m in dict.fromkeys(r["model"] for r in t51 + t53))
+        jax_models = ", ".join(f"`{m}`" for m in dict.fromkeys(
+            r["jax_model"] for r in t51 + t53 if "jax_model" in r))
+        res.text.append(f"Tables 5.1 and 5.3 shade with the {gl_models} model (GL frames, "
+                        "column `model`)" + (f" and the {jax_models} model (JAX frames, "
+                                             "column `jax_model`)" if jax_models else "")
+                        + ".")
         res.text.append("Tables 5.1 and 5.3: bench_render's Sponza VLMs and camera; GL "
                         "frames are whole frames (shadow maps, G-buffer, GPU phase 1, "
                         "direct + indirect lighting), median of "
@@ -262,5 +278,6 @@ def run(ctx, out_dir, mode, repeats) -> SectionResult:
             f"{pick['fast_ms']:.1f} ms (GTX 950 in the seed: {pick['gtx950_ms']:.1f} ms)")
         res.text.append("Table 5.2 uses Sponza-derived VLMs (bench_grid.make_vlm); seed "
                         "builder times marked `seed_extrapolated` were timed on a subset of "
-                        "the cells and scaled linearly.")
+                        "the cells and scaled linearly. It times grid builds, which shade "
+                        f"nothing (column `model`: {NOT_SHADED}).")
     return res

@@ -62,26 +62,30 @@ def run(ctx, out_dir, mode, repeats) -> SectionResult:
         fitter = _report_fit.Fitter(ctx)
     except _report_fit.NotRun as exc:
         res.notes.append(f"fitted VLMs: not run: {exc}")
+    model = cb.model  # every held-out error of the section (unfitted, colours, fitted)
     for size in sizes(mode):
         vlm = cb.unfitted_vlm(size)
         label = label_of(size)
         vlms[label] = vlm
-        err, per, _ = cb.heldout_error(vlm)
-        row = {"vlm": label, "faces": int(vlm.num_faces), "unfitted_error": err}
+        err, per, _ = cb.heldout_error(vlm, model=model)
+        row = {"vlm": label, "model": model.name, "faces": int(vlm.num_faces),
+               "unfitted_error": err}
         spread = {"unfitted": per}
         if fitter is not None and label in FIT[mode]:
             try:
                 colours = fitter.colours_only(label, vlm, mode)
                 solver, steps = SIZE_FIT[mode]
-                fit, _, _ = fitter.fit_cornell(label, vlm, mode, solver=solver, steps=steps)
+                fit, problem, _ = fitter.fit_cornell(label, vlm, mode, solver=solver,
+                                                     steps=steps)
             except Exception as exc:  # noqa: BLE001 - report the failure, keep going
                 row["fit_status"] = f"failed: {type(exc).__name__}: {exc}"[:120]
             else:
-                cerr, cper, _ = cb.heldout_error(colours)
-                ferr, fper, _ = cb.heldout_error(fit.vlm)
+                cerr, cper, _ = cb.heldout_error(colours, model=model)
+                ferr, fper, _ = cb.heldout_error(fit.vlm, model=model)
                 spread.update(colours_only=cper, fitted=fper)
                 vlms["fit-" + label] = fit.vlm
-                row.update({"colours_only_error": cerr, "fitted_error": ferr,
+                row.update({"fit_model": problem.model.name,
+                            "colours_only_error": cerr, "fitted_error": ferr,
                             "fit_seconds": fit.seconds, "fit_solver": fit.solver,
                             "fit_steps": fit.steps, "fit_status": fit.status})
         for kind, per_view in spread.items():
@@ -107,7 +111,7 @@ def run(ctx, out_dir, mode, repeats) -> SectionResult:
     ax.set_xscale("log")
     ax.set_xlabel("VLM faces")
     ax.set_ylabel("held-out relative L2 (indirect)")
-    ax.set_title("Cornell box: error against VLM size")
+    ax.set_title(f"Cornell box: error against VLM size ({model.name} model)")
     ax.legend(fontsize=8)
     png = "size_cornell.png"
     save_figure(fig, os.path.join(out_dir, png), ctx["machine_line"],
@@ -126,13 +130,14 @@ def run(ctx, out_dir, mode, repeats) -> SectionResult:
     hit = sorted([c for c in cands if c[1] <= TARGET])
     if hit:
         f, e, kind, lab = hit[0]
-        res.headline["smallest_vlm"] = f"{kind} {lab}: {f} faces, error {e:.4f} (<= {TARGET})"
+        res.headline["smallest_vlm"] = (f"{kind} {lab}: {f} faces, error {e:.4f} "
+                                        f"(<= {TARGET}; {model.name} model)")
         res.headline["smallest_vlm_label"] = ("fit-" + lab) if kind == "fitted" else lab
         res.headline["smallest_vlm_kind"] = kind
     elif cands:
         f, e, kind, lab = min(cands, key=lambda c: (c[1], c[0]))
         res.headline["smallest_vlm"] = (f"none reaches {TARGET}; best: {kind} {lab}, "
-                                        f"{f} faces, error {e:.4f}")
+                                        f"{f} faces, error {e:.4f}; {model.name} model")
         res.headline["smallest_vlm_label"] = ("fit-" + lab) if kind == "fitted" else lab
         res.headline["smallest_vlm_kind"] = kind
     # where adding triangles stops paying: relative gain per doubling of faces
@@ -141,4 +146,8 @@ def run(ctx, out_dir, mode, repeats) -> SectionResult:
         gains = [f"{a[0]}->{b[0]}: {a[1] - b[1]:+.3f}" for a, b in zip(seq, seq[1:])]
         if gains:
             res.text.append(f"{kind}: error change with size " + ", ".join(gains) + ".")
+    fit_models = sorted({r["fit_model"] for r in rows if "fit_model" in r})
+    res.text.append(f"Held-out errors shaded with the `{model.name}` model (column `model`)"
+                    + (f"; fits with the `{'`, `'.join(fit_models)}` model (column "
+                       "`fit_model`)" if fit_models else "") + ".")
     return res

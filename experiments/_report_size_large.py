@@ -189,8 +189,10 @@ def measure(inp: Inputs, sizes, settings, steps=None, log=print, available=None,
     import jax
 
     import optim
+    import vlmfit
 
     s = settings if steps is None else dataclasses.replace(settings, steps=int(steps))
+    model = vlmfit.shading_model(s.model)  # the held-out renders' and the fit's
     scene = inp.scene
     optim.check_views(scene, inp.train)
     t0 = time.perf_counter()
@@ -200,17 +202,17 @@ def measure(inp: Inputs, sizes, settings, steps=None, log=print, available=None,
     lights = tuple(light for v in inp.train for light in v.lights)
     visible_s = time.perf_counter() - t0
     log(f"    size curve: {int(keep.sum()):,} visible faces ({visible_s:.1f} s), model "
-        f"{s.model}, solver {s.solver}, {s.steps} steps, sizes {list(sizes)}")
+        f"{model.name}, solver {s.solver}, {s.steps} steps, sizes {list(sizes)}")
     rows = []
     for n in sizes:
         t_row = time.perf_counter()
         t0 = time.perf_counter()
         start = optim.start_from_faces(scene, tri, ids, alb, lights, int(n)).with_names(
             scene.names)
-        row = {"budget": int(n), "faces": int(start.num_faces)}
+        row = {"budget": int(n), "model": model.name, "faces": int(start.num_faces)}
         row["generation_s"] = time.perf_counter() - t0
         t0 = time.perf_counter()
-        hs, _ = optim.evaluate_vlm(scene, start, inp.heldout, inp.heldout_refs, model=s.model)
+        hs, _ = optim.evaluate_vlm(scene, start, inp.heldout, inp.heldout_refs, model=model)
         row["unfitted_error"] = float(hs[0]["rel_l2"])
         eval_s = time.perf_counter() - t0
         px, est, reason = fit_pixels(inp.train, int(n), s, available)
@@ -224,7 +226,7 @@ def measure(inp: Inputs, sizes, settings, steps=None, log=print, available=None,
             if vlm is not None:
                 t0 = time.perf_counter()
                 hf, _ = optim.evaluate_vlm(scene, vlm, inp.heldout, inp.heldout_refs,
-                                           model=s.model)
+                                           model=model)
                 eval_s += time.perf_counter() - t0
                 row["fitted_error"] = float(hf[0]["rel_l2"])
         row["eval_s"] = eval_s
@@ -264,6 +266,7 @@ def _fit(inp: Inputs, start, s, pixels: int, row: dict, log):
             log(f"    size curve {n}: step {p.step}/{s.steps}, loss {p.loss:.4g} "
                 f"({p.elapsed:.0f} s)")
 
+    row["fit_model"] = prob.model.name  # what the fit's residual shades with
     t0 = time.perf_counter()
     try:
         res = optim.fit(prob, solver=s.solver, max_steps=s.steps, tol=s.tol,
@@ -314,6 +317,8 @@ def run(ctx, out_dir, mode, sizes=None, steps=None, settings_for=generate_settin
     override the mode's; `available`, `on_row`: see :func:`fit_pixels`, :func:`measure`
     (default `on_row`: write `out_dir/size_large.csv` after every size). Writes
     `size_large.png` into `out_dir`; the rows are the table `size_large`."""
+    import vlmfit
+
     res = SectionResult(TITLE)
     cfg = CONFIG[mode]
     sizes = tuple(cfg["sizes"] if sizes is None else sizes)
@@ -326,6 +331,7 @@ def run(ctx, out_dir, mode, sizes=None, steps=None, settings_for=generate_settin
         inp = cornell_inputs(ctx)
         name = "Cornell (smoke stand-in)"
     s, _ = settings_for(inp.scene, inp.scene_arg)
+    model = vlmfit.shading_model(s.model)  # the one measure() shades with
     log(f"    size curve: references {inp.references_s:.1f} s")
     if on_row is None:  # the rows so far survive a run that is stopped
         on_row = functools.partial(write_csv, os.path.join(out_dir, "size_large.csv"))
@@ -334,7 +340,7 @@ def run(ctx, out_dir, mode, sizes=None, steps=None, settings_for=generate_settin
     nsteps = s.steps if steps is None else int(steps)
     png = "size_large.png"
     plot(rows, inp.noise, os.path.join(out_dir, png),
-         f"{name}: held-out error against VLM size ({s.model} model)",
+         f"{name}: held-out error against VLM size ({model.name} model)",
          ctx.get("machine_line", ""),
          f"one held-out camera + light; fits: {s.solver}, {nsteps} steps (solver run, pixels "
          "per view and load average in the table)")
@@ -342,7 +348,8 @@ def run(ctx, out_dir, mode, sizes=None, steps=None, settings_for=generate_settin
     priors = s.priors
     res.text.append(
         f"{inp.where}. Each size is what `vlmfit generate --budget N` runs with its "
-        f"defaults on this scene: model `{s.model}`, colour ridge {priors.ridge} towards "
+        f"defaults on this scene: model `{model.name}` (column `model`: the held-out "
+        f"renders'; `fit_model`: the fit's), colour ridge {priors.ridge} towards "
         + ("the least-squares multiple of the albedo" if priors.ridge_gain else
            "the start colours")
         + f", the exact bounded colour stage, then `{s.solver}` (column `fit_solver`: what "
@@ -371,5 +378,5 @@ def run(ctx, out_dir, mode, sizes=None, steps=None, settings_for=generate_settin
     else:
         verdict = "no size was fitted"
     res.headline["large_scene_size_curve"] = (
-        f"{name} held-out, unfitted -> fitted: {curve}; {verdict}")
+        f"{name} held-out, unfitted -> fitted ({model.name} model): {curve}; {verdict}")
     return res

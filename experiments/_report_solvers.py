@@ -87,7 +87,8 @@ def run_fit_solvers(ctx, out_dir, mode, fs) -> SectionResult:
     ax.axhline(0.12, color="r", ls=":", lw=1, label="goal 0.12")
     ax.set(xlabel="fit wall time (s, incl. compilation)",
            ylabel="held-out relative L2 (o mean, x worst view)",
-           title=f"Cornell, {summary[0]['faces'] if summary else '?'} faces, same start")
+           title=f"Cornell, {summary[0]['faces'] if summary else '?'} faces, same start"
+                 + (f", {summary[0]['model']} model" if summary else ""))
     ax.legend(fontsize=7)
     ax = axes[1]
     for name in dict.fromkeys(r["solver"] for r in curve):
@@ -102,10 +103,12 @@ def run_fit_solvers(ctx, out_dir, mode, fs) -> SectionResult:
                 "`solvers`: step_ms_median, step_ms_spread); start = optim's generated VLM "
                 "with exact colours")
     res.figures.append("solvers_cornell.png")
+    models = ", ".join(f"`{m}`" for m in dict.fromkeys(r["model"] for r in summary + curve))
     res.text.append(f"`experiments.fit_solvers.solver_comparison` (budget {cfg['budget']}, "
                     f"{cfg['steps']} steps, {cfg['pixels']} pixels per training view, "
                     f"{len(train)} training views) on this report's references; its own "
-                    "CSV and PNG are in `fit_solvers/`.")
+                    "CSV and PNG are in `fit_solvers/`. Losses and held-out errors shaded "
+                    f"with the {models or 'no'} model (column `model`: the fit problem's).")
     return res
 
 
@@ -117,14 +120,15 @@ def run_own(ctx, out_dir, mode) -> SectionResult:
     fitter = Fitter(ctx)
     cb = ctx["cornell"]
     start = cb.unfitted_vlm(cfg["start"])
-    start_err, _, _ = cb.heldout_error(start)
+    model = cb.model  # the held-out errors'; the fits use their problem's (`fit_model`)
+    start_err, _, _ = cb.heldout_error(start, model=model)
     rows, curves = [], {}
     for solver in cfg["solvers"]:
         try:
             out, problem, snaps = fitter.fit_cornell(_label(cfg["start"]), start, mode,
                                                      solver)
         except Exception as exc:  # noqa: BLE001 - report, keep the other solvers
-            rows.append({"solver": solver,
+            rows.append({"solver": solver, "model": model.name,
                          "status": f"raised {type(exc).__name__}: {exc}"[:100]})
             continue
         pick = np.unique(np.linspace(0, len(snaps) - 1, cfg["snapshots"]).round().astype(int)) \
@@ -133,20 +137,23 @@ def run_own(ctx, out_dir, mode) -> SectionResult:
         for i in pick:
             step, t, params, loss = snaps[i]
             vlm = problem.param.numpy_vlm(params)
-            e, _, _ = cb.heldout_error(vlm)
+            e, _, _ = cb.heldout_error(vlm, model=model)
             curve.append((t, e, loss))
-        final_err, _, _ = cb.heldout_error(out.vlm)
+        final_err, _, _ = cb.heldout_error(out.vlm, model=model)
         curves[solver] = curve
         first_step = out.times[1] if len(out.times) > 1 else np.nan
         per_step = (np.median(np.diff(out.times[1:])) if len(out.times) > 2 else np.nan)
-        rows.append({"solver": solver, "faces": int(start.num_faces), "steps": out.steps,
+        rows.append({"solver": solver, "model": model.name,
+                     "fit_model": problem.model.name, "faces": int(start.num_faces),
+                     "steps": out.steps,
                      "status": out.status, "wall_s": out.seconds,
                      "first_step_s": first_step, "median_step_s": float(per_step),
                      "start_loss": out.start_loss, "best_loss": out.best_loss,
                      "heldout_start": start_err, "heldout_final": final_err})
         for t, e, loss in curve:
             res.tables.setdefault("solvers_curve", []).append(
-                {"solver": solver, "wall_s": t, "heldout_error": e, "train_loss": loss})
+                {"solver": solver, "model": model.name, "fit_model": problem.model.name,
+                 "wall_s": t, "heldout_error": e, "train_loss": loss})
     res.tables = {"solvers": rows, **{k: v for k, v in res.tables.items()}}
     fig, axes = new_figure(2)
     for solver, curve in curves.items():
@@ -164,9 +171,13 @@ def run_own(ctx, out_dir, mode) -> SectionResult:
     save_figure(fig, os.path.join(out_dir, "solvers_cornell.png"), ctx["machine_line"],
                 "one fit per solver (wall time includes compilation of the first step)")
     res.figures.append("solvers_cornell.png")
+    fit_models = ", ".join(f"`{m}`" for m in dict.fromkeys(
+        r["fit_model"] for r in rows if "fit_model" in r))
     res.text.append("Each solver: one run from the same start with the same step budget; "
                     "wall time from optim's fit (compilation of the first step included, "
-                    "see `first_step_s`).")
+                    f"see `first_step_s`). Held-out errors shaded with the `{model.name}` "
+                    "model (column `model`), the fits' training loss with the "
+                    f"{fit_models or 'no'} model (column `fit_model`).")
     return res
 
 

@@ -191,7 +191,11 @@ def situations(ctx, cfg, truth):
 def _map_solvers(ctx, fitter, problem, scene, views, targets, start_fn, gbuild, crit,
                  name, desc, solvers, cfg, model, rows, worst):
     """Fit `problem` from `cfg["seeds"]` starts `start_fn(seed)` with each solver and
-    append one row per solver to `rows` (and the worst run to `worst[name]`)."""
+    append one row per solver to `rows` (and the worst run to `worst[name]`). The images
+    (targets' model) are shaded with `model` (`None`: the report's), the fits with the
+    problem's model; each row names both (`model`, `fit_model`)."""
+    if model is None:
+        model = report_model()  # the model the Cornell fits use (optim.DEFAULT_MODEL)
     for solver in solvers:
         errs, conv, statuses = [], [], []
         for seed in range(cfg["seeds"]):
@@ -219,7 +223,8 @@ def _map_solvers(ctx, fitter, problem, scene, views, targets, start_fn, gbuild, 
                 worst[name] = (key, solver, seed, targets[0], imgs[0], err, out.status)
         errs = np.asarray(errs, np.float64)
         fin = np.isfinite(errs)
-        rows.append({"situation": name, "solver": solver, "seeds": cfg["seeds"],
+        rows.append({"situation": name, "solver": solver, "model": model.name,
+                     "fit_model": problem.model.name, "seeds": cfg["seeds"],
                      "converged": float(np.mean(conv)),
                      "median_error": float(np.median(errs[fin])) if fin.any() else np.nan,
                      "worst_error": float(np.max(errs[fin])) if fin.any() else np.nan,
@@ -294,7 +299,8 @@ def run(ctx, out_dir, mode) -> SectionResult:
     truth = cb.unfitted_vlm(0 if mode != "full" else "hand60")
     # synthetic targets at 3 of the training views (one per camera) keep each fit small
     views = cb.train_views[::4][:3] if len(cb.train_views) > 3 else cb.train_views
-    base = _images(scene, truth, views)
+    model = report_model()  # the Cornell situations' images and targets
+    base = _images(scene, truth, views, model=model)
     rows, worst = [], {}
     problems = {}  # one problem per target and grid: its compiled steps are reused
     for name, desc, start_fn, target_fn, gbuild, crit, pkey in situations(ctx, cfg, truth):
@@ -309,7 +315,7 @@ def run(ctx, out_dir, mode) -> SectionResult:
         problem = problems[pkey]
         solvers = cfg["solvers"] if gbuild is None else cfg.get("grid_solvers", cfg["solvers"])
         _map_solvers(ctx, fitter, problem, scene, views, targets, start_fn, gbuild, crit,
-                     name, desc, solvers, cfg, None, rows, worst)
+                     name, desc, solvers, cfg, model, rows, worst)
     sponza_note = _sponza_rows(ctx, cfg.get("sponza"), fitter, rows, worst)
     if not rows:
         raise NotRun("no situation could be set up")
@@ -370,6 +376,12 @@ def run(ctx, out_dir, mode) -> SectionResult:
                 "target's 99th percentile)")
     res.figures.append("stability_failures.png")
     res.text.append("Converged: " + __doc__.split("Converged means: ")[1].strip())
+    fit_models = sorted({r["fit_model"] for r in rows if not r["situation"].startswith(
+        "sponza-")})
+    res.text.append(f"Cornell situations: targets and fitted images shaded with the "
+                    f"`{model.name}` model (column `model`), the fits with the "
+                    + ", ".join(f"`{m}`" for m in fit_models)
+                    + " model (column `fit_model`).")
     if sponza_note:
         res.text.append(sponza_note)
     return res

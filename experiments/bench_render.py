@@ -141,11 +141,14 @@ def time_gl(renderer, repeats: int) -> dict:
     return {"ms": med, "spread": spread, "timer_query_ms": gpu, **passes}
 
 
-def time_jax(scene, vlm, camera, lights, grid, gbuffer, repeats: int) -> tuple[float, float]:
-    """Median and spread (ms) of `vlmfit.render_view` with a reused G-buffer (after one
-    warm-up call that compiles)."""
+def time_jax(scene, vlm, camera, lights, grid, gbuffer, repeats: int,
+             model=None) -> tuple[float, float]:
+    """Median and spread (ms) of `vlmfit.render_view` with a reused G-buffer and shading
+    `model` (`None`: the one `vlm` records, else the seed's), after one warm-up call that
+    compiles."""
     def once():
-        r = vlmfit.render_view(scene, vlm, camera, lights, grid=grid, gbuffer=gbuffer)
+        r = vlmfit.render_view(scene, vlm, camera, lights, grid=grid, gbuffer=gbuffer,
+                               model=model)
         np.asarray(r.combined)
 
     once()
@@ -166,16 +169,20 @@ def filled_slots(grid, points) -> float:
 def _timed_row(renderer, scene, vlm, lights, grid, small_cam, gb, jax_size, repeats,
                jax_repeats):
     """GL frame timings at the renderer's camera, then (if `jax_size`) GL and JAX at the
-    small camera: the shared columns of Tables 5.1 and 5.3."""
+    small camera: the shared columns of Tables 5.1 and 5.3, with the shading models of
+    the GL frames (`model`, the renderer's) and of the JAX frames (`jax_model`)."""
     gl = time_gl(renderer, repeats)
-    row = {"gl_ms": gl.pop("ms"), "gl_ms_spread": gl.pop("spread"), **gl}
+    row = {"model": renderer.model.name, "gl_ms": gl.pop("ms"),
+           "gl_ms_spread": gl.pop("spread"), **gl}
     row["gl_fps"] = 1e3 / row["gl_ms"]
     row["gl_small_ms"] = row["jax_ms"] = row["jax_ms_spread"] = float("nan")
     if jax_size:
         renderer.set_camera(small_cam)
         row["gl_small_ms"] = time_gl(renderer, repeats)["ms"]
+        model = vlmfit.model_of(vlm)  # what render_view picks for it
+        row["jax_model"] = model.name
         row["jax_ms"], row["jax_ms_spread"] = time_jax(scene, vlm, small_cam, lights, grid,
-                                                       gb, jax_repeats)
+                                                       gb, jax_repeats, model)
     row["small_size"] = f"{jax_size[0]}x{jax_size[1]}" if jax_size else ""
     return row
 

@@ -56,8 +56,11 @@ def cornell_setup(size: int = 48, spp: int = 256, heldout_spp: int = 1024, seed:
     return {"scene": scene, "train": train, "held": held, "refs": refs, "hrefs": hrefs}
 
 
-def heldout_errors(setup, vlm):
-    rows, _ = optim.evaluate_vlm(setup["scene"], vlm, setup["held"], setup["hrefs"])
+def heldout_errors(setup, vlm, model=None):
+    """Relative L2 and PSNR per held-out view (`optim.evaluate_vlm` with `model`; `None`:
+    the model `vlm` records, else optim's default)."""
+    rows, _ = optim.evaluate_vlm(setup["scene"], vlm, setup["held"], setup["hrefs"],
+                                 model=model)
     return [r["rel_l2"] for r in rows], [r["psnr"] for r in rows]
 
 
@@ -73,7 +76,8 @@ def _plt():
 def solver_comparison(setup, budget: int = 64, steps: int = 20, pixels: int = 256,
                       solvers=SOLVERS, learning_rate: float = 0.01, out_dir="out/fit_solvers"):
     """Loss against wall time per solver (same start, same step budget). Returns
-    `(curve rows, summary rows)`; writes `solvers_curve.csv`, `solvers.csv`,
+    `(curve rows, summary rows)`, each naming the shading `model` of its losses and
+    held-out errors (the problem's); writes `solvers_curve.csv`, `solvers.csv`,
     `solvers.png`."""
     os.makedirs(out_dir, exist_ok=True)
     scene = setup["scene"]
@@ -88,9 +92,11 @@ def solver_comparison(setup, budget: int = 64, steps: int = 20, pixels: int = 25
                         learning_rate=learning_rate)
         wall = time.perf_counter() - t0
         for k, (loss, t) in enumerate(zip(res.losses, res.times)):
-            curve.append({"solver": name, "step": k, "seconds": t, "loss": loss})
-        rel, ps = heldout_errors(setup, res.vlm)
-        summary.append({"solver": name, "faces": start.num_faces, "steps": res.steps,
+            curve.append({"solver": name, "model": prob.model.name, "step": k,
+                          "seconds": t, "loss": loss})
+        rel, ps = heldout_errors(setup, res.vlm, prob.model)
+        summary.append({"solver": name, "model": prob.model.name,
+                        "faces": start.num_faces, "steps": res.steps,
                         "seconds": wall, "start_loss": res.start_loss,
                         "best_loss": res.best_loss, "status": res.status,
                         "heldout_rel_l2_worst": max(rel), "heldout_rel_l2_mean": np.mean(rel),
@@ -104,7 +110,7 @@ def solver_comparison(setup, budget: int = 64, steps: int = 20, pixels: int = 25
         ax.semilogy(*zip(*pts), "-o", ms=2, label=name)
     ax.set_xlabel("wall time, s (first step includes compilation)")
     ax.set_ylabel("training loss 0.5 |r|^2")
-    ax.set_title(f"Cornell fit, {start.num_faces} faces, same start")
+    ax.set_title(f"Cornell fit, {start.num_faces} faces, same start, {prob.model.name} model")
     ax.legend()
     ax.grid(True, which="both", alpha=0.3)
     fig.tight_layout()

@@ -194,9 +194,9 @@ def _headline(results, ctx) -> dict:
         rows = [r for r in pareto.tables["pareto_cornell"]
                 if r["vlm"] == label and r["grid"] == "none"]
         if rows:
-            txt = f"JAX {rows[0]['jax_ms']:.2f} ms"
+            txt = f"JAX {rows[0]['jax_ms']:.2f} ms ({rows[0]['model']} model)"
             if "gl_ms" in rows[0]:
-                txt += f", GL {rows[0]['gl_ms']:.2f} ms"
+                txt += f", GL {rows[0]['gl_ms']:.2f} ms ({rows[0]['gl_model']} model)"
             h["smallest_vlm_frame_time"] = txt + f" ({ctx['cornell'].width}x" \
                                                  f"{ctx['cornell'].height}, no grid)"
     return h
@@ -228,7 +228,12 @@ def _write_markdown(out, results, ctx, headline, seconds, tolerance) -> str:
              f"views, references {cb.spp} spp (training) and {cb.heldout_spp} spp "
              "(held-out) from the project's one-bounce path tracer, timings = median of "
              f"{cfg['repeats']} repeats after a warm-up, spread = half the interquartile "
-             "range. Errors are relative L2 of the indirect image. XLA executables are "
+             "range. Errors are relative L2 of the indirect image. Every table names the "
+             "shading model of its figures: column `model` (the model the row's images, "
+             "errors and frames were shaded with; a grid-build table, which shades "
+             "nothing, says so), and where a row also holds figures of another path, "
+             "`gl_model` (its GL frames), `jax_model` (its JAX frames) and `fit_model` "
+             "(the fit's training loss). XLA executables are "
              "shared within the run through a temporary JAX compilation cache (a "
              "computation traced again with the same shapes is not compiled twice; "
              "every first compilation is in the timings; the cache starts empty).", "",

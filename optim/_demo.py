@@ -34,8 +34,9 @@ def run_demo(out: str = "out/demo", size: int = 64, budget: int = 64, steps: int
     `spp` for training, `heldout_spp` for the held-out views; `pixels` random pixels
     per training view in the residual). Returns `(summary, result)`: the dict written to
     `out/summary.json` (per held-out view the relative L2 and PSNR of the 34-triangle
-    scene VLM (`scene34_*`), the start and the fit, its noise floor, and timings) and the
-    :class:`FitResult`."""
+    scene VLM (`scene34_*`), the start and the fit, its noise floor, the shading model
+    of each (`scene34_model`: the seed's; `start_model`, `fit_model`: `model`, also the
+    top-level `"model"` with every field), and timings) and the :class:`FitResult`."""
     from tqdm import tqdm
 
     for name, value in (("size", size), ("budget", budget), ("steps", steps),
@@ -76,13 +77,16 @@ def run_demo(out: str = "out/demo", size: int = 64, budget: int = 64, steps: int
     vlmfit.save_vlm(start.with_model(model), os.path.join(out, "start.ply"))
 
     scene_vlm = vlmfit.vlm_from_scene(scene, 0)
-    rows_scene, _ = evaluate_vlm(scene, scene_vlm, held, hrefs, herrs, model="seed")
+    scene_model = vlmfit.SEED_MODEL  # the seed's VLM with the seed's model
+    rows_scene, _ = evaluate_vlm(scene, scene_vlm, held, hrefs, herrs, model=scene_model)
     rows_start, imgs_start = evaluate_vlm(scene, start, held, hrefs, herrs, model=model)
     rows_fit, imgs_fit = evaluate_vlm(scene, res.vlm, held, hrefs, herrs, model=model)
     heldout = []
     for k in range(len(held)):
         write_view_images(out, k, hrefs[k], imgs_start[k], imgs_fit[k])
         heldout.append({"view": HELDOUT_NAMES[k], "noise_floor": rows_fit[k]["noise_floor"],
+                        "scene34_model": scene_model.name, "start_model": model.name,
+                        "fit_model": model.name,
                         "scene34_rel_l2": rows_scene[k]["rel_l2"],
                         "start_rel_l2": rows_start[k]["rel_l2"],
                         "fit_rel_l2": rows_fit[k]["rel_l2"],

@@ -101,6 +101,66 @@ def test_csv_numbers_match_markdown(smoke_report):
                     assert float(cell) == pytest.approx(v, rel=1e-3, abs=1e-12), (name, col)
 
 
+# tables whose rows shade nothing (grid build times): their `model` cell says so
+UNSHADED_TABLES = {"seed_table_5_2_grid_build"}
+
+
+def _check_model_columns(name, header, rows):
+    """Every table has a `model` column naming a shading model in every row (a known
+    name: `vlmfit.shading_model(name).name == name`), and any other `*_model` column
+    (`gl_model`, `jax_model`, `fit_model`) holds known names or nothing."""
+    import vlmfit
+
+    assert "model" in header, f"table {name} has no model column: {header}"
+    cols = [i for i, c in enumerate(header) if c == "model" or c.endswith("_model")]
+    for row in rows:
+        for i in cols:
+            cell = row[i]
+            if header[i] != "model" and cell == "":
+                continue  # that part of the row did not run (e.g. no GL frame)
+            if name in UNSHADED_TABLES and header[i] == "model":
+                assert cell == rc.NOT_SHADED, (name, cell)
+                continue
+            try:
+                known = vlmfit.shading_model(cell).name
+            except vlmfit.VlmfitError:
+                known = None
+            assert known == cell, f"table {name}, column {header[i]}: {cell!r} is not a " \
+                                  "shading model's name"
+
+
+def test_every_table_names_its_shading_model(smoke_report):
+    """Every table of the report (its markdown, its CSVs, fit_solvers' own CSVs) names
+    the shading model of each row, and the sections' rows say the model that shaded
+    them: the pareto rows both the seed's and the report's model, the size and
+    stability rows the report's (the fitting pipeline's)."""
+    from experiments._report_cornell import report_model
+
+    out, result, _ = smoke_report
+    tables = _markdown_tables(_read(os.path.join(out, "report.md")))
+    assert {"pareto_cornell", "pareto_large", "size_cornell", "solvers", "stability"} \
+        <= set(tables)
+    for name, (header, rows) in tables.items():
+        _check_model_columns(name, header, rows)
+    csvs = [os.path.join(d, f) for d, _, files in os.walk(out) for f in files
+            if f.endswith(".csv")]
+    assert len(csvs) >= len(tables)
+    for path in csvs:
+        with open(path, newline="") as f:
+            header, *rows = list(csv.reader(f))
+        _check_model_columns(os.path.splitext(os.path.basename(path))[0], header, rows)
+    secs = result["sections"]
+    used = report_model().name
+    assert {r["model"] for r in secs["pareto"].tables["pareto_cornell"]} == {used, "seed"}
+    assert {r["model"] for r in secs["size"].tables["size_cornell"]} == {used}
+    assert {r["model"] for r in secs["stability"].tables["stability"]} == {used}
+    assert {r["model"] for r in secs["pareto_large"].tables["pareto_large"]} == {"seed"}
+    # the prose and the headline name them too
+    assert f"{used} model" in result["headline"]["smallest_vlm"]
+    text = _read(os.path.join(out, "report.md"))
+    assert f"Held-out errors shaded with the `{used}` model" in text
+
+
 def test_headline_comes_from_tables(smoke_report):
     out, result, _ = smoke_report
     h = result["headline"]
