@@ -10,7 +10,8 @@ from the JAX model), exclusion by visibility (no id test) and, for the shadowed 
 real models, indirect shadows: the ray-cast model's own rays against the scene's
 triangles through a SAH BVH in SSBOs (any scene size; `vlm_shadow_method="exact"` or
 `"auto"`), or one hemicube distance map per VLM face sample (`"hemicube"`, rendered once
-per VLM upload).
+per VLM upload). The large model's indirect shadows (per-face occlusion orders,
+form-factor weights, slack, the keep split, the coarse pass) run on the exact rays only.
 
 - :func:`render_frame`: one frame, `(H, W, 3)` float32.
 - :func:`render_image`: one image from either backend (JAX model or GL), `vlmfit render`.

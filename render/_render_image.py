@@ -3,7 +3,8 @@
 The JAX backend is the model itself (:func:`vlmfit.render_view`); the GL backend is the
 real-time renderer (:func:`render.render_frame`) with phase 1 uploaded from the JAX model
 by default, so the two differ only where the renderer estimates (pixel sampling, and the
-shadowed model's hemicubes when `vlm_shadow_method="hemicube"`).
+shadowed model's hemicubes when `vlm_shadow_method="hemicube"`) and in float32 round-off
+(the large model's keep split, :mod:`render._large_occlusion`).
 """
 
 from __future__ import annotations
@@ -32,8 +33,8 @@ def render_image(scene, vlm, view, *, backend: str = "jax", model=None, grid=Non
     - `supersample`: `k` for `k x k` samples per pixel (JAX only).
     - `gl_phase1`: GL only: phase 1 on the GPU with shadow maps instead of uploading the
       JAX model's (refused for a model with `phase1_spacing`, e.g. `"real"`).
-    - `vlm_shadow_method`: GL only, the shadowed model's indirect shadows
-      (:class:`Renderer`).
+    - `vlm_shadow_method`: GL only, the indirect shadows (:class:`Renderer`; the large
+      model needs `"exact"` or `"auto"`).
 
     **Returns:** `(image, seconds)`: `(H, W, 3)` float32 linear radiance (row 0 at the
     top) and the wall time of the render. Raises :class:`vlmfit.VlmfitError` on options

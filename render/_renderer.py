@@ -23,7 +23,12 @@ One frame of :class:`Renderer`:
    (by visibility: the horizon and the indirect shadows), all faces or the grid
    cell's candidates; with indirect shadows (the shadowed and real models) each `F_v`
    is multiplied by the fraction `V_v` of the face's samples that the receiver sees:
-   exact rays against the scene's triangles or hemicube lookups).
+   exact rays against the scene's triangles or hemicube lookups). The large model
+   (:attr:`vlmfit.ShadingModel.large_face_occlusion`, exact rays only) runs the JAX
+   model's estimator instead (:mod:`render._large_occlusion`, `large_occlusion.glsl`):
+   ragged per-face samples, form-factor weights, slack, the coarse pass and, with
+   `occlusion_keep`, a rank pass that splits each pixel's pairs; its indirect light is
+   added over passes of a slice of each pixel's pairs (llvmpipe's loop limit).
 
 The shading model (:class:`vlmfit.ShadingModel`, default the seed's) picks the number of
 phase-1 samples, whether indirect shadows are on and whether receivers skip their own
@@ -31,8 +36,8 @@ object's VLM faces; for the seed's model, frames run exactly the seed's passes a
 shaders.
 
 VLM triangles, radiance, ids, grid candidate lists, lights and shadow views live in
-SSBOs (bindings in `shaders/irradiance.glsl`, `shaders/face_samples.glsl` and
-`shaders/scene_rays.glsl`).
+SSBOs (bindings in `shaders/irradiance.glsl`, `shaders/face_samples.glsl`,
+`shaders/scene_rays.glsl` and `shaders/large_occlusion.glsl`).
 """
 
 from __future__ import annotations
@@ -49,22 +54,36 @@ from . import _shaders
 from ._context import check_context, create_context
 from ._gl import GLObjects, f4, set_uniform, write_matrix
 from ._hemicubes import MAX_VLM_SHADOW_BYTES, Hemicubes
+from ._large_occlusion import (
+    FACES_BINDING,
+    SAMPLES_BINDING,
+    occlusion_defines,
+    occlusion_rows,
+    set_occlusion_uniforms,
+    slice_pairs,
+    upload_key,
+)
 from ._scene_rays import SceneRays, resolve_method, shadow_defines
 from ._shadow_atlas import ShadowAtlas
 
 
-def _gl_model(model):
-    """`shading_model(model)`, refusing the options the GL renderer does not have."""
+def _gl_model(model, method: str = "exact"):
+    """`shading_model(model)` for indirect shadows by `method` (resolved): the large-face
+    options (:attr:`vlmfit.ShadingModel.large_face_occlusion`: per-face occlusion
+    orders, form-factor weights, slack, keep, the coarse pass) only on the exact rays
+    (:mod:`render._large_occlusion`); hemicubes refuse them."""
     model = shading_model(model)
-    if model.large_face_occlusion:
-        raise VlmfitError(f"the GL renderer has no occlusion_spacing or form-factor occlusion "
-                          f"weights (the {model.name} model): use the jax backend")
+    if model.large_face_occlusion and method != "exact":
+        raise VlmfitError(f"the hemicube indirect shadows have no large-face occlusion (the "
+                          f"{model.name} model): use vlm_shadow_method 'exact' or 'auto'")
     return model
 
 # SSBO names in binding order (0 ... 7); "lights" and "views" belong to the shadow atlas
 _BINDINGS = ("tri", "rad", "ids", "grid", "lights", "views", "phase1", "samples")
+# the large-face estimator's (bindings 10, 11; 8 and 9 are the scene rays')
+_OCCLUSION_BINDINGS = (("occ_faces", FACES_BINDING), ("occ_samples", SAMPLES_BINDING))
 _UPLOADS = itertools.count(1)  # VLM upload numbers, unique in the process
-_ATLAS_UNIT, _HEMI_UNIT = 3, 4  # texture units (0-2: the G-buffer)
+_ATLAS_UNIT, _HEMI_UNIT, _RANK_UNIT = 3, 4, 5  # texture units (0-2: the G-buffer)
 
 
 def _face_frames(normals):
@@ -88,16 +107,16 @@ class Renderer:
     - `ctx`: a moderngl context (default: a new headless one, released with the renderer).
     - `shadow_size`: shadow-map tile size in texels.
     - `model`: the :class:`vlmfit.ShadingModel` or its name (`"seed"`, `"shadowed"`,
-      `"real"`); `None` = the seed's. Change with :meth:`set_model`.
+      `"real"`, `"large"`); `None` = the seed's. Change with :meth:`set_model`.
     - `vlm_shadow_size`: hemicube tile size `R` in texels (indirect shadows; even);
       `None`: the first of `VLM_SHADOW_SIZES` (128, 64, 32) whose hemicubes fit
       `max_vlm_shadow_bytes` (`self.hemi_size` is the one in use).
     - `max_vlm_shadow_bytes`: refuse (:class:`vlmfit.VlmfitError`) a VLM whose hemicubes
       (:func:`hemicube_bytes`) would need more GPU memory than this.
-    - `vlm_shadow_method`: how indirect shadows (shadowed, real model) are found:
+    - `vlm_shadow_method`: how indirect shadows (shadowed, real, large model) are found:
       `"exact"` (the ray-cast model's own rays, against the scene's triangles),
       `"hemicube"` (distance maps) or `"auto"` (exact, through a BVH of the scene's
-      triangles; :mod:`render._scene_rays`).
+      triangles; :mod:`render._scene_rays`). The large model needs the exact rays.
       The one in use is `self.vlm_shadow_method`.
 
     Set the VLM with :meth:`set_vlm`, then :meth:`render` and :meth:`read`. Call
@@ -127,9 +146,13 @@ class Renderer:
         self.num_faces = 0
         self.num_samples = 1
         self.timings = {}
-        self.model = _gl_model(model)
         self.vlm_shadow_method = resolve_method(vlm_shadow_method, scene.triangles.shape[0])
-        self._prog_lighting_shadowed = None
+        self.model = _gl_model(model, self.vlm_shadow_method)
+        self._lighting_programs = {}  # defines -> (program, VAO) with indirect shadows
+        self._occlusion_key = None  # upload_key of the large-face rows uploaded
+        self.slice_pairs = None  # slots per additive pass (None: slice_pairs of the VLM)
+        self._max_samples = 1  # the most occlusion samples of a face uploaded
+        self._count_loops = False  # tests: the large-face passes count their loops
         try:
             self._programs()
             self._upload_scene(scene)
@@ -140,7 +163,8 @@ class Renderer:
                                 if self.vlm_shadow_method == "exact" else None)
             self._ssbo = {name: self._objects.buffer(size) for name, size in
                           (("tri", 16), ("rad", 16), ("ids", 16), ("grid", 16),
-                           ("phase1", 64), ("samples", 32))}
+                           ("phase1", 64), ("samples", 32), ("occ_faces", 32),
+                           ("occ_samples", 16))}
             self.set_lights(scene.lights if lights is None else lights)
             self.set_camera(scene.camera if camera is None else camera)
         except BaseException:
@@ -163,21 +187,26 @@ class Renderer:
 
     @staticmethod
     def _bind_gbuffer_units(prog):
-        prog["g_position"].value = 0
-        prog["g_normal"].value = 1
-        prog["g_albedo_id"].value = 2
+        set_uniform(prog, "g_position", 0)
+        set_uniform(prog, "g_normal", 1)
+        set_uniform(prog, "g_albedo_id", 2)
         set_uniform(prog, "shadow_atlas", _ATLAS_UNIT)
 
-    def _lighting_shadowed(self):
-        """The lighting program and its VAO with indirect shadows (compiled once)."""
-        if self._prog_lighting_shadowed is None:
-            prog = self._objects.add(_shaders.program(
-                self.ctx, "lighting.glsl", shadow_defines(self.vlm_shadow_method)))
-            self._prog_lighting_shadowed = prog
+    def _lighting_shadowed(self, extra: dict | None = None):
+        """The lighting program and its VAO with indirect shadows and the `#define`s
+        `extra` (compiled once per set of `#define`s)."""
+        defines = dict(shadow_defines(self.vlm_shadow_method), **(extra or {}))
+        if self._count_loops:
+            defines["VLM_COUNT_LOOPS"] = 1
+        key = tuple(sorted(defines.items()))
+        if key not in self._lighting_programs:
+            prog = self._objects.add(_shaders.program(self.ctx, "lighting.glsl", defines))
             self._bind_gbuffer_units(prog)
             set_uniform(prog, "hemi_atlas", _HEMI_UNIT)
-            self._empty_vao_shadowed = self._objects.add(self.ctx.vertex_array(prog, []))
-        return self._prog_lighting_shadowed, self._empty_vao_shadowed
+            set_uniform(prog, "g_rank", _RANK_UNIT)
+            vao = self._objects.add(self.ctx.vertex_array(prog, []))
+            self._lighting_programs[key] = (prog, vao)
+        return self._lighting_programs[key]
 
     def _upload_scene(self, scene):
         tri = f4(scene.triangles)
@@ -209,6 +238,11 @@ class Renderer:
         self.fbo_gbuffer = add(ctx.framebuffer([self.g_position, self.g_normal,
                                                 self.g_albedo], self.g_depth))
         self.fbo_lighting = add(ctx.framebuffer([self.out_direct, self.out_indirect]))
+        # the large-face model's passes: its keep split per pixel, its slices of pairs
+        self.g_rank = add(ctx.texture(size, 4, dtype="f4"))
+        self.g_rank.filter = (ctx.NEAREST, ctx.NEAREST)
+        self.fbo_rank = add(ctx.framebuffer([self.g_rank]))
+        self.fbo_indirect = add(ctx.framebuffer([self.out_indirect]))
         self._size = size
 
     # -- state -----------------------------------------------------------------------
@@ -268,6 +302,8 @@ class Renderer:
         self._jax_phase1 = {}
         self._hemicubes.size = hemi_size
         self._upload_samples()
+        self._occlusion_key = None
+        self._upload_occlusion()
         self.set_grid(grid)
         self.set_radiance(radiance)
 
@@ -279,7 +315,7 @@ class Renderer:
     def set_model(self, model):
         """Use shading model `model` (a :class:`vlmfit.ShadingModel` or its name) for the
         next frames; re-uploads the current VLM's face samples if needed."""
-        model = _gl_model(model)
+        model = _gl_model(model, self.vlm_shadow_method)
         if model == self.model:
             return
         if self.vlm is not None:
@@ -288,7 +324,25 @@ class Renderer:
         self._jax_phase1 = {}
         if self.vlm is not None and old.quadrature != model.quadrature:
             self._upload_samples()
+        if self.vlm is not None:
+            self._upload_occlusion()
         self._hemicubes.valid = False
+
+    def _upload_occlusion(self):
+        """The large-face estimator's face records and ragged samples (bindings 10, 11)
+        for a model with :attr:`vlmfit.ShadingModel.large_face_occlusion`, when the
+        model's orders (or its need of tail points) changed since the last upload."""
+        if not self.model.large_face_occlusion:
+            return
+        key = upload_key(self.model)
+        if key == self._occlusion_key:
+            return
+        faces, samples = occlusion_rows(self.scene, self.vlm, self.model,
+                                        self._scene_rays.origin)
+        self._write("occ_faces", faces)
+        self._write("occ_samples", samples)
+        self._max_samples = int(faces.view(np.int32)[:, 5].max(initial=1))
+        self._occlusion_key = key
 
     def _upload_samples(self):
         """Face samples (binding 7): the model's sample points and surface points."""
@@ -353,6 +407,8 @@ class Renderer:
     def _bind_storage(self):
         bufs = dict(self._ssbo, lights=self._atlas.lights_buf, views=self._atlas.views_buf)
         for binding, name in enumerate(_BINDINGS):
+            bufs[name].bind_to_storage_buffer(binding)
+        for name, binding in _OCCLUSION_BINDINGS:
             bufs[name].bind_to_storage_buffer(binding)
 
     def _light_uniforms(self, prog, shadows, use_grid):
@@ -457,23 +513,79 @@ class Renderer:
             ctx.memory_barrier(ctx.SHADER_STORAGE_BARRIER_BIT)
         mark("phase1")
         ctx.disable(ctx.DEPTH_TEST)
-        prog, vao = self._lighting_shadowed() if hemi else (self.prog_lighting,
-                                                            self._empty_vao)
+        large = hemi and self.model.large_face_occlusion
+        prog, vao = self._lighting_shadowed() if hemi and not large else (self.prog_lighting,
+                                                                          self._empty_vao)
         self._light_uniforms(prog, shadows, use_grid)
         if hemi and self._scene_rays is not None:
             self._scene_rays.bind(prog)
         elif hemi:
             self._hemicubes.bind(prog, _HEMI_UNIT)
         set_uniform(prog, "want_direct", int(direct))
-        set_uniform(prog, "want_indirect", int(indirect))
+        set_uniform(prog, "want_indirect", int(indirect and not large))
         self.g_position.use(0)
         self.g_normal.use(1)
         self.g_albedo.use(2)
         atlas.use(_ATLAS_UNIT)
         self.fbo_lighting.use()
         vao.render(ctx.TRIANGLES, vertices=3)
+        if large:
+            self._large_indirect(shadows, use_grid)
         mark("lighting")
         previous_fbo.use()
+
+    def _large_indirect(self, shadows, use_grid):
+        """The large-face model's indirect light, added to `out_indirect` (cleared by the
+        lighting pass): with keep, the split per pixel (`g_rank`); then the pixels' pairs
+        in slices of `slice_pairs` slots (default: :func:`render._large_occlusion.slice_pairs`),
+        one additive pass each (llvmpipe ends a shader invocation's loops after 65,535
+        iterations, :mod:`render._large_occlusion`)."""
+        ctx = self.ctx
+        grid_on = use_grid and self.grid is not None
+        pairs = self._grid_info["capacity"] if grid_on else self.num_faces
+        defines = occlusion_defines(self.model, pairs)
+        if self.model.occlusion_keep is not None:
+            prog, vao = self._lighting_shadowed(dict(defines, VLM_RANK_PASS=1))
+            self._large_uniforms(prog, shadows, use_grid)
+            self.fbo_rank.use()
+            vao.render(ctx.TRIANGLES, vertices=3)
+            ctx.memory_barrier(ctx.TEXTURE_FETCH_BARRIER_BIT | ctx.FRAMEBUFFER_BARRIER_BIT)
+        prog, vao = self._lighting_shadowed(dict(defines, VLM_SLICE_PASS=1))
+        self._large_uniforms(prog, shadows, use_grid)
+        self.g_rank.use(_RANK_UNIT)
+        self.fbo_indirect.use()
+        ctx.enable(ctx.BLEND)
+        ctx.blend_func = ctx.ONE, ctx.ONE
+        ctx.blend_equation = ctx.FUNC_ADD, ctx.MAX  # rgb: the sum; alpha: 1 (or counts)
+        try:
+            step = max(int(self.slice_pairs or slice_pairs(self._max_samples)), 1)
+            for begin in range(0, max(pairs, 1), step):
+                set_uniform(prog, "slot_begin", begin)
+                set_uniform(prog, "slot_end", begin + step)
+                vao.render(ctx.TRIANGLES, vertices=3)
+        finally:
+            ctx.blend_equation = ctx.FUNC_ADD
+            ctx.blend_func = ctx.SRC_ALPHA, ctx.ONE_MINUS_SRC_ALPHA  # moderngl's default
+            ctx.disable(ctx.BLEND)
+
+    def _large_uniforms(self, prog, shadows, use_grid):
+        self._light_uniforms(prog, shadows, use_grid)
+        self._scene_rays.bind(prog)
+        set_occlusion_uniforms(prog, self.model)
+
+    def _loop_counts(self) -> dict:
+        """With `_count_loops` set before the frame: the most loop iterations one pixel
+        of the large-face passes took, `{"rank": ..., "slice": ...}` (tests)."""
+        out = {"slice": float(self._read_alpha(self.out_indirect).max())}
+        if self.model.occlusion_keep is not None:
+            w, h = self.g_rank.size
+            rank = np.frombuffer(self.g_rank.read(), np.float32).reshape(h, w, 4)
+            out["rank"] = float(rank[..., 2].max())
+        return out
+
+    def _read_alpha(self, tex):
+        w, h = tex.size
+        return np.frombuffer(tex.read(), np.float32).reshape(h, w, 4)[..., 3]
 
     # -- results ---------------------------------------------------------------------
     def _read_texture(self, tex):

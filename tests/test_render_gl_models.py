@@ -1,10 +1,14 @@
 """The GL renderer's shading models against the JAX model: the shadowed model (exact rays
 and hemicubes for the indirect shadows, GPU phase-1 quadrature, model switches and the
-hemicube memory limit) and the real-scene model (no id test, per-face phase-1 orders).
+hemicube memory limit), the real-scene model (no id test, per-face phase-1 orders) and
+the large-face model (per-face occlusion orders, form-factor weights, slack, keep, the
+coarse pass).
 Parity as in test_render_gl.py: relative L2 away from object edges, through
 `assert_parity`, which writes the images of a failing check."""
 
 from __future__ import annotations
+
+import dataclasses
 
 import numpy as np
 import pytest
@@ -290,3 +294,100 @@ def test_exclusion_by_visibility_turns_the_id_test_off(ctx, cornell_setup, parit
                                indirect_only=True, model=vlmfit.REAL_SCENE_MODEL).indirect
     print(f"one object vs seven: rel L2 {rel_l2(imgs['visibility'], seven, keep):.2e}")
     assert rel_l2(imgs["visibility"], seven, keep) < 1e-5
+
+
+# the large model at the Cornell box's scale: occlusion samples every 8 cm (orders 3 and
+# 5 here: ragged, and every face of at least 2 x 4 samples, so the coarse pass runs on
+# every full pair), rays stopping 2 cm short; keep 0.95, form-factor weights, coarse 4
+CORNELL_LARGE_MODEL = dataclasses.replace(vlmfit.LARGE_FACE_MODEL, occlusion_spacing=0.08,
+                                          occlusion_slack=0.02)
+# measured on llvmpipe (64^2): keep 0.95, rel L2 1.7e-4 (one pixel, 3.2e-3 of the
+# image's maximum, whose keep split falls within float32 round-off of 0.95 of its
+# total), p99 2.3e-6; without keep rel L2 1.5e-6
+LARGE_TOLERANCES = {"rel_l2": 2e-3, "p99": 1e-5}
+
+
+@pytest.mark.parametrize("keep", [0.95, None], ids=["keep", "no_keep"])
+def test_large_model_parity_exact(ctx, cornell_setup, parity_out, keep):
+    """The large model's indirect shadows in GL (per-face occlusion orders, form-factor
+    weights, slack, the keep split per receiver, the coarse pass, on exact rays) vs the
+    JAX model (`render_view`: `vlm_occlusion` / `vlm_occlusion_pairs` with the model's
+    `occlusion_kwargs`), dense and with a grid, to `LARGE_TOLERANCES`; the passes stay
+    within llvmpipe's loop budget. The options are exercised: the orders are ragged, most
+    receivers have tail pairs, and the JAX images without the coarse pass, without
+    keep or with uniform weights are farther from GL's than the tolerance."""
+    from render import Renderer
+    from vlmfit._occlusion_pairs import pair_form_factors, split_pairs
+
+    scene, vlm, view, res = cornell_setup
+    model = dataclasses.replace(CORNELL_LARGE_MODEL, occlusion_keep=keep)
+    orders = model.occlusion_orders(vlm.triangles)
+    assert len(np.unique(orders)) > 1 and np.all(orders ** 2 >= 2 * model.occlusion_coarse)
+    mask = ~res.gbuffer.edge_mask()
+    grid = vlmfit.build_grid(vlm, resolution=(6, 6, 6), capacity=48, range=4.0,
+                             bounds=padded_bounds(scene))
+
+    def jax(m, g=None):
+        return vlmfit.render_view(scene, vlm, view.camera, view.lights, grid=g,
+                                  gbuffer=res.gbuffer, indirect_only=True, model=m)
+
+    with Renderer(scene, view.camera, view.lights, ctx=ctx, model=model) as r:
+        assert r.vlm_shadow_method == "exact"
+        r._count_loops = True
+        for name, g in (("dense", None), ("grid", grid)):
+            ref = jax(model, g)
+            r.set_vlm(vlm, grid=g)  # phase 1: the JAX model's, computed by the renderer
+            r.render(indirect_only=True)
+            loops = r._loop_counts()
+            assert max(loops.values()) < 20_000, loops
+            img = r.read("indirect")
+            l2, p99 = _robust_errors(img, ref.indirect, mask)
+            print(f"large (keep {keep}) indirect, {name}: rel L2 {l2:.2e}, p99 {p99:.2e}, "
+                  f"loops {loops}")
+            assert_parity(parity_out, f"large_{name}", img, ref.indirect, mask,
+                          rel_l2=(l2, LARGE_TOLERANCES["rel_l2"]),
+                          p99=(p99, LARGE_TOLERANCES["p99"]))
+            if name == "dense":
+                dense = img
+    if keep is not None:  # most receivers split their pairs (tail pairs: one ray each)
+        p, n, _, _ = res.gbuffer.covered()
+        faces = np.broadcast_to(np.arange(vlm.num_faces), (len(p), vlm.num_faces))
+        w = pair_form_factors(p, n, vlm.triangles, faces, len(p)) \
+            * np.asarray(ref.radiance).clip(min=0).sum(-1)
+        _, n_full, n_pos = split_pairs(w, keep)
+        assert np.mean(n_full < n_pos) > 0.5
+    others = {"no coarse pass": dict(occlusion_coarse=None),
+              "uniform weights": dict(occlusion_weighting="uniform")}
+    if keep is not None:
+        others["no keep"] = dict(occlusion_keep=None)
+    for label, change in others.items():
+        other = jax(dataclasses.replace(model, **change)).indirect
+        l2, p99 = _robust_errors(dense, other, mask)
+        print(f"GL (keep {keep}) vs JAX with {label}: rel L2 {l2:.2e}, p99 {p99:.2e}")
+        assert p99 > 10 * LARGE_TOLERANCES["p99"], label
+
+
+def test_large_model_refused_by_hemicubes_and_in_render_image(ctx, cornell_setup):
+    """Hemicube indirect shadows refuse the large model in one line; `render_image`
+    takes it with the gl backend (phase 1 uploaded from JAX) and matches the jax
+    backend."""
+    from render import Renderer, render_image
+
+    scene, vlm, view, _ = cornell_setup
+    with pytest.raises(vlmfit.VlmfitError, match="vlm_shadow_method 'exact'") as exc:
+        Renderer(scene, view.camera, view.lights, ctx=ctx, model=CORNELL_LARGE_MODEL,
+                 vlm_shadow_method="hemicube")
+    assert "\n" not in str(exc.value)
+    with Renderer(scene, view.camera, view.lights, ctx=ctx,
+                  vlm_shadow_method="hemicube") as r:
+        with pytest.raises(vlmfit.VlmfitError, match="large-face occlusion"):
+            r.set_model("large")
+    small = vlmfit.View(vlmfit.Camera(view.camera.eye, view.camera.target, view.camera.up,
+                                      view.camera.fov_y, 32, 32), view.lights)
+    gl, _ = render_image(scene, vlm, small, backend="gl", model=CORNELL_LARGE_MODEL,
+                         indirect_only=True)
+    want, _ = render_image(scene, vlm, small, backend="jax", model=CORNELL_LARGE_MODEL,
+                           indirect_only=True)
+    mask = ~vlmfit.render_gbuffer(scene, small.camera).edge_mask()
+    assert want[mask].max() > 0
+    assert rel_l2(gl, want, mask) <= LARGE_TOLERANCES["rel_l2"]

@@ -1,8 +1,11 @@
 """The GL renderer on Sponza (66,450 triangles) and Sibenik (75,284) against the JAX model:
 exact indirect shadows through the scene BVH for the shadowed and real models, with a
-candidate grid, at 96 x 54. Skipped without the scenes (`VLMFIT_SCENES`)."""
+candidate grid, and for the large model on 2,000-face VLMs, dense and with a grid, at
+96 x 54. Skipped without the scenes (`VLMFIT_SCENES`)."""
 
 from __future__ import annotations
+
+import os
 
 import numpy as np
 import pytest
@@ -153,3 +156,69 @@ def test_render_command_takes_a_sponza_vlm_with_its_grid(sponza_setup, tmp_path)
     keep = ~vlmfit.render_gbuffer(scene, small.camera).edge_mask()
     assert imgs["jax"][keep].max() > 0
     assert rel_l2(imgs["gl"], imgs["jax"], keep) <= TOL
+
+
+VIEWS_DIR = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "experiments",
+                         "views")
+# the goal for the large model's interior pixels; measured (llvmpipe, 96 x 54, the
+# vlmfit generate 2,000-face VLMs, dense): see test_large_model_parity_on_real_levels
+LARGE_GOAL = 2e-3
+
+
+@pytest.fixture(scope="module", params=[("sponza", ("sponza-dabrovic", "sponza.obj")),
+                                        ("sibenik", ("sibenik", "sibenik.obj"))],
+                ids=["sponza", "sibenik"])
+def large_setup(request):
+    """A real level as `vlmfit generate` fits it: the scene loaded as the command loads
+    it, a 2,000-face start VLM generated from the training views
+    (`experiments/views/{key}_train.json`; the start VLM, not the fitted one: parity does
+    not need a fit) and the held-out view's camera at 96 x 54 with its light."""
+    import optim
+
+    key, folder = request.param
+    scene = vlmfit.load_scene(scene_path(*folder))
+    train = vlmfit.load_views(os.path.join(VIEWS_DIR, f"{key}_train.json"))
+    held = vlmfit.load_views(os.path.join(VIEWS_DIR, f"{key}_heldout.json"))[0]
+    vlm = optim.generate_vlm(scene, train, 2000, progress=False)
+    cam = held.camera
+    view = vlmfit.View(vlmfit.Camera(cam.eye, cam.target, cam.up, cam.fov_y, W, H),
+                       held.lights)
+    return key, scene, vlm, view
+
+
+@pytest.mark.parametrize("mode", ["dense", "grid"])
+def test_large_model_parity_on_real_levels(ctx, large_setup, parity_out, mode):
+    """The large model (`vlmfit.LARGE_FACE_MODEL`, what `vlmfit generate` fits real
+    levels with) in GL vs `render_view`, indirect only: every face pair (dense, as the fit
+    casts them) and an 8^3 grid of 64 candidates; relative L2 over interior pixels whose
+    G-buffer points agree within `LARGE_GOAL`; the passes within llvmpipe's loop budget;
+    far from the real model's image."""
+    from render import Renderer
+
+    key, scene, vlm, view = large_setup
+    model = vlmfit.LARGE_FACE_MODEL
+    grid = None if mode == "dense" else vlmfit.build_grid(
+        vlm, resolution=(8, 8, 8), capacity=64, range=8.0, bounds=padded_bounds(scene))
+    ref = vlmfit.render_view(scene, vlm, view.camera, view.lights, grid=grid,
+                             indirect_only=True, model=model)
+    with Renderer(scene, view.camera, view.lights, ctx=ctx, model=model) as r:
+        r._count_loops = True
+        r.set_vlm(vlm, grid=grid, radiance=ref.radiance)
+        r.render(indirect_only=True)
+        loops = r._loop_counts()
+        img = r.read("indirect")
+        gb = r.read_gbuffer()
+    real = vlmfit.render_view(scene, vlm, view.camera, view.lights, grid=grid,
+                              gbuffer=ref.gbuffer, indirect_only=True, model="real")
+    same = (np.abs(gb["position"] - ref.gbuffer.position.reshape(H, W, 3)).max(-1)
+            <= SAME_RECEIVER)
+    keep = ~ref.gbuffer.edge_mask().reshape(H, W) & same
+    assert keep.mean() > 0.4 and same.mean() > 0.99
+    l2 = rel_l2(img, ref.indirect, keep)
+    err = np.abs(img - ref.indirect).max(-1)[keep] / np.abs(ref.indirect[keep]).max()
+    print(f"{key} large ({mode}): rel L2 {l2:.2e}, max {err.max():.2e} (of the image's "
+          f"maximum) over {keep.sum()} interior pixels; loops {loops}")
+    assert max(loops.values()) < 30_000, loops
+    assert_parity(parity_out, f"{key}_large_{mode}", img, ref.indirect, keep,
+                  rel_l2=(l2, LARGE_GOAL))
+    assert rel_l2(real.indirect, ref.indirect, keep) > 10 * LARGE_GOAL

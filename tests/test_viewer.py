@@ -155,7 +155,7 @@ def test_view_screenshot_under_xvfb(tmp_path, xvfb_display, cornell):
 
 
 @pytest.mark.gl
-@pytest.mark.parametrize("model", ["shadowed", "real"])
+@pytest.mark.parametrize("model", ["shadowed", "real", "large"])
 def test_viewer_edit_recolours_without_recomputing_phase1(ctx, model, monkeypatch, tmp_path):
     """The viewer's edit path on a headless context: select the red wall by a click on
     its pixels, make its bounce blue with the keys, re-colour the renderer; the frame

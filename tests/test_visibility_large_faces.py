@@ -142,13 +142,17 @@ def test_options_are_validated_and_default_models_unchanged():
     assert big.to_dict()["occlusion_spacing"] == 1.0
 
 
-def test_gl_renderer_refuses_large_face_occlusion():
+def test_gl_renderer_takes_large_face_occlusion_on_exact_rays_only():
+    """The GL renderer's exact rays take the large-face options
+    (tests/test_render_gl_models.py: parity); its hemicubes refuse them in one line."""
     from render._renderer import _gl_model
 
     big = vlmfit.ShadingModel(indirect_shadows=True, occlusion_weighting="form_factor")
-    with pytest.raises(VlmfitError, match="jax backend"):
-        _gl_model(big)
-    assert _gl_model("real") == vlmfit.REAL_SCENE_MODEL
+    assert _gl_model(big) == big and _gl_model("large") == vlmfit.LARGE_FACE_MODEL
+    with pytest.raises(VlmfitError, match="hemicube") as exc:
+        _gl_model(big, "hemicube")
+    assert "\n" not in str(exc.value)
+    assert _gl_model("real", "hemicube") == vlmfit.REAL_SCENE_MODEL
 
 
 def test_fit_casts_the_models_occlusion():

@@ -139,8 +139,9 @@ class ShadingModel:
 
     @property
     def large_face_occlusion(self) -> bool:
-        """Whether the indirect shadows use an option the GL renderer does not have
-        (`occlusion_spacing`, form-factor weighting, a slack or `occlusion_keep`)."""
+        """Whether the indirect shadows use a large-face option (`occlusion_spacing`,
+        form-factor weighting, a slack, `occlusion_keep` or `occlusion_coarse`): the GL
+        renderer has them on its exact rays only (its hemicubes refuse them)."""
         return self.indirect_shadows and (self.occlusion_spacing is not None
                                           or self.occlusion_weighting != "uniform"
                                           or self.occlusion_slack > 0

@@ -13,12 +13,15 @@
 //   binding 3  GridCells     int  grid_cand[cells K] (slot value >= T: empty)
 //   binding 4  Lights        Light lights[]
 //   binding 5  ShadowViews   ShadowView shadow_views[]
-//   (6, 7: face_samples.glsl, read with VLM_INDIRECT_SHADOWS)
+//   (6, 7: face_samples.glsl, read with VLM_INDIRECT_SHADOWS; 8, 9: scene_rays.glsl;
+//   10, 11: large_occlusion.glsl)
 //
 // With VLM_INDIRECT_SHADOWS defined (the shadowed model) each form factor is multiplied
 // by the face's visibility from the receiver: from exact rays against the scene's
 // triangles with VLM_EXACT_SHADOWS also defined (scene_rays.glsl, small scenes), else
-// from the hemicubes (hemicube.glsl).
+// from the hemicubes (hemicube.glsl). With VLM_LARGE_OCCLUSION (exact rays) the
+// large-face estimator (large_occlusion.glsl) gives the sum in slices of the pairs
+// instead (vlm_large_slice, the lighting pass's VLM_SLICE_PASS).
 
 #ifndef VLM_IRRADIANCE_GLSL
 #define VLM_IRRADIANCE_GLSL
@@ -155,6 +158,8 @@ int vlm_grid_cell(vec3 p) {
     c = clamp(c, ivec3(0), grid_resolution - 1);
     return (c.x * grid_resolution.y + c.y) * grid_resolution.z + c.z;
 }
+
+#include "large_occlusion.glsl"
 
 vec3 vlm_face_contribution(int t, vec3 p, vec3 n) {
     vec3 a = vlm_tri[3 * t].xyz;
