@@ -160,8 +160,9 @@ def test_render_command_takes_a_sponza_vlm_with_its_grid(sponza_setup, tmp_path)
 
 VIEWS_DIR = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "experiments",
                          "views")
-# the goal for the large model's interior pixels; measured (llvmpipe, 96 x 54, the
-# vlmfit generate 2,000-face VLMs, dense): see test_large_model_parity_on_real_levels
+# the goal for the large model's interior pixels; measured (llvmpipe, 96 x 54, these
+# start VLMs): Sponza 2.7e-5 dense / 5.2e-6 grid, Sibenik 2.7e-5 / 7.3e-6 (the largest
+# pixel error 2.1e-4 of the image's maximum); loops at most 11,109 of 65,535
 LARGE_GOAL = 2e-3
 
 
