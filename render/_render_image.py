@@ -26,7 +26,8 @@ def render_image(scene, vlm, view, *, backend: str = "jax", model=None, grid=Non
     - `scene`, `vlm`: a :class:`vlmfit.Scene` and a :class:`vlmfit.VLM`.
     - `view`: a :class:`vlmfit.View` (camera and real lights).
     - `backend`: `"jax"` (:func:`vlmfit.render_view`) or `"gl"` (:func:`render_frame`).
-    - `model`: a :class:`vlmfit.ShadingModel` or its name; `None` = the seed's.
+    - `model`: a :class:`vlmfit.ShadingModel` or its name; `None` = the model `vlm`
+      records (`VLM.model`), else the seed's.
     - `grid`: optional :class:`vlmfit.Grid` for phase 2.
     - `indirect_only`: return only the VLM's light (else direct + indirect).
     - `shadows`: shadow rays (JAX) / shadow maps (GL) for direct light and phase 1.
@@ -40,11 +41,11 @@ def render_image(scene, vlm, view, *, backend: str = "jax", model=None, grid=Non
     top) and the wall time of the render. Raises :class:`vlmfit.VlmfitError` on options
     the backend does not take.
     """
-    from vlmfit import VlmfitError, render_view, shading_model, vlm_face_radiance
+    from vlmfit import VlmfitError, model_of, render_view, vlm_face_radiance
 
     if backend not in BACKENDS:
         raise VlmfitError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
-    model = shading_model(model)
+    model = model_of(vlm, model)
     t0 = time.perf_counter()
     if backend == "gl":
         if supersample != 1:

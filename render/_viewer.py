@@ -28,7 +28,7 @@ import time
 
 import numpy as np
 
-from vlmfit import VlmfitError, build_grid, scene_view, write_png
+from vlmfit import VlmfitError, build_grid, model_of, scene_view, write_png
 
 from ._context import check_context
 from ._display import Display
@@ -217,15 +217,16 @@ def _save_screenshot(screen, size, path):
     write_png(path, img.astype(np.float32) / 255.0, linear=False)
 
 
-def _save_edit(edit: ViewerEdit, path, watcher, progress):
-    """Write the edited VLM to `path` (atomic) and make it the base; the watcher is told
-    so the viewer does not reload its own file. Returns the path, or `None`."""
+def _save_edit(edit: ViewerEdit, path, watcher, progress, model):
+    """Write the edited VLM to `path` (atomic; recording shading `model`) and make it the
+    base; the watcher is told so the viewer does not reload its own file. Returns the
+    path, or `None`."""
     from vlmfit import save_vlm
 
     if path is None:
         progress("not saved: the VLM has no file (pass save_path / --save)")
         return None
-    save_vlm(edit.vlm(), path)
+    save_vlm(edit.vlm().with_model(model), path)
     edit.commit()
     if watcher is not None and os.path.abspath(watcher.path) == os.path.abspath(path):
         watcher.mark_current()
@@ -249,7 +250,9 @@ def run_viewer(scene, vlm, view=None, *, width: int = 960, height: int = 720,
     - `view`: the :class:`vlmfit.View` for the first camera and the lights (default:
       the scene's).
     - `width`, `height`: window size in pixels.
-    - `model`: the :class:`vlmfit.ShadingModel` or its name; `None` = the seed's.
+    - `model`: the :class:`vlmfit.ShadingModel` or its name; `None` = the model the VLM
+      records (`VLM.model`, read from its file), else the seed's. An edit saved with `P`
+      records the model it was made under.
     - `grid_resolution`: `(nx, ny, nz)` to build a candidate grid (of `grid_capacity`
       slots per cell, active-hemisphere range `grid_range`) for each VLM, toggled with
       `G`; `None`: no grid.
@@ -278,6 +281,7 @@ def run_viewer(scene, vlm, view=None, *, width: int = 960, height: int = 720,
     if isinstance(vlm, (str, os.PathLike)):
         watcher = VlmWatcher(os.fspath(vlm), len(scene.names))
         vlm = watcher.load()
+    model = model_of(vlm, model)
     state = ViewerState(mode, wireframe, exposure, grid=grid_resolution is not None)
     edit = ViewerEdit(vlm, scene.names)
     press_keys(state, edit, keys)
@@ -318,7 +322,7 @@ def run_viewer(scene, vlm, view=None, *, width: int = 960, height: int = 720,
                 edit.changed = False
             if edit.save:
                 edit.save = False
-                saved = _save_edit(edit, save_path, watcher, progress) or saved
+                saved = _save_edit(edit, save_path, watcher, progress, model) or saved
             fw, fh = glfw.get_framebuffer_size(window)
             if fw < 1 or fh < 1:  # minimised
                 glfw.wait_events()

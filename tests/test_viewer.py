@@ -103,16 +103,20 @@ def test_view_screenshot_under_xvfb(tmp_path, xvfb_display, cornell):
     pytest.importorskip("glfw")
     path = str(tmp_path / "fit.ply")
     vlmfit.save_vlm(vlmfit.cornell_vlm(cornell), path)
+    seed_path = str(tmp_path / "seed.ply")  # a file fitted under the seed's model
+    vlmfit.save_vlm(vlmfit.cornell_vlm(cornell).with_model(vlmfit.SEED_MODEL), seed_path)
     shots = {}
     runs = (("plain", []),
             ("wire_grid", ["--wireframe", "--grid", "4", "4", "4", "--mode", "indirect"]),
             ("keys", ["--keys", "W1"]),  # the key callbacks: wireframe on, direct only
             ("seed", ["--model", "seed"]),  # the default is the shadowed model
-            ("edit", ["--keys", "OOOO 666 P", "--save", str(tmp_path / "saved.ply")]))
+            ("edit", ["--keys", "OOOO 666 P", "--save", str(tmp_path / "saved.ply")]),
+            ("recorded_seed", []))
     for name, extra in runs:
         out = str(tmp_path / f"{name}.png")
         env = dict(os.environ, DISPLAY=xvfb_display)
-        proc = subprocess.run([sys.executable, "-m", "vlmfit", "view", "--vlm", path,
+        vlm_path = seed_path if name == "recorded_seed" else path
+        proc = subprocess.run([sys.executable, "-m", "vlmfit", "view", "--vlm", vlm_path,
                                "--width", "96", "--height", "72", "--frames", "2",
                                "--screenshot", out] + extra,
                               env=env, capture_output=True, text=True, timeout=300)
@@ -136,6 +140,8 @@ def test_view_screenshot_under_xvfb(tmp_path, xvfb_display, cornell):
     assert keys[~orange(keys)].mean() < plain[~orange(keys)].mean()
     # --model reaches the renderer: the default (shadowed) image differs from the seed's
     assert np.abs(shots["seed"] - plain).max() > 0.05
+    # a file that records the seed's model is shown with it, without --model
+    np.testing.assert_array_equal(shots["recorded_seed"], shots["seed"])
     # the edit keys: the 4th object (red_wall) selected and tinted bluer, outlined in cyan,
     # its swatch in the lower left corner on a white border, and P saved the edited VLM
     edit = shots["edit"]
@@ -146,6 +152,7 @@ def test_view_screenshot_under_xvfb(tmp_path, xvfb_display, cornell):
     np.testing.assert_allclose(edit[-15, 15], [0.63, 0.065, 0.05 * 1.25 ** 3], atol=0.01)
     saved = vlmfit.load_vlm(str(tmp_path / "saved.ply"))
     assert saved.names == cornell.names
+    assert saved.model == vlmfit.SHADOWED_MODEL  # the model the edit was made under
     red = np.asarray(saved.ids) == cornell.names.index("red_wall")
     start = vlmfit.cornell_vlm(cornell)
     np.testing.assert_allclose(np.asarray(saved.colors)[red],
@@ -200,9 +207,9 @@ def test_viewer_edit_recolours_without_recomputing_phase1(ctx, model, monkeypatc
         assert after[..., 0].sum() < 0.95 * before[..., 0].sum()
         # P saves the edited VLM with its names; the base becomes the edited VLM
         path = str(tmp_path / "edited.ply")
-        assert _save_edit(edit, path, None, lambda line: None) == path
+        assert _save_edit(edit, path, None, lambda line: None, r.model) == path
         saved = vlmfit.load_vlm(path)
-        assert saved.names == scene.names
+        assert saved.names == scene.names and saved.model == r.model
         np.testing.assert_array_equal(np.asarray(saved.colors), np.asarray(edit.base.colors))
         assert edit.gain[red] == 1.0 and not edit.changed
     finally:

@@ -48,8 +48,9 @@ Two options make them affordable on every pixel:
 - `occlusion_coarse = c`: a pair of at least `2c` samples casts every `c`-th first, and
   the others only where those disagree (most pairs see all of a face or none of it).
 
-They are fixed inputs of a fit like the other shadow rays; the GL renderer has none of
-them and refuses a model that sets them.
+They are fixed inputs of a fit like the other shadow rays. The GL renderer has all of
+them on its exact rays (:mod:`render._large_occlusion`); its hemicube shadows refuse a
+model that sets them.
 """
 
 from __future__ import annotations
@@ -222,7 +223,7 @@ REAL_SCENE_MODEL = ShadingModel(quadrature=1, indirect_shadows=True, phase1_spac
 # the real-scene model with the large-face occlusion (samples every 1 m of a face's
 # longest edge, form-factor weights, rays stopping 0.5 m short), the full estimate for
 # the pairs that carry 95 % of each receiver's form factor, a coarse pass of every 4th
-# sample first: JAX only
+# sample first (JAX, and GL on its exact rays)
 LARGE_FACE_MODEL = dataclasses.replace(REAL_SCENE_MODEL, occlusion_spacing=1.0,
                                        occlusion_weighting="form_factor",
                                        occlusion_slack=0.5, occlusion_keep=0.95,

@@ -68,7 +68,8 @@ def add_model_argument(p, default="shadowed", recorded: str | None = None):
                         "shadows, phase-1 samples every 0.5 m of a face's longest edge, "
                         "and an object lights its own other parts (no id exclusion; "
                         "occlusion removes a surface's own faces), 'large' = 'real' with "
-                        "occlusion samples every 1 m of a face, form-factor weighted "
+                        "occlusion samples every 1 m of a face, form-factor weighted, "
+                        "rays stopping 0.5 m short (GL: exact rays only, not hemicubes) "
                         f"(default: {default_text})")
 
 
