@@ -23,6 +23,19 @@ W, H = 96, 54
 # rasteriser and the ray caster picked different triangles at a crease), not a shading
 # difference: one pixel of the 5,184 here, 0.4 mm apart
 SAME_RECEIVER = 1e-5
+
+
+def same_receiver(gl_gbuffer, gbuffer, h, w):
+    """`(H, W)` bool: pixels whose GL and ray-cast G-buffers hold the same receiver: the
+    same point (to `SAME_RECEIVER` metres), normal and albedo. A pixel centre on the edge
+    between two faces (a column's facets) can meet one face in the rasteriser and the
+    other in embree: the same point with another normal, so other light."""
+    pos = np.abs(gl_gbuffer["position"] - gbuffer.position.reshape(h, w, 3)).max(-1)
+    n_gl, n = gl_gbuffer["normal"], gbuffer.normal.reshape(h, w, 3)
+    empty = (np.abs(n_gl).max(-1) == 0) & (np.abs(n).max(-1) == 0)  # no surface in either
+    nrm = (np.sum(n_gl * n, -1) > 1 - 1e-4) | empty
+    alb = np.abs(gl_gbuffer["albedo"] - gbuffer.albedo.reshape(h, w, 3)).max(-1)
+    return (pos <= SAME_RECEIVER) & nrm & (alb <= 1e-6)
 # the goal is 2e-3; measured (llvmpipe): 3.0e-6 interior, 8.8e-6 / 9.5e-6 with edges
 TOL = 1e-4
 
@@ -121,8 +134,7 @@ def _check_parity(ctx, key, setup, parity_out, model, edges_tol=TOL):
         r.set_radiance(ref.radiance)
         r.render(indirect_only=True)
         seed = r.read("indirect")
-    same = (np.abs(gb["position"] - ref.gbuffer.position.reshape(H, W, 3)).max(-1)
-            <= SAME_RECEIVER)
+    same = same_receiver(gb, ref.gbuffer, H, W)
     keep = ~ref.gbuffer.edge_mask().reshape(H, W) & same
     assert keep.mean() > 0.4 and same.mean() > 0.99
     l2, l2_all = rel_l2(img, ref.indirect, keep), rel_l2(img, ref.indirect, same)
@@ -211,8 +223,7 @@ def test_large_model_parity_on_real_levels(ctx, large_setup, parity_out, mode):
         gb = r.read_gbuffer()
     real = vlmfit.render_view(scene, vlm, view.camera, view.lights, grid=grid,
                               gbuffer=ref.gbuffer, indirect_only=True, model="real")
-    same = (np.abs(gb["position"] - ref.gbuffer.position.reshape(H, W, 3)).max(-1)
-            <= SAME_RECEIVER)
+    same = same_receiver(gb, ref.gbuffer, H, W)
     keep = ~ref.gbuffer.edge_mask().reshape(H, W) & same
     assert keep.mean() > 0.4 and same.mean() > 0.99
     l2 = rel_l2(img, ref.indirect, keep)
