@@ -33,7 +33,11 @@ def evaluate_vlm(scene, vlm, views, references, stderrs=None, model=DEFAULT_MODE
     compare with `references` (list of `(H, W, 3)`). Returns `(rows, images)`: one dict
     per view with `rel_l2`, `psnr` and `noise_floor` (the relative L2 a perfect model
     would have from the reference's own Monte Carlo error, if `stderrs` are given), and
-    the rendered images."""
+    the rendered images. Every view's render is checked against the render budget first
+    (:func:`vlmfit.render_blocks`), so a view too large to cut into blocks is refused
+    before any is rendered."""
+    for view in views:
+        vlmfit.render_blocks(vlm, view.camera, model)
     rows, images = [], []
     for k, (view, ref) in enumerate(zip(views, references)):
         img = vlmfit.render_view(scene, vlm, view.camera, view.lights,

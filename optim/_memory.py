@@ -19,17 +19,17 @@ The estimate adds the parts that grow with the problem (all float32):
 - **the exact colour stage**: the design `N x 3 x T` in float32, and per channel its dense
   float64 copy and its sparse CSR copy (20 bytes per entry).
 
-Available memory: the smaller of `MemAvailable` in `/proc/meminfo` and the cgroup limit
-less its usage (`/sys/fs/cgroup/memory.max`); `VLMFIT_MEMORY_LIMIT` (bytes, or with a
-`K`/`M`/`G` suffix) overrides both.
+Available memory: :func:`vlmfit.available_memory`, the smaller of `MemAvailable` in
+`/proc/meminfo` and the cgroup limit less its usage (`/sys/fs/cgroup/memory.max`);
+`VLMFIT_MEMORY_LIMIT` (bytes, or with a `K`/`M`/`G` suffix) overrides both.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import os
 
 from vlmfit import VlmfitError
+from vlmfit import available_memory as available_memory
 
 from ._solvers import DENSE_JACOBIAN_LIMIT, LBFGS_HISTORY
 
@@ -130,43 +130,6 @@ def fit_memory_estimate(problem, solver: str, num_params: int, num_residuals: in
         num_residuals, solver, problem.model.indirect_shadows,
         colors_linear and problem.param.colors,
         None if grid is None else int(grid.capacity))
-
-
-def _parse_bytes(text: str) -> int:
-    text = text.strip().upper()
-    scale = {"K": 2**10, "M": 2**20, "G": 2**30}.get(text[-1:], 1)
-    num = text[:-1] if text[-1:] in "KMG" else text
-    try:
-        return int(float(num) * scale)
-    except ValueError:
-        raise VlmfitError(f"VLMFIT_MEMORY_LIMIT={text!r}: expected bytes, e.g. 8G") from None
-
-
-def available_memory() -> int | None:
-    """Bytes this process may still allocate (see the module docstring); `None` when
-    unknown (not Linux)."""
-    env = os.environ.get("VLMFIT_MEMORY_LIMIT")
-    if env:
-        return _parse_bytes(env)
-    avail = None
-    try:
-        with open("/proc/meminfo") as f:
-            for line in f:
-                if line.startswith("MemAvailable:"):
-                    avail = int(line.split()[1]) * 1024
-    except OSError:
-        pass
-    try:
-        with open("/sys/fs/cgroup/memory.max") as f:
-            lim = f.read().strip()
-        with open("/sys/fs/cgroup/memory.current") as f:
-            cur = int(f.read().strip())
-        if lim != "max":
-            free = int(lim) - cur
-            avail = free if avail is None else min(avail, free)
-    except (OSError, ValueError):
-        pass
-    return avail
 
 
 def check_memory(est: MemoryEstimate, available: int | None = None) -> MemoryEstimate:

@@ -92,8 +92,13 @@ from ._reference_files import check_reference_paths as check_reference_paths
 from ._reference_files import relative_mc_error as relative_mc_error
 from ._reference_files import write_reference as write_reference
 from ._render import RenderResult as RenderResult
+from ._render import render_blocks as render_blocks
 from ._render import render_view as render_view
 from ._render import vlm_face_radiance as vlm_face_radiance
+from ._render_memory import RENDER_MEMORY_ENV as RENDER_MEMORY_ENV
+from ._render_memory import RenderBlocks as RenderBlocks
+from ._render_memory import available_memory as available_memory
+from ._render_memory import render_memory_budget as render_memory_budget
 from ._scene import Scene as Scene
 from ._scenes_dir import scene_path as scene_path
 from ._scenes_dir import scenes_dir as scenes_dir
@@ -116,6 +121,7 @@ from ._views import parse_view as parse_view
 from ._views import save_views as save_views
 from ._views import scene_view as scene_view
 from ._visibility import light_visibility as light_visibility
+from ._visibility import occlusion_samples as occlusion_samples
 from ._visibility import shadow_ray_visibility as shadow_ray_visibility
 from ._visibility import vlm_light_visibility as vlm_light_visibility
 from ._visibility import vlm_occlusion as vlm_occlusion

@@ -24,12 +24,15 @@ part that carries its light).
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from ._errors import VlmfitError
 from ._face_samples import SHADOW_EPS, ragged_samples, ragged_surface_points, surface_points
 from ._lights import DirectionalLight
 from ._occlusion_pairs import PAIRS_PER_BLOCK, columns, pair_form_factors, split_pairs
+from ._render_memory import face_slice, phase1_face_blocks
 
 WEIGHTINGS = ("uniform", "form_factor")
 
@@ -75,7 +78,8 @@ def vlm_surface_points(scene, vlm, max_offset: float = 0.05, eps: float = SHADOW
 
 
 def vlm_light_visibility(scene, vlm, lights, max_offset: float = 0.05,
-                         eps: float = SHADOW_EPS, quadrature: int = 1, orders=None):
+                         eps: float = SHADOW_EPS, quadrature: int = 1, orders=None,
+                         face_block: int | None = None):
     """Real-light visibility of VLM faces, from the real surface points in front of them.
 
     `quadrature = 1`: `(T, L)` float32 in {0, 1}, does light `l` reach face `t` (at its
@@ -84,7 +88,27 @@ def vlm_light_visibility(scene, vlm, lights, max_offset: float = 0.05,
     :func:`vlmfit.vlm_radiance` as `visibility` (with the same `quadrature`).
     `orders (T,)`: a lattice order per face instead: `(S_total, L)`, one row per sample
     of :func:`vlmfit._face_samples.ragged_samples` (give `vlm_radiance` the same
-    `orders`)."""
+    `orders`).
+
+    The faces are cast `face_block` at a time (default: as many as the render budget's
+    ray batch holds, :func:`vlmfit._render_memory.phase1_face_blocks`), so only the
+    result grows with the VLM."""
+    t_all = vlm.num_faces
+    if orders is not None:
+        orders = np.asarray(orders)
+        per_face = float(np.mean(orders.astype(np.float64) ** 2)) if t_all else 1.0
+    else:
+        per_face = float(quadrature) ** 2
+    if face_block is None:
+        face_block = phase1_face_blocks(t_all, per_face, lights=len(lights))
+    if t_all > face_block:
+        parts = [vlm_light_visibility(scene, face_slice(vlm, a, min(a + face_block, t_all)),
+                                      lights, max_offset, eps, quadrature,
+                                      None if orders is None
+                                      else orders[a:min(a + face_block, t_all)],
+                                      face_block=t_all)
+                 for a in range(0, t_all, face_block)]
+        return np.concatenate(parts)
     if orders is not None:
         starts = ragged_surface_points(scene, vlm, orders, max_offset, eps)
         return shadow_ray_visibility(scene.ray_caster, starts, lights, eps)
@@ -100,7 +124,8 @@ def vlm_occlusion(scene, vlm, points, normals, quadrature: int = 1,
                   ray_budget: int = 1 << 22, progress=None, orders=None,
                   weighting: str = "uniform", slack: float = 0.0,
                   keep: float | None = None, importance=None,
-                  coarse: int | None = None) -> np.ndarray:
+                  coarse: int | None = None, face_range: tuple[int, int] | None = None,
+                  samples=None) -> np.ndarray:
     """Indirect shadows: `(N, T)` float32 in `[0, 1]`, the fraction of face `t`'s
     `quadrature^2` surface points (:func:`vlmfit._face_samples.surface_points`) that
     receiver `n` sees unoccluded.
@@ -115,17 +140,31 @@ def vlm_occlusion(scene, vlm, points, normals, quadrature: int = 1,
     :meth:`vlmfit.ShadingModel.occlusion_orders`; `quadrature` is then ignored) and/or
     `weighting="form_factor"` (each sample weighted by `cos_r cos_e / r^2`, see the module
     docstring), `slack` (metres), `keep`, `importance`, `coarse`: the estimator of
-    :func:`vlm_occlusion_pairs` over every face."""
+    :func:`vlm_occlusion_pairs` over every face.
+
+    `face_range = (a, b)`: faces `a:b` only, `(N, b - a)` (not with `keep`, which ranks a
+    receiver's pairs over all its faces); `samples`: the faces' sample points from
+    :func:`occlusion_samples` with the same arguments, to cast blocks of receivers and
+    faces (what :func:`vlmfit.render_view` does) without recomputing them."""
+    t_all = vlm.num_faces
+    a, b = (0, t_all) if face_range is None else (int(face_range[0]), int(face_range[1]))
+    if not 0 <= a <= b <= t_all:
+        raise VlmfitError(f"vlm_occlusion: face_range must be 0 <= a <= b <= {t_all}, "
+                          f"got {face_range!r}")
     if orders is not None or weighting != "uniform" or slack or keep is not None or coarse:
-        t_faces = vlm.num_faces
-        faces = np.broadcast_to(np.arange(t_faces), (len(np.asarray(points)), t_faces))
+        if keep is not None and (a, b) != (0, t_all):
+            raise VlmfitError("vlm_occlusion: occlusion keep ranks each receiver's pairs "
+                              "over all faces; it takes no face_range")
+        faces = np.broadcast_to(np.arange(a, b), (len(np.asarray(points)), b - a))
         return vlm_occlusion_pairs(scene, vlm, points, normals, faces, quadrature, max_offset,
                                    eps, ray_budget, progress, orders, weighting, slack, keep,
-                                   importance, coarse)
+                                   importance, coarse, samples=samples)
     p = np.asarray(points, np.float64) + eps * np.asarray(normals, np.float64)
-    q = surface_points(scene, vlm, quadrature, max_offset, eps)  # (T, S, 3)
+    q = (surface_points(scene, vlm, quadrature, max_offset, eps) if samples is None
+         else samples.uniform)  # (T, S, 3)
+    q = q[a:b]
     t_faces, s = q.shape[:2]
-    n_faces = np.asarray(vlm.normals, np.float64)
+    n_faces = np.asarray(vlm.normals, np.float64)[a:b]
     out = np.ones((p.shape[0], t_faces), np.float32)
     if p.shape[0] == 0 or t_faces == 0:
         return out
@@ -155,7 +194,7 @@ def vlm_occlusion_pairs(scene, vlm, points, normals, faces, quadrature: int = 1,
                         ray_budget: int = 1 << 22, progress=None, orders=None,
                         weighting: str = "uniform", slack: float = 0.0,
                         keep: float | None = None, importance=None,
-                        coarse: int | None = None) -> np.ndarray:
+                        coarse: int | None = None, samples=None) -> np.ndarray:
     """Indirect shadows for chosen pairs only: `(N, K)` float32 in `[0, 1]`, the fraction
     of face `faces[n, k]`'s `quadrature^2` surface points that receiver `n` sees.
 
@@ -184,7 +223,10 @@ def vlm_occlusion_pairs(scene, vlm, points, normals, faces, quadrature: int = 1,
 
     `coarse = c` (an integer >= 2, or `None`): a pair of at least `2c` samples first casts
     every `c`-th of them; only if those disagree (some seen, some not) does it cast the
-    others, which otherwise take the value they agree on."""
+    others, which otherwise take the value they agree on.
+
+    `samples`: the faces' sample points from :func:`occlusion_samples` with the same
+    arguments (computed here if `None`)."""
     p = np.asarray(points, np.float64) + eps * np.asarray(normals, np.float64)
     faces = np.asarray(faces)
     if faces.ndim != 2 or faces.shape[0] != p.shape[0]:
@@ -213,15 +255,17 @@ def vlm_occlusion_pairs(scene, vlm, points, normals, faces, quadrature: int = 1,
                            np.asarray(normals, np.float64), faces,
                            np.asarray(orders, np.int64), weighting == "form_factor",
                            max_offset, eps, eps + float(slack), float(keep), ray_budget,
-                           progress, importance, coarse)
+                           progress, importance, coarse,
+                           None if samples is None else (samples.full, samples.tail))
     if orders is not None or weighting != "uniform" or slack or coarse:
         if orders is None:
             orders = np.full(vlm.num_faces, quadrature, np.int64)
         return _ragged_pairs(scene, vlm, p, np.asarray(normals, np.float64), faces,
                              np.asarray(orders, np.int64), weighting == "form_factor",
                              max_offset, eps, eps + float(slack), ray_budget, progress,
-                             coarse=coarse)
-    q = surface_points(scene, vlm, quadrature, max_offset, eps)  # (T, S, 3)
+                             None if samples is None else samples.full, coarse=coarse)
+    q = (surface_points(scene, vlm, quadrature, max_offset, eps) if samples is None
+         else samples.uniform)  # (T, S, 3)
     t_faces, s = q.shape[:2]
     n_faces = np.asarray(vlm.normals, np.float64)
     valid = (faces >= 0) & (faces < t_faces)
@@ -250,6 +294,38 @@ def vlm_occlusion_pairs(scene, vlm, points, normals, faces, quadrature: int = 1,
         if progress is not None:
             progress(min(base + rows, p.shape[0]), p.shape[0])
     return out
+
+
+@dataclasses.dataclass(frozen=True)
+class OcclusionSamples:
+    """The indirect-shadow targets of a VLM's faces, computed once for many calls:
+    `uniform (T, S, 3)` (a lattice of order `quadrature` on every face), or `full` (the
+    per-face `orders`' samples) and, with `keep`, `tail` (one per face), each as
+    `(q (S_total, 3), count (T,), first (T,))`."""
+
+    uniform: np.ndarray | None = None
+    full: tuple | None = None
+    tail: tuple | None = None
+
+
+def occlusion_samples(scene, vlm, quadrature: int = 1, max_offset: float = 0.05,
+                      eps: float = SHADOW_EPS, orders=None, weighting: str = "uniform",
+                      slack: float = 0.0, keep: float | None = None,
+                      coarse: int | None = None) -> OcclusionSamples:
+    """The sample points (on the real surfaces) that :func:`vlm_occlusion` and
+    :func:`vlm_occlusion_pairs` with these arguments cast their rays to, for their
+    `samples` argument."""
+    ragged = orders is not None or weighting != "uniform" or slack or coarse
+    if keep is None and not ragged:
+        return OcclusionSamples(uniform=surface_points(scene, vlm, quadrature, max_offset, eps))
+    if orders is None:
+        orders = np.full(vlm.num_faces, quadrature, np.int64)
+    orders = np.asarray(orders, np.int64)
+    _check_orders(vlm, orders)
+    full = _face_samples(scene, vlm, orders, max_offset, eps)
+    tail = (_face_samples(scene, vlm, np.ones(vlm.num_faces, np.int64), max_offset, eps)
+            if keep is not None else None)
+    return OcclusionSamples(full=full, tail=tail)
 
 
 def _check_orders(vlm, orders):
@@ -299,7 +375,7 @@ def _ragged_pairs(scene, vlm, p, rn, faces, orders, weighted, max_offset, eps, s
 
 
 def _kept_pairs(scene, vlm, raw, p, rn, faces, orders, weighted, max_offset, eps, stop,
-                keep, ray_budget, progress, importance=None, coarse=None):
+                keep, ray_budget, progress, importance=None, coarse=None, samples=None):
     """:func:`vlm_occlusion_pairs` with `keep` (see there): blocks of receivers, each's
     pairs ranked by form factor, times `importance (T,)` of the face if given
     (:func:`vlmfit._occlusion_pairs.split_pairs`); the full pairs through
@@ -312,8 +388,8 @@ def _kept_pairs(scene, vlm, raw, p, rn, faces, orders, weighted, max_offset, eps
     if n == 0 or t_faces == 0 or k == 0:
         return out
     ones = np.ones(t_faces, np.int64)
-    full_s = _face_samples(scene, vlm, orders, max_offset, eps)
-    tail_s = _face_samples(scene, vlm, ones, max_offset, eps)
+    full_s, tail_s = samples or (_face_samples(scene, vlm, orders, max_offset, eps),
+                                 _face_samples(scene, vlm, ones, max_offset, eps))
     tri = np.asarray(vlm.triangles)
     rows = max(1, PAIRS_PER_BLOCK // k)
     for a in range(0, n, rows):
