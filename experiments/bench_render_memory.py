@@ -1,24 +1,24 @@
 """Peak memory and wall time of JAX renders (`vlmfit.render_view`), each in its own process.
 
-Each case runs in a fresh child process (`python -m experiments.bench_render_memory --child
-...`), so its peak resident memory is the child's own: the parent reads
-`resource.getrusage(RUSAGE_CHILDREN).ru_maxrss` after each child (that maximum only grows,
-so every case gets a fresh parent call: :func:`measure` runs one case per `subprocess.run`
-from a parent that has run no other, via a small launcher). The wall time is the child's
-`render_view` call alone (scene and VLM loading excluded), and the child reports how many
-blocks the render was cut into.
+Each case runs in a fresh child process, started by a small launcher process of its own,
+so `resource.getrusage(RUSAGE_CHILDREN).ru_maxrss` in the launcher is that child's peak
+resident memory alone (the figure only grows within a process). The wall time is the
+child's `render_view` call (scene and VLM loading excluded); the child also reports how
+many blocks the render was cut into (`vlmfit.RenderResult.blocks`; none before blocks).
 
-- `--vlm PATH` (a .ply/.glb VLM) or the Cornell box's hand-made VLM (`--scene cornell`);
-- `--view`: a views file (its first view); `--size W H` re-sizes its camera;
+- `--scene` (a name or path), `--vlm PATH` (.ply/.glb; default: the Cornell box's
+  hand-made VLM);
+- `--view`: a views file (its first view; default: the scene's camera); `--size W H`
+  re-sizes its camera;
 - `--model`: seed / shadowed / real / large; `--grid NX NY NZ` with `--capacity`;
 - `--budget BYTES` sets `VLMFIT_RENDER_MEMORY` in the child (default: the module's);
 - `--repeats k`: k children, medians reported; `--root DIR` runs the child with its working
   directory (and so the `vlmfit` it imports) in `DIR`: an older checkout, for an old-vs-new
-  comparison on the same machine.
+  comparison on the same machine; `--max-gib G`: exit 1 if a child's peak exceeds G GiB.
 
-Example (the dense Sponza VLM of issue 31, 4 GB bound):
+Example (the dense Sponza VLM of issue 31 at 96 x 54, 4 GB bound):
 
-    python -m experiments.bench_render_memory --scene sponza --vlm dense.ply \\
+    python -m experiments.bench_render_memory --scene sponza.obj --vlm dense.ply \\
         --view experiments/views/sponza_heldout.json --size 96 54 --model real --max-gib 4
 """
 

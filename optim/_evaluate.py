@@ -27,6 +27,14 @@ def psnr(image, reference) -> float:
     return float("inf") if mse == 0 else 10.0 * np.log10(max(peak, 1e-30) ** 2 / mse)
 
 
+def check_render_memory(vlm, views, model=DEFAULT_MODEL):
+    """Raise the one-line :class:`vlmfit.VlmfitError` of :func:`vlmfit.render_blocks` if
+    any view's render of `vlm` with the shading `model` cannot be cut to fit the render
+    budget; a workflow calls this before its first work."""
+    for view in views:
+        vlmfit.render_blocks(vlm, view.camera, model)
+
+
 def evaluate_vlm(scene, vlm, views, references, stderrs=None, model=DEFAULT_MODEL):
     """Render `vlm` for each view (vlmfit.render_view with the shading `model`, indirect
     only, pixel centres) and
@@ -36,8 +44,7 @@ def evaluate_vlm(scene, vlm, views, references, stderrs=None, model=DEFAULT_MODE
     the rendered images. Every view's render is checked against the render budget first
     (:func:`vlmfit.render_blocks`), so a view too large to cut into blocks is refused
     before any is rendered."""
-    for view in views:
-        vlmfit.render_blocks(vlm, view.camera, model)
+    check_render_memory(vlm, views, model)
     rows, images = [], []
     for k, (view, ref) in enumerate(zip(views, references)):
         img = vlmfit.render_view(scene, vlm, view.camera, view.lights,

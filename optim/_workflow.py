@@ -15,7 +15,7 @@ import time
 import vlmfit
 from vlmfit import VlmfitError
 
-from ._evaluate import DEFAULT_MODEL, evaluate_vlm, psnr, relative_l2
+from ._evaluate import DEFAULT_MODEL, check_render_memory, evaluate_vlm, psnr, relative_l2
 from ._fit import fit
 from ._generate import generate_vlm, render_references
 from ._memory import check_memory, estimate_fit_bytes, gib
@@ -93,6 +93,7 @@ def run_fit(scene, start, views, targets, weights, out: str, settings: FitSettin
     Returns `(summary, result)`: the dict written to `summary.json` (per view relative L2
     and PSNR of start and fit, over the weighted pixels) and the :class:`FitResult`."""
     s = settings
+    check_render_memory(start, views, s.model)  # the evaluation renders after the fit
     os.makedirs(out, exist_ok=True)
     param = Parameterisation(start, positions=s.positions, free_objects=s.free_objects)
     tviews = [TrainingView(v.camera, v.lights, t, w, name=f"view {k}")
@@ -285,6 +286,7 @@ def run_evaluate(scene, vlm, views, spp: int = 1024, seed: int = 1000, model=DEF
     rows."""
     if spp is None or spp < 1:
         raise VlmfitError(f"--spp must be at least 1, got {spp}")
+    check_render_memory(vlm, views, model)  # before the references' work
     refs, errs = render_references(scene, views, spp=spp, seed=seed)
     rows, _ = evaluate_vlm(scene, vlm, views, refs, errs, model=model)
     if json_path:

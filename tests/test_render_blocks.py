@@ -62,6 +62,20 @@ def test_blocked_render_equals_whole_on_cornell(cornell, model, with_grid):
         np.testing.assert_allclose(part.radiance, whole.radiance, rtol=1e-6, atol=0)
 
 
+@pytest.mark.parametrize("model", ["shadowed", "large"])
+def test_blocked_render_over_a_mesh_equals_whole(cornell, model):
+    scene, vlm, cam, grid = cornell
+    mesh = vlmfit.receiver_mesh()
+    whole = vlmfit.render_view(scene, vlm, cam, model=model, indirect_only=True)
+    for g in (None, grid):
+        ref = whole if g is None else vlmfit.render_view(scene, vlm, cam, model=model,
+                                                         indirect_only=True, grid=g)
+        part = vlmfit.render_view(scene, vlm, cam, model=model, indirect_only=True, grid=g,
+                                  mesh=mesh, budget=SMALL)
+        assert part.blocks.count > 1
+        assert _rel(part.indirect, ref.indirect) <= TOL
+
+
 @pytest.mark.parametrize("quadrature, spacing", [(1, None), (2, None), (1, 0.5)])
 def test_phase1_in_blocks_of_faces_equals_whole(cornell, quadrature, spacing):
     scene, vlm, _, _ = cornell
@@ -137,6 +151,8 @@ def test_refused_before_any_work_when_one_row_does_not_fit(cornell, monkeypatch)
         assert "\n" not in str(e.value)
     with pytest.raises(VlmfitError, match="VLMFIT_RENDER_MEMORY"):
         vlmfit.render_blocks(vlm, cam, "large", budget=1000)
+    with pytest.raises(VlmfitError, match="16 grid slots"):  # before the grid is built
+        vlmfit.render_blocks(vlm, cam, "seed", capacity=16, budget=1000)
     # the seed's dense render splits down to single pairs: a small budget still renders
     assert vlmfit.render_blocks(vlm, cam, "seed", budget=1000).count > 1
 
@@ -170,6 +186,10 @@ def test_evaluation_in_blocks_equals_whole_and_is_checked_first(cornell, monkeyp
     monkeypatch.setattr("vlmfit._render.render_gbuffer", lambda *a, **k: 1 / 0)
     with pytest.raises(VlmfitError, match="cannot be cut small enough"):
         optim.evaluate_vlm(scene, vlm, views, refs, model="large")
+    # `vlmfit evaluate`'s workflow checks before rendering its references
+    monkeypatch.setattr("optim._workflow.render_references", lambda *a, **k: 1 / 0)
+    with pytest.raises(VlmfitError, match="cannot be cut small enough"):
+        optim.run_evaluate(scene, vlm, views, spp=4, model="large")
 
 
 SPONZA = vlmfit.scene_path("sponza-dabrovic", "sponza.obj")

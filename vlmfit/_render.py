@@ -78,10 +78,12 @@ def vlm_face_radiance(scene, vlm, lights, shadows: bool = True, quadrature: int 
 
 
 def render_blocks(vlm, camera, model=None, grid=None, supersample: int = 1,
-                  receivers: int | None = None, budget: int | None = None) -> RenderBlocks:
+                  receivers: int | None = None, budget: int | None = None,
+                  capacity: int | None = None) -> RenderBlocks:
     """How :func:`render_view` would cut phase 2 of `vlm` seen by `camera` under the
     render budget (`budget` bytes; default :func:`vlmfit.render_memory_budget`), for
-    `receivers` (default: every pixel's `supersample^2` samples, an upper bound).
+    `receivers` (default: every pixel's `supersample^2` samples, an upper bound); with
+    `grid`, or a grid of `capacity` candidates not built yet.
 
     Raises the one-line :class:`VlmfitError` that :func:`render_view` raises before any
     work when the render cannot be cut small enough (a command can call this first)."""
@@ -89,8 +91,9 @@ def render_blocks(vlm, camera, model=None, grid=None, supersample: int = 1,
     n = (int(camera.width) * int(camera.height) * int(supersample) ** 2
          if receivers is None else int(receivers))
     keep = model.indirect_shadows and model.occlusion_keep is not None
-    return plan_blocks(n, vlm.num_faces, None if grid is None else int(grid.capacity),
-                       whole_rows=keep, budget=budget)
+    if grid is not None:
+        capacity = int(grid.capacity)
+    return plan_blocks(n, vlm.num_faces, capacity, whole_rows=keep, budget=budget)
 
 
 _shade_indirect_jit = jax.jit(shade_indirect, static_argnames=("chunk_size", "occlusion_slots"))
