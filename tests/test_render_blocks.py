@@ -229,19 +229,21 @@ def test_blocked_render_equals_whole_on_reduced_sponza(sponza_reduced, model):
 
 @pytest.mark.slow
 def test_a_large_render_stays_within_its_memory_bound(tmp_path):
-    """A dense Cornell VLM (about 9,000 faces, every face split to 5 cm) at 256 x 256 with
-    indirect shadows: 590 M receiver-face pairs, whose whole occlusion matrix alone would
-    be 2.2 GiB (three copies of it before blocks); rendered with a 256 MiB budget in a
-    child process, whose peak resident memory (`RUSAGE_CHILDREN`) stays under 1.5 GiB."""
+    """A dense Cornell VLM (13,640 faces: every face split to 2.5 cm) at 128 x 128 with the
+    real-scene model's indirect shadows: 223 M receiver-face pairs, whose occlusion matrix
+    alone is 0.8 GiB (held three times over before blocks: 2.71 GiB peak resident).
+    Rendered in a child process with a 256 MiB budget, its peak resident memory
+    (`RUSAGE_CHILDREN`) stays under 1 GiB (measured: 0.56 GiB in 25 blocks; 0.89 GiB in 7
+    under the default 1 GiB budget)."""
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     sys.path.insert(0, root)
     from experiments.bench_render_memory import measure
 
     scene = vlmfit.load_scene("cornell")
-    vlm = vlmfit.vlm_from_scene(scene, max_edge=0.05)
+    vlm = vlmfit.vlm_from_scene(scene, max_edge=0.025)
     path = vlmfit.save_vlm(vlm, str(tmp_path / "dense.ply"))
-    rep = measure(["--scene", "cornell", "--vlm", path, "--model", "shadowed"], root=root,
-                  budget=256 << 20)
+    rep = measure(["--scene", "cornell", "--vlm", path, "--size", "128", "128",
+                   "--model", "real"], root=root, budget=256 << 20)
     assert rep["rc"] == 0, rep
     assert rep["blocks"] > 1
-    assert rep["peak_bytes"] < 1.5 * 2**30, rep
+    assert rep["peak_bytes"] < 2**30, rep
