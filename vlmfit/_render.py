@@ -20,7 +20,13 @@ import numpy as np
 from ._distributed import gather_rows, global_rows, padded_rows, process_rows
 from ._gbuffer import GBuffer, render_gbuffer
 from ._process_share import shared_gbuffer, shared_light_visibility
-from ._render_memory import RenderBlocks, face_slice, phase1_face_blocks, plan_blocks
+from ._render_memory import (
+    RenderBlocks,
+    face_slice,
+    phase1_face_blocks,
+    plan_blocks,
+    samples_per_face,
+)
 from ._shading import DEFAULT_PAIR_BUDGET, shade_direct, shade_indirect, vlm_radiance
 from ._shading_model import no_shared_id, shading_model
 from ._sharded_shading import shade_rows
@@ -60,9 +66,8 @@ def vlm_face_radiance(scene, vlm, lights, shadows: bool = True, quadrature: int 
     lights = tuple(lights)
     t = vlm.num_faces
     if face_block is None:
-        per_face = (float(np.mean(np.asarray(orders, np.float64) ** 2))
-                    if orders is not None and t else float(quadrature) ** 2)
-        face_block = phase1_face_blocks(t, per_face, lights=len(lights))
+        face_block = phase1_face_blocks(t, samples_per_face(quadrature, orders),
+                                        lights=len(lights))
     if t > face_block:
         parts = []
         for a in range(0, t, face_block):
@@ -149,7 +154,7 @@ def render_view(scene, vlm, camera, lights=None, grid=None, shadows: bool = True
     radiance = vlm_face_radiance(scene, vlm, lights, shadows, model.quadrature, orders,
                                  shared=mesh is not None,
                                  face_block=None if budget is None else phase1_face_blocks(
-                                     vlm.num_faces, _samples_per_face(model, orders),
+                                     vlm.num_faces, samples_per_face(model.quadrature, orders),
                                      budget, len(lights)))
     plan = render_blocks(vlm, camera, model, grid, receivers=len(p), budget=budget)
     ind = _indirect(scene, vlm, p, n, a, i, radiance, grid, model, progress, plan,
@@ -163,11 +168,6 @@ def render_view(scene, vlm, camera, lights=None, grid=None, shadows: bool = True
     indirect = gb.resolve(gb.scatter(ind))
     return RenderResult(direct, indirect, direct + indirect, gb, np.asarray(radiance), plan)
 
-
-def _samples_per_face(model, orders) -> float:
-    if orders is None or not len(orders):
-        return float(model.quadrature) ** 2
-    return float(np.mean(np.asarray(orders, np.float64) ** 2))
 
 
 class _Occlusion:

@@ -35,6 +35,8 @@ from __future__ import annotations
 import dataclasses
 import os
 
+import numpy as np
+
 from ._errors import VlmfitError
 
 RENDER_MEMORY_ENV = "VLMFIT_RENDER_MEMORY"
@@ -101,8 +103,12 @@ def render_memory_budget() -> int:
     return max(1, min(RENDER_MEMORY_CAP, int(RENDER_MEMORY_FRACTION * avail)))
 
 
-def _gib(n: float) -> str:
-    return f"{n / 2**30:.2f} GiB" if n >= 2**26 else f"{n / 2**20:.1f} MiB"
+def _size(n: float) -> str:
+    """Bytes in the largest unit (up to GiB) that keeps a digit before the point."""
+    for unit, scale in (("GiB", 2**30), ("MiB", 2**20), ("KiB", 2**10)):
+        if n >= scale:
+            return f"{n / scale:.1f} {unit}"
+    return f"{int(n)} bytes"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -167,8 +173,8 @@ def plan_blocks(receivers: int, faces: int, capacity: int | None = None,
                 if whole_rows else "one receiver-face pair")
         raise VlmfitError(
             f"this render cannot be cut small enough: {what} need "
-            f"{_gib(2 * must * per_pair)} of working memory but the render budget is "
-            f"{_gib(budget)}: raise {RENDER_MEMORY_ENV}, or use "
+            f"{_size(2 * must * per_pair)} of working memory but the render budget is "
+            f"{_size(budget)}: raise {RENDER_MEMORY_ENV}, or use "
             + ("a grid of fewer candidates (--capacity)" if grid else
                "fewer faces or a model without occlusion_keep" if whole_rows else
                "a larger budget"))
@@ -180,6 +186,14 @@ def plan_blocks(receivers: int, faces: int, capacity: int | None = None,
     rows = max(1, min(pairs // columns, n))
     rows = -(-max(n, 1) // -(-max(n, 1) // rows))  # equal blocks: the last is not a sliver
     return RenderBlocks(n, width, rows, columns, int(ray_budget), budget)
+
+
+def samples_per_face(quadrature: int = 1, orders=None) -> float:
+    """Phase-1 samples per face on average: `quadrature^2`, or the mean `order^2` of
+    per-face lattice `orders (T,)`."""
+    if orders is None or not len(orders):
+        return float(quadrature) ** 2
+    return float(np.mean(np.asarray(orders, np.float64) ** 2))
 
 
 def phase1_face_blocks(faces: int, samples_per_face: float, budget: int | None = None,

@@ -32,7 +32,7 @@ from ._errors import VlmfitError
 from ._face_samples import SHADOW_EPS, ragged_samples, ragged_surface_points, surface_points
 from ._lights import DirectionalLight
 from ._occlusion_pairs import PAIRS_PER_BLOCK, columns, pair_form_factors, split_pairs
-from ._render_memory import face_slice, phase1_face_blocks
+from ._render_memory import face_slice, phase1_face_blocks, samples_per_face
 
 WEIGHTINGS = ("uniform", "form_factor")
 
@@ -94,13 +94,10 @@ def vlm_light_visibility(scene, vlm, lights, max_offset: float = 0.05,
     ray batch holds, :func:`vlmfit._render_memory.phase1_face_blocks`), so only the
     result grows with the VLM."""
     t_all = vlm.num_faces
-    if orders is not None:
-        orders = np.asarray(orders)
-        per_face = float(np.mean(orders.astype(np.float64) ** 2)) if t_all else 1.0
-    else:
-        per_face = float(quadrature) ** 2
+    orders = None if orders is None else np.asarray(orders)
     if face_block is None:
-        face_block = phase1_face_blocks(t_all, per_face, lights=len(lights))
+        face_block = phase1_face_blocks(t_all, samples_per_face(quadrature, orders),
+                                        lights=len(lights))
     if t_all > face_block:
         parts = [vlm_light_visibility(scene, face_slice(vlm, a, min(a + face_block, t_all)),
                                       lights, max_offset, eps, quadrature,
