@@ -27,14 +27,27 @@ def psnr(image, reference) -> float:
     return float("inf") if mse == 0 else 10.0 * np.log10(max(peak, 1e-30) ** 2 / mse)
 
 
+def check_render_memory(vlm, views, model=None):
+    """Raise the one-line :class:`vlmfit.VlmfitError` of :func:`vlmfit.render_blocks` if
+    any view's render of `vlm` with the shading `model` (`None`: the one `vlm` records,
+    else :data:`DEFAULT_MODEL`) cannot be cut to fit the render budget; a workflow calls
+    this before its first work."""
+    model = vlmfit.model_of(vlm, model, DEFAULT_MODEL)
+    for view in views:
+        vlmfit.render_blocks(vlm, view.camera, model)
+
+
 def evaluate_vlm(scene, vlm, views, references, stderrs=None, model=None):
     """Render `vlm` for each view (vlmfit.render_view with the shading `model`, indirect
     only, pixel centres; `None`: the model `vlm` records, else :data:`DEFAULT_MODEL`) and
     compare with `references` (list of `(H, W, 3)`). Returns `(rows, images)`: one dict
     per view with `rel_l2`, `psnr` and `noise_floor` (the relative L2 a perfect model
     would have from the reference's own Monte Carlo error, if `stderrs` are given), and
-    the rendered images."""
+    the rendered images. Every view's render is checked against the render budget first
+    (:func:`vlmfit.render_blocks`), so a view too large to cut into blocks is refused
+    before any is rendered."""
     model = vlmfit.model_of(vlm, model, DEFAULT_MODEL)
+    check_render_memory(vlm, views, model)
     rows, images = [], []
     for k, (view, ref) in enumerate(zip(views, references)):
         img = vlmfit.render_view(scene, vlm, view.camera, view.lights,

@@ -41,7 +41,14 @@ def register(sub):
 
 
 def run(args) -> int:
-    from vlmfit import VlmfitError, cornell_vlm, load_vlm, write_exr, write_png
+    from vlmfit import (
+        VlmfitError,
+        cornell_vlm,
+        load_vlm,
+        render_blocks,
+        write_exr,
+        write_png,
+    )
 
     scene = load_scene_arg(args)
     view = load_views_arg(args.view, scene)[0]
@@ -54,6 +61,9 @@ def run(args) -> int:
     if not args.out.lower().endswith(".exr"):
         raise VlmfitError(f"--out must be an .exr path, got {args.out}")
     model = resolve_vlm_model("render", args.model, vlm, args.vlm, "shadowed")
+    if args.backend == "jax":  # a render too large to cut into blocks: refused before work
+        render_blocks(vlm, view.camera, model, capacity=args.capacity if args.grid else None,
+                      supersample=args.supersample)
     grid = None
     if args.grid:
         from vlmfit import build_grid
