@@ -84,7 +84,7 @@ def occlusion_rows(scene, vlm, model, origin):
     (:func:`vlmfit.ragged_surface_points` of :func:`occlusion_orders`), all relative to
     `origin` (subtracted in float64).
     """
-    from vlmfit._face_samples import ragged_surface_points
+    from vlmfit import ragged_surface_points
 
     orders = occlusion_orders(model, vlm.triangles)
     t = vlm.num_faces

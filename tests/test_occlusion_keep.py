@@ -105,7 +105,7 @@ def test_candidate_pairs_with_keep_leave_the_sentinel_at_zero(cornell):
                                   np.where(ff > 0, dense[:, :7], 0))
 
 
-def test_keep_is_validated_and_gl_refuses_it():
+def test_keep_is_validated_and_only_gl_hemicubes_refuse_it():
     from render._renderer import _gl_model
 
     for bad in (0.0, 1.5, float("nan"), True):
@@ -118,8 +118,9 @@ def test_keep_is_validated_and_gl_refuses_it():
     m = vlmfit.ShadingModel(indirect_shadows=True, occlusion_keep=0.9)
     assert m.large_face_occlusion and "0.9 of the form factor" in m.name
     assert m.to_dict()["occlusion_keep"] == 0.9
-    with pytest.raises(VlmfitError, match="jax backend"):
-        _gl_model(m)
+    assert _gl_model(m, "exact") == m  # the exact rays have the keep split
+    with pytest.raises(VlmfitError, match="hemicube"):
+        _gl_model(m, "hemicube")
 
 
 def test_importance_ranks_by_light_and_skips_dark_faces(cornell):
@@ -167,18 +168,19 @@ def test_coarse_pass_is_exact_where_a_face_is_all_seen_or_all_hidden(cornell):
     assert m.large_face_occlusion and m.to_dict()["occlusion_coarse"] == 4
 
 
-def test_large_face_model_is_named_and_refused_by_gl():
+def test_large_face_model_is_named_and_refused_by_gl_hemicubes():
     from render._renderer import _gl_model
 
     m = vlmfit.LARGE_FACE_MODEL
     assert vlmfit.shading_model("large") is m and m.name == "large"
     assert m.occlusion_keep == 0.95 and m.occlusion_coarse == 4
     assert m.exclusion == "visibility" and m.phase1_spacing == 0.5
-    with pytest.raises(VlmfitError, match="jax backend"):
-        _gl_model("large")
+    assert _gl_model("large") is m
+    with pytest.raises(VlmfitError, match="hemicube"):
+        _gl_model("large", "hemicube")
 
 
-def test_cli_takes_model_large_and_gl_refuses_it_in_one_line(tmp_path, capsys):
+def test_cli_takes_model_large_and_gl_hemicubes_refuse_it_in_one_line(tmp_path, capsys):
     import json
 
     from vlmfit import cli
@@ -192,7 +194,12 @@ def test_cli_takes_model_large_and_gl_refuses_it_in_one_line(tmp_path, capsys):
     (tmp_path / "view.json").write_text(json.dumps(view))
     rc = cli.main(["render", "--scene", "cornell", "--vlm", str(tmp_path / "v.ply"), "--view",
                    str(tmp_path / "view.json"), "--backend", "gl", "--model", "large",
-                   "--out", str(tmp_path / "x.exr")])
+                   "--vlm-shadows", "hemicube", "--out", str(tmp_path / "x.exr")])
     err = capsys.readouterr().err.strip().splitlines()
-    assert rc == 2 and len(err) == 1 and "large model" in err[0] and "jax" in err[0]
+    assert rc == 2 and len(err) == 1 and "large model" in err[0] and "exact" in err[0]
     assert not (tmp_path / "x.exr").exists()
+    rc = cli.main(["render", "--scene", "cornell", "--vlm", str(tmp_path / "v.ply"), "--view",
+                   str(tmp_path / "view.json"), "--backend", "gl", "--model", "large",
+                   "--out", str(tmp_path / "x.exr")])  # exact rays, the default
+    assert rc == 0 and (tmp_path / "x.exr").exists()
+    assert "(gl, large model" in capsys.readouterr().out

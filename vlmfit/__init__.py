@@ -37,6 +37,7 @@ from ._face_samples import lattice_cell as lattice_cell
 from ._face_samples import light_orders as light_orders
 from ._face_samples import point_triangle_distance as point_triangle_distance
 from ._face_samples import ragged_samples as ragged_samples
+from ._face_samples import ragged_surface_points as ragged_surface_points
 from ._face_samples import sample_barycentrics as sample_barycentrics
 from ._face_samples import sample_points as sample_points
 from ._face_samples import surface_points as surface_points
