@@ -83,11 +83,11 @@ class Inputs:
 def generate_settings(scene, scene_arg: str):
     """The :class:`optim.FitSettings` and held-out samples per pixel that `vlmfit
     generate --scene SCENE_ARG` uses without further options: its parser's defaults, the
-    model by scene size (:func:`vlmfit.commands.generate.resolve_model`), exactly as the
+    model by scene size (:func:`app.commands.generate.resolve_model`), exactly as the
     command builds them. Returns `(settings, heldout_spp)`."""
-    from vlmfit.cli import build_parser
-    from vlmfit.commands.fit import fit_settings
-    from vlmfit.commands.generate import resolve_model
+    from app.cli import build_parser
+    from app.commands.fit import fit_settings
+    from app.commands.generate import resolve_model
 
     args = build_parser().parse_args(["generate", "--scene", scene_arg, "--views", "-",
                                       "--budget", "1", "--out", "-"])

@@ -252,8 +252,6 @@ def _sponza_rows(ctx, scfg, fitter, rows, worst):
     note for the report (what was mapped, or why it was not run)."""
     if scfg is None:
         return None
-    import vlmfit
-    from vlmfit.commands.generate import default_model
 
     from ._report_common import cached_scene
     from ._report_large import sponza_path
@@ -264,7 +262,7 @@ def _sponza_rows(ctx, scfg, fitter, rows, worst):
     import optim
 
     scene = cached_scene(ctx, path)
-    model = vlmfit.shading_model(default_model(scene.num_triangles))
+    model = optim.model_for_scene(scene.num_triangles)
     views = sponza_views(*scfg["size"], scfg["views"])
     truth = optim.generate_vlm(scene, views, scfg["faces"], progress=False)
     targets = _images(scene, truth, views, model=model)

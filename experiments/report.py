@@ -296,7 +296,7 @@ def _loadavg() -> str:
 
 
 def build_parser(p=None):
-    from vlmfit.commands.report import add_report_arguments
+    from app.commands.report import add_report_arguments
 
     p = p or argparse.ArgumentParser(prog="python -m experiments.report",
                                      description=__doc__.split("\n\n")[0])
@@ -311,7 +311,7 @@ def print_headline(result: dict) -> None:
 
 
 def main(argv=None) -> int:
-    from vlmfit.commands.report import report_mode
+    from app.commands.report import report_mode
 
     args = build_parser().parse_args(argv)
     print_headline(run_report(args.out, report_mode(args), args.tolerance, args.only,

@@ -37,8 +37,11 @@ from ._cornell import cornell_views as cornell_views
 from ._demo import HELDOUT_NAMES as HELDOUT_NAMES
 from ._demo import run_demo as run_demo
 from ._evaluate import DEFAULT_MODEL as DEFAULT_MODEL
+from ._evaluate import LARGE_SCENE_MODEL as LARGE_SCENE_MODEL
+from ._evaluate import LARGE_SCENE_TRIANGLES as LARGE_SCENE_TRIANGLES
 from ._evaluate import check_render_memory as check_render_memory
 from ._evaluate import evaluate_vlm as evaluate_vlm
+from ._evaluate import model_for_scene as model_for_scene
 from ._evaluate import psnr as psnr
 from ._evaluate import relative_l2 as relative_l2
 from ._fit import FitProgress as FitProgress

@@ -10,6 +10,17 @@ import vlmfit
 # the fitting pipeline's shading model: phase-1 quadrature 2 and indirect shadows (why:
 # vlmfit.ShadingModel)
 DEFAULT_MODEL = vlmfit.SHADOWED_MODEL
+# scenes of more than LARGE_SCENE_TRIANGLES triangles are fitted under LARGE_SCENE_MODEL
+# (the large-face model; docs/decisions.md)
+LARGE_SCENE_TRIANGLES = 10_000
+LARGE_SCENE_MODEL = vlmfit.LARGE_FACE_MODEL
+
+
+def model_for_scene(num_triangles: int) -> vlmfit.ShadingModel:
+    """The model the generation pipeline fits a scene of `num_triangles` under when none is
+    asked for: :data:`LARGE_SCENE_MODEL` above :data:`LARGE_SCENE_TRIANGLES`, else
+    :data:`DEFAULT_MODEL`."""
+    return LARGE_SCENE_MODEL if num_triangles > LARGE_SCENE_TRIANGLES else DEFAULT_MODEL
 
 
 def relative_l2(image, reference) -> float:

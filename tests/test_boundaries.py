@@ -1,6 +1,7 @@
-"""The house rules that a reading of the source can check: no package reaches into another
-package's private modules or names, and the third-party packages the code imports are
-exactly the dependencies pyproject.toml declares."""
+"""The house rules that a reading of the source can check: each layer imports only the
+layers below it, no package reaches into another package's private modules or names, and
+the third-party packages the code imports are exactly the dependencies pyproject.toml
+declares."""
 
 from __future__ import annotations
 
@@ -13,7 +14,16 @@ import tomllib
 from importlib.metadata import packages_distributions
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-PACKAGES = ("vlmfit", "optim", "render", "experiments")
+PACKAGES = ("vlmfit", "optim", "render", "app", "experiments")
+# what each package may import of the others: the core, then fitting and the renderer
+# side by side on it, the application (the command line) on those, the experiments on top
+MAY_IMPORT = {
+    "vlmfit": set(),
+    "optim": {"vlmfit"},
+    "render": {"vlmfit"},
+    "app": {"vlmfit", "optim", "render"},
+    "experiments": {"vlmfit", "optim", "render", "app"},
+}
 # declared, needed at run time, never imported by name
 RUNTIME_ONLY = {
     "jaxlib": "jax's compiled backend",
@@ -58,6 +68,52 @@ def reach_ins(package: str, tree) -> list[str]:
               and node.value.id in others and _private([node.attr])):
             found.append((node.lineno, f"{node.value.id}.{node.attr}"))
     return [f"line {n}: {what}" for n, what in sorted(found)]
+
+
+def imported_packages(tree) -> list[tuple[int, str]]:
+    """`(line, package)` for every import in `tree` (at module level or inside a
+    function) of one of :data:`PACKAGES`, by absolute name."""
+    found = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+            names = [node.module]
+        elif isinstance(node, ast.Import):
+            names = [a.name for a in node.names]
+        else:
+            continue
+        found += [(node.lineno, n.split(".")[0]) for n in names
+                  if n.split(".")[0] in PACKAGES]
+    return found
+
+
+def layer_breaks(package: str, tree) -> list[str]:
+    """The imports in `tree`, a module of `package`, of a package it may not import."""
+    return [f"line {n}: imports {p}" for n, p in sorted(imported_packages(tree))
+            if p != package and p not in MAY_IMPORT[package]]
+
+
+def test_the_layer_checker_finds_imports_up_a_layer():
+    src = ("import optim\ndef f():\n    from render import Renderer\n"
+           "    import app.cli\nfrom vlmfit import VLM\nfrom . import _x\n"
+           "import experiments.report\n")
+    assert layer_breaks("vlmfit", ast.parse(src)) == [
+        "line 1: imports optim", "line 3: imports render", "line 4: imports app",
+        "line 7: imports experiments"]
+    assert layer_breaks("optim", ast.parse(src)) == [
+        "line 3: imports render", "line 4: imports app", "line 7: imports experiments"]
+    assert layer_breaks("app", ast.parse(src)) == ["line 7: imports experiments"]
+    assert layer_breaks("experiments", ast.parse(src)) == []
+
+
+def test_every_module_imports_only_the_layers_below():
+    """Every module of every package, including imports inside functions: the core never
+    imports optim, render, the application or the experiments; optim and render not
+    each other; the application not the experiments."""
+    bad = []
+    for path, tree in _sources(*PACKAGES):
+        package = path.split(os.sep)[0]
+        bad += [f"{path} {hit}" for hit in layer_breaks(package, tree)]
+    assert not bad, "imports up a layer:\n" + "\n".join(bad)
 
 
 def test_the_checker_finds_reach_ins():

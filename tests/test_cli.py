@@ -13,14 +13,14 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
 def run_cli(*args, timeout=300):
-    return subprocess.run([sys.executable, "-m", "vlmfit", *args], capture_output=True,
+    return subprocess.run([sys.executable, "-m", "app", *args], capture_output=True,
                           text=True, cwd=ROOT, timeout=timeout)
 
 
 def test_help_lists_commands_without_loading_the_wings():
     """`vlmfit --help` (and every command's parser) loads neither the renderer, the fitter
     nor the experiments."""
-    code = ("import sys\nfrom vlmfit.cli import main\ntry:\n    main(['--help'])\n"
+    code = ("import sys\nfrom app.cli import main\ntry:\n    main(['--help'])\n"
             "except SystemExit:\n    pass\n"
             "print('LOADED', *sorted(m for m in sys.modules if m.split('.')[0] in "
             "('moderngl', 'render', 'optim', 'experiments')))")
@@ -28,7 +28,7 @@ def test_help_lists_commands_without_loading_the_wings():
     assert r.returncode == 0, r.stderr
     assert "usage: vlmfit" in r.stdout
     assert r.stdout.split("LOADED")[-1].split() == [], r.stdout
-    from vlmfit.cli import COMMANDS
+    from app.cli import COMMANDS
 
     r = run_cli("--help")
     assert r.returncode == 0
@@ -40,8 +40,8 @@ def test_solver_choices_are_optim_solvers():
     """The command line's solver list (kept out of optim so that --help stays light) is
     optim's."""
     import optim
-    from vlmfit.cli import build_parser
-    from vlmfit.commands.fit import SOLVERS
+    from app.cli import build_parser
+    from app.commands.fit import SOLVERS
 
     assert SOLVERS == optim.SOLVERS
     for cmd in (["fit", "--vlm", "v", "--views", "w", "--out", "o"], ["demo"]):
@@ -50,7 +50,7 @@ def test_solver_choices_are_optim_solvers():
 
 
 def test_every_command_has_help(capsys):
-    from vlmfit.cli import COMMANDS, main
+    from app.cli import COMMANDS, main
 
     for name in COMMANDS:
         with pytest.raises(SystemExit) as exc:
@@ -132,7 +132,7 @@ def test_compiled_kernels_kept_between_runs(tmp_path):
     entries = []
     for i in range(2):
         out = str(tmp_path / f"frame{i}.exr")
-        r = subprocess.run([sys.executable, "-m", "vlmfit", "render", "--view", str(view),
+        r = subprocess.run([sys.executable, "-m", "app", "render", "--view", str(view),
                             "--out", out, "--indirect-only", "--grid", "6", "5", "4",
                             "--capacity", "8"], capture_output=True, text=True, cwd=ROOT,
                            env=env, timeout=300)
@@ -145,8 +145,8 @@ def test_compiled_kernels_kept_between_runs(tmp_path):
 
 
 def test_cache_folder_setting(tmp_path, monkeypatch):
+    from app.cli import build_parser
     from vlmfit._xla_cache import default_cache_dir
-    from vlmfit.cli import build_parser
 
     for off in ("off", "0", "", "None"):
         monkeypatch.setenv("VLMFIT_XLA_CACHE", off)

@@ -180,7 +180,7 @@ def _cli_fit_args(tmp_path, steps=3):
     vlmfit.save_vlm(vlmfit.vlm_from_scene(scene, 0, offset=0.01, mask=mask),
                     str(tmp_path / "start.ply"))
     vlmfit.save_views(list(optim.cornell_views(16)[0][:2]), str(tmp_path / "views.json"))
-    return ["-m", "vlmfit", "fit", "--scene", "cornell", "--vlm", str(tmp_path / "start.ply"),
+    return ["-m", "app", "fit", "--scene", "cornell", "--vlm", str(tmp_path / "start.ply"),
             "--views", str(tmp_path / "views.json"), "--steps", str(steps), "--pixels", "40",
             "--spp", "8", "--no-linear"]
 

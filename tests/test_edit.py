@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 import vlmfit
+from app.cli import main
 from vlmfit import VlmfitError
-from vlmfit.cli import main
 
 
 def test_edit_scales_only_the_named_objects(cornell):

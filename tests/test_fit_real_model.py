@@ -108,7 +108,7 @@ def test_structured_jvp_with_ragged_phase1_matches_autodiff(cornell):
 def test_fit_and_generate_run_with_the_real_model(tmp_path, capsys):
     """A short smoke of both commands with `--model real` on a tiny Cornell setup; the
     summaries record the model."""
-    from vlmfit.cli import main
+    from app.cli import main
 
     train, held = optim.cornell_views(12)
     views, heldout = str(tmp_path / "views.json"), str(tmp_path / "held.json")
@@ -156,7 +156,7 @@ def test_sponza_generate_fits_a_thousand_faces_within_memory(tmp_path, capsys):
     SPONZA_HELDOUT, and at most SPONZA_FIT_SLACK above the unfitted start."""
     import os
 
-    from vlmfit.cli import main
+    from app.cli import main
 
     if not os.path.isfile(SPONZA):
         pytest.skip(f"Sponza is missing ({SPONZA})")

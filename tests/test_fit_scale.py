@@ -12,8 +12,8 @@ import scipy.sparse as sp
 
 import optim
 import vlmfit
+from app.cli import main
 from optim import _colors, _memory, _solvers
-from vlmfit.cli import main
 
 from ._cornell_walls import walls_setup
 
@@ -61,7 +61,7 @@ def test_scalable_solver_replaces_bfgs_above_the_limit():
     assert optim.scalable_solver("bfgs", lim + 1) == "lbfgs"
     assert optim.scalable_solver("lm", 10 * lim) == "lm"
     assert "lbfgs" in optim.SOLVERS
-    from vlmfit.commands.fit import SOLVERS
+    from app.commands.fit import SOLVERS
 
     assert tuple(SOLVERS) == tuple(optim.SOLVERS)
 
@@ -196,7 +196,11 @@ def test_generate_cli_refuses_before_rendering(tmp_path, views, monkeypatch, cap
 
 
 def test_generate_picks_the_model_by_scene_size():
-    from vlmfit.commands.generate import LARGE_SCENE_TRIANGLES, default_model
+    from app.commands import _common
 
-    assert default_model(34) == "shadowed"
-    assert default_model(LARGE_SCENE_TRIANGLES + 1) == "large"
+    assert optim.model_for_scene(34) is optim.DEFAULT_MODEL is vlmfit.SHADOWED_MODEL
+    big = optim.model_for_scene(optim.LARGE_SCENE_TRIANGLES + 1)
+    assert big is optim.LARGE_SCENE_MODEL is vlmfit.LARGE_FACE_MODEL
+    # the command line's copies for its help text
+    assert _common.LARGE_SCENE_TRIANGLES == optim.LARGE_SCENE_TRIANGLES
+    assert _common.LARGE_SCENE_MODEL == optim.LARGE_SCENE_MODEL.name

@@ -9,8 +9,8 @@ import pytest
 
 import optim
 import vlmfit
+from app.cli import main
 from optim._cluster import face_features
-from vlmfit.cli import main
 
 SIZE = 12
 

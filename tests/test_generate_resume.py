@@ -10,7 +10,7 @@ import pytest
 
 import optim
 import vlmfit
-from vlmfit.cli import main
+from app.cli import main
 
 SIZE = 12
 ARGS = ["--budget", "16", "--spp", "8", "--pixels", "32", "--solver", "adam",

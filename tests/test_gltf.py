@@ -175,7 +175,7 @@ def test_cli_renders_a_glb_vlm(tmp_path):
     vlmfit.save_vlm(vlm, glb)
     out = str(tmp_path / "frame.exr")
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    r = subprocess.run([sys.executable, "-m", "vlmfit", "render", "--view", view, "--vlm", glb,
+    r = subprocess.run([sys.executable, "-m", "app", "render", "--view", view, "--vlm", glb,
                         "--out", out, "--indirect-only", "--no-shadows"], capture_output=True,
                        text=True, cwd=root, timeout=300)
     assert r.returncode == 0, r.stderr

@@ -8,8 +8,8 @@ import sys
 import textwrap
 
 import vlmfit
+from app._supervise import needs_supervisor, supervise
 from vlmfit._lost_process import LostProcessWatch
-from vlmfit._supervise import needs_supervisor, supervise
 
 
 class FakeClient:

@@ -11,7 +11,7 @@ import pytest
 
 import optim
 import vlmfit
-from vlmfit.cli import main
+from app.cli import main
 
 CUSTOM = dataclasses.replace(vlmfit.LARGE_FACE_MODEL, phase1_spacing=0.3125,
                              occlusion_keep=0.9, occlusion_slack=0.1, occlusion_coarse=3)

@@ -183,7 +183,7 @@ def test_large_face_model_is_named_and_refused_by_gl_hemicubes():
 def test_cli_takes_model_large_and_gl_hemicubes_refuse_it_in_one_line(tmp_path, capsys):
     import json
 
-    from vlmfit import cli
+    from app import cli
 
     scene = vlmfit.load_scene("cornell")
     vlmfit.save_vlm(vlmfit.cornell_vlm(scene), str(tmp_path / "v.ply"))

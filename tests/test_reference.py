@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 import vlmfit
+from app.cli import main
 from vlmfit import Camera, PointLight, Scene, VlmfitError, render_reference
-from vlmfit.cli import main
 
 
 def _quad(a, b, c, d):
@@ -232,7 +232,7 @@ def test_single_lattice_uses_the_iid_error_estimate():
 
 
 def test_reference_command_shows_a_bar_with_an_eta(tmp_path, capsys):
-    from vlmfit.cli import main
+    from app.cli import main
 
     out = str(tmp_path / "ref.exr")
     args = ["reference", "--scene", "cornell", "--size", "8", "8", "--spp", "4",

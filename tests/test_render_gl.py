@@ -285,7 +285,7 @@ def test_no_lights_and_light_updates(ctx, cornell_setup):
 
 def test_cli_backends_agree(tmp_path, cornell_setup, parity_out, capsys):
     """`vlmfit render --backend gl` vs `--backend jax`, indirect only, dense and grid."""
-    from vlmfit.cli import main
+    from app.cli import main
 
     scene, _, view, _ = cornell_setup
     cam = vlmfit.Camera(view.camera.eye, view.camera.target, view.camera.up,

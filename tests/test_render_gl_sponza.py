@@ -148,7 +148,7 @@ def _check_parity(ctx, key, setup, parity_out, model, edges_tol=TOL):
 def test_render_command_takes_a_sponza_vlm_with_its_grid(sponza_setup, tmp_path):
     """`vlmfit render --backend gl --model real --grid ...` on Sponza with a VLM file
     writes the image the jax backend writes (same grid options), to the parity above."""
-    from vlmfit.cli import main
+    from app.cli import main
 
     scene, vlm, _, view = sponza_setup
     from vlmfit._images import read_image

@@ -205,20 +205,20 @@ def test_timing_median_and_spread():
     assert rc.fmt(0.000123456) == "0.0001235" and rc.fmt(3) == "3" and rc.fmt(True) == "True"
 
 
-def test_cli_report_runs_the_report(tmp_path, capsys):
+def test_cli_report_runs_the_report(tmp_path, capfd):
     """`vlmfit report --smoke --only seed` runs that section of the report (its table and
     chart are written; the other sections say why they did not run) and prints the
     headline that report.json records."""
     import json
 
+    from app.cli import main
+    from app.commands.report import SECTIONS
     from experiments.report import SECTION_ORDER
-    from vlmfit.cli import main
-    from vlmfit.commands.report import SECTIONS
 
     assert SECTIONS == SECTION_ORDER
     out = tmp_path / "rep"
     assert main(["report", "--smoke", "--only", "seed", "--out", str(out)]) == 0
-    printed = capsys.readouterr().out
+    printed = capfd.readouterr().out
     with open(out / "report.json") as f:
         meta = json.load(f)
     assert meta["mode"] == "smoke"
@@ -340,16 +340,16 @@ def test_size_curve_uses_the_generate_defaults():
     colours on both, and the command's steps, pixels and solver."""
     import types
 
+    import optim
+    from app.cli import build_parser
     from experiments import _report_size_large as sl
-    from vlmfit.cli import build_parser
-    from vlmfit.commands import generate
 
     args = build_parser().parse_args(["generate", "--views", "v", "--budget", "1",
                                       "--out", "o"])
-    big = types.SimpleNamespace(num_triangles=generate.LARGE_SCENE_TRIANGLES + 1)
+    big = types.SimpleNamespace(num_triangles=optim.LARGE_SCENE_TRIANGLES + 1)
     small = types.SimpleNamespace(num_triangles=34)
     s, hspp = sl.generate_settings(big, "big.obj")
-    assert s.model == generate.LARGE_SCENE_MODEL == "large"
+    assert s.model == optim.LARGE_SCENE_MODEL.name == "large"
     assert not s.priors.ridge_gain
     assert (s.steps, s.pixels, s.solver, s.spp) == (args.steps, args.pixels, args.solver,
                                                     args.spp)

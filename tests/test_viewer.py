@@ -116,7 +116,7 @@ def test_view_screenshot_under_xvfb(tmp_path, xvfb_display, cornell):
         out = str(tmp_path / f"{name}.png")
         env = dict(os.environ, DISPLAY=xvfb_display)
         vlm_path = seed_path if name == "recorded_seed" else path
-        proc = subprocess.run([sys.executable, "-m", "vlmfit", "view", "--vlm", vlm_path,
+        proc = subprocess.run([sys.executable, "-m", "app", "view", "--vlm", vlm_path,
                                "--width", "96", "--height", "72", "--frames", "2",
                                "--screenshot", out] + extra,
                               env=env, capture_output=True, text=True, timeout=300)

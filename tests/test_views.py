@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 
 import vlmfit
+from app.cli import main
 from vlmfit import DirectionalLight, PointLight, SpotLight, VlmfitError, load_views
-from vlmfit.cli import main
 
 GOOD = {
     "camera": {"eye": [0.278, 0.273, -0.8], "target": [0.278, 0.273, 0.0], "up": [0, 1, 0],

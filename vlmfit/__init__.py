@@ -71,6 +71,7 @@ from ._lights import light_position as light_position
 from ._lights import lights_irradiance as lights_irradiance
 from ._loader import load_scene as load_scene
 from ._lost_process import LOST_PROCESS_STATUS as LOST_PROCESS_STATUS
+from ._lost_process import coordinator_lost_line as coordinator_lost_line
 from ._paint import PAINT_FILE as PAINT_FILE
 from ._paint import export_paint_images as export_paint_images
 from ._paint import load_paint_exposures as load_paint_exposures

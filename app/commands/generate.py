@@ -7,37 +7,14 @@ from __future__ import annotations
 
 from ._common import add_scene_argument, ensure_dir, load_scene_arg, start_distributed
 
-# generate's default model on large scenes: the large-face model (vlmfit.LARGE_FACE_MODEL),
-# chosen over 'real' on training views held back (3 training views fitted, the 4th judged,
-# 2,000 faces): Sponza 0.165 -> 0.224 (real) against 0.156 -> 0.222 (large), Sibenik
-# 0.537 -> 0.530 against 0.523 -> 0.520 (unfitted -> fitted). The colour ridge pulls
-# towards the albedo on every scene: pulling towards its least-squares multiple
-# (optim.Priors.ridge_gain) was worse on the held-back training views of all three real
-# scenes (see README, "what the fit can do")
-LARGE_SCENE_TRIANGLES = 10_000
-LARGE_SCENE_MODEL = "large"
-
-
-def default_model(num_triangles: int) -> str:
-    """The model `vlmfit generate` uses when `--model` is not given."""
-    return LARGE_SCENE_MODEL if num_triangles > LARGE_SCENE_TRIANGLES else "shadowed"
-
-
-def model_by_scene_size(p, note: str = ""):
-    """Make parser `p`'s `--model` default to :func:`default_model` of the scene (resolved
-    by :func:`resolve_model` once the scene is loaded)."""
-    p.set_defaults(model=None)
-    for action in p._actions:
-        if action.dest == "model":
-            action.help = (action.help.split(" (default")[0]
-                           + f" (default: '{LARGE_SCENE_MODEL}' for scenes of more than "
-                             f"{LARGE_SCENE_TRIANGLES:,} triangles{note}, else 'shadowed')")
-
 
 def resolve_model(args, scene) -> None:
-    """Set `args.model` to :func:`default_model` of `scene` where it was not given."""
+    """Set `args.model` to :func:`optim.model_for_scene` of `scene` where it was not
+    given."""
     if args.model is None:
-        args.model = default_model(scene.num_triangles)
+        import optim
+
+        args.model = optim.model_for_scene(scene.num_triangles).name
 
 
 def register(sub):
@@ -65,8 +42,7 @@ def register(sub):
                    help="samples per pixel of the held-out references (default: the "
                         "larger of --spp and 1024)")
     p.add_argument("--offset", type=float, default=0.01, help="metres behind the surface")
-    add_fit_options(p, recorded=None)
-    model_by_scene_size(p)
+    add_fit_options(p, recorded=None, by_scene=True)
     p.add_argument("--out", required=True, help="output folder")
     p.set_defaults(func=run)
 

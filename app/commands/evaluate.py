@@ -4,7 +4,6 @@
 from __future__ import annotations
 
 from ._common import add_model_argument, add_scene_argument, load_scene_arg, resolve_vlm_model
-from .generate import LARGE_SCENE_MODEL, LARGE_SCENE_TRIANGLES, default_model
 
 
 def register(sub):
@@ -18,9 +17,7 @@ def register(sub):
     p.add_argument("--spp", type=int, default=1024, help="reference samples per pixel")
     p.add_argument("--seed", type=int, default=1000, help="reference seed")
     p.add_argument("--json", help="also write the rows to this JSON file")
-    add_model_argument(p, default=f"generate's default ('{LARGE_SCENE_MODEL}' for scenes "
-                                  f"of more than {LARGE_SCENE_TRIANGLES:,} triangles, else "
-                                  "'shadowed')", recorded="the --vlm file")
+    add_model_argument(p, recorded="the --vlm file", by_scene=True)
     p.set_defaults(func=run)
 
 
@@ -31,7 +28,7 @@ def run(args) -> int:
     scene = load_scene_arg(args)
     vlm = load_vlm(args.vlm).validate(args.vlm, len(scene.names))
     model = resolve_vlm_model("evaluate", args.model, vlm, args.vlm,
-                              default_model(scene.num_triangles))
+                              optim.model_for_scene(scene.num_triangles))
     views = load_views(args.views)
     rows = optim.run_evaluate(scene, vlm, views, spp=args.spp, seed=args.seed,
                               model=model, json_path=args.json, source=args.vlm)

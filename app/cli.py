@@ -1,13 +1,13 @@
 """The `vlmfit` command line: `vlmfit <command> --help` for each command.
 
-Each command lives in `vlmfit/commands/<name>.py` with a `register(subparsers)`
+Each command lives in `app/commands/<name>.py` with a `register(subparsers)`
 function that adds its parser and sets `func(args) -> int`. Heavy imports (JAX,
 moderngl, optim) happen inside `func`, so `vlmfit --help` stays fast and core-only
 use never loads moderngl.
 
 Errors: a :class:`VlmfitError` (bad input) prints `error: <one line>` and exits 2;
 Ctrl-C exits 130. A `--distributed` command of several processes runs in a supervised
-child (:mod:`vlmfit._supervise`): a lost process is one `error:` line and status 75.
+child (:mod:`app._supervise`): a lost process is one `error:` line and status 75.
 
 Compiled kernels are kept on disk between runs (:mod:`vlmfit._xla_cache`; a command
 opts out with `set_defaults(xla_cache=False)`); `VLMFIT_XLA_CACHE=off` turns that off,
@@ -31,7 +31,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="store_true", help="print the version and exit")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in COMMANDS:
-        importlib.import_module(f"vlmfit.commands.{name}").register(sub)
+        importlib.import_module(f"app.commands.{name}").register(sub)
     return parser
 
 
@@ -46,15 +46,15 @@ def main(argv=None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
-    from vlmfit._errors import VlmfitError
+    from vlmfit import VlmfitError
 
     if getattr(args, "distributed", False):  # one of several processes: JAX may abort it
-        from vlmfit._supervise import needs_supervisor, supervise
+        from app._supervise import needs_supervisor, supervise
 
         if needs_supervisor():
             return supervise(sys.argv[1:] if argv is None else list(argv))
     if getattr(args, "xla_cache", True):
-        from vlmfit._xla_cache import enable_compilation_cache
+        from vlmfit import enable_compilation_cache
 
         enable_compilation_cache()
     try:

@@ -1,9 +1,14 @@
 """`vlmfit report`: run the speed-against-accuracy experiments and write a report.
 
-The work is :func:`experiments.report.run_report`, imported only when the command runs
-(`vlmfit --help` stays free of the experiments and JAX)."""
+The report is `python -m experiments.report` of the source checkout this package sits in
+(`experiments/` beside `app/`): the experiments stand on the application, not under it,
+so the command runs them as a child process instead of importing them."""
 
 from __future__ import annotations
+
+import os
+import subprocess
+import sys
 
 # `experiments.report.SECTION_ORDER` (tests/test_report.py checks that they agree)
 SECTIONS = ("pareto", "pareto_large", "solvers", "size", "size_large", "seed", "stability")
@@ -39,9 +44,30 @@ def report_mode(args) -> str:
     return "smoke" if args.smoke else "quick" if args.quick else "full"
 
 
-def run(args) -> int:
-    from experiments.report import print_headline, run_report
+def checkout_root() -> str:
+    """The source checkout whose `experiments/report.py` the command runs: the folder
+    above this package. :class:`vlmfit.VlmfitError` when it has none (an installed copy
+    without the repository)."""
+    from vlmfit import VlmfitError
 
-    r = run_report(args.out, report_mode(args), args.tolerance, args.only, args.repeats)
-    print_headline(r)
-    return 0
+    root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    if not os.path.isfile(os.path.join(root, "experiments", "report.py")):
+        raise VlmfitError(f"vlmfit report runs experiments/report.py of a source checkout; "
+                          f"none beside this installation ({root})")
+    return root
+
+
+def report_argv(args) -> list:
+    """The `python -m experiments.report` arguments of the parsed `args`."""
+    argv = ["--out", os.path.abspath(args.out), "--tolerance", repr(args.tolerance)]
+    argv += {"smoke": ["--smoke"], "quick": ["--quick"], "full": []}[report_mode(args)]
+    if args.only:
+        argv += ["--only", *args.only]
+    if args.repeats is not None:
+        argv += ["--repeats", str(args.repeats)]
+    return argv
+
+
+def run(args) -> int:
+    cmd = [sys.executable, "-m", "experiments.report", *report_argv(args)]
+    return subprocess.run(cmd, cwd=checkout_root()).returncode

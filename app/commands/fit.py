@@ -27,9 +27,10 @@ def add_solver_argument(p, default="bfgs"):
                    help=f"optimiser (default {default}; lm = Levenberg-Marquardt)")
 
 
-def add_fit_options(p, recorded: str | None = "the start VLM file"):
-    """The fit's options; `--model` defaults to the model `recorded` names (see
-    :func:`add_model_argument`), or `shadowed` with `recorded=None`."""
+def add_fit_options(p, recorded: str | None = "the start VLM file", by_scene: bool = False):
+    """The fit's options; `--model` defaults to the model `recorded` names, or with
+    `by_scene` to the pipeline's choice for the scene's size (see
+    :func:`add_model_argument`), else `shadowed`."""
     add_solver_argument(p)
     p.add_argument("--steps", type=int, default=100, help="solver steps (default 100)")
     p.add_argument("--tol", type=float, default=1e-5, help="relative tolerance")
@@ -52,7 +53,7 @@ def add_fit_options(p, recorded: str | None = "the start VLM file"):
     p.add_argument("--checkpoint-every", type=int, default=10, help="steps between checkpoints")
     p.add_argument("--resume", action="store_true", help="continue from DIR/checkpoint.npz")
     p.add_argument("--seed", type=int, default=0, help="pixel subset and reference seed")
-    add_model_argument(p, recorded=recorded)
+    add_model_argument(p, recorded=recorded, by_scene=by_scene)
     add_distributed_argument(p)
 
 

@@ -50,16 +50,24 @@ def add_vlm_shadows_argument(p):
                         "through a BVH of the scene)")
 
 
-def add_model_argument(p, default="shadowed", recorded: str | None = None):
+# optim.LARGE_SCENE_TRIANGLES and LARGE_SCENE_MODEL, written out so that `vlmfit --help`
+# does not import optim (and JAX); tests/test_cli.py checks that they agree
+LARGE_SCENE_TRIANGLES = 10_000
+LARGE_SCENE_MODEL = "large"
+BY_SCENE = (f"'{LARGE_SCENE_MODEL}' for scenes of more than {LARGE_SCENE_TRIANGLES:,} "
+            "triangles, else 'shadowed'")
+
+
+def add_model_argument(p, default="shadowed", recorded: str | None = None,
+                       by_scene: bool = False):
     """`--model seed|shadowed|real|large`: the VLM shading model (vlmfit.ShadingModel).
     With `recorded` (what the VLM is, e.g. "the --vlm file"), the option's value is
     `None` unless given: :func:`resolve_vlm_model` then takes the model that VLM records,
-    else `default`."""
-    if recorded:
-        default_text = f"the model {recorded} records, else {default}"
-    else:
-        default_text = default
-    p.add_argument("--model", default=None if recorded else default,
+    else `default`. With `by_scene`, `None` unless given, for the pipeline's choice by the
+    scene's size (:func:`optim.model_for_scene`)."""
+    fallback = BY_SCENE if by_scene else default
+    default_text = f"the model {recorded} records, else {fallback}" if recorded else fallback
+    p.add_argument("--model", default=None if recorded or by_scene else default,
                    choices=("seed", "shadowed", "real", "large"),
                    help="VLM shading model: 'seed' = the thesis's (phase 1 at face "
                         "centroids, VLM light not occluded, a receiver ignores its own "

@@ -23,7 +23,7 @@ import signal
 import subprocess
 import sys
 
-from ._lost_process import LOST_PROCESS_STATUS, coordinator_lost_line
+from vlmfit import LOST_PROCESS_STATUS, coordinator_lost_line
 
 ENV_SUPERVISED = "VLMFIT_SUPERVISED"
 _FATAL = b"JAX distributed service detected fatal errors"
@@ -56,7 +56,7 @@ def supervise(argv, stream=None, command=None) -> int:
     default this process's stderr). Returns its exit status."""
     out = stream or sys.stderr.buffer
     env = dict(os.environ, **{ENV_SUPERVISED: "1"})
-    command = [sys.executable, "-m", "vlmfit", *argv] if command is None else list(command)
+    command = [sys.executable, "-m", "app", *argv] if command is None else list(command)
     child = subprocess.Popen(command, env=env, stderr=subprocess.PIPE)
     previous = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
     # Ctrl-C reaches the child through the terminal's process group; a TERM is passed on

@@ -1,0 +1,1 @@
+"""One module per `vlmfit` subcommand (see :mod:`app.cli`)."""

@@ -1,1 +1,0 @@
-"""One module per `vlmfit` subcommand (see :mod:`vlmfit.cli`)."""
