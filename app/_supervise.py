@@ -2,7 +2,7 @@
 
 When process 0 dies, it takes JAX's coordination service with it, and JAX's client
 thread in every other process aborts at once (SIGABRT) with a C++ log and a stack trace;
-no Python code runs there (:mod:`vlmfit._lost_process` covers the other processes'
+no Python code runs there (:mod:`vlmfit._parallel.lost_process` covers the other processes'
 deaths in-process). The command line therefore runs a multi-process command in a child
 process (the same command, with `VLMFIT_SUPERVISED=1`) and passes its output through.
 JAX's log lines are held back until the next ordinary line (all lines after a fatal

@@ -43,7 +43,7 @@ class Receivers(eqx.Module):
 class RaggedPhase1(eqx.Module):
     """Phase-1 samples of per-face lattice orders (:meth:`vlmfit.ShadingModel.phase1_orders`,
     fixed between refreshes like the shadow rays) with their light visibility: `face
-    (S,)` int32 and `bary (S, 3)` float32 (:func:`vlmfit._face_samples.ragged_samples`),
+    (S,)` int32 and `bary (S, 3)` float32 (:func:`vlmfit._visibility.face_samples.ragged_samples`),
     `inv_count (T,)` float32 (1 / samples of each face), `visibility (S, L)` in [0, 1].
     Arrays, not static data: other orders after a refresh need no new trace."""
 

@@ -14,7 +14,7 @@ estimates `V_t(x)` as :func:`vlmfit.vlm_occlusion_pairs` does with
   sample the receiver is behind counts as seen); rays stop `eps + slack` short;
 - with `occlusion_keep`, each pixel ranks its pairs (all faces, or its cell's candidates)
   by `F * importance` in a local array and a binary heap and splits them as
-  :func:`vlmfit._occlusion_pairs.split_pairs` (the full pairs the estimator above, the
+  :func:`vlmfit._visibility.occlusion_pairs.split_pairs` (the full pairs the estimator above, the
   tail one uniform ray to the centroid's surface point, pairs of weight 0 nothing);
 - with `occlusion_coarse = c`, a full pair of at least `2c` samples casts every `c`-th
   first and the rest only where those disagree.

@@ -1,6 +1,6 @@
 """Independent float64 reference for the point-to-triangle form factor (tests only).
 
-Written from the formula, not from `vlmfit/_form_factor.py`: the triangle, relative to
+Written from the formula, not from `vlmfit/_formfactor/form_factor.py`: the triangle, relative to
 the receiver, is clipped to the receiver's upper half space by Sutherland-Hodgman, and
 the clipped polygon goes through Lambert's formula with `arccos` of normalised dot
 products (seed Eq. 3.1):

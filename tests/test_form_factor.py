@@ -18,7 +18,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import vlmfit
-from vlmfit import _form_factor as ff
+from vlmfit._formfactor import form_factor as ff
 
 from . import _ff_reference as ref
 

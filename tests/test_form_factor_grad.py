@@ -20,8 +20,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import vlmfit
-from vlmfit import _form_factor as ff
-from vlmfit import _form_factor_native as native
+from vlmfit._formfactor import form_factor as ff
+from vlmfit._formfactor import native as native
 
 
 def configurations(rng, n_pts, n_tri):
@@ -164,7 +164,7 @@ def test_forward_mode_linearize_and_coordinate_jvp(dtype, use_kernel):
 
 
 def test_grid_gathered_pairs_shape():
-    """Receivers against gathered candidate lists `(N, K)`, as vlmfit/_shading.py does."""
+    """Receivers against gathered candidate lists `(N, K)`, as vlmfit/_shading/shading.py does."""
     rng = np.random.default_rng(3)
     points, normals, tri = (x.astype(np.float32) for x in configurations(rng, 64, 20))
     idx = rng.integers(0, 20, (64, 8))

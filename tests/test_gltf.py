@@ -135,10 +135,10 @@ def test_bad_input_is_one_line_error(tmp_path, rng):
         "v1.gltf": json.dumps({"asset": {"version": "1.0"}}).encode(),
         "nomesh.gltf": json.dumps({"asset": {"version": "2.0"}}).encode(),
     }
-    doc = json.loads(vlmfit._vlm_gltf.vlm_to_gltf_bytes(v))
+    doc = json.loads(vlmfit._vlm.gltf.vlm_to_gltf_bytes(v))
     doc["accessors"][0]["count"] = 10**6
     cases["overrun.gltf"] = json.dumps(doc).encode()
-    doc = json.loads(vlmfit._vlm_gltf.vlm_to_gltf_bytes(v))
+    doc = json.loads(vlmfit._vlm.gltf.vlm_to_gltf_bytes(v))
     doc["buffers"][0]["uri"] = "data:application/octet-stream;base64,@@@@"
     cases["b64.gltf"] = json.dumps(doc).encode()
     for name, blob in cases.items():

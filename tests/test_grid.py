@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 import vlmfit
-from vlmfit import _grid_build as gb
+from vlmfit._grid import build as gb
 
 from ._grid_reference import qp_dist2
 

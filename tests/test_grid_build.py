@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 
 import vlmfit
-from vlmfit import _grid_build as gb
-from vlmfit._grid_build import (
+from vlmfit._grid import build as gb
+from vlmfit._grid.build import (
     _context,
     _counts,
     _exact,
@@ -113,7 +113,7 @@ def test_box_in_ball_shortcut_agrees_with_plane_search():
 @pytest.mark.parametrize("res,cap,rng_", [((6, 7, 5), 64, 2.5), ((7, 5, 6), 5, 1.5)])
 def test_builders_identical(cornell, res, cap, rng_, caplog):
     scene, vlm = cornell
-    with caplog.at_level(logging.WARNING, logger="vlmfit._grid"):
+    with caplog.at_level(logging.WARNING, logger="vlmfit._grid.grid"):
         gs = vlmfit.build_grid(vlm, res, cap, rng_, method="seed", bounds=scene.bounds)
         gf = vlmfit.build_grid(vlm, res, cap, rng_, method="fast", bounds=scene.bounds, tile=2)
     a, b = np.asarray(gs.cells), np.asarray(gf.cells)
@@ -207,7 +207,7 @@ def test_wide_subtiles_get_calls_of_their_own(cornell, monkeypatch):
     (the widest subtiles, e.g. one with many times the survivors of the others), the
     calls hold fewer subtiles, the last one no padding subtiles beyond a power of two;
     the lists and counts stay the seed's."""
-    from vlmfit._grid_build import _fast, _select
+    from vlmfit._grid.build import _fast, _select
 
     scene, vlm = cornell
     res, cap = (11, 9, 10), 6  # 150 subtiles of 8 cells (tile 4)
@@ -240,7 +240,7 @@ def test_key_kernel_buffers_are_reused_within_a_run(cornell, monkeypatch):
     calls of their run handed back, not a fresh one each; the lists and counts stay the
     seed's. (The key kernel runs where the compiled row passes do not:
     `VLMFIT_NATIVE=0`.)"""
-    from vlmfit._grid_build import _select
+    from vlmfit._grid.build import _select
 
     monkeypatch.setenv("VLMFIT_NATIVE", "0")
     scene, vlm = cornell

@@ -11,7 +11,8 @@ import OpenImageIO as oiio
 import pytest
 
 import vlmfit
-from vlmfit import VlmfitError, _images, read_image, write_exr, write_png
+from vlmfit import VlmfitError, read_image, write_exr, write_png
+from vlmfit._reference import images as _images
 
 
 def oiio_write(path, data, fmt=oiio.FLOAT):

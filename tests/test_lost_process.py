@@ -9,7 +9,7 @@ import textwrap
 
 import vlmfit
 from app._supervise import needs_supervisor, supervise
-from vlmfit._lost_process import LostProcessWatch
+from vlmfit._parallel.lost_process import LostProcessWatch
 
 
 class FakeClient:

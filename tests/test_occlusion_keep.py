@@ -9,7 +9,7 @@ import pytest
 
 import vlmfit
 from vlmfit import VlmfitError
-from vlmfit._occlusion_pairs import columns, pair_form_factors, split_pairs
+from vlmfit._visibility.occlusion_pairs import columns, pair_form_factors, split_pairs
 
 
 def _big(keep):

@@ -1,4 +1,4 @@
-"""Host work split over processes (vlmfit._process_share), checked in one process: every
+"""Host work split over processes (vlmfit._parallel.process_share), checked in one process: every
 process's share, computed here one after another, reassembles the whole result bit for
 bit, and a share casts only its own rays. (Two real processes: tests/test_distributed.py.)"""
 
@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import vlmfit
-from vlmfit._process_share import light_visibility_share
+from vlmfit._parallel.process_share import light_visibility_share
 
 
 def _scene(size=12):

@@ -11,16 +11,16 @@ import pytest
 
 import vlmfit
 from vlmfit import Camera, PointLight, Scene, VlmfitError
-from vlmfit._face_samples import (
+from vlmfit._shading.model import REAL_SCENE_MODEL, SEED_MODEL, ShadingModel
+from vlmfit._shading.shading import face_irradiance
+from vlmfit._visibility.face_samples import (
     face_orders,
     lattice_barycentrics,
     lattice_cell,
     ragged_samples,
     sample_barycentrics,
 )
-from vlmfit._shading import face_irradiance
-from vlmfit._shading_model import REAL_SCENE_MODEL, SEED_MODEL, ShadingModel
-from vlmfit._vlm_build import lattice_subdivide, vlm_from_scene
+from vlmfit._vlm.build import lattice_subdivide, vlm_from_scene
 
 
 @pytest.mark.parametrize("order", [1, 2, 3, 8])

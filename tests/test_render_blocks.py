@@ -1,4 +1,4 @@
-"""Renders in blocks (vlmfit._render_memory): a render cut into blocks of receivers x faces
+"""Renders in blocks (vlmfit._shading.render_memory): a render cut into blocks of receivers x faces
 (phase 2 and its indirect shadows) and of faces (phase 1) equals the whole one, under
 every shading model, with and without a grid; a render that cannot be cut to fit the
 budget is refused before any work."""
@@ -13,7 +13,7 @@ import pytest
 
 import vlmfit
 from vlmfit import VlmfitError
-from vlmfit._render_memory import (
+from vlmfit._shading.render_memory import (
     RENDER_MEMORY_CAP,
     face_slice,
     plan_blocks,
@@ -144,7 +144,7 @@ def test_refused_before_any_work_when_one_row_does_not_fit(cornell, monkeypatch)
     def no_work(*a, **k):
         raise AssertionError("the render started")
 
-    monkeypatch.setattr("vlmfit._render.render_gbuffer", no_work)
+    monkeypatch.setattr("vlmfit._shading.render.render_gbuffer", no_work)
     for model, g in (("seed", grid), ("large", None)):
         with pytest.raises(VlmfitError, match="cannot be cut small enough") as e:
             vlmfit.render_view(scene, vlm, cam, model=model, grid=g, budget=1000)
@@ -183,7 +183,7 @@ def test_evaluation_in_blocks_equals_whole_and_is_checked_first(cornell, monkeyp
         assert _rel(a, b) <= TOL
     assert abs(rows2[0]["rel_l2"] - rows[0]["rel_l2"]) < 1e-6
     monkeypatch.setenv("VLMFIT_RENDER_MEMORY", "1000")
-    monkeypatch.setattr("vlmfit._render.render_gbuffer", lambda *a, **k: 1 / 0)
+    monkeypatch.setattr("vlmfit._shading.render.render_gbuffer", lambda *a, **k: 1 / 0)
     with pytest.raises(VlmfitError, match="cannot be cut small enough"):
         optim.evaluate_vlm(scene, vlm, views, refs, model="large")
     # `vlmfit evaluate`'s workflow checks before rendering its references

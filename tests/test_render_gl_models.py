@@ -317,7 +317,7 @@ def test_large_model_parity_exact(ctx, cornell_setup, parity_out, keep):
     receivers have tail pairs, and the JAX images without the coarse pass, without
     keep or with uniform weights are farther from GL's than the tolerance."""
     from render import Renderer
-    from vlmfit._occlusion_pairs import pair_form_factors, split_pairs
+    from vlmfit._visibility.occlusion_pairs import pair_form_factors, split_pairs
 
     scene, vlm, view, res = cornell_setup
     model = dataclasses.replace(CORNELL_LARGE_MODEL, occlusion_keep=keep)

@@ -151,7 +151,7 @@ def test_render_command_takes_a_sponza_vlm_with_its_grid(sponza_setup, tmp_path)
     from app.cli import main
 
     scene, vlm, _, view = sponza_setup
-    from vlmfit._images import read_image
+    from vlmfit._reference.images import read_image
 
     vlm_path = vlmfit.save_vlm(vlm, str(tmp_path / "sponza.ply"))
     small = vlmfit.View(vlmfit.Camera(view.camera.eye, view.camera.target, view.camera.up,

@@ -87,7 +87,7 @@ def test_obj_albedo_keeps_float_precision():
 
 
 def test_relative_index_rewrite():
-    from vlmfit._loader import absolutize_obj_indices
+    from vlmfit._scene.loader import absolutize_obj_indices
 
     text = "v 0 0 0\nv 1 0 0\nv 0 1 0\nf -3 -2 -1\nv 0 0 1\nf 1 -3 -1\nvt 0 0\nf 1/-1 2/-1 4/-1\n"
     out = absolutize_obj_indices(text).splitlines()

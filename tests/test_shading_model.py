@@ -12,7 +12,7 @@ import pytest
 
 import vlmfit
 from vlmfit import Camera, PointLight, Scene, VlmfitError
-from vlmfit._face_samples import sample_barycentrics
+from vlmfit._visibility.face_samples import sample_barycentrics
 
 
 @pytest.mark.parametrize("order", [1, 2, 3, 5, 8])
@@ -189,7 +189,7 @@ def test_every_named_model_is_found_by_its_name_and_round_trips():
     """`MODELS` ("seed", "shadowed", "real", "large"): each model's `name` is its key,
     `shading_model(name)` gives it back, and `to_dict` carries every field (a summary's
     record rebuilds the model); an unknown name lists them."""
-    from vlmfit._shading_model import MODELS
+    from vlmfit._shading.model import MODELS
 
     assert set(MODELS) == {"seed", "shadowed", "real", "large"}
     assert vlmfit.shading_model("real") is vlmfit.REAL_SCENE_MODEL

@@ -7,7 +7,7 @@ import OpenImageIO as oiio
 import pytest
 
 from vlmfit import Camera, VlmfitError, load_target
-from vlmfit._images import srgb_to_linear
+from vlmfit._reference.images import srgb_to_linear
 
 CAM = Camera((0, 0, -1), (0, 0, 0), (0, 1, 0), np.radians(40), width=6, height=4)
 
@@ -141,7 +141,7 @@ def test_missing_and_unreadable_files(tmp_path):
 
 def test_painted_png_is_linearised_back_exactly(tmp_path, rng):
     from vlmfit import export_paint_images, load_paint_exposures, paint_decode, paint_encode
-    from vlmfit._paint import Y_MAX
+    from vlmfit._vlm.paint import Y_MAX
 
     cam = Camera((0, 0, -1), (0, 0, 0), (0, 1, 0), np.radians(40), width=16, height=12)
     img = (rng.gamma(0.7, size=(12, 16, 3)) * 0.3).astype(np.float32)

@@ -67,9 +67,9 @@ def test_round_trip_views_file(tmp_path):
     vlmfit.save_views([view, view], path)
     back = load_views(path)
     assert len(back) == 2
-    want = vlmfit._views.view_to_json(view)
+    want = vlmfit._scene.views.view_to_json(view)
     for a in back:
-        got = vlmfit._views.view_to_json(a)
+        got = vlmfit._scene.views.view_to_json(a)
         assert got["camera"] == want["camera"]  # float64: exact
         for lg, lw in zip(got["lights"], want["lights"], strict=True):
             assert lg.keys() == lw.keys() and lg["type"] == lw["type"]

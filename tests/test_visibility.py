@@ -45,8 +45,8 @@ def test_vlm_one_cm_behind_lit_wall_is_not_shadowed_by_it():
     naive = vlmfit.light_visibility(s, vlm.centroids, vlm.normals, s.lights)
     assert np.all(naive == 0.0)
     # the shadow rays start on the real surface, just in front of it
-    start = vlmfit._visibility.vlm_surface_points(s, vlm)
-    np.testing.assert_allclose(start[:, 2], -vlmfit._visibility.SHADOW_EPS, atol=1e-6)
+    start = vlmfit._visibility.visibility.vlm_surface_points(s, vlm)
+    np.testing.assert_allclose(start[:, 2], -vlmfit._visibility.visibility.SHADOW_EPS, atol=1e-6)
 
 
 def test_vlm_face_behind_an_occluder_is_shadowed():
@@ -102,7 +102,7 @@ def test_cornell_vlm_shadows_come_from_the_blocks():
     # every shadowed face that faces the light is shadowed by a block, never by its own
     # surface: the first thing on the way from its real surface point to the light is a
     # block (faces turned away from the light see their own block, and get no light anyway)
-    start = vlmfit._visibility.vlm_surface_points(s, vlm)
+    start = vlmfit._visibility.visibility.vlm_surface_points(s, vlm)
     light = np.asarray(s.lights[0].position, np.float64)
     d = light - start
     d /= np.linalg.norm(d, axis=1, keepdims=True)
@@ -131,7 +131,7 @@ def test_occlusion_for_candidate_pairs_matches_the_dense_occlusion():
     sentinels get 0, and shading with either is the same image."""
     import jax.numpy as jnp
 
-    from vlmfit._visibility import vlm_occlusion_pairs
+    from vlmfit._visibility.visibility import vlm_occlusion_pairs
 
     s = vlmfit.load_scene("cornell", width=12, height=12)
     vlm = vlmfit.cornell_vlm(s)

@@ -9,7 +9,7 @@ import pytest
 
 import vlmfit
 from vlmfit import Camera, PointLight, Scene, VlmfitError
-from vlmfit._face_samples import lattice_barycentrics
+from vlmfit._visibility.face_samples import lattice_barycentrics
 
 
 def _quad(a, b, c, d):

@@ -7,7 +7,7 @@ import pytest
 
 import vlmfit
 from vlmfit import Camera, DirectionalLight, PointLight, Scene, VlmfitError
-from vlmfit._vlm_build import variation_split, vlm_from_scene
+from vlmfit._vlm.build import variation_split, vlm_from_scene
 
 CAM = Camera((0.5, 2.0, -1.5), (0.5, 0.0, 0.5), (0, 1, 0), np.radians(60), 8, 8)
 EDGE = 0.43  # x of the blocker's shadow edge on the floor

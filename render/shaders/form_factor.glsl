@@ -1,6 +1,6 @@
 // The exact point-to-triangle form factor, clipped at the receiver's horizon.
 //
-// GLSL mirror of vlmfit/_form_factor.py (_kernel / form_factor_components): Lambert's
+// GLSL mirror of vlmfit/_formfactor/form_factor.py (_kernel / form_factor_components): Lambert's
 // formula
 //     F = -1/(2 pi) * sum_edges  n . (theta_ij * (r_i x r_j) / |r_i x r_j|)
 // over the triangle's edges clipped to the half space n . (v - p) >= 0, with

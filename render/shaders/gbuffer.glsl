@@ -1,6 +1,6 @@
 // G-buffer pass: rasterise the scene; each covered pixel stores the exact surface point
 // hit by the ray through the pixel centre (ray-plane intersection with the face, as the
-// ray-cast G-buffer of vlmfit/_gbuffer.py does), the face normal turned towards the
+// ray-cast G-buffer of vlmfit/_visibility/gbuffer.py does), the face normal turned towards the
 // camera, the albedo and the object id.
 
 #if defined VERTEX_SHADER

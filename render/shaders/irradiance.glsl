@@ -2,9 +2,9 @@
 //
 // The one include shared by every pass that lights anything: the deferred lighting pass
 // (lighting.glsl) and the phase-1 compute pass (phase1.glsl). The light model mirrors
-// vlmfit/_lights.py (point, spot with smoothstep in cos, directional), the indirect sum
-// mirrors vlmfit/_shading.py:shade_indirect (id exclusion, optional candidate grid whose
-// query mirrors vlmfit/_grid.py), the form factor is form_factor.glsl.
+// vlmfit/_scene/lights.py (point, spot with smoothstep in cos, directional), the indirect sum
+// mirrors vlmfit/_shading/shading.py:shade_indirect (id exclusion, optional candidate grid whose
+// query mirrors vlmfit/_grid/grid.py), the form factor is form_factor.glsl.
 //
 // Storage (std430, see render/_renderer.py):
 //   binding 0  VlmTriangles  vec4 vlm_tri[3 T]     (xyz per vertex)
@@ -69,11 +69,11 @@ uniform ivec3 grid_resolution;
 uniform vec3 grid_lo;
 uniform vec3 grid_hi;
 uniform vec3 grid_cell_size;
-uniform float grid_tol;        // BOUNDS_TOL x the largest extent (vlmfit._grid)
+uniform float grid_tol;        // BOUNDS_TOL x the largest extent (vlmfit._grid.grid)
 uniform int grid_capacity;
 
 // Unshadowed irradiance from light l at p with unit normal n (rgb W/m^2); mirrors
-// vlmfit._lights.light_irradiance.
+// vlmfit._scene.lights.light_irradiance.
 vec3 vlm_light_irradiance(int l, vec3 p, vec3 n) {
     Light L = lights[l];
     int type = int(L.position.w);

@@ -8,14 +8,14 @@
 //              pair), range.x the face's first sample in occlusion_samples, range.y its
 //              count (orders[t]^2)
 //   binding 11 OcclusionSamples  vec4 occlusion_samples[S]: every face's lattice surface
-//              points (vlmfit._face_samples.ragged_surface_points), contiguous per face
+//              points (vlmfit._visibility.face_samples.ragged_surface_points), contiguous per face
 // All points relative to scene_origin.
 //
 // VLM_LARGE_OCCLUSION compiles it (with VLM_SCENE_RAYS and VLM_EXACT_SHADOWS):
 // vlm_large_slice is the phase-2 sum over a slice of a receiver's pairs, every pair the
 // full estimator. With VLM_OCCLUSION_KEEP too (and VLM_MAX_PAIRS, at least the pairs per
 // receiver: the grid's capacity or the VLM's faces), vlm_keep_rank splits each
-// receiver's pairs by keep (vlmfit._occlusion_pairs.split_pairs) in a pass of its own: a
+// receiver's pairs by keep (vlmfit._visibility.occlusion_pairs.split_pairs) in a pass of its own: a
 // local array of the pairs' weights F * importance, a binary max-heap of the positive
 // ones ordered as numpy's stable argsort of -weight (larger first, ties by slot), popped
 // while the sum before the pair is below keep of the total; the slices then give the
@@ -44,7 +44,7 @@ uniform int occlusion_coarse;    // c >= 2 for the coarse pass, 0 for none
 uniform float occlusion_keep;    // keep in (0, 1] (with VLM_OCCLUSION_KEEP)
 
 // One sample o of a face of normal nf seen from the lifted receiver x (normal rn), as
-// vlmfit._visibility._ragged_rows: weight w = max(0, d.rn) max(0, -d.nf) / r^4 and a ray
+// vlmfit._visibility.visibility._ragged_rows: weight w = max(0, d.rn) max(0, -d.nf) / r^4 and a ray
 // where w > 0 (weighted), else weight 1 and a ray where x is in front of the face; a
 // sample without a ray counts as seen. Adds to num (seen weight), den (all weight),
 // n_cast and n_occ (rays cast, and of those occluded).
@@ -159,7 +159,7 @@ float vlm_pair_weight(int t, float f) {
         pair_heap[i_] = item_;                                                      \
     }
 
-// The keep split of receiver p's pairs (vlmfit._occlusion_pairs.split_pairs on the
+// The keep split of receiver p's pairs (vlmfit._visibility.occlusion_pairs.split_pairs on the
 // weights of vlm_pair_weight): the last full pair in rank order, as (its weight, its
 // slot), or (3e38, -1) where no pair has weight > 0. A pair is full where it ranks
 // before that one or is it. The weights in a local array, the positive ones in a binary

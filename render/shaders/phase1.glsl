@@ -1,5 +1,5 @@
 // Phase 1 on the GPU: each VLM face's radiance colors * E / pi, E the mean over the
-// face's S samples (vlmfit._face_samples; S = 1: the centroid) of the real lights'
+// face's S samples (vlmfit._visibility.face_samples; S = 1: the centroid) of the real lights'
 // irradiance at the sample, shadowed by shadow-map lookups from the real surface point
 // in front of it (vlmfit.surface_points). Writes VlmRadiance (binding 1).
 
