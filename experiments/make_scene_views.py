@@ -1,6 +1,6 @@
 """Write the training and held-out views files of Sibenik and Conference.
 
-The cameras and point lights of :data:`experiments.real_scene_terms.SCENES` (chosen
+The cameras and point lights of :data:`experiments.studies.real_scene_terms.SCENES` (chosen
 before the footprint rule): views 1-4 train (camera and light each), view 0's camera and
 light are held out, as `experiments/views/sponza_{train,heldout}.json` are for Sponza.
 128 x 72 pixels, 60 degrees, the scene file's own light intensity; Conference in the
@@ -17,7 +17,7 @@ import os
 
 import numpy as np
 
-from .real_scene_terms import SCENES
+from .studies.real_scene_terms import SCENES
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 TRAIN, HELDOUT = (1, 2, 3, 4), (0,)

@@ -1,4 +1,4 @@
-"""`experiments.color_stage_cv.ColourStage` on a synthetic design: the bounded colour
+"""`experiments.studies.color_stage_cv.ColourStage` on a synthetic design: the bounded colour
 solve recovers known colours, an infinite ridge keeps the anchor, the gain scales it, and
 leaving a view out changes what is fitted."""
 
@@ -21,7 +21,7 @@ def synthetic(views=3, rows=60, faces=5, seed=0):
 
 
 def test_colour_stage_recovers_colours_and_keeps_the_anchor_at_infinite_ridge():
-    from experiments.color_stage_cv import ColourStage
+    from experiments.studies.color_stage_cv import ColourStage
 
     d, truth = synthetic()
     cs = ColourStage(d, pixels_per_view=40)
@@ -36,7 +36,7 @@ def test_colour_stage_recovers_colours_and_keeps_the_anchor_at_infinite_ridge():
 
 
 def test_colour_stage_leaves_a_view_out():
-    from experiments.color_stage_cv import ColourStage
+    from experiments.studies.color_stage_cv import ColourStage
 
     d, truth = synthetic(views=4, faces=8)
     # view 1's targets disagree with the others: fitting without it recovers the truth

@@ -1,4 +1,4 @@
-"""The recipe strings of `experiments.fit_generalise` (which fit settings a row runs)."""
+"""The recipe strings of `experiments.studies.fit_generalise` (which fit settings a row runs)."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import pytest
 
 
 def test_fit_generalise_recipes_parse():
-    from experiments.fit_generalise import Recipe, parse_recipe
+    from experiments.studies.fit_generalise import Recipe, parse_recipe
 
     assert parse_recipe("default") == Recipe()
     r = parse_recipe("p2048,s0,r1e-4,spp1024,frozen,nogain")

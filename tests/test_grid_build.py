@@ -624,7 +624,7 @@ def test_kth_bits_threshold_is_valid():
 def test_builders_identical_real_geometry(res, tile):
     """Sponza decimated to 3,000 faces: both builders agree under heavy overflow, with
     one pruning level (odd tile) and with subtiles (even tile)."""
-    from experiments.bench_grid import make_vlm
+    from experiments.bench.grid import make_vlm
 
     scene = vlmfit.load_scene(scene_path("sponza-dabrovic", "sponza.obj"))
     vlm = make_vlm(scene, 3000)

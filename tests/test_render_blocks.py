@@ -237,7 +237,7 @@ def test_a_large_render_stays_within_its_memory_bound(tmp_path):
     under the default 1 GiB budget)."""
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     sys.path.insert(0, root)
-    from experiments.bench_render_memory import measure
+    from experiments.bench.render_memory import measure
 
     scene = vlmfit.load_scene("cornell")
     vlm = vlmfit.vlm_from_scene(scene, max_edge=0.025)

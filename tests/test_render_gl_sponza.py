@@ -46,7 +46,7 @@ GOAL = 2e-3
 
 def _sponza(footprints):
     import optim
-    from experiments._report_large import views
+    from experiments.report._large import views
 
     scene = vlmfit.load_scene(scene_path("sponza-dabrovic", "sponza.obj"), width=W, height=H)
     train, _, _ = views("sponza", scene, 32, 18)
@@ -76,10 +76,10 @@ def sponza_radiance_setup():
 
 @pytest.fixture(scope="module")
 def sibenik_setup():
-    """Sibenik at 96 x 54 (the held-out view 0 of `experiments.real_scene_terms`), a 500-face
-    VLM generated from its views 1 and 2, and an 8^3 grid of 32 candidates."""
+    """Sibenik at 96 x 54 (the held-out view 0 of `experiments.studies.real_scene_terms`), a
+    500-face VLM generated from its views 1 and 2, and an 8^3 grid of 32 candidates."""
     import optim
-    from experiments.real_scene_terms import SCENES, make_views
+    from experiments.studies.real_scene_terms import SCENES, make_views
 
     folder, scale, spec = SCENES["sibenik"]
     scene = vlmfit.load_scene(scene_path(*folder), scale=scale)

@@ -1,4 +1,4 @@
-"""The speed/accuracy report (experiments/report.py): a smoke-size run writes report.md
+"""The speed/accuracy report (experiments/report/): a smoke-size run writes report.md
 naming the machine, its PNG and CSV files exist, and the CSV numbers are the numbers in
 the markdown tables; plus the pieces (Pareto front, tolerance pick, section runner)
 against hand-made truth."""
@@ -12,8 +12,8 @@ import re
 
 import pytest
 
-from experiments import _report_common as rc
-from experiments._report_pareto import configs_for, pareto_front, tolerance_pick
+from experiments.report import _common as rc
+from experiments.report._pareto import configs_for, pareto_front, tolerance_pick
 
 
 @pytest.fixture(scope="module")
@@ -134,7 +134,7 @@ def test_every_table_names_its_shading_model(smoke_report):
     the shading model of each row, and the sections' rows say the model that shaded
     them: the pareto rows both the seed's and the report's model, the size and
     stability rows the report's (the fitting pipeline's)."""
-    from experiments._report_cornell import report_model
+    from experiments.report._cornell import report_model
 
     out, result, _ = smoke_report
     tables = _markdown_tables(_read(os.path.join(out, "report.md")))
@@ -276,7 +276,7 @@ def test_large_size_curve_section(smoke_report):
     budget with exactly that many faces, unfitted and fitted held-out errors that are the
     relative L2 a VLM can have (finite, positive), the fit's pixels and steps as asked,
     its chart and CSV written, and its headline naming every row's errors."""
-    from experiments import _report_size_large as sl
+    from experiments.report import _size_large as sl
 
     out, result, _ = smoke_report
     sec = result["sections"]["size_large"]
@@ -311,7 +311,7 @@ def test_size_curve_pixels_follow_the_preflight():
 
     import optim
     import vlmfit
-    from experiments import _report_size_large as sl
+    from experiments.report import _size_large as sl
 
     cam = vlmfit.Camera((0.0, 1.0, 0.0), (1.0, 1.0, 0.0), (0.0, 1.0, 0.0),
                         math.radians(60.0), 128, 72)
@@ -342,7 +342,7 @@ def test_size_curve_uses_the_generate_defaults():
 
     import optim
     from app.cli import build_parser
-    from experiments import _report_size_large as sl
+    from experiments.report import _size_large as sl
 
     args = build_parser().parse_args(["generate", "--views", "v", "--budget", "1",
                                       "--out", "o"])
@@ -359,9 +359,9 @@ def test_size_curve_uses_the_generate_defaults():
 
 
 def test_sponza_size_curve_script_without_sponza(tmp_path, monkeypatch, capsys):
-    """`python -m experiments.sponza_size_curve` (the section's entry point) without the
+    """`python -m experiments.report.sponza_size_curve` (the section's entry point) without the
     scenes says so in one line, exit status 2, and writes no table."""
-    from experiments.sponza_size_curve import main
+    from experiments.report.sponza_size_curve import main
 
     monkeypatch.setenv("VLMFIT_SCENES", str(tmp_path / "no-scenes"))
     out = tmp_path / "curve"

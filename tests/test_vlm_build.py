@@ -143,7 +143,7 @@ def test_children_stay_contiguous_and_in_face_order():
 
 
 def test_real_scene_terms_builds_its_four_dense_vlms():
-    from experiments.real_scene_terms import FULL_VLMS, full_vlms
+    from experiments.studies.real_scene_terms import FULL_VLMS, full_vlms
 
     s = floor_scene(blocker=True)
     built = {name: make() for name, make in full_vlms(s, s.lights, 0.25).items()}

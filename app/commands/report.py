@@ -45,14 +45,14 @@ def report_mode(args) -> str:
 
 
 def checkout_root() -> str:
-    """The source checkout whose `experiments/report.py` the command runs: the folder
+    """The source checkout whose `experiments/report/` the command runs: the folder
     above this package. :class:`vlmfit.VlmfitError` when it has none (an installed copy
     without the repository)."""
     from vlmfit import VlmfitError
 
     root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-    if not os.path.isfile(os.path.join(root, "experiments", "report.py")):
-        raise VlmfitError(f"vlmfit report runs experiments/report.py of a source checkout; "
+    if not os.path.isfile(os.path.join(root, "experiments", "report", "__main__.py")):
+        raise VlmfitError(f"vlmfit report runs experiments/report/ of a source checkout; "
                           f"none beside this installation ({root})")
     return root
 

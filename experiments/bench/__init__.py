@@ -1,0 +1,1 @@
+"""Benchmarks: `python -m experiments.bench.NAME` (a table printed, CSV written)."""

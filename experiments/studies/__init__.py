@@ -1,0 +1,1 @@
+"""One-off studies behind the defaults: `python -m experiments.studies.NAME`."""
