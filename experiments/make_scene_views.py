@@ -1,6 +1,6 @@
 """Write the training and held-out views files of Sibenik and Conference.
 
-The cameras and point lights of :data:`experiments.studies.real_scene_terms.SCENES` (chosen
+The cameras and point lights of :data:`experiments.scenes.SCENES` (chosen
 before the footprint rule): views 1-4 train (camera and light each), view 0's camera and
 light are held out, as `experiments/views/sponza_{train,heldout}.json` are for Sponza.
 128 x 72 pixels, 60 degrees, the scene file's own light intensity; Conference in the
@@ -12,31 +12,19 @@ loader's scaled metres (scale 0.003).
 from __future__ import annotations
 
 import argparse
-import math
 import os
 
-import numpy as np
+from .scenes import SCENES, VIEWS_DIR, make_views
 
-from .studies.real_scene_terms import SCENES
-
-HERE = os.path.dirname(os.path.abspath(__file__))
 TRAIN, HELDOUT = (1, 2, 3, 4), (0,)
 
 
 def scene_views(key, width: int = 128, height: int = 72):
     """`(train, heldout)` lists of :class:`vlmfit.View` of scene `key` of `SCENES`."""
-    import vlmfit
-
-    folder, scale, spec = SCENES[key]
-    scene = vlmfit.load_scene(vlmfit.scene_path(*folder), scale=scale)
-    inten = np.asarray(scene.lights[0].intensity, np.float32)
-
-    def view(k):
-        e, t, lp = spec[k]
-        return vlmfit.View(vlmfit.Camera(e, t, (0.0, 1.0, 0.0), math.radians(60.0), width,
-                                         height), (vlmfit.PointLight(lp, inten),))
-
-    return [view(k) for k in TRAIN], [view(k) for k in HELDOUT]
+    entry = SCENES[key]
+    scene = entry.load()
+    return tuple(make_views(scene, [entry.cameras[k] for k in ks], width, height)
+                 for ks in (TRAIN, HELDOUT))
 
 
 def main(argv=None):
@@ -44,7 +32,7 @@ def main(argv=None):
 
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--scenes", nargs="+", default=["sibenik", "conference"])
-    p.add_argument("--out", default=os.path.join(HERE, "views"))
+    p.add_argument("--out", default=VIEWS_DIR)
     a = p.parse_args(argv)
     for key in a.scenes:
         train, held = scene_views(key)

@@ -210,7 +210,7 @@ def test_sponza_any_budget_is_exact():
     """Sponza (38 objects; per-object decimation alone gives 4,729-7,799 faces for any
     budget up to 8,000): exactly N faces for N from 1 to 8,000, valid ids, finite
     positive area."""
-    from experiments.report._large import views as large_views
+    from experiments.scenes import large_views
 
     from .conftest import scene_path
 

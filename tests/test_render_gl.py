@@ -359,7 +359,8 @@ SPONZA = vlmfit.scene_path("sponza-dabrovic", "sponza.obj")
 @pytest.mark.slow
 def test_large_scene_renders(ctx, parity_out):
     """Sponza with a decimated VLM and a grid renders without GL errors, finite values."""
-    from experiments.bench.render import bench_camera, make_sponza_vlm
+    from experiments.bench.render import make_sponza_vlm
+    from experiments.scenes import bench_camera
     from render import Renderer
 
     scene = vlmfit.load_scene(SPONZA, width=96, height=54)

@@ -5,8 +5,6 @@ candidate grid, and for the large model on 2,000-face VLMs, dense and with a gri
 
 from __future__ import annotations
 
-import os
-
 import numpy as np
 import pytest
 
@@ -46,10 +44,10 @@ GOAL = 2e-3
 
 def _sponza(footprints):
     import optim
-    from experiments.report._large import views
+    from experiments.scenes import large_views
 
     scene = vlmfit.load_scene(scene_path("sponza-dabrovic", "sponza.obj"), width=W, height=H)
-    train, _, _ = views("sponza", scene, 32, 18)
+    train, _, _ = large_views("sponza", scene, 32, 18)
     vlm = optim.generate_vlm(scene, train, 500, footprints=footprints, progress=False)
     grid = vlmfit.build_grid(vlm, resolution=(8, 8, 8), capacity=32, range=8.0,
                              bounds=padded_bounds(scene))
@@ -76,14 +74,14 @@ def sponza_radiance_setup():
 
 @pytest.fixture(scope="module")
 def sibenik_setup():
-    """Sibenik at 96 x 54 (the held-out view 0 of `experiments.studies.real_scene_terms`), a
+    """Sibenik at 96 x 54 (the held-out view 0 of `experiments.scenes.SCENES`), a
     500-face VLM generated from its views 1 and 2, and an 8^3 grid of 32 candidates."""
     import optim
-    from experiments.studies.real_scene_terms import SCENES, make_views
+    from experiments.scenes import SCENES, make_views
 
-    folder, scale, spec = SCENES["sibenik"]
-    scene = vlmfit.load_scene(scene_path(*folder), scale=scale)
-    views = make_views(scene, spec, W, H)
+    entry = SCENES["sibenik"]
+    scene = vlmfit.load_scene(scene_path(*entry.parts), scale=entry.scale)
+    views = make_views(scene, entry.cameras, W, H)
     vlm = optim.generate_vlm(scene, views[1:3], 500, progress=False)
     grid = vlmfit.build_grid(vlm, resolution=(8, 8, 8), capacity=32, range=8.0,
                              bounds=padded_bounds(scene))
@@ -170,28 +168,25 @@ def test_render_command_takes_a_sponza_vlm_with_its_grid(sponza_setup, tmp_path)
     assert rel_l2(imgs["gl"], imgs["jax"], keep) <= TOL
 
 
-VIEWS_DIR = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "experiments",
-                         "views")
 # the goal for the large model's interior pixels; measured (llvmpipe, 96 x 54, these
 # start VLMs): Sponza 2.7e-5 dense / 5.2e-6 grid, Sibenik 2.7e-5 / 7.3e-6 (the largest
 # pixel error 2.1e-4 of the image's maximum); loops at most 11,109 of 65,535
 LARGE_GOAL = 2e-3
 
 
-@pytest.fixture(scope="module", params=[("sponza", ("sponza-dabrovic", "sponza.obj")),
-                                        ("sibenik", ("sibenik", "sibenik.obj"))],
-                ids=["sponza", "sibenik"])
+@pytest.fixture(scope="module", params=["sponza", "sibenik"])
 def large_setup(request):
     """A real level as `vlmfit generate` fits it: the scene loaded as the command loads
     it, a 2,000-face start VLM generated from the training views
     (`experiments/views/{key}_train.json`; the start VLM, not the fitted one: parity does
     not need a fit) and the held-out view's camera at 96 x 54 with its light."""
     import optim
+    from experiments.scenes import SCENES
 
-    key, folder = request.param
-    scene = vlmfit.load_scene(scene_path(*folder))
-    train = vlmfit.load_views(os.path.join(VIEWS_DIR, f"{key}_train.json"))
-    held = vlmfit.load_views(os.path.join(VIEWS_DIR, f"{key}_heldout.json"))[0]
+    key = request.param
+    scene = vlmfit.load_scene(scene_path(*SCENES[key].parts))
+    train = SCENES[key].load_views("train")
+    held = SCENES[key].load_views("heldout")[0]
     vlm = optim.generate_vlm(scene, train, 2000, progress=False)
     cam = held.camera
     view = vlmfit.View(vlmfit.Camera(cam.eye, cam.target, cam.up, cam.fov_y, W, H),

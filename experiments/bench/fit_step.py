@@ -44,10 +44,9 @@ def _problem(scene_key: str, budget: int, model: str, pixels: int):
         scene = vlmfit.load_scene("cornell", width=64, height=64)
         views = list(optim.cornell_views(64)[0])
     else:
-        from ..report._large import views as large_views
+        from ..scenes import SCENES, large_views
 
-        scene = vlmfit.load_scene(vlmfit.scene_path("sponza-dabrovic", "sponza.obj",
-                                                    must_exist=True))
+        scene = vlmfit.load_scene(SCENES["sponza"].path(must_exist=True))
         train, held, _ = large_views("sponza", scene, 64, 36)
         views = list(train) + [held]
     vlm = optim.generate_vlm(scene, views, budget)

@@ -28,11 +28,7 @@ import time
 import numpy as np
 
 from ..common import write_records
-
-# the benchmark's scenes: folder and file in vlmfit.scenes_dir(), and the scale to metres
-SCENES = {"sponza": ("sponza-dabrovic", "sponza.obj", 1.0),
-          "sibenik": ("sibenik", "sibenik.obj", 1.0),
-          "conference": ("conference", "conference.obj", 0.003)}
+from ..scenes import SCENES
 
 
 def load_bench_scene(scene: str):
@@ -41,9 +37,7 @@ def load_bench_scene(scene: str):
     import vlmfit
 
     if scene in SCENES:
-        folder, name, scale = SCENES[scene]
-        return vlmfit.load_scene(vlmfit.scene_path(folder, name, must_exist=True),
-                                 scale=scale)
+        return SCENES[scene].load(must_exist=True)
     return vlmfit.load_scene(scene)
 
 

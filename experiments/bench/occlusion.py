@@ -42,10 +42,11 @@ def main(argv=None):
         vlm_occlusion_pairs,
     )
 
-    from .render import bench_camera, make_sponza_vlm, padded_bounds
+    from ..scenes import SCENES, bench_camera
+    from .render import make_sponza_vlm, padded_bounds
 
     print(f"machine: {os.cpu_count()} CPUs, load {os.getloadavg()[0]:.2f}", flush=True)
-    scene = vlmfit.load_scene(vlmfit.scene_path("sponza-dabrovic", "sponza.obj"))
+    scene = vlmfit.load_scene(SCENES["sponza"].path())
     vlm = make_sponza_vlm(scene, args.faces)
     cam = bench_camera(*args.size)
     lights = scene.lights

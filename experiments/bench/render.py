@@ -37,7 +37,6 @@ from __future__ import annotations
 
 import argparse
 import csv
-import math
 import os
 import platform
 import statistics
@@ -48,8 +47,9 @@ import numpy as np
 import vlmfit
 
 from ..common import write_records
+from ..scenes import SCENES, bench_camera, large_views
 
-SPONZA = vlmfit.scene_path("sponza-dabrovic", "sponza.obj")
+SPONZA = SCENES["sponza"].path()
 SIZES_5_1 = tuple(range(20, 241, 20))
 LISTS_5_3 = tuple(range(10, 121, 10))
 # the seed's GTX 950 figures (ms)
@@ -82,12 +82,6 @@ def make_sponza_vlm(scene, count: int, offset: float = 0.05):
     n = tri.shape[0]
     return vlmfit.VLM(vertices=tri.reshape(-1, 3), faces=np.arange(3 * n).reshape(n, 3),
                       colors=scene.albedo[near], ids=scene.ids[near])
-
-
-def bench_camera(width: int, height: int):
-    """Inside Sponza's atrium, looking along it."""
-    return vlmfit.Camera((-11.0, 2.5, 0.5), (6.0, 5.0, -0.5), (0.0, 1.0, 0.0),
-                         math.radians(60.0), width, height)
 
 
 def padded_bounds(scene):
@@ -258,11 +252,9 @@ def _model_setups(ctx, width, height, shadow_size, progress=print):
     import optim
     from render import Renderer
 
-    from ..report._large import views
-
     setups = []
     sponza = vlmfit.load_scene(SPONZA, width=width, height=height)
-    train, _, _ = views("sponza", sponza, 64, 36)
+    train, _, _ = large_views("sponza", sponza, 64, 36)
     t0 = time.perf_counter()
     vlm = optim.generate_vlm(sponza, train, 2000, progress=False)
     grid = vlmfit.build_grid(vlm, resolution=(16, 16, 16), capacity=32, range=8.0,

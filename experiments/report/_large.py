@@ -31,13 +31,13 @@ seconds). Each point is a configuration: a generated VLM (size) x an optional gr
 
 from __future__ import annotations
 
-import math
 import os
 
 import numpy as np
 
 from vlmfit import SEED_MODEL
 
+from ..scenes import SCENES, large_views
 from ._common import (
     NotRun,
     SectionResult,
@@ -72,39 +72,6 @@ CONFIG = {
 MAX_GRID_FACES = 20000
 
 
-def sponza_path():
-    """Sponza in the test scenes' folder (:func:`vlmfit.scene_path`, `VLMFIT_SCENES`)."""
-    import vlmfit
-
-    return vlmfit.scene_path("sponza-dabrovic", "sponza.obj")
-
-
-def views(scene_key, scene, width, height):
-    """`(train views, held-out view, description)` for the large scene."""
-    import vlmfit
-
-    if scene_key == "cornell":
-        cam = scene.camera
-        held = vlmfit.Camera((0.42, 0.22, -0.72), (0.26, 0.28, 0.28), (0.0, 1.0, 0.0),
-                             math.radians(39.3077), width, height)
-        train_cam = vlmfit.Camera(cam.eye, cam.target, cam.up, cam.fov_y, width, height)
-        light = vlmfit.PointLight((0.20, 0.47, 0.36), (0.5, 0.5, 0.5))
-        return ([vlmfit.View(train_cam, scene.lights)], vlmfit.View(held, (light,)),
-                "Cornell box (the smoke size's stand-in for a large scene)")
-    from ..bench.render import bench_camera
-
-    inten = np.asarray(scene.lights[0].intensity, np.float32)
-    train = [vlmfit.View(bench_camera(width, height), scene.lights),
-             vlmfit.View(vlmfit.Camera((2.0, 1.5, 2.5), (-4.0, 8.0, -3.0), (0.0, 1.0, 0.0),
-                                       math.radians(60.0), width, height),
-                         (vlmfit.PointLight((3.0, 8.0, -2.0), inten),))]
-    held = vlmfit.View(vlmfit.Camera((11.0, 2.0, -0.5), (-6.0, 4.5, 0.5), (0.0, 1.0, 0.0),
-                                     math.radians(60.0), width, height),
-                       (vlmfit.PointLight((0.0, 8.0, 0.0), inten),))
-    return train, held, ("Sponza (Dabrovic, 66,450 triangles); held-out camera from the "
-                         "east end of the atrium, point light at (0, 8, 0) m")
-
-
 def make_vlm(kind, size, scene, train):
     """`(label, VLM)` of one VLM family member (see the module docstring)."""
     import vlmfit
@@ -130,13 +97,13 @@ def run(ctx, out_dir, mode, repeats, tolerance) -> SectionResult:
     reps = cfg["repeats"] if repeats is None else min(int(repeats), cfg["repeats"])
     w, h = cfg["size"]
     if cfg["scene"] == "sponza":
-        path = sponza_path()
+        path = SCENES["sponza"].path()
         if not os.path.isfile(path):
             raise NotRun(f"Sponza is missing ({path})")
         scene = cached_scene(ctx, path)
     else:
         scene = ctx["cornell"].scene
-    train, held, where = views(cfg["scene"], scene, w, h)
+    train, held, where = large_views(cfg["scene"], scene, w, h)
     log = ctx.get("log", print)
     ref = vlmfit.render_reference(scene, held.camera, held.lights, spp=cfg["spp"], seed=11)
     ref_img = np.asarray(ref.indirect, np.float64)

@@ -15,6 +15,7 @@ import os
 
 import numpy as np
 
+from ..scenes import SCENES
 from ._common import (
     NOT_SHADED,
     NotRun,
@@ -23,7 +24,6 @@ from ._common import (
     quiet_grid_log,
     save_figure,
 )
-from ._large import sponza_path
 
 # Seed Table 5.1: virtual lights -> frame time (ms), Sponza 1280x720, no grid, GTX 950.
 SEED_T51 = {20: 2.40, 40: 6.25, 60: 11.07, 80: 12.88, 100: 17.15, 120: 21.03, 140: 24.41,
@@ -82,7 +82,7 @@ def grid_table(ctx, mode, log=print):
     if "scene" in cfg:
         kw = {"scene_path": cfg["scene"]}
     else:
-        kw = {"scene_path": sponza_path()}
+        kw = {"scene_path": SCENES["sponza"].path()}
         if not os.path.isfile(kw["scene_path"]):
             raise NotRun(f"Sponza is missing ({kw['scene_path']})")
     with quiet_grid_log():  # overflow is recorded in the table instead
@@ -130,7 +130,7 @@ def render_tables(ctx, mode):
         raise NotRun(f"the GL renderer is not importable ({exc})") from exc
     from ._common import cached_scene
 
-    path = sponza_path()
+    path = SCENES["sponza"].path()
     if not os.path.isfile(path):
         raise NotRun(f"Sponza is missing ({path})")
     scene = cached_scene(ctx, path)  # shared with the large-scene Pareto section

@@ -33,6 +33,7 @@ import time
 
 import numpy as np
 
+from ..scenes import SCENES
 from ._common import (
     NotRun,
     SectionResult,
@@ -48,9 +49,8 @@ TARGET = 0.15
 # the fit's pixels per view are halved (from the command's default) until the memory
 # preflight accepts them; below this many a size is reported unfitted
 MIN_PIXELS = 32
-VIEWS_DIR = os.path.join(os.path.dirname(os.path.abspath(__file__)), "views")
-TRAIN_FILE = os.path.join(VIEWS_DIR, "sponza_train.json")
-HELDOUT_FILE = os.path.join(VIEWS_DIR, "sponza_heldout.json")
+TRAIN_FILE = SCENES["sponza"].train_file
+HELDOUT_FILE = SCENES["sponza"].heldout_file
 
 # budgets and solver steps per report size (steps None: the command's default); the
 # smoke size fits one small Cornell VLM for one step (its cost is the compilation, ~15 s)
@@ -122,15 +122,15 @@ def fit_pixels(views, budget: int, settings, available=None):
 
 def _repo_path(path: str) -> str:
     """`path` relative to the repository root (for the report's text)."""
-    return os.path.relpath(path, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    return os.path.relpath(path, root)
 
 
 def sponza_path() -> str:
     """Sponza in the test scenes' folder (:func:`vlmfit.scene_path`, `VLMFIT_SCENES`);
     :class:`NotRun` if it is missing."""
-    import vlmfit
 
-    path = vlmfit.scene_path("sponza-dabrovic", "sponza.obj")
+    path = SCENES["sponza"].path()
     if not os.path.isfile(path):
         raise NotRun(f"Sponza is missing ({path})")
     return path

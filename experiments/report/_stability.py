@@ -30,6 +30,7 @@ import os
 
 import numpy as np
 
+from ..scenes import SCENES
 from ._common import NotRun, SectionResult, new_figure, quiet_grid_log, save_figure
 
 TOL = 0.05
@@ -238,9 +239,8 @@ def sponza_views(width, height, count):
     height` pixels."""
     import vlmfit
 
-    path = os.path.join(os.path.dirname(__file__), "views", "sponza_train.json")
     out = []
-    for v in vlmfit.load_views(path)[:count]:
+    for v in SCENES["sponza"].load_views("train")[:count]:
         c = v.camera
         out.append(vlmfit.View(vlmfit.Camera(c.eye, c.target, c.up, c.fov_y, width, height),
                                tuple(v.lights)))
@@ -254,9 +254,8 @@ def _sponza_rows(ctx, scfg, fitter, rows, worst):
         return None
 
     from ._common import cached_scene
-    from ._large import sponza_path
 
-    path = sponza_path()
+    path = SCENES["sponza"].path()
     if not os.path.isfile(path):
         return f"The Sponza row was not run: the scene is missing ({path})."
     import optim

@@ -46,15 +46,14 @@ import time
 import numpy as np
 
 from ..common import write_records
+from ..scenes import SCENES, make_views
 from .real_scene_terms import (
     EXACT_SPACING,
     MAX_ORDER,
-    SCENES,
     FaceSamples,
     Phase1Table,
     gather,
     log,
-    make_views,
     metrics,
 )
 
@@ -162,11 +161,10 @@ def judged_setup(scene, held, label):
 
 def run(key, view, spp, size, budgets):
     import optim
-    import vlmfit
     from vlmfit import face_orders
 
-    folder, scale, spec = SCENES[key]
-    scene = vlmfit.load_scene(vlmfit.scene_path(*folder), scale=scale)
+    spec = SCENES[key].cameras
+    scene = SCENES[key].load()
     views = make_views(scene, spec, *size)
     held = views[view]
     gb, tables, rows, (cells, face_of_cell, cell_area, cen) = judged_setup(
@@ -318,10 +316,8 @@ def run_files(key, train, judged, spp, size, budgets, rules):
     """The bound on each `judged` view (its own camera and light), footprints chosen from
     the `train` views (their cameras' visibility and their lights only). Rows: today's
     generator footprints, the `rules` (names of :data:`RULES`) and the dense rows."""
-    import vlmfit
 
-    folder, scale, _ = SCENES[key]
-    scene = vlmfit.load_scene(vlmfit.scene_path(*folder), scale=scale)
+    scene = SCENES[key].load()
     out = []
     for vi, held in enumerate(judged):
         held = _resized(held, size)

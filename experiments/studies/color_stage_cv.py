@@ -41,7 +41,8 @@ import time
 import numpy as np
 
 from ..common import write_records
-from .fit_generalise import SCENES, VIEWS_DIR, references
+from ..scenes import SCENES
+from .fit_generalise import references
 
 
 def build_design(scene, train, held, folder, held_ref, path):
@@ -173,10 +174,9 @@ def main(argv=None):
 
     vlmfit.enable_compilation_cache()
     os.makedirs(args.out, exist_ok=True)
-    folder, scale = SCENES[args.scene]
-    scene = vlmfit.load_scene(str(vlmfit.scene_path(*folder)), scale=scale)
-    train = vlmfit.load_views(os.path.join(VIEWS_DIR, f"{args.scene}_train.json"))
-    held = vlmfit.load_views(os.path.join(VIEWS_DIR, f"{args.scene}_heldout.json"))
+    scene = SCENES[args.scene].load()
+    train = SCENES[args.scene].load_views("train")
+    held = SCENES[args.scene].load_views("heldout")
     w, h = held[0].camera.width, held[0].camera.height
     href, _ = references(scene, held, 1024, 1000, os.path.join(
         args.out, f"refs_{args.scene}_held_{w}x{h}_1024spp.npz"))

@@ -34,8 +34,9 @@ import time
 import numpy as np
 
 from ..common import write_records
-from .gap_split import VIEWS_DIR, cell_areas, saved_target, start_vlm
-from .real_scene_terms import SCENES, log
+from ..scenes import SCENES
+from .gap_split import cell_areas, saved_target, start_vlm
+from .real_scene_terms import log
 
 
 def exact_cluster_radiance(scene, cells, albedo, labels, lights, n):
@@ -77,9 +78,8 @@ def run(key, view_k, budget, stride, top, max_gap, targets_root):
     import vlmfit
     from optim import widest_gap
 
-    folder, scale, _ = SCENES[key]
-    scene = vlmfit.load_scene(vlmfit.scene_path(*folder), scale=scale)
-    train = vlmfit.load_views(os.path.join(VIEWS_DIR, f"{key}_train.json"))
+    scene = SCENES[key].load()
+    train = SCENES[key].load_views("train")
     view = train[view_k]
     model = vlmfit.LARGE_FACE_MODEL
     t0 = time.perf_counter()

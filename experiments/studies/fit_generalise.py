@@ -33,11 +33,7 @@ import time
 import numpy as np
 
 from ..common import write_records
-
-VIEWS_DIR = os.path.join(os.path.dirname(__file__), "views")
-SCENES = {"sponza": (("sponza-dabrovic", "sponza.obj"), 1.0),
-          "sibenik": (("sibenik", "sibenik.obj"), 1.0),
-          "conference": (("conference", "conference.obj"), 0.003)}
+from ..scenes import SCENES
 
 
 @dataclasses.dataclass(frozen=True)
@@ -225,11 +221,10 @@ def main(argv=None):
 
     vlmfit.enable_compilation_cache()
     os.makedirs(args.out, exist_ok=True)
-    folder, scale = SCENES[args.scene]
-    scene = vlmfit.load_scene(str(vlmfit.scene_path(*folder)), scale=scale)
-    train = resized(vlmfit.load_views(os.path.join(VIEWS_DIR, f"{args.scene}_train.json")),
+    scene = SCENES[args.scene].load()
+    train = resized(SCENES[args.scene].load_views("train"),
                     args.size)
-    held = resized(vlmfit.load_views(os.path.join(VIEWS_DIR, f"{args.scene}_heldout.json")),
+    held = resized(SCENES[args.scene].load_views("heldout"),
                    args.size)
     w, h = train[0].camera.width, train[0].camera.height
     def refs(kind, views, spp, seed):

@@ -29,11 +29,10 @@ import time
 import numpy as np
 
 from ..common import write_records
+from ..scenes import SCENES
 from .merged_ladder import footprints
 from .merged_ladder import start_vlm as ladder_start_vlm
-from .real_scene_terms import SCENES, log
-
-VIEWS_DIR = os.path.join(os.path.dirname(os.path.abspath(__file__)), "views")
+from .real_scene_terms import log
 
 
 def start_vlm(scene, train, budget, max_gap):
@@ -76,9 +75,8 @@ def run(key, gaps, budget, targets_root, heldout):
     import optim
     import vlmfit
 
-    folder, scale, _ = SCENES[key]
-    scene = vlmfit.load_scene(vlmfit.scene_path(*folder), scale=scale)
-    train = vlmfit.load_views(os.path.join(VIEWS_DIR, f"{key}_train.json"))
+    scene = SCENES[key].load()
+    train = SCENES[key].load_views("train")
     views = list(train)
     names = [f"train {k}" for k in range(len(train))]
     t0 = time.perf_counter()
@@ -86,7 +84,7 @@ def run(key, gaps, budget, targets_root, heldout):
     if any(r is None for r in refs):
         refs, _ = optim.render_references(scene, train, spp=256, seed=0)
     if heldout:
-        held = vlmfit.load_views(os.path.join(VIEWS_DIR, f"{key}_heldout.json"))
+        held = SCENES[key].load_views("heldout")
         # generate's held-out references: seed 1000, optim.heldout_samples(256) spp
         hr, _ = optim.render_references(scene, held, spp=optim.heldout_samples(256),
                                         seed=1000)

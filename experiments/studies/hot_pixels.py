@@ -27,19 +27,18 @@ import time
 
 import numpy as np
 
+from ..scenes import SCENES, make_views
 from .real_scene_terms import (
     EXACT_SPACING,
     FF_MAX_EDGE,
     LIGHT_RATIO,
     MAX_ORDER,
-    SCENES,
     FaceSamples,
     Phase1Table,
     _barycentric,
     _irradiance,
     gather,
     log,
-    make_views,
     metrics,
     sampled_indirect,
 )
@@ -148,8 +147,8 @@ def main(argv=None):
     )
 
     os.makedirs(args.out, exist_ok=True)
-    folder, scale, spec = SCENES[args.scene]
-    scene = vlmfit.load_scene(vlmfit.scene_path(*folder), scale=scale)
+    spec = SCENES[args.scene].cameras
+    scene = SCENES[args.scene].load()
     held = make_views(scene, spec, *args.size)[args.view]
     lights = held.lights
     gb = render_gbuffer(scene, held.camera)

@@ -24,7 +24,7 @@ error (its Monte Carlo stderr).
 
 Views: Sponza trains on `experiments/views/sponza_train.json` and is judged on
 `sponza_heldout.json` (camera and light not in training); Sibenik generates from views
-0-2 of :data:`experiments.studies.real_scene_terms.SCENES` and is judged on its views 3 and 4
+0-2 of :data:`experiments.scenes.SCENES` and is judged on its views 3 and 4
 (which chose nothing there or here). Outputs `OUT/large_face_terms.csv` (every row) and a
 table per case on stdout, written atomically.
 
@@ -43,8 +43,7 @@ import time
 import numpy as np
 
 from ..common import write_records
-
-VIEWS_DIR = os.path.join(os.path.dirname(__file__), "views")
+from ..scenes import SCENES, make_views
 
 
 def log(msg):
@@ -56,17 +55,14 @@ def scene_views(key, width, height):
     `width x height`."""
     import dataclasses
 
-    import vlmfit
 
     if key == "sponza":
-        scene = vlmfit.load_scene(str(vlmfit.scene_path("sponza-dabrovic", "sponza.obj")))
-        train = vlmfit.load_views(os.path.join(VIEWS_DIR, "sponza_train.json"))
-        held = vlmfit.load_views(os.path.join(VIEWS_DIR, "sponza_heldout.json"))
+        scene = SCENES["sponza"].load()
+        train = SCENES["sponza"].load_views("train")
+        held = SCENES["sponza"].load_views("heldout")
     else:
-        from .real_scene_terms import SCENES, make_views
-
-        (folder, name), scale, spec = SCENES[key]
-        scene = vlmfit.load_scene(str(vlmfit.scene_path(folder, name)), scale=scale)
+        spec = SCENES[key].cameras
+        scene = SCENES[key].load()
         views = make_views(scene, spec, width, height)
         train, held = views[:3], views[3:]
     held = [dataclasses.replace(v, camera=dataclasses.replace(v.camera, width=width,

@@ -23,8 +23,7 @@ import time
 import numpy as np
 
 from ..common import write_records
-
-VIEWS_DIR = os.path.join(os.path.dirname(__file__), "views")
+from ..scenes import SCENES
 
 
 def rows():
@@ -105,9 +104,9 @@ def main(argv=None):
 
     vlmfit.enable_compilation_cache()
     os.makedirs(args.out, exist_ok=True)
-    scene = vlmfit.load_scene(str(vlmfit.scene_path("sponza-dabrovic", "sponza.obj")))
-    train = vlmfit.load_views(os.path.join(VIEWS_DIR, "sponza_train.json"))
-    held = vlmfit.load_views(os.path.join(VIEWS_DIR, "sponza_heldout.json"))
+    scene = SCENES["sponza"].load()
+    train = SCENES["sponza"].load_views("train")
+    held = SCENES["sponza"].load_views("heldout")
     tr, hd = references(scene, train, held, os.path.join(args.out, "references.npz"))
     records = []
     for name in args.rows:

@@ -53,10 +53,10 @@ import time
 import numpy as np
 
 from ..common import write_records
+from ..scenes import SCENES
 from .cluster_bound import SPLIT, ClusterTable, bound_cell_labels, judged_setup
-from .real_scene_terms import SCENES, gather, log, metrics, sampled_indirect
+from .real_scene_terms import gather, log, metrics, sampled_indirect
 
-VIEWS_DIR = os.path.join(os.path.dirname(os.path.abspath(__file__)), "views")
 RUNGS = ("L0 bound", "L0m cells", "L1 phase 1", "L2 geometry", "L2o large-face occl.",
          "L3 start", "L4 colours")
 # the diagnostic L2o rung's model: REAL_SCENE_MODEL with the large-face occlusion options
@@ -172,10 +172,9 @@ def run(key, budget, size, spp, model_name, variants, train_spp, tail, judge, ru
     import optim
     import vlmfit
 
-    folder, scale, _ = SCENES[key]
-    scene = vlmfit.load_scene(vlmfit.scene_path(*folder), scale=scale)
-    train = vlmfit.load_views(os.path.join(VIEWS_DIR, f"{key}_train.json"))
-    held = (vlmfit.load_views(os.path.join(VIEWS_DIR, f"{key}_heldout.json"))[0]
+    scene = SCENES[key].load()
+    train = SCENES[key].load_views("train")
+    held = (SCENES[key].load_views("heldout")[0]
             if judge == "heldout" else train[int(judge)])
     held = _resized(held, size)
     model = vlmfit.shading_model(model_name)

@@ -23,11 +23,7 @@ import time
 import numpy as np
 
 from ..common import write_records
-
-VIEWS_DIR = os.path.join(os.path.dirname(__file__), "views")
-SCENES = {"sponza": (("sponza-dabrovic", "sponza.obj"), 1.0),
-          "sibenik": (("sibenik", "sibenik.obj"), 1.0),
-          "conference": (("conference", "conference.obj"), 0.003)}
+from ..scenes import SCENES
 
 
 def large_model(keep, spacing=1.0, slack=0.5, weighting="form_factor", coarse=None):
@@ -44,10 +40,9 @@ def setup(name, budget, out):
     import optim
     import vlmfit
 
-    parts, scale = SCENES[name]
-    scene = vlmfit.load_scene(str(vlmfit.scene_path(*parts)), scale=scale)
-    train = vlmfit.load_views(os.path.join(VIEWS_DIR, f"{name}_train.json"))
-    held = vlmfit.load_views(os.path.join(VIEWS_DIR, f"{name}_heldout.json"))
+    scene = SCENES[name].load()
+    train = SCENES[name].load_views("train")
+    held = SCENES[name].load_views("heldout")
     path = os.path.join(out, f"{name}_heldout_ref.npz")
     if os.path.exists(path):
         refs = list(np.load(path)["held"])

@@ -36,7 +36,7 @@ the reference's; added = the row's squared error minus the bound's (in units of 
 reference's squared norm); share = added over the sum of the bound's squared error and
 every single-term row's added error of that estimator.
 
-Views: per scene five cameras with a point light each (`SCENES`), chosen by looking at
+Views: per scene five cameras with a point light each (`scenes.SCENES`), chosen by looking at
 their direct-light G-buffers only (they see the lit interior). Views 0-2 are where the
 model's choices were made (view 0 of the first tables; Sponza's view 1, a light 0.57 m
 from a wall, chose the light split, the variation split and the 1 mm offset); views 3
@@ -64,30 +64,11 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 
 from ..common import write_records
+from ..scenes import SCENES, make_views
 
-# (scene folder, file), scale, views: (eye, target, point light) per view; view 0 is
-# the held-out view the table judges, views 1 and 2 are the "training" views whose seen
-# or lit faces make the copy (and where spacings were chosen).
-SCENES = {
-    "sponza": (("sponza-dabrovic", "sponza.obj"), 1.0, (
-        ((11.0, 2.0, -0.5), (-6.0, 4.5, 0.5), (0.0, 8.0, 0.0)),
-        ((-11.0, 2.5, 0.5), (6.0, 5.0, -0.5), (3.0, 8.0, -2.0)),
-        ((2.0, 1.5, 2.5), (-4.0, 8.0, -3.0), (-6.0, 5.0, 1.0)),
-        ((-8.0, 1.8, 3.5), (8.0, 3.0, -3.0), (-2.0, 3.0, 4.0)),
-        ((6.0, 7.0, -4.0), (-6.0, 3.0, 4.0), (5.0, 2.0, 3.0)))),
-    "sibenik": (("sibenik", "sibenik.obj"), 1.0, (
-        ((-16.0, -11.0, 0.0), (10.0, -9.0, 0.0), (0.0, -6.0, 0.0)),
-        ((14.0, -12.0, 1.0), (-10.0, -6.0, -1.0), (-8.0, -8.0, 2.0)),
-        ((0.0, -13.0, 5.0), (-5.0, -5.0, -6.0), (6.0, -4.0, -2.0)),
-        ((8.0, -10.0, -4.0), (-12.0, -7.0, 4.0), (-4.0, -10.0, 3.0)),
-        ((-6.0, -12.0, 5.0), (12.0, -5.0, -3.0), (10.0, -9.0, -4.0)))),
-    "conference": (("conference", "conference.obj"), 0.003, (
-        ((4.6, 1.5, 1.6), (-2.0, 0.6, -2.0), (1.0, 1.7, -0.5)),
-        ((-2.6, 1.6, -2.7), (3.0, 0.5, 1.0), (2.5, 1.6, 0.5)),
-        ((3.0, 1.4, -2.5), (-1.5, 0.5, 1.0), (0.0, 1.6, 0.5)),
-        ((-2.5, 1.2, 1.5), (4.0, 0.6, -2.5), (-1.0, 1.7, -2.0)),
-        ((4.5, 1.7, -2.8), (-2.0, 0.4, 1.5), (3.5, 1.5, 1.2)))),
-}
+# view 0 of a scene's cameras (experiments.scenes) is the held-out view the table judges,
+# views 1 and 2 are the "training" views whose seen or lit faces make the copy (and where
+# spacings were chosen).
 EXACT_SPACING = 0.2  # metres between phase-1 samples of the "exact" face means
 AREA_SPACING = 0.5  # the samples-grow-with-the-face rule under test
 SUB_SPACING = (2.0, 1.0, 0.5)  # VLM face sizes of the subdivided bounds
@@ -106,14 +87,6 @@ MAX_ORDER = 64
 
 def log(msg):
     print(msg, file=sys.stderr, flush=True)
-
-
-def make_views(scene, spec, width, height):
-    import vlmfit
-
-    inten = np.asarray(scene.lights[0].intensity, np.float32)
-    return [vlmfit.View(vlmfit.Camera(e, t, (0.0, 1.0, 0.0), math.radians(60.0), width, height),
-                        (vlmfit.PointLight(lp, inten),)) for e, t, lp in spec]
 
 
 class FaceSamples:
@@ -547,11 +520,10 @@ def run_scene(key, spp, size, stride, full, out_dir, views=(0,), ratio=0.25,
     """Every row for each of `views` of scene `key`: `[(view, table, extra)]`.
     `full_opts`: keywords of :func:`run_full` (`which`, `variation`, `levels`, `offset`);
     `reference_only`: the gather computes the reference alone (no gather rows)."""
-    import vlmfit
 
-    folder, scale, spec = SCENES[key]
+    spec = SCENES[key].cameras
     t0 = time.perf_counter()
-    scene = vlmfit.load_scene(vlmfit.scene_path(*folder), scale=scale)
+    scene = SCENES[key].load()
     log(f"{key}: {scene.num_triangles} faces, {len(scene.names)} objects, loaded in "
         f"{time.perf_counter() - t0:.1f} s")
     out = []

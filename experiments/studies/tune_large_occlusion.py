@@ -23,7 +23,8 @@ import time
 import numpy as np
 
 from ..common import write_records
-from .occlusion_keep import SCENES, VIEWS_DIR, large_model
+from ..scenes import SCENES
+from .occlusion_keep import large_model
 
 # name -> (spacing m, slack m, weighting)
 VARIANTS = {
@@ -67,9 +68,8 @@ def main(argv=None):
     os.makedirs(args.out, exist_ok=True)
     records = []
     for name in args.scenes:
-        parts, scale = SCENES[name]
-        scene = vlmfit.load_scene(str(vlmfit.scene_path(*parts)), scale=scale)
-        train = vlmfit.load_views(os.path.join(VIEWS_DIR, f"{name}_train.json"))
+        scene = SCENES[name].load()
+        train = SCENES[name].load_views("train")
         start = optim.generate_vlm(scene, train, args.budget)  # from the full-size views
         small = scaled_views(train, args.scale)
         refs, _ = optim.render_references(scene, small, spp=256, seed=0)
