@@ -216,7 +216,7 @@ def test_vlm_from_scene_splits_near_the_light_only():
 def test_sampled_occlusion_of_the_experiment_matches_every_pair_s_ray():
     """real_scene_terms' full-resolution estimator: with every pair exact it is the
     dense model; with rays for sampled pairs only it stays close to it."""
-    from experiments.studies.real_scene_terms import dense_indirect, sampled_indirect
+    from experiments.studies._gather import dense_indirect, sampled_indirect
 
     s = vlmfit.load_scene("cornell", width=8, height=8)
     vlm = vlm_from_scene(s, max_edge=0.1)

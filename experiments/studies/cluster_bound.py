@@ -13,7 +13,7 @@ Clusters: :func:`optim.cluster_faces` over the ≤ 1 m cells of every scene face
 (position, normal and albedo features, as generation uses); variants: position-heavy
 features, clusters energy-weighted by the radiance under the *other* views' lights, and
 that radiance as an extra feature (the judged light never chooses a cluster). Rays:
-the paired hemisphere gather of :mod:`experiments.studies.real_scene_terms` (same rays for
+the paired hemisphere gather of :mod:`experiments.studies._gather` (same rays for
 every row; a ray that hits face `f` brings back `f`'s cluster's mean radiance).
 
     python -m experiments.studies.cluster_bound [--scenes sponza] [--views 0 1] [--spp 1024]
@@ -47,7 +47,13 @@ import numpy as np
 
 from ..common import write_records
 from ..scenes import SCENES, make_views
-from .real_scene_terms import (
+from ._clusters import (
+    SPLIT,
+    ClusterTable,
+    bound_cell_labels,
+    judged_setup,
+)
+from ._gather import (
     EXACT_SPACING,
     MAX_ORDER,
     FaceSamples,
@@ -57,74 +63,7 @@ from .real_scene_terms import (
     metrics,
 )
 
-SPLIT = 1.0  # metres: the cells that clusters are made of
 BUDGETS = (250, 500, 1000, 2000, 4000, 8000, 16000, 32000)
-
-
-class ClusterTable:
-    """Looks up a ray hit's cluster's area-weighted mean radiance, expressed per unit of
-    the hit face's own albedo (the gather multiplies by it). The units clustered are the
-    cells of `cells` (a :class:`Phase1Table`: each scene face split into lattice cells
-    of at most `SPLIT` metres, each with its exact mean irradiance); `labels (C,)`, one
-    cluster per cell."""
-
-    def __init__(self, cells: Phase1Table, face_of_cell, cell_area, albedo, labels):
-        alb = np.asarray(albedo, np.float64)[face_of_cell]  # (C, 3)
-        rad = alb * cells.e
-        # label -1: a cell that no VLM face stands for (emits nothing)
-        has = labels >= 0
-        lab = np.maximum(labels, 0)
-        n = int(lab.max()) + 1
-        w = np.bincount(lab, cell_area * has, n)
-        mean = np.stack([np.bincount(lab, cell_area * has * rad[:, c], n) for c in range(3)],
-                        1)
-        mean /= np.maximum(w, 1e-30)[:, None]
-        self.cells = cells
-        self.e = np.where((alb > 1e-6) & has[:, None], mean[lab] / np.maximum(alb, 1e-6), 0.0)
-        # cells with zero albedo in a channel cannot carry their cluster's light there
-        self.lost = float((cell_area[:, None] * (alb <= 1e-6)).sum() / (3 * cell_area.sum()))
-        self.mean_radiance = mean / np.pi  # (N, 3) W/m^2/sr: each cluster's albedo E / pi
-
-    @classmethod
-    def from_radiance(cls, cells: Phase1Table, face_of_cell, cell_area, albedo, labels,
-                      radiance):
-        """The table whose cluster `k` emits `radiance[k] (N, 3)` W/m^2/sr (e.g. a VLM
-        face's phase 1) instead of its exact mean; label -1 emits nothing."""
-        out = cls(cells, face_of_cell, cell_area, albedo, labels)
-        alb = np.asarray(albedo, np.float64)[face_of_cell]
-        rad = np.asarray(radiance, np.float64)[np.maximum(labels, 0)] * np.pi
-        out.e = np.where((alb > 1e-6) & (labels >= 0)[:, None],
-                         rad / np.maximum(alb, 1e-6), 0.0)
-        return out
-
-    def lookup(self, faces, u, v):
-        from vlmfit import lattice_cell
-
-        m = self.cells.sub[faces]
-        cell = np.where(m > 1, lattice_cell(u, v, m), 0)
-        return self.e[self.cells.offset[faces] + cell]
-
-
-def cell_units(scene, fine: FaceSamples, sub):
-    """The clustering units: every face's lattice cells. Returns `(cells, face_of_cell
-    (C,), area (C,), centroid (C, 3))`; a cell's centroid is the mean of its phase-1
-    samples (its face's centroid where it holds none)."""
-    from vlmfit import lattice_cell
-
-    tri = scene.triangles.astype(np.float64)
-    cells = Phase1Table(fine, sub)
-    count = int((cells.sub ** 2).sum())
-    face_of_cell = np.repeat(np.arange(len(tri)), cells.sub ** 2)
-    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
-    cell_area = area[face_of_cell] / cells.sub[face_of_cell] ** 2
-    pts = np.einsum("sv,svk->sk", fine.bary, tri[fine.face])
-    idx = cells.offset[fine.face] + lattice_cell(fine.bary[:, 0], fine.bary[:, 1],
-                                                 cells.sub[fine.face])
-    cnt = np.bincount(idx, minlength=count)
-    cen = np.stack([np.bincount(idx, pts[:, c], count) for c in range(3)], 1)
-    cen = np.where(cnt[:, None] > 0, cen / np.maximum(cnt, 1)[:, None],
-                   tri.mean(1)[face_of_cell])
-    return cells, face_of_cell, cell_area, cen
 
 
 def _features(scene, face_of_cell, cell_area, cen, **weights):
@@ -136,27 +75,6 @@ def _features(scene, face_of_cell, cell_area, cen, **weights):
     tri = tri - tri.mean(1, keepdims=True) + cen[:, None]
     _, feat = optim.face_features(tri, scene.albedo[face_of_cell], **weights)
     return cell_area, feat
-
-
-def judged_setup(scene, held, label):
-    """For judged view `held`: `(gbuffer, tables, rows, cell units)`, the exact and split
-    phase-1 tables under its lights, the reference / every-face / split rows, and
-    :func:`cell_units` `(cells, face_of_cell, cell_area, centroids)`."""
-    from vlmfit import face_orders, render_gbuffer
-
-    gb = render_gbuffer(scene, held.camera)
-    t0 = time.perf_counter()
-    fine = FaceSamples(scene, held.lights,
-                       face_orders(scene.triangles, EXACT_SPACING, 1, MAX_ORDER))
-    one = np.ones(scene.num_triangles, np.int64)
-    tables = {"exact": Phase1Table(fine, one)}
-    units = cell_units(scene, fine, face_orders(scene.triangles, SPLIT, 1, MAX_ORDER))
-    tables["split"] = units[0]
-    log(f"{label}: phase 1 and {len(units[2])} cells of <= {SPLIT:g} m in "
-        f"{time.perf_counter() - t0:.1f} s")
-    rows = {"reference": ("ref", False, None), "every face": ("exact", False, None),
-            f"every face split to {SPLIT:g} m": ("split", False, None)}
-    return gb, tables, rows, units
 
 
 def run(key, view, spp, size, budgets):
@@ -298,18 +216,6 @@ def rule_labels(scene, train, budget, cells_table, **kw):
                                                    scene.albedo[vis], lights, budget,
                                                    SPLIT, **kw)
     return bound_cell_labels(cells_table, vis, parent, lab)
-
-
-def bound_cell_labels(cells_table, vis, parent, labels):
-    """`(C_bound,)` int: `labels (C,)` of the cells of :func:`optim.footprint_cells` of
-    the faces `scene.triangles[vis]` (`parent (C,)` into `vis`, sorted) as labels of the
-    bound's cells `cells_table` (same lattice orders), -1 for cells of other faces."""
-    out = np.full(int((cells_table.sub ** 2).sum()), -1, np.int64)
-    # the cells of visible face vis[p] are contiguous, in lattice order, in both lists
-    start = cells_table.offset[vis][parent]
-    rank = np.arange(len(parent)) - np.searchsorted(parent, parent)
-    out[start + rank] = labels
-    return out
 
 
 def run_files(key, train, judged, spp, size, budgets, rules):

@@ -42,7 +42,7 @@ import numpy as np
 
 from ..common import write_records
 from ..scenes import SCENES
-from .fit_generalise import references
+from ._gather import cached_references
 
 
 def build_design(scene, train, held, folder, held_ref, path):
@@ -178,7 +178,7 @@ def main(argv=None):
     train = SCENES[args.scene].load_views("train")
     held = SCENES[args.scene].load_views("heldout")
     w, h = held[0].camera.width, held[0].camera.height
-    href, _ = references(scene, held, 1024, 1000, os.path.join(
+    href, _ = cached_references(scene, held, 1024, 1000, os.path.join(
         args.out, f"refs_{args.scene}_held_{w}x{h}_1024spp.npz"))
     d = build_design(scene, train, held, args.folder, href,
                      os.path.join(args.out, f"design_{args.scene}.npz"))

@@ -35,8 +35,14 @@ import numpy as np
 
 from ..common import write_records
 from ..scenes import SCENES
-from .gap_split import cell_areas, saved_target, start_vlm
-from .real_scene_terms import log
+from ._clusters import (
+    cell_areas,
+    generated_start,
+)
+from ._gather import (
+    log,
+    saved_target,
+)
 
 
 def exact_cluster_radiance(scene, cells, albedo, labels, lights, n):
@@ -83,7 +89,7 @@ def run(key, view_k, budget, stride, top, max_gap, targets_root):
     view = train[view_k]
     model = vlmfit.LARGE_FACE_MODEL
     t0 = time.perf_counter()
-    vlm, vis, cells, parent, labels = start_vlm(scene, train, budget, max_gap)
+    vlm, vis, cells, parent, labels = generated_start(scene, train, budget, max_gap)
     t_faces = vlm.num_faces
     p1 = np.asarray(vlmfit.vlm_face_radiance(scene, vlm, view.lights, True, model.quadrature,
                                              model.phase1_orders(vlm.triangles)),

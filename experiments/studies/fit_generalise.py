@@ -34,6 +34,7 @@ import numpy as np
 
 from ..common import write_records
 from ..scenes import SCENES
+from ._gather import cached_references
 
 
 @dataclasses.dataclass(frozen=True)
@@ -92,25 +93,6 @@ def resized(views, size):
     w, h = size
     return [vlmfit.View(vlmfit.Camera(v.camera.eye, v.camera.target, v.camera.up,
                                       v.camera.fov_y, w, h), v.lights) for v in views]
-
-
-def references(scene, views, spp, seed, path):
-    """`(images, stderrs)` of `views` at `spp` (view k: seed `seed + k`), cached at
-    `path`."""
-    import optim
-    import vlmfit
-
-    if os.path.exists(path):
-        z = np.load(path)
-        return list(z["images"]), list(z["errs"])
-    t0 = time.perf_counter()
-    im, er = optim.render_references(scene, views, spp=spp, seed=seed)
-    with vlmfit.atomic_path(path) as tmp, open(tmp, "wb") as f:
-        np.savez(f, images=np.stack(im), errs=np.stack(er))
-    noise = [float(np.linalg.norm(e) / np.linalg.norm(t)) for t, e in zip(im, er)]
-    print(f"references {os.path.basename(path)}: {time.perf_counter() - t0:.1f} s, "
-          f"relative noise {np.round(noise, 4).tolist()}", file=sys.stderr, flush=True)
-    return im, er
 
 
 def run_recipe(scene, start, train, tr, judged, judged_refs, recipe, eval_every, model):
@@ -228,7 +210,7 @@ def main(argv=None):
                    args.size)
     w, h = train[0].camera.width, train[0].camera.height
     def refs(kind, views, spp, seed):
-        return references(scene, views, spp, seed, os.path.join(
+        return cached_references(scene, views, spp, seed, os.path.join(
             args.out, f"refs_{args.scene}_{kind}_{w}x{h}_{spp}spp.npz"))[0]
 
     hd = refs("held", held, 1024, 1000)

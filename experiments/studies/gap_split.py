@@ -30,24 +30,14 @@ import numpy as np
 
 from ..common import write_records
 from ..scenes import SCENES
-from .merged_ladder import footprints
-from .merged_ladder import start_vlm as ladder_start_vlm
-from .real_scene_terms import log
-
-
-def start_vlm(scene, train, budget, max_gap):
-    """The start VLM of `vlmfit generate` for `train` views with the clustering's
-    `max_gap` (metres, `inf`: no gap split): `(vlm, vis, cells, parent, labels)`
-    (:func:`experiments.studies.merged_ladder.footprints` and `start_vlm`, 1 cm behind)."""
-    vis, cells, parent, labels = footprints(scene, train, budget, max_gap=max_gap)
-    vlm = ladder_start_vlm(scene, train, vis, cells, parent, labels, offset=0.01)
-    return vlm, vis, cells, parent, labels
-
-
-def cell_areas(cells):
-    """`(M,)` areas of triangles `cells (M, 3, 3)`."""
-    c = np.asarray(cells, np.float64)
-    return 0.5 * np.linalg.norm(np.cross(c[:, 1] - c[:, 0], c[:, 2] - c[:, 0]), axis=1)
+from ._clusters import (
+    cell_areas,
+    generated_start,
+)
+from ._gather import (
+    log,
+    saved_target,
+)
 
 
 def gapped(labels, cells, limit=2.0):
@@ -58,17 +48,6 @@ def gapped(labels, cells, limit=2.0):
     order = np.argsort(labels, kind="stable")
     groups = np.split(order, np.flatnonzero(np.diff(labels[order])) + 1)
     return sum(widest_gap(centroids[g], areas[g])[0] > limit for g in groups)
-
-
-def saved_target(targets_root, key, k):
-    """Training view `k`'s reference saved under `targets_root/KEY_large/target_K.exr`
-    (a `vlmfit generate` output folder), or `None`."""
-    import vlmfit
-
-    if not targets_root:
-        return None
-    path = os.path.join(targets_root, f"{key}_large", f"target_{k}.exr")
-    return vlmfit.read_image(path) if os.path.isfile(path) else None
 
 
 def run(key, gaps, budget, targets_root, heldout):
@@ -95,7 +74,7 @@ def run(key, gaps, budget, targets_root, heldout):
     rows = []
     for gap in gaps:
         t0 = time.perf_counter()
-        vlm, _, cells, _, labels = start_vlm(scene, train, budget, gap)
+        vlm, _, cells, _, labels = generated_start(scene, train, budget, gap)
         gen_s = time.perf_counter() - t0
         left = gapped(labels, cells)
         t0 = time.perf_counter()

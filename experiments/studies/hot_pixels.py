@@ -28,20 +28,19 @@ import time
 import numpy as np
 
 from ..scenes import SCENES, make_views
-from .real_scene_terms import (
+from ._gather import (
     EXACT_SPACING,
-    FF_MAX_EDGE,
-    LIGHT_RATIO,
     MAX_ORDER,
     FaceSamples,
     Phase1Table,
-    _barycentric,
-    _irradiance,
+    barycentric,
     gather,
+    irradiance,
     log,
     metrics,
     sampled_indirect,
 )
+from .real_scene_terms import FF_MAX_EDGE, LIGHT_RATIO
 
 
 def pixel_gbuffer(gb, pix):
@@ -75,8 +74,8 @@ def face_breakdown(scene, gb, lights, table, spp, seed=3):
         f = prim[front]
         hp = o[front] + t[front, None] * d[front]
         vis = shadow_ray_visibility(scene.ray_caster, hp + SHADOW_EPS * snrm[f], lights)
-        ref = alb[f] * _irradiance(lights, hp, snrm[f], vis) / math.pi
-        u, v = _barycentric(tri[f], hp)
+        ref = alb[f] * irradiance(lights, hp, snrm[f], vis) / math.pi
+        u, v = barycentric(tri[f], hp)
         bnd = alb[f] * table.lookup(f, u, v) / math.pi
         r_lum, b_lum = ref.sum(1) / spp, bnd.sum(1) / spp
         for face in np.unique(f):
@@ -111,7 +110,7 @@ class FaceSamplesSubset:
         pts = np.einsum("sv,tvk->tsk", b, tri).reshape(-1, 3)
         nrm = np.repeat(scene.normals[faces].astype(np.float64), len(b), 0)
         vis = shadow_ray_visibility(scene.ray_caster, pts + SHADOW_EPS * nrm, lights)
-        self.e = _irradiance(lights, pts, nrm, vis).astype(np.float64).sum(1).reshape(
+        self.e = irradiance(lights, pts, nrm, vis).astype(np.float64).sum(1).reshape(
             len(faces), len(b))
 
 

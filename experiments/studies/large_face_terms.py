@@ -117,7 +117,7 @@ class Case:
     def __init__(self, scene, vlm, view, ref, stride=1):
         import vlmfit
 
-        from .real_scene_terms import strided
+        from ._gather import strided
 
         self.scene, self.vlm, self.view = scene, vlm, view
         gb = vlmfit.render_gbuffer(scene, view.camera)

@@ -10,7 +10,7 @@ clusters generation makes from the training views, the rungs are:
 - **L0m cells**: the cells themselves as VLM faces (`offset` behind the surface), each
   emitting its cluster's exact mean radiance, under the model's phase 2 (exact form
   factors, one indirect-shadow ray per sampled pair, no exclusion; the stratified pair
-  sampling of :func:`experiments.studies.real_scene_terms.sampled_indirect`, `--tail` pairs a
+  sampling of :func:`experiments.studies._gather.sampled_indirect`, `--tail` pairs a
   pixel): the model's phase 2 on small faces.
 - **L1 phase 1**: the same cells, each cluster re-emitting the model's phase 1 of its
   merged triangle (`albedo x E_v / pi`, the shading model's samples lifted onto the
@@ -54,8 +54,19 @@ import numpy as np
 
 from ..common import write_records
 from ..scenes import SCENES
-from .cluster_bound import SPLIT, ClusterTable, bound_cell_labels, judged_setup
-from .real_scene_terms import gather, log, metrics, sampled_indirect
+from ._clusters import (
+    ClusterTable,
+    bound_cell_labels,
+    footprints,
+    judged_setup,
+    start_from_clusters,
+)
+from ._gather import (
+    gather,
+    log,
+    metrics,
+    sampled_indirect,
+)
 
 RUNGS = ("L0 bound", "L0m cells", "L1 phase 1", "L2 geometry", "L2o large-face occl.",
          "L3 start", "L4 colours")
@@ -70,33 +81,6 @@ def _resized(view, size):
     c = view.camera
     return view if size is None else vlmfit.View(
         vlmfit.Camera(c.eye, c.target, c.up, c.fov_y, *size), view.lights)
-
-
-def footprints(scene, train, budget, **kw):
-    """Generation's clusters for the `train` views: `(vis, cells, parent, labels)`
-    (:func:`optim.radiance_footprints` of the visible faces `scene.triangles[vis]`, with
-    its keyword arguments `kw`)."""
-    import optim
-
-    vis = np.flatnonzero(optim.visible_faces(scene, train))
-    lights = tuple(lt for v in train for lt in v.lights)
-    cells, parent, labels = optim.radiance_footprints(
-        scene, scene.triangles[vis], scene.albedo[vis], lights, budget, SPLIT, **kw)
-    return vis, cells, parent, labels
-
-
-def start_vlm(scene, train, vis, cells, parent, labels, offset, orientations=None):
-    """The start VLM of `vlmfit generate` from these clusters (face `k` = cluster `k`:
-    :func:`optim.merge_clusters`, `orientations` rotations tried, `None`: its default),
-    `offset` metres behind the surface."""
-    import optim
-
-    lights = tuple(lt for v in train for lt in v.lights)
-    kw = {} if orientations is None else {"orientations": orientations}
-    tri, ids, alb = optim.merge_clusters(cells, scene.ids[vis][parent],
-                                         scene.albedo[vis][parent], labels, **kw)
-    return optim.start_from_faces(scene, tri, ids, alb, lights, len(tri),
-                                  offset=offset).with_names(scene.names)
 
 
 def model_indirect(scene, vlm, gb, model, radiances):
@@ -208,7 +192,7 @@ def run(key, budget, size, spp, model_name, variants, train_spp, tail, judge, ru
         images[f"L0 bound/{name}"] = f"L0 bound/p{fkey:g}"
         images[f"L0m cells/{name}"] = images.get(f"L0m cells/p{fkey:g}")
         t0 = time.perf_counter()
-        start = start_vlm(scene, train, vis, cells, parent, labels, var["offset"],
+        start = start_from_clusters(scene, train, vis, cells, parent, labels, var["offset"],
                           int(var["orient"]))
         gen_s[name] = fp_s + time.perf_counter() - t0
         with vlmfit.surface_reach(var["reach"]):
