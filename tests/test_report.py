@@ -192,9 +192,25 @@ def test_section_runner_reports_instead_of_crashing():
         raise ValueError("bad")
 
     assert rc.run_section("a", missing, log=lambda *a: None).not_run == "needs X"
-    assert "not_a_module_xyz" in rc.run_section("b", imp, log=lambda *a: None).not_run
+    assert rc.run_section("b", imp, log=lambda *a: None).not_run == \
+        "missing dependency: not_a_module_xyz"
     r = rc.run_section("c", broken, log=lambda *a: None)
     assert r.not_run == "failed: ValueError: bad"
+
+
+def test_section_runner_raises_on_the_projects_own_broken_imports():
+    """A module of the project that does not exist, or a name it does not have, is a bug:
+    it raises instead of reading as a missing dependency."""
+    def own_module():
+        import experiments.no_such_module  # noqa: F401
+
+    def own_name():
+        from optim import no_such_name  # noqa: F401
+
+    with pytest.raises(ModuleNotFoundError, match="experiments.no_such_module"):
+        rc.run_section("d", own_module, log=lambda *a: None)
+    with pytest.raises(ImportError, match="no_such_name"):
+        rc.run_section("e", own_name, log=lambda *a: None)
 
 
 def test_timing_median_and_spread():

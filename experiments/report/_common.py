@@ -1,6 +1,7 @@
 """Shared pieces of the report (`experiments/report/`): the machine, timing with
 median and spread, CSV and markdown tables, charts, and the section runner that turns a
-missing dependency into "not run: <reason>" instead of a crash.
+missing third-party module into "not run: missing dependency X" instead of a crash (a
+failing import of the project's own code is a bug, and raises).
 
 Every number a section returns comes from the run; nothing here invents data.
 """
@@ -26,6 +27,21 @@ NOT_SHADED = "not shaded"
 
 class NotRun(Exception):
     """A section (or part of one) cannot run here; the message is the reason."""
+
+
+# the project's own top-level packages: an ImportError of one of them is a bug, not an
+# absent dependency
+PROJECT_PACKAGES = ("vlmfit", "optim", "render", "app", "experiments")
+
+
+def missing_dependency(exc: ImportError) -> str | None:
+    """The name of the third-party module whose absence raised `exc`; `None` when `exc`
+    is not a missing module (a name that cannot be imported) or the module is the
+    project's own (:data:`PROJECT_PACKAGES`)."""
+    if isinstance(exc, ModuleNotFoundError) and exc.name:
+        if exc.name.split(".")[0] not in PROJECT_PACKAGES:
+            return exc.name
+    return None
 
 
 def machine() -> dict:
@@ -210,10 +226,11 @@ class SectionResult:
 
 
 def run_section(title: str, fn, *args, log=print, **kwargs) -> SectionResult:
-    """Run `fn(*args, **kwargs) -> SectionResult`; a :class:`NotRun` (or an ImportError:
-    a contributor's module is missing) becomes `not_run`; another exception is reported
-    with its type and message (and logged with its traceback), so one failing section
-    does not lose the others."""
+    """Run `fn(*args, **kwargs) -> SectionResult`; a :class:`NotRun`, or a third-party
+    module that is not installed (:func:`missing_dependency`), becomes `not_run`; an
+    ImportError of the project's own code raises; another exception is reported with its
+    type and message (and logged with its traceback), so one failing section does not
+    lose the others."""
     t0 = time.perf_counter()
     c0 = time.process_time()
     try:
@@ -221,7 +238,10 @@ def run_section(title: str, fn, *args, log=print, **kwargs) -> SectionResult:
     except NotRun as exc:
         res = SectionResult(title, not_run=str(exc))
     except ImportError as exc:
-        res = SectionResult(title, not_run=f"missing dependency: {exc}")
+        name = missing_dependency(exc)
+        if name is None:
+            raise
+        res = SectionResult(title, not_run=f"missing dependency: {name}")
     except Exception as exc:  # noqa: BLE001 - a report must survive one broken section
         log(traceback.format_exc())
         res = SectionResult(title, not_run=f"failed: {type(exc).__name__}: {exc}")

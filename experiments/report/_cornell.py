@@ -14,7 +14,7 @@ import numpy as np
 
 from optim import relative_l2
 
-from ._common import NotRun, Timing, time_call
+from ._common import NotRun, Timing, missing_dependency, time_call
 
 # Light positions inside the box (metres). Training and held-out sets are disjoint.
 TRAIN_LIGHTS = ((0.278, 0.50, 0.2795), (0.15, 0.45, 0.15), (0.42, 0.40, 0.40))
@@ -191,6 +191,8 @@ class GLTimer:
         try:
             from render import Renderer
         except ImportError as exc:
+            if missing_dependency(exc) is None:
+                raise
             raise NotRun(f"GL renderer not importable ({exc})") from exc
         try:
             self.r = Renderer(scene, camera)

@@ -1,46 +1,22 @@
-"""Adapter from the report to the fitting contributor's `optim` package.
+"""Adapter from the report to `optim`'s fitting API.
 
-Thin on purpose: it builds their `FitProblem` (targets = the project's path-traced
-references, or synthetic targets), calls their `fit(problem, solver=...)` and turns the
-`FitResult` into :class:`FitOutcome`. Names are taken from `optim` itself when it
-re-exports them, else from its modules (`optim._fit`, `optim._problem`, ...).
-It raises :class:`NotRun` when `optim` has no fit interface.
+Thin on purpose: it builds `optim.FitProblem` (targets = the project's path-traced
+references, or synthetic targets), calls `optim.fit(problem, solver=...)` and turns the
+`FitResult` into :class:`FitOutcome`.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import importlib
 import time
 
 import numpy as np
 
+import optim
+
 from ._common import NotRun
 
-__all__ = ["Fitter", "FitOutcome", "NotRun", "optim_name"]
-
-_WHERE = {"fit": "_fit", "FitProblem": "_problem", "TrainingView": "_problem",
-          "Parameterisation": "_params", "Priors": "_priors", "cornell_views": "_cornell",
-          "SOLVERS": "_solvers", "fit_colors_linear": "_colors",
-          "default_problem": "_generate"}
-
-
-def optim_name(name):
-    """`optim.<name>`, or the module that defines it; NotRun if neither exists."""
-    try:
-        optim = importlib.import_module("optim")
-    except ImportError as exc:
-        raise NotRun(f"optim is not importable ({exc})") from exc
-    obj = getattr(optim, name, None)
-    if obj is not None:
-        return obj
-    mod = _WHERE.get(name)
-    if mod:
-        try:
-            return getattr(importlib.import_module(f"optim.{mod}"), name)
-        except (ImportError, AttributeError) as exc:
-            raise NotRun(f"optim.{name} is missing ({exc})") from exc
-    raise NotRun(f"optim.{name} is missing")
+__all__ = ["Fitter", "FitOutcome", "NotRun"]
 
 
 @dataclasses.dataclass
@@ -81,10 +57,10 @@ class Fitter:
     """Fits of Cornell VLMs to the report's training references."""
 
     def __init__(self, ctx):
-        self.fit_fn = optim_name("fit")
-        self.FitProblem = optim_name("FitProblem")
-        self.TrainingView = optim_name("TrainingView")
-        self.Parameterisation = optim_name("Parameterisation")
+        self.fit_fn = optim.fit
+        self.FitProblem = optim.FitProblem
+        self.TrainingView = optim.TrainingView
+        self.Parameterisation = optim.Parameterisation
         self.ctx = ctx
 
     def max_faces(self, mode):
@@ -113,9 +89,8 @@ class Fitter:
     def colours_only(self, label, vlm, mode):
         """The VLM with the exact non-negative colours for its geometry
         (`optim.fit_colors_linear` on the default problem)."""
-        fit_colors_linear = optim_name("fit_colors_linear")
         prob = self._problem_for(label, vlm, mode)
-        y0, _ = fit_colors_linear(prob, prob.param.init())
+        y0, _ = optim.fit_colors_linear(prob, prob.param.init())
         return prob.param.numpy_vlm(y0)
 
     def _problem_for(self, label, vlm, mode):
@@ -126,12 +101,8 @@ class Fitter:
 
     def default_problem(self, vlm, mode):
         cb = self.ctx["cornell"]
-        try:
-            default_problem = optim_name("default_problem")
-        except NotRun:
-            return self.problem(vlm, mode)
         refs = cb.train_refs()
-        return default_problem(cb.scene, vlm, [r.view for r in refs],
+        return optim.default_problem(cb.scene, vlm, [r.view for r in refs],
                                [np.asarray(r.indirect, np.float32) for r in refs],
                                pixels_per_view=BUDGET[mode]["pixels"])
 

@@ -9,7 +9,6 @@ numbers (Intel i7 4770 + NVIDIA GeForce GTX 950, seed chapter 5) as reference li
 
 from __future__ import annotations
 
-import importlib
 import inspect
 import os
 
@@ -20,6 +19,7 @@ from ._common import (
     NOT_SHADED,
     NotRun,
     SectionResult,
+    missing_dependency,
     new_figure,
     quiet_grid_log,
     save_figure,
@@ -74,10 +74,8 @@ def _call(fn, **kw):
 
 def grid_table(ctx, mode, log=print):
     """Table 5.2 rows from bench_grid.bench, with the seed's time beside each."""
-    try:
-        bg = importlib.import_module("experiments.bench.grid")
-    except ImportError as exc:
-        raise NotRun(f"experiments.bench.grid is missing ({exc})") from exc
+    from ..bench import grid as bg
+
     cfg = config(mode)
     if "scene" in cfg:
         kw = {"scene_path": cfg["scene"]}
@@ -120,13 +118,13 @@ def render_tables(ctx, mode):
     cfg = RENDER[mode]
     if cfg is None:
         raise NotRun("the smoke size skips the Sponza frame timings (run --quick)")
-    try:
-        br = importlib.import_module("experiments.bench.render")
-    except ImportError as exc:
-        raise NotRun(f"experiments.bench.render is missing ({exc})") from exc
+    from ..bench import render as br
+
     try:
         from render import Renderer
     except ImportError as exc:
+        if missing_dependency(exc) is None:
+            raise
         raise NotRun(f"the GL renderer is not importable ({exc})") from exc
     from ._common import cached_scene
 

@@ -290,7 +290,7 @@ def run(ctx, out_dir, mode) -> SectionResult:
 
     res = SectionResult("5. Stability map")
     cfg = config(mode)
-    fitter = Fitter(ctx)  # NotRun without optim
+    fitter = Fitter(ctx)
     cb = ctx["cornell"]
     scene = cb.scene
     truth = cb.unfitted_vlm(0 if mode != "full" else "hand60")
