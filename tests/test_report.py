@@ -351,9 +351,10 @@ def test_size_curve_pixels_follow_the_preflight():
 
 
 def test_size_curve_uses_the_generate_defaults():
-    """The size curve's settings are `vlmfit generate`'s: the large model above the
-    command's large-scene size, the shadowed model below it, the ridge towards the start
-    colours on both, and the command's steps, pixels and solver."""
+    """The size curve's settings (the library's defaults) are `vlmfit generate`'s: the
+    large model above the command's large-scene size, the shadowed model below it, the
+    ridge towards the start colours on both, the command's steps, pixels, solver and
+    samples, and every other setting the command builds from its parser's defaults."""
     import types
 
     import optim
@@ -370,8 +371,18 @@ def test_size_curve_uses_the_generate_defaults():
     assert (s.steps, s.pixels, s.solver, s.spp) == (args.steps, args.pixels, args.solver,
                                                     args.spp)
     assert hspp >= s.spp
+    assert hspp == optim.heldout_samples(args.spp, args.heldout_spp)
     s, _ = sl.generate_settings(small, "cornell")
     assert s.model == "shadowed" and not s.priors.ridge_gain
+    # the whole settings object, as the command builds it from the same defaults
+    from app.commands.fit import fit_settings
+    from app.commands.generate import resolve_model
+
+    for scene in (big, small):
+        cli = build_parser().parse_args(["generate", "--views", "v", "--budget", "1",
+                                         "--out", "o"])
+        resolve_model(cli, scene)
+        assert sl.generate_settings(scene, "x")[0] == fit_settings(cli)
 
 
 def test_sponza_size_curve_script_without_sponza(tmp_path, monkeypatch, capsys):

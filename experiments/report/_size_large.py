@@ -7,10 +7,10 @@ of `sponza_heldout.json` (the views' own 128 x 72). The smoke size runs the same
 on the Cornell box (the report's own training and held-out views and references) to
 test the path in seconds.
 
-For every budget N, what `vlmfit generate --budget N` does, with its settings taken from
-the command's own parser and helpers (:func:`generate_settings`: on a scene of more than
-10,000 triangles the `large` model, the command's solver,
-steps, pixels, priors and reference samples): the generated start VLM
+For every budget N, what `vlmfit generate --budget N` does, with the library's settings
+that the command's defaults are (:func:`generate_settings`: `optim.FitSettings()`, on a
+scene of more than `optim.LARGE_SCENE_TRIANGLES` triangles the `large` model, the
+held-out samples of `optim.heldout_samples`): the generated start VLM
 (:func:`optim.start_from_faces` of the faces the training views see or light, computed
 once for all budgets), the exact bounded colour stage and the solver on positions and
 colours (:func:`optim.default_problem`, :func:`optim.fit`), scored by
@@ -82,21 +82,14 @@ class Inputs:
 
 def generate_settings(scene, scene_arg: str):
     """The :class:`optim.FitSettings` and held-out samples per pixel that `vlmfit
-    generate --scene SCENE_ARG` uses without further options: its parser's defaults, the
-    model by scene size (:func:`app.commands.generate.resolve_model`), exactly as the
-    command builds them. Returns `(settings, heldout_spp)`."""
-    from app.cli import build_parser
-    from app.commands.fit import fit_settings
-    from app.commands.generate import resolve_model
-
-    args = build_parser().parse_args(["generate", "--scene", scene_arg, "--views", "-",
-                                      "--budget", "1", "--out", "-"])
-    resolve_model(args, scene)
-    s = fit_settings(args)
+    generate --scene SCENE_ARG` uses without further options: the library's defaults
+    (`optim.FitSettings()`, :func:`optim.heldout_samples`) with the model by scene size
+    (:func:`optim.model_for_scene`, by name as the command passes it). Returns
+    `(settings, heldout_spp)`; `scene_arg` only names the scene."""
     import optim
 
-    hspp = optim.heldout_samples(s.spp, args.heldout_spp)
-    return s, hspp
+    s = optim.FitSettings(model=optim.model_for_scene(scene.num_triangles).name)
+    return s, optim.heldout_samples(s.spp)
 
 
 def fit_pixels(views, budget: int, settings, available=None):
