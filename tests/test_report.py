@@ -1,4 +1,4 @@
-"""The speed/accuracy report (experiments/report.py): a smoke-size run writes report.md
+"""The speed/accuracy report (experiments/report/): a smoke-size run writes report.md
 naming the machine, its PNG and CSV files exist, and the CSV numbers are the numbers in
 the markdown tables; plus the pieces (Pareto front, tolerance pick, section runner)
 against hand-made truth."""
@@ -12,8 +12,8 @@ import re
 
 import pytest
 
-from experiments import _report_common as rc
-from experiments._report_pareto import configs_for, pareto_front, tolerance_pick
+from experiments.report import _common as rc
+from experiments.report._pareto import configs_for, pareto_front, tolerance_pick
 
 
 @pytest.fixture(scope="module")
@@ -134,7 +134,7 @@ def test_every_table_names_its_shading_model(smoke_report):
     the shading model of each row, and the sections' rows say the model that shaded
     them: the pareto rows both the seed's and the report's model, the size and
     stability rows the report's (the fitting pipeline's)."""
-    from experiments._report_cornell import report_model
+    from experiments.report._cornell import report_model
 
     out, result, _ = smoke_report
     tables = _markdown_tables(_read(os.path.join(out, "report.md")))
@@ -192,9 +192,25 @@ def test_section_runner_reports_instead_of_crashing():
         raise ValueError("bad")
 
     assert rc.run_section("a", missing, log=lambda *a: None).not_run == "needs X"
-    assert "not_a_module_xyz" in rc.run_section("b", imp, log=lambda *a: None).not_run
+    assert rc.run_section("b", imp, log=lambda *a: None).not_run == \
+        "missing dependency: not_a_module_xyz"
     r = rc.run_section("c", broken, log=lambda *a: None)
     assert r.not_run == "failed: ValueError: bad"
+
+
+def test_section_runner_raises_on_the_projects_own_broken_imports():
+    """A module of the project that does not exist, or a name it does not have, is a bug:
+    it raises instead of reading as a missing dependency."""
+    def own_module():
+        import experiments.no_such_module  # noqa: F401
+
+    def own_name():
+        from optim import no_such_name  # noqa: F401
+
+    with pytest.raises(ModuleNotFoundError, match="experiments.no_such_module"):
+        rc.run_section("d", own_module, log=lambda *a: None)
+    with pytest.raises(ImportError, match="no_such_name"):
+        rc.run_section("e", own_name, log=lambda *a: None)
 
 
 def test_timing_median_and_spread():
@@ -276,7 +292,7 @@ def test_large_size_curve_section(smoke_report):
     budget with exactly that many faces, unfitted and fitted held-out errors that are the
     relative L2 a VLM can have (finite, positive), the fit's pixels and steps as asked,
     its chart and CSV written, and its headline naming every row's errors."""
-    from experiments import _report_size_large as sl
+    from experiments.report import _size_large as sl
 
     out, result, _ = smoke_report
     sec = result["sections"]["size_large"]
@@ -311,7 +327,7 @@ def test_size_curve_pixels_follow_the_preflight():
 
     import optim
     import vlmfit
-    from experiments import _report_size_large as sl
+    from experiments.report import _size_large as sl
 
     cam = vlmfit.Camera((0.0, 1.0, 0.0), (1.0, 1.0, 0.0), (0.0, 1.0, 0.0),
                         math.radians(60.0), 128, 72)
@@ -335,14 +351,15 @@ def test_size_curve_pixels_follow_the_preflight():
 
 
 def test_size_curve_uses_the_generate_defaults():
-    """The size curve's settings are `vlmfit generate`'s: the large model above the
-    command's large-scene size, the shadowed model below it, the ridge towards the start
-    colours on both, and the command's steps, pixels and solver."""
+    """The size curve's settings (the library's defaults) are `vlmfit generate`'s: the
+    large model above the command's large-scene size, the shadowed model below it, the
+    ridge towards the start colours on both, the command's steps, pixels, solver and
+    samples, and every other setting the command builds from its parser's defaults."""
     import types
 
     import optim
     from app.cli import build_parser
-    from experiments import _report_size_large as sl
+    from experiments.report import _size_large as sl
 
     args = build_parser().parse_args(["generate", "--views", "v", "--budget", "1",
                                       "--out", "o"])
@@ -354,14 +371,24 @@ def test_size_curve_uses_the_generate_defaults():
     assert (s.steps, s.pixels, s.solver, s.spp) == (args.steps, args.pixels, args.solver,
                                                     args.spp)
     assert hspp >= s.spp
+    assert hspp == optim.heldout_samples(args.spp, args.heldout_spp)
     s, _ = sl.generate_settings(small, "cornell")
     assert s.model == "shadowed" and not s.priors.ridge_gain
+    # the whole settings object, as the command builds it from the same defaults
+    from app.commands.fit import fit_settings
+    from app.commands.generate import resolve_model
+
+    for scene in (big, small):
+        cli = build_parser().parse_args(["generate", "--views", "v", "--budget", "1",
+                                         "--out", "o"])
+        resolve_model(cli, scene)
+        assert sl.generate_settings(scene, "x")[0] == fit_settings(cli)
 
 
 def test_sponza_size_curve_script_without_sponza(tmp_path, monkeypatch, capsys):
-    """`python -m experiments.sponza_size_curve` (the section's entry point) without the
+    """`python -m experiments.report.sponza_size_curve` (the section's entry point) without the
     scenes says so in one line, exit status 2, and writes no table."""
-    from experiments.sponza_size_curve import main
+    from experiments.report.sponza_size_curve import main
 
     monkeypatch.setenv("VLMFIT_SCENES", str(tmp_path / "no-scenes"))
     out = tmp_path / "curve"
