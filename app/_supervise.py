@@ -23,7 +23,7 @@ import signal
 import subprocess
 import sys
 
-from vlmfit import LOST_PROCESS_STATUS, coordinator_lost_line
+from vlmfit.internal import LOST_PROCESS_STATUS, coordinator_lost_line
 
 ENV_SUPERVISED = "VLMFIT_SUPERVISED"
 _FATAL = b"JAX distributed service detected fatal errors"

@@ -22,7 +22,7 @@ def write_records(path: str, rows) -> str:
     import vlmfit
 
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    with vlmfit.atomic_path(path) as tmp, open(tmp, "w", newline="") as f:
+    with vlmfit.internal.atomic_path(path) as tmp, open(tmp, "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=columns(rows))
         w.writeheader()
         w.writerows(rows)

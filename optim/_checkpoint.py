@@ -1,5 +1,5 @@
 """Checkpoints of a fit: the parameter arrays plus a little JSON metadata in one `.npz`,
-written atomically (:func:`vlmfit.atomic_write_bytes`): a crash or Ctrl-C during the
+written atomically (:func:`vlmfit.internal.atomic_write_bytes`): a crash or Ctrl-C during the
 write leaves the previous checkpoint intact."""
 
 from __future__ import annotations
@@ -10,12 +10,13 @@ import os
 
 import numpy as np
 
-from vlmfit import VlmfitError, atomic_write_bytes, is_writer
+from vlmfit import VlmfitError
+from vlmfit.internal import atomic_write_bytes, is_writer
 
 
 def save_checkpoint(path: str, params: dict, meta: dict) -> str:
     """Write `params` (dict of arrays) and `meta` (JSON-able dict) to `path` (only on
-    process 0 when several processes fit together: :func:`vlmfit.is_writer`)."""
+    process 0 when several processes fit together: :func:`vlmfit.internal.is_writer`)."""
     if not is_writer():
         return path
     buf = io.BytesIO()

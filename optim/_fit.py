@@ -160,7 +160,7 @@ def fit(problem, solver: str = "bfgs", max_steps: int = 100, tol: float = 1e-5, 
     - `solver`: `"lm"`, `"gn"`, `"gn-cg"`, `"bfgs"`, `"lbfgs"` or `"adam"` (see
       `optim._solvers`).
       Default BFGS: on the Cornell fit it reaches the lowest loss and held-out error, with
-      steps far cheaper than LM's (`python -m experiments.fit_solvers` compares them).
+      steps far cheaper than LM's (`python -m experiments.bench.fit_solvers` compares them).
     - `max_steps`: solver steps in all (fallback included).
     - `tol`: relative tolerance on loss and parameter change (`atol = tol / 100`).
     - `callback`: `callback(FitProgress)` after every step; may raise

@@ -6,7 +6,7 @@ views do not have. The rule here, chosen only from the training views' lights an
 geometry:
 
 1. **Cells.** The visible scene faces are split into the cells of their lattices of
-   order `ceil(longest edge / cell_size)` (:func:`vlmfit.lattice_subdivide`), so a large
+   order `ceil(longest edge / cell_size)` (:func:`vlmfit.internal.lattice_subdivide`), so a large
    floor is not one indivisible unit.
 2. **Anticipated lights.** The training lights plus the midpoint of every pair of
    positional training lights (:func:`anticipated_lights`): light positions inside the
@@ -54,8 +54,8 @@ def footprint_cells(tri, cell_size: float = CELL_SIZE):
     """`(cells (C, 3, 3) float64, parent (C,) int64)`: triangles `tri (T, 3, 3)` metres
     split into the cells of their order-`ceil(longest edge / cell_size)` lattices
     (order 1..64)."""
-    orders = vlmfit.face_orders(tri, cell_size, 1, 64)
-    return vlmfit.lattice_subdivide(np.asarray(tri, np.float64), orders)
+    orders = vlmfit.internal.face_orders(tri, cell_size, 1, 64)
+    return vlmfit.internal.lattice_subdivide(np.asarray(tri, np.float64), orders)
 
 
 def cell_radiance(scene, cells, albedo, lights, chunk: int = 1 << 17) -> np.ndarray:
@@ -71,8 +71,8 @@ def cell_radiance(scene, cells, albedo, lights, chunk: int = 1 << 17) -> np.ndar
     chunk = min(chunk, max(len(cells), 1))
     for s in range(0, len(cells), chunk):
         e = min(s + chunk, len(cells))
-        vis = vlmfit.shadow_ray_visibility(scene.ray_caster,
-                                           cen[s:e] + vlmfit.SHADOW_EPS * nrm[s:e], lights)
+        vis = vlmfit.internal.shadow_ray_visibility(scene.ray_caster,
+                                           cen[s:e] + vlmfit.internal.SHADOW_EPS * nrm[s:e], lights)
         # every call has the chunk's shape (the last one padded): one compilation
         pad = chunk - (e - s)
         p = np.pad(cen[s:e], ((0, pad), (0, 0))).astype(np.float32)
@@ -86,7 +86,7 @@ def cell_radiance(scene, cells, albedo, lights, chunk: int = 1 << 17) -> np.ndar
 
 @jax.jit
 def _irradiance(lights, points, normals, visibility):
-    return vlmfit.lights_irradiance(lights, points, normals, visibility)
+    return vlmfit.internal.lights_irradiance(lights, points, normals, visibility)
 
 
 def radiance_footprints(scene, tri, albedo, lights, budget: int, cell_size: float = CELL_SIZE,

@@ -36,7 +36,8 @@ import time
 import numpy as np
 
 import vlmfit
-from vlmfit import VLM, VlmfitError, weld
+from vlmfit import VLM, VlmfitError
+from vlmfit.internal import weld
 
 from ._cluster import MERGED_ID, cluster_faces, face_features, merge_clusters
 from ._evaluate import DEFAULT_MODEL, evaluate_vlm
@@ -94,7 +95,7 @@ def visible_faces(scene, views, eps: float = 1e-4, progress=False) -> np.ndarray
     for view in views:
         targets.append(np.asarray(view.camera.eye, np.float64))
         for light in view.lights:
-            targets.append(np.asarray(vlmfit.light_position(light), np.float64))
+            targets.append(np.asarray(vlmfit.internal.light_position(light), np.float64))
     with _bar(len(targets), "visible faces", progress, "eye/light") as bar:
         for q in targets:
             d = q[None] - p
@@ -126,11 +127,11 @@ def _face_irradiance_samples(tri, lights):
     face cannot represent it)."""
     nrm = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
     nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-30)
-    bary = np.concatenate([np.eye(3), np.asarray(vlmfit.sample_barycentrics(_VARIATION_ORDER),
-                                                 np.float64)])
+    lattice = vlmfit.internal.sample_barycentrics(_VARIATION_ORDER)
+    bary = np.concatenate([np.eye(3), np.asarray(lattice, np.float64)])
     pts = np.einsum("sv,tvk->tsk", bary, tri)  # (T, S, 3)
     s = pts.shape[1]
-    e = np.asarray(vlmfit.lights_irradiance(
+    e = np.asarray(vlmfit.internal.lights_irradiance(
         lights, pts.reshape(-1, 3).astype(np.float32),
         np.repeat(nrm, s, axis=0).astype(np.float32))).mean(1).reshape(len(tri), s)
     e = np.maximum(e, 0.0)

@@ -19,7 +19,7 @@ The estimate adds the parts that grow with the problem (all float32):
 - **the exact colour stage**: the design `N x 3 x T` in float32, and per channel its dense
   float64 copy and its sparse CSR copy (20 bytes per entry).
 
-Available memory: :func:`vlmfit.available_memory`, the smaller of `MemAvailable` in
+Available memory: :func:`vlmfit.internal.available_memory`, the smaller of `MemAvailable` in
 `/proc/meminfo` and the cgroup limit less its usage (`/sys/fs/cgroup/memory.max`);
 `VLMFIT_MEMORY_LIMIT` (bytes, or with a `K`/`M`/`G` suffix) overrides both.
 """
@@ -29,7 +29,7 @@ from __future__ import annotations
 import dataclasses
 
 from vlmfit import VlmfitError
-from vlmfit import available_memory as available_memory
+from vlmfit.internal import available_memory as available_memory
 
 from ._solvers import DENSE_JACOBIAN_LIMIT, LBFGS_HISTORY
 

@@ -26,8 +26,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from vlmfit import face_irradiance as vlmfit_face_irradiance
-from vlmfit import form_factor_components, lights_irradiance, ragged_samples, unit_normals
+from vlmfit.internal import face_irradiance as vlmfit_face_irradiance
+from vlmfit.internal import form_factor_components, lights_irradiance, ragged_samples, unit_normals
 
 
 class Receivers(eqx.Module):
@@ -65,7 +65,7 @@ class RaggedPhase1(eqx.Module):
 
 
 def face_irradiance(tri, lights, visibility, quadrature: int = 1):
-    """Phase-1 irradiance `(T, 3)` of faces `tri (T, 3, 3)`: :func:`vlmfit.face_irradiance`
+    """Phase-1 irradiance `(T, 3)` of faces `tri (T, 3, 3)`: :func:`vlmfit.internal.face_irradiance`
     (mean over `quadrature^2` lattice samples per face; 1 = the centroid) with the
     normals of the (moving) vertices. `visibility`: `None`, `(T, L)` or `(T, S, L)`, or a
     :class:`RaggedPhase1` (its samples instead of `quadrature`'s)."""

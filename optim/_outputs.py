@@ -1,6 +1,6 @@
 """Files a fit leaves in its output folder: the VLMs (PLY), per-view images (target,
 start, fit, error: EXR + PNG with a shared exposure), the loss curve (PNG) and a JSON
-summary. All writes are atomic (:func:`vlmfit.atomic_path`)."""
+summary. All writes are atomic (:func:`vlmfit.internal.atomic_path`)."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import os
 import numpy as np
 
 import vlmfit
-from vlmfit import atomic_path, atomic_write_text
+from vlmfit.internal import atomic_path, atomic_write_text
 
 
 def write_loss_curve(path: str, losses, times=None, title: str = "fit loss") -> str:

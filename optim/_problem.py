@@ -11,7 +11,7 @@ phase 1 with shadow visibility held fixed), `w` the pixel weight (optionally div
 `(target + eps)^2`, "relative" weighting, so dark regions count) and `S` normalises the
 data term so that `0.5 * |r_data|^2 = 0.5 * (weighted relative L2)^2` at the samples.
 
-Visibility (vlmfit.vlm_light_visibility, `(T, L)` per view) is a fixed input of the
+Visibility (vlmfit.internal.vlm_light_visibility, `(T, L)` per view) is a fixed input of the
 residual (outside the gradient); :meth:`FitProblem.refresh` recomputes it (and rebuilds a
 grid, if one is used) when vertices have moved more than `refresh_tolerance` metres.
 """
@@ -26,7 +26,8 @@ import jax.numpy as jnp
 import numpy as np
 
 import vlmfit
-from vlmfit import VlmfitError, no_shared_id
+from vlmfit import VlmfitError
+from vlmfit.internal import no_shared_id
 
 from ._model import RaggedPhase1, Receivers, color_design, face_irradiance, vlm_indirect
 from ._params import Parameterisation
@@ -136,7 +137,7 @@ class FitProblem:
     """
 
     # phase-1 shadow rays (a sharded fit splits them over processes)
-    light_visibility = staticmethod(vlmfit.vlm_light_visibility)
+    light_visibility = staticmethod(vlmfit.internal.vlm_light_visibility)
 
     def __init__(self, scene, param: Parameterisation, views, priors: Priors = Priors(),
                  pixels_per_view: int = 1024, relative: bool = False, eps: float = 0.05,

@@ -8,17 +8,17 @@ block `d` of every view, so inside `jax.shard_map` a shard is a small problem wi
 same views (segments of `ceil(n_k / D)` rows each). Padding rows copy the view's first
 receiver and have weight 0: their residuals are exactly 0 and their gradients finite.
 
-The per-shard data loss is reduced by `psum` over :data:`vlmfit.RECEIVER_AXIS`; the
+The per-shard data loss is reduced by `psum` over :data:`vlmfit.internal.RECEIVER_AXIS`; the
 priors (functions of the replicated parameters) are added once outside. Opaque custom
 calls (the form factor's C++ derivative kernel) therefore run inside every shard.
 
 Several processes (:func:`vlmfit.initialize_distributed`): each process does only its
 share of the host work (:func:`sharded_fit_problem`). It ray-casts its band of every
-view's G-buffer rows (:func:`vlmfit.shared_gbuffer`; the bands are all-gathered, so
+view's G-buffer rows (:func:`vlmfit.internal.shared_gbuffer`; the bands are all-gathered, so
 every process picks the same pixels), the indirect shadow rays (`vlm_occlusion`,
 `receivers x faces x samples`, the bulk) of its own rows of the sharded arrays only,
 and the phase-1 shadow rays of its share of the VLM faces
-(:func:`vlmfit.shared_light_visibility`, all-gathered: every shard needs every face's
+(:func:`vlmfit.internal.shared_light_visibility`, all-gathered: every shard needs every face's
 radiance). :func:`shared_references` path-traces each process's band of the
 references' rows. Parameters, losses and the fitted VLM are the same on all processes.
 """
@@ -33,7 +33,8 @@ import numpy as np
 from jax.sharding import PartitionSpec
 
 import vlmfit
-from vlmfit import RECEIVER_AXIS, VlmfitError
+from vlmfit import VlmfitError
+from vlmfit.internal import RECEIVER_AXIS
 
 from ._generate import render_references
 from ._model import Receivers
@@ -48,17 +49,17 @@ def sharded_fit_problem(scene, param, views, mesh=None, **kwargs) -> ShardedProb
     each process casting its share of the G-buffer rows and of the phase-1 rays and the
     indirect shadow rays of its own rows (a collective: every process calls it alike).
     `mesh`: default :func:`vlmfit.receiver_mesh` (all devices of all processes)."""
-    gbuffers = [vlmfit.shared_gbuffer(scene, v.camera) for v in views]
+    gbuffers = [vlmfit.internal.shared_gbuffer(scene, v.camera) for v in views]
     return ShardedProblem(FitProblem(scene, param, views, defer_fixed_inputs=True,
                                      gbuffers=gbuffers, **kwargs), mesh)
 
 
 def shared_references(scene, views, spp: int = 256, seed: int = 0, progress=None):
     """:func:`optim.render_references` (same arguments and result on every process) with
-    each process path-tracing its band of every view's rows (:func:`vlmfit.shared_reference`;
-    a collective)."""
+    each process path-tracing its band of every view's rows
+    (:func:`vlmfit.internal.shared_reference`; a collective)."""
     return render_references(scene, views, spp=spp, seed=seed, progress=progress,
-                             render=vlmfit.shared_reference)
+                             render=vlmfit.internal.shared_reference)
 
 
 class ShardedProblem:
@@ -67,7 +68,7 @@ class ShardedProblem:
     **Arguments:**
 
     - `problem`: the :class:`FitProblem` (every process builds the same one).
-    - `mesh`: a 1-D mesh with axis :data:`vlmfit.RECEIVER_AXIS`
+    - `mesh`: a 1-D mesh with axis :data:`vlmfit.internal.RECEIVER_AXIS`
       (:func:`vlmfit.receiver_mesh`; default: all devices).
 
     Attributes not defined here (`scene`, `param`, `priors`, `segments`, ...) are the
@@ -82,7 +83,7 @@ class ShardedProblem:
         if RECEIVER_AXIS not in self.mesh.shape or len(self.mesh.shape) != 1:
             raise VlmfitError(f"a sharded fit needs a 1-D mesh with axis {RECEIVER_AXIS!r}, "
                               f"got {dict(self.mesh.shape)}")
-        d = vlmfit.mesh_size(self.mesh)
+        d = vlmfit.internal.mesh_size(self.mesh)
         counts = [b - a for a, b in problem.segments]
         self.block = tuple(-(-n // d) for n in counts)  # rows per shard and view
         per_shard = sum(self.block)
@@ -99,7 +100,7 @@ class ShardedProblem:
         self.source, self.valid = source, valid
         self.shard_segments = tuple(
             (int(s), int(s + c)) for s, c in zip(np.cumsum((0,) + self.block[:-1]), self.block))
-        self.rows = vlmfit.process_rows(self.num_rows, self.mesh)
+        self.rows = vlmfit.internal.process_rows(self.num_rows, self.mesh)
         lo, hi = self.rows
         self.local = self._rows_problem(source[lo:hi], valid[lo:hi])
         # the problem a shard sees inside shard_map: the same views, the shard's rows
@@ -117,7 +118,7 @@ class ShardedProblem:
         `valid`): the process's share, whose refresh casts shadow rays for those rows."""
         p = copy.copy(self.problem)
         p.__dict__.pop("_fit_jit_cache", None)
-        p.light_visibility = vlmfit.shared_light_visibility
+        p.light_visibility = vlmfit.internal.shared_light_visibility
         d = self.problem.data
         take = lambda x: jnp.asarray(np.asarray(x)[rows])  # noqa: E731
         sw = np.asarray(d.sqrt_weight)[rows] * valid[:, None]
@@ -143,7 +144,7 @@ class ShardedProblem:
 
     def _build_args(self):
         loc = self.local
-        rows = lambda x: vlmfit.global_rows(np.asarray(x), self.num_rows, self.mesh)  # noqa: E731
+        rows = lambda x: vlmfit.internal.global_rows(np.asarray(x), self.num_rows, self.mesh)  # noqa: E731
         d = loc.data
         rec = jax.tree_util.tree_map(rows, d.receivers)
         data = ProblemData(rec, rows(d.target), rows(d.sqrt_weight), d.lights)
@@ -182,7 +183,9 @@ class ShardedProblem:
             r = data.receivers
             specs = (_ALL, _ROW, _ROW, _ROW, _ROW, _ROW, _ROW, _ALL, _ALL, _ALL,
                      _ROW if occ is not None else _ALL)
-            return vlmfit.shard_map(body, mesh=self.mesh, in_specs=specs, out_specs=out_spec)(
+            sharded = vlmfit.internal.shard_map(body, mesh=self.mesh, in_specs=specs,
+                                                out_specs=out_spec)
+            return sharded(
                 params, r.points, r.normals, r.albedo, r.ids, data.target, data.sqrt_weight,
                 data.lights, vis, grid, occ)
 
@@ -226,7 +229,7 @@ class ShardedProblem:
     def original_order(self, rows) -> np.ndarray:
         """Rows `(num_rows, ...)` in the sharded order (a global array is gathered) ->
         `(N, ...)` in the wrapped problem's order (padding dropped)."""
-        x = vlmfit.gather_rows(rows)
+        x = vlmfit.internal.gather_rows(rows)
         out = np.empty((len(np.asarray(self.problem.data.target)),) + x.shape[1:], x.dtype)
         out[self.source[self.valid]] = x[self.valid]
         return out

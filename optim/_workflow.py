@@ -105,7 +105,7 @@ def run_fit(scene, start, views, targets, weights, out: str, settings: FitSettin
     if s.distributed and s.resume:
         check_same_everywhere(os.path.isfile(os.path.join(out, "checkpoint.npz")),
                               "--resume: whether DIR/checkpoint.npz exists")
-    writer = vlmfit.is_writer()  # one process writes the outputs
+    writer = vlmfit.internal.is_writer()  # one process writes the outputs
     bar, callback = progress_bar(s.steps, label)
     if writer:
         vlmfit.save_vlm(start.with_model(prob.model), os.path.join(out, "start.ply"))
@@ -273,7 +273,7 @@ def run_generate(scene, views, budget: int, out: str, settings: FitSettings, hel
         summary["heldout"] = [{"view": a["view"], "start_rel_l2": a["rel_l2"],
                                "fit_rel_l2": b["rel_l2"], "start_psnr": a["psnr"],
                                "fit_psnr": b["psnr"]} for a, b in zip(hs, hf)]
-    if vlmfit.is_writer():
+    if vlmfit.internal.is_writer():
         write_summary(os.path.join(out, "summary.json"), summary)
     return summary, res  # run_fit's fit wrote the VLM to out/vlm.ply
 

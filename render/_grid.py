@@ -5,7 +5,7 @@ points outside `bounds` (beyond `BOUNDS_TOL` x the largest extent) get no
 candidates; inside, cell `floor((p - lo) / cell_size)`
 (float32, `cell_size = (hi - lo) / resolution`) clamped to the resolution, rows
 x-major (`(ix * ny + iy) * nz + iz`). Each row has `capacity` slots; a slot `>=
-num_faces` (the sentinel) is empty. A :class:`vlmfit.CombinedGrid` whose parts share
+num_faces` (the sentinel) is empty. A :class:`vlmfit.internal.CombinedGrid` whose parts share
 bounds and resolution is flattened into one list per cell (indices offset per part).
 """
 
@@ -13,7 +13,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from vlmfit import BOUNDS_TOL, VlmfitError
+from vlmfit import VlmfitError
+from vlmfit.internal import BOUNDS_TOL
 
 
 def _rows(grid):
@@ -36,7 +37,7 @@ def _rows(grid):
 def grid_layout(grid, num_faces: int) -> dict:
     """`{"candidates": (cells * K,) int32, "resolution": (3,), "lo", "hi", "cell_size":
     (3,) float32, "tol": float, "capacity": K}` for a :class:`vlmfit.Grid` (or a
-    :class:`vlmfit.CombinedGrid`) built for a VLM of `num_faces` faces."""
+    :class:`vlmfit.internal.CombinedGrid`) built for a VLM of `num_faces` faces."""
     if int(grid.sentinel) != num_faces:
         raise VlmfitError(f"renderer: grid sentinel {int(grid.sentinel)} does not match the "
                           f"VLM's {num_faces} faces (built for another VLM?)")

@@ -44,7 +44,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from vlmfit import SHADOW_EPS, VlmfitError
+from vlmfit import VlmfitError
+from vlmfit.internal import SHADOW_EPS
 
 from ._gl import set_uniform
 
@@ -81,10 +82,10 @@ def occlusion_rows(scene, vlm, model, origin):
     **Returns:** `(faces (T, 8) float32, samples (S, 4) float32)`: per face the tail
     point (the real surface point in front of its centroid, only with `occlusion_keep`)
     and, as int32 bits, its first sample and count; every face's lattice surface points
-    (:func:`vlmfit.ragged_surface_points` of :func:`occlusion_orders`), all relative to
+    (:func:`vlmfit.internal.ragged_surface_points` of :func:`occlusion_orders`), all relative to
     `origin` (subtracted in float64).
     """
-    from vlmfit import ragged_surface_points
+    from vlmfit.internal import ragged_surface_points
 
     orders = occlusion_orders(model, vlm.triangles)
     t = vlm.num_faces

@@ -346,7 +346,7 @@ class Renderer:
 
     def _upload_samples(self):
         """Face samples (binding 7): the model's sample points and surface points."""
-        from vlmfit import sample_points, surface_points
+        from vlmfit.internal import sample_points, surface_points
 
         m = self.model.quadrature
         vlm = self.vlm

@@ -57,7 +57,7 @@ def scene_ray_rows(triangles, leaf_size: int = LEAF_SIZE, progress=None):
 
     **Returns:** `(rows (3 N, 4), nodes (2 M, 4), origin (3,), depth)`: float32 rows
     (layouts in `shaders/scene_rays.glsl`; triangles in the BVH's leaf order), the
-    origin, the triangles' minimum corner in float64 (as :class:`vlmfit.RayCaster`
+    origin, the triangles' minimum corner in float64 (as :class:`vlmfit.internal.RayCaster`
     shifts them), and the BVH's depth. Kept for the last few scenes (a renderer per
     view of one scene builds once).
     """

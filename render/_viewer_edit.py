@@ -11,7 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from vlmfit import VLM, VlmfitError, edit_factors
+from vlmfit import VLM, VlmfitError
+from vlmfit.internal import edit_factors
 
 EDIT_KEYS = "O[]4567890P"
 STEP = 1.25

@@ -63,7 +63,7 @@ def main(demo_dir, out_png, wire=None, view=2, preview_size=512, panel_px=512):
         ax.axis("off")
     fig.suptitle(f"Cornell box, {held['view']} (not used for fitting)", fontsize=10)
     fig.tight_layout()
-    with vlmfit.atomic_path(out_png) as tmp:
+    with vlmfit.internal.atomic_path(out_png) as tmp:
         fig.savefig(tmp, dpi=panel_px / (0.9 * inch))  # axes are ~0.9 of a panel
     plt.close(fig)
 

@@ -53,7 +53,7 @@ def build(sharded: bool, mesh=None, counted: bool = False):
     param = optim.Parameterisation(start, positions="free")
     tv = [optim.TrainingView(v.camera, v.lights, t) for v, t in zip(views, targets)]
     kw = dict(pixels_per_view=PIXELS, priors=optim.Priors(ridge=1e-3), model="shadowed")
-    counter = vlmfit.count_rays(scene) if counted else None
+    counter = vlmfit.internal.count_rays(scene) if counted else None
     if sharded:
         problem = optim.sharded_fit_problem(scene, param, tv, mesh=mesh, **kw)
     else:
@@ -120,7 +120,7 @@ def main(mode: str, out: str) -> int:
 
     import vlmfit
 
-    if mode in ("sharded", "die") and vlmfit.distributed_environment():
+    if mode in ("sharded", "die") and vlmfit.internal.distributed_environment():
         vlmfit.initialize_distributed()
     import jax
 
@@ -148,13 +148,13 @@ def main(mode: str, out: str) -> int:
                 res["kernel_built"] = vlmfit.compiled_gradients_available()
                 if mode == "grad":
                     res["plain_render"], res["all_render"] = renders(sp.mesh)
-        with vlmfit.atomic_path(out) as tmp:
+        with vlmfit.internal.atomic_path(out) as tmp:
             np.savez(tmp, **res)
         return 0
     if mode == "plain":
         problem, counter = build(False, counted=True)
         fitted = run_fit(problem)
-        with vlmfit.atomic_path(out) as tmp:
+        with vlmfit.internal.atomic_path(out) as tmp:
             np.savez(tmp, **fitted, **ray_counts(counter))
         return 0
     if mode == "sharded":
@@ -162,10 +162,10 @@ def main(mode: str, out: str) -> int:
         ckpt = os.path.join(os.path.dirname(out), f"checkpoint_{jax.process_index()}.npz")
         fitted = run_fit(problem, checkpoint=ckpt)
         rays = os.path.join(os.path.dirname(out), f"rays_{jax.process_index()}.npz")
-        with vlmfit.atomic_path(rays) as tmp:
+        with vlmfit.internal.atomic_path(rays) as tmp:
             np.savez(tmp, **ray_counts(counter))
-        if vlmfit.is_writer():
-            with vlmfit.atomic_path(out) as tmp:
+        if vlmfit.internal.is_writer():
+            with vlmfit.internal.atomic_path(out) as tmp:
                 np.savez(tmp, processes=jax.process_count(), devices=len(jax.devices()),
                          **fitted)
         return 0

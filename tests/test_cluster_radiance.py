@@ -96,7 +96,7 @@ def test_generation_on_a_subdivided_floor_is_exact_and_keeps_area():
     radiance footprints: exactly the budget, the floor's area, every face facing up, and
     more faces near the light than far from it."""
     base = _floor_scene()
-    tri = vlmfit.subdivide_triangles(base.triangles, 3)
+    tri = vlmfit.internal.subdivide_triangles(base.triangles, 3)
     scene = vlmfit.Scene(tri, np.full((len(tri), 3), 0.5, np.float32),
                          np.zeros(len(tri), np.int32), ("floor",), base.camera, ())
     view = vlmfit.View(scene.camera, (_light(1.0, 1.0),))

@@ -128,7 +128,7 @@ def test_a_dead_process_stops_the_others_with_an_error(tmp_path):
     waited = time.monotonic() - t0
     procs[1].communicate(timeout=60)
     assert procs[1].returncode == 3
-    assert procs[0].returncode == vlmfit.LOST_PROCESS_STATUS, text0[-4000:]
+    assert procs[0].returncode == vlmfit.internal.LOST_PROCESS_STATUS, text0[-4000:]
     errors = [line for line in text0.splitlines() if line.startswith("error:")]
     assert errors == [errors[-1]] and errors[0].startswith("error: lost process 1 of 2 "), \
         text0[-4000:]
@@ -154,20 +154,20 @@ def test_sharded_shading_equals_plain_on_one_device():
 
 def test_process_rows_and_environment(monkeypatch):
     mesh = vlmfit.receiver_mesh()
-    d = vlmfit.mesh_size(mesh)
-    assert vlmfit.padded_rows(5, mesh) % d == 0
-    assert vlmfit.process_rows(4 * d, mesh) == (0, 4 * d)
+    d = vlmfit.internal.mesh_size(mesh)
+    assert vlmfit.internal.padded_rows(5, mesh) % d == 0
+    assert vlmfit.internal.process_rows(4 * d, mesh) == (0, 4 * d)
     with pytest.raises(vlmfit.VlmfitError, match="this process holds rows"):
-        vlmfit.global_rows(np.zeros((3, 2)), 4 * d, mesh)
+        vlmfit.internal.global_rows(np.zeros((3, 2)), 4 * d, mesh)
     monkeypatch.delenv("JAX_COORDINATOR_ADDRESS", raising=False)
-    assert vlmfit.distributed_environment() is None
+    assert vlmfit.internal.distributed_environment() is None
     monkeypatch.setenv("JAX_COORDINATOR_ADDRESS", "10.0.0.1:1234")
     monkeypatch.setenv("JAX_NUM_PROCESSES", "4")
     monkeypatch.setenv("JAX_PROCESS_ID", "two")
     with pytest.raises(vlmfit.VlmfitError, match="JAX_PROCESS_ID must be an integer"):
-        vlmfit.distributed_environment()
+        vlmfit.internal.distributed_environment()
     monkeypatch.setenv("JAX_PROCESS_ID", "2")
-    assert vlmfit.distributed_environment() == {"coordinator_address": "10.0.0.1:1234",
+    assert vlmfit.internal.distributed_environment() == {"coordinator_address": "10.0.0.1:1234",
                                                 "num_processes": 4, "process_id": 2}
 
 
@@ -216,7 +216,7 @@ def test_a_dead_coordinator_stops_the_cli_with_one_line(tmp_path):
     procs[0].wait(timeout=60)
     reader.join(60)
     procs[0].stdout.close()
-    assert procs[1].returncode == vlmfit.LOST_PROCESS_STATUS, text[-4000:]
+    assert procs[1].returncode == vlmfit.internal.LOST_PROCESS_STATUS, text[-4000:]
     errors = [line for line in text.splitlines() if line.startswith("error:")]
     assert len(errors) == 1 and errors[0].startswith("error: lost process 0 of 2, the "
                                                      "coordinator"), text[-4000:]

@@ -34,7 +34,7 @@ def test_edit_errors_are_one_line(cornell):
     with pytest.raises(VlmfitError, match=">= 0"):
         vlmfit.edit_objects(vlm, ["floor"], gain=-1, names=cornell.names)
     with pytest.raises(VlmfitError, match="3 numbers"):
-        vlmfit.edit_factors(vlm, (0,), tint=(1, 1))
+        vlmfit.internal.edit_factors(vlm, (0,), tint=(1, 1))
 
 
 def test_an_edit_scales_exactly_that_objects_share_of_the_light(cornell):

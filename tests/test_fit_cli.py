@@ -119,11 +119,11 @@ def painted(tmp_path_factory):
         full, part = render(vlm), render(only_red)
         region = part.sum(-1) > 0.25 * full.sum(-1)
         assert 20 < region.sum() < 0.5 * region.size  # a region, not the whole picture
-        shown = vlmfit.paint_decode(vlmfit.read_image(str(d / "export" / f"paint_{k}.png")),
-                                    exposures[k])
+        exported = vlmfit.read_image(str(d / "export" / f"paint_{k}.png"))
+        shown = vlmfit.internal.paint_decode(exported, exposures[k])
         paint = np.where(region[..., None], shown + part, shown)
         vlmfit.write_png(str(d / f"painted_{k}.png"),
-                         vlmfit.paint_encode(paint, exposures[k]) / 255.0, linear=False)
+                         vlmfit.internal.paint_encode(paint, exposures[k]) / 255.0, linear=False)
         rows.append({"view": v, "full": full, "part": part, "region": region})
     return d, scene, vlm, red, rows
 

@@ -87,7 +87,7 @@ def test_structured_jvp_with_ragged_phase1_matches_autodiff(cornell):
     p, n, a, i = gb.covered()
     rec = Receivers(jnp.asarray(p), jnp.asarray(n), jnp.asarray(a), jnp.asarray(i))
     orders = RAGGED.phase1_orders(vlm.triangles)
-    lit = vlmfit.vlm_light_visibility(scene, vlm, view.lights, orders=orders)
+    lit = vlmfit.internal.vlm_light_visibility(scene, vlm, view.lights, orders=orders)
     vis = (RaggedPhase1.of(orders, lit, len(view.lights)),)
     args = (vlm.faces, vlm.ids, rec, (tuple(view.lights),), vis, None, ((0, len(p)),), 1)
     key_v, key_c = jax.random.split(jax.random.PRNGKey(3))

@@ -124,7 +124,7 @@ def test_matches_float64_reference_pairs():
     truth = ref.form_factor_pairs(points, normals, tri)
     assert ref.clipped_fraction(points, normals, tri) > 0.25
     assert (truth > 0).mean() > 0.3
-    got = np.asarray(vlmfit.form_factor_pairs(points.astype(np.float32),
+    got = np.asarray(vlmfit.internal.form_factor_pairs(points.astype(np.float32),
                                               normals.astype(np.float32),
                                               tri.astype(np.float32)), np.float64)
     # compare against the reference at the float32-rounded inputs
@@ -144,7 +144,7 @@ def test_dense_matches_reference_and_pairs():
     truth = ref.form_factor(points, normals, tri)
     assert dense.shape == (60, 40)
     assert np.abs(dense - truth).max() <= 1e-6
-    pairs = np.asarray(vlmfit.form_factor_pairs(
+    pairs = np.asarray(vlmfit.internal.form_factor_pairs(
         np.broadcast_to(points[:, None], (60, 40, 3)),
         np.broadcast_to(normals[:, None], (60, 40, 3)),
         np.broadcast_to(tri[None], (60, 40, 3, 3))))
@@ -159,7 +159,7 @@ def test_float64_evaluation_matches_reference():
     rng = np.random.default_rng(9)
     points, normals, tri = random_configurations(rng, 500)
     with jax.enable_x64(True):
-        got = np.asarray(vlmfit.form_factor_pairs(points, normals, tri))
+        got = np.asarray(vlmfit.internal.form_factor_pairs(points, normals, tri))
         assert got.dtype == np.float64
     assert np.abs(got - ref.form_factor_pairs(points, normals, tri)).max() <= 1e-12
 
@@ -170,9 +170,10 @@ def test_float64_evaluation_matches_reference():
 def test_one_sided_bounds_and_reversal():
     rng = np.random.default_rng(10)
     points, normals, tri = random_configurations(rng, 4000)
-    f = np.asarray(vlmfit.form_factor_pairs(points.astype(np.float32), normals.astype(np.float32),
-                                            tri.astype(np.float32)))
-    back = np.asarray(vlmfit.form_factor_pairs(points.astype(np.float32),
+    f = np.asarray(vlmfit.internal.form_factor_pairs(points.astype(np.float32),
+                                                     normals.astype(np.float32),
+                                                     tri.astype(np.float32)))
+    back = np.asarray(vlmfit.internal.form_factor_pairs(points.astype(np.float32),
                                                normals.astype(np.float32),
                                                tri[:, ::-1].astype(np.float32)))
     assert np.all(f >= 0) and np.all(f <= 1) and np.all(back >= 0)
@@ -211,7 +212,7 @@ def test_closed_box_covers_the_hemisphere():
     total = ff32(points, normals, cube).sum(axis=1)
     assert np.abs(total - 1.0).max() < 2e-6
     # a finely subdivided box too (many small, many clipped triangles)
-    fine = vlmfit.subdivide_triangles(cube, 3)
+    fine = vlmfit.internal.subdivide_triangles(cube, 3)
     total = ff32(points[:40], normals[:40], fine).sum(axis=1)
     assert np.abs(total - 1.0).max() < 2e-5
 
@@ -266,7 +267,7 @@ def _loss(fn):
 
 
 def _pairs(p, n, t):
-    return vlmfit.form_factor_pairs(
+    return vlmfit.internal.form_factor_pairs(
         jnp.broadcast_to(p[:, None], (p.shape[0], t.shape[0], 3)),
         jnp.broadcast_to(n[:, None], (p.shape[0], t.shape[0], 3)),
         jnp.broadcast_to(t[None], (p.shape[0],) + t.shape))
@@ -328,7 +329,7 @@ def test_degenerate_values():
     assert ff32(p[None], n[None], t[None])[0, 0] > 0.01
 
 
-_PAIRS64 = jax.jit(vlmfit.form_factor_pairs)
+_PAIRS64 = jax.jit(vlmfit.internal.form_factor_pairs)
 
 
 def central_difference(args, eps):

@@ -93,7 +93,7 @@ def test_float32_kernel_matches_float64_autodiff():
     _, got_t = jax.jit(lambda t, d: jax.jvp(
         lambda x: ff._dense_forward(points, normals, x), (t,), (d,)))(tri, dt)
     assert rel_err(got_t, want_t) <= 1e-5
-    pairs_loss = lambda t: jnp.sum(vlmfit.form_factor_pairs(  # noqa: E731
+    pairs_loss = lambda t: jnp.sum(vlmfit.internal.form_factor_pairs(  # noqa: E731
         np.broadcast_to(points[:, None], (200, 48, 3)),
         np.broadcast_to(normals[:, None], (200, 48, 3)), t) * w)
     got_p = jax.jit(jax.grad(pairs_loss))(np.broadcast_to(tri[None], (200, 48, 3, 3)))
@@ -142,7 +142,7 @@ def test_forward_mode_linearize_and_coordinate_jvp(dtype, use_kernel):
         nn = tuple(n32[:, k:k + 1] for k in range(3))
         a, b, c = (tuple(t[None, :, v, k] for k in range(3)) for v in range(3))
         if use_kernel:
-            return vlmfit.form_factor_components(pp, nn, a, b, c)
+            return vlmfit.internal.form_factor_components(pp, nn, a, b, c)
         # the custom JVP through the JAX adjoint sweep (the public path falls back to
         # plain autodiff without the kernel, which would compare autodiff with itself)
         return ff._form_factor_soa(pp, nn, a, b, c, "sweep")
@@ -179,7 +179,7 @@ def test_grid_gathered_pairs_shape():
         want = jax.grad(lambda p, n, t: loss(pairs_reference, p, n, t), argnums=(0, 1, 2))(
             *(x.astype(np.float64) for x in (points, normals, tri)))
     jax_pairs = lambda p, n, t: ff._pairs(p, n, t, native=False)  # noqa: E731
-    for fn in (vlmfit.form_factor_pairs, jax_pairs):
+    for fn in (vlmfit.internal.form_factor_pairs, jax_pairs):
         got = jax.jit(jax.grad(lambda p, n, t, fn=fn: loss(fn, p, n, t), argnums=(0, 1, 2)))(
             points, normals, tri)
         for g, r in zip(got, want):
@@ -191,7 +191,7 @@ def _pairs_loss(fn):
     return lambda p, n, t: jnp.sum(fn(p, n, t))
 
 
-_GRAD_PAIRS = jax.jit(jax.grad(_pairs_loss(vlmfit.form_factor_pairs), argnums=(0, 1, 2)))
+_GRAD_PAIRS = jax.jit(jax.grad(_pairs_loss(vlmfit.internal.form_factor_pairs), argnums=(0, 1, 2)))
 _GRAD_PAIRS_JAX = jax.jit(jax.grad(
     _pairs_loss(lambda p, n, t: ff._pairs(p, n, t, native=False)), argnums=(0, 1, 2)))
 _GRAD_PAIRS_REF = jax.jit(jax.grad(_pairs_loss(pairs_reference), argnums=(0, 1, 2)))
@@ -226,7 +226,7 @@ def test_hypothesis_gradients_finite_and_exact(v, lattice):
 
 
 def test_public_autodiff_reference_and_availability():
-    """`vlmfit.form_factor_autodiff` is the form factor with JAX's own derivatives (no
+    """`vlmfit.internal.form_factor_autodiff` is the form factor with JAX's own derivatives (no
     custom call), equal in value and gradient to the one-pass rule;
     `compiled_gradients_available` says which path the derivatives take."""
     assert vlmfit.compiled_gradients_available() == native.available()
@@ -234,11 +234,11 @@ def test_public_autodiff_reference_and_availability():
     p = rng.uniform(-1, 1, (64, 3)).astype(np.float32)
     n = np.tile(np.float32([0, 0, 1]), (64, 1))
     t = (rng.uniform(-1, 1, (16, 3, 3)) + np.float32([0, 0, 1.5])).astype(np.float32)
-    np.testing.assert_array_equal(np.asarray(vlmfit.form_factor_autodiff(p, n, t)),
+    np.testing.assert_array_equal(np.asarray(vlmfit.internal.form_factor_autodiff(p, n, t)),
                                   np.asarray(vlmfit.form_factor(p, n, t)))
-    hlo = jax.jit(jax.grad(lambda t: vlmfit.form_factor_autodiff(p, n, t).sum())).lower(
+    hlo = jax.jit(jax.grad(lambda t: vlmfit.internal.form_factor_autodiff(p, n, t).sum())).lower(
         t).as_text()
     assert "vlmfit_form_factor" not in hlo
-    g_ref = jax.grad(lambda t: vlmfit.form_factor_autodiff(p, n, t).sum())(t)
+    g_ref = jax.grad(lambda t: vlmfit.internal.form_factor_autodiff(p, n, t).sum())(t)
     g = jax.grad(lambda t: vlmfit.form_factor(p, n, t).sum())(t)
     assert rel_err(g, g_ref) <= 1e-5

@@ -35,7 +35,7 @@ def _tiles(rng):
     and a tilted square far away (id 2), random albedo."""
     sq = np.array([[[0, 0, 0], [1, 0, 0], [1, 1, 0]], [[0, 0, 0], [1, 1, 0], [0, 1, 0]]],
                   float)
-    a = vlmfit.subdivide_triangles(sq, 2)
+    a = vlmfit.internal.subdivide_triangles(sq, 2)
     b = a + [1.0, 0.0, 0.0]
     c = a @ np.array([[1, 0, 0], [0, 0.6, 0.8], [0, -0.8, 0.6]]).T + [10.0, 0.0, 5.0]
     tri = np.concatenate([a, b, c])
@@ -92,7 +92,7 @@ def test_rotated_merged_triangle_covers_more_of_its_cluster_with_the_same_moment
     same centroid, area, plane and footprint covariance."""
     sq = np.array([[[0, 0, 0], [1, 0, 0], [1, 1, 0]], [[0, 0, 0], [1, 1, 0], [0, 1, 0]]],
                   float)
-    cells = vlmfit.subdivide_triangles(sq, 3)
+    cells = vlmfit.internal.subdivide_triangles(sq, 3)
     tri = np.concatenate([cells, cells + [1.0, 0.0, 0.0], cells + [0.0, 1.0, 0.0]])
     ids = np.zeros(len(tri), np.int32)
     alb = np.full((len(tri), 3), 0.5)

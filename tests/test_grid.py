@@ -176,10 +176,10 @@ def test_static_dynamic_combined(cornell):
                          dyn0.faces, dyn0.colors, dyn0.ids)
         g_dyn = vlmfit.build_grid(dyn, (4, 4, 4), **kw)  # only this one is rebuilt
         if combined is None:
-            combined = vlmfit.combine_grids(g_static, g_dyn)
+            combined = vlmfit.internal.combine_grids(g_static, g_dyn)
         else:
             combined = combined.replace_part(1, g_dyn)
-        both = vlmfit.concat_vlms([static, dyn])
+        both = vlmfit.internal.concat_vlms([static, dyn])
         assert combined.sentinel == both.num_faces
         assert combined.capacity == 128
         q = np.asarray(combined.query(jnp.asarray(p)))

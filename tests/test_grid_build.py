@@ -171,7 +171,7 @@ def test_builders_identical_subtiles(cornell, res, cap, rng_, tile, dup):
     seed's lists: same order, same tie-break (lower face index), same counts."""
     scene, vlm = cornell
     if dup:
-        vlm = vlmfit.concat_vlms([vlm, vlm])
+        vlm = vlmfit.internal.concat_vlms([vlm, vlm])
     gs = vlmfit.build_grid(vlm, res, cap, rng_, method="seed", bounds=scene.bounds)
     gf = vlmfit.build_grid(vlm, res, cap, rng_, method="fast", bounds=scene.bounds, tile=tile)
     np.testing.assert_array_equal(np.asarray(gs.cells), np.asarray(gf.cells))
@@ -642,7 +642,7 @@ def test_seed_grid_kernel_is_the_seed_builder_on_its_first_cells(cornell):
     scene, vlm = cornell
     res, cap, rng = (20, 20, 20), 8, 2.5
     grid = vlmfit.build_grid(vlm, res, cap, rng, "seed", scene.bounds)
-    run, cells, setup = vlmfit.seed_grid_kernel(vlm, res, cap, rng, scene.bounds,
+    run, cells, setup = vlmfit.internal.seed_grid_kernel(vlm, res, cap, rng, scene.bounds,
                                          max_pairs=1)  # one chunk of cells
     assert 0 < cells < 20 ** 3 and setup > 0
     lists, counts = run()
@@ -654,6 +654,6 @@ def test_seed_grid_kernel_is_the_seed_builder_on_its_first_cells(cornell):
     filled = (ref >= 0) & (ref < vlm.num_faces)  # the grid's empty slots hold a sentinel
     np.testing.assert_array_equal(got >= 0, filled)
     np.testing.assert_array_equal(got[filled], ref[filled])
-    run_all, all_cells, _ = vlmfit.seed_grid_kernel(vlm, res, cap, rng, scene.bounds)
+    run_all, all_cells, _ = vlmfit.internal.seed_grid_kernel(vlm, res, cap, rng, scene.bounds)
     assert all_cells == 20 ** 3
     np.testing.assert_array_equal(run_all()[1][:all_cells], np.asarray(grid.counts).reshape(-1))

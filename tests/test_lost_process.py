@@ -43,7 +43,7 @@ def test_the_watch_names_the_lost_process_and_not_one_that_left_done():
     watch, stream, status = _watch(client)
     assert watch.lost_processes() == [1]
     watch._run()  # polls until it finds process 1 lost
-    assert status == [vlmfit.LOST_PROCESS_STATUS] and watch.wait(0) == [1]
+    assert status == [vlmfit.internal.LOST_PROCESS_STATUS] and watch.wait(0) == [1]
     assert stream.getvalue() == ("error: lost process 1 of 3 (no heartbeat for 7 s: it "
                                  "died, was killed or its host is unreachable); stopping\n")
     client.store["vlmfit/done/1"] = "1"  # a process that finished is not lost
@@ -53,7 +53,7 @@ def test_the_watch_names_the_lost_process_and_not_one_that_left_done():
 def test_the_watch_names_a_lost_coordinator_and_process_zero_waits_at_exit():
     watch, stream, status = _watch(FakeClient(None), process_id=1, n=2)
     watch._run()
-    assert status == [vlmfit.LOST_PROCESS_STATUS]
+    assert status == [vlmfit.internal.LOST_PROCESS_STATUS]
     assert stream.getvalue().startswith("error: lost process 0 of 2, the coordinator (")
     client = FakeClient({0})  # the others have disconnected
     watch, _, status = _watch(client, process_id=0, n=3)
@@ -83,7 +83,7 @@ def test_the_supervisor_turns_jaxs_abort_into_one_line(monkeypatch):
         os.abort()
     """))
     text = out.getvalue().decode()
-    assert status == vlmfit.LOST_PROCESS_STATUS
+    assert status == vlmfit.internal.LOST_PROCESS_STATUS
     assert text.startswith("fit:  10%|#  | 1/10 [00:01<00:09]\rW1216"), text
     assert "ordinary line\n" in text and "Polled" not in text and "Check failure" not in text
     assert text.endswith("ordinary line\nerror: lost process 0 of 2, the coordinator (it hosts "

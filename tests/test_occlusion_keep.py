@@ -70,7 +70,7 @@ def test_kept_pairs_are_exact_and_the_rest_within_the_bound(cornell):
     keep = 0.9
     counted = vlmfit.Scene(scene.triangles, scene.albedo, scene.ids, scene.names,
                            scene.camera, scene.lights)
-    counter = vlmfit.count_rays(counted)
+    counter = vlmfit.internal.count_rays(counted)
     every = vlmfit.vlm_occlusion(counted, vlm, p, n, **_big(None).occlusion_kwargs(
         vlm.triangles))
     rays_every = counter.rays
@@ -148,7 +148,7 @@ def test_coarse_pass_is_exact_where_a_face_is_all_seen_or_all_hidden(cornell):
     scene, vlm, p, n = cornell
     counted = vlmfit.Scene(scene.triangles, scene.albedo, scene.ids, scene.names,
                            scene.camera, scene.lights)
-    counter = vlmfit.count_rays(counted)
+    counter = vlmfit.internal.count_rays(counted)
     kw = _big(None).occlusion_kwargs(vlm.triangles)
     full = vlmfit.vlm_occlusion(counted, vlm, p, n, **kw)
     rays_full = counter.rays

@@ -123,7 +123,7 @@ def test_structured_jvp_shadowed_model_matches_autodiff(scene, start, views):
     gb = vlmfit.render_gbuffer(scene, views[0].camera)
     p, n, rec = _receivers(gb)
     lights = views[0].lights
-    vis = (jnp.asarray(vlmfit.vlm_light_visibility(scene, start, lights, quadrature=2)),)
+    vis = (jnp.asarray(vlmfit.internal.vlm_light_visibility(scene, start, lights, quadrature=2)),)
     assert vis[0].shape == (start.num_faces, 4, len(lights))
     occ = jnp.asarray(vlmfit.vlm_occlusion(scene, start, p, n, quadrature=2))
     np.testing.assert_array_equal(np.asarray(occ) * 4, np.round(np.asarray(occ) * 4))
@@ -141,7 +141,7 @@ def test_structured_jvp_shadowed_model_matches_autodiff(scene, start, views):
 def test_structured_jvp_matches_autodiff(scene, start, views):
     gb = vlmfit.render_gbuffer(scene, views[0].camera)
     p, _, rec = _receivers(gb)
-    vis = (jnp.asarray(vlmfit.vlm_light_visibility(scene, start, views[0].lights)),)
+    vis = (jnp.asarray(vlmfit.internal.vlm_light_visibility(scene, start, views[0].lights)),)
     args = (start.faces, start.ids, rec, (views[0].lights,), vis, None, ((0, len(p)),))
     # the image agrees with vlmfit.render_view
     img = gb.resolve(gb.scatter(_check_structured_jvp(start, args, seed=0)))
@@ -314,7 +314,11 @@ def test_failed_solver_falls_back_to_adam(scene, start, views):
     res = optim.fit(prob, "gn", max_steps=20, fallback="adam", learning_rate=5.0)
     assert res.fell_back and res.solvers == ["gn", "adam"]
     assert "gn:" in res.message and "adam:" in res.message
-    assert res.vlm.validate() is not None
+    # the fitted VLM is the best one before the NaNs: finite, valid, and its loss finite
+    assert np.all(np.isfinite(np.asarray(res.vlm.vertices)))
+    assert np.all(np.isfinite(np.asarray(res.vlm.colors)))
+    res.vlm.validate("fallback fit")
+    assert np.isfinite(res.best_loss) and res.best_loss <= res.start_loss
 
 
 def test_triangle_crossing_receiver_horizon(scene, start, views):
@@ -487,9 +491,9 @@ def test_decimate_reduces_per_object():
     mean albedo of its faces."""
     square = np.array([[[0, 0, 0], [1, 0, 0], [1, 1, 0]], [[0, 0, 0], [1, 1, 0], [0, 1, 0]]],
                       float)
-    objects = [vlmfit.subdivide_triangles(square, 3),
-               vlmfit.subdivide_triangles(square * [2, 1, 1] + [0, 0, 1], 3),
-               vlmfit.subdivide_triangles(square * 0.5 + [0, 0, 2], 3),
+    objects = [vlmfit.internal.subdivide_triangles(square, 3),
+               vlmfit.internal.subdivide_triangles(square * [2, 1, 1] + [0, 0, 1], 3),
+               vlmfit.internal.subdivide_triangles(square * 0.5 + [0, 0, 2], 3),
                square * 0.1 + [0, 0, 3]]
     tri = np.concatenate(objects)
     ids = np.repeat(np.arange(4), [len(o) for o in objects]).astype(np.int32)

@@ -182,14 +182,15 @@ def test_point_triangle_distance_against_dense_sampling():
     rng = np.random.default_rng(3)
     tri = rng.normal(size=(40, 3, 3))
     p = rng.normal(size=3) * 0.5
-    d = vlmfit.point_triangle_distance(p, tri)
+    d = vlmfit.internal.point_triangle_distance(p, tri)
     w = lattice_barycentrics(40)  # 1,600 points on each triangle
     sampled = np.linalg.norm(np.einsum("sv,tvk->tsk", w, tri) - p, axis=2).min(1)
     assert np.all(d <= sampled + 1e-12)
     assert np.all(sampled - d < 0.05 * np.linalg.norm(tri - np.roll(tri, 1, 1), axis=2).max(1))
     flat = np.array([[[-1.0, 0, -1], [1, 0, -1], [0, 0, 1]]])
-    np.testing.assert_allclose(vlmfit.point_triangle_distance([0, 2.0, 0], flat), [2.0])
-    np.testing.assert_allclose(vlmfit.point_triangle_distance([0, 2.0, -3], flat), [np.hypot(2, 2)])
+    np.testing.assert_allclose(vlmfit.internal.point_triangle_distance([0, 2.0, 0], flat), [2.0])
+    np.testing.assert_allclose(vlmfit.internal.point_triangle_distance([0, 2.0, -3], flat),
+                               [np.hypot(2, 2)])
 
 
 def test_vlm_from_scene_splits_near_the_light_only():
@@ -200,7 +201,7 @@ def test_vlm_from_scene_splits_near_the_light_only():
     assert v.num_faces > base.num_faces
     tri = np.asarray(v.triangles, np.float64)
     edges = np.linalg.norm(tri - np.roll(tri, 1, 1), axis=2).max(1)
-    d = vlmfit.point_triangle_distance(light.position, tri)
+    d = vlmfit.internal.point_triangle_distance(light.position, tri)
     # a cell is no closer to the light than its parent face, so it obeys the ratio where
     # the lattice order is not capped (64: a parent's longest edge / 64)
     cap = np.linalg.norm(s.triangles - np.roll(s.triangles, 1, 1), axis=2).max() / 64

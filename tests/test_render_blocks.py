@@ -82,9 +82,9 @@ def test_phase1_in_blocks_of_faces_equals_whole(cornell, quadrature, spacing):
     model = vlmfit.ShadingModel(quadrature=quadrature, phase1_spacing=spacing)
     orders = model.phase1_orders(vlm.triangles)
     lights = tuple(scene.lights)
-    vis = vlmfit.vlm_light_visibility(scene, vlm, lights, quadrature=quadrature, orders=orders,
-                                      face_block=vlm.num_faces)
-    vis7 = vlmfit.vlm_light_visibility(scene, vlm, lights, quadrature=quadrature,
+    vis = vlmfit.internal.vlm_light_visibility(scene, vlm, lights, quadrature=quadrature,
+                                               orders=orders, face_block=vlm.num_faces)
+    vis7 = vlmfit.internal.vlm_light_visibility(scene, vlm, lights, quadrature=quadrature,
                                        orders=orders, face_block=7)
     np.testing.assert_array_equal(vis7, vis)
     rad = vlmfit.vlm_face_radiance(scene, vlm, lights, True, quadrature, orders,
@@ -101,7 +101,7 @@ def test_occlusion_over_a_face_range_is_those_columns(cornell):
     for kw in ({"quadrature": 2}, {"orders": np.full(vlm.num_faces, 2),
                                    "weighting": "form_factor", "slack": 0.01}):
         whole = vlmfit.vlm_occlusion(scene, vlm, p, n, **kw)
-        samples = vlmfit.occlusion_samples(scene, vlm, **kw)
+        samples = vlmfit.internal.occlusion_samples(scene, vlm, **kw)
         cols = vlmfit.vlm_occlusion(scene, vlm, p, n, face_range=(13, 41), samples=samples,
                                     ray_budget=500, **kw)
         np.testing.assert_array_equal(cols, whole[:, 13:41])

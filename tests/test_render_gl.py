@@ -70,7 +70,7 @@ def test_include_preprocessor_expands_once():
 
 
 def test_form_factor_kernel_matches_jax(ctx, rng, parity_out):
-    """form_factor.glsl in a compute shader vs vlmfit.form_factor_pairs."""
+    """form_factor.glsl in a compute shader vs vlmfit.internal.form_factor_pairs."""
     from render import _shaders
 
     n = 4096
@@ -104,7 +104,7 @@ void main() {
     finally:
         for obj in (prog, b_in, b_out):
             obj.release()
-    want = np.asarray(vlmfit.form_factor_pairs(p, nrm, tri))
+    want = np.asarray(vlmfit.internal.form_factor_pairs(p, nrm, tri))
     assert_parity(parity_out, "form_factor", got.reshape(64, 64), want.reshape(64, 64),
                   non_finite=(int((~np.isfinite(got)).sum()), 0),
                   allclose_excess=(allclose_excess(got, want), 2e-6),
@@ -257,7 +257,7 @@ def test_direct_parity_all_light_types(ctx, cornell_setup, parity_out):
                   rel_l2=(rel_l2(free, ref_free.direct, keep), 1e-5))
     ref = vlmfit.render_view(scene, vlm, view.camera, lights, shadows=True, gbuffer=gb)
     for k in range(len(lights)):  # every light lights something
-        e = vlmfit.light_irradiance(lights[k], gb.position, gb.normal)
+        e = vlmfit.internal.light_irradiance(lights[k], gb.position, gb.normal)
         assert float(np.asarray(e).max()) > 0
     interior = keep & ~_shadow_boundary(scene, gb, lights)
     assert interior.mean() > 0.3
@@ -328,7 +328,7 @@ def test_no_leaks_over_100_renders(ctx, cornell_setup):
         rss = []
         r = Renderer(scene, view.camera, view.lights, ctx=ctx, shadow_size=128)
         r.set_vlm(vlm)
-        small = vlmfit.concat_vlms([vlm, vlm])
+        small = vlmfit.internal.concat_vlms([vlm, vlm])
         for k in range(100):
             cam = vlmfit.Camera(view.camera.eye, view.camera.target, view.camera.up,
                                 view.camera.fov_y, 8 + k % 3, 8)

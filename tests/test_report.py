@@ -74,9 +74,11 @@ def test_report_names_machine_and_files_exist(smoke_report):
     assert result["sections"]["size"].not_run is None
     assert result["sections"]["pareto"].not_run is None
     assert result["sections"]["pareto_large"].not_run is None
-    # every section either ran or says why not
+    # every section either ran or says why not, and a section that failed is a failure of
+    # this test (the report writes "failed: ..." rather than crashing)
     for name, sec in result["sections"].items():
         assert sec.not_run is None or f"not run: {sec.not_run}" in text, name
+        assert sec.not_run is None or not sec.not_run.startswith("failed"), (name, sec.not_run)
 
 
 def test_csv_numbers_match_markdown(smoke_report):

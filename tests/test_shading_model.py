@@ -68,7 +68,7 @@ def test_phase1_quadrature_converges_to_the_exact_mean_irradiance():
     n = jnp.asarray([[0.0, 0.0, -1.0]], jnp.float32)
     errs = []
     for m in (1, 2, 4, 8):
-        e = float(vlmfit.face_irradiance(jnp.asarray(tri, jnp.float32), n, (light,),
+        e = float(vlmfit.internal.face_irradiance(jnp.asarray(tri, jnp.float32), n, (light,),
                                          quadrature=m)[0, 0])
         errs.append(abs(e - exact) / exact)
     assert errs[0] > 0.3
@@ -81,10 +81,10 @@ def test_per_sample_visibility_weights_the_samples():
     n = jnp.asarray([[0.0, 0.0, -1.0]], jnp.float32)
     light = vlmfit.DirectionalLight((0.0, 0.0, 1.0), (2.0, 2.0, 2.0))
     vis = jnp.asarray([[[1.0], [0.0], [1.0], [0.0]]])  # 2 of 4 samples lit
-    e = vlmfit.face_irradiance(tri, n, (light,), vis, quadrature=2)
+    e = vlmfit.internal.face_irradiance(tri, n, (light,), vis, quadrature=2)
     np.testing.assert_allclose(np.asarray(e), 1.0, rtol=1e-6)
     with pytest.raises(VlmfitError, match="visibility has shape"):
-        vlmfit.face_irradiance(tri, n, (light,), vis[:, :3], quadrature=2)
+        vlmfit.internal.face_irradiance(tri, n, (light,), vis[:, :3], quadrature=2)
 
 
 def _quad(a, b, c, d):
@@ -113,7 +113,7 @@ def test_indirect_shadows_follow_the_occluder_geometry():
     nrm = np.tile([0.0, 0.0, 1.0], (3, 1))
     occ = vlmfit.vlm_occlusion(s, vlm, pts, nrm, quadrature=3)
     assert occ.shape == (3, vlm.num_faces)
-    q = np.asarray(vlmfit.surface_points(s, vlm, 3))  # (T, 9, 3) on the wall, z = -1e-4
+    q = np.asarray(vlmfit.internal.surface_points(s, vlm, 3))  # (T, 9, 3) on the wall, z = -1e-4
     np.testing.assert_allclose(q[..., 2], -1e-4, atol=1e-6)
     # exact: the segment from receiver p to sample q crosses z = -0.5 at (p + q) / 2;
     # the blocker covers x < 0 there

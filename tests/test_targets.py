@@ -140,8 +140,9 @@ def test_missing_and_unreadable_files(tmp_path):
 
 
 def test_painted_png_is_linearised_back_exactly(tmp_path, rng):
-    from vlmfit import export_paint_images, load_paint_exposures, paint_decode, paint_encode
+    from vlmfit import export_paint_images, load_paint_exposures
     from vlmfit._vlm.paint import Y_MAX
+    from vlmfit.internal import paint_decode, paint_encode
 
     cam = Camera((0, 0, -1), (0, 0, 0), (0, 1, 0), np.radians(40), width=16, height=12)
     img = (rng.gamma(0.7, size=(12, 16, 3)) * 0.3).astype(np.float32)

@@ -38,7 +38,7 @@ def test_vlm_one_cm_behind_lit_wall_is_not_shadowed_by_it():
     s = scene(with_occluder=False)
     vlm = vlmfit.vlm_from_scene(s, subdivisions=2, offset=0.01)
     assert np.allclose(np.asarray(vlm.centroids)[:, 2], 0.01, atol=1e-6)  # behind the wall
-    vis = vlmfit.vlm_light_visibility(s, vlm, s.lights)
+    vis = vlmfit.internal.vlm_light_visibility(s, vlm, s.lights)
     assert vis.shape == (vlm.num_faces, 1)
     assert np.all(vis == 1.0)
     # the naive shadow ray from the VLM centroid would hit the wall it stands for
@@ -52,7 +52,7 @@ def test_vlm_one_cm_behind_lit_wall_is_not_shadowed_by_it():
 def test_vlm_face_behind_an_occluder_is_shadowed():
     s = scene()
     vlm = vlmfit.vlm_from_scene(s, subdivisions=3, offset=0.01, mask=s.object_mask("wall"))
-    vis = vlmfit.vlm_light_visibility(s, vlm, s.lights)[:, 0]
+    vis = vlmfit.internal.vlm_light_visibility(s, vlm, s.lights)[:, 0]
     c = np.asarray(vlm.centroids)
     # analytic: the segment from (x, y, 0) to the light (0, 0, -1) crosses z = -0.5 at
     # (x / 2, y / 2): shadowed iff |x| < 0.4 and |y| < 0.4
@@ -67,11 +67,11 @@ def test_vlm_face_behind_an_occluder_is_shadowed():
 def test_vlm_too_far_behind_or_of_another_object_falls_back_to_its_centroid():
     s = scene(with_occluder=False)
     far = vlmfit.vlm_from_scene(s, offset=0.3)  # beyond max_offset = 5 cm and LIFT_REACH
-    assert np.all(vlmfit.vlm_light_visibility(s, far, s.lights) == 0.0)
-    assert np.all(vlmfit.vlm_light_visibility(s, far, s.lights, max_offset=0.4) == 1.0)
+    assert np.all(vlmfit.internal.vlm_light_visibility(s, far, s.lights) == 0.0)
+    assert np.all(vlmfit.internal.vlm_light_visibility(s, far, s.lights, max_offset=0.4) == 1.0)
     near = vlmfit.vlm_from_scene(s, offset=0.01)
     other = vlmfit.VLM(near.vertices, near.faces, near.colors, near.ids + 1)
-    assert np.all(vlmfit.vlm_light_visibility(s, other, s.lights) == 0.0)
+    assert np.all(vlmfit.internal.vlm_light_visibility(s, other, s.lights) == 0.0)
 
 
 def test_receivers_in_the_occluders_shadow():
@@ -96,7 +96,7 @@ def test_directional_light_shadow():
 def test_cornell_vlm_shadows_come_from_the_blocks():
     s = vlmfit.load_scene("cornell")
     vlm = vlmfit.cornell_vlm(s)  # 1 cm behind every surface
-    vis = vlmfit.vlm_light_visibility(s, vlm, s.lights)[:, 0]
+    vis = vlmfit.internal.vlm_light_visibility(s, vlm, s.lights)[:, 0]
     names = np.array(s.names)[np.asarray(vlm.ids)]
     assert np.all(vis[names == "ceiling"] == 1.0)
     # every shadowed face that faces the light is shadowed by a block, never by its own

@@ -83,7 +83,7 @@ def test_a_hot_spot_near_a_point_light_is_split_and_a_far_light_splits_nothing()
     v = vlm_from_scene(near, max_edge=0.25, lights=near.lights, light_ratio=1e3,
                        variation=1.0, variation_levels=3)
     assert v.num_faces > base.num_faces
-    d = vlmfit.point_triangle_distance((0.5, 0.0, 0.5), np.asarray(v.triangles))
+    d = vlmfit.internal.point_triangle_distance((0.5, 0.0, 0.5), np.asarray(v.triangles))
     assert _edges(v)[d < 0.05].max() < np.median(_edges(v)[d > 0.4])
 
 

@@ -97,7 +97,8 @@ def start_distributed(args) -> bool:
     is to be split over the devices."""
     if not getattr(args, "distributed", False):
         return False
-    from vlmfit import distributed_environment, initialize_distributed
+    from vlmfit import initialize_distributed
+    from vlmfit.internal import distributed_environment
 
     if distributed_environment() is not None:
         initialize_distributed()

@@ -39,13 +39,8 @@ def register(sub):
 
 
 def run(args) -> int:
-    from vlmfit import (
-        VlmfitError,
-        check_reference_paths,
-        relative_mc_error,
-        render_reference,
-        write_reference,
-    )
+    from vlmfit import VlmfitError, render_reference, write_reference
+    from vlmfit.internal import check_reference_paths, relative_mc_error
 
     from ._common import check_positive
     from ._progress import progress_bar

@@ -50,7 +50,7 @@ def cornell_setup(size: int = 48, spp: int = 256, heldout_spp: int = 1024, seed:
         hrefs, _ = optim.render_references(scene, held, spp=heldout_spp, seed=seed + 1000)
         if path:
             os.makedirs(cache_dir, exist_ok=True)
-            with vlmfit.atomic_path(path) as tmp:
+            with vlmfit.internal.atomic_path(path) as tmp:
                 with open(tmp, "wb") as fh:
                     np.savez(fh, refs=np.stack(refs), hrefs=np.stack(hrefs))
     return {"scene": scene, "train": train, "held": held, "refs": refs, "hrefs": hrefs}

@@ -76,7 +76,7 @@ def make_vlm(scene, count: int):
 
     tri = scene.triangles.astype(np.float64)
     if count < tri.shape[0]:
-        verts, faces = vlmfit.weld(tri, np.zeros(tri.shape[0], np.int32), decimals=5)
+        verts, faces = vlmfit.internal.weld(tri, np.zeros(tri.shape[0], np.int32), decimals=5)
         target = 1.0 - 0.97 * count / tri.shape[0]
         v2, f2 = fast_simplification.simplify(verts, faces, target_reduction=target)
         tri = v2[f2].astype(np.float64)
@@ -126,7 +126,7 @@ def time_seed_full(vlm, res, capacity, rng, bounds):
     """One whole-grid run of the seed builder's kernel, compiled ahead (untimed, as the
     fast builder's warm-up build is), to its numpy lists; the light parameters, prepared
     once per build, are timed on their own and added."""
-    from vlmfit import seed_grid_kernel
+    from vlmfit.internal import seed_grid_kernel
 
     run, _, setup = seed_grid_kernel(vlm, res, capacity, rng, bounds)
     t0 = time.perf_counter()
@@ -148,7 +148,7 @@ def time_seed(vlm, res, capacity, rng, bounds, repeats, max_pairs, full=False):
         return time_build(lambda: vlmfit.build_grid(vlm, res, capacity, rng, "seed", bounds),
                           repeats), False
     # time the seed kernel on the first `sub` cells (whole cell chunks) and scale
-    from vlmfit import seed_grid_kernel
+    from vlmfit.internal import seed_grid_kernel
 
     # the kernel scales with the cells; the per-build setup is added once
     run, sub_cells, setup = seed_grid_kernel(vlm, res, capacity, rng, bounds,
@@ -237,7 +237,7 @@ def write_outputs(rows, out):
     fig.suptitle(f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs; "
                  "x = seed timed on a subset where marked in the CSV", fontsize=8)
     fig.tight_layout()
-    with vlmfit.atomic_path(os.path.join(out, "bench_grid.png")) as tmp:
+    with vlmfit.internal.atomic_path(os.path.join(out, "bench_grid.png")) as tmp:
         fig.savefig(tmp, dpi=120, format="png")
     plt.close(fig)
     return path

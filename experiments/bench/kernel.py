@@ -8,7 +8,7 @@ Receiver-triangle pairs per second of `vlmfit.form_factor` (float32, CPU):
   points (`L` a `(T, 3)` radiance), the default path (on CPU, float32: the compiled
   kernel of vlmfit/_form_factor_native.py);
 - `fwd_grad_autodiff`: the same through JAX's own autodiff of the kernel
-  (`vlmfit.form_factor_autodiff`: what the derivatives fall back to without a C++
+  (`vlmfit.internal.form_factor_autodiff`: what the derivatives fall back to without a C++
   compiler, and off the CPU).
 
 The `grad/fwd` column is the forward's time over the mode's (the goal for `fwd_grad`:
@@ -95,7 +95,7 @@ def bench_jax(points, normals, triangles, radiance, runs: int):
         return jnp.sum(vlmfit.form_factor(p, n, t) @ rad)
 
     def loss_jax(t, p, n, rad):
-        return jnp.sum(vlmfit.form_factor_autodiff(p, n, t) @ rad)
+        return jnp.sum(vlmfit.internal.form_factor_autodiff(p, n, t) @ rad)
 
     grad = jax.jit(jax.value_and_grad(loss, argnums=(0, 1)))
     grad_jax = jax.jit(jax.value_and_grad(loss_jax, argnums=(0, 1)))

@@ -67,7 +67,7 @@ def make_sponza_vlm(scene, count: int, offset: float = 0.05):
     from scipy.spatial import cKDTree
 
     tri = scene.triangles.astype(np.float64)
-    verts, faces = vlmfit.weld(tri, np.zeros(tri.shape[0], np.int32), decimals=4)
+    verts, faces = vlmfit.internal.weld(tri, np.zeros(tri.shape[0], np.int32), decimals=4)
     target = 1.0 - min(1.0, 1.5 * count / faces.shape[0])
     if target > 0:
         verts, faces = fast_simplification.simplify(verts, faces, target_reduction=target)

@@ -92,7 +92,7 @@ def _host_work(plain, case: dict, spp: int) -> dict:
                               pixels_per_view=case["pixels"], model=case["model"])
     out["problem"] = (time.process_time() - c0, time.perf_counter() - w0)
     mine = np.asarray([[*out["references"], *out["problem"]]], np.float64)
-    worst = vlmfit.gather_shares(mine).max(0)
+    worst = vlmfit.internal.gather_shares(mine).max(0)
     return {"host_references_cpu_s": worst[0], "host_references_wall_s": worst[1],
             "host_problem_cpu_s": worst[2], "host_problem_wall_s": worst[3],
             "host_spp": spp}
@@ -102,7 +102,7 @@ def run_case(scene_key: str, repeats: int, host_spp: int = 0) -> dict | None:
     """One configuration in this process (and its peers); the row on process 0."""
     import vlmfit
 
-    if vlmfit.distributed_environment():
+    if vlmfit.internal.distributed_environment():
         vlmfit.initialize_distributed()
     import jax
 
@@ -124,7 +124,7 @@ def run_case(scene_key: str, repeats: int, host_spp: int = 0) -> dict | None:
             _time_once(stats)
     host = _host_work(plain, case, host_spp) if host_spp else {}
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
-    if not vlmfit.is_writer():
+    if not vlmfit.internal.is_writer():
         return None
     row = {"scene": scene_key, "faces": faces, "views": n_views,
            "pixels_per_view": case["pixels"], "model": case["model"],

@@ -131,7 +131,7 @@ def write_csv(path: str, rows) -> str:
     import vlmfit
 
     cols = columns(rows)
-    with vlmfit.atomic_path(path) as tmp, open(tmp, "w", newline="") as f:
+    with vlmfit.internal.atomic_path(path) as tmp, open(tmp, "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(cols)
         for r in rows:
@@ -178,7 +178,7 @@ def save_figure(fig, path: str, machine_text: str, note: str = "") -> str:
     fig.tight_layout(rect=(0, min(0.3, 0.12 * lines / fig.get_figheight()), 1, 1))
     import vlmfit
 
-    with vlmfit.atomic_path(path) as tmp:
+    with vlmfit.internal.atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=90)
     plt.close(fig)
     return path

@@ -132,7 +132,7 @@ def run_report(out: str, mode: str = "quick", tolerance: float = 0.12, only=None
 
 
 def _run_report(out, mode, tolerance, only, repeats, log) -> dict:
-    from vlmfit import atomic_write_text
+    from vlmfit.internal import atomic_write_text
 
     from ._common import SectionResult, machine, machine_line, run_section, write_csv
     from ._cornell import Cornell
@@ -202,7 +202,7 @@ def _headline(results, ctx) -> dict:
 
 
 def _write_markdown(out, results, ctx, headline, seconds, tolerance) -> str:
-    from vlmfit import atomic_write_text
+    from vlmfit.internal import atomic_write_text
 
     from ._common import markdown_table
 

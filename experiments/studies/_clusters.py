@@ -52,7 +52,7 @@ class ClusterTable:
         return out
 
     def lookup(self, faces, u, v):
-        from vlmfit import lattice_cell
+        from vlmfit.internal import lattice_cell
 
         m = self.cells.sub[faces]
         cell = np.where(m > 1, lattice_cell(u, v, m), 0)
@@ -63,7 +63,7 @@ def cell_units(scene, fine: FaceSamples, sub):
     """The clustering units: every face's lattice cells. Returns `(cells, face_of_cell
     (C,), area (C,), centroid (C, 3))`; a cell's centroid is the mean of its phase-1
     samples (its face's centroid where it holds none)."""
-    from vlmfit import lattice_cell
+    from vlmfit.internal import lattice_cell
 
     tri = scene.triangles.astype(np.float64)
     cells = Phase1Table(fine, sub)
@@ -85,7 +85,8 @@ def judged_setup(scene, held, label):
     """For judged view `held`: `(gbuffer, tables, rows, cell units)`, the exact and split
     phase-1 tables under its lights, the reference / every-face / split rows, and
     :func:`cell_units` `(cells, face_of_cell, cell_area, centroids)`."""
-    from vlmfit import face_orders, render_gbuffer
+    from vlmfit import render_gbuffer
+    from vlmfit.internal import face_orders
 
     gb = render_gbuffer(scene, held.camera)
     t0 = time.perf_counter()

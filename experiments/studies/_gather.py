@@ -28,7 +28,7 @@ class FaceSamples:
     (`face (S,)`, `bary (S, 3)`), on the real surface lifted by the shadow epsilon."""
 
     def __init__(self, scene, lights, orders):
-        from vlmfit import SHADOW_EPS, ragged_samples, shadow_ray_visibility
+        from vlmfit.internal import SHADOW_EPS, ragged_samples, shadow_ray_visibility
 
         self.face, self.bary = ragged_samples(orders)
         tri = scene.triangles.astype(np.float64)
@@ -45,7 +45,7 @@ class Phase1Table:
     cell holds none)."""
 
     def __init__(self, samples, sub):
-        from vlmfit import lattice_cell
+        from vlmfit.internal import lattice_cell
 
         self.sub = np.asarray(sub, np.int64)
         face, bary, e = samples.face, samples.bary, samples.e
@@ -63,7 +63,7 @@ class Phase1Table:
         self.samples = len(face)
 
     def lookup(self, faces, u, v):
-        from vlmfit import lattice_cell
+        from vlmfit.internal import lattice_cell
 
         m = self.sub[faces]
         cell = np.where(m > 1, lattice_cell(u, v, m), 0)
@@ -78,7 +78,7 @@ def irradiance(lights, pts, nrm, vis, chunk=1 << 17):
     out = np.empty((len(pts), 3), np.float32)
     for s in range(0, len(pts), chunk):
         e = min(s + chunk, len(pts))
-        out[s:e] = np.asarray(vlmfit.lights_irradiance(lights, pts[s:e].astype(np.float32),
+        out[s:e] = np.asarray(vlmfit.internal.lights_irradiance(lights, pts[s:e].astype(np.float32),
                                                        nrm[s:e].astype(np.float32),
                                                        vis[s:e]))
     return out
@@ -105,7 +105,12 @@ def gather(scene, gb, lights, tables, rows, spp, seed=7, batch_rays=1 << 20, thr
     `rows`: `{name: (table name or "ref", exclusion by id, face mask or None)}`."""
     from tqdm import tqdm
 
-    from vlmfit import SHADOW_EPS, cosine_directions, hemisphere_uniforms, shadow_ray_visibility
+    from vlmfit.internal import (
+        SHADOW_EPS,
+        cosine_directions,
+        hemisphere_uniforms,
+        shadow_ray_visibility,
+    )
 
     reps = 4
     n = -(-spp // reps) * reps
@@ -275,7 +280,8 @@ def sampled_indirect(scene, vlm, radiance, gb, top=0, tail=2048, seed=0, chunk=6
 
 def dense_indirect(scene, vlm, radiance, gb):
     """The same model with every pair's ray (`vlm_occlusion`): `(H, W, 3)` float64."""
-    from vlmfit import no_shared_id, shade_indirect
+    from vlmfit import shade_indirect
+    from vlmfit.internal import no_shared_id
 
     p, n, a, ids = gb.covered()
     occ = occlusion_chunks(scene, vlm, p, n)
@@ -311,7 +317,7 @@ def cached_references(scene, views, spp, seed, path):
         return list(z["images"]), list(z["errs"])
     t0 = time.perf_counter()
     im, er = optim.render_references(scene, views, spp=spp, seed=seed)
-    with vlmfit.atomic_path(path) as tmp, open(tmp, "wb") as f:
+    with vlmfit.internal.atomic_path(path) as tmp, open(tmp, "wb") as f:
         np.savez(f, images=np.stack(im), errs=np.stack(er))
     noise = [float(np.linalg.norm(e) / np.linalg.norm(t)) for t, e in zip(im, er)]
     print(f"references {os.path.basename(path)}: {time.perf_counter() - t0:.1f} s, "

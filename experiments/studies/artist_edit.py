@@ -40,7 +40,7 @@ import numpy as np
 import optim
 import vlmfit
 from optim import HELDOUT_NAMES
-from vlmfit import paint_exposure
+from vlmfit.internal import paint_exposure
 
 EDIT_VIEWS = (0, 4, 8, 2)  # of optim.cornell_views' 9 training views: all 3 cameras and lights
 OBJECT = "red_wall"
@@ -160,7 +160,7 @@ def run_artist_edit(out="out/artist_edit", size=64, gen_steps=300, edit_steps=10
     summary = {"size": size, "gen_steps": gen_steps, "edit_steps": edit_steps, "spp": spp,
                "heldout_spp": heldout_spp, "edit_views": list(EDIT_VIEWS), "tint": tint,
                "fit_all_s": t_all, "fit_objects_s": t_obj, "heldout": rows}
-    vlmfit.atomic_write_text(os.path.join(out, "summary.json"),
+    vlmfit.internal.atomic_write_text(os.path.join(out, "summary.json"),
                              json.dumps(summary, indent=1) + "\n")
     if figure:
         write_figure(figure, views[0], targets[0], masks[0], images[2],
@@ -179,7 +179,7 @@ def write_figure(path, view, target, mask, held, start_img, fit_img, row):
 
     name = f"fit --objects {OBJECT}"
     exposure = paint_exposure(held["truth"])  # one exposure for all panels
-    tm = lambda im: vlmfit.paint_encode(im, exposure)  # noqa: E731
+    tm = lambda im: vlmfit.internal.paint_encode(im, exposure)  # noqa: E731
     masked = np.where(mask[..., None] > 0, target, 0.0)
     panels = [("before (training view)", tm(start_img)),
               ("target: blue wall, wall masked", tm(masked)),
@@ -193,7 +193,7 @@ def write_figure(path, view, target, mask, held, start_img, fit_img, row):
         ax.set_title(title, fontsize=9)
         ax.axis("off")
     fig.tight_layout()
-    with vlmfit.atomic_path(path) as tmp:
+    with vlmfit.internal.atomic_path(path) as tmp:
         fig.savefig(tmp, format="png", dpi=100)
     plt.close(fig)
 

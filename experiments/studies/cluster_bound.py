@@ -79,7 +79,7 @@ def _features(scene, face_of_cell, cell_area, cen, **weights):
 
 def run(key, view, spp, size, budgets):
     import optim
-    from vlmfit import face_orders
+    from vlmfit.internal import face_orders
 
     spec = SCENES[key].cameras
     scene = SCENES[key].load()
@@ -285,7 +285,7 @@ def write(out_dir, rows):
     ax.legend(fontsize=7)
     ax.grid(alpha=0.3)
     fig.tight_layout()
-    with vlmfit.atomic_path(os.path.join(out_dir, "cluster_bound.png")) as tmp:
+    with vlmfit.internal.atomic_path(os.path.join(out_dir, "cluster_bound.png")) as tmp:
         fig.savefig(tmp, format="png", dpi=120)
 
 

@@ -71,7 +71,7 @@ def build_design(scene, train, held, folder, held_ref, path):
     d = {"a": a.astype(np.float32), "b": b, "seg": np.asarray(prob.segments),
          "c0": np.asarray(start.colors, np.float64), "free": np.asarray(prob.param._face_free),
          "pairs": np.asarray(prob._pairs), "edge": edge}
-    with vlmfit.atomic_path(path) as tmp, open(tmp, "wb") as f:
+    with vlmfit.internal.atomic_path(path) as tmp, open(tmp, "wb") as f:
         np.savez(f, **d)
     print(f"design {a.shape} in {time.perf_counter() - t0:.0f} s", file=sys.stderr,
           flush=True)

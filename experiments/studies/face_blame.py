@@ -51,7 +51,7 @@ def exact_cluster_radiance(scene, cells, albedo, labels, lights, n):
     import vlmfit
     from optim import cell_radiance
 
-    sub, sp = vlmfit.lattice_subdivide(np.asarray(cells, np.float64),
+    sub, sp = vlmfit.internal.lattice_subdivide(np.asarray(cells, np.float64),
                                        np.full(len(cells), 4))
     r = cell_radiance(scene, sub, np.asarray(albedo, np.float64)[sp], lights)[:, 0]
     area = cell_areas(sub)
@@ -121,7 +121,7 @@ def run(key, view_k, budget, stride, top, max_gap, targets_root):
               f"energy {x.sum() / tgt.sum():.2f}")
     tri = np.asarray(vlm.triangles, np.float64)
     area = cell_areas(tri)
-    light = (np.asarray(vlmfit.light_position(view.lights[0]), np.float64)
+    light = (np.asarray(vlmfit.internal.light_position(view.lights[0]), np.float64)
              if view.lights else np.zeros(3))
     cen = np.asarray(cells, np.float64).mean(1)
     carea = cell_areas(cells)

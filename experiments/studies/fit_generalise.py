@@ -171,7 +171,7 @@ def plot(path, curves, labels, title):
     ax[1].legend(fontsize=6)
     fig.suptitle(title)
     fig.tight_layout()
-    with vlmfit.atomic_path(path) as tmp:
+    with vlmfit.internal.atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=100, format="png")
     plt.close(fig)
 

@@ -55,7 +55,12 @@ def pixel_gbuffer(gb, pix):
 def face_breakdown(scene, gb, lights, table, spp, seed=3):
     """Per scene face hit from the (covered) samples of `gb`: `{face: [ref, bound]}`
     summed gathered radiance (albedo of the hit x E / pi, over all pixels, / spp)."""
-    from vlmfit import SHADOW_EPS, cosine_directions, hemisphere_uniforms, shadow_ray_visibility
+    from vlmfit.internal import (
+        SHADOW_EPS,
+        cosine_directions,
+        hemisphere_uniforms,
+        shadow_ray_visibility,
+    )
 
     cov = np.flatnonzero(gb.coverage)
     tri = scene.triangles.astype(np.float64)
@@ -103,7 +108,7 @@ class FaceSamplesSubset:
     """Shadowed irradiance luminance `e (K, order^2)` on the lattice of faces `faces`."""
 
     def __init__(self, scene, lights, faces, order):
-        from vlmfit import SHADOW_EPS, lattice_barycentrics, shadow_ray_visibility
+        from vlmfit.internal import SHADOW_EPS, lattice_barycentrics, shadow_ray_visibility
 
         b = lattice_barycentrics(int(order))
         tri = scene.triangles[faces].astype(np.float64)
@@ -136,14 +141,8 @@ def main(argv=None):
     ap.add_argument("--out", default="out/hot_pixels")
     args = ap.parse_args(argv)
     import vlmfit
-    from vlmfit import (
-        REAL_SCENE_MODEL,
-        face_orders,
-        light_orders,
-        render_gbuffer,
-        vlm_face_radiance,
-        vlm_from_scene,
-    )
+    from vlmfit import REAL_SCENE_MODEL, render_gbuffer, vlm_face_radiance, vlm_from_scene
+    from vlmfit.internal import face_orders, light_orders
 
     os.makedirs(args.out, exist_ok=True)
     spec = SCENES[args.scene].cameras
@@ -197,7 +196,7 @@ def main(argv=None):
     faces = sorted(acc, key=lambda f: -abs(acc[f][1] - acc[f][0]))[:12]
     var = irradiance_variation(scene, lights, np.array(faces), args.probe)
     pos = np.asarray(lights[0].position, np.float64)
-    from vlmfit import point_triangle_distance
+    from vlmfit.internal import point_triangle_distance
 
     dist = point_triangle_distance(pos, tri[faces].astype(np.float64))
     edges = np.linalg.norm(tri[faces] - np.roll(tri[faces], 1, axis=1), axis=2).max(1)
@@ -237,7 +236,7 @@ def main(argv=None):
               + "; worst now " + ", ".join(f"{divmod(int(p), gb.width)}: {e2[p] / e2.sum():.0%}"
                                            for p in worst), flush=True)
     path = os.path.join(args.out, f"hot_{args.scene}_view{args.view}.npz")
-    with vlmfit.atomic_path(path) as tmp:
+    with vlmfit.internal.atomic_path(path) as tmp:
         with open(tmp, "wb") as fh:
             np.savez(fh, reference=ref, bound=bound,
                      model=np.zeros_like(ref) if model is None else model, hot=hot)

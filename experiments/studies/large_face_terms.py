@@ -172,7 +172,7 @@ class Case:
         import vlmfit
 
         rid = self.ids if exclusion == "id" else np.full_like(
-            self.ids, vlmfit.no_shared_id(self.vlm.ids))
+            self.ids, vlmfit.internal.no_shared_id(self.vlm.ids))
         o, sec, rays = self.occlusion(occ)
         v = np.asarray(jax.jit(vlmfit.shade_indirect)(self.p, self.n, self.a, rid, self.vlm,
                                                       self.radiance(phase1), occlusion=o))

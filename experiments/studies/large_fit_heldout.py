@@ -82,7 +82,7 @@ def references(scene, train, held, path):
     hd, _ = optim.render_references(scene, held, spp=1024, seed=1000)
     import vlmfit
 
-    with vlmfit.atomic_path(path) as tmp, open(tmp, "wb") as f:
+    with vlmfit.internal.atomic_path(path) as tmp, open(tmp, "wb") as f:
         np.savez(f, train=np.stack(tr), held=np.stack(hd))
     print(f"references {time.perf_counter() - t0:.1f} s", file=sys.stderr, flush=True)
     return tr, hd

@@ -30,7 +30,7 @@ L0 and L1 are gathered (paired cosine rays, `--spp` per pixel, against the gathe
 reference); L2-L4 shade every covered pixel with the model and are compared with the
 same reference. `--variants` compare ways of making the clusters and triangles (the
 planarity weight of :func:`optim.radiance_footprints`, the offset) and of lifting the
-face samples onto the surface (`reach`: :func:`vlmfit.surface_reach`, for phase 1 and
+face samples onto the surface (`reach`: :func:`vlmfit.internal.surface_reach`, for phase 1 and
 the indirect-shadow targets), each against the same reference and training references.
 
     python -m experiments.studies.merged_ladder --scene sponza [--budget 2000] [--size 96 54]
@@ -93,7 +93,7 @@ def model_indirect(scene, vlm, gb, model, radiances):
 
     p, n, a, ids = gb.covered()
     if model.exclusion == "visibility":
-        ids = np.full_like(ids, vlmfit.no_shared_id(vlm.ids))
+        ids = np.full_like(ids, vlmfit.internal.no_shared_id(vlm.ids))
     occ = None
     if model.indirect_shadows:
         occ = vlmfit.vlm_occlusion(scene, vlm, p, n, **model.occlusion_kwargs(vlm.triangles))
@@ -195,7 +195,7 @@ def run(key, budget, size, spp, model_name, variants, train_spp, tail, judge, ru
         start = start_from_clusters(scene, train, vis, cells, parent, labels, var["offset"],
                           int(var["orient"]))
         gen_s[name] = fp_s + time.perf_counter() - t0
-        with vlmfit.surface_reach(var["reach"]):
+        with vlmfit.internal.surface_reach(var["reach"]):
             phase1, col, imgs = _model_rungs(scene, start, held, train, targets, gb, model,
                                              exact, rungs)
         tables[f"L1 phase 1/{name}"] = ClusterTable.from_radiance(
@@ -225,7 +225,7 @@ def run(key, budget, size, spp, model_name, variants, train_spp, tail, judge, ru
 
 def _variant(text):
     """`NAME=KEY:VALUE,...` with keys `offset` (metres), `planarity`
-    (:func:`optim.radiance_footprints`), `reach` (metres, :func:`vlmfit.surface_reach`
+    (:func:`optim.radiance_footprints`), `reach` (metres, :func:`vlmfit.internal.surface_reach`
     for phase 1, the indirect shadows and the colour stage) and `orient`
     (:func:`optim.merge_clusters`' `orientations`)."""
     name, _, spec = text.rpartition("=")

@@ -48,7 +48,7 @@ def setup(name, budget, out):
         refs = list(np.load(path)["held"])
     else:
         refs, _ = optim.render_references(scene, held, spp=1024, seed=1000)
-        with vlmfit.atomic_path(path) as tmp, open(tmp, "wb") as f:
+        with vlmfit.internal.atomic_path(path) as tmp, open(tmp, "wb") as f:
             np.savez(f, held=np.stack(refs))
     start = optim.generate_vlm(scene, train, budget)
     return scene, train, held, start, refs
@@ -73,7 +73,7 @@ def main(argv=None):
     vlmfit.enable_compilation_cache()
     os.makedirs(args.out, exist_ok=True)
     scene, _, held, start, refs = setup(args.scene, args.budget, args.out)
-    counter = vlmfit.count_rays(scene)
+    counter = vlmfit.internal.count_rays(scene)
     view, ref = held[0], refs[0]
     gb = vlmfit.render_gbuffer(scene, view.camera)
     rows, every = [], None
@@ -97,7 +97,7 @@ def main(argv=None):
         rays = counter.rays
         if keep is None:
             every = image
-            with vlmfit.atomic_path(cached) as tmp, open(tmp, "wb") as f:
+            with vlmfit.internal.atomic_path(cached) as tmp, open(tmp, "wb") as f:
                 np.savez(f, image=image)
         rec = {"scene": args.scene, "keep": "every pair" if keep is None else keep,
                "coarse": coarse or "",

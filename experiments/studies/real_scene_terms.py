@@ -99,13 +99,8 @@ def run_ff(key, scene, gb, lights, stride, imgs, ref):
     """The form-factor rows (module docstring) on every `stride`-th pixel."""
     import jax
 
-    from vlmfit import (
-        REAL_SCENE_MODEL,
-        no_shared_id,
-        shade_indirect,
-        vlm_face_radiance,
-        vlm_from_scene,
-    )
+    from vlmfit import REAL_SCENE_MODEL, shade_indirect, vlm_face_radiance, vlm_from_scene
+    from vlmfit.internal import no_shared_id
 
     sg, sl = strided(gb, stride)
     p, n, a, ids = sg.covered()
@@ -318,7 +313,7 @@ def run_view(key, scene, spec, view, spp, size, stride, full, out_dir, ratio, ch
 
 def gather_rows(key, scene, gb, lights, view, copy, spp):
     """The gather rows of one view: `(images, noise, rays per pixel, table rows)`."""
-    from vlmfit import face_orders, light_orders
+    from vlmfit.internal import face_orders, light_orders
 
     tri = scene.triangles
     one = np.ones(scene.num_triangles, np.int64)
@@ -389,7 +384,8 @@ def save_images(out_dir, key, imgs, scores):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from vlmfit import atomic_path, tonemap
+    from vlmfit import tonemap
+    from vlmfit.internal import atomic_path
 
     names = list(imgs)
     cols = 4

@@ -10,7 +10,7 @@ largest extent, get only sentinels) and is pure JAX, so it runs
 inside `jit`. Memory is `cells x capacity x 4` bytes (:attr:`Grid.memory_bytes`).
 
 Static and dynamic parts (seed 4.3): :func:`combine_grids` joins grids built for the
-parts of `vlmfit.concat_vlms([static_vlm, dynamic_vlm])`; its query concatenates the
+parts of `vlmfit.internal.concat_vlms([static_vlm, dynamic_vlm])`; its query concatenates the
 parts' lists with the dynamic indices offset, so only the dynamic grid is rebuilt per
 frame.
 
@@ -186,7 +186,7 @@ class CombinedGrid(eqx.Module):
 
 
 def combine_grids(*grids) -> CombinedGrid:
-    """Join grids built for VLMs that :func:`vlmfit.concat_vlms` joins in the same order
+    """Join grids built for VLMs that :func:`vlmfit.internal.concat_vlms` joins in the same order
     (e.g. `combine_grids(static_grid, dynamic_grid)` for
     `concat_vlms([static_vlm, dynamic_vlm])`). Only the dynamic grid needs rebuilding
     when the dynamic VLM moves (:meth:`CombinedGrid.replace_part`)."""

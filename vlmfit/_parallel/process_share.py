@@ -99,7 +99,7 @@ def shared_reference(scene, camera, lights=None, spp: int = 256, seed: int = 0, 
 
 def light_visibility_share(scene, vlm, lights, index: int, count: int, quadrature: int = 1,
                            orders=None):
-    """Process `index` of `count`'s rows of :func:`vlmfit.vlm_light_visibility`: those of
+    """Process `index` of `count`'s rows of :func:`vlmfit.internal.vlm_light_visibility`: those of
     its share of the faces (:func:`process_share`; for `orders`, their ragged samples)."""
     from vlmfit._visibility.visibility import vlm_light_visibility
     from vlmfit._vlm.vlm import VLM
@@ -113,7 +113,7 @@ def light_visibility_share(scene, vlm, lights, index: int, count: int, quadratur
 
 
 def shared_light_visibility(scene, vlm, lights, quadrature: int = 1, orders=None):
-    """:func:`vlmfit.vlm_light_visibility` (same arguments and result) with each process
+    """:func:`vlmfit.internal.vlm_light_visibility` (same arguments and result) with each process
     casting the shadow rays of its share of the faces."""
     from vlmfit._visibility.visibility import vlm_light_visibility
 

@@ -11,7 +11,7 @@ jittered samples per pixel) with albedo `rho(x)` and camera-facing normal `n`:
     L_hit = rho(y) / pi * E(y)                       (y = closest hit of the ray x -> w_i)
 
 where `E(y)` is the real lights' irradiance at `y` with shadow rays
-(:func:`vlmfit.lights_irradiance` with visibility from the hit point lifted by `eps`).
+(:func:`vlmfit.internal.lights_irradiance` with visibility from the hit point lifted by `eps`).
 Rays that escape contribute nothing.
 
 **Back faces.** Scene triangles are one-sided diffuse reflectors, as in Mitsuba's

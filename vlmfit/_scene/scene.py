@@ -88,7 +88,7 @@ class Scene:
 
     @cached_property
     def ray_caster(self):
-        """A :class:`vlmfit.RayCaster` over this scene (built on first use)."""
+        """A :class:`vlmfit.internal.RayCaster` over this scene (built on first use)."""
         from vlmfit._visibility.raycast import RayCaster
 
         return RayCaster(self.triangles)

@@ -43,7 +43,7 @@ from vlmfit._visibility.visibility import (
 class RenderResult:
     """`direct`, `indirect`, `combined`: `(H, W, 3)` float32 linear radiance images;
     `gbuffer`: the :class:`GBuffer`; `radiance`: `(T, 3)` phase-1 VLM face radiance;
-    `blocks`: the :class:`vlmfit.RenderBlocks` phase 2 was cut into."""
+    `blocks`: the :class:`vlmfit.internal.RenderBlocks` phase 2 was cut into."""
 
     direct: np.ndarray
     indirect: np.ndarray
@@ -58,7 +58,7 @@ def vlm_face_radiance(scene, vlm, lights, shadows: bool = True, quadrature: int 
     """Phase 1 with shadow rays from the real surface points: `(T, 3)` radiance
     (`quadrature = m`: averaged over `m^2` samples per face; `orders (T,)`: a lattice
     order per face instead, :meth:`ShadingModel.phase1_orders`; `shared`: each process
-    casts its share of the faces' rays, :func:`vlmfit.shared_light_visibility`).
+    casts its share of the faces' rays, :func:`vlmfit.internal.shared_light_visibility`).
 
     Computed `face_block` faces at a time (default: as many as the render budget's ray
     batch holds, :func:`vlmfit._shading.render_memory.phase1_face_blocks`); each face's radiance

@@ -91,7 +91,7 @@ def vlm_radiance(vlm, lights, visibility=None, quadrature: int = 1, orders=None)
     - `lights`: sequence of real lights.
     - `visibility`: optional `(T, L)` or `(T, quadrature^2, L)` in `[0, 1]`: whether
       light `l` reaches face `t` (or its samples), from shadow rays,
-      :func:`vlmfit.vlm_light_visibility`. `None` = unshadowed.
+      :func:`vlmfit.internal.vlm_light_visibility`. `None` = unshadowed.
     - `quadrature`: lattice order `m`; the irradiance is averaged over `m^2` samples of
       each face (1 = the centroid, the seed's phase 1).
     - `orders`: optional `(T,)` lattice order per face (samples by face size,

@@ -1,7 +1,7 @@
 """Phase 2 split over pixels: :func:`shade_indirect` under `shard_map` on a receiver mesh.
 
 Receivers are padded (with copies of row 0) to a multiple of the mesh's shards and split
-along :data:`vlmfit.RECEIVER_AXIS`; the VLM, its radiance and the grid are replicated.
+along :data:`vlmfit.internal.RECEIVER_AXIS`; the VLM, its radiance and the grid are replicated.
 Each shard runs the one-device :func:`shade_indirect` on its rows, so the result equals
 the one-device image row for row.
 """

@@ -85,7 +85,7 @@ def render_gbuffer(scene, camera: Camera, supersample: int = 1, seed: int = 0,
     - `seed`: jitter seed.
     - `rows`: `(start, stop)`: cast only these image rows (row 0 at the top); the others
       are left uncovered. Their samples equal the whole G-buffer's (a process's share of
-      a view, :func:`vlmfit.shared_gbuffer`).
+      a view, :func:`vlmfit.internal.shared_gbuffer`).
     """
     if isinstance(supersample, bool) or not isinstance(supersample, (int, np.integer)) \
             or supersample < 1:

@@ -92,7 +92,7 @@ def vlm_from_scene(scene, subdivisions: int = 0, offset: float = 0.01, mask=None
     - `lights`: optional real lights: faces near a point light are split too, into the
       cells of the lattice of order `ceil(longest edge / (light_ratio * d))` (`d`: the
       face's distance to the nearest point light, metres; at most 64), where a point
-      light's irradiance varies fastest (:func:`vlmfit.light_orders`). A face gets the
+      light's irradiance varies fastest (:func:`vlmfit.internal.light_orders`). A face gets the
       larger of this order and `max_edge`'s.
     - `light_ratio`: cell size over distance to the light for `lights` (0.25: the
       irradiance changes by about 50% across a cell at most).

@@ -1,4 +1,4 @@
-"""The surface-point lift's reach (vlmfit.surface_reach): a merged VLM face through a
+"""The surface-point lift's reach (vlmfit.internal.surface_reach): a merged VLM face through a
 bent cluster has samples in front of, or far behind, the surface it stands for; within
 the reach they take the nearest surface of their object, in front of them or behind
 them facing the same way."""
@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 import vlmfit
-from vlmfit import SHADOW_EPS, Camera, PointLight, Scene, VlmfitError
+from vlmfit import Camera, PointLight, Scene, VlmfitError
+from vlmfit.internal import SHADOW_EPS
 
 
 def _scene():
@@ -30,8 +31,8 @@ def _face(z, x0=0.0, flip=False):
 
 
 def _z(scene, vlm, reach, order=2):
-    with vlmfit.surface_reach(reach):
-        return np.asarray(vlmfit.surface_points(scene, vlm, order))[0, :, 2]
+    with vlmfit.internal.surface_reach(reach):
+        return np.asarray(vlmfit.internal.surface_points(scene, vlm, order))[0, :, 2]
 
 
 def test_a_sample_in_front_of_its_surface_takes_the_surface_behind_it():
@@ -51,9 +52,9 @@ def test_a_sample_far_behind_its_surface_reaches_it():
     np.testing.assert_allclose(_z(s, deep, 0.0), 0.2 - SHADOW_EPS, atol=1e-6)
     np.testing.assert_allclose(_z(s, deep, 0.5), -SHADOW_EPS, atol=1e-6)
     # phase 1 sees the light from the lifted samples only
-    assert np.all(np.asarray(vlmfit.vlm_light_visibility(s, deep, s.lights)) == 0.0)
-    with vlmfit.surface_reach(0.5):
-        assert np.all(np.asarray(vlmfit.vlm_light_visibility(s, deep, s.lights)) == 1.0)
+    assert np.all(np.asarray(vlmfit.internal.vlm_light_visibility(s, deep, s.lights)) == 0.0)
+    with vlmfit.internal.surface_reach(0.5):
+        assert np.all(np.asarray(vlmfit.internal.vlm_light_visibility(s, deep, s.lights)) == 1.0)
 
 
 def test_a_surface_facing_away_is_not_taken():
@@ -72,5 +73,5 @@ def test_samples_that_find_their_surface_in_front_do_not_move():
 
 def test_negative_reach_is_one_error_line():
     with pytest.raises(VlmfitError, match="reach"):
-        with vlmfit.surface_reach(-1.0):
+        with vlmfit.internal.surface_reach(-1.0):
             pass
