@@ -12,11 +12,14 @@
   :func:`bounded_colors`, :func:`color_system`, :func:`solve_bounded`, :func:`start_gain`).
 - :func:`generate_vlm`, :func:`render_references`, :func:`generate`: semi-automatic
   VLM generation from a scene; :func:`evaluate_vlm`: held-out relative L2 and PSNR.
-- the commands' workflows, which write an output folder: :func:`run_fit`,
-  :func:`fit_to_folder` (`vlmfit fit`), :func:`run_generate` (`vlmfit generate`),
-  :func:`run_evaluate` (`vlmfit evaluate`), :func:`run_demo` (`vlmfit demo`), with
-  :class:`FitSettings`.
+- :class:`FitSettings`: how a fit is set up (what the commands' workflows take; the
+  workflows that write an output folder are :mod:`app`'s: `app.run_fit`,
+  `app.fit_to_folder`, `app.run_generate`, `app.run_evaluate`, `app.run_demo`).
+
+:mod:`optim.internal` holds what the application needs beside these.
 """
+
+from optim import internal as internal
 
 from ._checkpoint import load_checkpoint as load_checkpoint
 from ._checkpoint import save_checkpoint as save_checkpoint
@@ -34,8 +37,6 @@ from ._colors import fit_colors_linear as fit_colors_linear
 from ._colors import solve_bounded as solve_bounded
 from ._colors import start_gain as start_gain
 from ._cornell import cornell_views as cornell_views
-from ._demo import HELDOUT_NAMES as HELDOUT_NAMES
-from ._demo import run_demo as run_demo
 from ._evaluate import DEFAULT_MODEL as DEFAULT_MODEL
 from ._evaluate import LARGE_SCENE_MODEL as LARGE_SCENE_MODEL
 from ._evaluate import LARGE_SCENE_TRIANGLES as LARGE_SCENE_TRIANGLES
@@ -67,9 +68,6 @@ from ._memory import check_fit_memory as check_fit_memory
 from ._memory import check_memory as check_memory
 from ._memory import estimate_fit_bytes as estimate_fit_bytes
 from ._memory import fit_memory_estimate as fit_memory_estimate
-from ._outputs import write_loss_curve as write_loss_curve
-from ._outputs import write_summary as write_summary
-from ._outputs import write_view_images as write_view_images
 from ._params import Parameterisation as Parameterisation
 from ._params import inverse_softplus as inverse_softplus
 from ._params import softplus as softplus
@@ -77,17 +75,14 @@ from ._priors import Priors as Priors
 from ._problem import FitProblem as FitProblem
 from ._problem import TrainingView as TrainingView
 from ._search import search_budget as search_budget
+from ._settings import SEARCH_BUDGETS as SEARCH_BUDGETS
+from ._settings import FitSettings as FitSettings
+from ._settings import heldout_samples as heldout_samples
+from ._settings import load_targets as load_targets
+from ._settings import preflight_generate as preflight_generate
 from ._sharding import ShardedProblem as ShardedProblem
 from ._sharding import sharded_fit_problem as sharded_fit_problem
 from ._sharding import shared_references as shared_references
 from ._solvers import SOLVERS as SOLVERS
 from ._solvers import make_solver as make_solver
 from ._solvers import scalable_solver as scalable_solver
-from ._workflow import FitSettings as FitSettings
-from ._workflow import fit_to_folder as fit_to_folder
-from ._workflow import heldout_samples as heldout_samples
-from ._workflow import load_targets as load_targets
-from ._workflow import preflight_generate as preflight_generate
-from ._workflow import run_evaluate as run_evaluate
-from ._workflow import run_fit as run_fit
-from ._workflow import run_generate as run_generate

@@ -94,7 +94,7 @@ def search_budget(scene, train_views, heldout_views, tolerance: float, budgets=N
     tried, `{"budget", "faces", "heldout_rel_l2" (worst view), "start_rel_l2", "fit_s"}`.
     `best` is the smallest tried budget that met the tolerance (`None`: none did)."""
     if not heldout_views:
-        raise VlmfitError("--tolerance needs held-out views")
+        raise VlmfitError("a tolerance needs held-out views")
     if targets is None:
         targets, _ = render_references(scene, train_views, spp=spp, seed=seed)
     if heldout_refs is None:

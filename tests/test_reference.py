@@ -231,7 +231,9 @@ def test_single_lattice_uses_the_iid_error_estimate():
     assert single.spp == 1 and np.all(np.isnan(single.stderr[single.gbuffer.pixel_coverage > 0]))
 
 
-def test_reference_command_shows_a_bar_with_an_eta(tmp_path, capsys):
+def test_reference_command_reports_its_progress(tmp_path, capsys):
+    """Captured output is not a terminal: progress is a log line (at most every 10 s) and
+    one at the end, not a redrawn bar; `--quiet` none."""
     from app.cli import main
 
     out = str(tmp_path / "ref.exr")
@@ -239,6 +241,8 @@ def test_reference_command_shows_a_bar_with_an_eta(tmp_path, capsys):
             "--out", out]
     assert main(args) in (0, None)
     err = capsys.readouterr().err
-    assert "reference:" in err and "<" in err  # tqdm's "elapsed<remaining"
+    lines = [ln for ln in err.splitlines() if ln.startswith("reference:")]
+    assert 1 <= len(lines) <= 3 and lines[-1].startswith("reference: 256/256 ray"), err
+    assert "\r" not in err and "<" not in err  # no bar (tqdm's "elapsed<remaining")
     assert main([*args, "--quiet"]) in (0, None)
     assert "reference:" not in capsys.readouterr().err

@@ -11,6 +11,7 @@ import sys
 import numpy as np
 import pytest
 
+import app
 import vlmfit
 from vlmfit import VlmfitError
 from vlmfit._shading.render_memory import (
@@ -187,9 +188,9 @@ def test_evaluation_in_blocks_equals_whole_and_is_checked_first(cornell, monkeyp
     with pytest.raises(VlmfitError, match="cannot be cut small enough"):
         optim.evaluate_vlm(scene, vlm, views, refs, model="large")
     # `vlmfit evaluate`'s workflow checks before rendering its references
-    monkeypatch.setattr("optim._workflow.render_references", lambda *a, **k: 1 / 0)
+    monkeypatch.setattr("app._workflows.render_references", lambda *a, **k: 1 / 0)
     with pytest.raises(VlmfitError, match="cannot be cut small enough"):
-        optim.run_evaluate(scene, vlm, views, spp=4, model="large")
+        app.run_evaluate(scene, vlm, views, spp=4, model="large")
 
 
 SPONZA = vlmfit.scene_path("sponza-dabrovic", "sponza.obj")

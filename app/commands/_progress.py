@@ -1,30 +1,28 @@
-"""A tqdm bar (with ETA) behind the core's `progress(done, total)` callbacks."""
+"""The core's `progress(done, total)` callbacks as :class:`app._progress.Progress`: a
+bar on a terminal, a log line at most every 10 s otherwise."""
 
 from __future__ import annotations
 
 import contextlib
 
+from app._progress import Progress
+
 
 @contextlib.contextmanager
 def progress_bar(desc: str, unit: str, quiet: bool = False, unit_scale: bool = False):
-    """Yields a `progress(done, total)` callback that draws a tqdm bar on stderr (made at
-    the first call; a changed `total` resizes it), or `None` when `quiet`; the bar is
-    closed on exit."""
-    bar = None
+    """Yields a `progress(done, total)` callback (its :class:`Progress` made at the first
+    call; a changed `total` resizes it), or `None` when `quiet`; closed on exit.
+    `unit_scale` is accepted for the callers that ask for it (the count is shown as is)."""
+    shown = None
 
     def progress(done, total):
-        nonlocal bar
-        from tqdm import tqdm
-
-        if bar is None:
-            bar = tqdm(total=total, desc=desc, unit=unit, unit_scale=unit_scale, leave=False)
-        if total != bar.total:
-            bar.total = total
-            bar.refresh()
-        bar.update(done - bar.n)
+        nonlocal shown
+        if shown is None:
+            shown = Progress(total, desc, unit)
+        shown.update(done, total=total if total != shown.total else None)
 
     try:
         yield None if quiet else progress
     finally:
-        if bar is not None:
-            bar.close()
+        if shown is not None:
+            shown.close()

@@ -1,6 +1,6 @@
 """`vlmfit demo`: the main job, the whole pipeline on the embedded Cornell box.
 
-The work is :func:`optim.run_demo` (references, generation and fit with
+The work is :func:`app.run_demo` (references, generation and fit with
 :func:`optim.generate`, held-out evaluation, the output folder); this prints one line.
 """
 
@@ -30,9 +30,9 @@ def register(sub):
 
 
 def run(args) -> int:
-    import optim
+    import app
 
-    summary, res = optim.run_demo(
+    summary, res = app.run_demo(
         args.out, size=args.size, budget=args.budget, steps=args.steps, solver=args.solver,
         positions=args.positions, pixels=args.pixels, spp=args.spp,
         heldout_spp=args.heldout_spp, seed=args.seed, model=args.model)

@@ -1,5 +1,5 @@
 """`vlmfit evaluate`: a VLM's error per view against the project's reference
-(:func:`optim.run_evaluate`)."""
+(:func:`app.run_evaluate`)."""
 
 from __future__ import annotations
 
@@ -22,6 +22,7 @@ def register(sub):
 
 
 def run(args) -> int:
+    import app
     import optim
     from vlmfit import load_views, load_vlm
 
@@ -30,7 +31,7 @@ def run(args) -> int:
     model = resolve_vlm_model("evaluate", args.model, vlm, args.vlm,
                               optim.model_for_scene(scene.num_triangles))
     views = load_views(args.views)
-    rows = optim.run_evaluate(scene, vlm, views, spp=args.spp, seed=args.seed,
+    rows = app.run_evaluate(scene, vlm, views, spp=args.spp, seed=args.seed,
                               model=model, json_path=args.json, source=args.vlm)
     print(f"{'view':>4} {'rel_L2':>8} {'PSNR_dB':>8} {'ref_noise':>9}")
     for r in rows:

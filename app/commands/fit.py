@@ -1,6 +1,6 @@
 """`vlmfit fit`: fit an existing VLM to references or artist targets for given views.
 
-The work is :func:`optim.fit_to_folder` (fit, render, metrics, the output folder).
+The work is :func:`app.fit_to_folder` (fit, render, metrics, the output folder).
 `--objects` frees only those objects' VLM faces (an artist's edit of some objects: the
 rest of the VLM stays exactly where it was); `--paint paint.json` linearises PNG targets
 painted over `vlmfit edit --export` images with their recorded exposures."""
@@ -106,6 +106,7 @@ def run(args) -> int:
 
     import numpy as np
 
+    import app
     import optim
     from vlmfit import VlmfitError, load_paint_exposures, load_views, load_vlm, object_ids
 
@@ -131,9 +132,9 @@ def run(args) -> int:
                               f"views file has {len(views)}")
         images, weights = optim.load_targets(views, args.targets, args.masks,
                                              exposures=exposures)
-        summary, res = optim.run_fit(scene, start, views, images, weights, out, settings)
+        summary, res = app.run_fit(scene, start, views, images, weights, out, settings)
     else:
-        summary, res = optim.fit_to_folder(scene, start, views, out, settings,
+        summary, res = app.fit_to_folder(scene, start, views, out, settings,
                                            targets=args.targets, masks=args.masks)
     worst = max(r["fit_rel_l2"] for r in summary["views"])
     worst0 = max(r["start_rel_l2"] for r in summary["views"])

@@ -1,6 +1,6 @@
 """`vlmfit generate`: make a VLM from a scene to a triangle budget and fit it.
 
-The work is :func:`optim.run_generate` (references, the budget search, generation, the
+The work is :func:`app.run_generate` (references, the budget search, generation, the
 fit and the output folder)."""
 
 from __future__ import annotations
@@ -49,6 +49,7 @@ def register(sub):
 
 def run(args) -> int:
     start_distributed(args)  # before any JAX work (importing optim is some)
+    import app
     import optim
     from vlmfit import load_views
 
@@ -66,7 +67,7 @@ def run(args) -> int:
     if held:
         optim.check_views(scene, held, label="held-out view")
     out = ensure_dir(args.out)
-    summary, res = optim.run_generate(scene, views, args.budget, out, settings, heldout=held,
+    summary, res = app.run_generate(scene, views, args.budget, out, settings, heldout=held,
                                       tolerance=args.tolerance, offset=args.offset,
                                       heldout_spp=args.heldout_spp)
     msg = ""

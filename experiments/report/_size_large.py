@@ -131,7 +131,7 @@ def sponza_path() -> str:
 
 def sponza_inputs(ctx, settings_for) -> Inputs:
     """Sponza, its training and held-out view files and their references (the
-    command's samples per pixel and seeds, as :func:`optim.run_generate` renders them)."""
+    command's samples per pixel and seeds, as :func:`app.run_generate` renders them)."""
     import optim
     import vlmfit
 

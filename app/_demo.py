@@ -16,12 +16,11 @@ import os
 import time
 
 import vlmfit
+from optim import cornell_views, evaluate_vlm, generate, render_references
 from vlmfit import VlmfitError
 
-from ._cornell import cornell_views
-from ._evaluate import evaluate_vlm
-from ._generate import generate, render_references
 from ._outputs import write_loss_curve, write_summary, write_view_images
+from ._progress import Progress
 
 HELDOUT_NAMES = ("held-out camera", "held-out light", "held-out camera + light")
 
@@ -37,8 +36,6 @@ def run_demo(out: str = "out/demo", size: int = 64, budget: int = 64, steps: int
     scene VLM (`scene34_*`), the start and the fit, its noise floor, the shading model
     of each (`scene34_model`: the seed's; `start_model`, `fit_model`: `model`, also the
     top-level `"model"` with every field), and timings) and the :class:`FitResult`."""
-    from tqdm import tqdm
-
     for name, value in (("size", size), ("budget", budget), ("steps", steps),
                         ("pixels", pixels), ("spp", spp), ("heldout-spp", heldout_spp)):
         if value is None or value < 1:
@@ -52,20 +49,18 @@ def run_demo(out: str = "out/demo", size: int = 64, budget: int = 64, steps: int
     vlmfit.save_views(held, os.path.join(out, "heldout_views.json"))
 
     t0 = time.perf_counter()
-    with tqdm(total=len(train) + len(held), desc="references", unit="view") as bar:
+    with Progress(len(train) + len(held), "references", "view") as bar:
         def tick(_done, _total):
-            bar.update(1)
+            bar.update(bar.n + 1)
 
         targets, _ = render_references(scene, train, spp=spp, seed=seed, progress=tick)
         hrefs, herrs = render_references(scene, held, spp=heldout_spp, seed=seed + 1000,
                                          progress=tick)
     t_ref = time.perf_counter() - t0
 
-    with tqdm(total=steps, desc=f"fit ({solver})", unit="step") as bar:
+    with Progress(steps, f"fit ({solver})", "step") as bar:
         def progress(p):
-            bar.n = p.step
-            bar.set_postfix(loss=f"{p.loss:.4g}")
-            bar.refresh()
+            bar.update(p.step, loss=f"{p.loss:.4g}")
 
         gen = generate(scene, train, budget, targets=targets, solver=solver,
                        max_steps=steps, positions=positions, pixels_per_view=pixels,

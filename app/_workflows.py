@@ -1,86 +1,53 @@
-"""The fit and generate workflows behind `vlmfit fit` and `vlmfit generate`: fit a VLM,
-render it against the targets, and write the output folder.
+"""The fit, generate and evaluate workflows behind `vlmfit fit`, `vlmfit generate` and
+`vlmfit evaluate`: fit a VLM, render it against the targets, and write the output folder.
 
 An output folder holds `start.ply` and `vlm.ply`, per view `target_k`, `start_k`,
 `fit_k` (EXR + PNG) and `error_k.png`, `loss.png`, `checkpoint.npz` and `summary.json`
-(see :mod:`optim._outputs`).
+(see :mod:`app._outputs`). Progress goes to :mod:`app._progress` (a bar on a terminal, a
+log line at most every 10 s otherwise).
 """
 
 from __future__ import annotations
 
-import dataclasses
 import os
 import time
 
 import vlmfit
+from optim import (
+    DEFAULT_MODEL,
+    SEARCH_BUDGETS,
+    FitProblem,
+    FitSettings,
+    Parameterisation,
+    TrainingView,
+    check_render_memory,
+    evaluate_vlm,
+    fit,
+    generate_vlm,
+    heldout_samples,
+    load_targets,
+    preflight_generate,
+    psnr,
+    relative_l2,
+    render_references,
+    search_budget,
+    sharded_fit_problem,
+    shared_references,
+)
+from optim.internal import check_same_everywhere, gib
 from vlmfit import VlmfitError
 
-from ._evaluate import DEFAULT_MODEL, check_render_memory, evaluate_vlm, psnr, relative_l2
-from ._fit import fit
-from ._generate import generate_vlm, render_references
-from ._memory import check_memory, estimate_fit_bytes, gib
 from ._outputs import write_loss_curve, write_summary, write_view_images
-from ._params import Parameterisation
-from ._priors import Priors
-from ._problem import FitProblem, TrainingView
-from ._search import search_budget
-from ._sharding import check_same_everywhere, sharded_fit_problem, shared_references
-from ._solvers import SOLVERS, scalable_solver
-
-# the budgets `run_generate` walks (below the largest) when it searches for a tolerance
-SEARCH_BUDGETS = (8, 12, 16, 24, 32, 48, 64, 96, 128, 192, 256, 384, 512)
-
-
-@dataclasses.dataclass(frozen=True)
-class FitSettings:
-    """How a workflow fits: the solver and its budget, what moves, the residual and
-    the priors (the `vlmfit fit` / `vlmfit generate` options of the same names).
-
-    `positions`: `"free"`, `"normal"` or `"frozen"`; `pixels`: random pixels per view in
-    the residual; `relative`: divide residuals by `target + eps`; `colors_linear`: the
-    exact bounded linear colour stage first; `spp`: reference samples per pixel;
-    `fallback`: solver after a failure (`None`: stop); `model`: the shading model;
-    `free_objects`: object ids whose faces alone move (empty: all; `vlmfit fit --objects`);
-    `distributed`: split the receivers over all devices of all processes
-    (:func:`optim.sharded_fit_problem`; process 0 writes the outputs)."""
-
-    solver: str = "bfgs"
-    steps: int = 100
-    tol: float = 1e-5
-    positions: str = "free"
-    pixels: int = 256
-    relative: bool = False
-    colors_linear: bool = True
-    priors: Priors = Priors()
-    spp: int = 256
-    learning_rate: float = 0.01
-    fallback: str | None = "adam"
-    checkpoint_every: int = 10
-    resume: bool = False
-    seed: int = 0
-    model: object = DEFAULT_MODEL
-    free_objects: tuple = ()
-    distributed: bool = False
-
-    def __post_init__(self):
-        if self.solver not in SOLVERS:
-            raise VlmfitError(f"unknown solver {self.solver!r}; choose one of "
-                              f"{', '.join(SOLVERS)}")
-        if self.fallback is not None and self.fallback not in SOLVERS:
-            raise VlmfitError(f"--fallback must be one of {', '.join(SOLVERS)} or none")
+from ._progress import Progress
 
 
 def progress_bar(total: int, desc: str):
-    """`(bar, callback)`: a tqdm bar of `total` steps and the :func:`optim.fit` callback
-    that moves it (loss, best loss and solver beside it)."""
-    from tqdm import tqdm
-
-    bar = tqdm(total=total, desc=desc, unit="step")
+    """`(bar, callback)`: a :class:`app._progress.Progress` of `total` steps and the
+    :func:`optim.fit` callback that moves it (loss, best loss and solver beside it)."""
+    bar = Progress(total, desc, "step")
 
     def callback(p):
-        bar.n = p.step
-        bar.set_postfix(loss=f"{p.loss:.4g}", best=f"{p.best_loss:.4g}", solver=p.solver)
-        bar.refresh()
+        bar.update(p.step, loss=f"{p.loss:.4g}", best=f"{p.best_loss:.4g}", solver=p.solver)
 
     return bar, callback
 
@@ -144,25 +111,6 @@ def run_fit(scene, start, views, targets, weights, out: str, settings: FitSettin
     return summary, res
 
 
-def load_targets(views, targets, masks=None, exposures=None):
-    """Artist targets for `views`: `(images, weights)` from the image paths `targets`
-    and optional mask paths `masks` (one per target; see :func:`vlmfit.load_target`);
-    `exposures`: per target, the paint exposure of a painted PNG (`paint.json`)."""
-    if masks and not targets:
-        raise VlmfitError("--masks needs --targets")
-    if len(targets) != len(views):
-        raise VlmfitError(f"--targets: {len(targets)} images for {len(views)} views")
-    masks = masks or [None] * len(views)
-    if len(masks) != len(views):
-        raise VlmfitError(f"--masks: {len(masks)} images for {len(views)} targets")
-    images, weights = [], []
-    for v, t, m, e in zip(views, targets, masks, exposures or [None] * len(views)):
-        img, w = vlmfit.load_target(t, v.camera, m, exposure=e)
-        images.append(img)
-        weights.append(None if m is None else w)
-    return images, weights
-
-
 def fit_to_folder(scene, start, views, out: str, settings: FitSettings, targets=None,
                   masks=None, log=print):
     """`vlmfit fit`: fit `start` to artist `targets` (image paths, optional `masks`) or,
@@ -176,30 +124,6 @@ def fit_to_folder(scene, start, views, out: str, settings: FitSettings, targets=
         images, _ = refs(scene, views, spp=settings.spp, seed=settings.seed)
         weights = [None] * len(views)
     return run_fit(scene, start, views, images, weights, out, settings)
-
-
-def preflight_generate(views, budget: int, settings: FitSettings, available=None):
-    """Before any reference is rendered: the :class:`optim.MemoryEstimate` of fitting a
-    `budget`-face VLM to `views` with `settings` (receivers: `settings.pixels` per view
-    at most; parameters: free vertices bounded by `3 x budget`), or a one-line
-    :class:`VlmfitError` if it exceeds the available memory (:func:`optim.check_memory`).
-    The fit checks again with the exact sizes."""
-    n = sum(min(settings.pixels, v.camera.width * v.camera.height) for v in views)
-    t = int(budget)
-    verts = 0 if settings.positions == "frozen" else 3 * t
-    params = 3 * verts + 3 * t
-    model = vlmfit.shading_model(settings.model)
-    est = estimate_fit_bytes(n, t, params, 3 * n + 12 * t,
-                             scalable_solver(settings.solver, params),
-                             model.indirect_shadows, settings.colors_linear)
-    return check_memory(est, available)
-
-
-def heldout_samples(spp: int, heldout_spp: int | None = None) -> int:
-    """Samples per pixel of `vlmfit generate`'s held-out references: `heldout_spp` when
-    given, else the larger of the training references' `spp` and 1,024 (the held-out
-    references' noise is part of the error they measure)."""
-    return max(int(spp), 1024) if heldout_spp is None else int(heldout_spp)
 
 
 def run_generate(scene, views, budget: int, out: str, settings: FitSettings, heldout=(),
