@@ -116,6 +116,91 @@ def test_every_module_imports_only_the_layers_below():
     assert not bad, "imports up a layer:\n" + "\n".join(bad)
 
 
+def _module_name(path: str) -> str:
+    mod = path[:-3].replace(os.sep, ".")
+    return mod[:-len(".__init__")] if mod.endswith(".__init__") else mod
+
+
+def import_edges(modules: dict) -> dict:
+    """`{module: {module it imports}}` among `modules` (`{name: (path, tree)}`), every
+    import (module level or in a function), relative ones resolved; `from pkg import
+    submodule` is an edge to the submodule, not to the package."""
+    edges = {m: set() for m in modules}
+    for m, (path, tree) in modules.items():
+        base = m if path.endswith("__init__.py") else m.rpartition(".")[0]
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Import):
+                targets = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom):
+                if node.level:
+                    parts = base.split(".")[:len(base.split(".")) - (node.level - 1)]
+                    target = ".".join(parts + ([node.module] if node.module else []))
+                else:
+                    target = node.module or ""
+                subs = [f"{target}.{a.name}" for a in node.names
+                        if f"{target}.{a.name}" in modules]
+                targets = subs if len(subs) == len(node.names) else [target, *subs]
+            else:
+                continue
+            for t in targets:
+                while t and t not in modules:
+                    t = t.rpartition(".")[0]
+                if t and t != m:
+                    edges[m].add(t)
+    return edges
+
+
+def circles(edges: dict) -> list[list[str]]:
+    """The groups of modules that import each other, directly or through others
+    (strongly connected components of more than one module)."""
+    index, low, stack, on, found = {}, {}, [], set(), []
+
+    def visit(v):
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on.add(v)
+        for w in edges[v]:
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            group = []
+            while True:
+                w = stack.pop()
+                on.discard(w)
+                group.append(w)
+                if w == v:
+                    break
+            if len(group) > 1:
+                found.append(sorted(group))
+
+    for v in sorted(edges):
+        if v not in index:
+            visit(v)
+    return found
+
+
+def test_the_circle_finder_finds_circles():
+    edges = {"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}, "e": set()}
+    assert circles(edges) == [["a", "b", "c"]]
+    trees = {"p": ("p/__init__.py", ast.parse("from . import _x\n")),
+             "p._x": ("p/_x.py", ast.parse("def f():\n    from p import _y\n")),
+             "p._y": ("p/_y.py", ast.parse("from ._x import f\n"))}
+    assert import_edges(trees) == {"p": {"p._x"}, "p._x": {"p._y"}, "p._y": {"p._x"}}
+    assert circles(import_edges(trees)) == [["p._x", "p._y"]]
+
+
+def test_no_modules_import_each_other_in_a_circle():
+    """No group of the project's modules imports each other round in a circle (imports in
+    functions included): each module can be read after the ones it uses."""
+    modules = {_module_name(path): (path, tree) for path, tree in _sources(*PACKAGES)}
+    found = circles(import_edges(modules))
+    assert not found, "modules that import each other in a circle: " + "; ".join(
+        " <-> ".join(group) for group in found)
+
+
 def test_the_checker_finds_reach_ins():
     src = ("from optim._outputs import write_summary\nfrom optim import _fit\n"
            "import render._renderer\nx = vlmfit._grid.BOUNDS_TOL\n"

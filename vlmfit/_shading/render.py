@@ -291,5 +291,5 @@ def _sharded_block(occlusion, faces, vlm, p, n, a, i, radiance, grid, mesh, chun
         occ = global_rows(_pad_columns(occ, vlm.num_faces, grid).astype(np.float32), rows,
                           mesh)
     out = shade_rows(*glob, vlm, jax.numpy.asarray(radiance), grid, occ, mesh=mesh,
-                     chunk_size=chunk, occlusion_slots=slots)
+                     chunk_size=chunk, occlusion_slots=slots, shade=shade_indirect)
     return gather_rows(out)[:rows - pad]

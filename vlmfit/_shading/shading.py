@@ -26,6 +26,7 @@ import numpy as np
 from vlmfit._errors import VlmfitError
 from vlmfit._formfactor.form_factor import form_factor, form_factor_pairs
 from vlmfit._scene.lights import lights_irradiance
+from vlmfit._shading.sharded import shade_indirect_sharded
 from vlmfit._visibility.face_samples import ragged_samples, sample_points
 
 # Receiver x light pairs evaluated at once; bounds memory to a few hundred MB.
@@ -196,10 +197,9 @@ def shade_indirect(points, normals, albedo, ids, vlm, radiance, grid=None, chunk
     **Returns:** `(N, 3)` outgoing radiance `albedo * sum_v L_v F_v(x)`, W/m^2/sr.
     """
     if mesh is not None:
-        from vlmfit._shading.sharded import shade_indirect_sharded
-
         return shade_indirect_sharded(points, normals, albedo, ids, vlm, radiance, grid,
-                                      chunk_size, occlusion, occlusion_slots, mesh=mesh)
+                                      chunk_size, occlusion, occlusion_slots, mesh=mesh,
+                                      shade=shade_indirect)
     points = jnp.asarray(points, jnp.float32)
     normals = jnp.asarray(normals, jnp.float32)
     albedo = jnp.asarray(albedo, jnp.float32)

@@ -22,7 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from vlmfit._grid.build import _rows_native
+import vlmfit._grid.build._rows_native as _rows_native
 from vlmfit._grid.build._context import BuildContext
 from vlmfit._grid.build._counts import node_cells
 

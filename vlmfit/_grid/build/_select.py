@@ -26,7 +26,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from vlmfit._grid.build import _rows_native
+import vlmfit._grid.build._rows_native as _rows_native
 from vlmfit._grid.build._context import BuildContext, node_grid, pow2, pow2_array
 from vlmfit._grid.build._counts import (
     flat_chunks,
