@@ -51,7 +51,7 @@ def _pieces(buffer: bytes):
 
 
 def supervise(argv, stream=None, command=None) -> int:
-    """Run `python -m vlmfit *argv` (or the argument list `command`) as a supervised
+    """Run `python -m app *argv` (or the argument list `command`) as a supervised
     child (see the module docstring); its stderr goes to `stream` (a binary file;
     default this process's stderr). Returns its exit status."""
     out = stream or sys.stderr.buffer
