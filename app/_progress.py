@@ -15,10 +15,12 @@ class Progress:
     """`total` units of work named `desc` (`unit`: what one is). :meth:`update` sets how
     many are done (with `postfix` values to show beside the count); :meth:`close` (or the
     end of a `with` block) ends it. `stream` (default `sys.stderr`) and `interactive`
-    (default: whether `stream` is a terminal) pick the bar or the log lines."""
+    (default: whether `stream` is a terminal) pick the bar or the log lines; `unit_scale`:
+    the bar shows counts with SI prefixes (1.2M ray), as tqdm's option."""
 
     def __init__(self, total: int, desc: str, unit: str, stream=None,
-                 interactive: bool | None = None, interval: float = LOG_INTERVAL_S):
+                 interactive: bool | None = None, interval: float = LOG_INTERVAL_S,
+                 unit_scale: bool = False):
         self.total, self.desc, self.unit = int(total), desc, unit
         self.stream = sys.stderr if stream is None else stream
         if interactive is None:
@@ -34,7 +36,7 @@ class Progress:
             from tqdm import tqdm
 
             self._bar = tqdm(total=self.total, desc=desc, unit=unit, leave=False,
-                             file=self.stream)
+                             file=self.stream, unit_scale=unit_scale)
         self._t0 = time.perf_counter()
 
     def update(self, n: int, total: int | None = None, **postfix) -> None:
@@ -48,8 +50,7 @@ class Progress:
                 self._bar.total = self.total
             self._bar.n = self.n
             if postfix:
-                self._bar.set_postfix(**{k: v for k, v in self.postfix.items()},
-                                      refresh=False)
+                self._bar.set_postfix(self.postfix, refresh=False)
             self._bar.refresh()
             return
         now = time.perf_counter()

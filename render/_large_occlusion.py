@@ -57,9 +57,18 @@ MAX_KEPT_PAIRS = 1 << 12  # pairs per pixel in the keep split's local arrays
 PASS_RAYS = 256
 
 
-def slice_pairs(max_samples: int) -> int:
-    """Slots of each pixel's pairs per additive pass for faces of at most `max_samples`
-    occlusion samples."""
+def loop_capped(ctx) -> bool:
+    """Whether `ctx`'s driver ends a shader invocation's loops early (Mesa's llvmpipe):
+    only there are a pixel's pairs split over additive passes."""
+    return "llvmpipe" in str(ctx.info.get("GL_RENDERER", "")).lower()
+
+
+def slice_pairs(max_samples: int, pairs: int, capped: bool = True) -> int:
+    """Slots of each pixel's `pairs` pairs per additive pass for faces of at most
+    `max_samples` occlusion samples: all of them in one pass where the driver's loops are
+    not `capped`."""
+    if not capped:
+        return max(int(pairs), 1)
     return max(1, PASS_RAYS // max(int(max_samples), 1))
 
 

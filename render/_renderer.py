@@ -57,6 +57,7 @@ from ._hemicubes import MAX_VLM_SHADOW_BYTES, Hemicubes
 from ._large_occlusion import (
     FACES_BINDING,
     SAMPLES_BINDING,
+    loop_capped,
     occlusion_defines,
     occlusion_rows,
     set_occlusion_uniforms,
@@ -539,7 +540,8 @@ class Renderer:
         lighting pass): with keep, the split per pixel (`g_rank`); then the pixels' pairs
         in slices of `slice_pairs` slots (default: :func:`render._large_occlusion.slice_pairs`),
         one additive pass each (llvmpipe ends a shader invocation's loops after 65,535
-        iterations, :mod:`render._large_occlusion`)."""
+        iterations, :mod:`render._large_occlusion`; other drivers draw every pair in one
+        pass)."""
         ctx = self.ctx
         grid_on = use_grid and self.grid is not None
         pairs = self._grid_info["capacity"] if grid_on else self.num_faces
@@ -558,7 +560,8 @@ class Renderer:
         ctx.blend_func = ctx.ONE, ctx.ONE
         ctx.blend_equation = ctx.FUNC_ADD, ctx.MAX  # rgb: the sum; alpha: 1 (or counts)
         try:
-            step = max(int(self.slice_pairs or slice_pairs(self._max_samples)), 1)
+            step = max(int(self.slice_pairs or slice_pairs(self._max_samples, pairs,
+                                                            loop_capped(ctx))), 1)
             for begin in range(0, max(pairs, 1), step):
                 set_uniform(prog, "slot_begin", begin)
                 set_uniform(prog, "slot_end", begin + step)

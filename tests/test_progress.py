@@ -38,8 +38,13 @@ def test_a_terminal_gets_a_bar():
 
     out = Tty()
     with Progress(10, "grid build", "step", stream=out) as p:
-        p.update(10)
+        p.update(10, loss="0.5")
     assert "grid build" in out.getvalue() and "10/10" in out.getvalue()
+    assert "loss=0.5" in out.getvalue()
+    out = Tty()
+    with Progress(2_000_000, "reference", "ray", stream=out, unit_scale=True) as p:
+        p.update(1_500_000)
+    assert "1.50M/2.00M" in out.getvalue()  # SI prefixes, as the reference bar had
 
 
 def test_the_commands_callbacks_resize_and_close(capsys):

@@ -317,6 +317,7 @@ def test_large_model_parity_exact(ctx, cornell_setup, parity_out, keep):
     receivers have tail pairs, and the JAX images without the coarse pass, without
     keep or with uniform weights are farther from GL's than the tolerance."""
     from render import Renderer
+    from render._large_occlusion import loop_capped, slice_pairs
     from vlmfit._visibility.occlusion_pairs import pair_form_factors, split_pairs
 
     scene, vlm, view, res = cornell_setup
@@ -349,6 +350,14 @@ def test_large_model_parity_exact(ctx, cornell_setup, parity_out, keep):
                           p99=(p99, LARGE_TOLERANCES["p99"]))
             if name == "dense":
                 dense = img
+                # a driver without llvmpipe's loop cap draws every pair in one pass: the
+                # same sum (on this small VLM one pass stays under the cap)
+                assert loop_capped(ctx) == ("llvmpipe" in ctx.info["GL_RENDERER"].lower())
+                r.slice_pairs = slice_pairs(r._max_samples, vlm.num_faces, capped=False)
+                assert r.slice_pairs == vlm.num_faces
+                r.render(indirect_only=True)
+                np.testing.assert_allclose(r.read("indirect"), img, rtol=1e-5, atol=1e-7)
+                r.slice_pairs = None
     if keep is not None:  # most receivers split their pairs (tail pairs: one ray each)
         p, n, _, _ = res.gbuffer.covered()
         faces = np.broadcast_to(np.arange(vlm.num_faces), (len(p), vlm.num_faces))

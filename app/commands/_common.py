@@ -51,7 +51,7 @@ def add_vlm_shadows_argument(p):
 
 
 # optim.LARGE_SCENE_TRIANGLES and LARGE_SCENE_MODEL, written out so that `vlmfit --help`
-# does not import optim (and JAX); tests/test_cli.py checks that they agree
+# does not import optim (and JAX); tests/test_fit_scale.py checks that they agree
 LARGE_SCENE_TRIANGLES = 10_000
 LARGE_SCENE_MODEL = "large"
 BY_SCENE = (f"'{LARGE_SCENE_MODEL}' for scenes of more than {LARGE_SCENE_TRIANGLES:,} "

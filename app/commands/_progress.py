@@ -12,13 +12,13 @@ from app._progress import Progress
 def progress_bar(desc: str, unit: str, quiet: bool = False, unit_scale: bool = False):
     """Yields a `progress(done, total)` callback (its :class:`Progress` made at the first
     call; a changed `total` resizes it), or `None` when `quiet`; closed on exit.
-    `unit_scale` is accepted for the callers that ask for it (the count is shown as is)."""
+    `unit_scale`: the bar's counts with SI prefixes (:class:`Progress`)."""
     shown = None
 
     def progress(done, total):
         nonlocal shown
         if shown is None:
-            shown = Progress(total, desc, unit)
+            shown = Progress(total, desc, unit, unit_scale=unit_scale)
         shown.update(done, total=total if total != shown.total else None)
 
     try:

@@ -63,9 +63,8 @@ def run(args) -> int:
               f"{' '.join(f'{t:g}' for t in args.tint)}")
     elif args.gain != 1.0 or tuple(args.tint) != (1.0, 1.0, 1.0):
         raise VlmfitError("--gain / --tint need --object")
-    if args.out or args.export:
-        # the edited file records the model the edit was made (and exported) under
-        vlm = vlm.with_model(resolve_vlm_model("edit", args.model, vlm, args.vlm, "shadowed"))
+    # the edited file records the model the edit was made (and exported) under
+    vlm = vlm.with_model(resolve_vlm_model("edit", args.model, vlm, args.vlm, "shadowed"))
     if args.out:
         save_vlm(vlm, args.out)
         print(f"wrote {args.out} ({vlm.num_faces} faces)")
